@@ -1,0 +1,30 @@
+cmake_minimum_required(VERSION 3.25)
+project(softarm VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "" FORCE)
+endif()
+
+# Our code builds with warnings as errors; third-party headers come in as SYSTEM.
+add_library(softarm_warnings INTERFACE)
+target_compile_options(softarm_warnings INTERFACE -Wall -Wextra -Wpedantic -Werror)
+
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+find_package(mujoco 2.2 REQUIRED)
+find_package(nlohmann_json 3.10 REQUIRED)
+
+include_directories(${CMAKE_SOURCE_DIR})
+
+add_subdirectory(control)
+add_subdirectory(hardware)
+add_subdirectory(db)
+add_subdirectory(server)
+
+include(CTest)
+if(BUILD_TESTING)
+  add_subdirectory(tests)
+endif()

@@ -1,0 +1,135 @@
+// Typed parameters of the paper's model, controller, estimators and of the simulated plant.
+// Every physical value carries its unit in its name; model values are in the paper's model
+// units (u in kPa for the FMA presets). Defaults and sources live in presets.cpp.
+#pragma once
+
+#include <array>
+#include <string>
+
+namespace softarm::control {
+
+inline constexpr int kMaxFmas = 2;
+inline constexpr int kChambers = 3;
+
+// Controller model of one FMA: the rigid-link model (2) with n virtual joints, G = 1_n.
+struct ModelParams {
+  int n = 3;                   // virtual joints of the controller's rigid-link model
+  double k = 5.0;              // joint stiffness in model units: statics theta = n*u/k
+  double r = 0.1;              // joint damping R in model units (u per rad/s)
+  double length_m = 1.0;       // FMA length used by the model's kinematics
+  double mass_kg = 1.5;        // m_T, for the stability report (20)
+};
+
+// Gains of (15)/(24), (11) and (12).
+struct Gains {
+  double kp = 0.2;     // proportional gain on theta - theta_hat
+  double km = 10.0;    // inertia shaping M_d = km*M; scales the damping term kv/km
+  double kv = 10.0;    // damping injection
+  double alpha = 1.0;  // disturbance estimator rate (11)
+  double ki = 5.0;     // integral observer gain (12), per second per normalised length (see Regulator)
+};
+
+// RBFNN estimator of the inverse map coordinate -> joint variable (one per regulated coordinate).
+struct RbfnnParams {
+  std::string name = "default";  // "paper" or "default" (or "custom")
+  int neurons = 7;               // m: Gaussian neurons in the hidden layer (<= kMaxNeurons)
+  double centre_lo = 0.0;        // first centre c_1 (input units, see normalise)
+  double centre_hi = 0.0;        // last centre c_m; centres are spread evenly in between
+  double width = 1.0;            // rho: Gaussian width (input units)
+  int first_batch = 5000;        // b0: pairs before the first fit
+  int batch = 100;               // b: pairs between refits
+  int window = 5000;             // pairs kept for each least-squares fit (sliding window)
+  bool normalise = true;         // inputs are mapped to [0, 1] over the coordinate's reachable range
+  double ridge = 1e-6;           // Tikhonov regularisation of the least-squares fit
+};
+inline constexpr int kMaxNeurons = 16;
+inline constexpr int kMaxRbfnnWindow = 8192;
+
+// Limits the controller keeps to (anti-windup and allocation).
+struct Limits {
+  double theta_min_rad = 0.0;      // planar presets allow negative (signed) bending
+  double theta_max_rad = 1.45;     // |theta| < pi/2: the prototypes leak beyond it
+  double phi_min_rad = -1.3;       // bending-plane range of the regulated phi (z <- phi1)
+  double phi_max_rad = 1.3;
+  double p_max_kpa = 100.0;        // chamber pressure range [0, p_max]
+  double u_max = 1e9;              // |u| bound for plants without chambers (paper-sim)
+};
+
+// Which coordinate (0 = x, 1 = y, 2 = z) drives which joint variable, with which sign
+// (Corollary 1: x <- theta1, y <- theta2, z <- phi1).
+struct ObserverChannel {
+  enum class Variable { kTheta, kPhi };
+  Variable variable = Variable::kTheta;
+  int fma = 0;          // 0-based FMA index
+  int coordinate = 0;   // 0 = x, 1 = y, 2 = z
+  double sign = 1.0;    // +1 if the coordinate grows with the variable
+};
+inline constexpr int kMaxChannels = 3;
+
+enum class MappingKind {
+  kDecoupled,  // the paper's: one integral observer per channel (12)
+  kJacobian,   // multivariable variant: integral action through the model Jacobian
+};
+
+// Physical values of one simulated FMA (SI units).
+struct FmaPhysics {
+  double length_m = 1.0;
+  double radius_m = 0.05;             // outer radius: rotational inertia of the links
+  double mass_kg = 1.5;
+  int links = 3;                      // rigid links of the MuJoCo plant (>= model n)
+  double bending_stiffness_nm2 = 0.0; // EI; joint stiffness = links*EI/length
+  double joint_damping_nms = 0.1;     // damping of each plant joint (N m s/rad)
+  double moment_per_u_nm = 1.0;       // bending moment per unit u (N m per kPa for FMAs)
+  double tip_mass_kg = 0.0;           // tracker coil + cable at the tip
+};
+
+struct RegulatorModel {
+  bool enabled = false;               // paper-sim applies u as an ideal moment
+  double time_constant_s = 0.02;      // first-order lag per chamber
+  double slew_kpa_per_s = 3000.0;
+  double p_max_kpa = 100.0;
+};
+
+struct TrackerModel {
+  bool ideal = true;                  // every tick, no noise, no latency
+  double rate_hz = 40.0;
+  double latency_s = 0.015;
+  double position_noise_m = 1e-4;     // standard deviation per axis
+  double angle_noise_rad = 1.7e-3;    // standard deviation of the orientation error
+  unsigned seed = 1;
+};
+
+struct PlantParams {
+  int fmas = 1;
+  bool planar = true;                 // paper-sim: bending in the x-y plane only
+  bool gravity = false;
+  std::array<FmaPhysics, kMaxFmas> fma{};
+  RegulatorModel regulator{};
+  TrackerModel tracker{};
+  double timestep_s = 0.001;          // MuJoCo step; the control period is a multiple of it
+};
+
+struct Preset {
+  std::string name;
+  std::string description;
+  int fmas = 1;
+  bool planar = true;
+  ModelParams model{};                 // per FMA, identical for all FMAs of a preset
+  Gains gains{};
+  RbfnnParams rbfnn_default{};
+  RbfnnParams rbfnn_paper{};
+  Limits limits{};
+  std::array<ObserverChannel, kMaxChannels> channels{};
+  int channel_count = 1;
+  MappingKind mapping = MappingKind::kDecoupled;
+  // Bending plane commanded to FMAs whose phi no observer regulates, in the FMA's own base
+  // frame (fma-2: FMA 2 bends in FMA 1's plane).
+  std::array<double, kMaxFmas> fixed_phi_rad{};
+  double control_period_s = 0.001;
+  double theta_dot_cutoff_hz = 0.0;    // low-pass on the differentiated theta; 0 = none
+  double sigma_min = 0.3;              // lower bound of sigma in (20)/(23), as the paper states
+  double sigma_dot_max = 0.1;          // bound on |d sigma/dt| assumed by the report (1/s)
+  PlantParams plant{};
+};
+
+}  // namespace softarm::control

@@ -1,0 +1,165 @@
+// Preset values and where each comes from. "Paper" means Franco et al. 2020 (shared/paper);
+// values the paper does not give are chosen here and the reason is written next to them.
+#include "control/presets.hpp"
+
+#include <cmath>
+#include <numbers>
+
+namespace softarm::control {
+namespace {
+
+// --- paper-sim: Sect. 4.1 of the paper -------------------------------------------------------
+Preset paper_sim() {
+  Preset p;
+  p.name = "paper-sim";
+  p.description = "the paper's simulation (Sect. 4.1): one FMA, planar, no gravity, ideal sensing";
+  p.fmas = 1;
+  p.planar = true;
+  // Paper: k = 5, R = 0.1, m_T = 1.5, n = 3; L = 1 is implied by x* = 0.5 on a unit-length arm.
+  p.model = ModelParams{.n = 3, .k = 5.0, .r = 0.1, .length_m = 1.0, .mass_kg = 1.5};
+  // Paper: kp = 0.2, km = 10, kv = 10, alpha = 1, kI = 5.
+  p.gains = Gains{.kp = 0.2, .km = 10.0, .kv = 10.0, .alpha = 1.0, .ki = 5.0};
+  // Paper: c = 0, rho = 1, b = 100, b0 = 5000, m = 2, on x in metres.
+  p.rbfnn_paper = RbfnnParams{.name = "paper", .neurons = 2, .centre_lo = 0.0, .centre_hi = 0.0,
+                              .width = 1.0, .first_batch = 5000, .batch = 100, .window = 5000,
+                              .normalise = false, .ridge = 1e-9};
+  // Ours: 7 centres spread over the normalised reachable range of x, width = spacing.
+  p.rbfnn_default = RbfnnParams{.name = "default", .neurons = 7, .centre_lo = 0.0, .centre_hi = 1.0,
+                                .width = 1.0 / 6.0, .first_batch = 2000, .batch = 100, .window = 4000,
+                                .normalise = true, .ridge = 1e-6};
+  // Planar: signed theta. |theta| < pi/2 as the paper's prototypes; no chambers, so u is an
+  // ideal moment bounded only for safety.
+  p.limits = Limits{.theta_min_rad = -1.45, .theta_max_rad = 1.45, .phi_min_rad = 0.0,
+                    .phi_max_rad = 0.0, .p_max_kpa = 0.0, .u_max = 100.0};
+  p.channels[0] = ObserverChannel{ObserverChannel::Variable::kTheta, 0, 0, 1.0};
+  p.channel_count = 1;
+  p.control_period_s = 0.001;      // paper-sim row of SPEC §3
+  p.theta_dot_cutoff_hz = 0.0;     // ideal sensing: plain difference
+  p.sigma_min = 0.3;               // paper: "verify inequalities (23) for all sigma > 0.3"
+  p.sigma_dot_max = 0.1;           // ours: the paper gives no bound on d sigma/dt
+
+  PlantParams& plant = p.plant;
+  plant.fmas = 1;
+  plant.planar = true;
+  plant.gravity = false;
+  // Plant = the model: 3 uniform links, L = 1, m_T = 1.5, joint stiffness k = 5 (so EI = k L/3),
+  // joint damping R = 0.1, u applied as a moment of 1 per unit u on every joint (G = 1_n).
+  plant.fma[0] = FmaPhysics{.length_m = 1.0, .radius_m = 0.02, .mass_kg = 1.5, .links = 3,
+                            .bending_stiffness_nm2 = 5.0 * 1.0 / 3.0, .joint_damping_nms = 0.1,
+                            .moment_per_u_nm = 1.0, .tip_mass_kg = 0.0};
+  plant.regulator.enabled = false;
+  plant.tracker.ideal = true;
+  plant.timestep_s = 0.001;
+  return p;
+}
+
+// --- fma-1 / fma-2: the paper's experiments (Sect. 4.2) ---------------------------------------
+//
+// The paper gives m_T = 1.5 g, R = 0.03, n = 3 and the gains; everything else below is ours.
+// Geometry: 30 mm long, 9 mm diameter silicone FMA (Ecoflex-like, 1.07 g/cm^3): with three
+// 2.6 mm chambers the solid volume is ~1.4 cm^3, i.e. ~1.5 g, consistent with the paper's mass.
+// Chambers of radius 1.3 mm centred 2.5 mm off the axis: one chamber at P gives a moment
+// P * A * r = P * 5.3e-6 m^2 * 2.5e-3 m; eq. (1)'s u is sqrt(2) times the vector sum of the
+// pressures, so the moment per unit u is A r / sqrt(2) = 9.4e-6 N m per kPa.
+// Stiffness: chosen so that u = 170 kPa bends the FMA by 1.45 rad (83 deg), the largest
+// rotation before the prototypes leak (|theta| < pi/2): k = n u / theta = 3 * 170 / 1.45.
+constexpr double kFmaLength_m = 0.030;
+constexpr double kFmaRadius_m = 0.0045;
+constexpr double kFmaMass_kg = 1.5e-3;             // paper
+constexpr double kMomentPerU_nm = 9.4e-6;          // see above
+constexpr double kModelStiffness = 3.0 * 170.0 / 1.45;  // kPa/rad, model units (= 351.7)
+// EI from the model's statics theta = n u / k and theta = M L / EI with M = c u.
+constexpr double kBendingStiffness_nm2 = kMomentPerU_nm * kFmaLength_m * kModelStiffness / 3.0;
+// Aurora Mini 6DOF sensor (1.8 mm x 9 mm) with the first centimetres of its cable: ~0.2 g.
+constexpr double kCoilMass_kg = 0.2e-3;
+constexpr int kPlantLinks = 6;                     // plant has more links than the model (n = 3)
+// Open-loop damping ratio ~0.1 for the first bending mode: silicone FMAs ring only briefly.
+// zeta = d_total / (2 sqrt(K I)), K = EI/L, I ~ (m/3 + m_coil) L^2; spread over the plant's joints.
+double plant_joint_damping() {
+  const double stiffness = kBendingStiffness_nm2 / kFmaLength_m;
+  const double inertia = (kFmaMass_kg / 3.0 + kCoilMass_kg) * kFmaLength_m * kFmaLength_m;
+  const double total = 2.0 * 0.1 * std::sqrt(stiffness * inertia);
+  return total * kPlantLinks;  // joints in series: each carries links x the lumped damping
+}
+
+Preset fma_common() {
+  Preset p;
+  p.planar = false;
+  p.model = ModelParams{.n = 3, .k = kModelStiffness, .r = 0.03, .length_m = kFmaLength_m,
+                        .mass_kg = kFmaMass_kg};
+  // Paper Sect. 4.2: kp = 0.2, km = 20, kv = 1, alpha = 1, kI = 10, n = 3.
+  p.gains = Gains{.kp = 0.2, .km = 20.0, .kv = 1.0, .alpha = 1.0, .ki = 10.0};
+  // Paper Sect. 4.2: c = 0, rho = 1, b0 = 75, b = 75, m = 2 (inputs in metres).
+  p.rbfnn_paper = RbfnnParams{.name = "paper", .neurons = 2, .centre_lo = 0.0, .centre_hi = 0.0,
+                              .width = 1.0, .first_batch = 75, .batch = 75, .window = 75,
+                              .normalise = false, .ridge = 1e-9};
+  // Ours: tracker frames arrive at 40 Hz, so batches count frames: first fit after 2 s.
+  p.rbfnn_default = RbfnnParams{.name = "default", .neurons = 7, .centre_lo = 0.0, .centre_hi = 1.0,
+                                .width = 1.0 / 6.0, .first_batch = 80, .batch = 20, .window = 400,
+                                .normalise = true, .ridge = 1e-6};
+  p.limits = Limits{.theta_min_rad = 0.0, .theta_max_rad = 1.45, .phi_min_rad = -1.3,
+                    .phi_max_rad = 1.3, .p_max_kpa = 150.0, .u_max = 1e9};
+  p.control_period_s = 0.001;
+  p.theta_dot_cutoff_hz = 15.0;    // filtered difference of 40 Hz tracker frames
+  p.sigma_min = 0.2;               // paper: "verify inequalities (23) for all sigma > 0.2"
+  p.sigma_dot_max = 0.1;
+
+  PlantParams& plant = p.plant;
+  plant.planar = false;
+  plant.gravity = true;
+  const FmaPhysics fma{.length_m = kFmaLength_m, .radius_m = kFmaRadius_m, .mass_kg = kFmaMass_kg,
+                       .links = kPlantLinks, .bending_stiffness_nm2 = kBendingStiffness_nm2,
+                       .joint_damping_nms = plant_joint_damping(),
+                       .moment_per_u_nm = kMomentPerU_nm, .tip_mass_kg = kCoilMass_kg};
+  plant.fma = {fma, fma};
+  // Proportional regulators (Hoerbiger Tecno Basic class): ~20 ms lag, 3 bar/s slew (ours).
+  plant.regulator = RegulatorModel{.enabled = true, .time_constant_s = 0.02,
+                                   .slew_kpa_per_s = 3000.0, .p_max_kpa = 150.0};
+  // NDI Aurora: 40 Hz (HARDWARE.md); jitter 0.1 mm / 0.1 deg per axis and ~15 ms latency (ours,
+  // below NDI's 0.48 mm RMS static accuracy, which is mostly a fixed bias).
+  plant.tracker = TrackerModel{.ideal = false, .rate_hz = 40.0, .latency_s = 0.015,
+                               .position_noise_m = 1e-4, .angle_noise_rad = 1.7e-3, .seed = 1};
+  plant.timestep_s = 0.0002;       // 5 substeps per control tick: the 6-link chain is stiff
+  return p;
+}
+
+Preset fma_1() {
+  Preset p = fma_common();
+  p.name = "fma-1";
+  p.description = "one FMA, 3-D, gravity, tracker coil on the tip (the paper's first prototype)";
+  p.fmas = 1;
+  p.plant.fmas = 1;
+  // Paper Fig. 4: x and z regulated; x <- theta1, z <- phi1.
+  p.channels[0] = ObserverChannel{ObserverChannel::Variable::kTheta, 0, 0, 1.0};
+  p.channels[1] = ObserverChannel{ObserverChannel::Variable::kPhi, 0, 2, 1.0};
+  p.channel_count = 2;
+  return p;
+}
+
+Preset fma_2() {
+  Preset p = fma_common();
+  p.name = "fma-2";
+  p.description = "two FMAs in series (Corollary 1): the distal FMA's weight disturbs the first";
+  p.fmas = 2;
+  p.plant.fmas = 2;
+  // Corollary 1: x <- theta1, y <- theta2, z <- phi1. y shrinks as FMA 2 bends: sign -1.
+  p.channels[0] = ObserverChannel{ObserverChannel::Variable::kTheta, 0, 0, 1.0};
+  p.channels[1] = ObserverChannel{ObserverChannel::Variable::kTheta, 1, 1, -1.0};
+  p.channels[2] = ObserverChannel{ObserverChannel::Variable::kPhi, 0, 2, 1.0};
+  p.channel_count = 3;
+  p.fixed_phi_rad = {0.0, 0.0};    // FMA 2 bends in FMA 1's plane
+  return p;
+}
+
+}  // namespace
+
+std::optional<Preset> find_preset(std::string_view name) {
+  if (name == "paper-sim") return paper_sim();
+  if (name == "fma-1") return fma_1();
+  if (name == "fma-2") return fma_2();
+  return std::nullopt;
+}
+
+std::vector<std::string> preset_names() { return {"paper-sim", "fma-1", "fma-2"}; }
+
+}  // namespace softarm::control
