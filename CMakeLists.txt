@@ -14,7 +14,13 @@ add_library(softarm_warnings INTERFACE)
 target_compile_options(softarm_warnings INTERFACE -Wall -Wextra -Wpedantic -Werror)
 
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
-find_package(mujoco 2.2 REQUIRED)
+# Debian's mujocoConfig.cmake names qhull's include folder, which libmujoco-dev does not pull
+# in; the library and its headers are all we need.
+find_path(MUJOCO_INCLUDE_DIR mujoco/mujoco.h REQUIRED)
+find_library(MUJOCO_LIBRARY mujoco REQUIRED)
+add_library(softarm_mujoco INTERFACE)
+target_include_directories(softarm_mujoco SYSTEM INTERFACE ${MUJOCO_INCLUDE_DIR})
+target_link_libraries(softarm_mujoco INTERFACE ${MUJOCO_LIBRARY})
 find_package(nlohmann_json 3.10 REQUIRED)
 
 include_directories(${CMAKE_SOURCE_DIR})

@@ -1,0 +1,1 @@
+#include "db/sample_columns.hpp"
