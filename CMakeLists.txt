@@ -12,6 +12,11 @@ endif()
 # Our code builds with warnings as errors; third-party headers come in as SYSTEM.
 add_library(softarm_warnings INTERFACE)
 target_compile_options(softarm_warnings INTERFACE -Wall -Wextra -Wpedantic -Werror)
+# GCC 12 reports maybe-uninitialized inside nlohmann::json's inlined iterators (a known false
+# positive of that release); the warning stays on, only its promotion to an error is lifted.
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  target_compile_options(softarm_warnings INTERFACE -Wno-error=maybe-uninitialized)
+endif()
 
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 # Debian's mujocoConfig.cmake names qhull's include folder, which libmujoco-dev does not pull

@@ -16,6 +16,10 @@ struct ModelParams {
   int n = 3;                   // virtual joints of the controller's rigid-link model
   double k = 5.0;              // joint stiffness in model units: statics theta = n*u/k
   double r = 0.1;              // joint damping R in model units (u per rad/s)
+  // kPa per model unit of u. The law runs in the paper's units (bar for the FMA presets, so
+  // that its gains and stability conditions keep their meaning); u and delta_hat cross the
+  // module boundary in kPa. 1 for paper-sim, whose u is an ideal moment.
+  double u_unit_kpa = 1.0;
   double length_m = 1.0;       // FMA length used by the model's kinematics
   double mass_kg = 1.5;        // m_T, for the stability report (20)
 };
@@ -41,6 +45,8 @@ struct RbfnnParams {
   int window = 5000;             // pairs kept for each least-squares fit (sliding window)
   bool normalise = true;         // inputs are mapped to [0, 1] over the coordinate's reachable range
   double ridge = 1e-6;           // Tikhonov regularisation of the least-squares fit
+  bool affine = true;            // add a bias and a linear term to the Gaussian layer
+  bool interpolate_only = true;  // use the fit only for targets inside its data's input range
 };
 inline constexpr int kMaxNeurons = 16;
 inline constexpr int kMaxRbfnnWindow = 8192;
@@ -127,6 +133,7 @@ struct Preset {
   std::array<double, kMaxFmas> fixed_phi_rad{};
   double control_period_s = 0.001;
   double theta_dot_cutoff_hz = 0.0;    // low-pass on the differentiated theta; 0 = none
+  double actuation_lead_s = 0.0;       // lag from command to moment (regulators), predicted over
   double sigma_min = 0.3;              // lower bound of sigma in (20)/(23), as the paper states
   double sigma_dot_max = 0.1;          // bound on |d sigma/dt| assumed by the report (1/s)
   PlantParams plant{};

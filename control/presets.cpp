@@ -16,17 +16,17 @@ Preset paper_sim() {
   p.fmas = 1;
   p.planar = true;
   // Paper: k = 5, R = 0.1, m_T = 1.5, n = 3; L = 1 is implied by x* = 0.5 on a unit-length arm.
-  p.model = ModelParams{.n = 3, .k = 5.0, .r = 0.1, .length_m = 1.0, .mass_kg = 1.5};
+  p.model = ModelParams{.n = 3, .k = 5.0, .r = 0.1, .u_unit_kpa = 1.0, .length_m = 1.0, .mass_kg = 1.5};
   // Paper: kp = 0.2, km = 10, kv = 10, alpha = 1, kI = 5.
   p.gains = Gains{.kp = 0.2, .km = 10.0, .kv = 10.0, .alpha = 1.0, .ki = 5.0};
   // Paper: c = 0, rho = 1, b = 100, b0 = 5000, m = 2, on x in metres.
   p.rbfnn_paper = RbfnnParams{.name = "paper", .neurons = 2, .centre_lo = 0.0, .centre_hi = 0.0,
                               .width = 1.0, .first_batch = 5000, .batch = 100, .window = 5000,
-                              .normalise = false, .ridge = 1e-9};
+                              .normalise = false, .ridge = 1e-9, .affine = false, .interpolate_only = false};
   // Ours: 7 centres spread over the normalised reachable range of x, width = spacing.
   p.rbfnn_default = RbfnnParams{.name = "default", .neurons = 7, .centre_lo = 0.0, .centre_hi = 1.0,
                                 .width = 1.0 / 6.0, .first_batch = 2000, .batch = 100, .window = 4000,
-                                .normalise = true, .ridge = 1e-6};
+                                .normalise = true, .ridge = 1e-6, .affine = true, .interpolate_only = true};
   // Planar: signed theta. |theta| < pi/2 as the paper's prototypes; no chambers, so u is an
   // ideal moment bounded only for safety.
   p.limits = Limits{.theta_min_rad = -1.45, .theta_max_rad = 1.45, .phi_min_rad = 0.0,
@@ -61,46 +61,50 @@ Preset paper_sim() {
 // Chambers of radius 1.3 mm centred 2.5 mm off the axis: one chamber at P gives a moment
 // P * A * r = P * 5.3e-6 m^2 * 2.5e-3 m; eq. (1)'s u is sqrt(2) times the vector sum of the
 // pressures, so the moment per unit u is A r / sqrt(2) = 9.4e-6 N m per kPa.
+// Units: the paper's experimental gains (kp = 0.2, R = 0.03, ...) only make sense with u in bar,
+// the unit of its proportional regulators: in kPa, kp = 0.2 would be a spring 500 times weaker
+// than the FMA and R = 0.03 a damping ratio of 0.005. In bar, R = 0.03 bar s/rad is a damping
+// ratio of ~0.5 for the FMA below, what a silicone actuator shows. So the model unit of u is the
+// bar (u_unit_kpa = 100) and u, delta_hat, pressures still cross every boundary in kPa.
 // Stiffness: chosen so that u = 170 kPa bends the FMA by 1.45 rad (83 deg), the largest
-// rotation before the prototypes leak (|theta| < pi/2): k = n u / theta = 3 * 170 / 1.45.
+// rotation before the prototypes leak (|theta| < pi/2): k = n u / theta = 3 * 1.70 / 1.45 bar/rad.
 constexpr double kFmaLength_m = 0.030;
 constexpr double kFmaRadius_m = 0.0045;
 constexpr double kFmaMass_kg = 1.5e-3;             // paper
-constexpr double kMomentPerU_nm = 9.4e-6;          // see above
-constexpr double kModelStiffness = 3.0 * 170.0 / 1.45;  // kPa/rad, model units (= 351.7)
+constexpr double kMomentPerU_nm = 9.4e-6;          // N m per kPa of u, see above
+constexpr double kUnitKpa = 100.0;                 // model unit of u: bar
+constexpr double kModelStiffness = 3.0 * 1.70 / 1.45;  // bar/rad, model units (= 3.517)
+constexpr double kModelDamping = 0.03;             // paper: R = diag{0.03}, bar s/rad
 // EI from the model's statics theta = n u / k and theta = M L / EI with M = c u.
-constexpr double kBendingStiffness_nm2 = kMomentPerU_nm * kFmaLength_m * kModelStiffness / 3.0;
+constexpr double kBendingStiffness_nm2 = kMomentPerU_nm * kUnitKpa * kFmaLength_m * kModelStiffness / 3.0;
 // Aurora Mini 6DOF sensor (1.8 mm x 9 mm) with the first centimetres of its cable: ~0.2 g.
 constexpr double kCoilMass_kg = 0.2e-3;
 constexpr int kPlantLinks = 6;                     // plant has more links than the model (n = 3)
-// Open-loop damping ratio ~0.1 for the first bending mode: silicone FMAs ring only briefly.
-// zeta = d_total / (2 sqrt(K I)), K = EI/L, I ~ (m/3 + m_coil) L^2; spread over the plant's joints.
-double plant_joint_damping() {
-  const double stiffness = kBendingStiffness_nm2 / kFmaLength_m;
-  const double inertia = (kFmaMass_kg / 3.0 + kCoilMass_kg) * kFmaLength_m * kFmaLength_m;
-  const double total = 2.0 * 0.1 * std::sqrt(stiffness * inertia);
-  return total * kPlantLinks;  // joints in series: each carries links x the lumped damping
-}
+// The plant's damping is the paper's R: a model joint (q = theta/n) dissipates R c q'^2 per unit,
+// i.e. R c theta'^2 / n for the FMA; a plant joint (q = theta/links) with damping d dissipates
+// d theta'^2 / links: d = links / n * R * c.
+double plant_joint_damping() { return kPlantLinks / 3.0 * kModelDamping * kUnitKpa * kMomentPerU_nm; }
 
 Preset fma_common() {
   Preset p;
   p.planar = false;
-  p.model = ModelParams{.n = 3, .k = kModelStiffness, .r = 0.03, .length_m = kFmaLength_m,
-                        .mass_kg = kFmaMass_kg};
+  p.model = ModelParams{.n = 3, .k = kModelStiffness, .r = kModelDamping, .u_unit_kpa = kUnitKpa,
+                        .length_m = kFmaLength_m, .mass_kg = kFmaMass_kg};
   // Paper Sect. 4.2: kp = 0.2, km = 20, kv = 1, alpha = 1, kI = 10, n = 3.
   p.gains = Gains{.kp = 0.2, .km = 20.0, .kv = 1.0, .alpha = 1.0, .ki = 10.0};
   // Paper Sect. 4.2: c = 0, rho = 1, b0 = 75, b = 75, m = 2 (inputs in metres).
   p.rbfnn_paper = RbfnnParams{.name = "paper", .neurons = 2, .centre_lo = 0.0, .centre_hi = 0.0,
                               .width = 1.0, .first_batch = 75, .batch = 75, .window = 75,
-                              .normalise = false, .ridge = 1e-9};
+                              .normalise = false, .ridge = 1e-9, .affine = false, .interpolate_only = false};
   // Ours: tracker frames arrive at 40 Hz, so batches count frames: first fit after 2 s.
   p.rbfnn_default = RbfnnParams{.name = "default", .neurons = 7, .centre_lo = 0.0, .centre_hi = 1.0,
                                 .width = 1.0 / 6.0, .first_batch = 80, .batch = 20, .window = 400,
-                                .normalise = true, .ridge = 1e-6};
+                                .normalise = true, .ridge = 1e-6, .affine = true, .interpolate_only = true};
   p.limits = Limits{.theta_min_rad = 0.0, .theta_max_rad = 1.45, .phi_min_rad = -1.3,
                     .phi_max_rad = 1.3, .p_max_kpa = 150.0, .u_max = 1e9};
   p.control_period_s = 0.001;
   p.theta_dot_cutoff_hz = 15.0;    // filtered difference of 40 Hz tracker frames
+  p.actuation_lead_s = 0.02;       // the regulators' time constant
   p.sigma_min = 0.2;               // paper: "verify inequalities (23) for all sigma > 0.2"
   p.sigma_dot_max = 0.1;
 

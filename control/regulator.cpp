@@ -1,0 +1,254 @@
+#include "control/regulator.hpp"
+
+#include <Eigen/LU>
+#include <algorithm>
+#include <cmath>
+#include <numbers>
+#include <stdexcept>
+
+#include "control/pressure.hpp"
+#include "control/workspace.hpp"
+
+namespace softarm::control {
+namespace {
+
+bool is_theta(const ObserverChannel& c) { return c.variable == ObserverChannel::Variable::kTheta; }
+
+}  // namespace
+
+Regulator::Regulator(const Preset& preset)
+    : preset_(preset), chain_(chain_model(preset)), gains_(preset.gains), rbfnn_params_(preset.rbfnn_default) {
+  if (preset.fmas < 1 || preset.fmas > kMaxFmas) throw std::invalid_argument("preset: fmas must be 1 or 2");
+  if (preset.channel_count < 1 || preset.channel_count > kMaxChannels)
+    throw std::invalid_argument("preset: 1 to 3 observer channels");
+  for (int c = 0; c < preset.channel_count; ++c) {
+    const ObserverChannel& ch = preset.channels[c];
+    if (ch.fma < 0 || ch.fma >= preset.fmas || ch.coordinate < 0 || ch.coordinate > 2)
+      throw std::invalid_argument("preset: observer channel out of range");
+  }
+  length_scale_m_ = preset.model.length_m * preset.fmas;
+  mapping_ = preset.mapping;
+  for (int j = 0; j < preset.fmas; ++j) law_[j] = IdaPbc(preset.model, gains_);
+  for (int c = 0; c < preset.channel_count; ++c) {
+    const ObserverChannel& ch = preset.channels[c];
+    if (is_theta(ch)) observer_[c].set_limits(preset.limits.theta_min_rad, preset.limits.theta_max_rad);
+    else observer_[c].set_limits(preset.limits.phi_min_rad, preset.limits.phi_max_rad);
+  }
+  set_rbfnn(rbfnn_params_);
+  command_.fmas = preset.fmas;
+  target_m_ = rest_tip(preset);
+}
+
+void Regulator::set_gains(const Gains& gains) noexcept {
+  gains_ = gains;
+  for (int j = 0; j < preset_.fmas; ++j) law_[j].set_gains(gains);
+}
+
+void Regulator::set_rbfnn(const RbfnnParams& params) {
+  for (int c = 0; c < preset_.channel_count; ++c) {
+    const auto [lo, hi] = coordinate_range(preset_, c);
+    rbfnn_[c].configure(params, lo, hi);
+  }
+  rbfnn_params_ = params;
+}
+
+bool Regulator::rbfnn_fitted() const noexcept {
+  for (int c = 0; c < preset_.channel_count; ++c)
+    if (!rbfnn_[c].fitted()) return false;
+  return true;
+}
+
+double& Regulator::variable(const ObserverChannel& c) noexcept {
+  return is_theta(c) ? estimate_[c.fma].theta_hat_rad : estimate_[c.fma].phi_hat_rad;
+}
+
+int Regulator::saturation_for(const ObserverChannel& c) const noexcept {
+  // Raising theta_hat raises u (kp > 0); phi only turns the bending plane.
+  return is_theta(c) ? command_.fma[c.fma].saturated : 0;
+}
+
+void Regulator::set_estimator(EstimatorKind kind) noexcept {
+  if (kind == estimator_) return;
+  estimator_ = kind;
+  for (int c = 0; c < preset_.channel_count; ++c) {
+    observer_[c].reset(variable(preset_.channels[c]));
+    // A fresh RBFNN runs the integral observer from the current estimate until its first fit,
+    // so the switch itself never jumps.
+    rbfnn_[c].clear();
+  }
+}
+
+void Regulator::reset(const Measurement& m) noexcept {
+  have_prev_frame_ = false;
+  for (int j = 0; j < preset_.fmas; ++j) {
+    estimate_[j] = FmaEstimate{};
+    estimate_[j].phi_hat_rad = preset_.fixed_phi_rad[j];
+    law_[j].reset();
+    command_.fma[j] = FmaCommand{};
+  }
+  update_bending(m);
+  for (int c = 0; c < preset_.channel_count; ++c) {
+    const ObserverChannel& ch = preset_.channels[c];
+    double start = 0.0;
+    if (is_theta(ch)) {
+      start = std::clamp(theta_plane_rad_[ch.fma], preset_.limits.theta_min_rad, preset_.limits.theta_max_rad);
+    } else {
+      // The bending plane of a straight FMA is undefined: start from the middle of its range.
+      const double measured = estimate_[ch.fma].theta_rad > 0.05 ? estimate_[ch.fma].phi_rad
+                                                                 : 0.5 * (preset_.limits.phi_min_rad + preset_.limits.phi_max_rad);
+      start = std::clamp(measured, preset_.limits.phi_min_rad, preset_.limits.phi_max_rad);
+    }
+    variable(ch) = start;
+    observer_[c].reset(start);
+    rbfnn_[c].clear();
+  }
+  // Start (11) at its equilibrium for the resting arm (u = 0, theta' = 0): whatever bends it
+  // now (gravity) is the disturbance, so the first command does not fight it.
+  for (int j = 0; j < preset_.fmas; ++j) {
+    law_[j].reset(-preset_.model.k * theta_plane_rad_[j] / preset_.model.n);
+    estimate_[j].delta_hat = preset_.model.u_unit_kpa * law_[j].delta_hat();
+  }
+}
+
+void Regulator::update_bending(const Measurement& m) noexcept {
+  JointVars q;
+  std::array<double, kMaxFmas> phi_prev{};
+  for (int j = 0; j < preset_.fmas; ++j) phi_prev[j] = estimate_[j].phi_rad;
+  bending_from_poses(m.tip, preset_.fmas, preset_.planar, phi_prev, q);
+  const double frame_time_s = m.t_s - m.frame_age_s;
+  const bool new_frame = m.fresh && (!have_prev_frame_ || frame_time_s > frame_time_prev_s_ + 1e-9);
+  for (int j = 0; j < preset_.fmas; ++j) {
+    FmaEstimate& e = estimate_[j];
+    e.theta_rad = q.theta_rad[j];
+    e.phi_rad = q.phi_rad[j];
+    // (15) acts in the commanded bending plane: out-of-plane bending (gravity) is a disturbance.
+    theta_plane_rad_[j] = preset_.planar ? e.theta_rad : e.theta_rad * std::cos(e.phi_rad - e.phi_hat_rad);
+    if (!new_frame) continue;
+    if (have_prev_frame_) {
+      const double dt = frame_time_s - frame_time_prev_s_;
+      const double raw = (theta_plane_rad_[j] - theta_prev_rad_[j]) / dt;
+      const double fc = preset_.theta_dot_cutoff_hz;
+      const double a = fc > 0.0 ? 1.0 - std::exp(-2.0 * std::numbers::pi * fc * dt) : 1.0;
+      theta_plane_dot_[j] += a * (raw - theta_plane_dot_[j]);
+    } else {
+      theta_plane_dot_[j] = 0.0;
+    }
+    theta_prev_rad_[j] = theta_plane_rad_[j];
+    e.theta_dot_rad_s = theta_plane_dot_[j];
+  }
+  if (new_frame) {
+    frame_time_prev_s_ = frame_time_s;
+    have_prev_frame_ = true;
+  }
+}
+
+void Regulator::update_integral(const Vec3& error_m, double period_s) noexcept {
+  const int count = preset_.channel_count;
+  std::array<double, kMaxChannels> rate{};
+  if (mapping_ == MappingKind::kDecoupled) {
+    // eq. (12), one observer per coordinate; errors in units of the manipulator's length so that
+    // kI and sigma are those of the paper's unit-length model.
+    for (int c = 0; c < count; ++c) {
+      const ObserverChannel& ch = preset_.channels[c];
+      rate[c] = gains_.ki * ch.sign * error_m[ch.coordinate] / length_scale_m_;
+    }
+  } else {
+    // Multivariable variant: integral action through the model Jacobian of the regulated
+    // coordinates, damped near singular configurations, at the rate kI * sigma_min that the
+    // slowest decoupled channel would have.
+    JointVars q;
+    for (int j = 0; j < preset_.fmas; ++j) {
+      q.theta_rad[j] = estimate_[j].theta_hat_rad;
+      q.phi_rad[j] = estimate_[j].phi_hat_rad;
+    }
+    const Eigen::Matrix<double, 3, kMaxChannels> jac = channel_jacobian(chain_, q, preset_.channels, count);
+    Eigen::Matrix3d a = Eigen::Matrix3d::Identity();
+    Eigen::Vector3d e = Eigen::Vector3d::Zero();
+    for (int r = 0; r < count; ++r) {
+      const int coordinate = preset_.channels[r].coordinate;
+      for (int c = 0; c < count; ++c) a(r, c) = jac(coordinate, c);
+      e[r] = error_m[coordinate];
+    }
+    const double damping = 1e-2 * length_scale_m_;
+    Eigen::Matrix3d normal = a.transpose() * a;
+    for (int c = 0; c < count; ++c) normal(c, c) += damping * damping;
+    const Eigen::Vector3d step = normal.inverse() * (a.transpose() * e);
+    for (int c = 0; c < count; ++c) rate[c] = gains_.ki * preset_.sigma_min * step[c];
+  }
+  for (int c = 0; c < count; ++c) {
+    const ObserverChannel& ch = preset_.channels[c];
+    observer_[c].update(rate[c], saturation_for(ch), period_s);
+    variable(ch) = observer_[c].value();
+  }
+}
+
+void Regulator::update_rbfnn(const Measurement& m, const Vec3& tip_m, const Vec3& error_m,
+                             double period_s) noexcept {
+  for (int c = 0; c < preset_.channel_count; ++c) {
+    const ObserverChannel& ch = preset_.channels[c];
+    if (m.fresh) {
+      // Pairs (coordinate, joint variable) as measured; a straight FMA has no bending plane.
+      if (is_theta(ch)) rbfnn_[c].add(tip_m[ch.coordinate], theta_plane_rad_[ch.fma]);
+      else if (estimate_[ch.fma].theta_rad > 0.05) rbfnn_[c].add(tip_m[ch.coordinate], estimate_[ch.fma].phi_rad);
+    }
+    const double wanted = target_m_[ch.coordinate];
+    const bool usable = rbfnn_params_.interpolate_only ? rbfnn_[c].covers(wanted) : rbfnn_[c].fitted();
+    if (usable) {
+      const double lo = is_theta(ch) ? preset_.limits.theta_min_rad : preset_.limits.phi_min_rad;
+      const double hi = is_theta(ch) ? preset_.limits.theta_max_rad : preset_.limits.phi_max_rad;
+      const double value = std::clamp(rbfnn_[c].predict(wanted), lo, hi);
+      variable(ch) = value;
+      observer_[c].reset(value);
+    } else {
+      // Before the first fit (and, for the default set, while the target lies outside the data
+      // seen) the integral observer (12) moves the arm and gathers the pairs.
+      const double rate = gains_.ki * ch.sign * error_m[ch.coordinate] / length_scale_m_;
+      observer_[c].update(rate, saturation_for(ch), period_s);
+      variable(ch) = observer_[c].value();
+    }
+  }
+}
+
+void Regulator::update(const Measurement& m, Command& out) noexcept {
+  const double period_s = m.period_s > 0.0 ? m.period_s : preset_.control_period_s;
+  update_bending(m);
+  const Vec3 tip_m = m.tip[preset_.fmas - 1].position_m;
+  Vec3 error_m = target_m_ - tip_m;
+  if (!error_m.allFinite()) error_m.setZero();
+  if (estimator_ == EstimatorKind::kIntegral) update_integral(error_m, period_s);
+  else update_rbfnn(m, tip_m, error_m, period_s);
+
+  const bool chambers = preset_.limits.p_max_kpa > 0.0;
+  for (int j = 0; j < preset_.fmas; ++j) {
+    FmaEstimate& e = estimate_[j];
+    FmaCommand& cmd = command_.fma[j];
+    const double unit = preset_.model.u_unit_kpa;
+    // The stiffness compensation k theta/n is positive feedback: fed a tracker frame that is
+    // tens of ms old it destabilises a light FMA. theta is therefore carried forward to the
+    // moment the command takes effect (frame age + the actuation lag) with the filtered theta'.
+    const double lead_s = m.frame_age_s + preset_.actuation_lead_s;
+    const double theta_now = theta_plane_rad_[j] + theta_plane_dot_[j] * lead_s;
+    law_[j].update_estimate(theta_now, theta_plane_dot_[j], cmd.u / unit, period_s);
+    const double u = unit * law_[j].input(theta_now, theta_plane_dot_[j], e.theta_hat_rad);
+    e.delta_hat = unit * law_[j].delta_hat();
+    cmd.phi_rad = e.phi_hat_rad;
+    if (chambers) {
+      // A negative in-plane moment is the opposite chambers' positive one.
+      const double sign = u < 0.0 ? -1.0 : 1.0;
+      const double plane = u < 0.0 ? e.phi_hat_rad + std::numbers::pi : e.phi_hat_rad;
+      const Allocation alloc = allocate(sign * u, plane, preset_.limits.p_max_kpa);
+      cmd.u = sign * alloc.u;
+      cmd.pressure_kpa = alloc.pressure_kpa;
+      cmd.saturated = alloc.saturated > 0 ? static_cast<int>(sign) : 0;
+    } else {
+      const double limit = preset_.limits.u_max;
+      cmd.u = std::clamp(u, -limit, limit);
+      cmd.saturated = u > limit ? 1 : (u < -limit ? -1 : 0);
+      cmd.pressure_kpa = {0.0, 0.0, 0.0};
+    }
+  }
+  command_.fmas = preset_.fmas;
+  out = command_;
+}
+
+}  // namespace softarm::control

@@ -1,0 +1,82 @@
+// The whole controller of one manipulator for one tick: bending from the measured tip poses,
+// filtered theta', the estimators of the target joint variables (integral observers (12) or
+// RBFNNs, one per regulated coordinate as Corollary 1), the control law (24) per FMA, and the
+// allocation to chamber pressures. Everything is allocated at construction; update() and the
+// setters marked so are real-time safe.
+#pragma once
+
+#include <array>
+
+#include "control/controller.hpp"
+#include "control/kinematics.hpp"
+#include "control/params.hpp"
+#include "control/rbfnn.hpp"
+#include "control/types.hpp"
+
+namespace softarm::control {
+
+class Regulator {
+ public:
+  // Not real-time; throws std::invalid_argument for inconsistent presets.
+  explicit Regulator(const Preset& preset);
+
+  // Real-time safe setters.
+  void set_gains(const Gains& gains) noexcept;
+  void set_target(const Vec3& target_m) noexcept { target_m_ = target_m; }
+  // Bumpless: the new estimator starts from the current estimates.
+  void set_estimator(EstimatorKind kind) noexcept;
+  void set_mapping(MappingKind kind) noexcept { mapping_ = kind; }
+
+  // Not real-time (re-derives the RBFNN centres); clears the RBFNN data.
+  void set_rbfnn(const RbfnnParams& params);
+
+  // Start from the measured state: estimates = measured joint variables, delta_hat = 0.
+  void reset(const Measurement& m) noexcept;
+
+  // One tick: reads m, writes the command. m.period_s is the measured period.
+  void update(const Measurement& m, Command& out) noexcept;
+
+  const std::array<FmaEstimate, kMaxFmas>& estimates() const noexcept { return estimate_; }
+  const Command& last_command() const noexcept { return command_; }
+  const Vec3& target() const noexcept { return target_m_; }
+  const Gains& gains() const noexcept { return gains_; }
+  EstimatorKind estimator() const noexcept { return estimator_; }
+  MappingKind mapping() const noexcept { return mapping_; }
+  const RbfnnParams& rbfnn_params() const noexcept { return rbfnn_params_; }
+  const Preset& preset() const noexcept { return preset_; }
+  // True once every RBFNN channel has had its first fit (before it, the integral observer acts).
+  bool rbfnn_fitted() const noexcept;
+
+ private:
+  double& variable(const ObserverChannel& c) noexcept;  // the estimate a channel drives
+  int saturation_for(const ObserverChannel& c) const noexcept;
+  void update_bending(const Measurement& m) noexcept;
+  void update_integral(const Vec3& error_m, double period_s) noexcept;
+  void update_rbfnn(const Measurement& m, const Vec3& tip_m, const Vec3& error_m,
+                    double period_s) noexcept;
+
+  Preset preset_;
+  ChainModel chain_;
+  Gains gains_;
+  RbfnnParams rbfnn_params_;
+  double length_scale_m_ = 1.0;       // total model length: errors of (12) are normalised by it
+  EstimatorKind estimator_ = EstimatorKind::kIntegral;
+  MappingKind mapping_ = MappingKind::kDecoupled;
+  Vec3 target_m_ = Vec3::Zero();
+
+  std::array<IdaPbc, kMaxFmas> law_{};
+  std::array<IntegralObserver, kMaxChannels> observer_{};
+  std::array<Rbfnn, kMaxChannels> rbfnn_{};
+  std::array<FmaEstimate, kMaxFmas> estimate_{};
+  Command command_{};
+
+  // theta' by a filtered difference of tracker frames
+  std::array<double, kMaxFmas> theta_prev_rad_{};
+  double frame_time_prev_s_ = 0.0;
+  bool have_prev_frame_ = false;
+  // theta of each FMA projected on its commanded bending plane (what (15) acts on)
+  std::array<double, kMaxFmas> theta_plane_rad_{};
+  std::array<double, kMaxFmas> theta_plane_dot_{};
+};
+
+}  // namespace softarm::control

@@ -1,0 +1,168 @@
+#include "server/simulation.hpp"
+
+#include <chrono>
+#include <cmath>
+#include <fstream>
+#include <iostream>
+#include <sstream>
+#include <stdexcept>
+
+#include "control/presets.hpp"
+#include "db/sample_columns.hpp"
+#include "server/cli.hpp"
+#include "server/json_out.hpp"
+
+namespace softarm::server {
+namespace {
+
+using control::Vec3;
+
+std::string format_point(const Vec3& p) {
+  std::ostringstream s;
+  s.precision(6);
+  s << "(" << p.x() << ", " << p.y() << ", " << p.z() << ") m";
+  return s.str();
+}
+
+}  // namespace
+
+Vec3 checked_target(const control::Preset& preset, const std::vector<double>& target) {
+  if (target.size() != 1 && target.size() != 3)
+    throw std::invalid_argument("target: give x or x,y,z (metres)");
+  for (double v : target)
+    if (!std::isfinite(v)) throw std::invalid_argument("target: coordinates must be finite numbers");
+  Vec3 wanted = control::rest_tip(preset);
+  if (target.size() == 1) wanted.x() = target[0];
+  else wanted = Vec3(target[0], target[1], target[2]);
+  const control::Reach reach = control::reach(preset, wanted);
+  if (!reach.reachable) {
+    throw UnreachableTarget("target " + format_point(wanted) + " is outside the reachable workspace of " +
+                                preset.name + "; nearest reachable point " + format_point(reach.nearest_m),
+                            reach.nearest_m);
+  }
+  // Unregulated coordinates follow the model (e.g. y for fma-1).
+  Vec3 checked = reach.nearest_m;
+  for (int c = 0; c < preset.channel_count; ++c) checked[preset.channels[c].coordinate] = wanted[preset.channels[c].coordinate];
+  return checked;
+}
+
+SimulatedRun::SimulatedRun(const RunSpec& spec)
+    : spec_(spec), metrics_(control::regulated_axes(spec.preset)), period_s_(spec.preset.control_period_s) {
+  if (!(spec.duration_s > 0.0) || !std::isfinite(spec.duration_s))
+    throw std::invalid_argument("duration must be a positive number of seconds");
+  plant_ = std::make_unique<hardware::SimPlant>(spec.preset.plant, hardware::Seconds(period_s_));
+  regulator_ = std::make_unique<control::Regulator>(spec.preset);
+  if (spec.rbfnn) regulator_->set_rbfnn(*spec.rbfnn);
+  if (spec.mapping) regulator_->set_mapping(*spec.mapping);
+  if (spec.target_m) {
+    target_m_ = checked_target(spec.preset, {spec.target_m->x(), spec.target_m->y(), spec.target_m->z()});
+  } else {
+    target_m_ = control::rest_tip(spec.preset);
+  }
+  ticks_ = static_cast<std::int64_t>(std::llround(spec.duration_s / period_s_));
+  plant_->activate();
+  plant_->read(hardware::Seconds(0.0), hardware::Seconds(period_s_), measurement_);
+  regulator_->reset(measurement_);
+  regulator_->set_estimator(spec.estimator);
+  regulator_->set_target(target_m_);
+  metrics_.start(0.0, measurement_.tip[spec.preset.fmas - 1].position_m, target_m_);
+}
+
+void SimulatedRun::set_target(const Vec3& target_m) noexcept {
+  target_m_ = target_m;
+  regulator_->set_target(target_m);
+}
+
+void SimulatedRun::step(control::Sample& out) noexcept {
+  const double t_s = static_cast<double>(seq_) * period_s_;
+  const hardware::Seconds now(t_s);
+  const hardware::Seconds period(period_s_);
+  if (spec_.force) {
+    const bool on = t_s >= spec_.force->t0_s && t_s < spec_.force->t0_s + spec_.force->duration_s;
+    if (on != force_on_) {
+      plant_->set_tip_force(on ? spec_.force->force_n : Vec3::Zero());
+      force_on_ = on;
+    }
+  }
+  plant_->read(now, period, measurement_);
+  measurement_.period_s = period_s_;
+  regulator_->update(measurement_, command_);
+  plant_->write(now, period, command_);
+
+  const int fmas = spec_.preset.fmas;
+  out.seq = seq_;
+  out.t_s = t_s;
+  out.mode = control::Mode::kRunning;
+  out.estimator = regulator_->estimator();
+  out.tip_m = measurement_.tip[fmas - 1].position_m;
+  out.target_m = target_m_;
+  out.fmas = fmas;
+  out.fma = regulator_->estimates();
+  out.command = command_.fma;
+  out.has_true_tip = measurement_.has_true_tip;
+  out.true_tip_m = measurement_.true_tip_m;
+  double effort = 0.0;
+  for (int j = 0; j < fmas; ++j) effort += command_.fma[j].u * command_.fma[j].u;
+  metrics_.add(t_s, period_s_, out.tip_m, target_m_, effort);
+  ++seq_;
+}
+
+int run_simulate(const SimulateOptions& options) {
+  std::optional<control::Preset> preset = control::find_preset(options.preset);
+  if (!preset) throw CliError("unknown preset '" + options.preset + "'");
+  if (options.seed) preset->plant.tracker.seed = *options.seed;
+  preset->gains = apply_gains(preset->gains, options.gains);
+
+  RunSpec spec;
+  spec.preset = *preset;
+  spec.estimator = options.estimator;
+  spec.rbfnn = options.rbfnn == "paper" ? preset->rbfnn_paper : preset->rbfnn_default;
+  spec.mapping = options.mapping;
+  spec.duration_s = options.duration_s > 0.0 ? options.duration_s : 30.0;
+  if (options.force) {
+    ForceEvent force;
+    force.t0_s = options.force->t0_s;
+    force.force_n = options.force->force_n;
+    if (options.force->duration_s) force.duration_s = *options.force->duration_s;
+    spec.force = force;
+  }
+  if (options.target) spec.target_m = checked_target(*preset, *options.target);
+
+  SimulatedRun run(spec);
+  std::ofstream csv_file;
+  std::optional<db::CsvWriter> csv;
+  if (!options.out.empty()) {
+    csv_file.open(options.out, std::ios::binary | std::ios::trunc);
+    if (!csv_file) throw CliError("cannot write '" + options.out + "'");
+    csv.emplace(csv_file, preset->fmas, true);
+    csv->header();
+  }
+
+  const auto wall_start = std::chrono::steady_clock::now();
+  auto last_progress = wall_start;
+  control::Sample sample;
+  while (!run.done()) {
+    run.step(sample);
+    if (csv) csv->row(sample);
+    if (!options.quiet && (sample.seq & 0x3ff) == 0) {
+      const auto now = std::chrono::steady_clock::now();
+      if (now - last_progress > std::chrono::milliseconds(500)) {
+        last_progress = now;
+        std::cerr << "\rsimulate: " << static_cast<int>(100.0 * static_cast<double>(sample.seq) /
+                                                         static_cast<double>(run.ticks()))
+                  << " % (t = " << sample.t_s << " s)" << std::flush;
+      }
+    }
+  }
+  if (csv) {
+    csv->flush();
+    if (!csv_file) throw CliError("error writing '" + options.out + "'");
+  }
+  const double wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall_start).count();
+  if (!options.quiet && last_progress != wall_start) std::cerr << "\rsimulate: 100 %                 \n";
+  const double sim_s = static_cast<double>(run.ticks()) * run.period_s();
+  std::cout << metrics_json(run.metrics(), 0, sim_s, wall_s) << std::endl;
+  return 0;
+}
+
+}  // namespace softarm::server

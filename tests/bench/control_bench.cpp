@@ -1,0 +1,98 @@
+// Controller + estimator update per tick (budget SPEC §9: <= 1 us per FMA), and the simulated
+// plant's step per preset, each on a state taken from a real closed-loop run.
+#include <benchmark/benchmark.h>
+
+#include "control/controller.hpp"
+#include "control/presets.hpp"
+#include "control/regulator.hpp"
+#include "server/simulation.hpp"
+
+namespace softarm {
+namespace {
+
+const char* const kPresets[] = {"paper-sim", "fma-1", "fma-2"};
+
+// A measurement from 2 s into a run towards a target, so the estimators are mid-transient.
+struct Scene {
+  control::Preset preset;
+  control::Measurement measurement;
+  std::unique_ptr<control::Regulator> regulator;
+};
+
+Scene make_scene(const char* name, control::EstimatorKind kind) {
+  Scene scene{*control::find_preset(name), {}, nullptr};
+  server::RunSpec spec;
+  spec.preset = scene.preset;
+  spec.estimator = kind;
+  spec.duration_s = 2.0;
+  server::SimulatedRun run(spec);
+  control::Sample sample;
+  while (!run.done()) run.step(sample);
+  run.plant().read(hardware::Seconds(2.0), hardware::Seconds(0.001), scene.measurement);
+  scene.measurement.period_s = 0.001;
+  scene.measurement.fresh = true;
+  scene.regulator = std::make_unique<control::Regulator>(scene.preset);
+  scene.regulator->reset(scene.measurement);
+  scene.regulator->set_estimator(kind);
+  return scene;
+}
+
+void BM_RegulatorUpdate(benchmark::State& state) {
+  const char* name = kPresets[state.range(0)];
+  const auto kind = state.range(1) ? control::EstimatorKind::kRbfnn : control::EstimatorKind::kIntegral;
+  Scene scene = make_scene(name, kind);
+  control::Command command;
+  double t = 2.0;
+  for (auto _ : state) {
+    t += 0.001;
+    scene.measurement.t_s = t;  // every tick a fresh frame: the worst case
+    scene.regulator->update(scene.measurement, command);
+    benchmark::DoNotOptimize(command);
+  }
+  state.SetLabel(std::string(name) + (state.range(1) ? " rbfnn" : " integral"));
+  // seconds per FMA update (printed with an SI prefix, e.g. 250n = 250 ns)
+  state.counters["per_fma"] = benchmark::Counter(static_cast<double>(state.iterations()) * scene.preset.fmas,
+                                                 benchmark::Counter::kIsRate | benchmark::Counter::kInvert);
+}
+BENCHMARK(BM_RegulatorUpdate)->ArgsProduct({{0, 1, 2}, {0, 1}});
+
+void BM_IdaPbcLaw(benchmark::State& state) {
+  const control::Preset preset = *control::find_preset("fma-1");
+  control::IdaPbc law(preset.model, preset.gains);
+  double theta = 0.3;
+  for (auto _ : state) {
+    law.update_estimate(theta, 0.01, 20.0, 0.001);
+    benchmark::DoNotOptimize(law.input(theta, 0.01, 0.4));
+    theta += 1e-9;
+  }
+}
+BENCHMARK(BM_IdaPbcLaw);
+
+void BM_SimPlantStep(benchmark::State& state) {
+  const char* name = kPresets[state.range(0)];
+  const control::Preset preset = *control::find_preset(name);
+  hardware::SimPlant plant(preset.plant, hardware::Seconds(preset.control_period_s));
+  plant.activate();
+  control::Command command;
+  command.fmas = preset.fmas;
+  for (int j = 0; j < preset.fmas; ++j) {
+    command.fma[j].u = 20.0;
+    command.fma[j].pressure_kpa = {30.0, 10.0, 0.0};
+  }
+  control::Measurement m;
+  double t = 0.0;
+  const hardware::Seconds period(preset.control_period_s);
+  for (auto _ : state) {
+    plant.read(hardware::Seconds(t), period, m);
+    plant.write(hardware::Seconds(t), period, command);
+    t += preset.control_period_s;
+    benchmark::DoNotOptimize(m);
+  }
+  state.SetLabel(name);
+}
+BENCHMARK(BM_SimPlantStep)->DenseRange(0, 2);
+
+}  // namespace
+}  // namespace softarm
+
+BENCHMARK_MAIN();
