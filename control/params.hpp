@@ -134,6 +134,11 @@ struct Preset {
   double control_period_s = 0.001;
   double theta_dot_cutoff_hz = 0.0;    // low-pass on the differentiated theta; 0 = none
   double actuation_lead_s = 0.0;       // lag from command to moment (regulators), predicted over
+  // Length unit of the errors in (12) and of sigma in (23b): the paper's simulation regulates a
+  // unit-length arm in metres; 0 = the model's total length (errors as fractions of the arm).
+  double observer_length_m = 0.0;
+  // A phi observer integrates only while its FMA bends more than this (in its commanded plane).
+  double phi_gate_rad = 0.0;
   double sigma_min = 0.3;              // lower bound of sigma in (20)/(23), as the paper states
   double sigma_dot_max = 0.1;          // bound on |d sigma/dt| assumed by the report (1/s)
   PlantParams plant{};

@@ -56,30 +56,34 @@ Preset paper_sim() {
 // --- fma-1 / fma-2: the paper's experiments (Sect. 4.2) ---------------------------------------
 //
 // The paper gives m_T = 1.5 g, R = 0.03, n = 3 and the gains; everything else below is ours.
-// Geometry: 30 mm long, 9 mm diameter silicone FMA (Ecoflex-like, 1.07 g/cm^3): with three
-// 2.6 mm chambers the solid volume is ~1.4 cm^3, i.e. ~1.5 g, consistent with the paper's mass.
-// Chambers of radius 1.3 mm centred 2.5 mm off the axis: one chamber at P gives a moment
-// P * A * r = P * 5.3e-6 m^2 * 2.5e-3 m; eq. (1)'s u is sqrt(2) times the vector sum of the
-// pressures, so the moment per unit u is A r / sqrt(2) = 9.4e-6 N m per kPa.
+// Geometry: 20 mm long, 10 mm diameter silicone FMA (Ecoflex-like, 1.07 g/cm^3): with three
+// 3 mm chambers the solid volume is ~1.15 cm^3, ~1.25 g, plus end caps ~1.5 g: the paper's mass.
+// Chambers of radius 1.5 mm centred 3 mm off the axis: one chamber at P gives a moment
+// P * A * r = P * 7.07e-6 m^2 * 3e-3 m; eq. (1)'s u is sqrt(2) times the vector sum of the
+// pressures, so the moment per unit u is A r / sqrt(2) = 1.5e-5 N m per kPa.
 // Units: the paper's experimental gains (kp = 0.2, R = 0.03, ...) only make sense with u in bar,
-// the unit of its proportional regulators: in kPa, kp = 0.2 would be a spring 500 times weaker
-// than the FMA and R = 0.03 a damping ratio of 0.005. In bar, R = 0.03 bar s/rad is a damping
-// ratio of ~0.5 for the FMA below, what a silicone actuator shows. So the model unit of u is the
+// the unit of its proportional regulators: in kPa, kp = 0.2 would be a spring 700 times weaker
+// than the FMA and R = 0.03 a damping ratio of 0.01. In bar, R = 0.03 bar s/rad is a damping
+// ratio of ~0.9 for the FMA below, what a silicone actuator shows. So the model unit of u is the
 // bar (u_unit_kpa = 100) and u, delta_hat, pressures still cross every boundary in kPa.
-// Stiffness: chosen so that u = 170 kPa bends the FMA by 1.45 rad (83 deg), the largest
-// rotation before the prototypes leak (|theta| < pi/2): k = n u / theta = 3 * 1.70 / 1.45 bar/rad.
-constexpr double kFmaLength_m = 0.030;
-constexpr double kFmaRadius_m = 0.0045;
+// Stiffness: chosen so that u = 200 kPa bends the FMA by 1.45 rad (83 deg), the largest
+// rotation before the prototypes leak (|theta| < pi/2): k = n u / theta = 3 * 2.0 / 1.45 bar/rad.
+// Why this stiff and short: (15) cancels the FMA's own spring and leaves the spring n kp; for
+// fma-2 the weight of the distal FMA on the proximal one changes with the pose (a gravity
+// gradient of up to ~7e-4 N m/rad), which must stay below n kp = 0.6 bar/rad = 9e-4 N m/rad,
+// or the proximal FMA drifts faster than (11) can follow (seen with a 30 mm, 9.4e-6 N m/kPa FMA).
+constexpr double kFmaLength_m = 0.020;
+constexpr double kFmaRadius_m = 0.005;
 constexpr double kFmaMass_kg = 1.5e-3;             // paper
-constexpr double kMomentPerU_nm = 9.4e-6;          // N m per kPa of u, see above
+constexpr double kMomentPerU_nm = 1.5e-5;          // N m per kPa of u, see above
 constexpr double kUnitKpa = 100.0;                 // model unit of u: bar
-constexpr double kModelStiffness = 3.0 * 1.70 / 1.45;  // bar/rad, model units (= 3.517)
+constexpr double kModelStiffness = 3.0 * 2.0 / 1.45;  // bar/rad, model units (= 4.138)
 constexpr double kModelDamping = 0.03;             // paper: R = diag{0.03}, bar s/rad
 // EI from the model's statics theta = n u / k and theta = M L / EI with M = c u.
 constexpr double kBendingStiffness_nm2 = kMomentPerU_nm * kUnitKpa * kFmaLength_m * kModelStiffness / 3.0;
 // Aurora Mini 6DOF sensor (1.8 mm x 9 mm) with the first centimetres of its cable: ~0.2 g.
 constexpr double kCoilMass_kg = 0.2e-3;
-constexpr int kPlantLinks = 6;                     // plant has more links than the model (n = 3)
+constexpr int kPlantLinks = 5;                     // plant has more links than the model (n = 3)
 // The plant's damping is the paper's R: a model joint (q = theta/n) dissipates R c q'^2 per unit,
 // i.e. R c theta'^2 / n for the FMA; a plant joint (q = theta/links) with damping d dissipates
 // d theta'^2 / links: d = links / n * R * c.
@@ -101,10 +105,12 @@ Preset fma_common() {
                                 .width = 1.0 / 6.0, .first_batch = 80, .batch = 20, .window = 400,
                                 .normalise = true, .ridge = 1e-6, .affine = true, .interpolate_only = true};
   p.limits = Limits{.theta_min_rad = 0.0, .theta_max_rad = 1.45, .phi_min_rad = -1.3,
-                    .phi_max_rad = 1.3, .p_max_kpa = 150.0, .u_max = 1e9};
+                    .phi_max_rad = 1.3, .p_max_kpa = 250.0, .u_max = 1e9};
   p.control_period_s = 0.001;
   p.theta_dot_cutoff_hz = 15.0;    // filtered difference of 40 Hz tracker frames
   p.actuation_lead_s = 0.02;       // the regulators' time constant
+  p.observer_length_m = 0.05;     // ours, from the workspace sweep: errors in units of 5 cm
+  p.phi_gate_rad = 0.1;            // ours: below 0.1 rad, z barely depends on phi
   p.sigma_min = 0.2;               // paper: "verify inequalities (23) for all sigma > 0.2"
   p.sigma_dot_max = 0.1;
 
@@ -118,12 +124,12 @@ Preset fma_common() {
   plant.fma = {fma, fma};
   // Proportional regulators (Hoerbiger Tecno Basic class): ~20 ms lag, 3 bar/s slew (ours).
   plant.regulator = RegulatorModel{.enabled = true, .time_constant_s = 0.02,
-                                   .slew_kpa_per_s = 3000.0, .p_max_kpa = 150.0};
+                                   .slew_kpa_per_s = 3000.0, .p_max_kpa = 250.0};
   // NDI Aurora: 40 Hz (HARDWARE.md); jitter 0.1 mm / 0.1 deg per axis and ~15 ms latency (ours,
   // below NDI's 0.48 mm RMS static accuracy, which is mostly a fixed bias).
   plant.tracker = TrackerModel{.ideal = false, .rate_hz = 40.0, .latency_s = 0.015,
                                .position_noise_m = 1e-4, .angle_noise_rad = 1.7e-3, .seed = 1};
-  plant.timestep_s = 0.0002;       // 5 substeps per control tick: the 6-link chain is stiff
+  plant.timestep_s = 0.0002;       // 5 substeps per control tick: the 5-link chain is stiff
   return p;
 }
 

@@ -26,7 +26,7 @@ Regulator::Regulator(const Preset& preset)
     if (ch.fma < 0 || ch.fma >= preset.fmas || ch.coordinate < 0 || ch.coordinate > 2)
       throw std::invalid_argument("preset: observer channel out of range");
   }
-  length_scale_m_ = preset.model.length_m * preset.fmas;
+  length_scale_m_ = preset.observer_length_m > 0.0 ? preset.observer_length_m : preset.model.length_m * preset.fmas;
   mapping_ = preset.mapping;
   for (int j = 0; j < preset.fmas; ++j) law_[j] = IdaPbc(preset.model, gains_);
   for (int c = 0; c < preset.channel_count; ++c) {
@@ -177,9 +177,16 @@ void Regulator::update_integral(const Vec3& error_m, double period_s) noexcept {
   }
   for (int c = 0; c < count; ++c) {
     const ObserverChannel& ch = preset_.channels[c];
+    if (phi_frozen(ch)) continue;
     observer_[c].update(rate[c], saturation_for(ch), period_s);
     variable(ch) = observer_[c].value();
   }
+}
+
+bool Regulator::phi_frozen(const ObserverChannel& c) const noexcept {
+  // The bending plane of a nearly straight FMA does not move the tip (sigma ~ 0, outside Lemma
+  // 1's sigma > sigma_0): integrating then only winds phi_hat into its limits.
+  return !is_theta(c) && std::abs(theta_plane_rad_[c.fma]) < preset_.phi_gate_rad;
 }
 
 void Regulator::update_rbfnn(const Measurement& m, const Vec3& tip_m, const Vec3& error_m,
@@ -202,6 +209,7 @@ void Regulator::update_rbfnn(const Measurement& m, const Vec3& tip_m, const Vec3
     } else {
       // Before the first fit (and, for the default set, while the target lies outside the data
       // seen) the integral observer (12) moves the arm and gathers the pairs.
+      if (phi_frozen(ch)) continue;
       const double rate = gains_.ki * ch.sign * error_m[ch.coordinate] / length_scale_m_;
       observer_[c].update(rate, saturation_for(ch), period_s);
       variable(ch) = observer_[c].value();

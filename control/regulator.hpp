@@ -50,6 +50,7 @@ class Regulator {
  private:
   double& variable(const ObserverChannel& c) noexcept;  // the estimate a channel drives
   int saturation_for(const ObserverChannel& c) const noexcept;
+  bool phi_frozen(const ObserverChannel& c) const noexcept;
   void update_bending(const Measurement& m) noexcept;
   void update_integral(const Vec3& error_m, double period_s) noexcept;
   void update_rbfnn(const Measurement& m, const Vec3& tip_m, const Vec3& error_m,

@@ -1,0 +1,394 @@
+#include "server/cli.hpp"
+
+#include <algorithm>
+#include <cctype>
+#include <charconv>
+#include <cmath>
+#include <functional>
+#include <limits>
+#include <set>
+#include <sstream>
+#include <string_view>
+
+#include "control/presets.hpp"
+
+namespace softarm::server {
+namespace {
+
+constexpr std::string_view kGainNames[] = {"kp", "km", "kv", "alpha", "ki"};
+
+std::string join(const std::vector<std::string>& items, std::string_view sep = ", ") {
+  std::string out;
+  for (const std::string& item : items) {
+    if (!out.empty()) out += sep;
+    out += item;
+  }
+  return out;
+}
+
+std::string_view trim(std::string_view s) {
+  while (!s.empty() && std::isspace(static_cast<unsigned char>(s.front()))) s.remove_prefix(1);
+  while (!s.empty() && std::isspace(static_cast<unsigned char>(s.back()))) s.remove_suffix(1);
+  return s;
+}
+
+std::string lower(std::string_view s) {
+  std::string out(s);
+  for (char& c : out) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return out;
+}
+
+std::size_t edit_distance(std::string_view a, std::string_view b) {
+  std::vector<std::size_t> row(b.size() + 1);
+  for (std::size_t j = 0; j <= b.size(); ++j) row[j] = j;
+  for (std::size_t i = 1; i <= a.size(); ++i) {
+    std::size_t diagonal = row[0];
+    row[0] = i;
+    for (std::size_t j = 1; j <= b.size(); ++j) {
+      const std::size_t up = row[j];
+      row[j] = std::min({row[j] + 1, row[j - 1] + 1, diagonal + (a[i - 1] == b[j - 1] ? 0 : 1)});
+      diagonal = up;
+    }
+  }
+  return row[b.size()];
+}
+
+// `what` names the value in messages, e.g. "--duration" or "--force: FX".
+double parse_number(std::string_view text, const std::string& what) {
+  const std::string_view t = trim(text);
+  std::string_view digits = t;
+  if (!digits.empty() && digits.front() == '+') digits.remove_prefix(1);
+  double value = 0.0;
+  const auto result = std::from_chars(digits.data(), digits.data() + digits.size(), value);
+  if (digits.empty() || result.ec == std::errc::invalid_argument ||
+      result.ptr != digits.data() + digits.size()) {
+    throw CliError(what + ": '" + std::string(t) + "' is not a number");
+  }
+  if (result.ec == std::errc::result_out_of_range || !std::isfinite(value)) {
+    throw CliError(what + ": '" + std::string(t) + "' is not a finite number");
+  }
+  return value;
+}
+
+// Shortest form that reads back the same: "-1", not std::to_string's "-1.000000".
+std::string format_number(double value) {
+  char buffer[32];
+  const auto result = std::to_chars(buffer, buffer + sizeof buffer, value);
+  return std::string(buffer, result.ptr);
+}
+
+std::vector<double> parse_numbers(const std::string& text, const std::string& what) {
+  std::vector<double> values;
+  std::string_view rest = text;
+  while (true) {
+    const std::size_t comma = rest.find(',');
+    const std::string_view item = rest.substr(0, comma);
+    if (trim(item).empty()) throw CliError(what + ": empty value in '" + text + "'");
+    values.push_back(parse_number(item, what));
+    if (comma == std::string_view::npos) break;
+    rest.remove_prefix(comma + 1);
+  }
+  return values;
+}
+
+// One option of a subcommand; metavar == nullptr for flags that take no value.
+struct OptionSpec {
+  std::string_view name;
+  const char* metavar;
+  std::function<void(const std::string&)> apply;
+};
+
+void parse_options(const std::string& command, const std::vector<std::string>& args,
+                   const std::vector<OptionSpec>& specs, bool& help) {
+  // Help wins over anything else on the line, even a bad option, as users expect.
+  if (std::any_of(args.begin(), args.end(),
+                  [](const std::string& a) { return a == "-h" || a == "--help"; })) {
+    help = true;
+    return;
+  }
+  std::set<std::string_view> seen;
+  for (std::size_t i = 0; i < args.size(); ++i) {
+    const std::string& arg = args[i];
+    if (arg.size() < 2 || arg[0] != '-') {
+      throw CliError("unexpected argument '" + arg + "' for " + command +
+                     " (options start with --; see softarm " + command + " --help)");
+    }
+    const std::size_t eq = arg.find('=');
+    const std::string name = arg.substr(0, eq);
+    const auto spec = std::find_if(specs.begin(), specs.end(),
+                                   [&](const OptionSpec& s) { return s.name == name; });
+    if (spec == specs.end()) {
+      std::vector<std::string> valid;
+      std::string suggestion;
+      std::size_t best = 3;  // suggest only close misspellings
+      for (const OptionSpec& s : specs) {
+        valid.emplace_back(s.name);
+        const std::size_t d = edit_distance(name, s.name);
+        if (d < best) {
+          best = d;
+          suggestion = s.name;
+        }
+      }
+      valid.emplace_back("--help");
+      throw CliError("unknown option '" + name + "' for " + command +
+                     (suggestion.empty() ? std::string() : " (did you mean " + suggestion + "?)") +
+                     "; valid options: " + join(valid));
+    }
+    if (!seen.insert(spec->name).second) {
+      throw CliError(name + " given twice");
+    }
+    if (spec->metavar == nullptr) {
+      if (eq != std::string::npos) throw CliError(name + " takes no value");
+      spec->apply({});
+      continue;
+    }
+    std::string value;
+    if (eq != std::string::npos) {
+      value = arg.substr(eq + 1);
+    } else if (i + 1 < args.size() && args[i + 1].compare(0, 2, "--") != 0) {
+      value = args[++i];
+    }
+    if (value.empty()) {
+      throw CliError(name + " needs a value (" + spec->metavar + ")");
+    }
+    spec->apply(value);
+  }
+}
+
+void check_preset(const std::string& name) {
+  const std::vector<std::string> names = control::preset_names();
+  if (std::find(names.begin(), names.end(), name) == names.end()) {
+    throw CliError("unknown preset '" + name + "'; presets: " + join(names));
+  }
+}
+
+std::string canonical_gain(std::string_view name) {
+  const std::string n = lower(trim(name));
+  for (std::string_view g : kGainNames) {
+    if (n == g) return n;
+  }
+  return {};
+}
+
+std::string gain_list() {
+  std::vector<std::string> names;
+  for (std::string_view g : kGainNames) names.emplace_back(g == "ki" ? "ki (or kI)" : g);
+  return join(names);
+}
+
+}  // namespace
+
+std::map<std::string, double> parse_gains(const std::string& text) {
+  std::map<std::string, double> gains;
+  std::string_view rest = text;
+  while (true) {
+    const std::size_t comma = rest.find(',');
+    const std::string_view item = trim(rest.substr(0, comma));
+    if (item.empty()) throw CliError("--gains: empty entry in '" + text + "' (expected name=value,...)");
+    const std::size_t eq = item.find('=');
+    if (eq == std::string_view::npos) {
+      throw CliError("--gains: '" + std::string(item) + "' has no value (expected name=value, e.g. kp=0.2)");
+    }
+    const std::string_view raw_name = trim(item.substr(0, eq));
+    const std::string name = canonical_gain(raw_name);
+    if (name.empty()) {
+      throw CliError("--gains: unknown gain '" + std::string(raw_name) + "'; gains: " + gain_list());
+    }
+    const std::string what = "--gains: " + name;
+    const double value = parse_number(item.substr(eq + 1), what);
+    if (value < 0.0) throw CliError(what + " must be >= 0, got " + std::string(trim(item.substr(eq + 1))));
+    // km scales the desired inertia M_d = km M and divides kv; zero has no meaning.
+    if (name == "km" && value == 0.0) throw CliError(what + " must be > 0 (M_d = km M)");
+    if (!gains.emplace(name, value).second) throw CliError(what + " given twice");
+    if (comma == std::string_view::npos) break;
+    rest.remove_prefix(comma + 1);
+  }
+  return gains;
+}
+
+control::Gains apply_gains(control::Gains base, const std::map<std::string, double>& gains) {
+  for (const auto& [raw_name, value] : gains) {
+    const std::string name = canonical_gain(raw_name);
+    if (name == "kp") base.kp = value;
+    else if (name == "km") base.km = value;
+    else if (name == "kv") base.kv = value;
+    else if (name == "alpha") base.alpha = value;
+    else if (name == "ki") base.ki = value;
+    else throw CliError("unknown gain '" + raw_name + "'; gains: " + gain_list());
+  }
+  return base;
+}
+
+SimulateOptions parse_simulate(const std::vector<std::string>& args) {
+  SimulateOptions o;
+  const std::vector<OptionSpec> specs = {
+      {"--preset", "P", [&](const std::string& v) { check_preset(v); o.preset = v; }},
+      {"--estimator", "integral|rbfnn",
+       [&](const std::string& v) {
+         if (v == "integral") o.estimator = control::EstimatorKind::kIntegral;
+         else if (v == "rbfnn") o.estimator = control::EstimatorKind::kRbfnn;
+         else throw CliError("unknown estimator '" + v + "'; estimators: integral, rbfnn");
+       }},
+      {"--rbfnn", "paper|default",
+       [&](const std::string& v) {
+         if (v != "paper" && v != "default") {
+           throw CliError("--rbfnn: unknown parameter set '" + v + "'; sets: paper, default");
+         }
+         o.rbfnn = v;
+       }},
+      {"--target", "X[,Y,Z]",
+       [&](const std::string& v) {
+         std::vector<double> t = parse_numbers(v, "--target");
+         if (t.size() != 1 && t.size() != 3) {
+           throw CliError("--target takes 1 value (x) or 3 (x,y,z) in metres, got " +
+                          std::to_string(t.size()));
+         }
+         o.target = std::move(t);
+       }},
+      {"--gains", "kp=..,km=..,kv=..,alpha=..,ki=..",
+       [&](const std::string& v) { o.gains = parse_gains(v); }},
+      {"--duration", "S",
+       [&](const std::string& v) {
+         const double d = parse_number(v, "--duration");
+         if (d <= 0.0) throw CliError("--duration must be > 0 s, got " + std::string(trim(v)));
+         if (d > kMaxSimulateDuration_s) {
+           throw CliError("--duration must be at most 1e6 s, got " + std::string(trim(v)));
+         }
+         o.duration_s = d;
+       }},
+      {"--force", "T0,FX,FY,FZ[,DURATION]",
+       [&](const std::string& v) {
+         const std::vector<double> f = parse_numbers(v, "--force");
+         if (f.size() != 4 && f.size() != 5) {
+           throw CliError("--force takes T0,FX,FY,FZ[,DURATION] (4 or 5 numbers), got " +
+                          std::to_string(f.size()));
+         }
+         if (f[0] < 0.0) throw CliError("--force: T0 must be >= 0 s, got " + format_number(f[0]));
+         ForceSpec force;
+         force.t0_s = f[0];
+         force.force_n = control::Vec3(f[1], f[2], f[3]);
+         if (f.size() == 5) {
+           if (f[4] <= 0.0) throw CliError("--force: DURATION must be > 0 s, got " + format_number(f[4]));
+           force.duration_s = f[4];
+         }
+         o.force = force;
+       }},
+      {"--out", "FILE", [&](const std::string& v) { o.out = v; }},
+      {"--db", "FILE", [&](const std::string& v) { o.db = v; }},
+      {"--plot", "FILE",
+       [&](const std::string&) {
+         throw CliError("--plot is not available yet: --plot needs the plotting code of the server issue");
+       }},
+      {"--seed", "N",
+       [&](const std::string& v) {
+         const std::string_view t = trim(v);
+         unsigned long long n = 0;
+         const auto r = std::from_chars(t.data(), t.data() + t.size(), n);
+         if (t.empty() || r.ec != std::errc{} || r.ptr != t.data() + t.size() ||
+             n > std::numeric_limits<unsigned>::max()) {
+           throw CliError("--seed must be an integer from 0 to " +
+                          std::to_string(std::numeric_limits<unsigned>::max()) + ", got '" + v + "'");
+         }
+         o.seed = static_cast<unsigned>(n);
+       }},
+      {"--quiet", nullptr, [&](const std::string&) { o.quiet = true; }},
+      {"--mapping", "decoupled|jacobian",
+       [&](const std::string& v) {
+         if (v == "decoupled") o.mapping = control::MappingKind::kDecoupled;
+         else if (v == "jacobian") o.mapping = control::MappingKind::kJacobian;
+         else throw CliError("--mapping: unknown mapping '" + v + "'; mappings: decoupled, jacobian");
+       }},
+  };
+  parse_options("simulate", args, specs, o.help);
+  return o;
+}
+
+CheckGainsOptions parse_check_gains(const std::vector<std::string>& args) {
+  CheckGainsOptions o;
+  const std::vector<OptionSpec> specs = {
+      {"--preset", "P", [&](const std::string& v) { check_preset(v); o.preset = v; }},
+      {"--gains", "kp=..,km=..,kv=..,alpha=..,ki=..",
+       [&](const std::string& v) { o.gains = parse_gains(v); }},
+  };
+  parse_options("check-gains", args, specs, o.help);
+  return o;
+}
+
+std::string usage() {
+  std::ostringstream s;
+  s << "usage: softarm <command> [options]\n"
+       "\n"
+       "Position control of a pneumatic soft manipulator (Franco et al. 2020).\n"
+       "\n"
+       "commands:\n"
+       "  simulate      run one trial on the simulated plant, headless and as fast as possible;\n"
+       "                prints one JSON line of metrics\n"
+       "  check-gains   print the stability report (20)/(23) of a preset's gains as JSON;\n"
+       "                exit status 1 if they fail it\n"
+       "  help [CMD]    this text, or the options of CMD\n"
+       "  --version     print the version\n"
+       "\n"
+       "presets: "
+    << join(control::preset_names())
+    << "\n"
+       "`softarm serve` (dashboard and HTTP API) arrives with a later issue.\n"
+       "Run `softarm <command> --help` for a command's options.\n";
+  return s.str();
+}
+
+std::string simulate_usage() {
+  std::ostringstream s;
+  s << "usage: softarm simulate [options]\n"
+       "\n"
+       "Runs one closed-loop trial on the simulated plant as fast as the CPU allows and prints\n"
+       "its metrics as one JSON line on stdout (progress goes to stderr).\n"
+       "\n"
+       "options:\n"
+       "  --preset P            "
+    << join(control::preset_names(), " | ")
+    << " (default: paper-sim)\n"
+       "  --estimator E         integral | rbfnn (default: integral)\n"
+       "  --rbfnn SET           RBFNN parameters: paper (as printed in the paper) | default\n"
+       "                        (ours, normalised inputs; default)\n"
+       "  --target X[,Y,Z]      tip target in metres; X alone keeps y and z of the rest pose\n"
+       "                        (default: the rest pose)\n"
+       "  --gains LIST          override gains, e.g. kp=0.2,km=10,kv=10,alpha=1,ki=5 (kI works too)\n"
+       "  --duration S          simulated seconds, 0 < S <= 1e6 (default: "
+    << kDefaultSimulateDuration_s
+    << ")\n"
+       "  --force T0,FX,FY,FZ[,DURATION]\n"
+       "                        force in newtons on the tip from T0 s, for DURATION s\n"
+       "                        (default: to the end), e.g. 75,0.01,0,0 for the paper's Fig. 3\n"
+       "  --out FILE            write every sample as CSV (SPEC columns)\n"
+       "  --db FILE             accepted, but nothing is written yet: the trial database\n"
+       "                        arrives with a later issue\n"
+       "  --plot FILE           not available yet (needs the server's plotting code); refused\n"
+       "  --seed N              seed of the tracker noise (presets with noisy sensing)\n"
+       "  --mapping M           decoupled (the paper's) | jacobian (default: the preset's)\n"
+       "  --quiet               no progress on stderr\n"
+       "  -h, --help            this text\n"
+       "\n"
+       "example (the paper's Fig. 3):\n"
+       "  softarm simulate --preset paper-sim --estimator integral --target 0.5 --duration 150 \\\n"
+       "      --force 75,0.01,0,0 --out paper-fig3.csv\n";
+  return s.str();
+}
+
+std::string check_gains_usage() {
+  std::ostringstream s;
+  s << "usage: softarm check-gains [--preset P] [--gains LIST]\n"
+       "\n"
+       "Prints the stability report of the conditions (20)/(23) for the preset's gains (with the\n"
+       "overrides of --gains) as JSON on stdout and as a table on stderr. Exit status: 0 if all\n"
+       "conditions hold, 1 if not, 2 for a bad command line.\n"
+       "\n"
+       "options:\n"
+       "  --preset P            "
+    << join(control::preset_names(), " | ")
+    << " (default: paper-sim)\n"
+       "  --gains LIST          e.g. kp=0.2,km=10,kv=10,alpha=1,ki=5 (kI works too)\n"
+       "  -h, --help            this text\n";
+  return s.str();
+}
+
+}  // namespace softarm::server

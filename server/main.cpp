@@ -1,1 +1,118 @@
-int main() { return 0; }
+// softarm: the command-line entry point. Exit status: 0 success, 1 a failed run or check (or an
+// error while running), 2 a bad command line.
+#include <exception>
+#include <iostream>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "control/presets.hpp"
+#include "control/stability.hpp"
+#include "server/cli.hpp"
+#include "server/json_out.hpp"
+#include "server/simulation.hpp"
+
+namespace softarm::server {
+namespace {
+
+constexpr const char* kCommands = "simulate, check-gains, help, --version";
+
+int simulate(const std::vector<std::string>& args) {
+  const SimulateOptions options = parse_simulate(args);
+  if (options.help) {
+    std::cout << simulate_usage();
+    return 0;
+  }
+  if (!options.db.empty()) {
+    std::cerr << "softarm: note: --db is accepted but nothing is written yet; the trial database "
+                 "arrives with a later issue\n";
+  }
+  return run_simulate(options);
+}
+
+int check_gains(const std::vector<std::string>& args) {
+  const CheckGainsOptions options = parse_check_gains(args);
+  if (options.help) {
+    std::cout << check_gains_usage();
+    return 0;
+  }
+  const std::optional<control::Preset> preset = control::find_preset(options.preset);
+  if (!preset) throw CliError("unknown preset '" + options.preset + "'");
+  const control::Gains gains = apply_gains(preset->gains, options.gains);
+  const control::StabilityReport report =
+      control::stability_report(gains, preset->model, preset->sigma_min, preset->sigma_dot_max);
+
+  // What was checked comes first, so the line stands on its own in a log.
+  Json out = Json::object();
+  out["preset"] = preset->name;
+  out["gains"] = gains_to_json(gains);
+  out["model"] = {{"n", preset->model.n},
+                  {"k", number_or_null(preset->model.k)},
+                  {"r", number_or_null(preset->model.r)},
+                  {"mass_kg", number_or_null(preset->model.mass_kg)}};
+  out["sigma_min"] = number_or_null(preset->sigma_min);
+  out["sigma_dot_max"] = number_or_null(preset->sigma_dot_max);
+  const Json report_json = stability_report_to_json(report);
+  for (const auto& item : report_json.items()) out[item.key()] = item.value();
+  std::cout << out.dump() << std::endl;
+
+  std::cerr << "stability report (20)/(23), preset " << preset->name << ": kp=" << gains.kp
+            << " km=" << gains.km << " kv=" << gains.kv << " alpha=" << gains.alpha << " ki=" << gains.ki
+            << "\n"
+            << stability_report_table(report);
+  return report.ok ? 0 : 1;
+}
+
+int help(const std::vector<std::string>& args) {
+  if (args.empty()) {
+    std::cout << usage();
+  } else if (args[0] == "simulate") {
+    std::cout << simulate_usage();
+  } else if (args[0] == "check-gains") {
+    std::cout << check_gains_usage();
+  } else {
+    throw CliError("no help for unknown command '" + args[0] + "'; commands: " + kCommands);
+  }
+  return 0;
+}
+
+int dispatch(const std::vector<std::string>& args) {
+  if (args.empty()) {
+    std::cerr << usage();
+    return 2;
+  }
+  const std::string& command = args[0];
+  const std::vector<std::string> rest(args.begin() + 1, args.end());
+  if (command == "simulate") return simulate(rest);
+  if (command == "check-gains") return check_gains(rest);
+  if (command == "help" || command == "-h" || command == "--help") return help(rest);
+  if (command == "--version" || command == "version") {
+    std::cout << "softarm " << kVersion << '\n';
+    return 0;
+  }
+  if (command == "serve") {
+    throw CliError("'serve' is not available yet: the server arrives with a later issue; commands: " +
+                   std::string(kCommands));
+  }
+  throw CliError("unknown command '" + command + "'; commands: " + kCommands);
+}
+
+}  // namespace
+}  // namespace softarm::server
+
+int main(int argc, char** argv) {
+  const std::vector<std::string> args(argv + 1, argv + argc);
+  try {
+    return softarm::server::dispatch(args);
+  } catch (const softarm::server::CliError& e) {
+    std::cerr << "softarm: " << e.what() << '\n';
+    return 2;
+  } catch (const softarm::server::UnreachableTarget& e) {
+    // A target outside the workspace is a bad argument like any other.
+    std::cerr << "softarm: " << e.what() << '\n';
+    return 2;
+  } catch (const std::exception& e) {
+    std::cerr << "softarm: " << e.what() << '\n';
+    return 1;
+  }
+}

@@ -1,0 +1,77 @@
+// Command-line parsing of `softarm simulate` and `softarm check-gains` (SPEC §5) into plain
+// option structs. Parsing only checks what the arguments alone can tell (syntax, names, finite
+// numbers, ranges); what needs the plant (reachability, the rest pose) is the caller's.
+#pragma once
+
+#include <map>
+#include <optional>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "control/params.hpp"
+#include "control/types.hpp"
+
+#ifndef SOFTARM_VERSION
+#define SOFTARM_VERSION "0.1.0"  // keep in step with project() in CMakeLists.txt
+#endif
+
+namespace softarm::server {
+
+inline constexpr const char* kVersion = SOFTARM_VERSION;
+// What `simulate` runs when --duration is not given (SimulateOptions::duration_s == 0).
+inline constexpr double kDefaultSimulateDuration_s = 30.0;
+inline constexpr double kMaxSimulateDuration_s = 1e6;
+
+// A bad command line; main prints "softarm: <what>" and exits 2.
+class CliError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+// --force T0,FX,FY,FZ[,DURATION]: a force on the tip from t0 for duration (else to the end).
+struct ForceSpec {
+  double t0_s = 0.0;
+  control::Vec3 force_n = control::Vec3::Zero();
+  std::optional<double> duration_s;
+};
+
+struct SimulateOptions {
+  std::string preset = "paper-sim";
+  control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
+  std::string rbfnn = "default";                 // "paper" or "default"
+  std::optional<std::vector<double>> target;     // 1 value (x) or 3 (x, y, z), all finite
+  std::map<std::string, double> gains;           // canonical names: kp, km, kv, alpha, ki
+  double duration_s = 0.0;                       // 0 = the preset's default (caller decides)
+  std::optional<ForceSpec> force;
+  std::string out;                               // CSV file, empty = none
+  std::string db;                                // accepted; the DB arrives with a later issue
+  std::string plot;                              // never set yet: --plot is refused
+  std::optional<unsigned> seed;                  // tracker noise seed
+  bool quiet = false;                            // no progress on stderr
+  std::optional<control::MappingKind> mapping;
+  bool help = false;                             // -h/--help: print simulate_usage(), exit 0
+};
+
+struct CheckGainsOptions {
+  std::string preset = "paper-sim";
+  std::map<std::string, double> gains;
+  bool help = false;
+};
+
+// `args` are the arguments after the subcommand. Throws CliError naming the problem.
+SimulateOptions parse_simulate(const std::vector<std::string>& args);
+CheckGainsOptions parse_check_gains(const std::vector<std::string>& args);
+
+// "kp=0.3,kI=4" -> {kp: 0.3, ki: 4}. Names are case-insensitive (kI == ki); values finite and
+// >= 0, km > 0. Throws CliError.
+std::map<std::string, double> parse_gains(const std::string& text);
+
+// base with the named gains replaced; throws CliError for a name that is not a gain.
+control::Gains apply_gains(control::Gains base, const std::map<std::string, double>& gains);
+
+std::string usage();              // the overview: subcommands
+std::string simulate_usage();
+std::string check_gains_usage();
+
+}  // namespace softarm::server
