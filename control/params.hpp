@@ -5,6 +5,7 @@
 
 #include <array>
 #include <string>
+#include <utility>
 
 namespace softarm::control {
 
@@ -143,5 +144,15 @@ struct Preset {
   double sigma_dot_max = 0.1;          // bound on |d sigma/dt| assumed by the report (1/s)
   PlantParams plant{};
 };
+
+// theta range of FMA j. An FMA whose bending plane no observer turns (fma-2's distal one)
+// bends both ways in its fixed plane: negative theta is the opposite chambers' bend.
+inline std::pair<double, double> theta_range(const Preset& preset, int fma) {
+  bool phi_regulated = false;
+  for (int c = 0; c < preset.channel_count; ++c)
+    phi_regulated |= preset.channels[c].variable == ObserverChannel::Variable::kPhi && preset.channels[c].fma == fma;
+  if (!preset.planar && !phi_regulated) return {-preset.limits.theta_max_rad, preset.limits.theta_max_rad};
+  return {preset.limits.theta_min_rad, preset.limits.theta_max_rad};
+}
 
 }  // namespace softarm::control

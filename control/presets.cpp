@@ -157,7 +157,14 @@ Preset fma_2() {
   p.channels[1] = ObserverChannel{ObserverChannel::Variable::kTheta, 1, 1, -1.0};
   p.channels[2] = ObserverChannel{ObserverChannel::Variable::kPhi, 0, 2, 1.0};
   p.channel_count = 3;
-  p.fixed_phi_rad = {0.0, 0.0};    // FMA 2 bends in FMA 1's plane
+  p.fixed_phi_rad = {0.0, 0.0};    // FMA 2 bends (both ways) in FMA 1's plane
+  // The paper's decoupled observers fail on most of this plant's workspace (README, "fma-2
+  // workspace map"); the multivariable variant is the default, the paper's stays selectable.
+  p.mapping = MappingKind::kJacobian;
+  // Gravity turns the proximal FMA's plane down by up to ~0.4 rad: give phi_hat room above the
+  // steepest target planes (the decoupled mapping needs cos(phi) > 0, the Jacobian does not).
+  p.limits.phi_min_rad = -1.5;
+  p.limits.phi_max_rad = 1.5;
   return p;
 }
 

@@ -31,7 +31,7 @@ Regulator::Regulator(const Preset& preset)
   for (int j = 0; j < preset.fmas; ++j) law_[j] = IdaPbc(preset.model, gains_);
   for (int c = 0; c < preset.channel_count; ++c) {
     const ObserverChannel& ch = preset.channels[c];
-    if (is_theta(ch)) observer_[c].set_limits(preset.limits.theta_min_rad, preset.limits.theta_max_rad);
+    if (is_theta(ch)) observer_[c].set_limits(theta_range(preset, ch.fma).first, theta_range(preset, ch.fma).second);
     else observer_[c].set_limits(preset.limits.phi_min_rad, preset.limits.phi_max_rad);
   }
   set_rbfnn(rbfnn_params_);
@@ -50,6 +50,20 @@ void Regulator::set_rbfnn(const RbfnnParams& params) {
     rbfnn_[c].configure(params, lo, hi);
   }
   rbfnn_params_ = params;
+}
+
+void Regulator::set_target(const Vec3& target_m, const JointVars* model_joints) noexcept {
+  target_m_ = target_m;
+  if (model_joints == nullptr || mapping_ != MappingKind::kJacobian || estimator_ != EstimatorKind::kIntegral) return;
+  // Feed-forward from the model, then integral action through its Jacobian removes the model's
+  // error: without it the estimates can stall at a joint limit on the wrong branch (a straight
+  // proximal FMA, where phi moves nothing).
+  for (int c = 0; c < preset_.channel_count; ++c) {
+    const ObserverChannel& ch = preset_.channels[c];
+    const double value = is_theta(ch) ? model_joints->theta_rad[ch.fma] : model_joints->phi_rad[ch.fma];
+    observer_[c].reset(value);
+    variable(ch) = observer_[c].value();
+  }
 }
 
 bool Regulator::rbfnn_fitted() const noexcept {
@@ -91,7 +105,8 @@ void Regulator::reset(const Measurement& m) noexcept {
     const ObserverChannel& ch = preset_.channels[c];
     double start = 0.0;
     if (is_theta(ch)) {
-      start = std::clamp(theta_plane_rad_[ch.fma], preset_.limits.theta_min_rad, preset_.limits.theta_max_rad);
+      const auto [lo, hi] = theta_range(preset_, ch.fma);
+      start = std::clamp(theta_plane_rad_[ch.fma], lo, hi);
     } else {
       // The bending plane of a straight FMA is undefined: start from the middle of its range.
       const double measured = estimate_[ch.fma].theta_rad > 0.05 ? estimate_[ch.fma].phi_rad
@@ -156,10 +171,16 @@ void Regulator::update_integral(const Vec3& error_m, double period_s) noexcept {
     // Multivariable variant: integral action through the model Jacobian of the regulated
     // coordinates, damped near singular configurations, at the rate kI * sigma_min that the
     // slowest decoupled channel would have.
+    // The Jacobian at the estimates, with the bend of an FMA whose plane is regulated kept
+    // above phi_gate: at a straight FMA phi moves nothing and the action would stall there.
     JointVars q;
     for (int j = 0; j < preset_.fmas; ++j) {
       q.theta_rad[j] = estimate_[j].theta_hat_rad;
       q.phi_rad[j] = estimate_[j].phi_hat_rad;
+    }
+    for (int c = 0; c < count; ++c) {
+      const ObserverChannel& ch = preset_.channels[c];
+      if (!is_theta(ch)) q.theta_rad[ch.fma] = std::max(q.theta_rad[ch.fma], preset_.phi_gate_rad);
     }
     const Eigen::Matrix<double, 3, kMaxChannels> jac = channel_jacobian(chain_, q, preset_.channels, count);
     Eigen::Matrix3d a = Eigen::Matrix3d::Identity();
@@ -186,7 +207,9 @@ void Regulator::update_integral(const Vec3& error_m, double period_s) noexcept {
 bool Regulator::phi_frozen(const ObserverChannel& c) const noexcept {
   // The bending plane of a nearly straight FMA does not move the tip (sigma ~ 0, outside Lemma
   // 1's sigma > sigma_0): integrating then only winds phi_hat into its limits.
-  return !is_theta(c) && std::abs(theta_plane_rad_[c.fma]) < preset_.phi_gate_rad;
+  // The Jacobian variant weighs each variable by its sensitivity already.
+  const bool decoupled = mapping_ == MappingKind::kDecoupled || estimator_ == EstimatorKind::kRbfnn;
+  return decoupled && !is_theta(c) && std::abs(theta_plane_rad_[c.fma]) < preset_.phi_gate_rad;
 }
 
 void Regulator::update_rbfnn(const Measurement& m, const Vec3& tip_m, const Vec3& error_m,
@@ -201,8 +224,8 @@ void Regulator::update_rbfnn(const Measurement& m, const Vec3& tip_m, const Vec3
     const double wanted = target_m_[ch.coordinate];
     const bool usable = rbfnn_params_.interpolate_only ? rbfnn_[c].covers(wanted) : rbfnn_[c].fitted();
     if (usable) {
-      const double lo = is_theta(ch) ? preset_.limits.theta_min_rad : preset_.limits.phi_min_rad;
-      const double hi = is_theta(ch) ? preset_.limits.theta_max_rad : preset_.limits.phi_max_rad;
+      const double lo = is_theta(ch) ? theta_range(preset_, ch.fma).first : preset_.limits.phi_min_rad;
+      const double hi = is_theta(ch) ? theta_range(preset_, ch.fma).second : preset_.limits.phi_max_rad;
       const double value = std::clamp(rbfnn_[c].predict(wanted), lo, hi);
       variable(ch) = value;
       observer_[c].reset(value);

@@ -22,7 +22,9 @@ class Regulator {
 
   // Real-time safe setters.
   void set_gains(const Gains& gains) noexcept;
-  void set_target(const Vec3& target_m) noexcept { target_m_ = target_m; }
+  // model_joints: the model's inverse kinematics of the target (control/workspace.hpp). The
+  // Jacobian variant starts its estimates there; the paper's estimators ignore it.
+  void set_target(const Vec3& target_m, const JointVars* model_joints = nullptr) noexcept;
   // Bumpless: the new estimator starts from the current estimates.
   void set_estimator(EstimatorKind kind) noexcept;
   void set_mapping(MappingKind kind) noexcept { mapping_ = kind; }

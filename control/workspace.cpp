@@ -60,8 +60,8 @@ Problem make_problem(const Preset& preset) {
       v.kind = ch.variable;
       v.fma = ch.fma;
       const bool theta = ch.variable == ObserverChannel::Variable::kTheta;
-      v.lo = theta ? preset.limits.theta_min_rad : preset.limits.phi_min_rad;
-      v.hi = theta ? preset.limits.theta_max_rad : preset.limits.phi_max_rad;
+      v.lo = theta ? theta_range(preset, ch.fma).first : preset.limits.phi_min_rad;
+      v.hi = theta ? theta_range(preset, ch.fma).second : preset.limits.phi_max_rad;
       if (v.hi < v.lo) std::swap(v.lo, v.hi);
       // A phi channel on a planar chain does nothing: pin it so the search does not wander.
       if (!theta && p.chain.planar) v.lo = v.hi = 0.0;

@@ -26,7 +26,7 @@ std::string format_point(const Vec3& p) {
 
 }  // namespace
 
-Vec3 checked_target(const control::Preset& preset, const std::vector<double>& target) {
+CheckedTarget checked_target(const control::Preset& preset, const std::vector<double>& target) {
   if (target.size() != 1 && target.size() != 3)
     throw std::invalid_argument("target: give x or x,y,z (metres)");
   for (double v : target)
@@ -41,8 +41,11 @@ Vec3 checked_target(const control::Preset& preset, const std::vector<double>& ta
                             reach.nearest_m);
   }
   // Unregulated coordinates follow the model (e.g. y for fma-1).
-  Vec3 checked = reach.nearest_m;
-  for (int c = 0; c < preset.channel_count; ++c) checked[preset.channels[c].coordinate] = wanted[preset.channels[c].coordinate];
+  CheckedTarget checked{reach.nearest_m, reach.joints};
+  for (int c = 0; c < preset.channel_count; ++c) {
+    const int k = preset.channels[c].coordinate;
+    checked.target_m[k] = wanted[k];
+  }
   return checked;
 }
 
@@ -54,23 +57,23 @@ SimulatedRun::SimulatedRun(const RunSpec& spec)
   regulator_ = std::make_unique<control::Regulator>(spec.preset);
   if (spec.rbfnn) regulator_->set_rbfnn(*spec.rbfnn);
   if (spec.mapping) regulator_->set_mapping(*spec.mapping);
-  if (spec.target_m) {
-    target_m_ = checked_target(spec.preset, {spec.target_m->x(), spec.target_m->y(), spec.target_m->z()});
-  } else {
-    target_m_ = control::rest_tip(spec.preset);
-  }
+  const CheckedTarget target = checked_target(
+      spec.preset, spec.target_m ? std::vector<double>{spec.target_m->x(), spec.target_m->y(), spec.target_m->z()}
+                                 : std::vector<double>{0.0});
+  target_m_ = spec.target_m ? target.target_m : control::rest_tip(spec.preset);
   ticks_ = static_cast<std::int64_t>(std::llround(spec.duration_s / period_s_));
   plant_->activate();
   plant_->read(hardware::Seconds(0.0), hardware::Seconds(period_s_), measurement_);
   regulator_->reset(measurement_);
   regulator_->set_estimator(spec.estimator);
-  regulator_->set_target(target_m_);
+  regulator_->set_target(target_m_, spec.target_m ? &target.joints : nullptr);
   metrics_.start(0.0, measurement_.tip[spec.preset.fmas - 1].position_m, target_m_);
 }
 
-void SimulatedRun::set_target(const Vec3& target_m) noexcept {
-  target_m_ = target_m;
-  regulator_->set_target(target_m);
+void SimulatedRun::set_target(const Vec3& target_m) {
+  const CheckedTarget target = checked_target(spec_.preset, {target_m.x(), target_m.y(), target_m.z()});
+  target_m_ = target.target_m;
+  regulator_->set_target(target_m_, &target.joints);
 }
 
 void SimulatedRun::step(control::Sample& out) noexcept {
@@ -126,7 +129,7 @@ int run_simulate(const SimulateOptions& options) {
     if (options.force->duration_s) force.duration_s = *options.force->duration_s;
     spec.force = force;
   }
-  if (options.target) spec.target_m = checked_target(*preset, *options.target);
+  if (options.target) spec.target_m = checked_target(*preset, *options.target).target_m;
 
   SimulatedRun run(spec);
   std::ofstream csv_file;

@@ -53,7 +53,8 @@ class SimulatedRun {
   // One control tick; writes the logged sample.
   void step(control::Sample& out) noexcept;
 
-  void set_target(const control::Vec3& target_m) noexcept;
+  // Not real-time: checks the target (throws as the constructor) and hands it to the controller.
+  void set_target(const control::Vec3& target_m);
   control::RunMetrics metrics() const { return metrics_.result(); }
   const control::Regulator& regulator() const noexcept { return *regulator_; }
   control::Regulator& regulator() noexcept { return *regulator_; }
@@ -75,9 +76,15 @@ class SimulatedRun {
   bool force_on_ = false;
 };
 
+struct CheckedTarget {
+  control::Vec3 target_m = control::Vec3::Zero();
+  control::JointVars joints{};  // the model's inverse kinematics of it
+};
+
 // The target a user asked for, completed and checked: a 1-element target is x only (the other
-// coordinates from the rest pose); unregulated coordinates take the model's value.
-control::Vec3 checked_target(const control::Preset& preset, const std::vector<double>& target);
+// coordinates from the rest pose); unregulated coordinates take the model's value. Throws
+// std::invalid_argument (non-finite, wrong size) or UnreachableTarget.
+CheckedTarget checked_target(const control::Preset& preset, const std::vector<double>& target);
 
 // `softarm simulate`: runs, writes the CSV if asked, prints the metrics line on stdout and
 // progress on stderr. Returns the process exit code.
