@@ -51,8 +51,8 @@ TEST(ChainModel, FromPresets) {
   const ChainModel two = chain_model(*find_preset("fma-2"));
   EXPECT_EQ(two.fmas, 2);
   EXPECT_FALSE(two.planar);
-  EXPECT_DOUBLE_EQ(two.length_m[0], 0.030);
-  EXPECT_DOUBLE_EQ(two.length_m[1], 0.030);
+  EXPECT_DOUBLE_EQ(two.length_m[0], find_preset("fma-2")->model.length_m);
+  EXPECT_DOUBLE_EQ(two.length_m[1], find_preset("fma-2")->model.length_m);
 }
 
 TEST(BendRotation, IsARotationThatTiltsYTowardsD) {

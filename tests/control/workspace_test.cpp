@@ -17,6 +17,8 @@
 namespace softarm::control {
 namespace {
 
+const double kFmaL = find_preset("fma-1")->model.length_m;  // FMA length of the fma presets
+
 double s_of(double theta, double length_m) {
   return length_m / 3.0 * (std::sin(theta / 3.0) + std::sin(2.0 * theta / 3.0) + std::sin(theta));
 }
@@ -30,8 +32,8 @@ JointVars vars(double theta1, double phi1, double theta2 = 0.0, double phi2 = 0.
 
 TEST(Workspace, RestTip) {
   EXPECT_EQ(rest_tip(*find_preset("paper-sim")), Vec3(0.0, 1.0, 0.0));
-  EXPECT_NEAR((rest_tip(*find_preset("fma-1")) - Vec3(0.0, 0.03, 0.0)).norm(), 0.0, 1e-15);
-  EXPECT_NEAR((rest_tip(*find_preset("fma-2")) - Vec3(0.0, 0.06, 0.0)).norm(), 0.0, 1e-15);
+  EXPECT_NEAR((rest_tip(*find_preset("fma-1")) - Vec3(0.0, kFmaL, 0.0)).norm(), 0.0, 1e-15);
+  EXPECT_NEAR((rest_tip(*find_preset("fma-2")) - Vec3(0.0, 2 * kFmaL, 0.0)).norm(), 0.0, 1e-15);
 }
 
 TEST(Workspace, PaperSimInBoxTargetsAreReachedWithTheirJoints) {
@@ -90,23 +92,23 @@ TEST(Workspace, Fma1BehindTheBaseIsNearestAtRest) {
   EXPECT_FALSE(r.reachable);
   EXPECT_NEAR(r.distance_m, 0.01, 1e-9);
   EXPECT_NEAR(r.joints.theta_rad[0], 0.0, 1e-6);
-  EXPECT_NEAR((r.nearest_m - Vec3(0.0, 0.03, 0.0)).norm(), 0.0, 1e-7);
+  EXPECT_NEAR((r.nearest_m - Vec3(0.0, kFmaL, 0.0)).norm(), 0.0, 1e-7);
 }
 
 TEST(Workspace, Fma1AboveTheSectorIsNearestAtItsCorner) {
-  // (x*, z*) = (0, 3 cm): the sector's edge phi = 1.3 projects it to a length
-  // 0.03 cos(pi/2 - 1.3) = 2.89 cm > s_max = 2.28 cm, so the nearest point is the corner
+  // (x*, z*) = (0, L): the sector's edge phi = 1.3 projects it to a length
+  // L cos(pi/2 - 1.3) = 0.964 L > s_max = 0.760 L, so the nearest point is the corner
   // (s_max cos 1.3, s_max sin 1.3) at theta = 1.45, phi = 1.3.
   const Preset p = *find_preset("fma-1");
-  const double s_max = s_of(1.45, 0.03);
+  const double s_max = s_of(1.45, kFmaL);
   const Vec3 corner(s_max * std::cos(1.3), 0.0, s_max * std::sin(1.3));
-  const Reach r = reach(p, Vec3(0.0, 0.0, 0.03));
+  const Reach r = reach(p, Vec3(0.0, 0.0, kFmaL));
   EXPECT_FALSE(r.reachable);
   EXPECT_NEAR(r.joints.theta_rad[0], 1.45, 1e-9);
   EXPECT_NEAR(r.joints.phi_rad[0], 1.3, 1e-9);
   EXPECT_NEAR(r.nearest_m.x(), corner.x(), 1e-10);
   EXPECT_NEAR(r.nearest_m.z(), corner.z(), 1e-10);
-  EXPECT_NEAR(r.distance_m, std::hypot(corner.x(), 0.03 - corner.z()), 1e-10);
+  EXPECT_NEAR(r.distance_m, std::hypot(corner.x(), kFmaL - corner.z()), 1e-10);
 }
 
 TEST(Workspace, Fma2InBoxTargetsAreReached) {
@@ -173,14 +175,14 @@ TEST(Workspace, CoordinateRanges) {
   const Preset f1 = *find_preset("fma-1");
   const auto [x_lo, x_hi] = coordinate_range(f1, 0);
   EXPECT_NEAR(x_lo, 0.0, 1e-15);
-  EXPECT_NEAR(x_hi, s_of(1.45, 0.03), 1e-12);
+  EXPECT_NEAR(x_hi, s_of(1.45, kFmaL), 1e-12);
   const auto [z_lo, z_hi] = coordinate_range(f1, 1);
-  EXPECT_NEAR(z_lo, -s_of(1.45, 0.03) * std::sin(1.3), 1e-12);
-  EXPECT_NEAR(z_hi, s_of(1.45, 0.03) * std::sin(1.3), 1e-12);
+  EXPECT_NEAR(z_lo, -s_of(1.45, kFmaL) * std::sin(1.3), 1e-12);
+  EXPECT_NEAR(z_hi, s_of(1.45, kFmaL) * std::sin(1.3), 1e-12);
   // fma-2: y is largest straight (2 L); bent both ways it is lower than straight.
   const Preset f2 = *find_preset("fma-2");
   const auto [y_lo, y_hi] = coordinate_range(f2, 1);
-  EXPECT_NEAR(y_hi, 0.06, 1e-15);
+  EXPECT_NEAR(y_hi, 2 * kFmaL, 1e-15);
   EXPECT_LE(y_lo, tip_position(chain_model(f2), vars(1.45, 0.0, 1.45, 0.0)).y() + 1e-15);
   EXPECT_EQ(coordinate_range(f2, 3), (std::pair<double, double>{0.0, 0.0}));
 }
