@@ -3,12 +3,17 @@
 #include <Eigen/Geometry>
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <limits>
 #include <stdexcept>
 #include <string>
 
 namespace softarm::hardware {
 namespace {
+
+// MuJoCo prints its warnings (a diverging simulation) on stdout, which carries the JSON line of
+// `softarm simulate`; send them to stderr.
+void warning_to_stderr(const char* message) { std::fprintf(stderr, "mujoco: %s\n", message); }
 
 // Sim time is a sum of steps: compare schedule times with a margin far below one step.
 constexpr double kTimeEpsilon_s = 1e-9;
@@ -35,6 +40,7 @@ bool finite(double value) noexcept { return std::isfinite(value); }
 
 SimPlant::SimPlant(const control::PlantParams& params, Seconds control_period)
     : params_(params), control_period_s_(control_period.count()), rng_(params.tracker.seed) {
+  mju_user_warning = warning_to_stderr;
   const double h = params_.timestep_s;
   if (!(control_period_s_ > 0.0) || !finite(control_period_s_)) {
     throw std::invalid_argument("sim plant: control period must be > 0");

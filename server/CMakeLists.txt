@@ -5,3 +5,4 @@ target_link_libraries(softarm_server PUBLIC softarm_hardware softarm_db nlohmann
                       PRIVATE softarm_warnings)
 add_executable(softarm main.cpp)
 target_link_libraries(softarm PRIVATE softarm_server softarm_warnings)
+target_compile_definitions(softarm_server PUBLIC SOFTARM_VERSION="${PROJECT_VERSION}")

@@ -121,7 +121,7 @@ int run_simulate(const SimulateOptions& options) {
   spec.estimator = options.estimator;
   spec.rbfnn = options.rbfnn == "paper" ? preset->rbfnn_paper : preset->rbfnn_default;
   spec.mapping = options.mapping;
-  spec.duration_s = options.duration_s > 0.0 ? options.duration_s : 30.0;
+  spec.duration_s = options.duration_s > 0.0 ? options.duration_s : kDefaultSimulateDuration_s;
   if (options.force) {
     ForceEvent force;
     force.t0_s = options.force->t0_s;

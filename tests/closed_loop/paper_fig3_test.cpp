@@ -2,6 +2,7 @@
 // along +x from t = 75 s, 150 s, once with each estimator.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 
 #include "control/presets.hpp"
@@ -18,6 +19,7 @@ struct Fig3 {
   double entered_after_force_s = NAN;   // x stays within the band from here until 150 s
   double left_band_after_force = false; // the force pushed x out of the band
   double x_at_10_s = NAN;
+  double max_dev_after_force_m = 0.0;
   double x_end = NAN;
   control::RunMetrics metrics;
 };
@@ -41,6 +43,7 @@ Fig3 run_fig3(control::EstimatorKind estimator, const char* rbfnn_set) {
     const double x = s.tip_m.x();  // ideal sensing: measured = true
     in_band = std::abs(x - kTarget_m) <= kBand_m;
     if (s.t_s < 75.0 && !in_band) last_out_before = s.t_s;
+    if (s.t_s >= 75.0) out.max_dev_after_force_m = std::max(out.max_dev_after_force_m, std::abs(x - kTarget_m));
     if (s.t_s >= 75.0 && !in_band) {
       last_out_after = s.t_s;
       out.left_band_after_force = true;
@@ -59,6 +62,8 @@ TEST(PaperFig3, IntegralObserverSettlesBeforeTheForceAndRecovers) {
   EXPECT_LT(r.entered_before_force_s, 75.0) << "x not within 0.5 % of x* before the force";
   EXPECT_LT(r.entered_after_force_s, 150.0) << "x not back within 0.5 % by 150 s";
   EXPECT_NEAR(r.x_end, kTarget_m, kBand_m);
+  // The force does push the tip (by ~2 mm, inside the 0.5 % band: F L / k is small on this arm).
+  EXPECT_GT(r.max_dev_after_force_m, 1e-3);
   // Integral action: no steady-state error once the force is compensated.
   EXPECT_LT(r.metrics.axis[0].final_error_m, 1e-4);
 }
