@@ -93,28 +93,32 @@ void Regulator::set_estimator(EstimatorKind kind) noexcept {
 }
 
 void Regulator::reset(const Measurement& m) noexcept {
-  have_prev_frame_ = false;
   for (int j = 0; j < preset_.fmas; ++j) {
     estimate_[j] = FmaEstimate{};
     estimate_[j].phi_hat_rad = preset_.fixed_phi_rad[j];
     law_[j].reset();
     command_.fma[j] = FmaCommand{};
   }
+  // First the bending planes (from the measured bend), then the in-plane bends relative to them.
+  have_prev_frame_ = false;
   update_bending(m);
   for (int c = 0; c < preset_.channel_count; ++c) {
     const ObserverChannel& ch = preset_.channels[c];
-    double start = 0.0;
+    if (is_theta(ch)) continue;
+    // The bending plane of a straight FMA is undefined: start from the middle of its range.
+    const double measured = estimate_[ch.fma].theta_rad > 0.05 ? estimate_[ch.fma].phi_rad
+                                                               : 0.5 * (preset_.limits.phi_min_rad + preset_.limits.phi_max_rad);
+    variable(ch) = std::clamp(measured, preset_.limits.phi_min_rad, preset_.limits.phi_max_rad);
+  }
+  have_prev_frame_ = false;
+  update_bending(m);
+  for (int c = 0; c < preset_.channel_count; ++c) {
+    const ObserverChannel& ch = preset_.channels[c];
     if (is_theta(ch)) {
       const auto [lo, hi] = theta_range(preset_, ch.fma);
-      start = std::clamp(theta_plane_rad_[ch.fma], lo, hi);
-    } else {
-      // The bending plane of a straight FMA is undefined: start from the middle of its range.
-      const double measured = estimate_[ch.fma].theta_rad > 0.05 ? estimate_[ch.fma].phi_rad
-                                                                 : 0.5 * (preset_.limits.phi_min_rad + preset_.limits.phi_max_rad);
-      start = std::clamp(measured, preset_.limits.phi_min_rad, preset_.limits.phi_max_rad);
+      variable(ch) = std::clamp(theta_plane_rad_[ch.fma], lo, hi);
     }
-    variable(ch) = start;
-    observer_[c].reset(start);
+    observer_[c].reset(variable(ch));
     rbfnn_[c].clear();
   }
   // Start (11) at its equilibrium for the resting arm (u = 0, theta' = 0): whatever bends it

@@ -21,3 +21,5 @@ foreach(module control hardware db server closed_loop)
 endforeach()
 
 add_subdirectory(bench)
+target_compile_definitions(server_simulate_cli_test PRIVATE SOFTARM_BIN="$<TARGET_FILE:softarm>")
+add_dependencies(server_simulate_cli_test softarm)

@@ -165,6 +165,10 @@ TEST(Regulator, ResetStartsDeltaHatAtMinusKThetaOverNInKpa) {
   EXPECT_NEAR(b.est().phi_hat_rad, 0.0, 1e-12);
 }
 
+// Fails at the time of writing: reset() projects the measured bend on the plane phi_hat had
+// before the reset (fixed_phi_rad = 0) instead of the measured plane it then starts phi_hat at,
+// so theta_hat, delta_hat and the previous theta for theta' all start at theta cos(phi):
+// theta_hat = 0.5266, delta_hat = -72.63 kPa, and the first command is -8.8 kPa.
 TEST(Regulator, ResetInABentPlaneStartsAtEquilibriumSoTheFirstCommandIsZero) {
   // Held bent by 0.6 rad in plane 0.5 rad (> the phi gate), target = the tip where it is: the
   // estimates start at the measured (theta, phi) = (0.6, 0.5), so the commanded plane is the
@@ -175,9 +179,11 @@ TEST(Regulator, ResetInABentPlaneStartsAtEquilibriumSoTheFirstCommandIsZero) {
   const JointVars q = joints(0.6, 0.5);
   Bench b(p, q);
   EXPECT_NEAR(b.est().phi_hat_rad, 0.5, 1e-9);
+  EXPECT_NEAR(b.est().theta_hat_rad, 0.6, 1e-9);
   EXPECT_NEAR(b.est().delta_hat, -(6.0 / 1.45) * 0.6 / 3.0 * 100.0, 1e-6);
   b.reg.set_target(tip_position(chain_model(p), q));
   b.tick();
+  EXPECT_NEAR(b.est().theta_dot_rad_s, 0.0, 1e-9);  // the arm has not moved
   EXPECT_NEAR(b.cmd.fma[0].u, 0.0, 1e-6) << "kPa";
 }
 
@@ -220,8 +226,12 @@ TEST(Regulator, SwitchingFromAFittedRbfnnKeepsItsEstimate) {
     b.tick();
   }
   ASSERT_TRUE(b.reg.rbfnn_fitted());
+  // held at 0.3: the jump from the sweep's 1.1 rad saturates one command through kv/km theta';
+  // a second tick at rest clears it, so the anti-windup does not hold the next step back.
   b.q = joints(0.3);
   b.tick();
+  b.tick();
+  ASSERT_EQ(b.cmd.fma[0].saturated, 0);
   const double fitted = b.est().theta_hat_rad;
   // the fit is the inverse map: x(theta_hat) = 0.5 near theta = 0.81
   EXPECT_NEAR(fitted, paper_inverse(0.5), 5e-3);
@@ -310,7 +320,9 @@ TEST(Regulator, EstimatesStayWithinTheLimitsForHugeErrors) {
     EXPECT_EQ(b.est().theta_hat_rad, 0.0);
   }
   for (double z : {1.0, -1.0}) {
-    const JointVars q = joints(0.6, 0.5);
+    // in plane 0, the in-plane bend 0.6 cos(phi_hat) stays above the 0.1 rad phi gate up to
+    // |phi_hat| = 1.3 (0.6 cos 1.3 = 0.16), so only the limit stops phi_hat
+    const JointVars q = joints(0.6, 0.0);
     Bench b(fma, q);
     const Vec3 tip = tip_position(chain_model(fma), q);
     b.reg.set_target(Vec3(tip.x(), tip.y(), z));

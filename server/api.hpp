@@ -1,0 +1,93 @@
+// What the HTTP / WebSocket layer asks of the running controller (SPEC §5). The transport
+// (server/http_*.cpp) parses and checks request bodies into the typed requests below, handles
+// access (token, Origin, operator lease) and streams; an Api implementation (server/app.cpp)
+// does the rest. Every method is thread-safe and may be called from any network thread; none
+// blocks the control loop.
+#pragma once
+
+#include <nlohmann/json.hpp>
+
+#include <cstdint>
+#include <functional>
+#include <map>
+#include <optional>
+#include <string>
+#include <string_view>
+
+#include "control/types.hpp"
+
+namespace softarm::server {
+
+using Json = nlohmann::ordered_json;
+
+// status >= 400: body is {"error":{"code":..., "message":..., ...details}}.
+struct ApiResult {
+  int status = 200;
+  Json body = Json::object();
+};
+
+ApiResult api_error(int status, std::string code, std::string message, Json details = Json::object());
+
+struct GainsRequest {
+  std::map<std::string, double> gains;  // kp, km, kv, alpha, ki: any subset
+  bool force = false;                   // apply even if the stability report fails
+};
+
+struct EstimatorRequest {
+  control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
+  std::optional<std::string> rbfnn;     // "paper" | "default"
+};
+
+struct TargetRequest {
+  control::Vec3 target_m = control::Vec3::Zero();
+};
+
+struct TrialRequest {
+  std::string name;
+  control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
+  std::optional<control::Vec3> target_m;
+  std::optional<double> duration_s;
+  bool reset = true;                    // sim: back to rest first
+};
+
+struct DisturbanceRequest {
+  control::Vec3 force_n = control::Vec3::Zero();
+  double duration_s = 0.0;
+};
+
+class Api {
+ public:
+  virtual ~Api() = default;
+
+  virtual Json health() = 0;                  // {"status":"ok","version","preset","plant"}
+  virtual Json state() = 0;                   // the latest state message (SPEC §5)
+  virtual Json config() = 0;
+  virtual Json stability() = 0;
+  virtual ApiResult put_gains(const GainsRequest& request) = 0;       // 422 + report if unstable
+  virtual ApiResult put_estimator(const EstimatorRequest& request) = 0;
+  virtual ApiResult post_target(const TargetRequest& request) = 0;    // 422 + nearest if unreachable
+  virtual ApiResult post_trial(const TrialRequest& request) = 0;      // 201 {"id"}; 409 if running
+  virtual ApiResult stop_trial(std::int64_t id) = 0;
+  virtual ApiResult list_trials() = 0;
+  virtual ApiResult get_trial(std::int64_t id) = 0;
+  virtual ApiResult delete_trial(std::int64_t id) = 0;
+  virtual ApiResult post_disturbance(const DisturbanceRequest& request) = 0;  // 409 on hardware
+  virtual ApiResult post_estop() = 0;
+  virtual ApiResult post_estop_reset() = 0;
+  virtual std::string metrics_text() = 0;     // Prometheus text format
+
+  // Streams every sample of a trial as "csv" or "json" in chunks to sink (which returns false
+  // to stop, e.g. the client went away). Returns 404 before the first chunk if there is no
+  // such trial.
+  virtual ApiResult export_samples(std::int64_t id, std::string_view format,
+                                   const std::function<bool(std::string_view chunk)>& sink) = 0;
+  // PNG figure of a trial; query: signals, width, height, compare (another trial id).
+  virtual ApiResult plot_png(std::int64_t id, const std::map<std::string, std::string>& query,
+                             std::string& png) = 0;
+
+  // Events ({"type":"event","event":"trial"|"estimator"|"fault"|"estop",...}) as they happen,
+  // called from a non-real-time thread of the implementation.
+  virtual void on_event(std::function<void(const Json& event)> callback) = 0;
+};
+
+}  // namespace softarm::server

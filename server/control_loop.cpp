@@ -1,0 +1,219 @@
+#include "server/control_loop.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <stdexcept>
+
+#include "control/workspace.hpp"
+
+namespace softarm::server {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+int bucket_of(double period_s) noexcept {
+  int b = 0;
+  while (b < kPeriodBuckets - 1 && period_s > kPeriodBucketEdges_s[b]) ++b;
+  return b;
+}
+
+}  // namespace
+
+ControlLoop::ControlLoop(const control::Preset& preset, std::unique_ptr<hardware::Plant> plant,
+                         hardware::SimPlant* sim_plant, SampleSink* sink, LoopOptions options)
+    : preset_(preset), plant_(std::move(plant)), sim_(sim_plant), sink_(sink), options_(options) {
+  if (!plant_) throw std::invalid_argument("control loop: no plant");
+  if (!(options_.time_scale > 0.0) || !std::isfinite(options_.time_scale))
+    throw std::invalid_argument("control loop: time scale must be a positive number");
+  regulator_ = std::make_unique<control::Regulator>(preset_);
+  regulator_->set_target(control::rest_tip(preset_));
+}
+
+ControlLoop::~ControlLoop() { stop(); }
+
+void ControlLoop::start() {
+  if (running_.exchange(true)) return;
+  plant_->activate();
+  plant_->read(hardware::Seconds(0.0), hardware::Seconds(preset_.control_period_s), measurement_);
+  regulator_->reset(measurement_);
+  regulator_->set_target(control::rest_tip(preset_));
+  thread_ = std::thread([this] { run(); });
+}
+
+void ControlLoop::stop() {
+  if (!running_.exchange(false)) return;
+  if (thread_.joinable()) thread_.join();
+  plant_->deactivate();
+}
+
+bool ControlLoop::send(const LoopCommand& command) {
+  std::lock_guard lock(send_mutex_);
+  return commands_.push(command);
+}
+
+LoopState ControlLoop::state() {
+  std::lock_guard lock(read_mutex_);
+  return state_.read();
+}
+
+void ControlLoop::run() noexcept {
+  const auto period = std::chrono::duration_cast<Clock::duration>(
+      std::chrono::duration<double>(preset_.control_period_s / options_.time_scale));
+  auto deadline = Clock::now();
+  auto last = deadline;
+  while (running_.load(std::memory_order_relaxed)) {
+    deadline += period;
+    std::this_thread::sleep_until(deadline);
+    const auto now = Clock::now();
+    // Missed cycles are skipped, not made up: the plant gets one command per deadline kept.
+    if (now - deadline >= period) {
+      const auto missed = (now - deadline) / period;
+      overruns_ += missed;
+      deadline += missed * period;
+    }
+    const double period_wall_s = std::chrono::duration<double>(now - last).count();
+    last = now;
+    tick(period_wall_s);
+  }
+}
+
+void ControlLoop::tick(double period_wall_s) noexcept {
+  period_wall_s_ = period_wall_s;
+  ++histogram_[bucket_of(period_wall_s * options_.time_scale)];
+  if (ticks_ > 0) {
+    const double jitter = std::abs(period_wall_s - preset_.control_period_s / options_.time_scale);
+    jitter_sum_s_ += jitter;
+    jitter_square_sum_s2_ += jitter * jitter;
+    jitter_max_s_ = std::max(jitter_max_s_, jitter);
+  }
+  ++ticks_;
+  LoopCommand command;
+  while (commands_.pop(command)) apply(command);
+
+  // The simulated plant runs on its own clock, one control period per tick whatever the wall
+  // clock did; hardware gets the measured period.
+  const double period_s = options_.simulated ? preset_.control_period_s : period_wall_s;
+  const hardware::Seconds now(t_s_);
+  const hardware::Seconds period(period_s);
+
+  if (force_active_ && force_end_s_ > 0.0 && t_s_ >= force_end_s_ && sim_ != nullptr) {
+    sim_->set_tip_force(control::Vec3::Zero());
+    force_active_ = false;
+  }
+  const hardware::PlantStatus read_status = plant_->read(now, period, measurement_);
+  measurement_.period_s = period_s;
+  if (read_status == hardware::PlantStatus::kFault && mode_ != control::Mode::kFault) {
+    mode_ = control::Mode::kFault;
+    events_.push(LoopEvent{LoopEvent::Kind::kFault, trial_id_, t_s_, 1});
+    if (trial_id_ >= 0) end_trial(TrialEnd::kFault);
+  }
+  if (mode_ == control::Mode::kEstop || mode_ == control::Mode::kFault) {
+    command_ = control::Command{};  // vent: every chamber at 0
+    command_.fmas = preset_.fmas;
+  } else {
+    regulator_->update(measurement_, command_);
+  }
+  plant_->write(now, period, command_);
+
+  LoopState& state = state_.back();
+  control::Sample& s = state.sample;
+  s.seq = trial_id_ >= 0 ? trial_seq_ : ticks_;
+  s.t_s = t_s_;
+  s.mode = mode_;
+  s.estimator = regulator_->estimator();
+  s.tip_m = measurement_.tip[preset_.fmas - 1].position_m;
+  s.target_m = regulator_->target();
+  s.fmas = preset_.fmas;
+  s.fma = regulator_->estimates();
+  s.command = command_.fma;
+  s.has_true_tip = measurement_.has_true_tip;
+  s.true_tip_m = measurement_.true_tip_m;
+  if (trial_id_ >= 0) {
+    if (sink_ != nullptr && !sink_->push(trial_id_, s)) ++dropped_;
+    ++trial_seq_;
+    if (trial_ticks_ > 0 && trial_seq_ >= trial_ticks_) end_trial(TrialEnd::kCompleted);
+  }
+  state.trial_id = trial_id_;
+  state.trial_seq = trial_seq_;
+  state.ticks = ticks_;
+  state.overruns = overruns_;
+  state.dropped_samples = dropped_;
+  state.period_s = period_wall_s;
+  state.rate_hz = period_wall_s > 0.0 ? 1.0 / period_wall_s : 0.0;
+  state.frame_age_s = measurement_.frame_age_s;
+  state.force_active = force_active_;
+  state.period_histogram = histogram_;
+  state.jitter_sum_s = jitter_sum_s_;
+  state.jitter_square_sum_s2 = jitter_square_sum_s2_;
+  state.jitter_max_s = jitter_max_s_;
+  state_.publish();
+  t_s_ += period_s;
+}
+
+void ControlLoop::apply(const LoopCommand& c) noexcept {
+  using Kind = LoopCommand::Kind;
+  switch (c.kind) {
+    case Kind::kTarget:
+      regulator_->set_target(c.vec, c.has_joints ? &c.joints : nullptr);
+      break;
+    case Kind::kEstimator:
+      regulator_->set_estimator(c.estimator);
+      break;
+    case Kind::kGains:
+      regulator_->set_gains(c.gains);
+      break;
+    case Kind::kEstop:
+      if (mode_ != control::Mode::kEstop) {
+        mode_ = control::Mode::kEstop;
+        events_.push(LoopEvent{LoopEvent::Kind::kEstop, trial_id_, t_s_, 0});
+        if (trial_id_ >= 0) end_trial(TrialEnd::kEstop);
+      }
+      break;
+    case Kind::kEstopReset:
+      if (mode_ == control::Mode::kEstop || mode_ == control::Mode::kFault) {
+        // Start again from the measured state, holding the current target.
+        if (sim_ != nullptr && mode_ == control::Mode::kFault) sim_->reset();
+        mode_ = control::Mode::kIdle;
+        const control::Vec3 target = regulator_->target();
+        regulator_->reset(measurement_);
+        regulator_->set_target(target);
+      }
+      break;
+    case Kind::kForce:
+      if (sim_ != nullptr) {
+        sim_->set_tip_force(c.vec);
+        force_active_ = c.vec.squaredNorm() > 0.0;
+        force_end_s_ = c.duration_s > 0.0 ? t_s_ + c.duration_s : 0.0;
+      }
+      break;
+    case Kind::kTrialStart:
+      if (mode_ == control::Mode::kEstop || mode_ == control::Mode::kFault) break;
+      if (c.reset && sim_ != nullptr) {
+        sim_->reset();
+        force_active_ = false;
+        t_s_ = 0.0;
+        sim_->read(hardware::Seconds(0.0), hardware::Seconds(preset_.control_period_s), measurement_);
+        regulator_->reset(measurement_);
+      }
+      regulator_->set_estimator(c.estimator);
+      if (c.has_joints) regulator_->set_target(c.vec, &c.joints);
+      trial_id_ = c.trial_id;
+      trial_seq_ = 0;
+      dropped_ = 0;
+      trial_ticks_ = c.duration_s > 0.0 ? std::llround(c.duration_s / preset_.control_period_s) : 0;
+      mode_ = control::Mode::kRunning;
+      break;
+    case Kind::kTrialStop:
+      if (trial_id_ >= 0 && (c.trial_id < 0 || c.trial_id == trial_id_)) end_trial(TrialEnd::kStopped);
+      break;
+  }
+}
+
+void ControlLoop::end_trial(TrialEnd how) noexcept {
+  events_.push(LoopEvent{LoopEvent::Kind::kTrialEnded, trial_id_, t_s_, static_cast<int>(how)});
+  trial_id_ = -1;
+  trial_ticks_ = 0;
+  if (mode_ == control::Mode::kRunning) mode_ = control::Mode::kIdle;
+}
+
+}  // namespace softarm::server

@@ -1,0 +1,147 @@
+// The real-time control loop of `softarm serve`: its own thread, an absolute-deadline schedule,
+// the measured period, missed cycles skipped and counted. Inside the loop: no allocation, no
+// blocking lock, no I/O, no logging. Commands come in through a lock-free ring, the newest state
+// goes out through a triple buffer, every sample of a trial goes to a SampleSink (the DB
+// writer's ring) and loop events (trial ended, e-stop, fault) through another ring.
+#pragma once
+
+#include <atomic>
+#include <chrono>
+#include <cstdint>
+#include <memory>
+#include <mutex>
+#include <thread>
+
+#include "control/params.hpp"
+#include "control/regulator.hpp"
+#include "control/types.hpp"
+#include "hardware/plant.hpp"
+#include "hardware/sim_plant.hpp"
+#include "server/handoff.hpp"
+
+namespace softarm::server {
+
+// Where the loop hands every sample of a running trial. push() is real-time safe: it never
+// blocks and returns false (counted as dropped) when full.
+class SampleSink {
+ public:
+  virtual ~SampleSink() = default;
+  virtual bool push(std::int64_t trial_id, const control::Sample& sample) noexcept = 0;
+};
+
+struct LoopCommand {
+  enum class Kind : std::uint8_t {
+    kTarget, kEstimator, kGains, kEstop, kEstopReset, kForce, kTrialStart, kTrialStop
+  };
+  Kind kind = Kind::kTarget;
+  control::Vec3 vec = control::Vec3::Zero();  // target (m) or force (N)
+  control::JointVars joints{};                // the model's inverse kinematics of a target
+  bool has_joints = false;
+  control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
+  control::Gains gains{};
+  double duration_s = 0.0;                    // force or trial duration; 0 = unlimited
+  std::int64_t trial_id = -1;
+  bool reset = false;                         // trial start: sim plant back to rest first
+};
+
+struct LoopEvent {
+  enum class Kind : std::uint8_t { kTrialEnded, kEstop, kFault, kDropped };
+  Kind kind = Kind::kTrialEnded;
+  std::int64_t trial_id = -1;
+  double t_s = 0.0;
+  int code = 0;                               // trial end status or fault code
+};
+
+// Trial end statuses carried by LoopEvent::code.
+enum class TrialEnd : int { kCompleted = 0, kStopped = 1, kEstop = 2, kFault = 3 };
+
+inline constexpr int kPeriodBuckets = 12;     // loop period histogram, see kPeriodBucketEdges_s
+inline constexpr std::array<double, kPeriodBuckets - 1> kPeriodBucketEdges_s{
+    0.0002, 0.0005, 0.0008, 0.0009, 0.00095, 0.001, 0.00105, 0.0011, 0.0012, 0.0015, 0.002};
+
+struct LoopState {
+  control::Sample sample{};
+  std::int64_t trial_id = -1;
+  std::int64_t trial_seq = 0;                 // samples of the current trial so far
+  std::int64_t ticks = 0;
+  std::int64_t overruns = 0;                  // missed cycles, skipped
+  std::int64_t dropped_samples = 0;           // samples the sink refused (this trial)
+  double rate_hz = 0.0;                       // from the measured period (wall clock)
+  double period_s = 0.0;                      // last measured period (wall clock)
+  double frame_age_s = 0.0;
+  bool force_active = false;
+  std::array<std::int64_t, kPeriodBuckets> period_histogram{};  // counts since start
+  // |measured - nominal| wall period since start: the loop's timing error
+  double jitter_sum_s = 0.0;
+  double jitter_square_sum_s2 = 0.0;
+  double jitter_max_s = 0.0;
+};
+
+struct LoopOptions {
+  double time_scale = 1.0;                    // sim runs this many times faster than wall clock
+  bool simulated = true;
+};
+
+class ControlLoop {
+ public:
+  // plant: owned; sim_plant: the same object if it is the simulated plant (disturbances, reset).
+  ControlLoop(const control::Preset& preset, std::unique_ptr<hardware::Plant> plant,
+              hardware::SimPlant* sim_plant, SampleSink* sink, LoopOptions options);
+  ~ControlLoop();
+  ControlLoop(const ControlLoop&) = delete;
+  ControlLoop& operator=(const ControlLoop&) = delete;
+
+  void start();  // activates the plant, starts the thread
+  void stop();   // joins the thread, deactivates the plant
+
+  // Any thread; serialised by a mutex on this (non-real-time) side. False if the ring is full.
+  bool send(const LoopCommand& command);
+  // Any thread: a copy of the newest state.
+  LoopState state();
+  // One consumer thread: loop events in order.
+  bool next_event(LoopEvent& out) noexcept { return events_.pop(out); }
+
+  const control::Preset& preset() const noexcept { return preset_; }
+
+ private:
+  void run() noexcept;
+  void tick(double period_wall_s) noexcept;
+  void apply(const LoopCommand& command) noexcept;
+  void end_trial(TrialEnd how) noexcept;
+
+  control::Preset preset_;
+  std::unique_ptr<hardware::Plant> plant_;
+  hardware::SimPlant* sim_ = nullptr;
+  SampleSink* sink_ = nullptr;
+  LoopOptions options_;
+  std::unique_ptr<control::Regulator> regulator_;
+
+  std::thread thread_;
+  std::atomic<bool> running_{false};
+  std::mutex send_mutex_;
+  std::mutex read_mutex_;
+  SpscRing<LoopCommand, 256> commands_;
+  SpscRing<LoopEvent, 256> events_;
+  TripleBuffer<LoopState> state_;
+
+  // loop-thread state
+  control::Measurement measurement_{};
+  control::Command command_{};
+  control::Mode mode_ = control::Mode::kIdle;
+  double t_s_ = 0.0;                          // plant time
+  std::int64_t trial_id_ = -1;
+  std::int64_t trial_seq_ = 0;
+  std::int64_t trial_ticks_ = 0;              // samples the trial lasts; 0 = until stopped
+  double force_end_s_ = 0.0;
+  bool force_active_ = false;
+  std::int64_t ticks_ = 0;
+  std::int64_t overruns_ = 0;
+  std::int64_t dropped_ = 0;
+  double period_wall_s_ = 0.0;
+  std::array<std::int64_t, kPeriodBuckets> histogram_{};
+  double jitter_sum_s_ = 0.0;
+  double jitter_square_sum_s2_ = 0.0;
+  double jitter_max_s_ = 0.0;
+};
+
+}  // namespace softarm::server

@@ -1,0 +1,160 @@
+// The real-time loop on the simulated plant, sped up: commands reach the controller, the tip
+// converges, every sample of a trial reaches the sink with seq contiguous, e-stop vents.
+#include "server/control_loop.hpp"
+
+#include <gtest/gtest.h>
+
+#include <chrono>
+#include <mutex>
+#include <thread>
+#include <vector>
+
+#include "control/presets.hpp"
+#include "control/workspace.hpp"
+#include "tests/closed_loop/reach_support.hpp"
+
+namespace softarm::server {
+namespace {
+
+using namespace std::chrono_literals;
+
+struct RecordingSink final : SampleSink {
+  bool push(std::int64_t trial_id, const control::Sample& s) noexcept override {
+    if (refuse) return false;
+    trial_ids.push_back(trial_id);  // the test reserves capacity: no allocation in the loop
+    seqs.push_back(s.seq);
+    return true;
+  }
+  std::vector<std::int64_t> trial_ids;
+  std::vector<std::int64_t> seqs;
+  bool refuse = false;
+};
+
+std::unique_ptr<ControlLoop> make_loop(const char* preset_name, SampleSink* sink, double time_scale) {
+  const control::Preset preset = *control::find_preset(preset_name);
+  auto plant = std::make_unique<hardware::SimPlant>(preset.plant, hardware::Seconds(preset.control_period_s));
+  hardware::SimPlant* sim = plant.get();
+  return std::make_unique<ControlLoop>(preset, std::move(plant), sim, sink, LoopOptions{time_scale, true});
+}
+
+template <typename Pred>
+bool wait_for(ControlLoop& loop, Pred pred, std::chrono::milliseconds timeout) {
+  const auto end = std::chrono::steady_clock::now() + timeout;
+  while (std::chrono::steady_clock::now() < end) {
+    if (pred(loop.state())) return true;
+    std::this_thread::sleep_for(2ms);
+  }
+  return false;
+}
+
+TEST(ControlLoop, TrialReachesTargetAndEverySampleReachesTheSink) {
+  RecordingSink sink;
+  sink.trial_ids.reserve(1 << 20);
+  sink.seqs.reserve(1 << 20);
+  auto loop = make_loop("fma-1", &sink, 5.0);  // 5x faster than real time
+  loop->start();
+  const control::Preset& preset = loop->preset();
+  const control::Vec3 target = testing::model_tip(preset, 0.8, 0.3);
+  const control::Reach reach = control::reach(preset, target);
+  LoopCommand start;
+  start.kind = LoopCommand::Kind::kTrialStart;
+  start.trial_id = 7;
+  start.vec = target;
+  start.joints = reach.joints;
+  start.has_joints = true;
+  start.duration_s = 6.0;  // sim seconds
+  start.reset = true;
+  ASSERT_TRUE(loop->send(start));
+  LoopEvent event;
+  bool ended = false;
+  const auto deadline = std::chrono::steady_clock::now() + 10s;
+  while (!ended && std::chrono::steady_clock::now() < deadline) {
+    while (loop->next_event(event)) ended |= event.kind == LoopEvent::Kind::kTrialEnded && event.trial_id == 7;
+    std::this_thread::sleep_for(5ms);
+  }
+  const LoopState state = loop->state();
+  loop->stop();
+  ASSERT_TRUE(ended);
+  EXPECT_EQ(event.code, static_cast<int>(TrialEnd::kCompleted));
+  // 6 s at 1 kHz, seq 0..5999 without gaps, all tagged with the trial
+  ASSERT_EQ(sink.seqs.size(), 6000u);
+  for (std::size_t i = 0; i < sink.seqs.size(); ++i) {
+    ASSERT_EQ(sink.seqs[i], static_cast<std::int64_t>(i));
+    ASSERT_EQ(sink.trial_ids[i], 7);
+  }
+  EXPECT_LT(testing::regulated_error(preset, state.sample.true_tip_m, target), 1e-3);
+  EXPECT_EQ(state.trial_id, -1);
+  EXPECT_EQ(state.sample.mode, control::Mode::kIdle);
+}
+
+TEST(ControlLoop, EstopVentsAndStopsTheTrialUntilReset) {
+  RecordingSink sink;
+  sink.trial_ids.reserve(1 << 20);
+  sink.seqs.reserve(1 << 20);
+  auto loop = make_loop("fma-1", &sink, 4.0);
+  loop->start();
+  LoopCommand target;
+  target.kind = LoopCommand::Kind::kTarget;
+  target.vec = testing::model_tip(loop->preset(), 0.8, 0.0);
+  target.joints = control::reach(loop->preset(), target.vec).joints;
+  target.has_joints = true;
+  loop->send(target);
+  LoopCommand start;
+  start.kind = LoopCommand::Kind::kTrialStart;
+  start.trial_id = 1;
+  loop->send(start);
+  ASSERT_TRUE(wait_for(*loop, [](const LoopState& s) { return s.sample.command[0].u > 20.0; }, 5s));
+  LoopCommand estop;
+  estop.kind = LoopCommand::Kind::kEstop;
+  loop->send(estop);
+  ASSERT_TRUE(wait_for(*loop, [](const LoopState& s) { return s.sample.mode == control::Mode::kEstop; }, 2s));
+  const LoopState vented = loop->state();
+  for (double p : vented.sample.command[0].pressure_kpa) EXPECT_EQ(p, 0.0);
+  EXPECT_EQ(vented.trial_id, -1);
+  // a trial cannot start while e-stopped
+  start.trial_id = 2;
+  loop->send(start);
+  std::this_thread::sleep_for(50ms);
+  EXPECT_EQ(loop->state().trial_id, -1);
+  LoopCommand reset;
+  reset.kind = LoopCommand::Kind::kEstopReset;
+  loop->send(reset);
+  ASSERT_TRUE(wait_for(*loop, [](const LoopState& s) { return s.sample.mode == control::Mode::kIdle; }, 2s));
+  bool saw_estop = false, saw_end = false;
+  LoopEvent e;
+  while (loop->next_event(e)) {
+    saw_estop |= e.kind == LoopEvent::Kind::kEstop;
+    saw_end |= e.kind == LoopEvent::Kind::kTrialEnded && e.trial_id == 1 && e.code == static_cast<int>(TrialEnd::kEstop);
+  }
+  loop->stop();
+  EXPECT_TRUE(saw_estop);
+  EXPECT_TRUE(saw_end);
+}
+
+TEST(ControlLoop, RefusedSamplesAreCounted) {
+  RecordingSink sink;
+  sink.refuse = true;
+  auto loop = make_loop("paper-sim", &sink, 10.0);
+  loop->start();
+  LoopCommand start;
+  start.kind = LoopCommand::Kind::kTrialStart;
+  start.trial_id = 3;
+  loop->send(start);
+  ASSERT_TRUE(wait_for(*loop, [](const LoopState& s) { return s.dropped_samples > 100; }, 3s));
+  loop->stop();
+}
+
+TEST(ControlLoop, RunsNearItsRateAndCountsItsPeriods) {
+  auto loop = make_loop("paper-sim", nullptr, 1.0);
+  loop->start();
+  std::this_thread::sleep_for(300ms);
+  const LoopState s = loop->state();
+  loop->stop();
+  EXPECT_GT(s.ticks, 200);  // ~300 at 1 kHz; a loaded machine may skip some
+  std::int64_t counted = 0;
+  for (auto c : s.period_histogram) counted += c;
+  EXPECT_EQ(counted, s.ticks);
+}
+
+}  // namespace
+}  // namespace softarm::server

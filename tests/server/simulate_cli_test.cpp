@@ -1,0 +1,303 @@
+// End to end: the real `softarm` binary, run as a user would, in a temporary directory. Checks
+// what a user sees: exit codes, the one JSON line of SPEC §6 on stdout, the CSV columns and rows,
+// error messages on stderr, progress.
+#include <fcntl.h>
+#include <spawn.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <string>
+#include <vector>
+
+extern char** environ;
+
+#ifndef SOFTARM_BIN
+#error "SOFTARM_BIN (path of the softarm executable) must be defined by the build"
+#endif
+
+namespace softarm {
+namespace {
+
+namespace fs = std::filesystem;
+using ::testing::HasSubstr;
+using ::testing::StartsWith;
+using Json = nlohmann::json;
+
+struct Outcome {
+  int exit_code = -1;  // -1: killed by a signal or not started
+  std::string out;
+  std::string err;
+};
+
+std::string slurp(const fs::path& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::ostringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+std::vector<std::string> split(const std::string& text, char sep) {
+  std::vector<std::string> parts;
+  std::string item;
+  std::istringstream in(text);
+  while (std::getline(in, item, sep)) parts.push_back(item);
+  if (!text.empty() && text.back() == sep) parts.emplace_back();
+  return parts;
+}
+
+std::vector<std::string> lines_of(const std::string& text) {
+  std::vector<std::string> lines = split(text, '\n');
+  if (!lines.empty() && lines.back().empty()) lines.pop_back();
+  return lines;
+}
+
+class SimulateCli : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    std::string pattern = (fs::temp_directory_path() / "softarm_cli_XXXXXX").string();
+    ASSERT_NE(mkdtemp(pattern.data()), nullptr) << "mkdtemp failed";
+    dir_ = pattern;
+  }
+  void TearDown() override {
+    std::error_code ec;
+    fs::remove_all(dir_, ec);
+  }
+
+  // Runs softarm with args, stdin from /dev/null, stdout and stderr to files in the temp dir.
+  Outcome run(const std::vector<std::string>& args) {
+    const fs::path out_path = dir_ / "stdout.txt";
+    const fs::path err_path = dir_ / "stderr.txt";
+    posix_spawn_file_actions_t actions;
+    posix_spawn_file_actions_init(&actions);
+    posix_spawn_file_actions_addopen(&actions, 0, "/dev/null", O_RDONLY, 0);
+    posix_spawn_file_actions_addopen(&actions, 1, out_path.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+    posix_spawn_file_actions_addopen(&actions, 2, err_path.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+    std::vector<std::string> argv_strings = {SOFTARM_BIN};
+    argv_strings.insert(argv_strings.end(), args.begin(), args.end());
+    std::vector<char*> argv;
+    for (std::string& a : argv_strings) argv.push_back(a.data());
+    argv.push_back(nullptr);
+
+    Outcome o;
+    pid_t pid = 0;
+    const int rc = posix_spawn(&pid, SOFTARM_BIN, &actions, nullptr, argv.data(), environ);
+    posix_spawn_file_actions_destroy(&actions);
+    if (rc != 0) {
+      ADD_FAILURE() << "posix_spawn " << SOFTARM_BIN << " failed: " << rc;
+      return o;
+    }
+    int status = 0;
+    while (waitpid(pid, &status, 0) < 0) {
+      if (errno != EINTR) {
+        ADD_FAILURE() << "waitpid failed";
+        return o;
+      }
+    }
+    if (WIFEXITED(status)) o.exit_code = WEXITSTATUS(status);
+    o.out = slurp(out_path);
+    o.err = slurp(err_path);
+    return o;
+  }
+
+  std::string path(const std::string& name) const { return (dir_ / name).string(); }
+
+  fs::path dir_;
+};
+
+// SPEC §6 column list, written out here rather than taken from db::sample_columns.
+std::vector<std::string> expected_columns(int fmas) {
+  std::vector<std::string> c = {"seq",     "t_s",     "mode",       "estimator",  "tip_x_m",
+                                "tip_y_m", "tip_z_m", "target_x_m", "target_y_m", "target_z_m"};
+  const std::vector<std::string> fma1 = {"theta1_rad", "phi1_rad", "theta_hat1_rad", "phi_hat1_rad", "u1",
+                                         "delta_hat1", "p11_kpa",  "p12_kpa",        "p13_kpa"};
+  const std::vector<std::string> fma2 = {"theta2_rad", "phi2_rad", "theta_hat2_rad", "phi_hat2_rad", "u2",
+                                         "delta_hat2", "p21_kpa",  "p22_kpa",        "p23_kpa"};
+  c.insert(c.end(), fma1.begin(), fma1.end());
+  if (fmas == 2) c.insert(c.end(), fma2.begin(), fma2.end());
+  c.insert(c.end(), {"true_tip_x_m", "true_tip_y_m", "true_tip_z_m"});
+  return c;
+}
+
+const char* const kAxisKeys[] = {"final_error_m", "overshoot_pct",   "rise_time_s",
+                                 "settling_time_s", "rmse_m",        "iae_m_s"};
+
+TEST_F(SimulateCli, PaperSimRunPrintsOneMetricsLineAndWritesEverySample) {
+  const std::string csv_path = path("run.csv");
+  const Outcome o = run({"simulate", "--preset", "paper-sim", "--estimator", "integral", "--target", "0.5",
+                         "--duration", "5", "--out", csv_path, "--quiet"});
+  ASSERT_EQ(o.exit_code, 0) << o.err;
+  EXPECT_EQ(o.err, "") << "--quiet prints nothing on stderr";
+
+  // stdout: exactly one line, a JSON object with the keys of SPEC §6
+  const std::vector<std::string> out_lines = lines_of(o.out);
+  ASSERT_EQ(out_lines.size(), 1u) << o.out;
+  ASSERT_FALSE(o.out.empty());
+  EXPECT_EQ(o.out.back(), '\n');
+  Json metrics;
+  ASSERT_NO_THROW(metrics = Json::parse(out_lines[0])) << out_lines[0];
+  ASSERT_TRUE(metrics.is_object());
+  for (const char* axis : {"x", "y", "z"}) {
+    ASSERT_TRUE(metrics.contains(axis)) << axis;
+    ASSERT_TRUE(metrics[axis].is_object()) << axis;
+    for (const char* key : kAxisKeys) EXPECT_TRUE(metrics[axis].contains(key)) << axis << "." << key;
+  }
+  // paper-sim regulates x only: y and z do not apply
+  for (const char* axis : {"y", "z"}) {
+    for (const char* key : kAxisKeys) EXPECT_TRUE(metrics[axis][key].is_null()) << axis << "." << key;
+  }
+  for (const char* key : {"final_error_m", "rmse_m", "iae_m_s"}) {
+    EXPECT_TRUE(metrics["x"][key].is_number()) << "x." << key;
+  }
+  EXPECT_EQ(metrics["samples"], 5000);
+  EXPECT_EQ(metrics["dropped_samples"], 0);
+  EXPECT_EQ(metrics["sim_time_s"], 5.0);
+  ASSERT_TRUE(metrics["wall_time_s"].is_number());
+  ASSERT_TRUE(metrics["realtime_factor"].is_number());
+  const double wall_s = metrics["wall_time_s"].get<double>();
+  EXPECT_GT(wall_s, 0.0);
+  EXPECT_NEAR(metrics["realtime_factor"].get<double>(), 5.0 / wall_s, 1e-9 * 5.0 / wall_s);
+
+  // CSV: the SPEC §6 header for one FMA plus the true tip, then one row per tick
+  const std::vector<std::string> rows = lines_of(slurp(csv_path));
+  ASSERT_FALSE(rows.empty());
+  const std::vector<std::string> columns = expected_columns(1);
+  EXPECT_EQ(split(rows[0], ','), columns);
+  ASSERT_EQ(rows.size(), 5001u);
+  double sum_sq = 0.0;
+  double iae = 0.0;
+  double last_error = 0.0;
+  for (std::size_t i = 1; i < rows.size(); ++i) {
+    const std::vector<std::string> f = split(rows[i], ',');
+    ASSERT_EQ(f.size(), columns.size()) << "row " << i << ": " << rows[i];
+    const long seq = std::stol(f[0]);
+    ASSERT_EQ(seq, static_cast<long>(i - 1)) << "seq has a gap or is out of order";
+    ASSERT_DOUBLE_EQ(std::stod(f[1]), static_cast<double>(seq) * 0.001) << "row " << i;
+    ASSERT_EQ(f[2], "running");
+    ASSERT_EQ(f[3], "integral");
+    ASSERT_EQ(std::stod(f[7]), 0.5) << "target_x_m";
+    // the metrics of the JSON line are those of these rows (x = column 4, x* = column 7)
+    const double error = std::abs(std::stod(f[7]) - std::stod(f[4]));
+    sum_sq += error * error;
+    iae += error * 0.001;
+    last_error = error;
+  }
+  EXPECT_NEAR(metrics["x"]["final_error_m"].get<double>(), last_error, 1e-12);
+  EXPECT_NEAR(metrics["x"]["rmse_m"].get<double>(), std::sqrt(sum_sq / 5000.0), 1e-9);
+  EXPECT_NEAR(metrics["x"]["iae_m_s"].get<double>(), iae, 1e-9);
+}
+
+TEST_F(SimulateCli, Fma2CsvHasTheSecondFmasColumns) {
+  const std::string csv_path = path("fma2.csv");
+  const Outcome o = run({"simulate", "--preset", "fma-2", "--duration", "0.05", "--out", csv_path, "--quiet"});
+  ASSERT_EQ(o.exit_code, 0) << o.err;
+  const std::vector<std::string> rows = lines_of(slurp(csv_path));
+  ASSERT_EQ(rows.size(), 51u);
+  EXPECT_EQ(split(rows[0], ','), expected_columns(2));
+  for (std::size_t i = 1; i < rows.size(); ++i) {
+    EXPECT_EQ(split(rows[i], ',').size(), expected_columns(2).size()) << "row " << i;
+  }
+  const Json metrics = Json::parse(lines_of(o.out).at(0));
+  EXPECT_EQ(metrics["samples"], 50);
+  // fma-2 regulates x, y and z
+  for (const char* axis : {"x", "y", "z"}) EXPECT_TRUE(metrics[axis]["rmse_m"].is_number()) << axis;
+}
+
+// A bad command line: exit status 2 and one message that starts with "softarm:".
+void expect_refused(const Outcome& o, const std::string& names) {
+  EXPECT_EQ(o.exit_code, 2) << o.err;
+  EXPECT_THAT(o.err, StartsWith("softarm:"));
+  EXPECT_THAT(o.err, HasSubstr(names));
+  EXPECT_EQ(o.out, "") << "nothing on stdout for a refused command";
+}
+
+TEST_F(SimulateCli, BadInputIsRefusedWithExitCode2) {
+  expect_refused(run({"simulate", "--preset", "nope", "--quiet"}), "unknown preset 'nope'");
+  expect_refused(run({"simulate", "--bogus", "--quiet"}), "unknown option '--bogus'");
+  expect_refused(run({"simulate", "--target", "nan", "--quiet"}), "--target");
+  expect_refused(run({"simulate", "--target", "nan", "--quiet"}), "finite");
+  expect_refused(run({"simulate", "--gains", "kp=-1", "--quiet"}), "kp");
+  expect_refused(run({"simulate", "--duration", "0", "--quiet"}), "--duration");
+  expect_refused(run({"check-gains", "--preset", "nope"}), "unknown preset");
+}
+
+TEST_F(SimulateCli, UnreachableTargetNamesTheNearestReachablePoint) {
+  // A 1 m arm cannot put its tip at x = 5 m.
+  const std::string csv_path = path("never.csv");
+  const Outcome o = run({"simulate", "--preset", "paper-sim", "--target", "5", "--out", csv_path, "--quiet"});
+  expect_refused(o, "nearest reachable point");
+  EXPECT_THAT(o.err, HasSubstr("outside the reachable workspace"));
+  EXPECT_FALSE(fs::exists(csv_path)) << "a refused run writes no CSV";
+}
+
+TEST_F(SimulateCli, CheckGainsReportsPassAndFail) {
+  {
+    const Outcome o = run({"check-gains", "--preset", "fma-1"});
+    ASSERT_EQ(o.exit_code, 0) << o.err;
+    const std::vector<std::string> lines = lines_of(o.out);
+    ASSERT_EQ(lines.size(), 1u) << o.out;
+    const Json report = Json::parse(lines[0]);
+    EXPECT_EQ(report["ok"], true);
+    EXPECT_EQ(report["preset"], "fma-1");
+  }
+  {
+    // km R = 1 * 0.1 = 0.1 <= 1/3: (23a) alpha^2 - 4 alpha + 1 + 1/(km R) < 0 has no solution
+    const Outcome o = run({"check-gains", "--preset", "paper-sim", "--gains", "km=1,kv=10"});
+    EXPECT_EQ(o.exit_code, 1) << o.err;
+    const Json report = Json::parse(lines_of(o.out).at(0));
+    EXPECT_EQ(report["ok"], false);
+    EXPECT_EQ(report["alpha_interval_exists"], false);
+    EXPECT_EQ(report["gains"]["km"], 1.0);
+    bool found = false;
+    for (const Json& q : report["inequalities"]) {
+      if (q["id"] == "23a") {
+        found = true;
+        EXPECT_EQ(q["holds"], false);
+      }
+    }
+    EXPECT_TRUE(found) << "no inequality 23a in the report";
+  }
+}
+
+TEST_F(SimulateCli, LongRunShowsProgressOnStderrOnly) {
+  // Progress is throttled to one update per 0.5 s of wall time: on a fast machine the paper's
+  // 150 s run (~0.3 s) ends before the first one, so the run is made long enough to show some.
+  const Outcome o = run({"simulate", "--preset", "paper-sim", "--target", "0.5", "--duration", "1500"});
+  ASSERT_EQ(o.exit_code, 0) << o.err;
+  ASSERT_EQ(lines_of(o.out).size(), 1u) << "progress must not reach stdout: " << o.out;
+  const Json metrics = Json::parse(lines_of(o.out)[0]);
+  EXPECT_EQ(metrics["samples"], 1500000);
+  const double wall_s = metrics["wall_time_s"].get<double>();
+  if (wall_s < 0.75) {
+    GTEST_SKIP() << "the run took only " << wall_s << " s, too fast for a progress update";
+  }
+  EXPECT_THAT(o.err, HasSubstr("simulate: "));
+  EXPECT_THAT(o.err, HasSubstr(" %"));
+  EXPECT_THAT(o.err, HasSubstr("simulate: 100 %"));
+}
+
+TEST_F(SimulateCli, PaperDurationRunWithoutQuietKeepsStdoutClean) {
+  // The brief's 150 s paper-sim run: whatever progress appears goes to stderr.
+  const Outcome o = run({"simulate", "--preset", "paper-sim", "--target", "0.5", "--duration", "150"});
+  ASSERT_EQ(o.exit_code, 0) << o.err;
+  ASSERT_EQ(lines_of(o.out).size(), 1u) << o.out;
+  EXPECT_EQ(Json::parse(lines_of(o.out)[0])["samples"], 150000);
+  const double wall_s = Json::parse(lines_of(o.out)[0])["wall_time_s"].get<double>();
+  if (!o.err.empty()) {
+    EXPECT_THAT(o.err, StartsWith("\rsimulate: "));
+  }
+  std::cout << "[          ] 150 s of paper-sim took " << wall_s << " s wall; stderr "
+            << (o.err.empty() ? "empty" : "has progress") << '\n';
+}
+
+}  // namespace
+}  // namespace softarm
