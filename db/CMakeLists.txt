@@ -1,3 +1,9 @@
+# SQLite trial log: schema and migrations, the trial writer thread, CSV/JSON export.
+# Depends on control's plain types only (control/types.hpp), SQLite3 and nlohmann_json.
+find_package(SQLite3 REQUIRED)
+find_package(Threads REQUIRED)
 file(GLOB SOFTARM_DB_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
 add_library(softarm_db STATIC ${SOFTARM_DB_SOURCES})
-target_link_libraries(softarm_db PUBLIC softarm_control PRIVATE softarm_warnings)
+# SQLite is public so tests (and tools) can inspect a database file with the C API.
+target_link_libraries(softarm_db PUBLIC softarm_control SQLite::SQLite3 Threads::Threads
+                      PRIVATE nlohmann_json::nlohmann_json softarm_warnings)

@@ -275,10 +275,7 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args) {
        }},
       {"--out", "FILE", [&](const std::string& v) { o.out = v; }},
       {"--db", "FILE", [&](const std::string& v) { o.db = v; }},
-      {"--plot", "FILE",
-       [&](const std::string&) {
-         throw CliError("--plot is not available yet: --plot needs the plotting code of the server issue");
-       }},
+      {"--plot", "FILE", [&](const std::string& v) { o.plot = v; }},
       {"--seed", "N",
        [&](const std::string& v) {
          const std::string_view t = trim(v);
@@ -314,6 +311,66 @@ CheckGainsOptions parse_check_gains(const std::vector<std::string>& args) {
   return o;
 }
 
+ServeOptions parse_serve(const std::vector<std::string>& args) {
+  ServeOptions o;
+  const std::vector<OptionSpec> specs = {
+      {"--preset", "P", [&](const std::string& v) { check_preset(v); o.preset = v; }},
+      {"--plant", "sim|hardware",
+       [&](const std::string& v) {
+         if (v != "sim" && v != "hardware") throw CliError("--plant must be sim or hardware, not '" + v + "'");
+         o.plant = v;
+       }},
+      {"--config", "FILE", [&](const std::string& v) { o.config = v; }},
+      {"--listen", "HOST:PORT",
+       [&](const std::string& v) {
+         const std::size_t colon = v.rfind(':');
+         if (colon == std::string::npos || colon == 0 || colon + 1 == v.size())
+           throw CliError("--listen needs HOST:PORT, e.g. 127.0.0.1:8080, not '" + v + "'");
+         std::string host = v.substr(0, colon);
+         if (host.size() > 2 && host.front() == '[' && host.back() == ']') host = host.substr(1, host.size() - 2);
+         const double port = parse_number(v.substr(colon + 1), "--listen port");
+         if (port < 0 || port > 65535 || port != std::floor(port))
+           throw CliError("--listen port must be 0..65535, not '" + v.substr(colon + 1) + "'");
+         o.listen_host = host;
+         o.listen_port = static_cast<unsigned short>(port);
+       }},
+      {"--db", "FILE", [&](const std::string& v) { o.db = v; }},
+      {"--token", "T",
+       [&](const std::string& v) {
+         if (v.size() < 8) throw CliError("--token must have at least 8 characters");
+         o.token = v;
+       }},
+      {"--time-scale", "X",
+       [&](const std::string& v) {
+         const double x = parse_number(v, "--time-scale");
+         if (!(x > 0.0) || x > 100.0) throw CliError("--time-scale must be in (0, 100], not '" + v + "'");
+         o.time_scale = x;
+       }},
+      {"--web-root", "DIR", [&](const std::string& v) { o.web_root = v; }},
+  };
+  parse_options("serve", args, specs, o.help);
+  if (o.plant == "hardware" && o.config.empty()) throw CliError("--plant hardware needs --config lab.json");
+  return o;
+}
+
+std::string serve_usage() {
+  return "usage: softarm serve [options]\n"
+         "\n"
+         "Runs the control loop on a plant and serves the dashboard, the HTTP API and the\n"
+         "WebSocket stream (SPEC §5). Prints the dashboard URL with its access token.\n"
+         "\n"
+         "options:\n"
+         "  --preset P            paper-sim | fma-1 | fma-2 (default: fma-2)\n"
+         "  --plant sim|hardware  (default: sim; hardware arrives with a later issue)\n"
+         "  --config FILE         hardware configuration (lab.json)\n"
+         "  --listen HOST:PORT    (default: 127.0.0.1:8080; port 0 picks a free one)\n"
+         "  --db FILE             trial log (default: softarm.db)\n"
+         "  --token T             access token (default: a random one, printed)\n"
+         "  --time-scale X        the simulated plant runs X times faster than the wall clock\n"
+         "  --web-root DIR        dashboard files (default: web/ of the source tree)\n"
+         "  -h, --help            this text\n";
+}
+
 std::string usage() {
   std::ostringstream s;
   s << "usage: softarm <command> [options]\n"
@@ -325,13 +382,13 @@ std::string usage() {
        "                prints one JSON line of metrics\n"
        "  check-gains   print the stability report (20)/(23) of a preset's gains as JSON;\n"
        "                exit status 1 if they fail it\n"
+       "  serve         run the control loop and serve the dashboard and the HTTP API\n"
        "  help [CMD]    this text, or the options of CMD\n"
        "  --version     print the version\n"
        "\n"
        "presets: "
     << join(control::preset_names())
     << "\n"
-       "`softarm serve` (dashboard and HTTP API) arrives with a later issue.\n"
        "Run `softarm <command> --help` for a command's options.\n";
   return s.str();
 }
@@ -362,7 +419,8 @@ std::string simulate_usage() {
        "  --out FILE            write every sample as CSV (SPEC columns)\n"
        "  --db FILE             accepted, but nothing is written yet: the trial database\n"
        "                        arrives with a later issue\n"
-       "  --plot FILE           not available yet (needs the server's plotting code); refused\n"
+       "  --plot FILE           write a PNG figure of the run: tip vs target per regulated\n"
+       "                        coordinate and u, 1200x800 (as GET /api/trials/{id}/plot.png)\n"
        "  --seed N              seed of the tracker noise (presets with noisy sensing)\n"
        "  --mapping M           decoupled (the paper's) | jacobian (default: the preset's)\n"
        "  --quiet               no progress on stderr\n"

@@ -46,7 +46,7 @@ struct SimulateOptions {
   std::optional<ForceSpec> force;
   std::string out;                               // CSV file, empty = none
   std::string db;                                // accepted; the DB arrives with a later issue
-  std::string plot;                              // never set yet: --plot is refused
+  std::string plot;                              // PNG figure of the run, empty = none
   std::optional<unsigned> seed;                  // tracker noise seed
   bool quiet = false;                            // no progress on stderr
   std::optional<control::MappingKind> mapping;
@@ -59,9 +59,24 @@ struct CheckGainsOptions {
   bool help = false;
 };
 
+// softarm serve (SPEC §5).
+struct ServeOptions {
+  std::string preset = "fma-2";
+  std::string plant = "sim";                     // "sim" | "hardware"
+  std::string config;                            // hardware configuration (lab.json)
+  std::string listen_host = "127.0.0.1";
+  unsigned short listen_port = 8080;             // 0 = any free port (printed)
+  std::string db = "softarm.db";
+  std::string token;                             // empty = generate one and print it
+  double time_scale = 1.0;                       // sim only
+  std::string web_root;                          // empty = the repository's web/ next to the binary's source
+  bool help = false;
+};
+
 // `args` are the arguments after the subcommand. Throws CliError naming the problem.
 SimulateOptions parse_simulate(const std::vector<std::string>& args);
 CheckGainsOptions parse_check_gains(const std::vector<std::string>& args);
+ServeOptions parse_serve(const std::vector<std::string>& args);
 
 // "kp=0.3,kI=4" -> {kp: 0.3, ki: 4}. Names are case-insensitive (kI == ki); values finite and
 // >= 0, km > 0. Throws CliError.
@@ -73,5 +88,6 @@ control::Gains apply_gains(control::Gains base, const std::map<std::string, doub
 std::string usage();              // the overview: subcommands
 std::string simulate_usage();
 std::string check_gains_usage();
+std::string serve_usage();
 
 }  // namespace softarm::server

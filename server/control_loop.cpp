@@ -210,6 +210,7 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
 }
 
 void ControlLoop::end_trial(TrialEnd how) noexcept {
+  if (sink_ != nullptr) sink_->trial_ended(trial_id_);
   events_.push(LoopEvent{LoopEvent::Kind::kTrialEnded, trial_id_, t_s_, static_cast<int>(how)});
   trial_id_ = -1;
   trial_ticks_ = 0;

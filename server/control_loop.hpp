@@ -27,6 +27,8 @@ class SampleSink {
  public:
   virtual ~SampleSink() = default;
   virtual bool push(std::int64_t trial_id, const control::Sample& sample) noexcept = 0;
+  // The trial's last sample has been pushed.
+  virtual void trial_ended(std::int64_t /*trial_id*/) noexcept {}
 };
 
 struct LoopCommand {

@@ -10,12 +10,13 @@
 #include "control/stability.hpp"
 #include "server/cli.hpp"
 #include "server/json_out.hpp"
+#include "server/serve.hpp"
 #include "server/simulation.hpp"
 
 namespace softarm::server {
 namespace {
 
-constexpr const char* kCommands = "simulate, check-gains, help, --version";
+constexpr const char* kCommands = "serve, simulate, check-gains, help, --version";
 
 int simulate(const std::vector<std::string>& args) {
   const SimulateOptions options = parse_simulate(args);
@@ -70,6 +71,8 @@ int help(const std::vector<std::string>& args) {
     std::cout << simulate_usage();
   } else if (args[0] == "check-gains") {
     std::cout << check_gains_usage();
+  } else if (args[0] == "serve") {
+    std::cout << serve_usage();
   } else {
     throw CliError("no help for unknown command '" + args[0] + "'; commands: " + kCommands);
   }
@@ -91,8 +94,14 @@ int dispatch(const std::vector<std::string>& args) {
     return 0;
   }
   if (command == "serve") {
-    throw CliError("'serve' is not available yet: the server arrives with a later issue; commands: " +
-                   std::string(kCommands));
+    const ServeOptions options = parse_serve(rest);
+    if (options.help) {
+      std::cout << serve_usage();
+      return 0;
+    }
+    if (options.plant == "hardware")
+      throw CliError("--plant hardware arrives with the hardware issue; use --plant sim");
+    return run_serve(options);
   }
   throw CliError("unknown command '" + command + "'; commands: " + kCommands);
 }

@@ -11,6 +11,7 @@
 #include "db/sample_columns.hpp"
 #include "server/cli.hpp"
 #include "server/json_out.hpp"
+#include "server/plot.hpp"
 
 namespace softarm::server {
 namespace {
@@ -140,6 +141,11 @@ int run_simulate(const SimulateOptions& options) {
     csv.emplace(csv_file, preset->fmas, true);
     csv->header();
   }
+  std::optional<PlotFile> plot;
+  if (!options.plot.empty()) {
+    plot.emplace(options.plot, simulate_trial_info(options, *preset), 0.0, spec.duration_s);
+    if (!plot->is_open()) throw CliError("cannot write '" + options.plot + "'");
+  }
 
   const auto wall_start = std::chrono::steady_clock::now();
   auto last_progress = wall_start;
@@ -147,6 +153,7 @@ int run_simulate(const SimulateOptions& options) {
   while (!run.done()) {
     run.step(sample);
     if (csv) csv->row(sample);
+    if (plot) plot->add(sample);
     if (!options.quiet && (sample.seq & 0x3ff) == 0) {
       const auto now = std::chrono::steady_clock::now();
       if (now - last_progress > std::chrono::milliseconds(500)) {
@@ -161,6 +168,7 @@ int run_simulate(const SimulateOptions& options) {
     csv->flush();
     if (!csv_file) throw CliError("error writing '" + options.out + "'");
   }
+  if (plot) plot->finish();
   const double wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall_start).count();
   if (!options.quiet && last_progress != wall_start) std::cerr << "\rsimulate: 100 %                 \n";
   const double sim_s = static_cast<double>(run.ticks()) * run.period_s();

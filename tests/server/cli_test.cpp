@@ -183,9 +183,9 @@ TEST(ParseSimulate, SeedErrors) {
   EXPECT_EQ(parse_simulate({"--seed", "0"}).seed, 0u);
 }
 
-TEST(ParseSimulate, PlotIsRefusedClearly) {
-  EXPECT_THAT(simulate_error({"--plot", "fig.png"}),
-              HasSubstr("--plot needs the plotting code of the server issue"));
+TEST(ParseSimulate, PlotTakesAFile) {
+  EXPECT_EQ(parse_simulate({"--plot", "fig.png"}).plot, "fig.png");
+  EXPECT_THAT(simulate_error({"--plot"}), HasSubstr("--plot needs a value (FILE)"));
 }
 
 TEST(ParseCheckGains, GoodAndBad) {

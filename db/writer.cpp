@@ -1,0 +1,317 @@
+#include "db/writer.hpp"
+
+#include <algorithm>
+#include <bit>
+#include <optional>
+#include <span>
+#include <stdexcept>
+
+namespace softarm::db {
+namespace {
+
+// One transaction takes at most this many entries, so a backlog after a stall commits in
+// bounded steps (and flush waiters see progress).
+constexpr std::uint64_t kMaxBatchEntries = 8192;
+
+double seconds(std::chrono::steady_clock::duration d) { return std::chrono::duration<double>(d).count(); }
+
+void store_max(std::atomic<double>& target, double value) noexcept {
+  double seen = target.load(std::memory_order_relaxed);
+  while (value > seen && !target.compare_exchange_weak(seen, value, std::memory_order_relaxed)) {
+  }
+}
+
+void store_max(std::atomic<std::uint64_t>& target, std::uint64_t value) noexcept {
+  std::uint64_t seen = target.load(std::memory_order_relaxed);
+  while (value > seen && !target.compare_exchange_weak(seen, value, std::memory_order_release)) {
+  }
+}
+
+// Producer-side counters have one writer: a relaxed load + store is enough and cheaper than a
+// locked read-modify-write.
+void bump(std::atomic<std::int64_t>& counter) noexcept {
+  counter.store(counter.load(std::memory_order_relaxed) + 1, std::memory_order_relaxed);
+}
+
+std::size_t checked_capacity(const TrialWriterOptions& options) {
+  if (options.capacity == 0) throw std::invalid_argument("TrialWriter: capacity must be > 0");
+  if (options.batch_samples == 0) throw std::invalid_argument("TrialWriter: batch_samples must be > 0");
+  return options.capacity;
+}
+
+DatabaseOptions writer_db_options(const TrialWriterOptions& options) {
+  DatabaseOptions o;
+  o.recover_running = false;
+  o.busy_timeout_ms = options.busy_timeout_ms;
+  return o;
+}
+
+}  // namespace
+
+TrialWriter::TrialWriter(const std::filesystem::path& db_path, const TrialWriterOptions& options)
+    : options_(options),
+      capacity_(checked_capacity(options)),
+      slots_(std::bit_ceil(capacity_ + kMarkerSlots)),
+      mask_(slots_ - 1),
+      // Value-initialised: every page is touched here, not on the loop's first push.
+      samples_(std::make_unique<control::Sample[]>(slots_)),
+      tags_(std::make_unique<Tag[]>(slots_)),
+      db_(db_path, writer_db_options(options)) {
+  thread_ = std::thread([this] { run(); });
+}
+
+TrialWriter::~TrialWriter() { stop(); }
+
+void TrialWriter::begin_trial(std::int64_t trial_id) noexcept {
+  if (trial_id_ != 0) end_trial();
+  trial_id_ = trial_id;
+  trial_pushed_ = 0;
+  trial_dropped_ = 0;
+}
+
+bool TrialWriter::push(const control::Sample& sample) noexcept {
+  if (trial_id_ == 0) {
+    bump(ignored_);
+    return false;
+  }
+  const std::uint64_t head = head_.load(std::memory_order_relaxed);
+  if (stopping_.load(std::memory_order_relaxed) ||
+      (head - tail_cache_ >= capacity_ &&
+       head - (tail_cache_ = tail_.load(std::memory_order_acquire)) >= capacity_)) {
+    ++trial_dropped_;
+    bump(dropped_);
+    return false;
+  }
+  const std::uint64_t slot = head & mask_;
+  samples_[slot] = sample;
+  tags_[slot] = Tag{Kind::kSample, trial_id_, 0};
+  head_.store(head + 1, std::memory_order_release);
+  ++trial_pushed_;
+  bump(pushed_);
+  return true;
+}
+
+TrialEnd TrialWriter::end_trial() noexcept {
+  TrialEnd end;
+  if (trial_id_ == 0) return end;
+  end.trial_id = trial_id_;
+  end.pushed = trial_pushed_;
+  end.dropped = trial_dropped_;
+  const std::uint64_t head = head_.load(std::memory_order_relaxed);
+  if (head - tail_cache_ >= slots_) tail_cache_ = tail_.load(std::memory_order_acquire);
+  if (head - tail_cache_ < slots_) {
+    tags_[head & mask_] = Tag{Kind::kEndTrial, trial_id_, trial_dropped_};
+    head_.store(head + 1, std::memory_order_release);
+    end.marker_queued = true;
+  }
+  trial_id_ = 0;
+  trial_pushed_ = 0;
+  trial_dropped_ = 0;
+  return end;
+}
+
+bool TrialWriter::flush(std::chrono::milliseconds timeout) {
+  const std::uint64_t target = head_.load(std::memory_order_acquire);
+  const auto done = [&] { return tail_.load(std::memory_order_acquire) >= target; };
+  if (done()) return true;
+  {
+    std::lock_guard lock(mutex_);  // the writer checks flush_target_ under it before sleeping
+    store_max(flush_target_, target);
+  }
+  wake_.notify_one();
+  std::unique_lock lock(mutex_);
+  committed_.wait_for(lock, timeout, [&] { return done() || stopped_.load(std::memory_order_acquire); });
+  return done();
+}
+
+void TrialWriter::stop() {
+  {
+    std::lock_guard lock(mutex_);
+    stopping_.store(true, std::memory_order_relaxed);
+  }
+  wake_.notify_one();
+  if (thread_.joinable()) thread_.join();
+  // A push that raced with the shutdown is stranded: count it, never lose it silently.
+  const std::uint64_t head = head_.load(std::memory_order_acquire);
+  const std::uint64_t tail = tail_.load(std::memory_order_relaxed);
+  if (head != tail) {
+    std::int64_t stranded = 0;
+    for (std::uint64_t i = tail; i != head; ++i) stranded += tags_[i & mask_].kind == Kind::kSample ? 1 : 0;
+    lost_.fetch_add(stranded, std::memory_order_relaxed);
+    tail_.store(head, std::memory_order_release);
+  }
+  {
+    std::lock_guard lock(mutex_);
+    stopped_.store(true, std::memory_order_release);
+  }
+  committed_.notify_all();
+}
+
+TrialWriterStats TrialWriter::stats() const noexcept {
+  TrialWriterStats s;
+  s.pushed = pushed_.load(std::memory_order_relaxed);
+  s.dropped = dropped_.load(std::memory_order_relaxed);
+  s.ignored = ignored_.load(std::memory_order_relaxed);
+  s.written = written_.load(std::memory_order_relaxed);
+  s.rejected = rejected_.load(std::memory_order_relaxed);
+  s.lost = lost_.load(std::memory_order_relaxed);
+  const std::uint64_t tail = tail_.load(std::memory_order_relaxed);
+  const std::uint64_t head = head_.load(std::memory_order_relaxed);
+  s.queue_depth = head > tail ? static_cast<std::int64_t>(head - tail) : 0;
+  s.commits = commits_.load(std::memory_order_relaxed);
+  s.write_errors = write_errors_.load(std::memory_order_relaxed);
+  s.last_batch_samples = last_batch_samples_.load(std::memory_order_relaxed);
+  s.last_batch_latency_s = last_batch_latency_s_.load(std::memory_order_relaxed);
+  s.max_batch_latency_s = max_batch_latency_s_.load(std::memory_order_relaxed);
+  s.max_commit_wait_s = max_commit_wait_s_.load(std::memory_order_relaxed);
+  return s;
+}
+
+std::string TrialWriter::last_error() const {
+  std::lock_guard lock(mutex_);
+  return last_error_;
+}
+
+void TrialWriter::record_error(const std::string& what) {
+  write_errors_.fetch_add(1, std::memory_order_relaxed);
+  std::lock_guard lock(mutex_);
+  last_error_ = what;
+}
+
+void TrialWriter::sleep_until_woken(Clock::time_point deadline) {
+  std::unique_lock lock(mutex_);
+  wake_.wait_until(lock, deadline, [this] {
+    return stopping_.load(std::memory_order_relaxed) ||
+           flush_target_.load(std::memory_order_acquire) > tail_.load(std::memory_order_relaxed);
+  });
+}
+
+void TrialWriter::publish_tail(std::uint64_t tail) {
+  tail_.store(tail, std::memory_order_release);
+  {
+    std::lock_guard lock(mutex_);  // a flush() between its check and its wait sees the new tail
+  }
+  committed_.notify_all();
+}
+
+void TrialWriter::run() {
+  std::optional<Clock::time_point> waiting_since;  // when the writer first saw the oldest entry
+  std::optional<Clock::time_point> give_up_at;     // set once stopping
+  auto backoff = std::chrono::milliseconds(5);
+  for (;;) {
+    const bool stopping = stopping_.load(std::memory_order_relaxed);
+    const std::uint64_t tail = tail_.load(std::memory_order_relaxed);
+    const std::uint64_t head = head_.load(std::memory_order_acquire);
+    const Clock::time_point now = Clock::now();
+    if (stopping && !give_up_at) give_up_at = now + options_.stop_timeout;
+    if (head == tail) {
+      if (stopping) return;
+      sleep_until_woken(now + options_.poll_interval);
+      continue;
+    }
+    if (!waiting_since) waiting_since = now;
+    const std::uint64_t n = head - tail;
+    const Clock::time_point due_at = *waiting_since + options_.commit_interval;
+    if (!stopping && n < options_.batch_samples && now < due_at &&
+        flush_target_.load(std::memory_order_acquire) <= tail) {
+      sleep_until_woken(std::min(now + options_.poll_interval, due_at));
+      continue;
+    }
+
+    const std::uint64_t take = std::min(n, kMaxBatchEntries);
+    std::optional<std::int64_t> written;
+    try {
+      written = commit_batch(tail, take, false);
+    } catch (const DbError& e) {
+      record_error(e.what());
+      // Refused data fails again on retry: skip what SQLite refuses, one row at a time.
+      if (e.is_constraint()) {
+        try {
+          written = commit_batch(tail, take, true);
+        } catch (const std::exception& again) {
+          record_error(again.what());
+        }
+      }
+    } catch (const std::exception& e) {
+      record_error(e.what());
+    }
+    const Clock::time_point end = Clock::now();
+    if (!written) {
+      if (stopping && end >= *give_up_at) {
+        std::int64_t left = 0;
+        for (std::uint64_t i = tail; i != head; ++i) left += tags_[i & mask_].kind == Kind::kSample ? 1 : 0;
+        lost_.fetch_add(left, std::memory_order_relaxed);
+        publish_tail(head);
+        return;
+      }
+      // The entries stay in the ring; new samples drop (counted) once it is full.
+      std::this_thread::sleep_for(backoff);
+      backoff = std::min(backoff * 2, std::chrono::milliseconds(100));
+      continue;
+    }
+    backoff = std::chrono::milliseconds(5);
+
+    const double latency = seconds(end - now);
+    written_.fetch_add(*written, std::memory_order_relaxed);
+    commits_.fetch_add(1, std::memory_order_relaxed);
+    last_batch_samples_.store(*written, std::memory_order_relaxed);
+    last_batch_latency_s_.store(latency, std::memory_order_relaxed);
+    store_max(max_batch_latency_s_, latency);
+    store_max(max_commit_wait_s_, seconds(end - *waiting_since));
+    // Entries still waiting arrived at the latest while this batch was committed.
+    waiting_since.reset();
+    if (head_.load(std::memory_order_acquire) != tail + take) waiting_since = now;
+    publish_tail(tail + take);
+  }
+}
+
+std::int64_t TrialWriter::commit_batch(std::uint64_t tail, std::uint64_t n, bool one_by_one) {
+  std::unordered_map<std::int64_t, std::int64_t> rejected;  // this batch's, merged on commit
+  std::int64_t written = 0;
+  Database::Transaction txn(db_);
+  const std::uint64_t end = tail + n;
+  for (std::uint64_t i = tail; i != end;) {
+    const Tag& tag = tags_[i & mask_];
+    if (tag.kind == Kind::kEndTrial) {
+      std::int64_t refused = tag.dropped;
+      if (const auto it = rejected_by_trial_.find(tag.trial_id); it != rejected_by_trial_.end()) refused += it->second;
+      if (const auto it = rejected.find(tag.trial_id); it != rejected.end()) refused += it->second;
+      db_.set_dropped_samples(tag.trial_id, refused);
+      ++i;
+      continue;
+    }
+    // A run of samples of one trial, contiguous in memory (it stops at the ring's wrap).
+    const std::uint64_t wrap = (i | mask_) + 1;
+    const std::uint64_t limit = one_by_one ? i + 1 : std::min(end, wrap);
+    std::uint64_t j = i + 1;
+    while (j != limit && tags_[j & mask_].kind == Kind::kSample && tags_[j & mask_].trial_id == tag.trial_id) ++j;
+    const std::span<const control::Sample> run(&samples_[i & mask_], static_cast<std::size_t>(j - i));
+    if (one_by_one) {
+      try {
+        db_.insert_samples(tag.trial_id, run);
+        ++written;
+      } catch (const DbError& e) {
+        if (!e.is_constraint()) throw;
+        ++rejected[tag.trial_id];
+      }
+    } else {
+      db_.insert_samples(tag.trial_id, run);
+      written += static_cast<std::int64_t>(run.size());
+    }
+    i = j;
+  }
+  txn.commit();
+
+  std::int64_t refused_total = 0;
+  for (const auto& [trial, count] : rejected) {
+    rejected_by_trial_[trial] += count;
+    refused_total += count;
+  }
+  for (std::uint64_t k = tail; k != end; ++k) {
+    if (tags_[k & mask_].kind == Kind::kEndTrial) rejected_by_trial_.erase(tags_[k & mask_].trial_id);
+  }
+  rejected_.fetch_add(refused_total, std::memory_order_relaxed);
+  return written;
+}
+
+}  // namespace softarm::db

@@ -1,0 +1,93 @@
+// The running controller behind the API: the control loop on a plant, the trial log, the
+// checks a request must pass (reachability, stability) and the events. Implements Api.
+#pragma once
+
+#include <condition_variable>
+#include <filesystem>
+#include <memory>
+#include <mutex>
+#include <set>
+#include <thread>
+#include <vector>
+
+#include "control/params.hpp"
+#include "db/database.hpp"
+#include "db/writer.hpp"
+#include "server/api.hpp"
+#include "server/control_loop.hpp"
+
+namespace softarm::server {
+
+struct AppOptions {
+  std::string preset = "fma-2";
+  std::string plant = "sim";               // "sim" (hardware: a later issue)
+  std::filesystem::path db_path = "softarm.db";
+  double time_scale = 1.0;
+  int state_rate_hz = 50;
+};
+
+class App final : public Api {
+ public:
+  // Not real-time: opens the database (recovering crashed trials), builds the plant and the
+  // loop, starts them. Throws std::invalid_argument / db::DbError / std::runtime_error.
+  explicit App(const AppOptions& options);
+  ~App() override;
+
+  Json health() override;
+  Json state() override;
+  Json config() override;
+  Json stability() override;
+  ApiResult put_gains(const GainsRequest& request) override;
+  ApiResult put_estimator(const EstimatorRequest& request) override;
+  ApiResult post_target(const TargetRequest& request) override;
+  ApiResult post_trial(const TrialRequest& request) override;
+  ApiResult stop_trial(std::int64_t id) override;
+  ApiResult list_trials() override;
+  ApiResult get_trial(std::int64_t id) override;
+  ApiResult delete_trial(std::int64_t id) override;
+  ApiResult post_disturbance(const DisturbanceRequest& request) override;
+  ApiResult post_estop() override;
+  ApiResult post_estop_reset() override;
+  std::string metrics_text() override;
+  ApiResult export_samples(std::int64_t id, std::string_view format,
+                           const std::function<bool(std::string_view chunk)>& sink) override;
+  ApiResult plot_png(std::int64_t id, const std::map<std::string, std::string>& query,
+                     std::string& png) override;
+  void on_event(std::function<void(const Json& event)> callback) override;
+
+  // The state message as published to WebSocket clients (SPEC §5).
+  static Json state_json(const LoopState& state, const control::Preset& preset);
+
+  std::int64_t clients = 0;              // set by the transport, for /metrics
+
+ private:
+  class Sink;
+  void event_thread();
+  void finish_trial(const LoopEvent& event);
+  void emit(const Json& event);
+  Json trial_json(const db::TrialRecord& trial);
+  bool send(const LoopCommand& command);
+
+  AppOptions options_;
+  control::Preset preset_;
+  std::unique_ptr<db::Database> db_;     // API reads and trial records; guarded by db_mutex_
+  std::mutex db_mutex_;
+  std::unique_ptr<db::TrialWriter> writer_;
+  std::unique_ptr<Sink> sink_;
+  std::unique_ptr<ControlLoop> loop_;
+
+  std::mutex mutex_;                     // settings and trial bookkeeping below
+  std::condition_variable trial_done_;
+  control::Gains gains_;
+  control::EstimatorKind estimator_ = control::EstimatorKind::kIntegral;
+  std::string rbfnn_set_ = "default";
+  std::int64_t running_trial_ = -1;
+  std::set<std::int64_t> finished_;      // trials whose end the event thread has stored
+  std::mutex listeners_mutex_;           // listeners_ only: emit() runs under mutex_ too
+  std::vector<std::function<void(const Json&)>> listeners_;
+
+  std::atomic<bool> stopping_{false};
+  std::thread events_;
+};
+
+}  // namespace softarm::server

@@ -1,0 +1,82 @@
+// Parsing and checking of request bodies (HTTP) and client messages (WebSocket) into the typed
+// requests of api.hpp (SPEC §5). Errors are ApiResults ready to send:
+//   400 bad_json       the text is not JSON (or nests deeper than kMaxJsonDepth);
+//   400 bad_request    not an object, a field missing, of the wrong type or of the wrong shape,
+//                      or fields this request does not know (every one is named, and listed in
+//                      the error's "fields");
+//   422 invalid_value  a number out of range or not finite (a JSON number beyond double, such as
+//                      1e999, is caught while parsing), a string outside its allowed values or
+//                      length; the error names the "field".
+// An optional field given as null counts as absent.
+#pragma once
+
+#include <cstddef>
+#include <optional>
+#include <string_view>
+#include <utility>
+
+#include "server/api.hpp"
+
+namespace softarm::server {
+
+inline constexpr std::size_t kMaxTrialNameChars = 200;   // UTF-8 code points
+inline constexpr double kMaxTrialDurationS = 86400.0;
+inline constexpr double kMaxDisturbanceForceN = 1.0;      // |F|
+inline constexpr double kMaxDisturbanceDurationS = 60.0;
+inline constexpr std::size_t kMaxMessageIdChars = 200;   // a string "id" of a client message
+inline constexpr int kMaxJsonDepth = 32;                  // nested arrays / objects
+
+// Either a checked value or the error to answer with.
+template <class T>
+class Parsed {
+ public:
+  Parsed(T value) : value_(std::move(value)) {}             // NOLINT(google-explicit-constructor)
+  Parsed(ApiResult error) : error_(std::move(error)) {}     // NOLINT(google-explicit-constructor)
+
+  bool ok() const noexcept { return value_.has_value(); }
+  explicit operator bool() const noexcept { return ok(); }
+  T& value() { return *value_; }
+  const T& value() const { return *value_; }
+  const ApiResult& error() const { return error_; }
+
+ private:
+  std::optional<T> value_;
+  ApiResult error_;
+};
+
+// Any JSON text (a body or a WebSocket message).
+Parsed<Json> parse_json(std::string_view text);
+
+// PUT /api/gains: {"kp","km","kv","alpha","ki": numbers > 0 (any subset, at least one),
+// "force"?: bool}.
+Parsed<GainsRequest> parse_gains_request(const Json& body);
+// PUT /api/estimator: {"estimator":"integral"|"rbfnn", "rbfnn"?:"paper"|"default"}.
+Parsed<EstimatorRequest> parse_estimator_request(const Json& body);
+// POST /api/target: {"target_m":[x,y,z]}.
+Parsed<TargetRequest> parse_target_request(const Json& body);
+// POST /api/trials: {"name": 1..200 characters without control characters, "estimator",
+// "target_m"?, "duration_s"? in (0, 86400], "reset"?: bool}.
+Parsed<TrialRequest> parse_trial_request(const Json& body);
+// POST /api/disturbance: {"force_n":[fx,fy,fz] with |F| <= 1 N, "duration_s" in (0, 60]}.
+Parsed<DisturbanceRequest> parse_disturbance_request(const Json& body);
+
+enum class ClientMessageType { kTarget, kEstimator, kAcquire, kRelease, kPing };
+
+const char* to_string(ClientMessageType type) noexcept;
+
+// A WebSocket client message: {"type":"target","target_m":[...]}, {"type":"estimator",
+// "estimator":..,"rbfnn"?}, {"type":"acquire"}, {"type":"release"}, {"type":"ping"}; each may
+// carry an "id" (number or string) that the answer echoes.
+struct ClientMessage {
+  ClientMessageType type = ClientMessageType::kPing;
+  Json id = nullptr;              // null when absent
+  TargetRequest target;           // kTarget
+  EstimatorRequest estimator;     // kEstimator
+};
+
+Parsed<ClientMessage> parse_client_message(const Json& message);
+// The "id" to echo in the answer, also when the rest of the message is wrong: a number or a
+// string of at most kMaxMessageIdChars, else null.
+Json client_message_id(const Json& message);
+
+}  // namespace softarm::server

@@ -1,0 +1,182 @@
+// The trial log's budgets (SPEC §9): bulk insert >= 300k samples/s, CSV export from the
+// database >= 500k rows/s, sustained 1 kHz logging through the writer with zero drops. Every
+// figure is on a real file in a temporary folder (WAL, synchronous=NORMAL).
+#include <benchmark/benchmark.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <ostream>
+#include <streambuf>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "db/database.hpp"
+#include "db/writer.hpp"
+
+namespace softarm {
+namespace {
+
+namespace fs = std::filesystem;
+using Clock = std::chrono::steady_clock;
+
+class TempDir {
+ public:
+  TempDir() {
+    std::string pattern = (fs::temp_directory_path() / "softarm-bench-XXXXXX").string();
+    if (mkdtemp(pattern.data()) == nullptr) throw std::runtime_error("mkdtemp failed");
+    path_ = pattern;
+  }
+  ~TempDir() {
+    std::error_code ec;
+    fs::remove_all(path_, ec);
+  }
+  fs::path file(const char* name) const { return path_ / name; }
+
+ private:
+  fs::path path_;
+};
+
+// A plausible mid-trial sample of fma-2 with a true tip (the widest row).
+control::Sample make_sample(std::int64_t seq) {
+  control::Sample s;
+  const double t = 0.001 * static_cast<double>(seq);
+  s.seq = seq;
+  s.t_s = t;
+  s.mode = control::Mode::kRunning;
+  s.tip_m = {0.012 * std::sin(t), 0.0374 + 1e-4 * std::cos(t), 0.006 * std::sin(0.5 * t)};
+  s.target_m = {0.0120725, 0.0374442, 0.00601095};
+  s.fmas = 2;
+  for (std::size_t j = 0; j < 2; ++j) {
+    const double b = 0.1 * static_cast<double>(j + 1);
+    s.fma[j] = {b + 0.3 * std::sin(t), b + 0.7 * std::cos(t), 0.0, b + 0.31, b + 0.69, 3.3 * std::sin(2.0 * t)};
+    s.command[j].u = 80.0 + 20.0 * std::sin(t + b);
+    s.command[j].pressure_kpa = {60.0 + std::sin(t), 40.0 + std::cos(t), 0.0};
+  }
+  s.has_true_tip = true;
+  s.true_tip_m = s.tip_m + control::Vec3(1e-5, -2e-5, 3e-5);
+  return s;
+}
+
+db::TrialInfo info() {
+  db::TrialInfo i;
+  i.name = "bench";
+  i.preset = "fma-2";
+  i.fmas = 2;
+  i.true_tip = true;
+  return i;
+}
+
+// Counts the bytes of an export and throws them away.
+class NullBuffer : public std::streambuf {
+ public:
+  std::int64_t bytes = 0;
+
+ protected:
+  std::streamsize xsputn(const char*, std::streamsize n) override {
+    bytes += n;
+    return n;
+  }
+  int_type overflow(int_type c) override {
+    ++bytes;
+    return c;
+  }
+};
+
+void BM_BulkInsert(benchmark::State& state) {
+  TempDir dir;
+  db::Database database(dir.file("bulk.db"));
+  const std::int64_t trial = database.create_trial(info());
+  const auto batch = static_cast<std::size_t>(state.range(0));
+  std::vector<control::Sample> samples;
+  for (std::size_t i = 0; i < batch; ++i) samples.push_back(make_sample(static_cast<std::int64_t>(i)));
+  std::int64_t seq = 0;
+  for (auto _ : state) {
+    for (control::Sample& s : samples) s.seq = seq++;
+    database.insert_samples(trial, samples);  // one transaction per batch
+  }
+  state.SetItemsProcessed(seq);  // samples/s
+  state.counters["samples_per_s"] = benchmark::Counter(static_cast<double>(seq), benchmark::Counter::kIsRate);
+}
+BENCHMARK(BM_BulkInsert)->Arg(100)->Arg(1000)->Arg(10000)->UseRealTime()->Unit(benchmark::kMillisecond);
+
+void BM_CsvExportFromDb(benchmark::State& state) {
+  TempDir dir;
+  db::Database database(dir.file("export.db"));
+  const std::int64_t trial = database.create_trial(info());
+  const auto rows = state.range(0);
+  std::vector<control::Sample> batch;
+  for (std::int64_t seq = 0; seq < rows; ++seq) {
+    batch.push_back(make_sample(seq));
+    if (batch.size() == 10000 || seq + 1 == rows) {
+      database.insert_samples(trial, batch);
+      batch.clear();
+    }
+  }
+  NullBuffer sink;
+  std::ostream out(&sink);
+  for (auto _ : state) database.export_csv(trial, out);
+  state.SetItemsProcessed(state.iterations() * rows);  // rows/s
+  state.counters["bytes_per_row"] = static_cast<double>(sink.bytes) / static_cast<double>(state.iterations() * rows);
+}
+BENCHMARK(BM_CsvExportFromDb)->Arg(100000)->UseRealTime()->Unit(benchmark::kMillisecond);
+
+void BM_JsonExportFromDb(benchmark::State& state) {
+  TempDir dir;
+  db::Database database(dir.file("export.db"));
+  const std::int64_t trial = database.create_trial(info());
+  const auto rows = state.range(0);
+  std::vector<control::Sample> batch;
+  for (std::int64_t seq = 0; seq < rows; ++seq) batch.push_back(make_sample(seq));
+  database.insert_samples(trial, batch);
+  NullBuffer sink;
+  std::ostream out(&sink);
+  for (auto _ : state) database.export_json(trial, out);
+  state.SetItemsProcessed(state.iterations() * rows);
+}
+BENCHMARK(BM_JsonExportFromDb)->Arg(100000)->UseRealTime()->Unit(benchmark::kMillisecond);
+
+// A fake control loop at 1 kHz (absolute deadlines) for ~2 s through the writer: dropped must
+// be 0; reports the writer's worst batch latency and the longest a sample waited for its commit.
+void BM_SustainedLogging(benchmark::State& state) {
+  TempDir dir;
+  const fs::path path = dir.file("sustained.db");
+  db::Database database(path);
+  constexpr std::int64_t kTicks = 2000;
+  db::TrialWriterStats stats;
+  double max_push_s = 0.0;
+  for (auto _ : state) {
+    const std::int64_t trial = database.create_trial(info());
+    db::TrialWriter writer(path);
+    writer.begin_trial(trial);
+    auto deadline = Clock::now();
+    for (std::int64_t seq = 0; seq < kTicks; ++seq) {
+      deadline += std::chrono::milliseconds(1);
+      std::this_thread::sleep_until(deadline);
+      const control::Sample sample = make_sample(seq);
+      const auto before = Clock::now();
+      writer.push(sample);
+      max_push_s = std::max(max_push_s, std::chrono::duration<double>(Clock::now() - before).count());
+    }
+    const db::TrialEnd end = writer.end_trial();
+    writer.flush();
+    stats = writer.stats();
+    if (end.dropped != 0 || stats.dropped != 0 || database.sample_count(trial) != kTicks) {
+      state.SkipWithError("samples were dropped at 1 kHz");
+    }
+  }
+  state.counters["dropped"] = static_cast<double>(stats.dropped);
+  state.counters["written"] = static_cast<double>(stats.written);
+  state.counters["commits"] = static_cast<double>(stats.commits);
+  state.counters["max_batch_latency_ms"] = 1e3 * stats.max_batch_latency_s;
+  state.counters["max_commit_wait_ms"] = 1e3 * stats.max_commit_wait_s;
+  state.counters["max_push_us"] = 1e6 * max_push_s;
+}
+BENCHMARK(BM_SustainedLogging)->Iterations(1)->UseRealTime()->Unit(benchmark::kMillisecond);
+
+}  // namespace
+}  // namespace softarm
+
+BENCHMARK_MAIN();

@@ -1,0 +1,168 @@
+// The API behind the transport, on the simulated plant sped up, with a real SQLite file: a lab's
+// session without the network: trials with each estimator, targets, refusals, e-stop, downloads.
+#include "server/app.hpp"
+
+#include <gtest/gtest.h>
+
+#include <chrono>
+#include <cstdlib>
+#include <filesystem>
+#include <sstream>
+#include <thread>
+
+#include "control/presets.hpp"
+#include "tests/closed_loop/reach_support.hpp"
+
+namespace softarm::server {
+namespace {
+
+using namespace std::chrono_literals;
+
+struct TempDir {
+  TempDir() {
+    char pattern[] = "/tmp/softarm-app-XXXXXX";
+    path = mkdtemp(pattern);
+  }
+  ~TempDir() { std::filesystem::remove_all(path); }
+  std::filesystem::path path;
+};
+
+Json wait_for_trial_end(App& app, std::int64_t id, std::chrono::seconds timeout) {
+  const auto end = std::chrono::steady_clock::now() + timeout;
+  while (std::chrono::steady_clock::now() < end) {
+    const ApiResult r = app.get_trial(id);
+    if (r.status == 200 && r.body["status"] != "running") return r.body;
+    std::this_thread::sleep_for(20ms);
+  }
+  return Json();
+}
+
+TEST(App, TrialWithEachEstimatorIsStoredWithEverySampleAndMetrics) {
+  TempDir dir;
+  App app(AppOptions{"fma-1", "sim", dir.path / "t.db", 10.0, 50});
+  const control::Preset preset = *control::find_preset("fma-1");
+  const control::Vec3 target = testing::model_tip(preset, 0.7, 0.3);
+  for (auto estimator : {control::EstimatorKind::kIntegral, control::EstimatorKind::kRbfnn}) {
+    TrialRequest request;
+    request.name = std::string("step ") + control::to_string(estimator);
+    request.estimator = estimator;
+    request.target_m = target;
+    request.duration_s = 8.0;
+    const ApiResult started = app.post_trial(request);
+    ASSERT_EQ(started.status, 201) << started.body.dump();
+    const std::int64_t id = started.body["id"];
+    // a second trial while one runs: 409
+    EXPECT_EQ(app.post_trial(request).status, 409);
+    const Json trial = wait_for_trial_end(app, id, 20s);
+    ASSERT_FALSE(trial.is_null());
+    EXPECT_EQ(trial["status"], "completed");
+    EXPECT_EQ(trial["samples"], 8000);
+    const Json metrics = trial["metrics"].is_string() ? Json::parse(trial["metrics"].get<std::string>()) : trial["metrics"];
+    ASSERT_TRUE(metrics.contains("x")) << trial.dump();
+    EXPECT_LT(metrics["x"]["final_error_m"].get<double>(), 1e-3);
+    EXPECT_TRUE(metrics["y"]["final_error_m"].is_null());
+    // CSV: every sample, seq without gaps
+    std::string csv;
+    const ApiResult exported = app.export_samples(id, "csv", [&](std::string_view chunk) {
+      csv.append(chunk);
+      return true;
+    });
+    ASSERT_EQ(exported.status, 200);
+    std::istringstream lines(csv);
+    std::string line;
+    std::getline(lines, line);
+    EXPECT_EQ(line.rfind("seq,t_s,mode,estimator,tip_x_m", 0), 0u);
+    std::int64_t expect = 0;
+    while (std::getline(lines, line)) {
+      ASSERT_EQ(std::stoll(line.substr(0, line.find(','))), expect) << "gap in seq";
+      ++expect;
+    }
+    EXPECT_EQ(expect, 8000);
+  }
+  EXPECT_EQ(app.list_trials().body["trials"].size(), 2u);
+}
+
+TEST(App, RefusesBadTargetsAndUnstableGainsUnlessForced) {
+  TempDir dir;
+  App app(AppOptions{"fma-2", "sim", dir.path / "t.db", 1.0, 50});
+  const ApiResult far = app.post_target(TargetRequest{control::Vec3(0.5, 0.5, 0.5)});
+  EXPECT_EQ(far.status, 422);
+  EXPECT_EQ(far.body["error"]["code"], "unreachable");
+  EXPECT_EQ(far.body["error"]["nearest_m"].size(), 3u);
+  GainsRequest unstable;
+  unstable.gains = {{"km", 1.0}};  // km R = 0.03 <= 1/3: (23a) fails
+  const ApiResult refused = app.put_gains(unstable);
+  EXPECT_EQ(refused.status, 422);
+  EXPECT_EQ(refused.body["error"]["code"], "unstable_gains");
+  EXPECT_FALSE(refused.body["error"]["report"]["ok"].get<bool>());
+  unstable.force = true;
+  EXPECT_EQ(app.put_gains(unstable).status, 200);
+  EXPECT_EQ(app.config()["gains"]["km"], 1.0);
+  EXPECT_EQ(app.get_trial(12345).status, 404);
+  EXPECT_EQ(app.stop_trial(12345).status, 404);
+}
+
+TEST(App, EstopVentsStopsTheTrialAndNeedsAReset) {
+  TempDir dir;
+  App app(AppOptions{"fma-1", "sim", dir.path / "t.db", 2.0, 50});
+  std::vector<std::string> events;
+  std::mutex m;
+  app.on_event([&](const Json& e) {
+    std::lock_guard lock(m);
+    events.push_back(e["event"].get<std::string>());
+  });
+  TrialRequest request;
+  request.name = "estop";
+  request.target_m = testing::model_tip(*control::find_preset("fma-1"), 0.9, 0.0);
+  const ApiResult started = app.post_trial(request);
+  ASSERT_EQ(started.status, 201);
+  std::this_thread::sleep_for(300ms);
+  EXPECT_EQ(app.post_estop().status, 200);
+  const Json trial = wait_for_trial_end(app, started.body["id"], 5s);
+  EXPECT_EQ(trial["status"], "estop");
+  std::this_thread::sleep_for(50ms);
+  const Json state = app.state();
+  EXPECT_EQ(state["mode"], "estop");
+  for (const auto& p : state["segments"][0]["pressure_kpa"]) EXPECT_EQ(p.get<double>(), 0.0);
+  EXPECT_EQ(app.post_trial(request).status, 409);
+  EXPECT_EQ(app.post_estop_reset().status, 200);
+  std::this_thread::sleep_for(50ms);
+  EXPECT_EQ(app.state()["mode"], "idle");
+  std::lock_guard lock(m);
+  EXPECT_NE(std::find(events.begin(), events.end(), "estop"), events.end());
+  EXPECT_NE(std::find(events.begin(), events.end(), "trial"), events.end());
+}
+
+TEST(App, StoppingATrialComputesItsMetricsAndCrashRecoveryAbortsRunningOnes) {
+  TempDir dir;
+  const auto db = dir.path / "t.db";
+  {
+    App app(AppOptions{"paper-sim", "sim", db, 5.0, 50});
+    TrialRequest request;
+    request.name = "stopped";
+    request.target_m = control::Vec3(0.3, 0.0, 0.0);
+    const ApiResult started = app.post_trial(request);
+    ASSERT_EQ(started.status, 201);
+    std::this_thread::sleep_for(200ms);
+    const ApiResult stopped = app.stop_trial(started.body["id"]);
+    ASSERT_EQ(stopped.status, 200) << stopped.body.dump();
+    EXPECT_EQ(stopped.body["status"], "stopped");
+    EXPECT_GT(stopped.body["samples"].get<std::int64_t>(), 100);
+    EXPECT_EQ(app.stop_trial(started.body["id"]).status, 409);
+  }
+  {
+    // a trial left running (as after SIGKILL) becomes aborted at the next start
+    db::Database raw(db);
+    db::TrialInfo info;
+    info.name = "crashed";
+    info.preset = "paper-sim";
+    raw.create_trial(info);
+  }
+  App app(AppOptions{"paper-sim", "sim", db, 5.0, 50});
+  const Json trials = app.list_trials().body["trials"];
+  ASSERT_EQ(trials.size(), 2u);
+  EXPECT_EQ(trials[1]["status"], "aborted");
+}
+
+}  // namespace
+}  // namespace softarm::server

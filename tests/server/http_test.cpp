@@ -1,0 +1,886 @@
+// The HTTP / WebSocket front end against an in-test Api that records its calls. Every socket is
+// on 127.0.0.1 with an ephemeral port.
+#include "server/http_server.hpp"
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include <boost/asio/connect.hpp>
+#include <boost/asio/ip/tcp.hpp>
+#include <boost/beast/core.hpp>
+#include <boost/beast/http.hpp>
+#include <boost/beast/websocket.hpp>
+
+#include <atomic>
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <thread>
+#include <vector>
+
+namespace softarm::server {
+namespace {
+
+namespace beast = boost::beast;
+namespace http = beast::http;
+namespace websocket = beast::websocket;
+namespace net = boost::asio;
+using tcp = net::ip::tcp;
+using namespace std::chrono_literals;
+using ::testing::HasSubstr;
+using ::testing::Not;
+
+constexpr const char* kToken = "test-token_42";
+using Headers = std::vector<std::pair<std::string, std::string>>;
+
+// ---------------------------------------------------------------------------------------------
+// An Api that answers at once and remembers what it was asked.
+class FakeApi : public Api {
+ public:
+  std::size_t state_padding = 32;  // bytes of filler in each state (set before start)
+  int export_rows = 50000;
+
+  Json health() override {
+    record("health");
+    return Json{{"status", "ok"}, {"version", "test"}, {"preset", "paper-sim"}, {"plant", "sim"}};
+  }
+  Json state() override {
+    state_calls.fetch_add(1);
+    Json state = Json::object();
+    state["type"] = "state";
+    state["seq"] = seq.fetch_add(1);
+    state["mode"] = "idle";
+    state["pad"] = std::string(state_padding, 'p');
+    return state;
+  }
+  Json config() override { return Json{{"preset", "paper-sim"}, {"rates", {{"state_hz", 50}}}}; }
+  Json stability() override { return Json{{"ok", true}}; }
+  ApiResult put_gains(const GainsRequest& request) override {
+    record("put_gains");
+    std::lock_guard lock(mutex);
+    last_gains = request;
+    return ok();
+  }
+  ApiResult put_estimator(const EstimatorRequest& request) override {
+    record(std::string("put_estimator ") + control::to_string(request.estimator));
+    return ok();
+  }
+  ApiResult post_target(const TargetRequest& request) override {
+    record("post_target " + std::to_string(request.target_m.x()));
+    return ok();
+  }
+  ApiResult post_trial(const TrialRequest& request) override {
+    record("post_trial " + request.name);
+    ApiResult result;
+    result.status = 201;
+    result.body["id"] = 1;
+    return result;
+  }
+  ApiResult stop_trial(std::int64_t id) override { return recorded("stop_trial " + std::to_string(id)); }
+  ApiResult list_trials() override {
+    record("list_trials");
+    ApiResult result;
+    result.body["trials"] = Json::array();
+    return result;
+  }
+  ApiResult get_trial(std::int64_t id) override { return recorded("get_trial " + std::to_string(id)); }
+  ApiResult delete_trial(std::int64_t id) override { return recorded("delete_trial " + std::to_string(id)); }
+  ApiResult post_disturbance(const DisturbanceRequest& request) override {
+    return recorded("post_disturbance " + std::to_string(request.duration_s));
+  }
+  ApiResult post_estop() override { return recorded("post_estop"); }
+  ApiResult post_estop_reset() override { return recorded("post_estop_reset"); }
+  std::string metrics_text() override { return "# TYPE softarm_loop_overruns_total counter\nsoftarm_loop_overruns_total 0\n"; }
+
+  // Trial 1 has export_rows rows, handed over one sink call per row.
+  ApiResult export_samples(std::int64_t id, std::string_view format,
+                           const std::function<bool(std::string_view)>& sink) override {
+    record("export_samples " + std::to_string(id) + " " + std::string(format));
+    if (id != 1) return api_error(404, "not_found", "no trial " + std::to_string(id));
+    if (format == "csv") {
+      if (!sink("seq,t_s,tip_x_m\n")) return ok();
+      for (int i = 0; i < export_rows; ++i)
+        if (!sink(csv_row(i))) return ok();
+    } else {
+      if (!sink("[")) return ok();
+      for (int i = 0; i < export_rows; ++i)
+        if (!sink((i ? "," : "") + json_row(i))) return ok();
+      sink("]");
+    }
+    return ok();
+  }
+  ApiResult plot_png(std::int64_t id, const std::map<std::string, std::string>& query, std::string& png) override {
+    record("plot_png " + std::to_string(id));
+    std::lock_guard lock(mutex);
+    last_query = query;
+    png = std::string("\x89PNG\r\n\x1a\n", 8) + "fake";
+    return ok();
+  }
+  void on_event(std::function<void(const Json& event)> callback) override {
+    std::lock_guard lock(mutex);
+    listeners.push_back(std::move(callback));
+  }
+
+  void emit(const Json& event) {
+    std::vector<std::function<void(const Json&)>> copy;
+    {
+      std::lock_guard lock(mutex);
+      copy = listeners;
+    }
+    for (const auto& listener : copy) listener(event);
+  }
+  bool called(const std::string& call) {
+    std::lock_guard lock(mutex);
+    return std::find(calls.begin(), calls.end(), call) != calls.end();
+  }
+  std::size_t count(const std::string& call) {
+    std::lock_guard lock(mutex);
+    return static_cast<std::size_t>(std::count(calls.begin(), calls.end(), call));
+  }
+
+  static std::string csv_row(int i) { return std::to_string(i) + "," + std::to_string(i * 0.001) + ",0.25\n"; }
+  static std::string json_row(int i) { return "{\"seq\":" + std::to_string(i) + "}"; }
+  std::string expected_csv() const {
+    std::string out = "seq,t_s,tip_x_m\n";
+    for (int i = 0; i < export_rows; ++i) out += csv_row(i);
+    return out;
+  }
+
+  std::mutex mutex;
+  std::vector<std::string> calls;
+  std::optional<GainsRequest> last_gains;
+  std::map<std::string, std::string> last_query;
+  std::vector<std::function<void(const Json&)>> listeners;
+  std::atomic<int> state_calls{0};
+  std::atomic<std::int64_t> seq{0};
+
+ private:
+  static ApiResult ok() {
+    ApiResult result;
+    result.body["ok"] = true;
+    return result;
+  }
+  void record(std::string call) {
+    std::lock_guard lock(mutex);
+    calls.push_back(std::move(call));
+  }
+  ApiResult recorded(std::string call) {
+    record(std::move(call));
+    return ok();
+  }
+};
+
+// ---------------------------------------------------------------------------------------------
+// Clients
+
+struct Response {
+  unsigned status = 0;
+  http::fields headers;
+  std::string body;
+  bool chunked = false;
+  Json json() const { return Json::parse(body); }
+  std::string header(http::field field) const { return std::string(headers[field]); }
+  std::string header(std::string_view name) const { return std::string(headers[name]); }
+  std::string error_code() const { return json()["error"]["code"].get<std::string>(); }
+};
+
+Response http_request(std::uint16_t port, http::verb method, const std::string& target, const Headers& headers = {},
+                      const std::string& body = "", const std::string& content_type = "application/json") {
+  net::io_context ioc;
+  tcp::socket socket(ioc);
+  socket.connect({net::ip::make_address("127.0.0.1"), port});
+  http::request<http::string_body> req{method, target, 11};
+  req.set(http::field::host, "127.0.0.1:" + std::to_string(port));
+  for (const auto& [name, value] : headers) req.set(name, value);
+  if (!body.empty()) {
+    req.set(http::field::content_type, content_type);
+    req.body() = body;
+  }
+  req.prepare_payload();
+  http::write(socket, req);
+  beast::flat_buffer buffer;
+  http::response_parser<http::string_body> parser;
+  parser.body_limit(std::numeric_limits<std::uint64_t>::max());
+  parser.skip(method == http::verb::head);
+  http::read(socket, buffer, parser);
+  Response out;
+  out.status = parser.get().result_int();
+  out.chunked = parser.get().chunked();
+  for (const auto& field : parser.get()) out.headers.insert(field.name_string(), field.value());
+  out.body = parser.get().body();
+  beast::error_code ignored;
+  socket.shutdown(tcp::socket::shutdown_both, ignored);
+  return out;
+}
+
+Headers bearer(const std::string& token = kToken) { return {{"Authorization", "Bearer " + token}}; }
+
+class WsClient {
+ public:
+  explicit WsClient(int receive_buffer_bytes = 0) : receive_buffer_bytes_(receive_buffer_bytes) {}
+
+  // The status of the handshake's answer: 101 when the upgrade succeeded.
+  unsigned connect(std::uint16_t port, const std::string& target, const Headers& headers = {}) {
+    tcp::socket& socket = beast::get_lowest_layer(ws_).socket();
+    socket.open(tcp::v4());
+    if (receive_buffer_bytes_ > 0) socket.set_option(net::socket_base::receive_buffer_size(receive_buffer_bytes_));
+    socket.connect({net::ip::make_address("127.0.0.1"), port});
+    ws_.set_option(websocket::stream_base::decorator([headers](websocket::request_type& req) {
+      for (const auto& [name, value] : headers) req.set(name, value);
+    }));
+    websocket::response_type res;
+    beast::error_code ec;
+    ws_.handshake(res, "127.0.0.1:" + std::to_string(port), target, ec);
+    return res.result_int();
+  }
+
+  void send(const Json& message) {
+    ws_.text(true);
+    ws_.write(net::buffer(message.dump()));
+  }
+
+  // The next message, or nullopt if none within timeout (the connection is then closed) or the
+  // server closed it.
+  std::optional<Json> read(std::chrono::milliseconds timeout = 3000ms) {
+    beast::flat_buffer buffer;
+    std::optional<beast::error_code> result;
+    beast::get_lowest_layer(ws_).expires_after(timeout);
+    ws_.async_read(buffer, [&](beast::error_code ec, std::size_t) { result = ec; });
+    ioc_.restart();
+    ioc_.run();
+    if (!result || *result) return std::nullopt;
+    return Json::parse(beast::buffers_to_string(buffer.data()));
+  }
+
+  // Reads past other messages (states, ...) until one of the given type arrives.
+  std::optional<Json> read_type(const std::string& type, std::chrono::milliseconds timeout = 3000ms) {
+    const auto deadline = std::chrono::steady_clock::now() + timeout;
+    while (std::chrono::steady_clock::now() < deadline) {
+      const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline - std::chrono::steady_clock::now());
+      std::optional<Json> message = read(std::max(left, 1ms));
+      if (!message) return std::nullopt;
+      if ((*message)["type"] == type) return message;
+    }
+    return std::nullopt;
+  }
+
+  void close() {
+    beast::error_code ignored;
+    beast::get_lowest_layer(ws_).socket().shutdown(tcp::socket::shutdown_both, ignored);
+    beast::get_lowest_layer(ws_).close();
+  }
+
+ private:
+  int receive_buffer_bytes_;
+  net::io_context ioc_;
+  websocket::stream<beast::tcp_stream> ws_{ioc_};
+};
+
+template <class Predicate>
+bool eventually(Predicate predicate, std::chrono::milliseconds timeout = 5000ms) {
+  const auto deadline = std::chrono::steady_clock::now() + timeout;
+  while (std::chrono::steady_clock::now() < deadline) {
+    if (predicate()) return true;
+    std::this_thread::sleep_for(10ms);
+  }
+  return predicate();
+}
+
+// ---------------------------------------------------------------------------------------------
+
+class HttpServerTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = std::filesystem::temp_directory_path() /
+           ("softarm_http_test_" + std::to_string(::getpid()) + "_" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    std::filesystem::remove_all(dir_);
+    std::filesystem::create_directories(dir_ / "web" / "sub");
+    write(dir_ / "web" / "index.html", "<html>softarm dashboard</html>");
+    write(dir_ / "web" / "app.js", "console.log('hi');");
+    write(dir_ / "web" / "sub" / "index.html", "<html>sub</html>");
+    write(dir_ / "secret.txt", "TOP-SECRET-OUTSIDE-WEB-ROOT");
+  }
+
+  void TearDown() override {
+    server_.reset();
+    std::filesystem::remove_all(dir_);
+  }
+
+  HttpServerOptions options() const {
+    HttpServerOptions o;
+    o.port = 0;
+    o.token = kToken;
+    o.web_root = dir_ / "web";
+    o.log = [](std::string_view) {};
+    return o;
+  }
+
+  void start(HttpServerOptions o) {
+    server_ = std::make_unique<HttpServer>(api_, std::move(o));
+    port_ = server_->start().port();
+  }
+  void start() { start(options()); }
+
+  static void write(const std::filesystem::path& path, const std::string& text) { std::ofstream(path) << text; }
+
+  Response get(const std::string& target, const Headers& headers = bearer()) {
+    return http_request(port_, http::verb::get, target, headers);
+  }
+  Response post(const std::string& target, const std::string& body, const Headers& headers = bearer()) {
+    return http_request(port_, http::verb::post, target, headers, body);
+  }
+  std::string origin() const { return "http://127.0.0.1:" + std::to_string(port_); }
+
+  FakeApi api_;
+  std::unique_ptr<HttpServer> server_;
+  std::uint16_t port_ = 0;
+  std::filesystem::path dir_;
+};
+
+TEST_F(HttpServerTest, HealthNeedsNoToken) {
+  start();
+  const Response res = get("/api/health", {});
+  EXPECT_EQ(res.status, 200u);
+  EXPECT_EQ(res.json()["status"], "ok");
+  EXPECT_THAT(res.header(http::field::content_type), HasSubstr("application/json"));
+  EXPECT_TRUE(api_.called("health"));
+  EXPECT_EQ(http_request(port_, http::verb::post, "/api/health").status, 405u);
+}
+
+TEST_F(HttpServerTest, EverythingElseNeedsTheToken) {
+  start();
+  for (const std::string target : {"/api/state", "/api/config", "/api/trials", "/api/nothing-here", "/metrics"}) {
+    const Response none = get(target, {});
+    EXPECT_EQ(none.status, 401u) << target;
+    EXPECT_EQ(none.error_code(), "unauthorized") << target;
+    EXPECT_THAT(none.header(http::field::www_authenticate), HasSubstr("Bearer"));
+    EXPECT_EQ(get(target, bearer("wrong-token")).status, 401u) << target;
+    EXPECT_EQ(get(target, {{"Cookie", "softarm_token=wrong"}}).status, 401u) << target;
+  }
+  EXPECT_EQ(get("/api/state").status, 200u);
+  EXPECT_EQ(get("/api/state", {{"Cookie", std::string("theme=dark; softarm_token=") + kToken}}).status, 200u);
+  EXPECT_EQ(get("/api/state", {{"Authorization", std::string("bearer  ") + kToken}}).status, 200u);
+  // ?token= is for /ws (and the dashboard's first load) only.
+  EXPECT_EQ(get(std::string("/api/state?token=") + kToken, {}).status, 401u);
+  // A wrong Bearer does not lock out a right cookie, and vice versa.
+  EXPECT_EQ(get("/api/state", {{"Authorization", "Bearer nope"}, {"Cookie", std::string("softarm_token=") + kToken}}).status,
+            200u);
+  EXPECT_EQ(http_request(port_, http::verb::post, "/api/estop").status, 401u);
+  EXPECT_FALSE(api_.called("post_estop"));
+}
+
+TEST_F(HttpServerTest, MetricsCombineApiAndTransport) {
+  start();
+  const Response res = get("/metrics");
+  EXPECT_EQ(res.status, 200u);
+  EXPECT_THAT(res.header(http::field::content_type), HasSubstr("text/plain"));
+  EXPECT_THAT(res.body, HasSubstr("softarm_loop_overruns_total 0\n"));
+  EXPECT_THAT(res.body, HasSubstr("softarm_ws_clients 0\n"));
+  EXPECT_THAT(res.body, HasSubstr("softarm_ws_dropped_frames_total"));
+}
+
+TEST_F(HttpServerTest, DashboardTokenSetsCookie) {
+  start();
+  const Response first = get(std::string("/?token=") + kToken, {});
+  EXPECT_EQ(first.status, 200u);
+  EXPECT_EQ(first.body, "<html>softarm dashboard</html>");
+  const std::string cookie = first.header(http::field::set_cookie);
+  EXPECT_THAT(cookie, HasSubstr(std::string("softarm_token=") + kToken));
+  EXPECT_THAT(cookie, HasSubstr("HttpOnly"));
+  EXPECT_THAT(cookie, HasSubstr("SameSite=Strict"));
+  EXPECT_EQ(first.header("Referrer-Policy"), "no-referrer");
+
+  EXPECT_EQ(get("/?token=guess", {}).status, 401u);
+  const Response plain = get("/", {});
+  EXPECT_EQ(plain.status, 200u);
+  EXPECT_TRUE(plain.header(http::field::set_cookie).empty());
+
+  const Response js = get("/app.js", {});
+  EXPECT_EQ(js.status, 200u);
+  EXPECT_THAT(js.header(http::field::content_type), HasSubstr("text/javascript"));
+  EXPECT_EQ(get("/sub/", {}).body, "<html>sub</html>");
+  EXPECT_EQ(get("/sub", {}).body, "<html>sub</html>");
+  EXPECT_EQ(get("/missing.html", {}).status, 404u);
+  const Response head = http_request(port_, http::verb::head, "/app.js");
+  EXPECT_EQ(head.status, 200u);
+  EXPECT_EQ(head.header(http::field::content_length), "18");
+  EXPECT_TRUE(head.body.empty());
+  EXPECT_EQ(http_request(port_, http::verb::post, "/app.js", {}, "{}").status, 405u);
+}
+
+TEST_F(HttpServerTest, UnknownRoutesAndMethods) {
+  start();
+  const Response unknown = get("/api/nope");
+  EXPECT_EQ(unknown.status, 404u);
+  EXPECT_EQ(unknown.error_code(), "not_found");
+  EXPECT_EQ(get("/api/trials/abc").status, 404u);
+  EXPECT_EQ(get("/api/trials/1/other").status, 404u);
+  EXPECT_EQ(get("/api/state/").status, 404u);
+
+  const Response wrong = http_request(port_, http::verb::delete_, "/api/state", bearer());
+  EXPECT_EQ(wrong.status, 405u);
+  EXPECT_EQ(wrong.error_code(), "method_not_allowed");
+  EXPECT_EQ(wrong.header(http::field::allow), "GET");
+  EXPECT_EQ(get("/api/target").header(http::field::allow), "POST");
+  EXPECT_EQ(http_request(port_, http::verb::put, "/api/trials", bearer(), "{}").header(http::field::allow), "GET, POST");
+  EXPECT_EQ(http_request(port_, http::verb::post, "/api/trials/3", bearer(), "{}").header(http::field::allow),
+            "GET, DELETE");
+}
+
+TEST_F(HttpServerTest, BodiesAreChecked) {
+  start();
+  const Response malformed = post("/api/target", "{\"target_m\":[0,0,");
+  EXPECT_EQ(malformed.status, 400u);
+  EXPECT_EQ(malformed.error_code(), "bad_json");
+
+  const Response unknown = post("/api/target", R"({"target_m":[0,0,0],"speed":1,"mode":"x"})");
+  EXPECT_EQ(unknown.status, 400u);
+  EXPECT_EQ(unknown.error_code(), "bad_request");
+  EXPECT_THAT(unknown.json()["error"]["message"].get<std::string>(), HasSubstr("\"speed\""));
+  EXPECT_THAT(unknown.json()["error"]["message"].get<std::string>(), HasSubstr("\"mode\""));
+
+  const Response overflow = post("/api/target", R"({"target_m":[1e999,0,0]})");
+  EXPECT_EQ(overflow.status, 422u);
+  EXPECT_EQ(overflow.error_code(), "invalid_value");
+  EXPECT_EQ(post("/api/target", R"({"target_m":["NaN",0,0]})").status, 400u);
+  EXPECT_EQ(http_request(port_, http::verb::put, "/api/gains", bearer(), R"({"kp":-1})").status, 422u);
+
+  const Response text = http_request(port_, http::verb::post, "/api/target", bearer(), R"({"target_m":[0,0,0]})",
+                                     "text/plain");
+  EXPECT_EQ(text.status, 415u);
+  EXPECT_EQ(text.error_code(), "unsupported_media_type");
+
+  const std::string huge = R"({"name":")" + std::string(300 * 1024, 'x') + R"(","estimator":"integral"})";
+  const Response too_large = post("/api/trials", huge);
+  EXPECT_EQ(too_large.status, 413u);
+  EXPECT_EQ(too_large.error_code(), "body_too_large");
+
+  EXPECT_EQ(api_.count("post_target 0.000000"), 0u);
+  EXPECT_FALSE(api_.called("put_gains"));
+  // The server is still fine.
+  EXPECT_EQ(post("/api/target", R"({"target_m":[0.5,0,0]})", bearer()).status, 200u);
+  EXPECT_TRUE(api_.called("post_target 0.500000"));
+}
+
+TEST_F(HttpServerTest, StaticPathsNeverLeaveTheWebRoot) {
+  start();
+  for (const std::string target :
+       {"/../secret.txt", "/%2e%2e/secret.txt", "/%2e%2e%2fsecret.txt", "/..%2fsecret.txt", "/sub/../../secret.txt",
+        "/sub/%2E%2E/%2E%2E/secret.txt", "//etc/passwd", "/%2fetc%2fpasswd", "/..\\secret.txt", "/%5c..%5csecret.txt",
+        "/index.html%00.png", "/.hidden", "/%", "/%zz", "/sub/./index.html"}) {
+    const Response res = get(target, {});
+    EXPECT_TRUE(res.status == 400u || res.status == 404u) << target << " -> " << res.status;
+    EXPECT_THAT(res.body, Not(HasSubstr("TOP-SECRET"))) << target;
+    EXPECT_THAT(res.body, Not(HasSubstr("root:"))) << target;
+  }
+  // Double encoding decodes once: "%252e%252e" is the literal (missing) file "%2e%2e".
+  EXPECT_EQ(get("/%252e%252e/secret.txt", {}).status, 404u);
+}
+
+TEST_F(HttpServerTest, RoutesReachTheApi) {
+  start();
+  const Response gains = http_request(port_, http::verb::put, "/api/gains", bearer(), R"({"kp":0.3,"force":true})");
+  EXPECT_EQ(gains.status, 200u);
+  {
+    std::lock_guard lock(api_.mutex);
+    ASSERT_TRUE(api_.last_gains.has_value());
+    EXPECT_DOUBLE_EQ(api_.last_gains->gains.at("kp"), 0.3);
+    EXPECT_TRUE(api_.last_gains->force);
+  }
+  EXPECT_EQ(http_request(port_, http::verb::put, "/api/estimator", bearer(), R"({"estimator":"rbfnn"})").status, 200u);
+  EXPECT_TRUE(api_.called("put_estimator rbfnn"));
+  const Response trial = post("/api/trials", R"({"name":"t1","estimator":"integral","duration_s":10})");
+  EXPECT_EQ(trial.status, 201u);
+  EXPECT_EQ(trial.json()["id"], 1);
+  EXPECT_EQ(get("/api/trials").status, 200u);
+  EXPECT_EQ(get("/api/trials/5").status, 200u);
+  EXPECT_EQ(http_request(port_, http::verb::delete_, "/api/trials/6", bearer()).status, 200u);
+  EXPECT_EQ(post("/api/trials/7/stop", "").status, 200u);
+  EXPECT_EQ(post("/api/disturbance", R"({"force_n":[0.01,0,0],"duration_s":2})").status, 200u);
+  EXPECT_EQ(post("/api/estop", "").status, 200u);
+  EXPECT_EQ(post("/api/estop/reset", "").status, 200u);
+  EXPECT_EQ(get("/api/stability").json()["ok"], true);
+  EXPECT_EQ(get("/api/config").json()["preset"], "paper-sim");
+  EXPECT_EQ(get("/api/state").json()["type"], "state");
+  for (const char* call : {"post_trial t1", "list_trials", "get_trial 5", "delete_trial 6", "stop_trial 7",
+                           "post_disturbance 2.000000", "post_estop", "post_estop_reset"})
+    EXPECT_TRUE(api_.called(call)) << call;
+
+  const Response png = get("/api/trials/9/plot.png?signals=tip_x_m%2Cu&width=640&height=480");
+  EXPECT_EQ(png.status, 200u);
+  EXPECT_EQ(png.header(http::field::content_type), "image/png");
+  EXPECT_EQ(png.body.substr(1, 3), "PNG");
+  std::lock_guard lock(api_.mutex);
+  EXPECT_EQ(api_.last_query.at("signals"), "tip_x_m,u");
+  EXPECT_EQ(api_.last_query.at("width"), "640");
+  EXPECT_EQ(api_.last_query.at("height"), "480");
+}
+
+TEST_F(HttpServerTest, ForeignOriginCannotChangeState) {
+  start();
+  const Response foreign = post("/api/target", R"({"target_m":[0,0,0]})",
+                                {{"Authorization", std::string("Bearer ") + kToken}, {"Origin", "http://evil.example"}});
+  EXPECT_EQ(foreign.status, 403u);
+  EXPECT_EQ(foreign.error_code(), "forbidden_origin");
+  EXPECT_EQ(post("/api/estop", "", {{"Authorization", std::string("Bearer ") + kToken}, {"Origin", "null"}}).status,
+            403u);
+  EXPECT_EQ(post("/api/estop", "", {{"Authorization", std::string("Bearer ") + kToken}, {"Origin", origin()}}).status,
+            200u);
+  const std::string localhost = "http://localhost:" + std::to_string(port_);
+  EXPECT_EQ(post("/api/estop", "", {{"Authorization", std::string("Bearer ") + kToken}, {"Origin", localhost}}).status,
+            200u);
+  // Reads are not state-changing.
+  EXPECT_EQ(get("/api/state", {{"Authorization", std::string("Bearer ") + kToken}, {"Origin", "http://evil.example"}})
+                .status,
+            200u);
+}
+
+TEST_F(HttpServerTest, SamplesStreamChunkedAndComplete) {
+  start();
+  const Response csv = get("/api/trials/1/samples.csv");
+  EXPECT_EQ(csv.status, 200u);
+  EXPECT_TRUE(csv.chunked);
+  EXPECT_THAT(csv.header(http::field::content_type), HasSubstr("text/csv"));
+  EXPECT_THAT(csv.header(http::field::content_disposition), HasSubstr("trial-1.csv"));
+  EXPECT_GT(csv.body.size(), 1'000'000u);  // many chunks
+  EXPECT_EQ(csv.body, api_.expected_csv());
+
+  const Response json = get("/api/trials/1/samples.json");
+  EXPECT_EQ(json.status, 200u);
+  EXPECT_TRUE(json.chunked);
+  const Json rows = json.json();
+  ASSERT_TRUE(rows.is_array());
+  EXPECT_EQ(rows.size(), static_cast<std::size_t>(api_.export_rows));
+  EXPECT_EQ(rows.back()["seq"], api_.export_rows - 1);
+
+  const Response missing = get("/api/trials/2/samples.csv");
+  EXPECT_EQ(missing.status, 404u);
+  EXPECT_FALSE(missing.chunked);
+  EXPECT_EQ(missing.error_code(), "not_found");
+}
+
+TEST_F(HttpServerTest, KeepAliveServesSeveralRequestsOnOneConnection) {
+  start();
+  net::io_context ioc;
+  tcp::socket socket(ioc);
+  socket.connect({net::ip::make_address("127.0.0.1"), port_});
+  beast::flat_buffer buffer;
+  for (const char* target : {"/api/state", "/api/trials/1/samples.csv", "/api/config", "/api/trials/1/samples.json"}) {
+    http::request<http::empty_body> req{http::verb::get, target, 11};
+    req.set(http::field::authorization, std::string("Bearer ") + kToken);
+    http::write(socket, req);
+    http::response_parser<http::string_body> parser;
+    parser.body_limit(std::numeric_limits<std::uint64_t>::max());
+    http::read(socket, buffer, parser);
+    EXPECT_EQ(parser.get().result_int(), 200u) << target;
+    EXPECT_TRUE(parser.get().keep_alive()) << target;
+  }
+}
+
+TEST_F(HttpServerTest, WebSocketTokenSources) {
+  start();
+  EXPECT_EQ(WsClient().connect(port_, std::string("/ws?token=") + kToken), 101u);
+  EXPECT_EQ(WsClient().connect(port_, "/ws", bearer()), 101u);
+  EXPECT_EQ(WsClient().connect(port_, "/ws", {{"Cookie", std::string("softarm_token=") + kToken}}), 101u);
+  EXPECT_EQ(WsClient().connect(port_, "/ws"), 401u);
+  EXPECT_EQ(WsClient().connect(port_, "/ws?token=wrong"), 401u);
+  EXPECT_EQ(WsClient().connect(port_, std::string("/ws?token=") + kToken, {{"Origin", "http://evil.example"}}), 403u);
+  EXPECT_EQ(WsClient().connect(port_, std::string("/ws?token=") + kToken, {{"Origin", "http://127.0.0.1:1"}}), 403u);
+  EXPECT_EQ(WsClient().connect(port_, std::string("/ws?token=") + kToken, {{"Origin", origin()}}), 101u);
+  EXPECT_EQ(get("/ws").status, 426u);
+}
+
+TEST_F(HttpServerTest, HelloThenStatesAtTheConfiguredRate) {
+  start();
+  WsClient a;
+  WsClient b;
+  ASSERT_EQ(a.connect(port_, std::string("/ws?token=") + kToken), 101u);
+  ASSERT_EQ(b.connect(port_, std::string("/ws?token=") + kToken), 101u);
+  const std::optional<Json> hello = a.read();
+  ASSERT_TRUE(hello.has_value());
+  EXPECT_EQ((*hello)["type"], "hello");
+  EXPECT_EQ((*hello)["config"]["preset"], "paper-sim");
+  EXPECT_EQ((*hello)["state"]["type"], "state");
+  EXPECT_TRUE((*hello)["lease"]["holder"].is_null());
+  ASSERT_EQ((*b.read())["type"], "hello");
+
+  // Both clients read for 2 s; the Api's state is taken once per tick, not once per client.
+  std::thread reader_b([&] {
+    const auto end = std::chrono::steady_clock::now() + 2200ms;
+    while (std::chrono::steady_clock::now() < end && b.read(1000ms)) {
+    }
+  });
+  const int calls_before = api_.state_calls.load();
+  std::vector<std::chrono::steady_clock::time_point> arrivals;
+  std::int64_t last_seq = -1;
+  const auto start_time = std::chrono::steady_clock::now();
+  while (std::chrono::steady_clock::now() - start_time < 2000ms) {
+    const std::optional<Json> message = a.read(1000ms);
+    ASSERT_TRUE(message.has_value());
+    ASSERT_EQ((*message)["type"], "state");
+    const std::int64_t seq = (*message)["seq"].get<std::int64_t>();
+    EXPECT_GT(seq, last_seq);
+    last_seq = seq;
+    arrivals.push_back(std::chrono::steady_clock::now());
+  }
+  const int calls = api_.state_calls.load() - calls_before;
+  reader_b.join();
+  ASSERT_GE(arrivals.size(), 10u);
+  const double span_s = std::chrono::duration<double>(arrivals.back() - arrivals.front()).count();
+  const double rate_hz = static_cast<double>(arrivals.size() - 1) / span_s;
+  EXPECT_NEAR(rate_hz, 50.0, 5.0);
+  EXPECT_NEAR(calls, 100, 15);  // ~2 s at 50 Hz for two clients
+}
+
+TEST_F(HttpServerTest, MessagesAreAnsweredWithTheirId) {
+  start();
+  WsClient a;
+  ASSERT_EQ(a.connect(port_, std::string("/ws?token=") + kToken), 101u);
+  a.send(Json{{"type", "ping"}, {"id", 5}});
+  std::optional<Json> ack = a.read_type("ack");
+  ASSERT_TRUE(ack.has_value());
+  EXPECT_EQ((*ack)["id"], 5);
+  EXPECT_EQ((*ack)["request"], "ping");
+
+  a.send(Json{{"type", "dance"}, {"id", "q"}});
+  std::optional<Json> error = a.read_type("error");
+  ASSERT_TRUE(error.has_value());
+  EXPECT_EQ((*error)["id"], "q");
+  EXPECT_EQ((*error)["error"]["code"], "bad_request");
+
+  a.send(Json{{"type", "target"}, {"target_m", {0.25, 0, 0}}, {"id", "t1"}, {"extra", 1}});
+  error = a.read_type("error");
+  ASSERT_TRUE(error.has_value());
+  EXPECT_EQ((*error)["id"], "t1");
+  EXPECT_THAT((*error)["error"]["message"].get<std::string>(), HasSubstr("\"extra\""));
+
+  a.send(Json{{"type", "target"}, {"target_m", {0.25, 0, 0}}, {"id", "t2"}});
+  ack = a.read_type("ack");
+  ASSERT_TRUE(ack.has_value());
+  EXPECT_EQ((*ack)["id"], "t2");
+  EXPECT_TRUE(api_.called("post_target 0.250000"));
+
+  a.send(Json{{"type", "estimator"}, {"estimator", "rbfnn"}, {"id", 9}});
+  ack = a.read_type("ack");
+  ASSERT_TRUE(ack.has_value());
+  EXPECT_EQ((*ack)["id"], 9);
+  EXPECT_TRUE(api_.called("put_estimator rbfnn"));
+}
+
+TEST_F(HttpServerTest, EventsReachEveryClientInOrder) {
+  start();
+  WsClient a;
+  WsClient b;
+  ASSERT_EQ(a.connect(port_, std::string("/ws?token=") + kToken), 101u);
+  ASSERT_EQ(b.connect(port_, std::string("/ws?token=") + kToken), 101u);
+  ASSERT_TRUE(a.read_type("hello"));
+  ASSERT_TRUE(b.read_type("hello"));
+  ASSERT_TRUE(eventually([&] { return server_->stats().ws_clients == 2; }));
+  std::this_thread::sleep_for(50ms);  // both registered for broadcasts
+  for (int i = 0; i < 5; ++i) api_.emit(Json{{"type", "event"}, {"event", "trial"}, {"n", i}});
+  for (WsClient* client : {&a, &b}) {
+    for (int i = 0; i < 5; ++i) {
+      const std::optional<Json> event = client->read_type("event");
+      ASSERT_TRUE(event.has_value());
+      EXPECT_EQ((*event)["n"], i);
+    }
+  }
+}
+
+TEST_F(HttpServerTest, LeaseGivesOneOperatorControl) {
+  start();
+  WsClient a;
+  WsClient b;
+  ASSERT_EQ(a.connect(port_, std::string("/ws?token=") + kToken), 101u);
+  ASSERT_EQ(b.connect(port_, std::string("/ws?token=") + kToken), 101u);
+  ASSERT_TRUE(b.read_type("hello"));
+
+  a.send(Json{{"type", "acquire"}, {"id", 1}});
+  const std::optional<Json> granted = a.read_type("lease");
+  ASSERT_TRUE(granted.has_value());
+  EXPECT_EQ((*granted)["granted"], true);
+  EXPECT_EQ((*granted)["id"], 1);
+  const std::string holder = (*granted)["holder"].get<std::string>();
+  const std::optional<Json> told = b.read_type("lease");
+  ASSERT_TRUE(told.has_value());
+  EXPECT_EQ((*told)["granted"], false);
+  EXPECT_EQ((*told)["holder"], holder);
+
+  // The other client and headless HTTP clients are refused control ...
+  b.send(Json{{"type", "target"}, {"target_m", {0.1, 0, 0}}, {"id", "b1"}});
+  const std::optional<Json> refused = b.read_type("error");
+  ASSERT_TRUE(refused.has_value());
+  EXPECT_EQ((*refused)["id"], "b1");
+  EXPECT_EQ((*refused)["error"]["code"], "lease_held");
+  b.send(Json{{"type", "acquire"}});
+  EXPECT_EQ((*b.read_type("lease"))["granted"], false);
+  const Response http_target = post("/api/target", R"({"target_m":[0.1,0,0]})");
+  EXPECT_EQ(http_target.status, 409u);
+  EXPECT_EQ(http_target.error_code(), "lease_held");
+  EXPECT_EQ(http_request(port_, http::verb::put, "/api/gains", bearer(), R"({"kp":1})").status, 409u);
+  EXPECT_EQ(post("/api/trials", R"({"name":"x","estimator":"integral"})").status, 409u);
+  EXPECT_EQ(post("/api/estop/reset", "").status, 409u);
+  EXPECT_FALSE(api_.called("post_target 0.100000"));
+  // ... but e-stop is always allowed, and reads go on.
+  EXPECT_EQ(post("/api/estop", "").status, 200u);
+  EXPECT_TRUE(api_.called("post_estop"));
+  EXPECT_EQ(get("/api/state").status, 200u);
+  EXPECT_TRUE(server_->stats().lease_held);
+
+  a.send(Json{{"type", "target"}, {"target_m", {0.2, 0, 0}}, {"id", "a1"}});
+  const std::optional<Json> ack = a.read_type("ack");
+  ASSERT_TRUE(ack.has_value());
+  EXPECT_EQ((*ack)["id"], "a1");
+  EXPECT_TRUE(api_.called("post_target 0.200000"));
+
+  // The holder disconnects: everyone hears the lease is free, and HTTP control works again.
+  a.close();
+  const std::optional<Json> released = b.read_type("lease");
+  ASSERT_TRUE(released.has_value());
+  EXPECT_EQ((*released)["granted"], false);
+  EXPECT_TRUE((*released)["holder"].is_null());
+  EXPECT_EQ(post("/api/target", R"({"target_m":[0.3,0,0]})").status, 200u);
+  EXPECT_FALSE(server_->stats().lease_held);
+}
+
+TEST_F(HttpServerTest, LeaseEndsOnReleaseAndAfterSilence) {
+  HttpServerOptions o = options();
+  o.lease_timeout = 400ms;
+  start(o);
+  WsClient a;
+  WsClient b;
+  ASSERT_EQ(a.connect(port_, std::string("/ws?token=") + kToken), 101u);
+  ASSERT_EQ(b.connect(port_, std::string("/ws?token=") + kToken), 101u);
+  ASSERT_TRUE(b.read_type("hello"));
+
+  // Released explicitly.
+  a.send(Json{{"type", "acquire"}});
+  ASSERT_EQ((*a.read_type("lease"))["granted"], true);
+  a.send(Json{{"type", "release"}, {"id", 2}});
+  EXPECT_EQ((*a.read_type("ack"))["id"], 2);
+  EXPECT_TRUE((*a.read_type("lease"))["holder"].is_null());  // everyone hears it, the releaser too
+  EXPECT_EQ(post("/api/target", R"({"target_m":[0.1,0,0]})").status, 200u);
+  EXPECT_TRUE((*b.read_type("lease"))["holder"].is_string());
+  EXPECT_TRUE((*b.read_type("lease"))["holder"].is_null());
+
+  // Any message keeps it: pings every 100 ms for 1 s.
+  a.send(Json{{"type", "acquire"}});
+  ASSERT_EQ((*a.read_type("lease"))["granted"], true);
+  for (int i = 0; i < 10; ++i) {
+    std::this_thread::sleep_for(100ms);
+    a.send(Json{{"type", "ping"}});
+  }
+  EXPECT_EQ(post("/api/target", R"({"target_m":[0.1,0,0]})").status, 409u);
+  EXPECT_TRUE((*b.read_type("lease"))["holder"].is_string());
+
+  // Silence for the timeout ends it, and the others are told.
+  const auto silent_since = std::chrono::steady_clock::now();
+  const std::optional<Json> event = b.read_type("lease", 2000ms);
+  ASSERT_TRUE(event.has_value());
+  EXPECT_TRUE((*event)["holder"].is_null());
+  const auto waited = std::chrono::steady_clock::now() - silent_since;
+  EXPECT_GE(waited, 250ms);
+  EXPECT_LE(waited, 1500ms);
+  EXPECT_EQ(post("/api/target", R"({"target_m":[0.2,0,0]})").status, 200u);
+}
+
+TEST_F(HttpServerTest, StalledClientIsDroppedWhileOthersKeepTheirRate) {
+  api_.state_padding = 16 * 1024;  // fills a stalled client's buffers in well under a second
+  HttpServerOptions o = options();
+  o.ws_stall_timeout = 500ms;
+  start(o);
+  WsClient stalled(4096);
+  ASSERT_EQ(stalled.connect(port_, std::string("/ws?token=") + kToken), 101u);  // and never reads
+  WsClient reader;
+  ASSERT_EQ(reader.connect(port_, std::string("/ws?token=") + kToken), 101u);
+  ASSERT_TRUE(reader.read_type("hello"));
+
+  std::vector<std::chrono::steady_clock::time_point> arrivals;
+  const auto start_time = std::chrono::steady_clock::now();
+  while (std::chrono::steady_clock::now() - start_time < 3000ms) {
+    const std::optional<Json> message = reader.read(1000ms);
+    ASSERT_TRUE(message.has_value());
+    if ((*message)["type"] == "state") arrivals.push_back(std::chrono::steady_clock::now());
+  }
+  ASSERT_GE(arrivals.size(), 10u);
+  const double rate_hz = static_cast<double>(arrivals.size() - 1) /
+                         std::chrono::duration<double>(arrivals.back() - arrivals.front()).count();
+  EXPECT_NEAR(rate_hz, 50.0, 5.0);
+  std::chrono::steady_clock::duration longest_gap{};
+  for (std::size_t i = 1; i < arrivals.size(); ++i) longest_gap = std::max(longest_gap, arrivals[i] - arrivals[i - 1]);
+  EXPECT_LT(longest_gap, 250ms);
+
+  EXPECT_TRUE(eventually([&] { return server_->stats().ws_dropped_stalled == 1; }, 3000ms));
+  EXPECT_TRUE(eventually([&] { return server_->stats().ws_clients == 1; }, 1000ms));
+  EXPECT_GT(server_->stats().ws_states_replaced, 0u);  // the stalled client's states were replaced, not queued
+  EXPECT_THAT(get("/metrics").body, HasSubstr("softarm_ws_dropped_clients_total{reason=\"stalled\"} 1"));
+}
+
+TEST_F(HttpServerTest, TooManyQueuedEventsDropTheClient) {
+  api_.state_padding = 16 * 1024;
+  HttpServerOptions o = options();
+  o.ws_stall_timeout = 20000ms;  // only the queue limit may act here
+  o.ws_queue_limit = 4;
+  start(o);
+  WsClient stalled(4096);
+  ASSERT_EQ(stalled.connect(port_, std::string("/ws?token=") + kToken), 101u);
+  // Stalled once its states are being replaced rather than written.
+  ASSERT_TRUE(eventually([&] { return server_->stats().ws_states_replaced > 5; }, 5000ms));
+  for (int i = 0; i < 10; ++i) api_.emit(Json{{"type", "event"}, {"event", "trial"}, {"n", i}});
+  EXPECT_TRUE(eventually([&] { return server_->stats().ws_dropped_overflow == 1; }, 2000ms));
+  EXPECT_TRUE(eventually([&] { return server_->stats().ws_clients == 0; }, 2000ms));
+}
+
+TEST_F(HttpServerTest, StopsWithClientsConnectedAndOutlivesNothing) {
+  start();
+  WsClient a;
+  ASSERT_EQ(a.connect(port_, std::string("/ws?token=") + kToken), 101u);
+  ASSERT_TRUE(a.read_type("hello"));
+  const auto before = std::chrono::steady_clock::now();
+  server_->stop();
+  server_->stop();
+  EXPECT_LT(std::chrono::steady_clock::now() - before, 2000ms);
+  EXPECT_FALSE(a.read(1000ms).has_value());
+  server_.reset();
+  // The callback registered with the Api outlives the server harmlessly.
+  api_.emit(Json{{"type", "event"}, {"event", "estop"}});
+}
+
+TEST(HttpServerOptionsTest, RefusesBadOptions) {
+  FakeApi api;
+  HttpServerOptions o;
+  EXPECT_THROW(HttpServer(api, o), std::invalid_argument);  // no token
+  o.token = "has space";
+  EXPECT_THROW(HttpServer(api, o), std::invalid_argument);
+  o.token = generate_token();
+  EXPECT_EQ(o.token.size(), 32u);
+  o.state_rate_hz = 0;
+  EXPECT_THROW(HttpServer(api, o), std::invalid_argument);
+}
+
+TEST_F(HttpServerTest, StartFailsOnAPortInUse) {
+  start();
+  HttpServerOptions o = options();
+  o.port = port_;
+  HttpServer second(api_, o);
+  EXPECT_THROW(second.start(), boost::system::system_error);
+  EXPECT_EQ(get("/api/health", {}).status, 200u);  // the first one is unaffected
+}
+
+TEST(ListenAddress, Parses) {
+  EXPECT_EQ(parse_listen_address("127.0.0.1:8080"), std::make_pair(std::string("127.0.0.1"), std::uint16_t{8080}));
+  EXPECT_EQ(parse_listen_address("[::1]:0"), std::make_pair(std::string("::1"), std::uint16_t{0}));
+  EXPECT_EQ(parse_listen_address("localhost:9000"), std::make_pair(std::string("127.0.0.1"), std::uint16_t{9000}));
+  EXPECT_FALSE(parse_listen_address("127.0.0.1").has_value());
+  EXPECT_FALSE(parse_listen_address("127.0.0.1:70000").has_value());
+  EXPECT_FALSE(parse_listen_address("example.com:80").has_value());
+  EXPECT_FALSE(parse_listen_address("[::1]8080").has_value());
+}
+
+}  // namespace
+}  // namespace softarm::server

@@ -1,0 +1,224 @@
+#include "server/requests.hpp"
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include <limits>
+#include <string>
+
+namespace softarm::server {
+namespace {
+
+using ::testing::HasSubstr;
+
+Json body(std::string_view text) {
+  Parsed<Json> json = parse_json(text);
+  EXPECT_TRUE(json.ok()) << text;
+  return json.ok() ? json.value() : Json();
+}
+
+std::string code(const ApiResult& result) { return result.body["error"]["code"].get<std::string>(); }
+std::string message(const ApiResult& result) { return result.body["error"]["message"].get<std::string>(); }
+
+TEST(ParseJson, MalformedTextIsBadJson) {
+  for (const char* text : {"", "{", "{\"kp\":}", "[1,2", "nul", "{\"a\":1}x", "{'a':1}"}) {
+    const Parsed<Json> json = parse_json(text);
+    ASSERT_FALSE(json.ok()) << text;
+    EXPECT_EQ(json.error().status, 400) << text;
+    EXPECT_EQ(code(json.error()), "bad_json") << text;
+  }
+}
+
+TEST(ParseJson, NumberBeyondDoubleIsInvalidValue) {
+  // JSON has no NaN or infinity; 1e999 is the closest a client can send.
+  const Parsed<Json> json = parse_json(R"({"target_m":[1e999,0,0]})");
+  ASSERT_FALSE(json.ok());
+  EXPECT_EQ(json.error().status, 422);
+  EXPECT_EQ(code(json.error()), "invalid_value");
+}
+
+TEST(ParseJson, DeepNestingIsRefused) {
+  const std::string deep = std::string(100, '[') + std::string(100, ']');
+  const Parsed<Json> json = parse_json(deep);
+  ASSERT_FALSE(json.ok());
+  EXPECT_EQ(code(json.error()), "bad_json");
+  // Brackets inside strings do not count.
+  EXPECT_TRUE(parse_json("{\"name\":\"" + std::string(100, '[') + "\"}").ok());
+}
+
+TEST(GainsRequest, AcceptsAnySubsetAndForce) {
+  const Parsed<GainsRequest> request = parse_gains_request(body(R"({"kp":0.2,"ki":5,"force":true})"));
+  ASSERT_TRUE(request.ok());
+  EXPECT_EQ(request.value().gains.size(), 2u);
+  EXPECT_DOUBLE_EQ(request.value().gains.at("kp"), 0.2);
+  EXPECT_DOUBLE_EQ(request.value().gains.at("ki"), 5.0);
+  EXPECT_TRUE(request.value().force);
+  const Parsed<GainsRequest> all = parse_gains_request(body(R"({"kp":1,"km":2,"kv":3,"alpha":4,"ki":5})"));
+  ASSERT_TRUE(all.ok());
+  EXPECT_EQ(all.value().gains.size(), 5u);
+  EXPECT_FALSE(all.value().force);
+}
+
+TEST(GainsRequest, NamesEveryUnknownField) {
+  const Parsed<GainsRequest> request = parse_gains_request(body(R"({"kp":1,"Kp":2,"gain_x":3})"));
+  ASSERT_FALSE(request.ok());
+  EXPECT_EQ(request.error().status, 400);
+  EXPECT_EQ(code(request.error()), "bad_request");
+  EXPECT_THAT(message(request.error()), HasSubstr("\"Kp\""));
+  EXPECT_THAT(message(request.error()), HasSubstr("\"gain_x\""));
+  EXPECT_EQ(request.error().body["error"]["fields"], Json::parse(R"(["Kp","gain_x"])"));
+}
+
+TEST(GainsRequest, WrongTypesAreBadRequestAndBadNumbersInvalid) {
+  EXPECT_EQ(parse_gains_request(body(R"({"kp":"0.2"})")).error().status, 400);
+  EXPECT_EQ(parse_gains_request(body(R"({"kp":"NaN"})")).error().status, 400);
+  EXPECT_EQ(parse_gains_request(body(R"({"kp":1,"force":"yes"})")).error().status, 400);
+  EXPECT_EQ(parse_gains_request(body(R"({})")).error().status, 400);
+  EXPECT_EQ(parse_gains_request(body(R"([1,2])")).error().status, 400);
+  const Parsed<GainsRequest> zero = parse_gains_request(body(R"({"kv":0})"));
+  ASSERT_FALSE(zero.ok());
+  EXPECT_EQ(zero.error().status, 422);
+  EXPECT_EQ(code(zero.error()), "invalid_value");
+  EXPECT_EQ(zero.error().body["error"]["field"], "kv");
+  EXPECT_EQ(parse_gains_request(body(R"({"alpha":-1})")).error().status, 422);
+  // A Json built in code can hold NaN; it is refused too.
+  Json nan = Json::object();
+  nan["kp"] = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_EQ(parse_gains_request(nan).error().status, 422);
+}
+
+TEST(EstimatorRequest, KnownNamesOnly) {
+  const Parsed<EstimatorRequest> rbfnn = parse_estimator_request(body(R"({"estimator":"rbfnn","rbfnn":"paper"})"));
+  ASSERT_TRUE(rbfnn.ok());
+  EXPECT_EQ(rbfnn.value().estimator, control::EstimatorKind::kRbfnn);
+  EXPECT_EQ(rbfnn.value().rbfnn, "paper");
+  const Parsed<EstimatorRequest> integral = parse_estimator_request(body(R"({"estimator":"integral"})"));
+  ASSERT_TRUE(integral.ok());
+  EXPECT_EQ(integral.value().estimator, control::EstimatorKind::kIntegral);
+  EXPECT_FALSE(integral.value().rbfnn.has_value());
+  EXPECT_EQ(parse_estimator_request(body(R"({"estimator":"kalman"})")).error().status, 422);
+  EXPECT_EQ(parse_estimator_request(body(R"({"estimator":"rbfnn","rbfnn":"fast"})")).error().status, 422);
+  EXPECT_EQ(parse_estimator_request(body(R"({"estimator":1})")).error().status, 400);
+  EXPECT_EQ(parse_estimator_request(body(R"({})")).error().status, 400);
+}
+
+TEST(TargetRequest, ThreeFiniteNumbers) {
+  const Parsed<TargetRequest> ok = parse_target_request(body(R"({"target_m":[0.01,-0.02,0.03]})"));
+  ASSERT_TRUE(ok.ok());
+  EXPECT_DOUBLE_EQ(ok.value().target_m.y(), -0.02);
+  for (const char* text : {R"({"target_m":[1,2]})", R"({"target_m":[1,2,3,4]})", R"({"target_m":[1,"2",3]})",
+                           R"({"target_m":"0,0,0"})", R"({"target_m":null})", R"({})", R"({"target":[0,0,0]})"}) {
+    const Parsed<TargetRequest> bad = parse_target_request(body(text));
+    ASSERT_FALSE(bad.ok()) << text;
+    EXPECT_EQ(bad.error().status, 400) << text;
+  }
+  Json inf = Json::parse(R"({"target_m":[0,0,0]})");
+  inf["target_m"][1] = std::numeric_limits<double>::infinity();
+  EXPECT_EQ(parse_target_request(inf).error().status, 422);
+}
+
+TEST(TrialRequest, RequiredAndOptionalFields) {
+  const Parsed<TrialRequest> minimal = parse_trial_request(body(R"({"name":"step 1","estimator":"integral"})"));
+  ASSERT_TRUE(minimal.ok());
+  EXPECT_EQ(minimal.value().name, "step 1");
+  EXPECT_TRUE(minimal.value().reset);
+  EXPECT_FALSE(minimal.value().target_m.has_value());
+  EXPECT_FALSE(minimal.value().duration_s.has_value());
+
+  const Parsed<TrialRequest> full = parse_trial_request(
+      body(R"({"name":"fig3","estimator":"rbfnn","target_m":[0.5,0,0],"duration_s":150,"reset":false})"));
+  ASSERT_TRUE(full.ok());
+  EXPECT_EQ(full.value().estimator, control::EstimatorKind::kRbfnn);
+  ASSERT_TRUE(full.value().target_m.has_value());
+  EXPECT_DOUBLE_EQ(full.value().target_m->x(), 0.5);
+  EXPECT_DOUBLE_EQ(*full.value().duration_s, 150.0);
+  EXPECT_FALSE(full.value().reset);
+
+  // null counts as absent for optional fields
+  EXPECT_TRUE(parse_trial_request(body(R"({"name":"a","estimator":"integral","target_m":null})")).ok());
+}
+
+TEST(TrialRequest, LimitsAreChecked) {
+  EXPECT_EQ(parse_trial_request(body(R"({"estimator":"integral"})")).error().status, 400);
+  EXPECT_EQ(parse_trial_request(body(R"({"name":"a"})")).error().status, 400);
+  EXPECT_EQ(parse_trial_request(body(R"({"name":"","estimator":"integral"})")).error().status, 422);
+  EXPECT_EQ(parse_trial_request(body(R"({"name":"a\nb","estimator":"integral"})")).error().status, 422);
+  const std::string ok_name(200, 'x');
+  EXPECT_TRUE(parse_trial_request(body(R"({"name":")" + ok_name + R"(","estimator":"integral"})")).ok());
+  const std::string long_name(201, 'x');
+  EXPECT_EQ(parse_trial_request(body(R"({"name":")" + long_name + R"(","estimator":"integral"})")).error().status,
+            422);
+  // 200 characters, 400 bytes: characters are counted, not bytes.
+  std::string umlauts;
+  for (int i = 0; i < 200; ++i) umlauts += "\xC3\xBC";
+  EXPECT_TRUE(parse_trial_request(body(R"({"name":")" + umlauts + R"(","estimator":"integral"})")).ok());
+  EXPECT_EQ(parse_trial_request(body(R"({"name":"a","estimator":"integral","duration_s":0})")).error().status, 422);
+  EXPECT_EQ(parse_trial_request(body(R"({"name":"a","estimator":"integral","duration_s":86401})")).error().status,
+            422);
+  EXPECT_TRUE(parse_trial_request(body(R"({"name":"a","estimator":"integral","duration_s":86400})")).ok());
+  EXPECT_EQ(parse_trial_request(body(R"({"name":"a","estimator":"integral","reset":1})")).error().status, 400);
+  const Parsed<TrialRequest> unknown =
+      parse_trial_request(body(R"({"name":"a","estimator":"integral","preset":"fma-1"})"));
+  ASSERT_FALSE(unknown.ok());
+  EXPECT_THAT(message(unknown.error()), HasSubstr("\"preset\""));
+}
+
+TEST(DisturbanceRequest, ForceAndDurationBounded) {
+  const Parsed<DisturbanceRequest> ok = parse_disturbance_request(body(R"({"force_n":[0.01,0,0],"duration_s":2})"));
+  ASSERT_TRUE(ok.ok());
+  EXPECT_DOUBLE_EQ(ok.value().force_n.x(), 0.01);
+  EXPECT_DOUBLE_EQ(ok.value().duration_s, 2.0);
+  EXPECT_TRUE(parse_disturbance_request(body(R"({"force_n":[0.6,0.8,0],"duration_s":60})")).ok());  // |F| = 1
+  EXPECT_EQ(parse_disturbance_request(body(R"({"force_n":[0.8,0.8,0],"duration_s":1})")).error().status, 422);
+  EXPECT_EQ(parse_disturbance_request(body(R"({"force_n":[0,0,0],"duration_s":61})")).error().status, 422);
+  EXPECT_EQ(parse_disturbance_request(body(R"({"force_n":[0,0,0],"duration_s":-1})")).error().status, 422);
+  EXPECT_EQ(parse_disturbance_request(body(R"({"force_n":[0,0,0]})")).error().status, 400);
+  EXPECT_EQ(parse_disturbance_request(body(R"({"duration_s":1})")).error().status, 400);
+}
+
+TEST(ClientMessage, EachTypeWithItsId) {
+  const Parsed<ClientMessage> target = parse_client_message(body(R"({"type":"target","target_m":[1,2,3],"id":7})"));
+  ASSERT_TRUE(target.ok());
+  EXPECT_EQ(target.value().type, ClientMessageType::kTarget);
+  EXPECT_EQ(target.value().id, 7);
+  EXPECT_DOUBLE_EQ(target.value().target.target_m.z(), 3.0);
+
+  const Parsed<ClientMessage> estimator =
+      parse_client_message(body(R"({"type":"estimator","estimator":"rbfnn","rbfnn":"default","id":"e1"})"));
+  ASSERT_TRUE(estimator.ok());
+  EXPECT_EQ(estimator.value().type, ClientMessageType::kEstimator);
+  EXPECT_EQ(estimator.value().id, "e1");
+  EXPECT_EQ(estimator.value().estimator.estimator, control::EstimatorKind::kRbfnn);
+
+  for (const auto& [text, type] : {std::pair{R"({"type":"acquire"})", ClientMessageType::kAcquire},
+                                   std::pair{R"({"type":"release","id":1})", ClientMessageType::kRelease},
+                                   std::pair{R"({"type":"ping"})", ClientMessageType::kPing}}) {
+    const Parsed<ClientMessage> message = parse_client_message(body(text));
+    ASSERT_TRUE(message.ok()) << text;
+    EXPECT_EQ(message.value().type, type);
+  }
+  EXPECT_TRUE(parse_client_message(body(R"({"type":"ping"})")).value().id.is_null());
+}
+
+TEST(ClientMessage, ErrorsKeepTheIdToEcho) {
+  const Json unknown_type = body(R"({"type":"dance","id":"x1"})");
+  const Parsed<ClientMessage> parsed = parse_client_message(unknown_type);
+  ASSERT_FALSE(parsed.ok());
+  EXPECT_EQ(parsed.error().status, 400);
+  EXPECT_EQ(client_message_id(unknown_type), "x1");
+
+  const Json unknown_field = body(R"({"type":"ping","id":3,"extra":true})");
+  const Parsed<ClientMessage> extra = parse_client_message(unknown_field);
+  ASSERT_FALSE(extra.ok());
+  EXPECT_THAT(message(extra.error()), HasSubstr("\"extra\""));
+  EXPECT_EQ(client_message_id(unknown_field), 3);
+
+  EXPECT_EQ(parse_client_message(body(R"({"type":"target","target_m":[0,0]})")).error().status, 400);
+  EXPECT_EQ(parse_client_message(body(R"({"type":"ping","id":{"a":1}})")).error().status, 400);
+  EXPECT_TRUE(client_message_id(body(R"({"type":"ping","id":{"a":1}})")).is_null());
+  EXPECT_EQ(parse_client_message(body(R"({"id":1})")).error().status, 400);
+  EXPECT_EQ(parse_client_message(body(R"("ping")")).error().status, 400);
+}
+
+}  // namespace
+}  // namespace softarm::server
