@@ -4,9 +4,8 @@
 # to stderr so that stdout is the program's own (e.g. the JSON metrics line of `simulate`).
 # BUILD_DIR as for build.sh (relative paths are relative to the repository root).
 #
-# Without arguments it runs the paper's scenario (paper-fig3 with the integral observer) and
-# writes paper-fig3.csv. A later issue makes the default `serve` (the dashboard on
-# http://127.0.0.1:8080 with the simulated plant) once the server exists.
+# Without arguments it starts the server on the simulated plant (preset fma-2) at
+# http://127.0.0.1:8080 and prints the dashboard URL with its access token.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/.." && pwd)"
 
@@ -15,7 +14,6 @@ bash "$root/scripts/build.sh" >&2
 build_dir="${BUILD_DIR:-build}"
 [[ "$build_dir" == /* ]] || build_dir="$root/$build_dir"
 if (($# == 0)); then
-  set -- simulate --preset paper-sim --estimator integral --target 0.5 --duration 150 \
-    --force 75,0.01,0,0 --out paper-fig3.csv
+  set -- serve
 fi
 exec "$build_dir/server/softarm" "$@"

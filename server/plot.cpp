@@ -247,13 +247,16 @@ struct Ticks {
   bool scientific = false;
 };
 
-// Steps of 1, 2 or 5 times a power of ten, about `target` of them over [lo, hi].
+// Steps of 1, 2 or 5 times a power of ten, about `target` of them over [lo, hi] (at most
+// target + 2).
 Ticks nice_ticks(double lo, double hi, int target) {
   Ticks t;
-  const double raw = (hi - lo) / std::max(target, 1);
-  const double magnitude = std::pow(10.0, std::floor(std::log10(raw)));
+  target = std::max(target, 1);
+  const double raw = (hi - lo) / target;
+  double magnitude = std::pow(10.0, std::floor(std::log10(raw)));
   const double norm = raw / magnitude;
-  const double mult = norm < 1.5 ? 1.0 : norm < 3.5 ? 2.0 : norm < 7.5 ? 5.0 : 10.0;
+  int mult = norm < 1.5 ? 1 : norm < 3.5 ? 2 : norm < 7.5 ? 5 : 10;
+  if ((hi - lo) / (mult * magnitude) > target + 2) mult = mult == 1 ? 2 : mult == 2 ? 5 : 10;
   const double step = mult * magnitude;
   const int power = static_cast<int>(std::floor(std::log10(step) + 1e-9));
   t.decimals = std::max(0, -power);
@@ -381,10 +384,11 @@ Layout make_layout(const PlotOptions& o, const Style& st, const std::vector<Pane
     }
     ranges.push_back(padded(e));
   }
-  // Two passes: the left margin depends on the tick labels, which depend on the panel height,
-  // which depends on the legend rows, which depend on the width left by the margin.
+  // The left margin depends on the tick labels, which depend on the panel height, which depends
+  // on the legend rows, which depend on the width the margin leaves: iterate until the margin
+  // holds the labels (two passes as a rule; a narrower result is kept as is).
   layout.left = st.pad * 3 + st.text_h + st.text_width("-0.000");
-  for (int pass = 0; pass < 2; ++pass) {
+  for (int pass = 0; pass < 4; ++pass) {
     const int time_label_w = st.text_width(tick_label(t1_s, nice_ticks(t0_s, t1_s, 8)));
     layout.right = std::max(2 * st.pad, time_label_w / 2 + st.pad);
     const int plot_w = o.width_px - layout.left - layout.right;
@@ -419,16 +423,18 @@ Layout make_layout(const PlotOptions& o, const Style& st, const std::vector<Pane
       panel.y_min = ranges[i].lo;
       panel.y_max = ranges[i].hi;
       for (const Trace& t : specs[i].traces) panel.legend.push_back(t.style);
-      const int target = std::clamp(plot_h / (3 * st.text_h), 2, 8);
+      const int target = std::clamp(plot_h * 2 / (5 * st.text_h), 3, 8);
       p.y_ticks = nice_ticks(panel.y_min, panel.y_max, target);
       for (double v : p.y_ticks.values) label_w = std::max(label_w, st.text_width(tick_label(v, p.y_ticks)));
       y = panel.top_px + plot_h + st.pad;
     }
-    layout.left = st.pad + st.text_h + 2 * st.pad + label_w + st.tick;
+    const int needed = st.pad + st.text_h + 2 * st.pad + label_w + st.tick;
+    if (pass > 0 && needed <= layout.left) break;
+    layout.left = needed;
   }
   const PlotPanel& last = layout.panels.back().panel;
   const int label_w = st.text_width(tick_label(t1_s, nice_ticks(t0_s, t1_s, 8))) + 6 * st.pad;
-  layout.t_ticks = nice_ticks(t0_s, t1_s, std::clamp(last.width_px / label_w, 2, 12));
+  layout.t_ticks = nice_ticks(t0_s, t1_s, std::clamp(last.width_px / label_w, 2, 16));
   return layout;
 }
 
