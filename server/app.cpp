@@ -12,6 +12,7 @@
 #include "control/workspace.hpp"
 #include "server/cli.hpp"
 #include "server/json_out.hpp"
+#include "server/plot.hpp"
 #include "server/simulation.hpp"
 
 namespace softarm::server {
@@ -513,9 +514,59 @@ ApiResult App::export_samples(std::int64_t id, std::string_view format,
   return ApiResult{200, Json::object()};
 }
 
-ApiResult App::plot_png(std::int64_t /*id*/, const std::map<std::string, std::string>& /*query*/,
-                        std::string& /*png*/) {
-  return api_error(501, "not_implemented", "plots are not wired yet");
+ApiResult App::plot_png(std::int64_t id, const std::map<std::string, std::string>& query, std::string& png) {
+  PlotOptions options;
+  std::vector<std::int64_t> ids{id};
+  try {
+    for (const auto& [key, value] : query) {
+      if (key == "signals") options.signals = parse_plot_signals(value);
+      else if (key == "width") options.width_px = std::stoi(value);
+      else if (key == "height") options.height_px = std::stoi(value);
+      else if (key == "compare") ids.push_back(std::stoll(value));
+      else if (key != "token") return api_error(400, "bad_request", "unknown query parameter '" + key + "'");
+    }
+    validate(options);
+  } catch (const std::exception& e) {
+    return api_error(422, "invalid_value", std::string("plot: ") + e.what());
+  }
+  db::DatabaseOptions db_options;
+  db_options.recover_running = false;
+  db::Database reader(options_.db_path, db_options);
+  std::vector<std::unique_ptr<PlotAccumulator>> data;
+  std::vector<PlotTrial> trials;
+  for (std::int64_t trial_id : ids) {
+    const std::optional<db::TrialRecord> trial = reader.get_trial(trial_id);
+    if (!trial) return api_error(404, "not_found", "no trial " + std::to_string(trial_id));
+    // Two passes: the time range first, so the accumulator keeps O(width) per signal.
+    double t0 = 0.0, t1 = 0.0;
+    bool first = true;
+    const std::int64_t count = reader.for_each_sample(trial_id, [&](const control::Sample& s) {
+      if (first) t0 = s.t_s;
+      first = false;
+      t1 = s.t_s;
+    });
+    if (count == 0) return api_error(409, "no_samples", "trial " + std::to_string(trial_id) + " has no samples yet");
+    data.push_back(std::make_unique<PlotAccumulator>(t0, std::max(t1, t0 + preset_.control_period_s), options.width_px,
+                                                     std::span<const PlotSignal>(options.signals)));
+    PlotAccumulator& acc = *data.back();
+    reader.for_each_sample(trial_id, [&](const control::Sample& s) { acc.add(s); });
+    TrialInfo info;
+    info.name = trial->name.empty() ? "trial " + std::to_string(trial_id) : trial->name;
+    info.preset = trial->preset;
+    info.estimator = control::to_string(trial->estimator);
+    info.axes = control::regulated_axes(preset_);
+    info.u_unit = preset_.plant.regulator.enabled ? "kPa" : "model units";
+    trials.push_back(PlotTrial{&acc, info});
+  }
+  try {
+    const PlotFigure figure =
+        trials.size() == 1 ? render_plot(*trials[0].data, trials[0].info, options)
+                           : render_comparison(trials, "trials " + std::to_string(ids[0]) + " and " + std::to_string(ids[1]), options);
+    png.assign(figure.png.begin(), figure.png.end());
+  } catch (const std::invalid_argument& e) {
+    return api_error(422, "invalid_value", std::string("plot: ") + e.what());
+  }
+  return ApiResult{200, Json::object()};
 }
 
 }  // namespace softarm::server

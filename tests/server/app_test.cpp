@@ -4,6 +4,8 @@
 
 #include <gtest/gtest.h>
 
+#include <opencv2/imgcodecs.hpp>
+
 #include <chrono>
 #include <cstdlib>
 #include <filesystem>
@@ -80,6 +82,17 @@ TEST(App, TrialWithEachEstimatorIsStoredWithEverySampleAndMetrics) {
     EXPECT_EQ(expect, 8000);
   }
   EXPECT_EQ(app.list_trials().body["trials"].size(), 2u);
+  // the figure of one trial and the comparison of both decode as PNGs of the asked size
+  std::string png;
+  ASSERT_EQ(app.plot_png(1, {{"width", "800"}, {"height", "600"}}, png).status, 200);
+  cv::Mat image = cv::imdecode(std::vector<std::uint8_t>(png.begin(), png.end()), cv::IMREAD_COLOR);
+  EXPECT_EQ(image.cols, 800);
+  EXPECT_EQ(image.rows, 600);
+  ASSERT_EQ(app.plot_png(1, {{"compare", "2"}, {"signals", "tip,u,pressure"}}, png).status, 200);
+  image = cv::imdecode(std::vector<std::uint8_t>(png.begin(), png.end()), cv::IMREAD_COLOR);
+  EXPECT_EQ(image.cols, 1200);
+  EXPECT_EQ(app.plot_png(1, {{"signals", "nonsense"}}, png).status, 422);
+  EXPECT_EQ(app.plot_png(99, {}, png).status, 404);
 }
 
 TEST(App, RefusesBadTargetsAndUnstableGainsUnlessForced) {
