@@ -486,8 +486,6 @@ std::string App::metrics_text() {
       << "softarm_loop_overruns_total " << s.overruns << "\n"
       << "# HELP softarm_loop_ticks_total Control cycles run.\n# TYPE softarm_loop_ticks_total counter\n"
       << "softarm_loop_ticks_total " << s.ticks << "\n"
-      << "# HELP softarm_ws_clients WebSocket clients connected.\n# TYPE softarm_ws_clients gauge\n"
-      << "softarm_ws_clients " << clients << "\n"
       << "# HELP softarm_db_queue_depth Samples waiting for the DB writer.\n# TYPE softarm_db_queue_depth gauge\n"
       << "softarm_db_queue_depth " << w.queue_depth << "\n"
       << "# HELP softarm_db_samples_written_total Samples committed.\n# TYPE softarm_db_samples_written_total counter\n"

@@ -57,8 +57,8 @@ class App final : public Api {
 
   // The state message as published to WebSocket clients (SPEC §5).
   static Json state_json(const LoopState& state, const control::Preset& preset);
+  // (The transport appends its own /metrics lines: connections, clients, dropped frames, lease.)
 
-  std::int64_t clients = 0;              // set by the transport, for /metrics
 
  private:
   class Sink;

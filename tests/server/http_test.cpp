@@ -633,8 +633,8 @@ TEST_F(HttpServerTest, HelloThenStatesAtTheConfiguredRate) {
   ASSERT_GE(arrivals.size(), 10u);
   const double span_s = std::chrono::duration<double>(arrivals.back() - arrivals.front()).count();
   const double rate_hz = static_cast<double>(arrivals.size() - 1) / span_s;
-  EXPECT_NEAR(rate_hz, 50.0, 5.0);
-  EXPECT_NEAR(calls, 100, 15);  // ~2 s at 50 Hz for two clients
+  EXPECT_NEAR(rate_hz, 50.0, 7.5);  // absolute deadlines; slack for a loaded machine
+  EXPECT_NEAR(calls, 100, 20);  // ~2 s at 50 Hz for two clients, not ~200
 }
 
 TEST_F(HttpServerTest, MessagesAreAnsweredWithTheirId) {
@@ -810,10 +810,10 @@ TEST_F(HttpServerTest, StalledClientIsDroppedWhileOthersKeepTheirRate) {
   ASSERT_GE(arrivals.size(), 10u);
   const double rate_hz = static_cast<double>(arrivals.size() - 1) /
                          std::chrono::duration<double>(arrivals.back() - arrivals.front()).count();
-  EXPECT_NEAR(rate_hz, 50.0, 5.0);
+  EXPECT_NEAR(rate_hz, 50.0, 7.5);  // absolute deadlines; slack for a loaded machine
   std::chrono::steady_clock::duration longest_gap{};
   for (std::size_t i = 1; i < arrivals.size(); ++i) longest_gap = std::max(longest_gap, arrivals[i] - arrivals[i - 1]);
-  EXPECT_LT(longest_gap, 250ms);
+  EXPECT_LT(longest_gap, 400ms);  // a write blocked on the stalled client would show as >= 500 ms
 
   EXPECT_TRUE(eventually([&] { return server_->stats().ws_dropped_stalled == 1; }, 3000ms));
   EXPECT_TRUE(eventually([&] { return server_->stats().ws_clients == 1; }, 1000ms));

@@ -1,0 +1,137 @@
+// The real App behind the real transport on an ephemeral loopback port: a WebSocket client takes
+// the lease, moves the target and watches the stream converge; a second client is view-only.
+#include <gtest/gtest.h>
+
+#include <boost/asio/ip/tcp.hpp>
+#include <boost/beast/core.hpp>
+#include <boost/beast/websocket.hpp>
+
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <optional>
+
+#include "control/presets.hpp"
+#include "server/app.hpp"
+#include "server/http_server.hpp"
+#include "tests/closed_loop/reach_support.hpp"
+
+namespace softarm::server {
+namespace {
+
+namespace beast = boost::beast;
+namespace websocket = beast::websocket;
+namespace net = boost::asio;
+using tcp = net::ip::tcp;
+using namespace std::chrono_literals;
+
+class WsClient {
+ public:
+  bool connect(std::uint16_t port, const std::string& target) {
+    tcp::socket& socket = beast::get_lowest_layer(ws_).socket();
+    socket.connect({net::ip::make_address("127.0.0.1"), port});
+    beast::error_code ec;
+    ws_.handshake("127.0.0.1:" + std::to_string(port), target, ec);
+    return !ec;
+  }
+  void send(const Json& message) {
+    ws_.text(true);
+    ws_.write(net::buffer(message.dump()));
+  }
+  std::optional<Json> read(std::chrono::milliseconds timeout = 3000ms) {
+    beast::flat_buffer buffer;
+    std::optional<beast::error_code> result;
+    beast::get_lowest_layer(ws_).expires_after(timeout);
+    ws_.async_read(buffer, [&](beast::error_code ec, std::size_t) { result = ec; });
+    ioc_.restart();
+    ioc_.run();
+    if (!result || *result) return std::nullopt;
+    return Json::parse(beast::buffers_to_string(buffer.data()));
+  }
+  std::optional<Json> read_type(const std::string& type, std::chrono::milliseconds timeout = 3000ms) {
+    const auto deadline = std::chrono::steady_clock::now() + timeout;
+    while (std::chrono::steady_clock::now() < deadline) {
+      std::optional<Json> m = read(timeout);
+      if (!m) return std::nullopt;
+      if ((*m)["type"] == type) return m;
+    }
+    return std::nullopt;
+  }
+  void close() {
+    beast::error_code ignored;
+    ws_.close(websocket::close_code::normal, ignored);
+  }
+
+ private:
+  net::io_context ioc_;
+  websocket::stream<beast::tcp_stream> ws_{ioc_};
+};
+
+TEST(Live, OperatorMovesTheTargetAndWatchesTheTipConvergeAViewerCannot) {
+  char pattern[] = "/tmp/softarm-live-XXXXXX";
+  const std::filesystem::path dir = mkdtemp(pattern);
+  App app(AppOptions{"fma-1", "sim", dir / "t.db", 4.0, 50});
+  HttpServerOptions options;
+  options.port = 0;
+  options.token = "live-test-token";
+  HttpServer server(app, options);
+  const std::uint16_t port = server.start().port();
+
+  WsClient op;
+  ASSERT_TRUE(op.connect(port, "/ws?token=live-test-token"));
+  const std::optional<Json> hello = op.read_type("hello");
+  ASSERT_TRUE(hello);
+  EXPECT_EQ((*hello)["config"]["preset"], "fma-1");
+  EXPECT_EQ((*hello)["state"]["type"], "state");
+  // states at ~50 Hz
+  const auto t0 = std::chrono::steady_clock::now();
+  int states = 0;
+  while (std::chrono::steady_clock::now() - t0 < 1s) states += op.read_type("state").has_value();
+  EXPECT_GE(states, 35);
+
+  op.send(Json{{"type", "acquire"}, {"id", 1}});
+  const std::optional<Json> lease = op.read_type("lease");
+  ASSERT_TRUE(lease);
+  EXPECT_TRUE((*lease)["granted"].get<bool>());
+
+  const control::Preset preset = *control::find_preset("fma-1");
+  const control::Vec3 target = testing::model_tip(preset, 0.8, 0.4);
+  op.send(Json{{"type", "target"}, {"id", "t1"}, {"target_m", {target.x(), target.y(), target.z()}}});
+  std::optional<Json> ack;
+  for (int i = 0; i < 200 && !ack; ++i) {
+    std::optional<Json> m = op.read();
+    ASSERT_TRUE(m);
+    if ((*m)["type"] == "ack" || (*m)["type"] == "error") ack = m;
+  }
+  ASSERT_TRUE(ack);
+  EXPECT_EQ((*ack)["type"], "ack") << ack->dump();
+  EXPECT_EQ((*ack)["id"], "t1");
+
+  // a viewer: its control requests are refused while the operator holds the lease
+  WsClient viewer;
+  ASSERT_TRUE(viewer.connect(port, "/ws?token=live-test-token"));
+  ASSERT_TRUE(viewer.read_type("hello"));
+  viewer.send(Json{{"type", "target"}, {"id", 9}, {"target_m", {target.x(), target.y(), target.z()}}});
+  const std::optional<Json> refused = viewer.read_type("error");
+  ASSERT_TRUE(refused);
+  EXPECT_EQ((*refused)["error"]["code"], "lease_held");
+  EXPECT_EQ((*refused)["id"], 9);
+
+  // the tip converges on the stream (measured tip, 4x real time)
+  double error = 1.0;
+  const auto deadline = std::chrono::steady_clock::now() + 8s;
+  while (std::chrono::steady_clock::now() < deadline && error > 1e-3) {
+    const std::optional<Json> s = op.read_type("state");
+    ASSERT_TRUE(s);
+    const Json& tip = (*s)["tip_m"];
+    error = std::hypot(tip[0].get<double>() - target.x(), tip[2].get<double>() - target.z());
+  }
+  EXPECT_LE(error, 1e-3);
+  op.close();
+  viewer.close();
+  server.stop();
+  std::filesystem::remove_all(dir);
+}
+
+}  // namespace
+}  // namespace softarm::server
