@@ -229,7 +229,8 @@ Json App::state_json(const LoopState& state, const control::Preset& preset) {
            {"tip_m", vec_json(s.tip_m)},
            {"target_m", vec_json(s.target_m)},
            {"segments", segments},
-           {"loop", Json{{"rate_hz", state.rate_hz}, {"overruns", state.overruns}}}};
+           {"loop", Json{{"rate_hz", state.rate_hz}, {"overruns", state.overruns}, {"stamp_s", state.stamp_s},
+                         {"realtime_priority", state.realtime_priority}}}};
   out["true_tip_m"] = s.has_true_tip ? vec_json(s.true_tip_m) : Json(nullptr);
   out["tracker_frame_age_s"] = state.frame_age_s;
   out["force_active"] = state.force_active;

@@ -55,6 +55,8 @@ class App final : public Api {
                      std::string& png) override;
   void on_event(std::function<void(const Json& event)> callback) override;
 
+  LoopState loop_state() { return loop_->state(); }
+
   // The state message as published to WebSocket clients (SPEC §5).
   static Json state_json(const LoopState& state, const control::Preset& preset);
   // (The transport appends its own /metrics lines: connections, clients, dropped frames, lease.)

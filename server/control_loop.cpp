@@ -1,5 +1,8 @@
 #include "server/control_loop.hpp"
 
+#include <pthread.h>
+#include <sched.h>
+
 #include <algorithm>
 #include <cmath>
 #include <stdexcept>
@@ -38,6 +41,11 @@ void ControlLoop::start() {
   regulator_->reset(measurement_);
   regulator_->set_target(control::rest_tip(preset_));
   thread_ = std::thread([this] { run(); });
+  // A real-time priority where the process may have one (root, CAP_SYS_NICE, rtprio limit);
+  // otherwise the loop runs at normal priority and says so in its state.
+  sched_param param{};
+  param.sched_priority = 80;
+  realtime_ = pthread_setschedparam(thread_.native_handle(), SCHED_FIFO, &param) == 0;
 }
 
 void ControlLoop::stop() {
@@ -142,6 +150,8 @@ void ControlLoop::tick(double period_wall_s) noexcept {
   state.rate_hz = period_wall_s > 0.0 ? 1.0 / period_wall_s : 0.0;
   state.frame_age_s = measurement_.frame_age_s;
   state.force_active = force_active_;
+  state.realtime_priority = realtime_;
+  state.stamp_s = std::chrono::duration<double>(Clock::now().time_since_epoch()).count();
   state.period_histogram = histogram_;
   state.jitter_sum_s = jitter_sum_s_;
   state.jitter_square_sum_s2 = jitter_square_sum_s2_;

@@ -71,7 +71,9 @@ struct LoopState {
   double rate_hz = 0.0;                       // from the measured period (wall clock)
   double period_s = 0.0;                      // last measured period (wall clock)
   double frame_age_s = 0.0;
+  double stamp_s = 0.0;                       // steady clock when published (latency checks)
   bool force_active = false;
+  bool realtime_priority = false;             // the loop thread runs SCHED_FIFO
   std::array<std::int64_t, kPeriodBuckets> period_histogram{};  // counts since start
   // |measured - nominal| wall period since start: the loop's timing error
   double jitter_sum_s = 0.0;
@@ -120,6 +122,7 @@ class ControlLoop {
 
   std::thread thread_;
   std::atomic<bool> running_{false};
+  std::atomic<bool> realtime_{false};
   std::mutex send_mutex_;
   std::mutex read_mutex_;
   SpscRing<LoopCommand, 256> commands_;
