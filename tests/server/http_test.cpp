@@ -1,6 +1,7 @@
 // The HTTP / WebSocket front end against an in-test Api that records its calls. Every socket is
 // on 127.0.0.1 with an ephemeral port.
 #include "server/http_server.hpp"
+#include "tests/server/ws_client.hpp"
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
@@ -35,7 +36,7 @@ using ::testing::HasSubstr;
 using ::testing::Not;
 
 constexpr const char* kToken = "test-token_42";
-using Headers = std::vector<std::pair<std::string, std::string>>;
+using Headers = testing::Headers;
 
 // ---------------------------------------------------------------------------------------------
 // An Api that answers at once and remembers what it was asked.
@@ -219,66 +220,7 @@ Response http_request(std::uint16_t port, http::verb method, const std::string& 
 
 Headers bearer(const std::string& token = kToken) { return {{"Authorization", "Bearer " + token}}; }
 
-class WsClient {
- public:
-  explicit WsClient(int receive_buffer_bytes = 0) : receive_buffer_bytes_(receive_buffer_bytes) {}
-
-  // The status of the handshake's answer: 101 when the upgrade succeeded.
-  unsigned connect(std::uint16_t port, const std::string& target, const Headers& headers = {}) {
-    tcp::socket& socket = beast::get_lowest_layer(ws_).socket();
-    socket.open(tcp::v4());
-    if (receive_buffer_bytes_ > 0) socket.set_option(net::socket_base::receive_buffer_size(receive_buffer_bytes_));
-    socket.connect({net::ip::make_address("127.0.0.1"), port});
-    ws_.set_option(websocket::stream_base::decorator([headers](websocket::request_type& req) {
-      for (const auto& [name, value] : headers) req.set(name, value);
-    }));
-    websocket::response_type res;
-    beast::error_code ec;
-    ws_.handshake(res, "127.0.0.1:" + std::to_string(port), target, ec);
-    return res.result_int();
-  }
-
-  void send(const Json& message) {
-    ws_.text(true);
-    ws_.write(net::buffer(message.dump()));
-  }
-
-  // The next message, or nullopt if none within timeout (the connection is then closed) or the
-  // server closed it.
-  std::optional<Json> read(std::chrono::milliseconds timeout = 3000ms) {
-    beast::flat_buffer buffer;
-    std::optional<beast::error_code> result;
-    beast::get_lowest_layer(ws_).expires_after(timeout);
-    ws_.async_read(buffer, [&](beast::error_code ec, std::size_t) { result = ec; });
-    ioc_.restart();
-    ioc_.run();
-    if (!result || *result) return std::nullopt;
-    return Json::parse(beast::buffers_to_string(buffer.data()));
-  }
-
-  // Reads past other messages (states, ...) until one of the given type arrives.
-  std::optional<Json> read_type(const std::string& type, std::chrono::milliseconds timeout = 3000ms) {
-    const auto deadline = std::chrono::steady_clock::now() + timeout;
-    while (std::chrono::steady_clock::now() < deadline) {
-      const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline - std::chrono::steady_clock::now());
-      std::optional<Json> message = read(std::max(left, 1ms));
-      if (!message) return std::nullopt;
-      if ((*message)["type"] == type) return message;
-    }
-    return std::nullopt;
-  }
-
-  void close() {
-    beast::error_code ignored;
-    beast::get_lowest_layer(ws_).socket().shutdown(tcp::socket::shutdown_both, ignored);
-    beast::get_lowest_layer(ws_).close();
-  }
-
- private:
-  int receive_buffer_bytes_;
-  net::io_context ioc_;
-  websocket::stream<beast::tcp_stream> ws_{ioc_};
-};
+using testing::WsClient;
 
 template <class Predicate>
 bool eventually(Predicate predicate, std::chrono::milliseconds timeout = 5000ms) {

@@ -15,6 +15,7 @@
 #include "server/app.hpp"
 #include "server/http_server.hpp"
 #include "tests/closed_loop/reach_support.hpp"
+#include "tests/server/ws_client.hpp"
 
 namespace softarm::server {
 namespace {
@@ -25,47 +26,7 @@ namespace net = boost::asio;
 using tcp = net::ip::tcp;
 using namespace std::chrono_literals;
 
-class WsClient {
- public:
-  bool connect(std::uint16_t port, const std::string& target) {
-    tcp::socket& socket = beast::get_lowest_layer(ws_).socket();
-    socket.connect({net::ip::make_address("127.0.0.1"), port});
-    beast::error_code ec;
-    ws_.handshake("127.0.0.1:" + std::to_string(port), target, ec);
-    return !ec;
-  }
-  void send(const Json& message) {
-    ws_.text(true);
-    ws_.write(net::buffer(message.dump()));
-  }
-  std::optional<Json> read(std::chrono::milliseconds timeout = 3000ms) {
-    beast::flat_buffer buffer;
-    std::optional<beast::error_code> result;
-    beast::get_lowest_layer(ws_).expires_after(timeout);
-    ws_.async_read(buffer, [&](beast::error_code ec, std::size_t) { result = ec; });
-    ioc_.restart();
-    ioc_.run();
-    if (!result || *result) return std::nullopt;
-    return Json::parse(beast::buffers_to_string(buffer.data()));
-  }
-  std::optional<Json> read_type(const std::string& type, std::chrono::milliseconds timeout = 3000ms) {
-    const auto deadline = std::chrono::steady_clock::now() + timeout;
-    while (std::chrono::steady_clock::now() < deadline) {
-      std::optional<Json> m = read(timeout);
-      if (!m) return std::nullopt;
-      if ((*m)["type"] == type) return m;
-    }
-    return std::nullopt;
-  }
-  void close() {
-    beast::error_code ignored;
-    ws_.close(websocket::close_code::normal, ignored);
-  }
-
- private:
-  net::io_context ioc_;
-  websocket::stream<beast::tcp_stream> ws_{ioc_};
-};
+using testing::WsClient;
 
 TEST(Live, OperatorMovesTheTargetAndWatchesTheTipConvergeAViewerCannot) {
   char pattern[] = "/tmp/softarm-live-XXXXXX";
@@ -78,7 +39,7 @@ TEST(Live, OperatorMovesTheTargetAndWatchesTheTipConvergeAViewerCannot) {
   const std::uint16_t port = server.start().port();
 
   WsClient op;
-  ASSERT_TRUE(op.connect(port, "/ws?token=live-test-token"));
+  ASSERT_EQ(op.connect(port, "/ws?token=live-test-token"), 101u);
   const std::optional<Json> hello = op.read_type("hello");
   ASSERT_TRUE(hello);
   EXPECT_EQ((*hello)["config"]["preset"], "fma-1");
@@ -109,7 +70,7 @@ TEST(Live, OperatorMovesTheTargetAndWatchesTheTipConvergeAViewerCannot) {
 
   // a viewer: its control requests are refused while the operator holds the lease
   WsClient viewer;
-  ASSERT_TRUE(viewer.connect(port, "/ws?token=live-test-token"));
+  ASSERT_EQ(viewer.connect(port, "/ws?token=live-test-token"), 101u);
   ASSERT_TRUE(viewer.read_type("hello"));
   viewer.send(Json{{"type", "target"}, {"id", 9}, {"target_m", {target.x(), target.y(), target.z()}}});
   const std::optional<Json> refused = viewer.read_type("error");
