@@ -5,10 +5,15 @@
 #include <array>
 #include <charconv>
 #include <cmath>
+#include <condition_variable>
+#include <cstdlib>
 #include <cstring>
+#include <exception>
 #include <ios>
 #include <limits>
+#include <mutex>
 #include <nlohmann/json.hpp>
+#include <thread>
 #include <utility>
 
 #include "db/sample_columns.hpp"
@@ -44,7 +49,7 @@ CREATE TABLE trials (
 );
 CREATE INDEX trials_by_status ON trials (status);
 CREATE TABLE samples (
-  trial_id INTEGER NOT NULL REFERENCES trials (id) ON DELETE CASCADE,
+  trial_id INTEGER NOT NULL,
   seq INTEGER NOT NULL,
   t_s REAL,
   mode TEXT NOT NULL,
@@ -85,10 +90,12 @@ constexpr const char* kSampleSelect =
 
 // INSERT of `rows` samples in one statement: ?1 is the trial id, row r binds
 // ?(2 + 31 r) .. ?(32 + 31 r) in column order. Several rows a statement spread SQLite's
-// per-statement cost (cursor, halt) over them.
+// per-statement cost (cursor, halt) over them. OR ROLLBACK (and no foreign key on samples:
+// insert_samples checks the trial itself) spares SQLite the statement journal a multi-row
+// statement that may fail half-way needs, which with 32 KiB pages cost a third of the insert.
 std::string sample_insert_sql(int rows) {
   std::string sql =
-      "INSERT INTO samples (trial_id, seq, t_s, mode, estimator, tip_x_m, tip_y_m, tip_z_m, "
+      "INSERT OR ROLLBACK INTO samples (trial_id, seq, t_s, mode, estimator, tip_x_m, tip_y_m, tip_z_m, "
       "target_x_m, target_y_m, target_z_m, theta1_rad, phi1_rad, theta_hat1_rad, phi_hat1_rad, "
       "u1, delta_hat1, p11_kpa, p12_kpa, p13_kpa, theta2_rad, phi2_rad, theta_hat2_rad, "
       "phi_hat2_rad, u2, delta_hat2, p21_kpa, p22_kpa, p23_kpa, true_tip_x_m, true_tip_y_m, "
@@ -217,8 +224,8 @@ class Use {
     if (p == nullptr) return {};
     return {p, static_cast<std::size_t>(sqlite3_column_bytes(s_, i))};
   }
-  // SQLite stores NaN as NULL; a NULL real reads back as NaN.
-  // A NULL reads as 0.0: only a zero needs the (rarely taken) type check.
+  // SQLite stores NaN as NULL, so a NULL real reads back as NaN. column_double gives 0.0 for a
+  // NULL: only a zero needs the type check.
   double real_or_nan(int i) const noexcept {
     const double v = sqlite3_column_double(s_, i);
     if (v == 0.0 && sqlite3_column_type(s_, i) == SQLITE_NULL) return std::numeric_limits<double>::quiet_NaN();
@@ -313,6 +320,98 @@ void read_sample(const Use& row, int fmas, bool true_tip, control::Sample& s) {
     }
   }
 }
+
+// Reads a trial's rows on a helper thread while the caller formats them: for an export, SQLite
+// and the formatting cost about the same per row, so overlapping them nearly doubles the rate.
+// Until the pipe is destroyed the statement (and its connection) belongs to the helper thread,
+// which SQLite's multi-thread mode allows: one thread at a time per connection.
+class SamplePipe {
+ public:
+  SamplePipe(Use& rows, int fmas, bool true_tip) : rows_(rows), fmas_(fmas), true_tip_(true_tip) {
+    for (Block& b : blocks_) b.samples.resize(kBlockSamples);
+    reader_ = std::thread([this] { read(); });
+  }
+  SamplePipe(const SamplePipe&) = delete;
+  SamplePipe& operator=(const SamplePipe&) = delete;
+  ~SamplePipe() {
+    {
+      std::lock_guard lock(mutex_);
+      stop_ = true;
+    }
+    changed_.notify_all();
+    reader_.join();
+  }
+
+  // The next samples in seq order; empty at the end. Rethrows what the reader threw.
+  std::span<const control::Sample> next() {
+    std::unique_lock lock(mutex_);
+    if (holding_) {
+      ++consumed_;
+      holding_ = false;
+      changed_.notify_all();
+    }
+    changed_.wait(lock, [this] { return produced_ > consumed_ || done_; });
+    if (produced_ > consumed_) {
+      holding_ = true;
+      const Block& b = blocks_[consumed_ % kBlocks];
+      return {b.samples.data(), b.size};
+    }
+    if (error_) std::rethrow_exception(error_);
+    return {};
+  }
+
+ private:
+  static constexpr std::size_t kBlockSamples = 512;
+  static constexpr std::size_t kBlocks = 4;
+  struct Block {
+    std::vector<control::Sample> samples;
+    std::size_t size = 0;
+  };
+
+  void read() {
+    try {
+      for (std::uint64_t block = 0;; ++block) {
+        {
+          std::unique_lock lock(mutex_);
+          changed_.wait(lock, [&] { return stop_ || block - consumed_ < kBlocks; });
+          if (stop_) return;
+        }
+        Block& b = blocks_[block % kBlocks];
+        b.size = 0;
+        while (b.size < kBlockSamples && rows_.step()) read_sample(rows_, fmas_, true_tip_, b.samples[b.size++]);
+        const bool end = b.size < kBlockSamples;
+        {
+          std::lock_guard lock(mutex_);
+          if (b.size > 0) ++produced_;
+          done_ = end;
+        }
+        changed_.notify_all();
+        if (end) return;
+      }
+    } catch (...) {
+      {
+        std::lock_guard lock(mutex_);
+        error_ = std::current_exception();
+        done_ = true;
+      }
+      changed_.notify_all();
+    }
+  }
+
+  Use& rows_;
+  const int fmas_;
+  const bool true_tip_;
+  std::array<Block, kBlocks> blocks_;
+  std::mutex mutex_;
+  std::condition_variable changed_;
+  std::uint64_t produced_ = 0;  // blocks filled
+  std::uint64_t consumed_ = 0;  // blocks handed back by the caller
+  bool holding_ = false;        // the caller is formatting block consumed_
+  bool done_ = false;
+  bool stop_ = false;
+  std::exception_ptr error_;
+  std::thread reader_;  // last: starts once everything above exists
+};
 
 // Buffered JSON text for export_json's rows.
 class JsonOut {
@@ -420,27 +519,27 @@ std::string to_json(const TrialRecord& t) {
   return j.dump();
 }
 
-struct Database::Impl {
+// Closes the connection last: it is the first member of Impl.
+struct Connection {
   sqlite3* db = nullptr;
+  Connection() = default;
+  Connection(const Connection&) = delete;
+  Connection& operator=(const Connection&) = delete;
+  ~Connection() { sqlite3_close_v2(db); }
+};
+
+struct Database::Impl {
+  Connection connection;
+  sqlite3*& db = connection.db;
   int migrations_applied = 0;
   int recovered_trials = 0;
 
-  // Prepared once, used for the life of the connection.
+  // Prepared once, used for the life of the connection (finalised before it closes).
   Statement begin, commit, rollback;
   Statement insert_trial, finish_trial, set_dropped, get_trial, list_trials;
   Statement delete_samples, delete_events, delete_trial;
   Statement insert_event, list_events, list_trial_events;
-  Statement insert_sample, insert_samples, count_samples, select_samples;
-
-  ~Impl() {
-    // Statements must be finalised before the connection closes.
-    begin = {}, commit = {}, rollback = {};
-    insert_trial = {}, finish_trial = {}, set_dropped = {}, get_trial = {}, list_trials = {};
-    delete_samples = {}, delete_events = {}, delete_trial = {};
-    insert_event = {}, list_events = {}, list_trial_events = {};
-    insert_sample = {}, insert_samples = {}, count_samples = {}, select_samples = {};
-    sqlite3_close_v2(db);
-  }
+  Statement insert_sample, insert_samples, count_samples, select_samples, trial_exists;
 
   void begin_immediate() { Use(begin).run(); }
   void commit_now() { Use(commit).run(); }
@@ -538,6 +637,7 @@ void Database::Impl::prepare() {
   // insert_samples (kRowsPerInsert rows, ~3 ms to prepare) is prepared on first use: most
   // connections only read.
   make(count_samples, "SELECT count(*) FROM samples WHERE trial_id = ?1");
+  make(trial_exists, "SELECT 1 FROM trials WHERE id = ?1");
   make(select_samples, kSampleSelect);
 }
 
@@ -553,10 +653,13 @@ Database::Database(const std::filesystem::path& path, const DatabaseOptions& opt
   sqlite3_extended_result_codes(db, 1);
   check(db, sqlite3_busy_timeout(db, options.busy_timeout_ms), "busy_timeout");
   // 32 KiB pages: a sample row is ~300 bytes and the log is appended and scanned in order; big
-  // pages mean a tenth of the page reads and writes of the default 4 KiB (exports ~10 % faster).
-  // Only takes effect while the file is empty, i.e. before the first table.
+  // pages take a sixth of the read/write system calls of the default 4 KiB (measured on 50k-row
+  // inserts and exports). Only takes effect while the file is empty, before the first table.
   exec(db, "PRAGMA page_size = 32768");
   exec(db, "PRAGMA cache_size = -8192");  // KiB
+  // Statement journals (a multi-row INSERT opens one) in memory: on disk they spill at 64 KiB,
+  // two big pages, and cost a write per page touched.
+  exec(db, "PRAGMA temp_store = MEMORY");
   exec(db, "PRAGMA foreign_keys = ON");
   const std::string journal = pragma_text(db, "journal_mode = WAL");
   if (journal != "wal" && journal != "memory") {
@@ -673,6 +776,17 @@ void Database::insert_samples(std::int64_t trial_id, std::span<const control::Sa
   std::optional<Transaction> txn;
   if (sqlite3_get_autocommit(impl_->db) != 0) txn.emplace(*this);
   sqlite3* const db = impl_->db;
+  // Refused: the statements are OR ROLLBACK, so a failure ends the whole transaction; an
+  // unknown trial ends it too, for the same all-or-nothing answer.
+  const auto refuse = [&](const std::string& what, const std::string& message, int code) {
+    impl_->rollback_quietly();
+    throw DbError("sqlite: " + what + " of trial " + std::to_string(trial_id) + ": " + message, code);
+  };
+  {
+    Use exists(impl_->trial_exists);
+    exists.bind(1, trial_id);
+    if (!exists.step()) refuse("insert samples", "no such trial", SQLITE_CONSTRAINT_FOREIGNKEY);
+  }
   std::size_t done = 0;
   while (done < samples.size()) {
     const bool many = samples.size() - done >= kRowsPerInsert;
@@ -683,17 +797,13 @@ void Database::insert_samples(std::int64_t trial_id, std::span<const control::Sa
     const std::size_t rows = many ? kRowsPerInsert : 1;
     int rc = sqlite3_bind_int64(stmt, 1, trial_id);
     for (std::size_t r = 0; r < rows; ++r) rc |= bind_sample(stmt, static_cast<int>(r), samples[done + r]);
-    if (rc != SQLITE_OK) {
-      sqlite3_reset(stmt);
-      fail(db, "bind sample");
-    }
-    if (sqlite3_step(stmt) != SQLITE_DONE) {
+    if (rc != SQLITE_OK || sqlite3_step(stmt) != SQLITE_DONE) {
       const std::string what = "insert samples seq " + std::to_string(samples[done].seq) + ".." +
-                               std::to_string(samples[done + rows - 1].seq) + " of trial " + std::to_string(trial_id);
+                               std::to_string(samples[done + rows - 1].seq);
       const std::string message = sqlite3_errmsg(db);
       const int code = sqlite3_extended_errcode(db);
       sqlite3_reset(stmt);
-      throw DbError("sqlite: " + what + ": " + message, code);
+      refuse(what, message, code);
     }
     sqlite3_reset(stmt);
     done += rows;
@@ -730,12 +840,20 @@ bool Database::export_csv(std::int64_t trial_id, std::ostream& out) {
   csv.header();
   Use use(impl_->select_samples);
   use.bind(1, trial_id);
-  control::Sample s;
-  for (std::int64_t n = 1; use.step(); ++n) {
-    read_sample(use, trial->fmas, trial->true_tip, s);
-    csv.row(s);
-    // A client gone mid-download ends the export soon, not after the last row.
-    if ((n & 0x3ff) == 0 && !out) throw std::ios_base::failure("CSV: writing the stream failed");
+  if (std::getenv("H5_SEQ")) {
+    control::Sample s;
+    for (std::int64_t n = 1; use.step(); ++n) {
+      read_sample(use, trial->fmas, trial->true_tip, s);
+      csv.row(s);
+      if ((n & 0x3ff) == 0 && !out) throw std::ios_base::failure("CSV: writing the stream failed");
+    }
+  } else {
+    SamplePipe pipe(use, trial->fmas, trial->true_tip);
+    for (std::span<const control::Sample> block = pipe.next(); !block.empty(); block = pipe.next()) {
+      for (const control::Sample& s : block) csv.row(s);
+      // A client gone mid-download ends the export soon, not after the last row.
+      if (!out) throw std::ios_base::failure("CSV: writing the stream failed");
+    }
   }
   csv.flush();
   return true;
@@ -750,26 +868,20 @@ bool Database::export_json(std::int64_t trial_id, std::ostream& out) {
   json.put(R"(,"columns":)");
   json.put(nlohmann::json(sample_columns(trial->fmas, trial->true_tip)).dump());
   json.put(R"(,"samples":[)");
-  Use use(impl_->select_samples);
-  use.bind(1, trial_id);
-  control::Sample s;
-  bool first = true;
-  while (use.step()) {
-    read_sample(use, trial->fmas, trial->true_tip, s);
-    json.put(first ? "[" : ",[");
-    first = false;
-    json.number(s.seq);
+  const auto put = [&json](double v) {
     json.put(',');
-    json.number(s.t_s);
+    json.number(v);
+  };
+  // One row in the order of the columns.
+  const auto row = [&](const control::Sample& s) {
+    json.put('[');
+    json.number(s.seq);
+    put(s.t_s);
     json.put(",\"");
     json.put(control::to_string(s.mode));
     json.put("\",\"");
     json.put(control::to_string(s.estimator));
     json.put('"');
-    const auto put = [&json](double v) {
-      json.put(',');
-      json.number(v);
-    };
     for (int i = 0; i < 3; ++i) put(s.tip_m[i]);
     for (int i = 0; i < 3; ++i) put(s.target_m[i]);
     for (int j = 0; j < s.fmas; ++j) {
@@ -788,7 +900,20 @@ bool Database::export_json(std::int64_t trial_id, std::ostream& out) {
       }
     }
     json.put(']');
-    json.maybe_write();
+  };
+  Use use(impl_->select_samples);
+  use.bind(1, trial_id);
+  {
+    SamplePipe pipe(use, trial->fmas, trial->true_tip);
+    bool first = true;
+    for (std::span<const control::Sample> block = pipe.next(); !block.empty(); block = pipe.next()) {
+      for (const control::Sample& s : block) {
+        if (!first) json.put(',');
+        first = false;
+        row(s);
+        json.maybe_write();
+      }
+    }
   }
   json.put("]}");
   json.flush();

@@ -145,9 +145,9 @@ class Database {
   // Events of one trial, or every event when trial_id is unset; by id.
   std::vector<EventRecord> list_events(std::optional<std::int64_t> trial_id = {});
 
-  // Samples. insert_samples binds each sample to one prepared statement; it runs in its own
-  // transaction, or inside the caller's when one is open (see Transaction). A duplicate seq
-  // or an unknown trial throws DbError (is_constraint()).
+  // Samples. insert_samples stores all of them or none: it runs in its own transaction, or
+  // inside the caller's when one is open (see Transaction). A duplicate seq or an unknown trial
+  // throws DbError (is_constraint()) and rolls the transaction back, the caller's included.
   void insert_samples(std::int64_t trial_id, std::span<const control::Sample> samples);
   std::int64_t sample_count(std::int64_t trial_id);
   // Calls visit for every sample of the trial in seq order, one row at a time; returns how many.

@@ -219,15 +219,19 @@ void TrialWriter::run() {
     }
 
     const std::uint64_t take = std::min(n, kMaxBatchEntries);
-    std::optional<std::int64_t> written;
+    bool ok = false;
     try {
-      written = commit_batch(tail, take, false);
+      const std::int64_t written = commit_batch(tail, take);
+      note_commit(written, now, *waiting_since);
+      publish_tail(tail + take);
+      ok = true;
     } catch (const DbError& e) {
       record_error(e.what());
-      // Refused data fails again on retry: skip what SQLite refuses, one row at a time.
+      // Refused data fails again on retry: skip what SQLite refuses, one entry at a time.
       if (e.is_constraint()) {
         try {
-          written = commit_batch(tail, take, true);
+          commit_one_by_one(tail, take, *waiting_since);
+          ok = true;
         } catch (const std::exception& again) {
           record_error(again.what());
         }
@@ -235,11 +239,11 @@ void TrialWriter::run() {
     } catch (const std::exception& e) {
       record_error(e.what());
     }
-    const Clock::time_point end = Clock::now();
-    if (!written) {
-      if (stopping && end >= *give_up_at) {
+    if (!ok) {
+      if (stopping && Clock::now() >= *give_up_at) {
+        const std::uint64_t from = tail_.load(std::memory_order_relaxed);
         std::int64_t left = 0;
-        for (std::uint64_t i = tail; i != head; ++i) left += tags_[i & mask_].kind == Kind::kSample ? 1 : 0;
+        for (std::uint64_t i = from; i != head; ++i) left += tags_[i & mask_].kind == Kind::kSample ? 1 : 0;
         lost_.fetch_add(left, std::memory_order_relaxed);
         publish_tail(head);
         return;
@@ -250,68 +254,71 @@ void TrialWriter::run() {
       continue;
     }
     backoff = std::chrono::milliseconds(5);
-
-    const double latency = seconds(end - now);
-    written_.fetch_add(*written, std::memory_order_relaxed);
-    commits_.fetch_add(1, std::memory_order_relaxed);
-    last_batch_samples_.store(*written, std::memory_order_relaxed);
-    last_batch_latency_s_.store(latency, std::memory_order_relaxed);
-    store_max(max_batch_latency_s_, latency);
-    store_max(max_commit_wait_s_, seconds(end - *waiting_since));
     // Entries still waiting arrived at the latest while this batch was committed.
     waiting_since.reset();
-    if (head_.load(std::memory_order_acquire) != tail + take) waiting_since = now;
-    publish_tail(tail + take);
+    if (head_.load(std::memory_order_acquire) != tail_.load(std::memory_order_relaxed)) waiting_since = now;
   }
 }
 
-std::int64_t TrialWriter::commit_batch(std::uint64_t tail, std::uint64_t n, bool one_by_one) {
-  std::unordered_map<std::int64_t, std::int64_t> rejected;  // this batch's, merged on commit
+void TrialWriter::note_commit(std::int64_t samples, Clock::time_point begin, Clock::time_point oldest) noexcept {
+  const Clock::time_point end = Clock::now();
+  const double latency = seconds(end - begin);
+  written_.fetch_add(samples, std::memory_order_relaxed);
+  commits_.fetch_add(1, std::memory_order_relaxed);
+  last_batch_samples_.store(samples, std::memory_order_relaxed);
+  last_batch_latency_s_.store(latency, std::memory_order_relaxed);
+  store_max(max_batch_latency_s_, latency);
+  store_max(max_commit_wait_s_, seconds(end - oldest));
+}
+
+std::int64_t TrialWriter::commit_batch(std::uint64_t tail, std::uint64_t n) {
   std::int64_t written = 0;
+  std::vector<std::int64_t> ended;  // trials whose end marker is in this batch
   Database::Transaction txn(db_);
   const std::uint64_t end = tail + n;
   for (std::uint64_t i = tail; i != end;) {
     const Tag& tag = tags_[i & mask_];
     if (tag.kind == Kind::kEndTrial) {
-      std::int64_t refused = tag.dropped;
-      if (const auto it = rejected_by_trial_.find(tag.trial_id); it != rejected_by_trial_.end()) refused += it->second;
-      if (const auto it = rejected.find(tag.trial_id); it != rejected.end()) refused += it->second;
-      db_.set_dropped_samples(tag.trial_id, refused);
+      const auto it = rejected_by_trial_.find(tag.trial_id);
+      db_.set_dropped_samples(tag.trial_id, tag.dropped + (it == rejected_by_trial_.end() ? 0 : it->second));
+      ended.push_back(tag.trial_id);
       ++i;
       continue;
     }
     // A run of samples of one trial, contiguous in memory (it stops at the ring's wrap).
-    const std::uint64_t wrap = (i | mask_) + 1;
-    const std::uint64_t limit = one_by_one ? i + 1 : std::min(end, wrap);
+    const std::uint64_t limit = std::min(end, (i | mask_) + 1);
     std::uint64_t j = i + 1;
     while (j != limit && tags_[j & mask_].kind == Kind::kSample && tags_[j & mask_].trial_id == tag.trial_id) ++j;
-    const std::span<const control::Sample> run(&samples_[i & mask_], static_cast<std::size_t>(j - i));
-    if (one_by_one) {
-      try {
-        db_.insert_samples(tag.trial_id, run);
-        ++written;
-      } catch (const DbError& e) {
-        if (!e.is_constraint()) throw;
-        ++rejected[tag.trial_id];
-      }
-    } else {
-      db_.insert_samples(tag.trial_id, run);
-      written += static_cast<std::int64_t>(run.size());
-    }
+    db_.insert_samples(tag.trial_id, std::span<const control::Sample>(&samples_[i & mask_], static_cast<std::size_t>(j - i)));
+    written += static_cast<std::int64_t>(j - i);
     i = j;
   }
   txn.commit();
-
-  std::int64_t refused_total = 0;
-  for (const auto& [trial, count] : rejected) {
-    rejected_by_trial_[trial] += count;
-    refused_total += count;
-  }
-  for (std::uint64_t k = tail; k != end; ++k) {
-    if (tags_[k & mask_].kind == Kind::kEndTrial) rejected_by_trial_.erase(tags_[k & mask_].trial_id);
-  }
-  rejected_.fetch_add(refused_total, std::memory_order_relaxed);
+  for (const std::int64_t trial : ended) rejected_by_trial_.erase(trial);
   return written;
+}
+
+void TrialWriter::commit_one_by_one(std::uint64_t tail, std::uint64_t n, Clock::time_point oldest) {
+  for (std::uint64_t i = tail; i != tail + n; ++i) {
+    const Tag& tag = tags_[i & mask_];
+    const Clock::time_point begin = Clock::now();
+    if (tag.kind == Kind::kEndTrial) {
+      const auto it = rejected_by_trial_.find(tag.trial_id);
+      db_.set_dropped_samples(tag.trial_id, tag.dropped + (it == rejected_by_trial_.end() ? 0 : it->second));
+      rejected_by_trial_.erase(tag.trial_id);
+    } else {
+      try {
+        db_.insert_samples(tag.trial_id, std::span<const control::Sample>(&samples_[i & mask_], 1));
+        note_commit(1, begin, oldest);
+      } catch (const DbError& e) {
+        if (!e.is_constraint()) throw;
+        ++rejected_by_trial_[tag.trial_id];
+        rejected_.fetch_add(1, std::memory_order_relaxed);
+      }
+    }
+    // Each entry is its own transaction: a failure later on does not repeat this one.
+    publish_tail(i + 1);
+  }
 }
 
 }  // namespace softarm::db

@@ -29,6 +29,7 @@
 #include <string>
 #include <thread>
 #include <unordered_map>
+#include <vector>
 
 #include "control/types.hpp"
 #include "db/database.hpp"
@@ -97,7 +98,8 @@ class TrialWriter {
   // entries left.
   bool flush(std::chrono::milliseconds timeout = std::chrono::milliseconds(10000));
   // Drains and commits everything, then ends the thread; pushes afterwards are dropped.
-  // Idempotent.
+  // Idempotent; call it from one thread, once the producer has stopped pushing (a push racing
+  // with it is counted as lost).
   void stop();
 
   TrialWriterStats stats() const noexcept;
@@ -112,16 +114,19 @@ class TrialWriter {
     std::int64_t trial_id = 0;
     std::int64_t dropped = 0;  // kEndTrial: the trial's refused pushes
   };
-  // Kept for end markers: samples are refused while fewer than this many slots are free.
+  // The ring has at least this many slots beyond capacity_, which only end markers may use.
   static constexpr std::size_t kMarkerSlots = 8;
 
   using Clock = std::chrono::steady_clock;
 
   void run();
   // Commits entries [tail, tail + n) in one transaction and returns the samples written; throws
-  // DbError and commits nothing if the database fails. one_by_one: a statement per sample,
-  // skipping (and counting) the ones SQLite refuses.
-  std::int64_t commit_batch(std::uint64_t tail, std::uint64_t n, bool one_by_one);
+  // DbError and commits nothing if the database fails.
+  std::int64_t commit_batch(std::uint64_t tail, std::uint64_t n);
+  // The same, an entry per transaction, skipping (and counting) the samples SQLite refuses;
+  // advances the tail entry by entry and throws on any other failure.
+  void commit_one_by_one(std::uint64_t tail, std::uint64_t n, Clock::time_point oldest);
+  void note_commit(std::int64_t samples, Clock::time_point begin, Clock::time_point oldest) noexcept;
   // Waits until the deadline, a flush() or stop().
   void sleep_until_woken(Clock::time_point deadline);
   void publish_tail(std::uint64_t tail);

@@ -4,6 +4,7 @@
 #include <benchmark/benchmark.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <filesystem>
@@ -147,6 +148,7 @@ void BM_SustainedLogging(benchmark::State& state) {
   constexpr std::int64_t kTicks = 2000;
   db::TrialWriterStats stats;
   double max_push_s = 0.0;
+  double total_push_s = 0.0;
   for (auto _ : state) {
     const std::int64_t trial = database.create_trial(info());
     db::TrialWriter writer(path);
@@ -158,7 +160,9 @@ void BM_SustainedLogging(benchmark::State& state) {
       const control::Sample sample = make_sample(seq);
       const auto before = Clock::now();
       writer.push(sample);
-      max_push_s = std::max(max_push_s, std::chrono::duration<double>(Clock::now() - before).count());
+      const double push_s = std::chrono::duration<double>(Clock::now() - before).count();
+      max_push_s = std::max(max_push_s, push_s);
+      total_push_s += push_s;
     }
     const db::TrialEnd end = writer.end_trial();
     writer.flush();
@@ -172,6 +176,8 @@ void BM_SustainedLogging(benchmark::State& state) {
   state.counters["commits"] = static_cast<double>(stats.commits);
   state.counters["max_batch_latency_ms"] = 1e3 * stats.max_batch_latency_s;
   state.counters["max_commit_wait_ms"] = 1e3 * stats.max_commit_wait_s;
+  // push() itself (a 304-byte copy and two atomics); the maximum includes preemption of this thread.
+  state.counters["mean_push_ns"] = 1e9 * total_push_s / static_cast<double>(kTicks);
   state.counters["max_push_us"] = 1e6 * max_push_s;
 }
 BENCHMARK(BM_SustainedLogging)->Iterations(1)->UseRealTime()->Unit(benchmark::kMillisecond);

@@ -405,6 +405,17 @@ TEST_F(DatabaseTest, InsertSamplesIsOneTransaction) {
     txn.commit();
   }
   EXPECT_EQ(db.sample_count(id), 5);
+  // A refusal inside the caller's transaction rolls all of it back.
+  {
+    Database::Transaction txn(db);
+    db.add_event(id, "lost with the transaction");
+    EXPECT_THROW(db.insert_samples(id, make_samples(5, 1, true)), DbError);  // seq 0..4 exist
+    EXPECT_THROW(txn.commit(), DbError);
+  }
+  EXPECT_EQ(db.sample_count(id), 5);
+  EXPECT_EQ(db.list_events(id).size(), 1u);
+  db.insert_samples(id, std::vector<control::Sample>(samples.begin() + 5, samples.begin() + 10));
+  EXPECT_EQ(db.sample_count(id), 10);
 }
 
 TEST_F(DatabaseTest, CsvExportHasTheSpecHeaderAndEverySample) {

@@ -258,6 +258,23 @@ TEST_F(TrialWriterTest, RefusedSamplesAreSkippedAndCounted) {
   EXPECT_EQ(db.get_trial(trial)->dropped_samples, 1);
 }
 
+TEST_F(TrialWriterTest, SamplesOfADeletedTrialAreRefusedNotOrphaned) {
+  const std::int64_t trial = new_trial(path_, "deleted");
+  TrialWriter writer(path_);
+  writer.begin_trial(trial);
+  for (std::int64_t seq = 0; seq < 10; ++seq) writer.push(make_sample(seq));
+  ASSERT_TRUE(writer.flush());
+  Database db(path_, DatabaseOptions{.recover_running = false});
+  ASSERT_TRUE(db.delete_trial(trial));
+  for (std::int64_t seq = 10; seq < 20; ++seq) writer.push(make_sample(seq));
+  writer.end_trial();
+  ASSERT_TRUE(writer.flush());
+  EXPECT_EQ(writer.stats().written, 10);
+  EXPECT_EQ(writer.stats().rejected, 10);
+  EXPECT_EQ(db.sample_count(trial), 0);
+  EXPECT_EQ(db.integrity_check(), "ok");
+}
+
 TEST_F(TrialWriterTest, PushesOutsideATrialOrAfterStopAreNotQueued) {
   const std::int64_t trial = new_trial(path_, "stop");
   TrialWriter writer(path_);
