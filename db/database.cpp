@@ -6,7 +6,6 @@
 #include <charconv>
 #include <cmath>
 #include <condition_variable>
-#include <cstdlib>
 #include <cstring>
 #include <exception>
 #include <ios>
@@ -840,14 +839,7 @@ bool Database::export_csv(std::int64_t trial_id, std::ostream& out) {
   csv.header();
   Use use(impl_->select_samples);
   use.bind(1, trial_id);
-  if (std::getenv("H5_SEQ")) {
-    control::Sample s;
-    for (std::int64_t n = 1; use.step(); ++n) {
-      read_sample(use, trial->fmas, trial->true_tip, s);
-      csv.row(s);
-      if ((n & 0x3ff) == 0 && !out) throw std::ios_base::failure("CSV: writing the stream failed");
-    }
-  } else {
+  {
     SamplePipe pipe(use, trial->fmas, trial->true_tip);
     for (std::span<const control::Sample> block = pipe.next(); !block.empty(); block = pipe.next()) {
       for (const control::Sample& s : block) csv.row(s);

@@ -155,7 +155,9 @@ class Database {
   std::int64_t for_each_sample(std::int64_t trial_id,
                                const std::function<void(const control::Sample&)>& visit);
 
-  // Exports stream row by row (never the whole trial in memory); false if no such trial.
+  // Exports stream row by row (never the whole trial in memory); false if no such trial. A
+  // helper thread reads the rows (blocks of 512) while the calling thread formats and writes
+  // them, so an export keeps two cores busy; the stream is only touched by the caller.
   // CSV: db::CsvWriter with the trial's FMA count and true-tip columns (header included).
   bool export_csv(std::int64_t trial_id, std::ostream& out);
   // JSON: {"trial":{...TrialRecord, config and metrics as JSON...},"columns":[names as the

@@ -471,6 +471,14 @@ TEST_F(DatabaseTest, CsvExportHasTheSpecHeaderAndEverySample) {
   }
   std::ostringstream none;
   EXPECT_FALSE(db.export_csv(999, none));
+  const std::int64_t empty = db.create_trial(trial_info("empty", 1, false));
+  std::ostringstream header_only;
+  ASSERT_TRUE(db.export_csv(empty, header_only));
+  EXPECT_EQ(header_only.str(), "seq,t_s,mode,estimator,tip_x_m,tip_y_m,tip_z_m,target_x_m,target_y_m,target_z_m,"
+                               "theta1_rad,phi1_rad,theta_hat1_rad,phi_hat1_rad,u1,delta_hat1,p11_kpa,p12_kpa,p13_kpa\n");
+  std::ostringstream empty_json;
+  ASSERT_TRUE(db.export_json(empty, empty_json));
+  EXPECT_TRUE(nlohmann::json::parse(empty_json.str())["samples"].empty());
 }
 
 TEST_F(DatabaseTest, JsonExportParsesAndHasEverySample) {
