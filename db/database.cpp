@@ -6,7 +6,6 @@
 #include <charconv>
 #include <cmath>
 #include <condition_variable>
-#include <cstring>
 #include <exception>
 #include <ios>
 #include <limits>
@@ -230,7 +229,6 @@ class Use {
     if (v == 0.0 && sqlite3_column_type(s_, i) == SQLITE_NULL) return std::numeric_limits<double>::quiet_NaN();
     return v;
   }
-  sqlite3_stmt* get() const noexcept { return s_; }
 
  private:
   Use& checked(int rc) {

@@ -163,7 +163,7 @@ TrialWriterStats TrialWriter::stats() const noexcept {
   s.last_batch_samples = last_batch_samples_.load(std::memory_order_relaxed);
   s.last_batch_latency_s = last_batch_latency_s_.load(std::memory_order_relaxed);
   s.max_batch_latency_s = max_batch_latency_s_.load(std::memory_order_relaxed);
-  s.max_commit_wait_s = max_commit_wait_s_.load(std::memory_order_relaxed);
+  s.max_commit_delay_s = max_commit_delay_s_.load(std::memory_order_relaxed);
   return s;
 }
 
@@ -254,9 +254,8 @@ void TrialWriter::run() {
       continue;
     }
     backoff = std::chrono::milliseconds(5);
-    // Entries still waiting arrived at the latest while this batch was committed.
+    // Entries that arrived during the commit are first seen on the next pass.
     waiting_since.reset();
-    if (head_.load(std::memory_order_acquire) != tail_.load(std::memory_order_relaxed)) waiting_since = now;
   }
 }
 
@@ -268,7 +267,7 @@ void TrialWriter::note_commit(std::int64_t samples, Clock::time_point begin, Clo
   last_batch_samples_.store(samples, std::memory_order_relaxed);
   last_batch_latency_s_.store(latency, std::memory_order_relaxed);
   store_max(max_batch_latency_s_, latency);
-  store_max(max_commit_wait_s_, seconds(end - oldest));
+  store_max(max_commit_delay_s_, seconds(begin - oldest));
 }
 
 std::int64_t TrialWriter::commit_batch(std::uint64_t tail, std::uint64_t n) {

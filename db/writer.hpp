@@ -64,7 +64,9 @@ struct TrialWriterStats {
   std::int64_t last_batch_samples = 0;
   double last_batch_latency_s = 0.0;  // BEGIN .. COMMIT of the last batch
   double max_batch_latency_s = 0.0;
-  double max_commit_wait_s = 0.0;     // longest wait of a sample, first seen .. committed
+  // Longest a sample waited from the writer first seeing it until the transaction that commits
+  // it began (the batching cadence, SPEC: <= 100 ms); add max_batch_latency_s for durability.
+  double max_commit_delay_s = 0.0;
 };
 
 // What end_trial reports.
@@ -159,7 +161,7 @@ class TrialWriter {
   std::atomic<std::int64_t> last_batch_samples_{0};
   std::atomic<double> last_batch_latency_s_{0.0};
   std::atomic<double> max_batch_latency_s_{0.0};
-  std::atomic<double> max_commit_wait_s_{0.0};
+  std::atomic<double> max_commit_delay_s_{0.0};
   std::unordered_map<std::int64_t, std::int64_t> rejected_by_trial_;  // until the trial's end marker
 
   alignas(64) std::atomic<bool> stopping_{false};

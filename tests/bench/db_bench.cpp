@@ -139,8 +139,24 @@ void BM_JsonExportFromDb(benchmark::State& state) {
 }
 BENCHMARK(BM_JsonExportFromDb)->Arg(100000)->UseRealTime()->Unit(benchmark::kMillisecond);
 
+// Reading a trial back sample by sample (what the plot code does), without formatting.
+void BM_ForEachSample(benchmark::State& state) {
+  TempDir dir;
+  db::Database database(dir.file("read.db"));
+  const std::int64_t trial = database.create_trial(info());
+  const auto rows = state.range(0);
+  std::vector<control::Sample> batch;
+  for (std::int64_t seq = 0; seq < rows; ++seq) batch.push_back(make_sample(seq));
+  database.insert_samples(trial, batch);
+  double sum = 0.0;
+  for (auto _ : state) database.for_each_sample(trial, [&](const control::Sample& s) { sum += s.tip_m.x(); });
+  benchmark::DoNotOptimize(sum);
+  state.SetItemsProcessed(state.iterations() * rows);
+}
+BENCHMARK(BM_ForEachSample)->Arg(100000)->UseRealTime()->Unit(benchmark::kMillisecond);
+
 // A fake control loop at 1 kHz (absolute deadlines) for ~2 s through the writer: dropped must
-// be 0; reports the writer's worst batch latency and the longest a sample waited for its commit.
+// be 0; reports the writer's worst batch latency and the longest a sample waited for its batch.
 void BM_SustainedLogging(benchmark::State& state) {
   TempDir dir;
   const fs::path path = dir.file("sustained.db");
@@ -175,7 +191,7 @@ void BM_SustainedLogging(benchmark::State& state) {
   state.counters["written"] = static_cast<double>(stats.written);
   state.counters["commits"] = static_cast<double>(stats.commits);
   state.counters["max_batch_latency_ms"] = 1e3 * stats.max_batch_latency_s;
-  state.counters["max_commit_wait_ms"] = 1e3 * stats.max_commit_wait_s;
+  state.counters["max_commit_delay_ms"] = 1e3 * stats.max_commit_delay_s;
   // push() itself (a 304-byte copy and two atomics); the maximum includes preemption of this thread.
   state.counters["mean_push_ns"] = 1e9 * total_push_s / static_cast<double>(kTicks);
   state.counters["max_push_us"] = 1e6 * max_push_s;
