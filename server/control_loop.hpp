@@ -17,7 +17,7 @@
 #include "control/types.hpp"
 #include "hardware/plant.hpp"
 #include "hardware/sim_plant.hpp"
-#include "server/handoff.hpp"
+#include "hardware/handoff.hpp"
 
 namespace softarm::server {
 
@@ -125,9 +125,9 @@ class ControlLoop {
   std::atomic<bool> realtime_{false};
   std::mutex send_mutex_;
   std::mutex read_mutex_;
-  SpscRing<LoopCommand, 256> commands_;
-  SpscRing<LoopEvent, 256> events_;
-  TripleBuffer<LoopState> state_;
+  hardware::SpscRing<LoopCommand, 256> commands_;
+  hardware::SpscRing<LoopEvent, 256> events_;
+  hardware::TripleBuffer<LoopState> state_;
 
   // loop-thread state
   control::Measurement measurement_{};

@@ -8,7 +8,7 @@
 #include <cstdint>
 #include <optional>
 
-namespace softarm::server {
+namespace softarm::hardware {
 
 // Single producer, single consumer ring of trivially copyable items. push/pop are wait-free.
 template <typename T, std::size_t Capacity>
@@ -69,4 +69,4 @@ class TripleBuffer {
   std::uint8_t front_ = 2;
 };
 
-}  // namespace softarm::server
+}  // namespace softarm::hardware
