@@ -34,7 +34,10 @@ Regulator::Regulator(const Preset& preset)
     if (is_theta(ch)) observer_[c].set_limits(theta_range(preset, ch.fma).first, theta_range(preset, ch.fma).second);
     else observer_[c].set_limits(preset.limits.phi_min_rad, preset.limits.phi_max_rad);
   }
-  set_rbfnn(rbfnn_params_);
+  for (int c = 0; c < preset.channel_count; ++c) rbfnn_input_range_[c] = coordinate_range(preset, c);
+  // Both preset sets are checked here, so select_rbfnn_set() cannot fail later.
+  set_rbfnn(preset.rbfnn_paper);
+  set_rbfnn(preset.rbfnn_default);
   command_.fmas = preset.fmas;
   target_m_ = rest_tip(preset);
 }
@@ -45,11 +48,19 @@ void Regulator::set_gains(const Gains& gains) noexcept {
 }
 
 void Regulator::set_rbfnn(const RbfnnParams& params) {
-  for (int c = 0; c < preset_.channel_count; ++c) {
-    const auto [lo, hi] = coordinate_range(preset_, c);
-    rbfnn_[c].configure(params, lo, hi);
-  }
+  for (int c = 0; c < preset_.channel_count; ++c)
+    rbfnn_[c].configure(params, rbfnn_input_range_[c].first, rbfnn_input_range_[c].second);
   rbfnn_params_ = params;
+  // A fresh network hands over from the current estimate, as set_estimator() does.
+  for (int c = 0; c < preset_.channel_count; ++c) observer_[c].reset(variable(preset_.channels[c]));
+}
+
+void Regulator::select_rbfnn_set(bool paper) noexcept {
+  try {
+    set_rbfnn(paper ? preset_.rbfnn_paper : preset_.rbfnn_default);
+  } catch (...) {
+    // Unreachable: the constructor configured both sets. Keep the current set.
+  }
 }
 
 void Regulator::set_target(const Vec3& target_m, const JointVars* model_joints) noexcept {

@@ -6,6 +6,7 @@
 #pragma once
 
 #include <array>
+#include <utility>
 
 #include "control/controller.hpp"
 #include "control/kinematics.hpp"
@@ -29,8 +30,12 @@ class Regulator {
   void set_estimator(EstimatorKind kind) noexcept;
   void set_mapping(MappingKind kind) noexcept { mapping_ = kind; }
 
-  // Not real-time (re-derives the RBFNN centres); clears the RBFNN data.
+  // Clears the RBFNN data (the integral observer acts until the next first fit, so the change
+  // never jumps). Throws std::invalid_argument for invalid parameters: not real-time.
   void set_rbfnn(const RbfnnParams& params);
+  // Real-time safe: the preset's "paper" (true) or "default" RBFNN set, both checked at
+  // construction; same effect as set_rbfnn().
+  void select_rbfnn_set(bool paper) noexcept;
 
   // Start from the measured state: estimates = measured joint variables, delta_hat = 0.
   void reset(const Measurement& m) noexcept;
@@ -62,6 +67,7 @@ class Regulator {
   ChainModel chain_;
   Gains gains_;
   RbfnnParams rbfnn_params_;
+  std::array<std::pair<double, double>, kMaxChannels> rbfnn_input_range_{};  // per channel
   double length_scale_m_ = 1.0;       // total model length: errors of (12) are normalised by it
   EstimatorKind estimator_ = EstimatorKind::kIntegral;
   MappingKind mapping_ = MappingKind::kDecoupled;

@@ -239,4 +239,20 @@ std::pair<double, double> coordinate_range(const Preset& preset, int channel) {
   return {lo, hi};
 }
 
+std::vector<Vec3> workspace_samples(const Preset& preset, int max_points) {
+  const Problem p = make_problem(preset);
+  if (p.var_count == 0) return {tip_position(p.chain, p.base)};
+  int points = 2;
+  const auto total = [&](int per) {
+    double n = 1.0;
+    for (int i = 0; i < p.var_count; ++i) n *= per;
+    return n;
+  };
+  while (total(points + 1) <= std::max(max_points, 1)) ++points;
+  std::vector<Vec3> out;
+  out.reserve(static_cast<std::size_t>(total(points)));
+  for_each_grid_point(p, points, [&](const VecN& x) { out.push_back(tip_position(p.chain, joints_of(p, x))); });
+  return out;
+}
+
 }  // namespace softarm::control

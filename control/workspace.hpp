@@ -5,6 +5,7 @@
 #pragma once
 
 #include <utility>
+#include <vector>
 
 #include "control/kinematics.hpp"
 #include "control/params.hpp"
@@ -38,5 +39,10 @@ Vec3 rest_tip(const Preset& preset);
 // Smallest and largest value of channel `channel`'s coordinate over the joint box, from a grid
 // (used to normalise the RBFNN inputs). Returns {0, 0} for a channel index out of range.
 std::pair<double, double> coordinate_range(const Preset& preset, int channel);
+
+// Model tip positions on a grid over the same joint box as reach() (the same number of values of
+// each channel variable, box corners included): a sample of the reachable workspace, e.g. for
+// drawing it. At most max_points points, and at least 2 values per variable.
+std::vector<Vec3> workspace_samples(const Preset& preset, int max_points = 6000);
 
 }  // namespace softarm::control

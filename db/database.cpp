@@ -536,7 +536,7 @@ struct Database::Impl {
   Statement insert_trial, finish_trial, set_dropped, get_trial, list_trials;
   Statement delete_samples, delete_events, delete_trial;
   Statement insert_event, list_events, list_trial_events;
-  Statement insert_sample, insert_samples, count_samples, select_samples, trial_exists;
+  Statement insert_sample, insert_samples, count_samples, select_samples, trial_exists, time_range;
 
   void begin_immediate() { Use(begin).run(); }
   void commit_now() { Use(commit).run(); }
@@ -635,6 +635,10 @@ void Database::Impl::prepare() {
   // connections only read.
   make(count_samples, "SELECT count(*) FROM samples WHERE trial_id = ?1");
   make(trial_exists, "SELECT 1 FROM trials WHERE id = ?1");
+  // Both ends through the primary key: O(log n), not a scan of the trial.
+  make(time_range,
+       "SELECT (SELECT t_s FROM samples WHERE trial_id = ?1 ORDER BY seq LIMIT 1), "
+       "(SELECT t_s FROM samples WHERE trial_id = ?1 ORDER BY seq DESC LIMIT 1)");
   make(select_samples, kSampleSelect);
 }
 
@@ -812,6 +816,13 @@ std::int64_t Database::sample_count(std::int64_t trial_id) {
   Use use(impl_->count_samples);
   use.bind(1, trial_id);
   return use.step() ? use.int64(0) : 0;
+}
+
+std::optional<std::pair<double, double>> Database::time_range(std::int64_t trial_id) {
+  Use use(impl_->time_range);
+  use.bind(1, trial_id);
+  if (!use.step() || use.is_null(0) || use.is_null(1)) return std::nullopt;
+  return std::pair<double, double>{use.real(0), use.real(1)};
 }
 
 std::int64_t Database::for_each_sample(std::int64_t trial_id,

@@ -150,6 +150,8 @@ class Database {
   // throws DbError (is_constraint()) and rolls the transaction back, the caller's included.
   void insert_samples(std::int64_t trial_id, std::span<const control::Sample> samples);
   std::int64_t sample_count(std::int64_t trial_id);
+  // t_s of the trial's first and last sample (by seq); nullopt without samples. O(log n).
+  std::optional<std::pair<double, double>> time_range(std::int64_t trial_id);
   // Calls visit for every sample of the trial in seq order, one row at a time; returns how many.
   // The Sample is reused between calls. Sample::fmas and has_true_tip follow the trial.
   std::int64_t for_each_sample(std::int64_t trial_id,

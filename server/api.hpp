@@ -63,6 +63,9 @@ class Api {
   virtual Json state() = 0;                   // the latest state message (SPEC §5)
   virtual Json config() = 0;
   virtual Json stability() = 0;
+  // {"fmas":N,"points_m":[[x,y,z],...]}: model tips sampled over the joint limits (the reachable
+  // workspace targets are checked against), for drawing it.
+  virtual Json workspace() = 0;
   virtual ApiResult put_gains(const GainsRequest& request) = 0;       // 422 + report if unstable
   virtual ApiResult put_estimator(const EstimatorRequest& request) = 0;
   virtual ApiResult post_target(const TargetRequest& request) = 0;    // 422 + nearest if unreachable

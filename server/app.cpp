@@ -107,6 +107,12 @@ App::App(const AppOptions& options) : options_(options) {
   if (options.plant != "sim") throw std::invalid_argument("--plant hardware arrives with the hardware issue");
   preset_ = *preset;
   gains_ = preset_.gains;
+  {
+    Json points = Json::array();
+    for (const control::Vec3& p : control::workspace_samples(preset_))
+      points.push_back(Json::array({p.x(), p.y(), p.z()}));
+    workspace_ = Json{{"fmas", preset_.fmas}, {"points_m", std::move(points)}};
+  }
   db_ = std::make_unique<db::Database>(options.db_path);
   writer_ = std::make_unique<db::TrialWriter>(options.db_path);
   sink_ = std::make_unique<Sink>(*writer_);
@@ -176,11 +182,13 @@ void App::finish_trial(const LoopEvent& e) {
   const std::int64_t dropped = sink_->dropped_of(e.trial_id);
   control::MetricsAccumulator metrics(control::regulated_axes(preset_));
   bool first = true;
-  double last_t = 0.0;
   std::int64_t count = 0;
   {
-    std::lock_guard lock(db_mutex_);
-    count = db_->for_each_sample(e.trial_id, [&](const control::Sample& s) {
+    // Its own connection: a long trial's pass does not hold up the API's use of db_.
+    db::DatabaseOptions db_options;
+    db_options.recover_running = false;
+    db::Database reader(options_.db_path, db_options);
+    count = reader.for_each_sample(e.trial_id, [&](const control::Sample& s) {
       if (first) {
         metrics.start(s.t_s, s.tip_m, s.target_m);
         first = false;
@@ -188,11 +196,12 @@ void App::finish_trial(const LoopEvent& e) {
       double effort = 0.0;
       for (int j = 0; j < s.fmas; ++j) effort += s.command[j].u * s.command[j].u;
       metrics.add(s.t_s, preset_.control_period_s, s.tip_m, s.target_m, effort);
-      last_t = s.t_s;
     });
-    const double sim_s = static_cast<double>(count) * preset_.control_period_s;
-    const std::string metrics_text =
-        metrics_json(metrics.result(), dropped, sim_s, sim_s / options_.time_scale);
+  }
+  const double sim_s = static_cast<double>(count) * preset_.control_period_s;
+  const std::string metrics_text = metrics_json(metrics.result(), dropped, sim_s, sim_s / options_.time_scale);
+  {
+    std::lock_guard lock(db_mutex_);
     db_->finish_trial(e.trial_id, db_status_of(e.code), metrics_text, dropped);
     db_->add_event(e.trial_id, std::string("trial_") + status_of(e.code), "{}", e.t_s);
   }
@@ -238,6 +247,8 @@ Json App::state_json(const LoopState& state, const control::Preset& preset) {
 }
 
 Json App::state() { return state_json(loop_->state(), preset_); }
+
+Json App::workspace() { return workspace_; }
 
 Json App::config() {
   std::lock_guard lock(mutex_);
@@ -303,18 +314,22 @@ ApiResult App::put_gains(const GainsRequest& request) {
 }
 
 ApiResult App::put_estimator(const EstimatorRequest& request) {
-  if (request.rbfnn && *request.rbfnn != rbfnn_set_)
-    return api_error(422, "invalid_value", "the RBFNN parameter set is fixed while the server runs ('" + rbfnn_set_ + "')");
   LoopCommand c;
   c.kind = LoopCommand::Kind::kEstimator;
   c.estimator = request.estimator;
-  if (!send(c)) return api_error(503, "loop_busy", "the control loop did not take the command");
+  std::string set;
   {
     std::lock_guard lock(mutex_);
+    set = request.rbfnn.value_or(rbfnn_set_);
+    // A new set starts a fresh network (its data is cleared); the same set keeps what it learnt.
+    if (set != rbfnn_set_) c.rbfnn_set = set == "paper" ? 1 : 0;
+    if (!send(c)) return api_error(503, "loop_busy", "the control loop did not take the command");
     estimator_ = request.estimator;
+    rbfnn_set_ = set;
   }
-  emit(Json{{"type", "event"}, {"event", "estimator"}, {"estimator", control::to_string(request.estimator)}});
-  return ApiResult{200, Json{{"estimator", control::to_string(request.estimator)}}};
+  Json body{{"estimator", control::to_string(request.estimator)}, {"rbfnn", set}};
+  emit(Json{{"type", "event"}, {"event", "estimator"}, {"estimator", body["estimator"]}, {"rbfnn", set}});
+  return ApiResult{200, std::move(body)};
 }
 
 ApiResult App::post_target(const TargetRequest& request) {
@@ -536,15 +551,11 @@ ApiResult App::plot_png(std::int64_t id, const std::map<std::string, std::string
   for (std::int64_t trial_id : ids) {
     const std::optional<db::TrialRecord> trial = reader.get_trial(trial_id);
     if (!trial) return api_error(404, "not_found", "no trial " + std::to_string(trial_id));
-    // Two passes: the time range first, so the accumulator keeps O(width) per signal.
-    double t0 = 0.0, t1 = 0.0;
-    bool first = true;
-    const std::int64_t count = reader.for_each_sample(trial_id, [&](const control::Sample& s) {
-      if (first) t0 = s.t_s;
-      first = false;
-      t1 = s.t_s;
-    });
-    if (count == 0) return api_error(409, "no_samples", "trial " + std::to_string(trial_id) + " has no samples yet");
+    // The time range first (from the two ends of the trial), so the accumulator keeps O(width)
+    // per signal in the one pass over the samples.
+    const std::optional<std::pair<double, double>> range = reader.time_range(trial_id);
+    if (!range) return api_error(409, "no_samples", "trial " + std::to_string(trial_id) + " has no samples yet");
+    const auto [t0, t1] = *range;
     data.push_back(std::make_unique<PlotAccumulator>(t0, std::max(t1, t0 + preset_.control_period_s), options.width_px,
                                                      std::span<const PlotSignal>(options.signals)));
     PlotAccumulator& acc = *data.back();

@@ -37,6 +37,7 @@ class App final : public Api {
   Json state() override;
   Json config() override;
   Json stability() override;
+  Json workspace() override;
   ApiResult put_gains(const GainsRequest& request) override;
   ApiResult put_estimator(const EstimatorRequest& request) override;
   ApiResult post_target(const TargetRequest& request) override;
@@ -72,6 +73,7 @@ class App final : public Api {
 
   AppOptions options_;
   control::Preset preset_;
+  Json workspace_;                       // constant: computed once at start
   std::unique_ptr<db::Database> db_;     // API reads and trial records; guarded by db_mutex_
   std::mutex db_mutex_;
   std::unique_ptr<db::TrialWriter> writer_;

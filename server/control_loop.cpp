@@ -167,6 +167,7 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
       regulator_->set_target(c.vec, c.has_joints ? &c.joints : nullptr);
       break;
     case Kind::kEstimator:
+      if (c.rbfnn_set >= 0) regulator_->select_rbfnn_set(c.rbfnn_set == 1);
       regulator_->set_estimator(c.estimator);
       break;
     case Kind::kGains:

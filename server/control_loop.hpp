@@ -40,6 +40,7 @@ struct LoopCommand {
   control::JointVars joints{};                // the model's inverse kinematics of a target
   bool has_joints = false;
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
+  std::int8_t rbfnn_set = -1;                 // estimator: -1 keep, 0 the preset's default, 1 paper
   control::Gains gains{};
   double duration_s = 0.0;                    // force or trial duration; 0 = unlimited
   std::int64_t trial_id = -1;

@@ -235,6 +235,7 @@ enum class Route {
   kConfig,
   kGains,
   kStability,
+  kWorkspace,
   kEstimator,
   kTarget,
   kTrials,
@@ -260,7 +261,7 @@ RouteMatch match_api(std::string_view path) {
       {"/api/stability", Route::kStability}, {"/api/estimator", Route::kEstimator},
       {"/api/target", Route::kTarget},       {"/api/trials", Route::kTrials},
       {"/api/disturbance", Route::kDisturbance}, {"/api/estop", Route::kEstop},
-      {"/api/estop/reset", Route::kEstopReset},
+      {"/api/estop/reset", Route::kEstopReset}, {"/api/workspace", Route::kWorkspace},
   };
   for (const auto& [fixed, route] : kFixed)
     if (path == fixed) return {route, 0};
@@ -907,6 +908,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
       case Route::kState: return run_job([core] { return json_reply(200, core->api().state()); });
       case Route::kConfig: return run_job([core] { return json_reply(200, core->api().config()); });
       case Route::kStability: return run_job([core] { return json_reply(200, core->api().stability()); });
+      case Route::kWorkspace: return run_job([core] { return json_reply(200, core->api().workspace()); });
       case Route::kGains: {
         auto request = parse_gains_request(body);
         if (!request) return send(result_reply(request.error()));

@@ -187,6 +187,31 @@ TEST(Regulator, ResetInABentPlaneStartsAtEquilibriumSoTheFirstCommandIsZero) {
   EXPECT_NEAR(b.cmd.fma[0].u, 0.0, 1e-6) << "kPa";
 }
 
+// paper-sim with a default RBFNN that fits after 200 pairs.
+Preset fitting_preset() {
+  Preset p = *find_preset("paper-sim");
+  p.rbfnn_default.first_batch = 200;
+  return p;
+}
+
+// Target x* = 0.5; the RBFNN fits on a sweep of theta over [0.1, 1.1] (x over [0.066, 0.65],
+// bracketing x*), then the arm is held at 0.3: the jump from the sweep's 1.1 rad saturates one
+// command through kv/km theta'; a second tick at rest clears it, so the anti-windup does not hold
+// the next step back.
+void fit_rbfnn_then_hold(Bench& b) {
+  b.reg.set_target(Vec3(0.5, 1.0, 0.0));
+  b.reg.set_estimator(EstimatorKind::kRbfnn);
+  for (int i = 0; i < 200; ++i) {
+    b.q = joints(0.1 + 1.0 * (i % 50) / 49.0);
+    b.tick();
+  }
+  ASSERT_TRUE(b.reg.rbfnn_fitted());
+  b.q = joints(0.3);
+  b.tick();
+  b.tick();
+  ASSERT_EQ(b.cmd.fma[0].saturated, 0);
+}
+
 // --- bumpless estimator switch -----------------------------------------------------------------
 
 TEST(Regulator, SwitchingEstimatorsIsBumpless) {
@@ -215,29 +240,35 @@ TEST(Regulator, SwitchingEstimatorsIsBumpless) {
 TEST(Regulator, SwitchingFromAFittedRbfnnKeepsItsEstimate) {
   // A fitted RBFNN sets theta_hat to its prediction for x* (far from where the arm is held); the
   // integral observer must take over from that value and move on by one step of (12).
-  Preset p = *find_preset("paper-sim");
-  p.rbfnn_default.first_batch = 200;
-  Bench b(p, joints(0.2));
-  b.reg.set_target(Vec3(0.5, 1.0, 0.0));
-  b.reg.set_estimator(EstimatorKind::kRbfnn);
-  // sweep theta over [0.1, 1.1] (x over [0.066, 0.65], bracketing x* = 0.5)
-  for (int i = 0; i < 200; ++i) {
-    b.q = joints(0.1 + 1.0 * (i % 50) / 49.0);
-    b.tick();
-  }
-  ASSERT_TRUE(b.reg.rbfnn_fitted());
-  // held at 0.3: the jump from the sweep's 1.1 rad saturates one command through kv/km theta';
-  // a second tick at rest clears it, so the anti-windup does not hold the next step back.
-  b.q = joints(0.3);
-  b.tick();
-  b.tick();
-  ASSERT_EQ(b.cmd.fma[0].saturated, 0);
+  Bench b(fitting_preset(), joints(0.2));
+  fit_rbfnn_then_hold(b);
+  const Preset& p = b.preset;
   const double fitted = b.est().theta_hat_rad;
   // the fit is the inverse map: x(theta_hat) = 0.5 near theta = 0.81
   EXPECT_NEAR(fitted, paper_inverse(0.5), 5e-3);
   b.reg.set_estimator(EstimatorKind::kIntegral);
   b.tick();
   EXPECT_NEAR(b.est().theta_hat_rad, fitted + p.gains.ki * (0.5 - paper_x(0.3)) * kDt, 1e-12);
+}
+
+TEST(Regulator, SelectingAnotherRbfnnSetStartsAFreshNetworkFromTheCurrentEstimate) {
+  // A fitted default network is replaced by the paper set at run time: the data is cleared, the
+  // estimate does not move at the switch, and the next tick is one step of (12) from it (the
+  // integral observer acts until the new network's first fit).
+  Bench b(fitting_preset(), joints(0.2));
+  fit_rbfnn_then_hold(b);
+  const Preset& p = b.preset;
+  const double fitted = b.est().theta_hat_rad;
+  b.reg.select_rbfnn_set(true);
+  EXPECT_EQ(b.reg.rbfnn_params().name, "paper");
+  EXPECT_EQ(b.reg.rbfnn_params().neurons, p.rbfnn_paper.neurons);
+  EXPECT_FALSE(b.reg.rbfnn_fitted());
+  EXPECT_EQ(b.reg.estimator(), EstimatorKind::kRbfnn);
+  EXPECT_EQ(b.est().theta_hat_rad, fitted);
+  b.tick();
+  EXPECT_NEAR(b.est().theta_hat_rad, fitted + p.gains.ki * (0.5 - paper_x(0.3)) * kDt, 1e-12);
+  b.reg.select_rbfnn_set(false);
+  EXPECT_EQ(b.reg.rbfnn_params().name, "default");
 }
 
 // --- anti-windup -------------------------------------------------------------------------------

@@ -187,6 +187,25 @@ TEST(Workspace, CoordinateRanges) {
   EXPECT_EQ(coordinate_range(f2, 3), (std::pair<double, double>{0.0, 0.0}));
 }
 
+TEST(Workspace, SamplesAreReachableAndSpanTheBox) {
+  // fma-1: 2 variables, so a square grid; every sample is a target reach() accepts, and the
+  // samples span the coordinate ranges (box corners are on the grid).
+  const Preset f1 = *find_preset("fma-1");
+  const std::vector<Vec3> s1 = workspace_samples(f1, 450);
+  ASSERT_EQ(s1.size(), 441u);  // 21 x 21: phi = 0 is on the grid
+  double x_hi = -1.0;
+  for (std::size_t i = 0; i < s1.size(); i += 37) EXPECT_TRUE(reach(f1, s1[i]).reachable) << i;
+  for (const Vec3& p : s1) x_hi = std::max(x_hi, p.x());
+  EXPECT_NEAR(x_hi, s_of(1.45, kFmaL), 1e-12);
+  // fma-2: 3 variables (theta1, phi1, signed theta2); 6000 allows 18 values each (5832), not 19.
+  const Preset f2 = *find_preset("fma-2");
+  const std::vector<Vec3> s2 = workspace_samples(f2);
+  EXPECT_EQ(s2.size(), 5832u);
+  for (std::size_t i = 0; i < s2.size(); i += 511) EXPECT_TRUE(reach(f2, s2[i]).reachable) << i;
+  // Never fewer than 2 values per variable.
+  EXPECT_EQ(workspace_samples(f2, 1).size(), 8u);
+}
+
 TEST(Workspace, FastEnoughToCheckEveryTarget) {
 #ifndef NDEBUG
   GTEST_SKIP() << "timing budget applies to optimised builds";

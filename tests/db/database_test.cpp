@@ -18,27 +18,15 @@
 #include <vector>
 
 #include "db/sample_columns.hpp"
+#include "tests/temp_dir.hpp"
 
 namespace softarm::db {
 namespace {
 
 namespace fs = std::filesystem;
 
-class TempDir {
- public:
-  TempDir() {
-    std::string pattern = (fs::temp_directory_path() / "softarm-db-XXXXXX").string();
-    if (mkdtemp(pattern.data()) == nullptr) throw std::runtime_error("mkdtemp failed");
-    path_ = pattern;
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path_, ec);
-  }
-  fs::path file(const char* name) const { return path_ / name; }
-
- private:
-  fs::path path_;
+struct TempDir : testing::TempDir {
+  TempDir() : testing::TempDir("softarm-db") {}
 };
 
 // Plain SQLite access to look at a file behind the Database's back.
@@ -370,6 +358,21 @@ TEST_F(DatabaseTest, SamplesRoundTripThroughForEachSample) {
                       "p23_kpa IS NULL AND true_tip_x_m IS NULL"),
             "40");
   EXPECT_EQ(raw.value("SELECT count(*) FROM samples WHERE trial_id = 4 AND theta2_rad IS NOT NULL"), "40");
+}
+
+TEST_F(DatabaseTest, TimeRangeIsTheFirstAndLastSampleBySeq) {
+  Database db(path_);
+  const std::int64_t id = db.create_trial(trial_info("range"));
+  EXPECT_FALSE(db.time_range(id));
+  EXPECT_FALSE(db.time_range(id + 100));
+  // inserted out of order: the ends are by seq, not by insertion
+  std::vector<control::Sample> samples = make_samples(300, 1, true);
+  db.insert_samples(id, std::vector<control::Sample>(samples.begin() + 100, samples.end()));
+  db.insert_samples(id, std::vector<control::Sample>(samples.begin(), samples.begin() + 100));
+  const auto range = db.time_range(id);
+  ASSERT_TRUE(range);
+  EXPECT_EQ(range->first, samples.front().t_s);
+  EXPECT_EQ(range->second, samples.back().t_s);
 }
 
 TEST_F(DatabaseTest, InsertSamplesIsOneTransaction) {

@@ -16,6 +16,7 @@
 #include <vector>
 
 #include "db/database.hpp"
+#include "tests/temp_dir.hpp"
 
 namespace softarm::db {
 namespace {
@@ -24,21 +25,8 @@ namespace fs = std::filesystem;
 using namespace std::chrono_literals;
 using Clock = std::chrono::steady_clock;
 
-class TempDir {
- public:
-  TempDir() {
-    std::string pattern = (fs::temp_directory_path() / "softarm-writer-XXXXXX").string();
-    if (mkdtemp(pattern.data()) == nullptr) throw std::runtime_error("mkdtemp failed");
-    path_ = pattern;
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path_, ec);
-  }
-  fs::path file(const char* name) const { return path_ / name; }
-
- private:
-  fs::path path_;
+struct TempDir : testing::TempDir {
+  TempDir() : testing::TempDir("softarm-writer") {}
 };
 
 control::Sample make_sample(std::int64_t seq) {

@@ -14,18 +14,15 @@
 
 #include "control/presets.hpp"
 #include "tests/closed_loop/reach_support.hpp"
+#include "tests/temp_dir.hpp"
 
 namespace softarm::server {
 namespace {
 
 using namespace std::chrono_literals;
 
-struct TempDir {
-  TempDir() {
-    char pattern[] = "/tmp/softarm-app-XXXXXX";
-    path = mkdtemp(pattern);
-  }
-  ~TempDir() { std::filesystem::remove_all(path); }
+struct TempDir : testing::TempDir {
+  TempDir() : testing::TempDir("softarm-app"), path(testing::TempDir::path()) {}
   std::filesystem::path path;
 };
 
@@ -113,6 +110,47 @@ TEST(App, RefusesBadTargetsAndUnstableGainsUnlessForced) {
   EXPECT_EQ(app.config()["gains"]["km"], 1.0);
   EXPECT_EQ(app.get_trial(12345).status, 404);
   EXPECT_EQ(app.stop_trial(12345).status, 404);
+}
+
+TEST(App, TheRbfnnSetSwitchesAtRunTimeAndTrialsRecordIt) {
+  TempDir dir;
+  App app(AppOptions{"fma-1", "sim", dir.path / "t.db", 4.0, 50});
+  const control::Preset preset = *control::find_preset("fma-1");
+  std::vector<Json> events;
+  std::mutex m;
+  app.on_event([&](const Json& e) {
+    std::lock_guard lock(m);
+    events.push_back(e);
+  });
+  EXPECT_EQ(app.config()["rbfnn"]["set"], "default");
+  const ApiResult switched = app.put_estimator(EstimatorRequest{control::EstimatorKind::kRbfnn, "paper"});
+  ASSERT_EQ(switched.status, 200) << switched.body.dump();
+  EXPECT_EQ(switched.body["rbfnn"], "paper");
+  const Json config = app.config();
+  EXPECT_EQ(config["estimator"], "rbfnn");
+  EXPECT_EQ(config["rbfnn"]["set"], "paper");
+  EXPECT_EQ(config["rbfnn"]["neurons"], preset.rbfnn_paper.neurons);
+  {
+    std::lock_guard lock(m);
+    ASSERT_FALSE(events.empty());
+    EXPECT_EQ(events.back()["event"], "estimator");
+    EXPECT_EQ(events.back()["rbfnn"], "paper");
+  }
+  // A trial started now records the set it ran with; without "rbfnn" the set stays.
+  TrialRequest request;
+  request.name = "paper set";
+  request.estimator = control::EstimatorKind::kRbfnn;
+  request.target_m = testing::model_tip(preset, 0.7, 0.3);
+  request.duration_s = 1.0;
+  const ApiResult started = app.post_trial(request);
+  ASSERT_EQ(started.status, 201);
+  const Json trial = wait_for_trial_end(app, started.body["id"], 10s);
+  ASSERT_FALSE(trial.is_null());
+  const Json trial_config = trial["config"].is_string() ? Json::parse(trial["config"].get<std::string>()) : trial["config"];
+  EXPECT_EQ(trial_config["rbfnn"], "paper") << trial.dump();
+  EXPECT_EQ(app.put_estimator(EstimatorRequest{control::EstimatorKind::kIntegral, std::nullopt}).body["rbfnn"], "paper");
+  EXPECT_EQ(app.put_estimator(EstimatorRequest{control::EstimatorKind::kIntegral, "default"}).status, 200);
+  EXPECT_EQ(app.config()["rbfnn"]["set"], "default");
 }
 
 TEST(App, EstopVentsStopsTheTrialAndNeedsAReset) {

@@ -60,6 +60,7 @@ class FakeApi : public Api {
   }
   Json config() override { return Json{{"preset", "paper-sim"}, {"rates", {{"state_hz", 50}}}}; }
   Json stability() override { return Json{{"ok", true}}; }
+  Json workspace() override { return Json{{"fmas", 1}, {"points_m", Json::array({Json::array({0.0, 0.02, 0.0})})}}; }
   ApiResult put_gains(const GainsRequest& request) override {
     record("put_gains");
     std::lock_guard lock(mutex);
@@ -296,7 +297,7 @@ TEST_F(HttpServerTest, HealthNeedsNoToken) {
 
 TEST_F(HttpServerTest, EverythingElseNeedsTheToken) {
   start();
-  for (const std::string target : {"/api/state", "/api/config", "/api/trials", "/api/nothing-here", "/metrics"}) {
+  for (const std::string target : {"/api/state", "/api/config", "/api/workspace", "/api/trials", "/api/nothing-here", "/metrics"}) {
     const Response none = get(target, {});
     EXPECT_EQ(none.status, 401u) << target;
     EXPECT_EQ(none.error_code(), "unauthorized") << target;
@@ -447,6 +448,7 @@ TEST_F(HttpServerTest, RoutesReachTheApi) {
   EXPECT_EQ(post("/api/estop", "").status, 200u);
   EXPECT_EQ(post("/api/estop/reset", "").status, 200u);
   EXPECT_EQ(get("/api/stability").json()["ok"], true);
+  EXPECT_EQ(get("/api/workspace").json()["points_m"].size(), 1u);
   EXPECT_EQ(get("/api/config").json()["preset"], "paper-sim");
   EXPECT_EQ(get("/api/state").json()["type"], "state");
   for (const char* call : {"post_trial t1", "list_trials", "get_trial 5", "delete_trial 6", "stop_trial 7",
