@@ -25,3 +25,5 @@ target_compile_definitions(server_simulate_cli_test PRIVATE SOFTARM_BIN="$<TARGE
 add_dependencies(server_simulate_cli_test softarm)
 target_compile_definitions(server_serve_test PRIVATE SOFTARM_BIN="$<TARGET_FILE:softarm>")
 add_dependencies(server_serve_test softarm)
+target_compile_definitions(server_lab_flow_test PRIVATE SOFTARM_BIN="$<TARGET_FILE:softarm>")
+add_dependencies(server_lab_flow_test softarm)
