@@ -16,6 +16,7 @@
 
 #include "db/database.hpp"
 #include "db/writer.hpp"
+#include "tests/temp_dir.hpp"
 
 namespace softarm {
 namespace {
@@ -23,21 +24,8 @@ namespace {
 namespace fs = std::filesystem;
 using Clock = std::chrono::steady_clock;
 
-class TempDir {
- public:
-  TempDir() {
-    std::string pattern = (fs::temp_directory_path() / "softarm-bench-XXXXXX").string();
-    if (mkdtemp(pattern.data()) == nullptr) throw std::runtime_error("mkdtemp failed");
-    path_ = pattern;
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path_, ec);
-  }
-  fs::path file(const char* name) const { return path_ / name; }
-
- private:
-  fs::path path_;
+struct TempDir : testing::TempDir {
+  TempDir() : testing::TempDir("softarm-bench") {}
 };
 
 // A plausible mid-trial sample of fma-2 with a true tip (the widest row).

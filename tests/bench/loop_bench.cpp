@@ -9,6 +9,7 @@
 
 #include "control/presets.hpp"
 #include "server/control_loop.hpp"
+#include "tests/bench/bare_loop.hpp"
 
 namespace softarm {
 namespace {
@@ -16,11 +17,7 @@ namespace {
 using Clock = std::chrono::steady_clock;
 constexpr auto kRun = std::chrono::seconds(2);
 
-struct Jitter {
-  double sum = 0, square = 0, max = 0;
-  long n = 0;
-  void add(double j) { sum += j; square += j * j; max = std::max(max, j); ++n; }
-};
+using bench::Jitter;
 
 void report(benchmark::State& state, const Jitter& j) {
   state.counters["mean_us"] = j.n ? 1e6 * j.sum / j.n : 0.0;
@@ -31,19 +28,7 @@ void report(benchmark::State& state, const Jitter& j) {
 
 void BM_BareSleepUntil(benchmark::State& state) {
   Jitter jitter;
-  for (auto _ : state) {
-    const auto period = std::chrono::microseconds(1000);
-    auto deadline = Clock::now();
-    auto last = deadline;
-    const auto end = deadline + kRun;
-    while (Clock::now() < end) {
-      deadline += period;
-      std::this_thread::sleep_until(deadline);
-      const auto now = Clock::now();
-      jitter.add(std::abs(std::chrono::duration<double>(now - last).count() - 0.001));
-      last = now;
-    }
-  }
+  for (auto _ : state) bench::bare_sleep_until_loop(kRun, jitter);
   report(state, jitter);
 }
 BENCHMARK(BM_BareSleepUntil)->Iterations(1)->Unit(benchmark::kMillisecond)->UseRealTime();

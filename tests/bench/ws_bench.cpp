@@ -17,6 +17,7 @@
 
 #include "server/app.hpp"
 #include "server/http_server.hpp"
+#include "tests/bench/bare_loop.hpp"
 
 namespace softarm {
 namespace {
@@ -97,26 +98,10 @@ void BM_StateTo32Clients(benchmark::State& state) {
 BENCHMARK(BM_StateTo32Clients)->Iterations(1)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 void BM_BareSleepUntilSameRun(benchmark::State& state) {
-  double sum = 0, square = 0;
-  long n = 0;
-  for (auto _ : state) {
-    const auto period = std::chrono::microseconds(1000);
-    auto deadline = Clock::now();
-    auto last = deadline;
-    const auto end = deadline + kRun;
-    while (Clock::now() < end) {
-      deadline += period;
-      std::this_thread::sleep_until(deadline);
-      const auto t = Clock::now();
-      const double j = std::abs(std::chrono::duration<double>(t - last).count() - 0.001);
-      sum += j;
-      square += j * j;
-      ++n;
-      last = t;
-    }
-  }
-  state.counters["loop_rms_us"] = 1e6 * std::sqrt(square / n);
-  state.counters["loop_mean_us"] = 1e6 * sum / n;
+  bench::Jitter jitter;
+  for (auto _ : state) bench::bare_sleep_until_loop(kRun, jitter);
+  state.counters["loop_rms_us"] = 1e6 * jitter.rms_s();
+  state.counters["loop_mean_us"] = 1e6 * jitter.mean_s();
 }
 BENCHMARK(BM_BareSleepUntilSameRun)->Iterations(1)->Unit(benchmark::kMillisecond)->UseRealTime();
 
