@@ -16,6 +16,7 @@
 
 #include "db/database.hpp"
 #include "db/writer.hpp"
+#include "server/plot.hpp"
 #include "tests/temp_dir.hpp"
 
 namespace softarm {
@@ -142,6 +143,45 @@ void BM_ForEachSample(benchmark::State& state) {
   state.SetItemsProcessed(state.iterations() * rows);
 }
 BENCHMARK(BM_ForEachSample)->Arg(100000)->UseRealTime()->Unit(benchmark::kMillisecond);
+
+// GET /api/trials/{id}/plot.png end to end for a 1M-sample trial: the time range from the two
+// ends of the trial, one pass through the accumulator, render and encode (SPEC §9: <= 200 ms for
+// the figure; the DB read dominates, see read_ms).
+void BM_PlotPngFromDb(benchmark::State& state) {
+  TempDir dir;
+  db::Database database(dir.file("plot.db"));
+  const std::int64_t trial = database.create_trial(info());
+  const auto rows = state.range(0);
+  std::vector<control::Sample> batch;
+  for (std::int64_t seq = 0; seq < rows; ++seq) {
+    batch.push_back(make_sample(seq));
+    if (batch.size() == 10000 || seq + 1 == rows) {
+      database.insert_samples(trial, batch);
+      batch.clear();
+    }
+  }
+  server::PlotOptions options;
+  server::TrialInfo plot_info;
+  plot_info.name = "bench";
+  plot_info.preset = "fma-2";
+  plot_info.estimator = "integral";
+  double read_s = 0.0, render_s = 0.0;
+  for (auto _ : state) {
+    const auto start = Clock::now();
+    const auto range = database.time_range(trial);
+    server::PlotAccumulator acc(range->first, range->second, options.width_px, options.signals);
+    database.for_each_sample(trial, [&](const control::Sample& s) { acc.add(s); });
+    const auto read = Clock::now();
+    const server::PlotFigure figure = server::render_plot(acc, plot_info, options);
+    benchmark::DoNotOptimize(figure.png.data());
+    read_s += std::chrono::duration<double>(read - start).count();
+    render_s += std::chrono::duration<double>(Clock::now() - read).count();
+  }
+  state.counters["read_ms"] = benchmark::Counter(read_s * 1e3, benchmark::Counter::kAvgIterations);
+  state.counters["render_encode_ms"] = benchmark::Counter(render_s * 1e3, benchmark::Counter::kAvgIterations);
+  state.SetItemsProcessed(state.iterations() * rows);
+}
+BENCHMARK(BM_PlotPngFromDb)->Arg(1000000)->Iterations(2)->UseRealTime()->Unit(benchmark::kMillisecond);
 
 // A fake control loop at 1 kHz (absolute deadlines) for ~2 s through the writer: dropped must
 // be 0; reports the writer's worst batch latency and the longest a sample waited for its batch.
