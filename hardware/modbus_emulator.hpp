@@ -1,0 +1,127 @@
+// An in-process Modbus TCP server standing in for an analog-output module (SPEC §8), built on
+// libmodbus's own server side (modbus_tcp_listen / modbus_receive / modbus_reply): output
+// holding registers, optional read-back registers that mirror them (through a first-order lag
+// if configured), a callback on every write, counters, and faults. Listens on 127.0.0.1 only,
+// one client at a time; after it leaves (or drop_connection()) the next one is accepted.
+//
+// All public calls are thread-safe. The write callback runs on the emulator's thread.
+#pragma once
+
+#include <atomic>
+#include <chrono>
+#include <cstdint>
+#include <functional>
+#include <mutex>
+#include <span>
+#include <thread>
+#include <vector>
+
+#include "hardware/drivers.hpp"
+#include "hardware/modbus_output.hpp"
+
+struct _modbus_mapping_t;  // libmodbus's modbus_mapping_t
+
+namespace softarm::hardware {
+
+struct ModbusEmulatorConfig {
+  int port = 0;                                    // TCP port on 127.0.0.1; 0: any free port
+  int first_register = 0;                          // outputs: holding [first, first + registers)
+  int registers = 8;
+  ReadbackRegisters readback = ReadbackRegisters::kNone;
+  int readback_base = 0x200;                       // readback_base + i mirrors first_register + i
+  double readback_time_constant_s = 0.0;           // lag of the mirror; 0: the value written
+};
+
+class ModbusEmulator {
+ public:
+  // `first_address` is the request's first register; `values` what it wrote.
+  using WriteCallback = std::function<void(int first_address, std::span<const std::uint16_t> values)>;
+
+  // Throws std::invalid_argument if the register ranges do not fit 0..65535 or overlap, or the
+  // port is not 0..65535.
+  explicit ModbusEmulator(ModbusEmulatorConfig config = {}, WriteCallback on_write = {});
+  ~ModbusEmulator();
+  ModbusEmulator(const ModbusEmulator&) = delete;
+  ModbusEmulator& operator=(const ModbusEmulator&) = delete;
+
+  // Listens on 127.0.0.1 at config.port (0: an ephemeral one) and starts serving. Throws
+  // std::runtime_error (e.g. the port is taken).
+  void start();
+  void stop() noexcept;
+  int port() const noexcept { return port_; }  // the port listened at (valid after start())
+
+  // The output registers now, [registers] from first_register.
+  std::vector<std::uint16_t> outputs() const;
+  std::uint16_t output(int address) const;  // 0 outside the outputs
+  // The read-back registers now (lag advanced to now), [registers]; empty without read-back.
+  std::vector<std::uint16_t> readbacks() const;
+
+  // Fault injection.
+  void drop_connection() noexcept { drop_.store(true); }
+  // Read requests for `duration` and answer none (the client's requests time out).
+  void stall_for(std::chrono::milliseconds duration) noexcept;
+  // Wait this long before every reply.
+  void set_reply_delay(std::chrono::milliseconds delay) noexcept { reply_delay_ms_.store(delay.count()); }
+  // Answer the next `count` requests (count < 0: every one until cleared) with the exception
+  // `code` (MODBUS_EXCEPTION_ILLEGAL_DATA_ADDRESS, MODBUS_EXCEPTION_SLAVE_OR_SERVER_FAILURE, ...).
+  void set_exception(int code, int count = -1) noexcept;
+  void clear_exception() noexcept { exception_count_.store(0); }
+
+  // Counters, monotonic (last_* excepted).
+  std::uint64_t connections() const noexcept { return connections_.load(); }
+  std::uint64_t write_requests() const noexcept { return write_requests_.load(); }  // applied writes
+  std::uint64_t values_written() const noexcept { return values_written_.load(); }  // registers in them
+  int last_write_first() const noexcept { return last_write_first_.load(); }
+  int last_write_count() const noexcept { return last_write_count_.load(); }
+  std::uint64_t read_requests() const noexcept { return read_requests_.load(); }
+  std::uint64_t exceptions_sent() const noexcept { return exceptions_.load(); }  // injected or not
+  std::uint64_t ignored_requests() const noexcept { return ignored_.load(); }    // during a stall
+  int last_unit_id() const noexcept { return last_unit_.load(); }
+  bool connected() const noexcept { return client_open_.load(); }
+
+ private:
+  void run();
+  void serve(const std::uint8_t* query, int length);
+  void close_client() noexcept;
+  void advance_readback(SteadyClock::time_point now) const;  // caller holds mutex_
+  bool in_mapping(int function, int address, int count) const noexcept;
+  bool pause(std::chrono::milliseconds duration) const;  // false if stop() came first
+
+  ModbusEmulatorConfig config_;
+  WriteCallback on_write_;
+  int holding_start_ = 0;   // the mapping's holding block
+  int holding_count_ = 0;
+  int input_start_ = 0;     // and its input block
+  int input_count_ = 0;
+
+  _modbus* ctx_ = nullptr;
+  _modbus_mapping_t* mapping_ = nullptr;  // guarded by mutex_ while running
+  int listen_fd_ = -1;
+  int client_fd_ = -1;      // emulator thread only
+  int port_ = 0;
+
+  mutable std::mutex mutex_;
+  mutable std::vector<double> lagged_;                 // [registers] read-back state
+  mutable SteadyClock::time_point lag_time_{};
+
+  std::thread thread_;
+  std::atomic<bool> stop_{false};
+  std::atomic<bool> drop_{false};
+  std::atomic<std::int64_t> stall_until_ns_{0};
+  std::atomic<std::int64_t> reply_delay_ms_{0};
+  std::atomic<int> exception_code_{0};
+  std::atomic<int> exception_count_{0};
+
+  std::atomic<std::uint64_t> connections_{0};
+  std::atomic<std::uint64_t> write_requests_{0};
+  std::atomic<std::uint64_t> values_written_{0};
+  std::atomic<int> last_write_first_{-1};
+  std::atomic<int> last_write_count_{0};
+  std::atomic<std::uint64_t> read_requests_{0};
+  std::atomic<std::uint64_t> exceptions_{0};
+  std::atomic<std::uint64_t> ignored_{0};
+  std::atomic<int> last_unit_{-1};
+  std::atomic<bool> client_open_{false};
+};
+
+}  // namespace softarm::hardware
