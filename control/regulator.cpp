@@ -256,6 +256,12 @@ void Regulator::update_rbfnn(const Measurement& m, const Vec3& tip_m, const Vec3
 }
 
 void Regulator::update(const Measurement& m, Command& out) noexcept {
+  if (m.hold) {
+    // The safety layer holds the pressures while the tracker is stale: nothing is integrated
+    // from old frames, and the last command stands.
+    out = command_;
+    return;
+  }
   const double period_s = m.period_s > 0.0 ? m.period_s : preset_.control_period_s;
   update_bending(m);
   const Vec3 tip_m = m.tip[preset_.fmas - 1].position_m;

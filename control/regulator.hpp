@@ -40,8 +40,13 @@ class Regulator {
   // Start from the measured state: estimates = measured joint variables, delta_hat = 0.
   void reset(const Measurement& m) noexcept;
 
-  // One tick: reads m, writes the command. m.period_s is the measured period.
+  // One tick: reads m, writes the command. m.period_s is the measured period. With m.hold
+  // (stale tracker, SPEC §8) every estimator and integrator is frozen and the last command repeats.
   void update(const Measurement& m, Command& out) noexcept;
+
+  // Real-time: only the measured bending (theta, phi, theta') from m, nothing integrated or
+  // commanded: what the estimates show while the arm is vented (e-stop, fault).
+  void observe(const Measurement& m) noexcept { update_bending(m); }
 
   const std::array<FmaEstimate, kMaxFmas>& estimates() const noexcept { return estimate_; }
   const Command& last_command() const noexcept { return command_; }

@@ -29,6 +29,7 @@ struct Measurement {
   std::array<std::array<double, kChambers>, kMaxFmas> pressure_kpa{};  // chamber read-back
   bool has_true_tip = false;         // simulated plants add the noise-free tip
   Vec3 true_tip_m = Vec3::Zero();
+  bool hold = false;                 // safety: the tracker is stale; hold, estimators frozen
 };
 
 // Output of the controller for one FMA and for the whole manipulator.

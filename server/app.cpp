@@ -12,6 +12,8 @@
 #include "control/workspace.hpp"
 #include "server/cli.hpp"
 #include "server/json_out.hpp"
+#include "server/lab_config.hpp"
+#include "hardware/hardware_plant.hpp"
 #include "server/plot.hpp"
 #include "server/simulation.hpp"
 
@@ -104,7 +106,10 @@ class App::Sink final : public SampleSink {
 App::App(const AppOptions& options) : options_(options) {
   const std::optional<control::Preset> preset = control::find_preset(options.preset);
   if (!preset) throw std::invalid_argument("unknown preset '" + options.preset + "'");
-  if (options.plant != "sim") throw std::invalid_argument("--plant hardware arrives with the hardware issue");
+  if (options.plant != "sim" && options.plant != "hardware")
+    throw std::invalid_argument("--plant must be sim or hardware, not '" + options.plant + "'");
+  if (options.plant == "hardware" && options.time_scale != 1.0)
+    throw std::invalid_argument("--time-scale applies to the simulated plant only");
   preset_ = *preset;
   gains_ = preset_.gains;
   {
@@ -116,10 +121,16 @@ App::App(const AppOptions& options) : options_(options) {
   db_ = std::make_unique<db::Database>(options.db_path);
   writer_ = std::make_unique<db::TrialWriter>(options.db_path);
   sink_ = std::make_unique<Sink>(*writer_);
-  auto plant = std::make_unique<hardware::SimPlant>(preset_.plant, hardware::Seconds(preset_.control_period_s));
-  hardware::SimPlant* sim = plant.get();
-  loop_ = std::make_unique<ControlLoop>(preset_, std::move(plant), sim, sink_.get(),
-                                        LoopOptions{options.time_scale, true});
+  if (options.plant == "hardware") {
+    const hardware::LabConfig lab = read_lab_config(options.config_path, preset_.fmas);
+    loop_ = std::make_unique<ControlLoop>(preset_, hardware::make_hardware_plant(lab, preset_.fmas), nullptr, sink_.get(),
+                                          LoopOptions{1.0, false, lab.safety});
+  } else {
+    auto plant = std::make_unique<hardware::SimPlant>(preset_.plant, hardware::Seconds(preset_.control_period_s));
+    hardware::SimPlant* sim = plant.get();
+    loop_ = std::make_unique<ControlLoop>(preset_, std::move(plant), sim, sink_.get(),
+                                          LoopOptions{options.time_scale, true, std::nullopt});
+  }
   loop_->start();
   events_ = std::thread([this] { event_thread(); });
 }
@@ -163,13 +174,33 @@ void App::event_thread() {
       if (e.kind == LoopEvent::Kind::kTrialEnded) {
         finish_trial(e);
       } else {
-        const char* kind = e.kind == LoopEvent::Kind::kEstop ? "estop" : "fault";
+        Json event{{"type", "event"}, {"t_s", e.t_s}};
+        Json payload = Json::object();
+        switch (e.kind) {
+          case LoopEvent::Kind::kEstop: event["event"] = "estop"; break;
+          case LoopEvent::Kind::kFault: {
+            const auto code = static_cast<hardware::FaultCode>(e.code);
+            event["event"] = "fault";
+            payload = Json{{"code", hardware::to_string(code)}, {"message", hardware::describe(code)}};
+            break;
+          }
+          case LoopEvent::Kind::kHold:
+            event["event"] = "safety";
+            payload = Json{{"state", "hold"}, {"message", "tracker frames are stale: pressures held, estimators frozen"}};
+            break;
+          case LoopEvent::Kind::kHoldEnded:
+            event["event"] = "safety";
+            payload = Json{{"state", "ok"}, {"message", "tracker frames are fresh again"}};
+            break;
+          default: event["event"] = "dropped"; break;
+        }
+        if (e.trial_id >= 0) event["trial_id"] = e.trial_id;
+        for (const auto& [key, value] : payload.items()) event[key] = value;
         {
           std::lock_guard lock(db_mutex_);
-          db_->add_event(e.trial_id >= 0 ? std::optional<std::int64_t>(e.trial_id) : std::nullopt, kind, "{}", e.t_s);
+          db_->add_event(e.trial_id >= 0 ? std::optional<std::int64_t>(e.trial_id) : std::nullopt,
+                         event["event"].get<std::string>(), payload.dump(), e.t_s);
         }
-        Json event{{"type", "event"}, {"event", kind}, {"t_s", e.t_s}};
-        if (e.kind == LoopEvent::Kind::kFault) event["code"] = e.code;
         emit(event);
       }
     }
@@ -243,6 +274,8 @@ Json App::state_json(const LoopState& state, const control::Preset& preset) {
   out["true_tip_m"] = s.has_true_tip ? vec_json(s.true_tip_m) : Json(nullptr);
   out["tracker_frame_age_s"] = state.frame_age_s;
   out["force_active"] = state.force_active;
+  out["safety"] = hardware::to_string(state.safety);
+  out["fault"] = state.fault == hardware::FaultCode::kNone ? Json(nullptr) : Json(hardware::to_string(state.fault));
   return out;
 }
 
@@ -310,6 +343,7 @@ ApiResult App::put_gains(const GainsRequest& request) {
     std::lock_guard lock(mutex_);
     gains_ = gains;
   }
+  emit(Json{{"type", "event"}, {"event", "gains"}, {"gains", gains_to_json(gains)}, {"forced", !report.ok}});
   return ApiResult{200, Json{{"gains", gains_to_json(gains)}, {"forced", !report.ok}, {"stability", stability_report_to_json(report)}}};
 }
 

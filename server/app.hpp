@@ -20,10 +20,11 @@ namespace softarm::server {
 
 struct AppOptions {
   std::string preset = "fma-2";
-  std::string plant = "sim";               // "sim" (hardware: a later issue)
+  std::string plant = "sim";               // "sim" | "hardware"
   std::filesystem::path db_path = "softarm.db";
   double time_scale = 1.0;
   int state_rate_hz = 50;
+  std::filesystem::path config_path;       // lab.json (plant "hardware")
 };
 
 class App final : public Api {

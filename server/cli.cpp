@@ -361,7 +361,7 @@ std::string serve_usage() {
          "\n"
          "options:\n"
          "  --preset P            paper-sim | fma-1 | fma-2 (default: fma-2)\n"
-         "  --plant sim|hardware  (default: sim; hardware arrives with a later issue)\n"
+         "  --plant sim|hardware  (default: sim; hardware needs --config)\n"
          "  --config FILE         hardware configuration (lab.json)\n"
          "  --listen HOST:PORT    (default: 127.0.0.1:8080; port 0 picks a free one)\n"
          "  --db FILE             trial log (default: softarm.db)\n"

@@ -22,10 +22,19 @@ int bucket_of(double period_s) noexcept {
 
 }  // namespace
 
+hardware::SafetyLimits default_safety(const control::Preset& preset) {
+  hardware::SafetyLimits limits;
+  // paper-sim has no chambers (p_max 0): its limits are never reached.
+  const double p_max = preset.limits.p_max_kpa > 0.0 ? preset.limits.p_max_kpa : limits.p_max_kpa[0][0];
+  for (auto& fma : limits.p_max_kpa) fma.fill(p_max);
+  return limits;
+}
+
 ControlLoop::ControlLoop(const control::Preset& preset, std::unique_ptr<hardware::Plant> plant,
                          hardware::SimPlant* sim_plant, SampleSink* sink, LoopOptions options)
-    : preset_(preset), plant_(std::move(plant)), sim_(sim_plant), sink_(sink), options_(options) {
-  if (!plant_) throw std::invalid_argument("control loop: no plant");
+    : preset_(preset), sim_(sim_plant), sink_(sink), options_(options) {
+  if (!plant) throw std::invalid_argument("control loop: no plant");
+  plant_ = std::make_unique<hardware::SafePlant>(std::move(plant), options_.safety.value_or(default_safety(preset_)));
   if (!(options_.time_scale > 0.0) || !std::isfinite(options_.time_scale))
     throw std::invalid_argument("control loop: time scale must be a positive number");
   regulator_ = std::make_unique<control::Regulator>(preset_);
@@ -37,7 +46,22 @@ ControlLoop::~ControlLoop() { stop(); }
 void ControlLoop::start() {
   if (running_.exchange(true)) return;
   plant_->activate();
-  plant_->read(hardware::Seconds(0.0), hardware::Seconds(preset_.control_period_s), measurement_);
+  // The regulator starts from a measurement: a real tracker needs a moment for its first frame.
+  const auto first_frame_deadline = Clock::now() + std::chrono::seconds(3);
+  // (Asked of the plant itself: the safety layer would call the wait a lost tracker.)
+  const hardware::Seconds first_period(preset_.control_period_s);
+  hardware::PlantStatus first = hardware::PlantStatus::kStale;
+  while ((first = plant_->inner().read(hardware::Seconds(0.0), first_period, measurement_)) != hardware::PlantStatus::kOk) {
+    if (first == hardware::PlantStatus::kFault || Clock::now() > first_frame_deadline) {
+      plant_->deactivate();
+      running_ = false;
+      throw std::runtime_error(first == hardware::PlantStatus::kFault
+                                   ? "control loop: the plant failed at start (tracker driver failed)"
+                                   : "control loop: no complete tracker frame within 3 s of start");
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
+  plant_->reset_fault();
   regulator_->reset(measurement_);
   regulator_->set_target(control::rest_tip(preset_));
   thread_ = std::thread([this] { run(); });
@@ -108,20 +132,18 @@ void ControlLoop::tick(double period_wall_s) noexcept {
     sim_->set_tip_force(control::Vec3::Zero());
     force_active_ = false;
   }
-  const hardware::PlantStatus read_status = plant_->read(now, period, measurement_);
+  plant_->read(now, period, measurement_);
   measurement_.period_s = period_s;
-  if (read_status == hardware::PlantStatus::kFault && mode_ != control::Mode::kFault) {
-    mode_ = control::Mode::kFault;
-    events_.push(LoopEvent{LoopEvent::Kind::kFault, trial_id_, t_s_, 1});
-    if (trial_id_ >= 0) end_trial(TrialEnd::kFault);
-  }
+  check_safety();
   if (mode_ == control::Mode::kEstop || mode_ == control::Mode::kFault) {
     command_ = control::Command{};  // vent: every chamber at 0
     command_.fmas = preset_.fmas;
+    regulator_->observe(measurement_);  // the state keeps showing the measured bending
   } else {
     regulator_->update(measurement_, command_);
   }
   plant_->write(now, period, command_);
+  check_safety();  // an actuator error shows in write()
 
   LoopState& state = state_.back();
   control::Sample& s = state.sample;
@@ -151,6 +173,8 @@ void ControlLoop::tick(double period_wall_s) noexcept {
   state.frame_age_s = measurement_.frame_age_s;
   state.force_active = force_active_;
   state.realtime_priority = realtime_;
+  state.safety = plant_->state();
+  state.fault = plant_->fault();
   state.stamp_s = std::chrono::duration<double>(Clock::now().time_since_epoch()).count();
   state.period_histogram = histogram_;
   state.jitter_sum_s = jitter_sum_s_;
@@ -158,6 +182,24 @@ void ControlLoop::tick(double period_wall_s) noexcept {
   state.jitter_max_s = jitter_max_s_;
   state_.publish();
   t_s_ += period_s;
+}
+
+void ControlLoop::check_safety() noexcept {
+  const hardware::SafetyState now = plant_->state();
+  if (now == safety_) return;
+  const hardware::SafetyState was = safety_;
+  safety_ = now;
+  if (now == hardware::SafetyState::kFault) {
+    if (mode_ != control::Mode::kFault) {
+      mode_ = control::Mode::kFault;
+      events_.push(LoopEvent{LoopEvent::Kind::kFault, trial_id_, t_s_, static_cast<int>(plant_->fault())});
+      if (trial_id_ >= 0) end_trial(TrialEnd::kFault);
+    }
+  } else if (now == hardware::SafetyState::kHold) {
+    events_.push(LoopEvent{LoopEvent::Kind::kHold, trial_id_, t_s_, 0});
+  } else if (was == hardware::SafetyState::kHold) {
+    events_.push(LoopEvent{LoopEvent::Kind::kHoldEnded, trial_id_, t_s_, 0});
+  }
 }
 
 void ControlLoop::apply(const LoopCommand& c) noexcept {
@@ -184,6 +226,7 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
       if (mode_ == control::Mode::kEstop || mode_ == control::Mode::kFault) {
         // Start again from the measured state, holding the current target.
         if (sim_ != nullptr && mode_ == control::Mode::kFault) sim_->reset();
+        plant_->reset_fault();
         mode_ = control::Mode::kIdle;
         const control::Vec3 target = regulator_->target();
         regulator_->reset(measurement_);

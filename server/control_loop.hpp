@@ -10,6 +10,7 @@
 #include <cstdint>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <thread>
 
 #include "control/params.hpp"
@@ -18,6 +19,7 @@
 #include "hardware/plant.hpp"
 #include "hardware/sim_plant.hpp"
 #include "hardware/handoff.hpp"
+#include "hardware/safety.hpp"
 
 namespace softarm::server {
 
@@ -48,11 +50,11 @@ struct LoopCommand {
 };
 
 struct LoopEvent {
-  enum class Kind : std::uint8_t { kTrialEnded, kEstop, kFault, kDropped };
+  enum class Kind : std::uint8_t { kTrialEnded, kEstop, kFault, kDropped, kHold, kHoldEnded };
   Kind kind = Kind::kTrialEnded;
   std::int64_t trial_id = -1;
   double t_s = 0.0;
-  int code = 0;                               // trial end status or fault code
+  int code = 0;                               // trial end status or hardware::FaultCode
 };
 
 // Trial end statuses carried by LoopEvent::code.
@@ -75,6 +77,8 @@ struct LoopState {
   double stamp_s = 0.0;                       // steady clock when published (latency checks)
   bool force_active = false;
   bool realtime_priority = false;             // the loop thread runs SCHED_FIFO
+  hardware::SafetyState safety = hardware::SafetyState::kOk;
+  hardware::FaultCode fault = hardware::FaultCode::kNone;  // the latched fault, if any
   std::array<std::int64_t, kPeriodBuckets> period_histogram{};  // counts since start
   // |measured - nominal| wall period since start: the loop's timing error
   double jitter_sum_s = 0.0;
@@ -85,7 +89,12 @@ struct LoopState {
 struct LoopOptions {
   double time_scale = 1.0;                    // sim runs this many times faster than wall clock
   bool simulated = true;
+  // Below the controller for every plant (SPEC §8); p_max_kpa defaults to the preset's range.
+  std::optional<hardware::SafetyLimits> safety;
 };
+
+// The safety limits a preset implies: every chamber at most the preset's p_max_kpa.
+hardware::SafetyLimits default_safety(const control::Preset& preset);
 
 class ControlLoop {
  public:
@@ -112,10 +121,11 @@ class ControlLoop {
   void run() noexcept;
   void tick(double period_wall_s) noexcept;
   void apply(const LoopCommand& command) noexcept;
+  void check_safety() noexcept;  // mode and events from the safety layer's state
   void end_trial(TrialEnd how) noexcept;
 
   control::Preset preset_;
-  std::unique_ptr<hardware::Plant> plant_;
+  std::unique_ptr<hardware::SafePlant> plant_;  // wraps the plant given to the constructor
   hardware::SimPlant* sim_ = nullptr;
   SampleSink* sink_ = nullptr;
   LoopOptions options_;
@@ -142,6 +152,7 @@ class ControlLoop {
   bool force_active_ = false;
   std::int64_t ticks_ = 0;
   std::int64_t overruns_ = 0;
+  hardware::SafetyState safety_ = hardware::SafetyState::kOk;
   std::int64_t dropped_ = 0;
   double period_wall_s_ = 0.0;
   std::array<std::int64_t, kPeriodBuckets> histogram_{};

@@ -401,13 +401,15 @@ class ServerCore {
   struct LeaseOutcome {
     bool granted = false;
     std::string holder;
+    std::string key;  // granted: the key that lets the holder's HTTP requests through
   };
   // Grants the lease to id unless someone else holds it; tells the other clients.
   LeaseOutcome acquire_lease(std::uint64_t id, const std::string& name);
   // Ends id's lease and tells every client; false if id did not hold it.
   bool release_lease(std::uint64_t id);
-  // The holder's name if someone other than requester holds the lease.
-  std::optional<std::string> lease_blocker(std::optional<std::uint64_t> requester) const;
+  // The holder's name if someone other than requester holds the lease. An HTTP request that
+  // carries the holder's key (header X-Softarm-Lease) acts for the holder.
+  std::optional<std::string> lease_blocker(std::optional<std::uint64_t> requester, std::string_view key = {}) const;
   Json lease_holder_json() const;
 
   void broadcast_event(const Json& event);
@@ -452,6 +454,7 @@ class ServerCore {
   std::map<std::uint64_t, std::weak_ptr<WsSession>> ws_sessions_;
   std::optional<std::uint64_t> lease_holder_;
   std::string lease_holder_name_;
+  std::string lease_key_;
 
   std::atomic<std::uint64_t> next_client_id_{1};
   std::atomic<std::size_t> connections_{0};
@@ -604,6 +607,7 @@ class WsSession : public std::enable_shared_from_this<WsSession> {
         reply["id"] = message.id;
         reply["granted"] = outcome.granted;
         reply["holder"] = outcome.holder;
+        if (outcome.granted) reply["key"] = outcome.key;
         reply["timeout_s"] = std::chrono::duration<double>(core_.options().lease_timeout).count();
         return send(reply);
       }
@@ -888,7 +892,9 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
       return send(method_not_allowed(req, path, allowed_methods(match.route)));
     if (changes_state(req.method()) && !core_.origin_allowed(req)) return send(forbidden_origin());
     if (is_control(match.route, req.method())) {
-      if (const auto holder = core_.lease_blocker(std::nullopt)) return send(result_reply(lease_held_error(*holder)));
+      const auto key = req.find("X-Softarm-Lease");
+      const std::string_view lease_key = key == req.end() ? std::string_view() : std::string_view(key->value().data(), key->value().size());
+      if (const auto holder = core_.lease_blocker(std::nullopt, lease_key)) return send(result_reply(lease_held_error(*holder)));
     }
 
     const bool has_body = match.route == Route::kGains || match.route == Route::kEstimator ||
@@ -1505,17 +1511,18 @@ void ServerCore::post_to_all_locked(const std::shared_ptr<const std::string>& ms
 ServerCore::LeaseOutcome ServerCore::acquire_lease(std::uint64_t id, const std::string& name) {
   std::vector<std::shared_ptr<WsSession>> keep;
   std::lock_guard lock(hub_mutex_);
-  if (lease_holder_ && *lease_holder_ != id) return {false, lease_holder_name_};
+  if (lease_holder_ && *lease_holder_ != id) return {false, lease_holder_name_, {}};
   if (!lease_holder_) {
     lease_holder_ = id;
     lease_holder_name_ = name;
+    lease_key_ = generate_token();
     Json event = Json::object();
     event["type"] = "lease";
     event["granted"] = false;  // to each recipient: not you
     event["holder"] = name;
     post_to_all_locked(std::make_shared<const std::string>(dump(event)), id, keep);
   }
-  return {true, lease_holder_name_};
+  return {true, lease_holder_name_, lease_key_};
 }
 
 bool ServerCore::release_lease(std::uint64_t id) {
@@ -1524,6 +1531,7 @@ bool ServerCore::release_lease(std::uint64_t id) {
   if (!lease_holder_ || *lease_holder_ != id) return false;
   lease_holder_.reset();
   lease_holder_name_.clear();
+  lease_key_.clear();
   Json event = Json::object();
   event["type"] = "lease";
   event["granted"] = false;
@@ -1532,10 +1540,12 @@ bool ServerCore::release_lease(std::uint64_t id) {
   return true;
 }
 
-std::optional<std::string> ServerCore::lease_blocker(std::optional<std::uint64_t> requester) const {
+std::optional<std::string> ServerCore::lease_blocker(std::optional<std::uint64_t> requester, std::string_view key) const {
   std::lock_guard lock(hub_mutex_);
-  if (lease_holder_ && (!requester || *requester != *lease_holder_)) return lease_holder_name_;
-  return std::nullopt;
+  if (!lease_holder_) return std::nullopt;
+  if (requester && *requester == *lease_holder_) return std::nullopt;
+  if (!key.empty() && key == lease_key_) return std::nullopt;
+  return lease_holder_name_;
 }
 
 Json ServerCore::lease_holder_json() const {

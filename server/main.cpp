@@ -99,8 +99,6 @@ int dispatch(const std::vector<std::string>& args) {
       std::cout << serve_usage();
       return 0;
     }
-    if (options.plant == "hardware")
-      throw CliError("--plant hardware arrives with the hardware issue; use --plant sim");
     return run_serve(options);
   }
   throw CliError("unknown command '" + command + "'; commands: " + kCommands);

@@ -21,7 +21,7 @@ int run_serve(const ServeOptions& options) {
   sigaddset(&stop_signals, SIGTERM);
   pthread_sigmask(SIG_BLOCK, &stop_signals, nullptr);
 
-  App app(AppOptions{options.preset, options.plant, options.db, options.time_scale, 50});
+  App app(AppOptions{options.preset, options.plant, options.db, options.time_scale, 50, options.config});
   HttpServerOptions http;
   http.address = options.listen_host;
   http.port = options.listen_port;

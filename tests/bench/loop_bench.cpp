@@ -40,7 +40,7 @@ void BM_ControlLoop(benchmark::State& state) {
   for (auto _ : state) {
     auto plant = std::make_unique<hardware::SimPlant>(preset.plant, hardware::Seconds(preset.control_period_s));
     hardware::SimPlant* sim = plant.get();
-    server::ControlLoop loop(preset, std::move(plant), sim, nullptr, server::LoopOptions{1.0, true});
+    server::ControlLoop loop(preset, std::move(plant), sim, nullptr, server::LoopOptions{1.0, true, std::nullopt});
     loop.start();
     std::this_thread::sleep_for(kRun);
     const server::LoopState s = loop.state();

@@ -62,7 +62,7 @@ void BM_StateTo32Clients(benchmark::State& state) {
   std::vector<double> latencies;
   server::LoopState before, after;
   {
-    server::App app(server::AppOptions{"fma-2", "sim", dir / "b.db", 1.0, 50});
+    server::App app(server::AppOptions{"fma-2", "sim", dir / "b.db", 1.0, 50, {}});
     server::HttpServerOptions options;
     options.port = 0;
     options.token = "bench-token-123";

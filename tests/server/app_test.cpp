@@ -38,7 +38,7 @@ Json wait_for_trial_end(App& app, std::int64_t id, std::chrono::seconds timeout)
 
 TEST(App, TrialWithEachEstimatorIsStoredWithEverySampleAndMetrics) {
   TempDir dir;
-  App app(AppOptions{"fma-1", "sim", dir.path / "t.db", 10.0, 50});
+  App app(AppOptions{"fma-1", "sim", dir.path / "t.db", 10.0, 50, {}});
   const control::Preset preset = *control::find_preset("fma-1");
   const control::Vec3 target = testing::model_tip(preset, 0.7, 0.3);
   for (auto estimator : {control::EstimatorKind::kIntegral, control::EstimatorKind::kRbfnn}) {
@@ -94,7 +94,7 @@ TEST(App, TrialWithEachEstimatorIsStoredWithEverySampleAndMetrics) {
 
 TEST(App, RefusesBadTargetsAndUnstableGainsUnlessForced) {
   TempDir dir;
-  App app(AppOptions{"fma-2", "sim", dir.path / "t.db", 1.0, 50});
+  App app(AppOptions{"fma-2", "sim", dir.path / "t.db", 1.0, 50, {}});
   const ApiResult far = app.post_target(TargetRequest{control::Vec3(0.5, 0.5, 0.5)});
   EXPECT_EQ(far.status, 422);
   EXPECT_EQ(far.body["error"]["code"], "unreachable");
@@ -114,7 +114,7 @@ TEST(App, RefusesBadTargetsAndUnstableGainsUnlessForced) {
 
 TEST(App, TheRbfnnSetSwitchesAtRunTimeAndTrialsRecordIt) {
   TempDir dir;
-  App app(AppOptions{"fma-1", "sim", dir.path / "t.db", 4.0, 50});
+  App app(AppOptions{"fma-1", "sim", dir.path / "t.db", 4.0, 50, {}});
   const control::Preset preset = *control::find_preset("fma-1");
   std::vector<Json> events;
   std::mutex m;
@@ -155,7 +155,7 @@ TEST(App, TheRbfnnSetSwitchesAtRunTimeAndTrialsRecordIt) {
 
 TEST(App, EstopVentsStopsTheTrialAndNeedsAReset) {
   TempDir dir;
-  App app(AppOptions{"fma-1", "sim", dir.path / "t.db", 2.0, 50});
+  App app(AppOptions{"fma-1", "sim", dir.path / "t.db", 2.0, 50, {}});
   std::vector<std::string> events;
   std::mutex m;
   app.on_event([&](const Json& e) {
@@ -188,7 +188,7 @@ TEST(App, StoppingATrialComputesItsMetricsAndCrashRecoveryAbortsRunningOnes) {
   TempDir dir;
   const auto db = dir.path / "t.db";
   {
-    App app(AppOptions{"paper-sim", "sim", db, 5.0, 50});
+    App app(AppOptions{"paper-sim", "sim", db, 5.0, 50, {}});
     TrialRequest request;
     request.name = "stopped";
     request.target_m = control::Vec3(0.3, 0.0, 0.0);
@@ -209,7 +209,7 @@ TEST(App, StoppingATrialComputesItsMetricsAndCrashRecoveryAbortsRunningOnes) {
     info.preset = "paper-sim";
     raw.create_trial(info);
   }
-  App app(AppOptions{"paper-sim", "sim", db, 5.0, 50});
+  App app(AppOptions{"paper-sim", "sim", db, 5.0, 50, {}});
   const Json trials = app.list_trials().body["trials"];
   ASSERT_EQ(trials.size(), 2u);
   EXPECT_EQ(trials[1]["status"], "aborted");

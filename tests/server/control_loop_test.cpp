@@ -34,7 +34,7 @@ std::unique_ptr<ControlLoop> make_loop(const char* preset_name, SampleSink* sink
   const control::Preset preset = *control::find_preset(preset_name);
   auto plant = std::make_unique<hardware::SimPlant>(preset.plant, hardware::Seconds(preset.control_period_s));
   hardware::SimPlant* sim = plant.get();
-  return std::make_unique<ControlLoop>(preset, std::move(plant), sim, sink, LoopOptions{time_scale, true});
+  return std::make_unique<ControlLoop>(preset, std::move(plant), sim, sink, LoopOptions{time_scale, true, std::nullopt});
 }
 
 template <typename Pred>

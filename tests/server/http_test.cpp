@@ -670,6 +670,15 @@ TEST_F(HttpServerTest, LeaseGivesOneOperatorControl) {
   EXPECT_EQ(post("/api/trials", R"({"name":"x","estimator":"integral"})").status, 409u);
   EXPECT_EQ(post("/api/estop/reset", "").status, 409u);
   EXPECT_FALSE(api_.called("post_target 0.100000"));
+  // The holder's own HTTP requests carry its lease key; a wrong key is refused like none.
+  ASSERT_TRUE((*granted)["key"].is_string());
+  EXPECT_FALSE(told->contains("key"));
+  Headers with_key = bearer();
+  with_key.emplace_back("X-Softarm-Lease", (*granted)["key"].get<std::string>());
+  EXPECT_EQ(post("/api/trials", R"({"name":"x","estimator":"integral"})", with_key).status / 100, 2u);
+  Headers wrong_key = bearer();
+  wrong_key.emplace_back("X-Softarm-Lease", "not-the-key");
+  EXPECT_EQ(post("/api/target", R"({"target_m":[0.1,0,0]})", wrong_key).status, 409u);
   // ... but e-stop is always allowed, and reads go on.
   EXPECT_EQ(post("/api/estop", "").status, 200u);
   EXPECT_TRUE(api_.called("post_estop"));

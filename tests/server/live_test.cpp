@@ -31,7 +31,7 @@ using testing::WsClient;
 TEST(Live, OperatorMovesTheTargetAndWatchesTheTipConvergeAViewerCannot) {
   char pattern[] = "/tmp/softarm-live-XXXXXX";
   const std::filesystem::path dir = mkdtemp(pattern);
-  App app(AppOptions{"fma-1", "sim", dir / "t.db", 4.0, 50});
+  App app(AppOptions{"fma-1", "sim", dir / "t.db", 4.0, 50, {}});
   HttpServerOptions options;
   options.port = 0;
   options.token = "live-test-token";
