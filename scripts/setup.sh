@@ -2,6 +2,7 @@
 # Installs what softarm needs to build and test on Debian 12 (run as root). Idempotent: when
 # every package is present it prints nothing and touches nothing (no apt-get update).
 set -euo pipefail
+root="$(cd "$(dirname "$0")/.." && pwd)"
 
 # One list for every build and test dependency; later issues append here.
 packages=(
@@ -23,7 +24,13 @@ packages=(
   libbenchmark-dev
   libmodbus-dev
   libopenigtlink-dev
+  chromium
 )
+# Node.js runs npm for the dashboard's packages and the browser tests. A node already on the
+# machine (whatever its source) is used as it is; Debian's only where there is none.
+if ! command -v node >/dev/null 2>&1; then
+  packages+=(nodejs npm)
+fi
 
 missing=()
 for pkg in "${packages[@]}"; do
@@ -33,17 +40,28 @@ for pkg in "${packages[@]}"; do
   fi
 done
 
-if ((${#missing[@]} == 0)); then
-  exit 0
+if ((${#missing[@]} > 0)); then
+  if ((EUID != 0)); then
+    echo "setup: missing packages, and installing them needs root; run as root:" >&2
+    echo "  apt-get update && apt-get install -y --no-install-recommends ${missing[*]}" >&2
+    exit 1
+  fi
+  echo "setup: installing ${missing[*]}"
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -qq
+  apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+  echo "setup: done"
 fi
 
-if ((EUID != 0)); then
-  echo "setup: missing packages, and installing them needs root; run as root:" >&2
-  echo "  apt-get update && apt-get install -y --no-install-recommends ${missing[*]}" >&2
-  exit 1
-fi
-echo "setup: installing ${missing[*]}"
-export DEBIAN_FRONTEND=noninteractive
-apt-get update -qq
-apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
-echo "setup: done"
+# npm packages, exactly as the committed lock files say: uPlot for the dashboard (served from
+# web/node_modules), playwright-core for the browser tests (it drives the chromium above and
+# never downloads a browser). Reinstalled only when node_modules is missing or older than its
+# lock file; npm keeps node_modules/.package-lock.json as the record of the last install.
+for dir in web tests/browser; do
+  lock="$root/$dir/package-lock.json"
+  record="$root/$dir/node_modules/.package-lock.json"
+  if [[ ! -f "$record" || "$lock" -nt "$record" ]]; then
+    echo "setup: npm ci in $dir"
+    (cd "$root/$dir" && PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD=1 npm ci --no-audit --no-fund --loglevel=error >/dev/null)
+  fi
+done

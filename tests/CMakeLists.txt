@@ -27,4 +27,5 @@ target_compile_definitions(server_serve_test PRIVATE SOFTARM_BIN="$<TARGET_FILE:
 add_dependencies(server_serve_test softarm)
 target_compile_definitions(server_lab_flow_test PRIVATE SOFTARM_BIN="$<TARGET_FILE:softarm>")
 add_dependencies(server_lab_flow_test softarm)
+add_subdirectory(browser)
 target_compile_definitions(server_lab_config_test PRIVATE SOFTARM_SOURCE_DIR="${CMAKE_SOURCE_DIR}")

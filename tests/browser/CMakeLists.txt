@@ -1,0 +1,25 @@
+# Browser tests (SPEC §7): the dashboard in Debian's headless Chromium, driven by playwright-core
+# from npm (tests/browser/package-lock.json; scripts/setup.sh installs both), against a real
+# `softarm serve` on the simulated plant. Node's own test runner runs them; no other packages.
+find_program(NODE_EXECUTABLE NAMES node nodejs)
+
+set(browser_env
+    SOFTARM_BIN=$<TARGET_FILE:softarm>
+    SOFTARM_SOURCE_DIR=${CMAKE_SOURCE_DIR}
+    SOFTARM_ARTEFACTS=${CMAKE_CURRENT_BINARY_DIR}/artefacts)
+
+if(NODE_EXECUTABLE)
+  # The backbone kinematics the views draw, against hand-derived values (no browser).
+  add_test(NAME browser_kinematics
+           COMMAND ${NODE_EXECUTABLE} --test ${CMAKE_CURRENT_SOURCE_DIR}/kinematics.test.mjs)
+  # The whole page: screenshots of its main states land in artefacts/ of this build folder.
+  add_test(NAME browser_dashboard
+           COMMAND ${NODE_EXECUTABLE} --test --test-reporter=spec ${CMAKE_CURRENT_SOURCE_DIR}/dashboard.test.mjs)
+  set_tests_properties(browser_kinematics PROPERTIES LABELS browser TIMEOUT 60)
+  set_tests_properties(browser_dashboard PROPERTIES LABELS browser TIMEOUT 300 ENVIRONMENT "${browser_env}")
+else()
+  # Not skipped in silence: without Node.js the dashboard is untested, and that is a failure.
+  add_test(NAME browser_dashboard
+           COMMAND sh -c "echo 'browser_dashboard: node not found; run scripts/setup.sh' >&2; exit 1")
+  set_tests_properties(browser_dashboard PROPERTIES LABELS browser)
+endif()

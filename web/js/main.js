@@ -1,0 +1,827 @@
+// The softarm dashboard: one page on the public HTTP API and the WebSocket /ws, nothing else,
+// so whatever it does a script can do too. Live page: the arm in two views (click / drag / keys
+// set the target), live plots, and the controls; Trials page: the log, downloads and figures.
+
+import { Api, pageToken, rememberToken, tokenFromInput } from './api.js';
+import { Link } from './link.js';
+import { ArmViews } from './views.js';
+import { LivePlots } from './plots.js';
+import { TrialsPage } from './trials.js';
+import { clockTime, el, fixed, fmtMm, fmtPointMm, sig } from './format.js';
+
+const $ = (id) => document.getElementById(id);
+const kStatusPeriodMs = 100;     // status texts refresh at 10 Hz
+const kStaleStateMs = 1000;      // no state for this long while connected: say so
+const kConfigPollMs = 5000;      // gains and estimator parameters changed by someone else
+const kGains = ['kp', 'km', 'kv', 'alpha', 'ki'];
+
+const app = {
+  token: pageToken(),
+  config: null,
+  state: null,
+  client: null,                  // our name on the server ("client-7")
+  holder: undefined,             // lease holder: undefined unknown, null free, or a client name
+  leaseTimeoutS: 5,
+  authProblem: false,
+  hello: false,
+  bracket: false,                // stepping out of the lease for one HTTP request (see controlHttp)
+  hadLease: false,
+  downSince: 0,
+  stateTimes: [],
+  lastStateAt: 0,
+  helloAt: 0,
+  trialNames: new Map(),
+  lastTrialId: null,
+  page: 'live',
+  stability: null,
+  forcedGains: false,
+};
+
+const api = new Api(app.token);
+const link = new Link(() => {
+  const scheme = location.protocol === 'https:' ? 'wss' : 'ws';
+  return `${scheme}://${location.host}/ws${app.token ? `?token=${encodeURIComponent(app.token)}` : ''}`;
+});
+
+// --- lease ---------------------------------------------------------------------------------------
+
+function leaseState() {
+  if (app.bracket) return 'mine';
+  if (!link.isOpen() || !app.hello || app.holder === undefined) return 'offline';
+  if (app.holder === null) return 'free';
+  return app.holder === app.client ? 'mine' : 'other';
+}
+
+function canControl() {
+  const lease = leaseState();
+  return lease === 'mine' || lease === 'free';
+}
+
+function setHolder(holder) {
+  const before = leaseState();
+  app.holder = holder;
+  if (holder !== app.client) api.leaseKey = '';
+  const after = leaseState();
+  if (before !== after && !app.bracket) {
+    if (after === 'mine') logEvent('you have control');
+    else if (after === 'other') logEvent(`${holder} has control`, 'warn');
+    else if (after === 'free' && before !== 'offline') logEvent('control released');
+  }
+  renderControlState();
+}
+
+async function toggleLease() {
+  const lease = leaseState();
+  try {
+    if (lease === 'mine') {
+      await link.request({ type: 'release' });
+      setHolder(null);
+    } else if (lease === 'free') {
+      const reply = await link.request({ type: 'acquire' });
+      if (reply.granted && reply.key) api.leaseKey = reply.key;
+      setHolder(reply.holder ?? null);
+      if (!reply.granted) logEvent(`control refused: ${reply.holder} has it`, 'warn');
+      app.hadLease = false;
+    }
+  } catch (e) {
+    logEvent(`lease: ${e.message}`, 'bad');
+  }
+}
+
+// The lease ends after lease.timeout_s without a message from its holder: keep it alive.
+setInterval(() => {
+  if (leaseState() === 'mine' && !app.bracket) link.post({ type: 'ping' });
+}, 1500);
+
+// HTTP requests that need control (trials, gains, disturbance, e-stop reset). The server answers
+// any of them with 409 lease_held while a WebSocket client holds the lease, this page included,
+// unless the request names the lease (X-Softarm-Lease, once the lease reply carries a key). Until
+// then the page steps out of its lease for the one request and takes it back right after.
+let controlQueue = Promise.resolve();
+function controlHttp(method, path, body) {
+  const run = async () => {
+    if (leaseState() !== 'mine' || api.leaseKey) return api.request(method, path, body);
+    app.bracket = true;
+    try {
+      await link.request({ type: 'release' });
+      try {
+        return await api.request(method, path, body);
+      } finally {
+        try {
+          const reply = await link.request({ type: 'acquire' });
+          if (reply.granted && reply.key) api.leaseKey = reply.key;
+          app.holder = reply.holder ?? null;
+          if (!reply.granted) logEvent(`control lost: ${reply.holder} took it`, 'bad');
+        } catch (e) {
+          app.holder = null;
+          logEvent(`control not regained: ${e.message}`, 'bad');
+        }
+      }
+    } finally {
+      app.bracket = false;
+      renderControlState();
+    }
+  };
+  const result = controlQueue.then(run, run);
+  controlQueue = result.catch(() => {});
+  return result;
+}
+
+// --- rendering of the control state ---------------------------------------------------------------
+
+function renderControlState() {
+  const lease = leaseState();
+  const text = $('lease-text');
+  const button = $('lease-btn');
+  text.className = `lease-text ${lease}`;
+  if (lease === 'mine') {
+    text.textContent = `you have control (${app.client})`;
+    button.textContent = 'Release control';
+    button.disabled = false;
+  } else if (lease === 'free') {
+    text.textContent = 'control: free — nobody holds it';
+    button.textContent = 'Take control';
+    button.disabled = false;
+  } else if (lease === 'other') {
+    text.textContent = `view only — ${app.holder} has control`;
+    button.textContent = 'Take control';
+    button.disabled = true;
+    button.title = `${app.holder} holds the lease; it ends when they release it or close their page`;
+  } else {
+    text.textContent = 'control: — (not connected)';
+    button.textContent = 'Take control';
+    button.disabled = true;
+  }
+  if (lease !== 'other') button.title = lease === 'mine' ? 'Let someone else control' : 'Lock control to this page (others become view-only)';
+
+  const allowed = canControl();
+  for (const fs of document.querySelectorAll('fieldset[data-control]')) fs.disabled = !allowed;
+  views.setReadonly(!allowed);
+  const reason = $('control-reason');
+  if (lease === 'other') {
+    reason.hidden = false;
+    reason.className = 'reason';
+    reason.textContent = `View only: ${app.holder} holds the control lease, so targets, estimator, trials, gains and disturbances are disabled here. ` +
+      `The lease ends when they release it, close their page, or stay silent for ${fixed(app.leaseTimeoutS, 0)} s. E-STOP still works.`;
+  } else if (lease === 'offline') {
+    reason.hidden = false;
+    reason.className = 'reason bad';
+    reason.textContent = app.authProblem ? 'No access: the server refused the token. Controls are disabled.' : 'Not connected to the server: controls are disabled until it is back.';
+  } else if (app.hadLease) {
+    reason.hidden = false;
+    reason.className = 'reason';
+    reason.textContent = 'The connection dropped and the server ended your control lease; the arm holds its last target. Take control again to continue.';
+  } else {
+    reason.hidden = true;
+  }
+  renderMode();
+  renderTrialControls();
+  document.getElementById('trial-delete').disabled = !allowed || trials.selected === null ||
+    trials.trials.find((t) => t.id === trials.selected)?.status === 'running';
+}
+
+function renderMode() {
+  const mode = app.state?.mode;
+  const pill = $('mode');
+  const labels = { idle: ['idle', ''], running: ['running', 'pill-ok'], estop: ['E-STOP', 'pill-bad'], fault: ['FAULT', 'pill-bad'] };
+  const [label, cls] = labels[mode] || ['mode —', ''];
+  pill.textContent = label;
+  pill.className = `pill ${cls}`;
+  pill.dataset.mode = mode || '';
+  const stopped = mode === 'estop' || mode === 'fault';
+  const reset = $('reset-btn');
+  reset.disabled = !(stopped && canControl());
+  reset.classList.toggle('attention', stopped);
+  reset.title = stopped ? (canControl() ? 'Leave e-stop / fault: the controller takes over again' : 'Needs control (someone else holds the lease)') : 'Only after an e-stop or fault';
+}
+
+function renderTrialControls() {
+  const id = app.state?.trial_id ?? null;
+  const running = id !== null && id !== undefined;
+  $('trial-start').disabled = running;
+  $('trial-stop').disabled = !running;
+  const name = running ? app.trialNames.get(id) : null;
+  $('trial-status').textContent = running ? `#${id}${name ? ` “${name}”` : ''} running` : 'no trial running';
+  $('trial-now').textContent = running ? `#${id} running` : 'none';
+}
+
+// --- connection and status ----------------------------------------------------------------------
+
+function showBanner(html, { kind = 'bad', tokenForm = false, retry = false } = {}) {
+  const banner = $('banner');
+  banner.hidden = false;
+  banner.className = `banner ${kind === 'info' ? 'info' : ''}`;
+  $('banner-text').innerHTML = html;
+  $('token-form').hidden = !tokenForm;
+  $('retry-btn').hidden = !retry;
+}
+
+function hideBanner() { $('banner').hidden = true; }
+
+function renderConnection() {
+  const pill = $('conn');
+  const now = performance.now();
+  let state;
+  let text;
+  let cls;
+  if (app.authProblem) {
+    state = 'unauthorized'; text = 'token refused (401)'; cls = 'pill-bad';
+  } else if (link.status === 'open' && app.hello) {
+    const age = now - app.lastStateAt;
+    if (age > kStaleStateMs) { state = 'stale'; text = `connected, no data ${fixed(age / 1000, 0)} s`; cls = 'pill-warn'; }
+    else { state = 'connected'; text = 'connected'; cls = 'pill-ok'; }
+  } else if (link.status === 'waiting') {
+    const wait = Math.max(0, (link.retryAt - now) / 1000);
+    state = 'disconnected'; text = `disconnected · retry in ${fixed(wait, 0)} s`; cls = 'pill-bad';
+  } else {
+    state = app.downSince ? 'reconnecting' : 'connecting'; text = app.downSince ? 'reconnecting…' : 'connecting…'; cls = 'pill-wait';
+  }
+  pill.textContent = text;
+  pill.className = `pill ${cls}`;
+  pill.dataset.state = state;
+  document.body.classList.toggle('offline', state !== 'connected' && state !== 'stale');
+  if (app.downSince && !app.authProblem && state !== 'connected' && state !== 'stale') {
+    const since = clockTime(new Date(Date.now() - (now - app.downSince)));
+    showBanner(`<b>Connection to the server lost</b> at ${since}; reconnecting by itself (attempt ${link.attempt}). ` +
+      'The arm holds its last target; an E-STOP pressed now only reaches the server once it answers.', { retry: true });
+  }
+}
+
+async function checkAccess() {
+  try {
+    await api.get('/api/state');
+    return true;
+  } catch (e) {
+    if (e.status === 401) {
+      onUnauthorized();
+      return false;
+    }
+    return e.status !== 0;
+  }
+}
+
+function onUnauthorized() {
+  if (app.authProblem) return;
+  app.authProblem = true;
+  const origin = `${location.protocol}//${location.host}`;
+  showBanner(`<b>The server refused the access token (401).</b> This page needs the URL that <code>softarm serve</code> prints when it starts, ` +
+    `<code>dashboard: ${origin}/?token=…</code> (the token changes at every start unless the server is given <code>--token T</code>). ` +
+    'Open that URL, or paste it or the token here:', { tokenForm: true });
+  renderConnection();
+  renderControlState();
+}
+
+$('token-form').addEventListener('submit', (event) => {
+  event.preventDefault();
+  const token = tokenFromInput($('token-input').value);
+  if (!token) return;
+  rememberToken(token);
+  const url = new URL(location.href);
+  url.searchParams.set('token', token);
+  location.replace(url.toString());  // the server sets its cookie on /?token=
+});
+$('retry-btn').addEventListener('click', () => link.retryNow());
+
+link.addEventListener('status', () => renderConnection());
+
+link.addEventListener('down', async () => {
+  const wasUp = app.hello;
+  if (app.hello && app.client && app.holder === app.client) app.hadLease = true;
+  app.hello = false;
+  app.holder = undefined;
+  api.leaseKey = '';
+  if (wasUp) {
+    app.downSince = performance.now();
+    logEvent('connection lost', 'bad');
+  }
+  renderControlState();
+  renderConnection();
+  if (!app.authProblem) await checkAccess();
+});
+
+link.addEventListener('hello', (event) => {
+  const msg = event.detail;
+  app.hello = true;
+  app.helloAt = performance.now();
+  app.authProblem = false;
+  app.client = msg.client || null;
+  app.leaseTimeoutS = msg.lease?.timeout_s ?? app.leaseTimeoutS;
+  if (app.downSince) logEvent('reconnected; state resynced from hello', 'warn');
+  else logEvent(`connected as ${app.client}`);
+  if (app.downSince) {
+    // what the page said about the old connection no longer holds
+    for (const id of ['target-msg', 'trial-msg', 'disturbance-msg', 'gains-msg']) formMsg(id, '');
+    views.setNearest(null);
+    views.clearTrail();
+  }
+  app.downSince = 0;
+  hideBanner();
+  if (msg.config) applyConfig(msg.config);
+  app.holder = msg.lease ? msg.lease.holder ?? null : null;
+  if (msg.state) onState(msg.state);
+  renderControlState();
+  renderConnection();
+  loadWorkspace();
+  loadStability();
+  trials.refresh();
+});
+
+link.addEventListener('state', (event) => onState(event.detail));
+link.addEventListener('lease', (event) => {
+  if (app.bracket) {
+    app.holder = event.detail.holder ?? null;
+    return;
+  }
+  setHolder(event.detail.holder ?? null);
+});
+link.addEventListener('event', (event) => onServerEvent(event.detail));
+
+api.onUnauthorized = onUnauthorized;
+
+// --- state ---------------------------------------------------------------------------------------
+
+function onState(state) {
+  if (!state || state.type !== 'state') return;
+  const previousMode = app.state?.mode;
+  const previousTrial = app.state?.trial_id ?? null;
+  const previousEstimator = app.state?.estimator;
+  app.state = state;
+  if (state.estimator !== previousEstimator) renderEstimatorParams();
+  const now = performance.now();
+  app.lastStateAt = now;
+  app.stateTimes.push(now);
+  while (app.stateTimes.length && app.stateTimes[0] < now - 2000) app.stateTimes.shift();
+  views.setState(state);
+  plots.push(state);
+  if (state.mode !== previousMode || (state.trial_id ?? null) !== previousTrial) {
+    renderMode();
+    renderTrialControls();
+  }
+}
+
+let lastStatus = 0;
+function renderStatus(now) {
+  if (now - lastStatus < kStatusPeriodMs) return;
+  lastStatus = now;
+  renderConnection();
+  const s = app.state;
+  if (!s) return;
+  const timeScale = app.config?.time_scale;
+  $('loop-rate').textContent = fixed(s.loop?.rate_hz, 0);
+  $('loop-rate').title = timeScale && timeScale !== 1 ? `wall-clock rate; the simulation runs ×${timeScale}` : '';
+  const overruns = $('loop-overruns');
+  overruns.textContent = s.loop?.overruns ?? '—';
+  const age = s.tracker_frame_age_s;
+  const ageEl = $('tracker-age');
+  ageEl.textContent = Number.isFinite(age) ? fixed(age * 1000, 0) : '—';
+  ageEl.className = !Number.isFinite(age) ? '' : age > 0.5 ? 'bad' : age > 0.1 ? 'warn' : '';
+  // states received in the last 2 s, once the connection is 2 s old (the hello burst is not a rate)
+  $('stream-rate').textContent = app.hello && now - app.helloAt >= 2000 ? fixed(app.stateTimes.length / 2, 0) : '—';
+  $('sim-time').textContent = fixed(s.t_s, 1);
+  $('force-badge').hidden = !s.force_active;
+  $('gains-badge').hidden = !app.forcedGains;
+
+  const ids = ['x', 'y', 'z'];
+  ids.forEach((a, i) => {
+    $(`tip-${a}`).textContent = fmtMm(s.tip_m?.[i]);
+    $(`target-${a}`).textContent = fmtMm(s.target_m?.[i]);
+  });
+  if (Array.isArray(s.tip_m) && Array.isArray(s.target_m)) {
+    const e = s.tip_m.map((v, i) => v - s.target_m[i]);
+    const norm = Math.hypot(...e);
+    $('err-readout').textContent = `|e| ${fmtMm(norm, 2)}   (${e.map((v) => fmtMm(v, 2)).join(', ')})`;
+    $('err-readout').dataset.errorM = String(norm);
+  }
+  const est = s.estimator;
+  for (const b of document.querySelectorAll('[data-estimator]')) b.classList.toggle('active', b.dataset.estimator === est);
+  $('estimator-now').textContent = est ? `active: ${est}` : '';
+  fillTargetInputs(false);
+}
+
+// --- config, workspace, estimator parameters ------------------------------------------------------
+
+function applyConfig(config) {
+  const first = !app.config;
+  app.config = config;
+  $('preset').textContent = `${config.preset} · ${config.plant} plant · ${config.fmas} FMA${config.fmas > 1 ? 's' : ''}${config.time_scale && config.time_scale !== 1 ? ` · time ×${config.time_scale}` : ''}`;
+  views.setModel({ lengthM: config.model?.length_m ?? 0.02, links: config.model?.n ?? 3, fmas: config.fmas ?? 1 });
+  const hasPressures = (config.limits?.p_max_kpa ?? 0) > 0;
+  plots.configure({ fmas: config.fmas ?? 1, uUnit: hasPressures ? 'kPa' : 'model units', hasPressures });
+  trials.setRegulated(config.regulated);
+  renderEstimatorParams();
+  fillGains(false);
+  const sim = config.plant === 'sim';
+  $('force-btn').disabled = !sim;
+  $('disturbance-msg').textContent = sim ? '' : 'Disturbances act on the simulated plant only.';
+  if (first) fillTargetInputs(true);
+}
+
+function renderEstimatorParams() {
+  const c = app.config;
+  if (!c) return;
+  const r = c.rbfnn || {};
+  const active = app.state?.estimator || c.estimator;
+  $('estimator-params').replaceChildren(
+    el('div', { class: active === 'integral' ? 'on' : '' }, el('b', { text: 'integral (12)' }),
+      `kI ${sig(c.gains?.ki)} · ${c.mapping} mapping · regulates ${(c.regulated || []).join(', ')}`),
+    el('div', { class: active === 'rbfnn' ? 'on' : '' }, el('b', { text: `RBFNN “${r.set}”` }),
+      `${r.neurons} neurons, width ${sig(r.width, 3)}${r.normalise ? ', normalised inputs' : ''}; first fit after ${r.first_batch} pairs, refit every ${r.batch}, window ${r.window}`));
+}
+
+async function loadWorkspace() {
+  try {
+    const ws = await api.get('/api/workspace');
+    views.setWorkspace(ws.points_m);
+  } catch (e) {
+    views.setWorkspace(null);  // 404 on a server without the route: the views draw no workspace
+  }
+}
+
+setInterval(async () => {
+  if (!app.hello || document.hidden) return;
+  try {
+    const config = await api.get('/api/config');
+    const changed = JSON.stringify(config.gains) !== JSON.stringify(app.config?.gains) ||
+      JSON.stringify(config.rbfnn) !== JSON.stringify(app.config?.rbfnn);
+    app.config = config;
+    if (changed) {
+      renderEstimatorParams();
+      fillGains(false);
+      loadStability();
+    }
+  } catch { /* the connection status tells */ }
+}, kConfigPollMs);
+
+// --- target ----------------------------------------------------------------------------------------
+
+let targetInFlight = false;
+let targetQueued = null;
+let lastAccepted = null;
+let lastRequested = null;
+
+function targetMsg(html, kind) {
+  const box = $('target-msg');
+  box.className = `msg ${kind || ''}`;
+  box.innerHTML = '';
+  if (html instanceof Node) box.append(html);
+  else box.textContent = html;
+}
+
+function sendTarget(point) {
+  if (!canControl()) {
+    targetMsg(leaseState() === 'other' ? `View only: ${app.holder} has control.` : 'Not connected.', 'error');
+    return;
+  }
+  if (!point.every(Number.isFinite)) return;
+  targetQueued = point;
+  lastRequested = point;
+  if (targetInFlight) return;
+  (async () => {
+    while (targetQueued) {
+      const wanted = targetQueued;
+      targetQueued = null;
+      targetInFlight = true;
+      try {
+        const reply = await link.request({ type: 'target', target_m: wanted });
+        const accepted = reply.result?.target_m || wanted;
+        lastAccepted = { p: accepted, at: performance.now() };
+        views.setNearest(null);
+        targetMsg(`Target ${fmtPointMm(accepted)} accepted.`, 'ok');
+      } catch (e) {
+        lastAccepted = null;
+        onTargetRefused(wanted, e);
+      } finally {
+        targetInFlight = false;
+      }
+    }
+    views.setPreview(null);
+  })();
+}
+
+function onTargetRefused(wanted, e) {
+  if (e.code === 'unreachable' && Array.isArray(e.details?.nearest_m)) {
+    const nearest = e.details.nearest_m;
+    views.setNearest(nearest);
+    const go = el('button', { type: 'button', id: 'go-nearest', text: 'Go to nearest' });
+    go.addEventListener('click', () => sendTarget(nearest));
+    targetMsg(el('span', { 'data-code': 'unreachable' },
+      el('b', { text: 'Unreachable: ' }), `${fmtPointMm(wanted)} is outside the workspace. Nearest reachable point `,
+      el('b', { id: 'nearest-text', text: fmtPointMm(nearest) }), ' (marked ◇).', go), 'error');
+  } else {
+    targetMsg(`Target refused (${e.code}): ${e.message}`, 'error');
+  }
+}
+
+function onViewTarget(point, phase) {
+  if (phase === 'refused') {
+    targetMsg(leaseState() === 'other' ? `View only: ${app.holder} has control; the target stays where it is.` : 'Not connected: the target cannot be set.', 'error');
+    return;
+  }
+  views.setPreview(phase === 'end' ? null : point);
+  sendTarget(point);
+}
+
+function nudgeBase() {
+  if ((targetInFlight || targetQueued) && lastRequested) return [...lastRequested];
+  if (lastAccepted && performance.now() - lastAccepted.at < 300) return [...lastAccepted.p];
+  return app.state?.target_m ? [...app.state.target_m] : null;
+}
+
+function fillTargetInputs(force) {
+  const t = app.state?.target_m;
+  if (!t) return;
+  const form = $('target-form');
+  if (!force && form.contains(document.activeElement)) return;
+  ['x', 'y', 'z'].forEach((a, i) => { $(`set-${a}`).value = fixed(t[i] * 1000, 2); });
+}
+
+$('target-form').addEventListener('submit', (event) => {
+  event.preventDefault();
+  const p = ['x', 'y', 'z'].map((a) => Number($(`set-${a}`).value) / 1000);
+  sendTarget(p);
+  document.activeElement?.blur();
+});
+
+// --- keys ------------------------------------------------------------------------------------------
+
+function typingIn(target) {
+  if (!(target instanceof HTMLElement)) return false;
+  if (target.isContentEditable) return true;
+  if (target.tagName === 'TEXTAREA' || target.tagName === 'SELECT') return true;
+  return target.tagName === 'INPUT' && !['checkbox', 'radio', 'button', 'submit'].includes(target.type);
+}
+
+// Escape is the e-stop everywhere on the page, inputs included: it is the one key that must never
+// be swallowed by whatever has the focus.
+window.addEventListener('keydown', (event) => {
+  if (event.key === 'Escape') {
+    event.preventDefault();
+    estop();
+    return;
+  }
+  if (event.ctrlKey || event.metaKey || event.altKey || typingIn(event.target)) return;
+  if (event.key === 'p' || event.key === 'P') {
+    togglePause();
+    return;
+  }
+  const moves = { ArrowLeft: [0, -1], ArrowRight: [0, 1], ArrowUp: [1, 1], ArrowDown: [1, -1], PageUp: [2, 1], PageDown: [2, -1] };
+  const move = moves[event.key];
+  if (!move || app.page !== 'live') return;
+  event.preventDefault();
+  const base = nudgeBase();
+  const stepMm = Number($('step-mm').value);
+  if (!base || !(stepMm > 0)) return;
+  base[move[0]] += (move[1] * stepMm) / 1000;
+  sendTarget(base);
+}, true);
+
+// --- e-stop ----------------------------------------------------------------------------------------
+
+async function estop() {
+  const button = $('estop-btn');
+  button.dataset.sent = String(Date.now());
+  try {
+    await api.post('/api/estop');
+    logEvent('E-STOP sent', 'bad');
+  } catch (e) {
+    logEvent(`E-STOP FAILED: ${e.message}`, 'bad');
+    showBanner(`<b>E-STOP did not reach the server:</b> ${e.message}. Cut the supply pressure by hand.`);
+  }
+}
+
+$('estop-btn').addEventListener('click', estop);
+$('reset-btn').addEventListener('click', async () => {
+  try {
+    await controlHttp('POST', '/api/estop/reset');
+    logEvent('e-stop reset');
+  } catch (e) {
+    logEvent(`reset refused: ${e.message}`, 'bad');
+  }
+});
+$('lease-btn').addEventListener('click', toggleLease);
+
+// --- estimator ---------------------------------------------------------------------------------------
+
+for (const button of document.querySelectorAll('[data-estimator]')) {
+  button.addEventListener('click', async () => {
+    const estimator = button.dataset.estimator;
+    try {
+      await link.request({ type: 'estimator', estimator });
+    } catch (e) {
+      logEvent(`estimator refused: ${e.message}`, 'bad');
+    }
+  });
+}
+
+// --- trials ---------------------------------------------------------------------------------------
+
+function formMsg(id, text, kind = '') {
+  const box = $(id);
+  box.className = `msg ${kind}`;
+  box.textContent = text;
+}
+
+$('trial-form').addEventListener('submit', async (event) => {
+  event.preventDefault();
+  const name = $('trial-name').value.trim();
+  if (!name) return;
+  const body = { name, estimator: app.state?.estimator || app.config?.estimator || 'integral', reset: $('trial-reset').checked };
+  const duration = Number($('trial-duration').value);
+  if ($('trial-duration').value !== '' && duration > 0) body.duration_s = duration;
+  if ($('trial-target').checked && Array.isArray(app.state?.target_m)) body.target_m = app.state.target_m;
+  try {
+    const reply = await controlHttp('POST', '/api/trials', body);
+    app.trialNames.set(reply.id, name);
+    app.lastTrialId = reply.id;
+    formMsg('trial-msg', `Trial #${reply.id} started (${body.estimator}${body.duration_s ? `, ${body.duration_s} s` : ', until stopped'}).`, 'ok');
+  } catch (e) {
+    formMsg('trial-msg', `Not started (${e.code}): ${e.message}`, 'error');
+  }
+});
+
+$('trial-stop').addEventListener('click', async () => {
+  const id = app.state?.trial_id;
+  if (id === null || id === undefined) return;
+  try {
+    const trial = await controlHttp('POST', `/api/trials/${id}/stop`);
+    formMsg('trial-msg', `Trial #${id} ${trial.status}: ${trial.samples ?? trial.metrics?.samples ?? '?'} samples.`, 'ok');
+  } catch (e) {
+    formMsg('trial-msg', `Stop refused (${e.code}): ${e.message}`, 'error');
+  }
+});
+
+// --- disturbance ---------------------------------------------------------------------------------
+
+$('disturbance-form').addEventListener('submit', async (event) => {
+  event.preventDefault();
+  const force = ['x', 'y', 'z'].map((a) => Number($(`force-${a}`).value) / 1000);
+  const duration = Number($('force-duration').value);
+  try {
+    await controlHttp('POST', '/api/disturbance', { force_n: force, duration_s: duration });
+    formMsg('disturbance-msg', `Pushing the tip with (${force.map((f) => fixed(f * 1000, 1)).join(', ')}) mN for ${fixed(duration, 1)} s.`, 'ok');
+    logEvent(`disturbance ${fixed(Math.hypot(...force) * 1000, 1)} mN for ${fixed(duration, 1)} s`);
+  } catch (e) {
+    formMsg('disturbance-msg', `Refused (${e.code}): ${e.message}`, 'error');
+  }
+});
+
+// --- gains and stability ---------------------------------------------------------------------------
+
+function gainInputs() { return [...document.querySelectorAll('[data-gain]')]; }
+
+function fillGains(force) {
+  const gains = app.config?.gains;
+  if (!gains) return;
+  for (const input of gainInputs()) {
+    if (!force && input.classList.contains('changed')) continue;
+    input.value = gains[input.dataset.gain] ?? '';
+    input.classList.remove('changed');
+  }
+}
+
+for (const input of gainInputs()) {
+  input.addEventListener('input', () => {
+    const current = app.config?.gains?.[input.dataset.gain];
+    input.classList.toggle('changed', Number(input.value) !== current);
+  });
+}
+
+$('gains-revert').addEventListener('click', () => {
+  fillGains(true);
+  formMsg('gains-msg', '');
+  renderStability(app.stability, 'current');
+});
+
+$('gains-form').addEventListener('submit', async (event) => {
+  event.preventDefault();
+  const body = {};
+  for (const input of gainInputs()) body[input.dataset.gain] = Number(input.value);
+  if ($('gains-force').checked) body.force = true;
+  try {
+    const reply = await controlHttp('PUT', '/api/gains', body);
+    app.forcedGains = !!reply.forced;
+    formMsg('gains-msg', reply.forced ? 'Applied although the stability conditions fail (forced).' : 'Applied: every gating condition holds.', reply.forced ? 'warn' : 'ok');
+    logEvent(`gains ${kGains.map((k) => `${k} ${sig(reply.gains?.[k])}`).join(', ')}${reply.forced ? ' (forced)' : ''}`, reply.forced ? 'warn' : '');
+    if (app.config) app.config.gains = reply.gains;
+    fillGains(true);
+    renderEstimatorParams();
+    app.stability = reply.stability;
+    renderStability(reply.stability, 'current');
+  } catch (e) {
+    if (e.code === 'unstable_gains' && e.details?.report) {
+      const failing = e.details.report.inequalities.filter((q) => q.gating && !q.holds).map((q) => `(${q.id})`).join(', ');
+      formMsg('gains-msg', `Refused: fails ${failing}. Tick “force unproven” to apply anyway.`, 'error');
+      renderStability(e.details.report, 'proposed');
+    } else {
+      formMsg('gains-msg', `Refused (${e.code}): ${e.message}`, 'error');
+    }
+  }
+});
+
+async function loadStability() {
+  try {
+    app.stability = await api.get('/api/stability');
+    app.forcedGains = app.stability && !app.stability.ok;
+    renderStability(app.stability, 'current');
+  } catch { /* shown by the connection status */ }
+}
+
+function renderStability(report, which) {
+  const table = $('stability');
+  if (!report) { table.replaceChildren(); return; }
+  $('report-title').textContent = which === 'proposed' ? 'stability report: proposed gains (refused)' : `stability report: current gains — ${report.ok ? 'proven' : 'NOT proven'}`;
+  $('report-title').className = which === 'proposed' || !report.ok ? 'msg error' : 'muted';
+  $('alpha-interval').textContent = report.alpha_interval_exists ? `α ∈ (${sig(report.alpha_min, 3)}, ${sig(report.alpha_max, 3)})` : 'no admissible α';
+  const head = el('tr', {}, el('th', { text: 'cond.' }), el('th', { text: '' }), el('th', { text: 'margin' }), el('th', { text: 'inequality' }));
+  const rows = report.inequalities.map((q) => el('tr', { class: q.gating ? (q.holds ? '' : 'fail') : 'info', title: q.note || '' },
+    el('td', { text: q.id === 'positive' ? '> 0' : `(${q.id})` }),
+    el('td', { class: 'holds', text: q.holds ? '✓' : '✗' }),
+    el('td', { class: 'num', text: sig(q.margin, 3) }),
+    el('td', { text: `${q.expression}${q.gating ? '' : ' (info)'}` })));
+  table.replaceChildren(el('thead', {}, head), el('tbody', {}, ...rows));
+}
+
+// --- events ---------------------------------------------------------------------------------------
+
+function logEvent(text, kind = '') {
+  const list = $('events');
+  list.prepend(el('li', { class: kind }, el('time', { text: clockTime() }), text));
+  while (list.children.length > 60) list.lastChild.remove();
+}
+
+function onServerEvent(e) {
+  switch (e.event) {
+    case 'trial':
+      if (e.name) app.trialNames.set(e.trial_id, e.name);
+      if (e.status === 'running') logEvent(`trial #${e.trial_id}${e.name ? ` “${e.name}”` : ''} started`);
+      else logEvent(`trial #${e.trial_id} ${e.status}: ${e.samples} samples, ${e.dropped_samples} dropped`, e.status === 'completed' || e.status === 'stopped' ? '' : 'bad');
+      trials.refresh();
+      break;
+    case 'estimator':
+      logEvent(`estimator → ${e.estimator}`);
+      break;
+    case 'estop':
+      logEvent(e.reset ? 'e-stop reset' : `E-STOP at t = ${fixed(e.t_s, 2)} s`, e.reset ? '' : 'bad');
+      break;
+    case 'fault':
+      logEvent(`FAULT ${e.code ?? ''} at t = ${fixed(e.t_s, 2)} s`, 'bad');
+      break;
+    default:
+      logEvent(`${e.event ?? 'event'}`);
+  }
+}
+
+// --- plots controls, tabs --------------------------------------------------------------------------
+
+function togglePause() {
+  plots.setPaused(!plots.paused);
+  const b = $('pause-btn');
+  b.textContent = plots.paused ? 'Resume' : 'Pause';
+  b.classList.toggle('paused', plots.paused);
+}
+$('pause-btn').addEventListener('click', togglePause);
+$('window-s').addEventListener('change', () => plots.setWindow(Number($('window-s').value)));
+
+function showPage(page) {
+  app.page = page;
+  for (const tab of document.querySelectorAll('[data-tab]')) {
+    const active = tab.dataset.tab === page;
+    tab.classList.toggle('active', active);
+    tab.setAttribute('aria-selected', String(active));
+  }
+  for (const section of document.querySelectorAll('[data-page]')) section.hidden = section.dataset.page !== page;
+  trials.show(page === 'trials');
+  views.dirty = true;
+}
+for (const tab of document.querySelectorAll('[data-tab]')) tab.addEventListener('click', () => showPage(tab.dataset.tab));
+
+// --- start -----------------------------------------------------------------------------------------
+
+const views = new ArmViews(
+  { top: $('view-top'), side: $('view-side'), hoverTop: $('hover-top'), hoverSide: $('hover-side') },
+  { onTarget: onViewTarget, canControl },
+);
+const plots = new LivePlots($('plots'), $('plots-state'));
+plots.setWindow(Number($('window-s').value));
+const trials = new TrialsPage(api, {
+  canControl,
+  onMessage: (text, kind) => logEvent(text, kind),
+});
+
+function frame(now) {
+  if (app.page === 'live') {
+    views.draw();
+    plots.render();
+  }
+  renderStatus(now);
+  requestAnimationFrame(frame);
+}
+
+document.getElementById('boot-msg').remove();
+renderControlState();
+renderConnection();
+requestAnimationFrame(frame);
+link.start();
+
+// For the browser tests and for scripting the page from the console: read-only views of the app.
+window.softarm = { app, views, plots, trials, leaseState, canControl };
