@@ -9,8 +9,12 @@
 namespace softarm::hardware {
 
 HardwarePlant::HardwarePlant(int fmas, const Calibration& calibration, std::unique_ptr<Tracker> tracker,
-                             std::unique_ptr<PressureOutput> output)
-    : fmas_(fmas), calibration_(calibration), tracker_(std::move(tracker)), output_(std::move(output)) {
+                             std::unique_ptr<PressureOutput> output, double tracker_latency_s)
+    : fmas_(fmas),
+      calibration_(calibration),
+      tracker_latency_s_(tracker_latency_s),
+      tracker_(std::move(tracker)),
+      output_(std::move(output)) {
   if (fmas_ < 1 || fmas_ > control::kMaxFmas) throw std::invalid_argument("hardware plant: 1 or 2 FMAs");
   if (!tracker_ || !output_) throw std::invalid_argument("hardware plant: needs a tracker and pressure outputs");
 }
@@ -56,7 +60,8 @@ PlantStatus HardwarePlant::read(Seconds now, Seconds period, control::Measuremen
       out.fresh = true;
     }
   }
-  out.frame_age_s = std::chrono::duration<double>(SteadyClock::now() - (have_frame_ ? frame_received_ : activated_)).count();
+  out.frame_age_s = std::chrono::duration<double>(SteadyClock::now() - (have_frame_ ? frame_received_ : activated_)).count() +
+                    (have_frame_ ? tracker_latency_s_ : 0.0);
   out.tip = tip_;
   ChamberPressures back{};
   if (output_->readback(back)) out.pressure_kpa = back;
@@ -81,7 +86,7 @@ std::unique_ptr<HardwarePlant> make_hardware_plant(const LabConfig& config, int 
   if (config.tracker == TrackerKind::kNdi) tracker = std::make_unique<NdiTracker>(config.ndi);
   else tracker = std::make_unique<IgtlTracker>(config.igtl);
   return std::make_unique<HardwarePlant>(fmas, config.calibration, std::move(tracker),
-                                         std::make_unique<ModbusOutput>(config.modbus));
+                                         std::make_unique<ModbusOutput>(config.modbus), config.tracker_latency_s);
 }
 
 }  // namespace softarm::hardware

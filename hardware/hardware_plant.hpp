@@ -18,7 +18,7 @@ class HardwarePlant final : public Plant {
  public:
   // fmas: the preset's FMA count (the tracker must give at least that many tools).
   HardwarePlant(int fmas, const Calibration& calibration, std::unique_ptr<Tracker> tracker,
-                std::unique_ptr<PressureOutput> output);
+                std::unique_ptr<PressureOutput> output, double tracker_latency_s = 0.0);
   ~HardwarePlant() override;
 
   // Starts the outputs (at zero) first, then the tracker; throws DeviceError naming the device.
@@ -38,6 +38,7 @@ class HardwarePlant final : public Plant {
  private:
   int fmas_;
   Calibration calibration_;
+  double tracker_latency_s_ = 0.0;
   std::unique_ptr<Tracker> tracker_;
   std::unique_ptr<PressureOutput> output_;
   TrackerFrame frame_{};                 // scratch for latest()

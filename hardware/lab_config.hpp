@@ -34,6 +34,10 @@ struct LabConfig {
   IgtlConfig igtl;                       // tracker == kIgtl
   ModbusConfig modbus;
   Calibration calibration;
+  // Capture to receipt: how much older a frame is than when the driver got it (a real Aurora:
+  // up to a 25 ms frame plus the serial transfer). Added to frame_age_s, which the regulator
+  // uses to carry theta forward.
+  double tracker_latency_s = 0.0;
   std::optional<SafetyLimits> safety;    // unset: the preset's pressure range, SPEC §8's times
 };
 

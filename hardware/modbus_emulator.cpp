@@ -33,7 +33,7 @@ ModbusEmulator::ModbusEmulator(ModbusEmulatorConfig config, WriteCallback on_wri
   if (n < 1 || config_.first_register < 0 || config_.first_register + n > 0x10000) {
     throw std::invalid_argument("modbus emulator: outputs must lie in 0..65535");
   }
-  if (config_.port < 0 || config_.port > 65535) throw std::invalid_argument("modbus emulator: port must be 0..65535");
+  if (config_.port < 0 || config_.port > 0xFFFF) throw std::invalid_argument("modbus emulator: port must be 0..65535");
   holding_start_ = config_.first_register;
   int holding_end = config_.first_register + n;
   if (config_.readback != ReadbackRegisters::kNone) {

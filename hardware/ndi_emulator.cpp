@@ -304,7 +304,9 @@ void NdiEmulator::serve(std::string_view line) {
     entry.text = cmd.has_crc ? std::string(cmd.name) + ":" + std::string(cmd.params) : std::string(line);
     entry.baud = line_baud();
     std::lock_guard lock(log_mutex_);
-    log_.push_back(std::move(entry));
+    // A long session (softarm emulate) polls TX 40 times a second: past kMaxLoggedCommands only
+    // the other commands are kept, so the log stays small and its indices stay valid.
+    if (log_.size() < kMaxLoggedCommands || cmd.name != "TX") log_.push_back(std::move(entry));
   }
   log_cv_.notify_all();
 

@@ -60,6 +60,8 @@ class NdiEmulator {
  public:
   // Line noise: bytes no reply can hold (a NUL among them), then printable junk.
   static constexpr std::string_view kDefaultGarbage{"\x13\xfe\x00~noise", 9};
+  // commands() keeps every command up to this many, then every command but TX.
+  static constexpr std::size_t kMaxLoggedCommands = 10000;
 
   // Throws std::system_error if no pseudo-terminal can be made. Without a pose source, tool i
   // holds still at (50 i, 20, -200) mm with the identity rotation.

@@ -63,6 +63,9 @@ class Api {
   virtual Json state() = 0;                   // the latest state message (SPEC §5)
   virtual Json config() = 0;
   virtual Json stability() = 0;
+  // The report for the current gains changed by `proposed` (nothing is applied): a dry run of
+  // PUT /api/gains. 422 for invalid values.
+  virtual ApiResult stability_of(const GainsRequest& proposed) = 0;
   // {"fmas":N,"points_m":[[x,y,z],...]}: model tips sampled over the joint limits (the reachable
   // workspace targets are checked against), for drawing it.
   virtual Json workspace() = 0;

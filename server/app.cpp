@@ -123,8 +123,9 @@ App::App(const AppOptions& options) : options_(options) {
   sink_ = std::make_unique<Sink>(*writer_);
   if (options.plant == "hardware") {
     const hardware::LabConfig lab = read_lab_config(options.config_path, preset_.fmas);
-    loop_ = std::make_unique<ControlLoop>(preset_, hardware::make_hardware_plant(lab, preset_.fmas), nullptr, sink_.get(),
-                                          LoopOptions{1.0, false, lab.safety});
+    std::unique_ptr<hardware::HardwarePlant> plant = hardware::make_hardware_plant(lab, preset_.fmas);
+    hardware_ = plant.get();
+    loop_ = std::make_unique<ControlLoop>(preset_, std::move(plant), nullptr, sink_.get(), LoopOptions{1.0, false, lab.safety});
   } else {
     auto plant = std::make_unique<hardware::SimPlant>(preset_.plant, hardware::Seconds(preset_.control_period_s));
     hardware::SimPlant* sim = plant.get();
@@ -316,6 +317,21 @@ Json App::stability() {
   std::lock_guard lock(mutex_);
   return stability_report_to_json(
       control::stability_report(gains_, preset_.model, preset_.sigma_min, preset_.sigma_dot_max));
+}
+
+ApiResult App::stability_of(const GainsRequest& proposed) {
+  control::Gains gains;
+  {
+    std::lock_guard lock(mutex_);
+    try {
+      gains = apply_gains(gains_, proposed.gains);
+    } catch (const std::exception& e) {
+      return api_error(422, "invalid_value", e.what());
+    }
+  }
+  Json report = stability_report_to_json(control::stability_report(gains, preset_.model, preset_.sigma_min, preset_.sigma_dot_max));
+  report["gains"] = gains_to_json(gains);
+  return ApiResult{200, std::move(report)};
 }
 
 ApiResult App::put_gains(const GainsRequest& request) {
@@ -542,7 +558,34 @@ std::string App::metrics_text() {
       << "softarm_db_samples_written_total " << w.written << "\n"
       << "# HELP softarm_db_samples_dropped_total Samples the writer could not keep.\n"
       << "# TYPE softarm_db_samples_dropped_total counter\n"
-      << "softarm_db_samples_dropped_total " << w.dropped << "\n";
+      << "softarm_db_samples_dropped_total " << w.dropped << "\n"
+      << "# HELP softarm_safety_state Safety layer: 0 ok, 1 hold (stale tracker), 2 fault.\n"
+      << "# TYPE softarm_safety_state gauge\n"
+      << "softarm_safety_state " << static_cast<int>(s.safety) << "\n";
+  if (hardware_ != nullptr) {
+    // The drivers' own counters (all monotonic) and health, by device.
+    struct Device {
+      const char* name;
+      const hardware::DeviceCounters& c;
+      hardware::DeviceHealth health;
+    };
+    const Device devices[] = {{"tracker", hardware_->tracker().counters(), hardware_->tracker().health()},
+                              {"pressure", hardware_->output().counters(), hardware_->output().health()}};
+    const std::pair<const char*, std::atomic<std::uint64_t> hardware::DeviceCounters::*> counters[] = {
+        {"frames", &hardware::DeviceCounters::frames},           {"crc_errors", &hardware::DeviceCounters::crc_errors},
+        {"timeouts", &hardware::DeviceCounters::timeouts},       {"retries", &hardware::DeviceCounters::retries},
+        {"device_errors", &hardware::DeviceCounters::device_errors}, {"reconnects", &hardware::DeviceCounters::reconnects},
+        {"skipped", &hardware::DeviceCounters::skipped}};
+    for (const auto& [counter, member] : counters) {
+      out << "# TYPE softarm_device_" << counter << "_total counter\n";
+      for (const Device& d : devices)
+        out << "softarm_device_" << counter << "_total{device=\"" << d.name << "\"} " << (d.c.*member).load() << "\n";
+    }
+    out << "# HELP softarm_device_ok 1 while the device driver reports ok.\n# TYPE softarm_device_ok gauge\n";
+    for (const Device& d : devices)
+      out << "softarm_device_ok{device=\"" << d.name << "\",health=\"" << hardware::to_string(d.health) << "\"} "
+          << (d.health == hardware::DeviceHealth::kOk ? 1 : 0) << "\n";
+  }
   return out.str();
 }
 

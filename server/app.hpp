@@ -14,6 +14,7 @@
 #include "db/database.hpp"
 #include "db/writer.hpp"
 #include "server/api.hpp"
+#include "hardware/hardware_plant.hpp"
 #include "server/control_loop.hpp"
 
 namespace softarm::server {
@@ -38,6 +39,7 @@ class App final : public Api {
   Json state() override;
   Json config() override;
   Json stability() override;
+  ApiResult stability_of(const GainsRequest& proposed) override;
   Json workspace() override;
   ApiResult put_gains(const GainsRequest& request) override;
   ApiResult put_estimator(const EstimatorRequest& request) override;
@@ -80,6 +82,7 @@ class App final : public Api {
   std::unique_ptr<db::TrialWriter> writer_;
   std::unique_ptr<Sink> sink_;
   std::unique_ptr<ControlLoop> loop_;
+  hardware::HardwarePlant* hardware_ = nullptr;  // the loop's plant on --plant hardware (metrics)
 
   std::mutex mutex_;                     // settings and trial bookkeeping below
   std::condition_variable trial_done_;

@@ -11,6 +11,8 @@
 #include <boost/beast/websocket.hpp>
 
 #include <algorithm>
+#include <cmath>
+#include <cstdlib>
 #include <array>
 #include <atomic>
 #include <cctype>
@@ -913,7 +915,22 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
     switch (match.route) {
       case Route::kState: return run_job([core] { return json_reply(200, core->api().state()); });
       case Route::kConfig: return run_job([core] { return json_reply(200, core->api().config()); });
-      case Route::kStability: return run_job([core] { return json_reply(200, core->api().stability()); });
+      case Route::kStability: {
+        // ?kp=..&km=..: the report for proposed gains (a dry run of PUT /api/gains).
+        GainsRequest proposed;
+        for (const auto& [key, value] : parse_query(query)) {
+          if (key == "token") continue;
+          if (key != "kp" && key != "km" && key != "kv" && key != "alpha" && key != "ki")
+            return send(error_reply(400, "bad_request", "unknown query parameter '" + key + "' (gains: kp, km, kv, alpha, ki)"));
+          char* end = nullptr;
+          const double number = std::strtod(value.c_str(), &end);
+          if (value.empty() || end != value.c_str() + value.size() || !std::isfinite(number))
+            return send(error_reply(422, "invalid_value", key + " must be a finite number, not '" + value + "'"));
+          proposed.gains[key] = number;
+        }
+        if (proposed.gains.empty()) return run_job([core] { return json_reply(200, core->api().stability()); });
+        return run_job([core, proposed] { return result_reply(core->api().stability_of(proposed)); });
+      }
       case Route::kWorkspace: return run_job([core] { return json_reply(200, core->api().workspace()); });
       case Route::kGains: {
         auto request = parse_gains_request(body);

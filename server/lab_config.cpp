@@ -226,7 +226,9 @@ LabConfig parse_lab_config(const Json& json, int fmas) {
   LabConfig config;
   check_fields(json, "$", {"tracker", "pressure", "safety", "comment"});
   const Json& tracker = required(json, "$", "tracker");
-  check_fields(tracker, "$.tracker", {"driver", "ndi", "igtl", "calibration"});
+  check_fields(tracker, "$.tracker", {"driver", "ndi", "igtl", "calibration", "latency_ms"});
+  optional(tracker, "$.tracker", "latency_ms",
+           [&](const Json& v, const std::string& p) { config.tracker_latency_s = number(v, p, 0.0, 200.0) / 1000.0; });
   const std::string driver = text(required(tracker, "$.tracker", "driver"), "$.tracker.driver");
   if (driver == "ndi") {
     config.tracker = hardware::TrackerKind::kNdi;
@@ -296,6 +298,7 @@ Json lab_config_json(const LabConfig& c) {
   Json tool_to_tip = Json::array();
   for (const auto& q : c.calibration.tool_to_tip) tool_to_tip.push_back(Json::array({q.w(), q.x(), q.y(), q.z()}));
   const Eigen::Vector3d& t = c.calibration.translation_m;
+  tracker["latency_ms"] = c.tracker_latency_s * 1000.0;
   tracker["calibration"] = Json{{"rotation", rotation}, {"translation_m", Json::array({t.x(), t.y(), t.z()})}, {"tool_to_tip", tool_to_tip}};
   Json channels = Json::array();
   for (const auto& ch : c.modbus.channels)

@@ -9,6 +9,7 @@
 #include "control/presets.hpp"
 #include "control/stability.hpp"
 #include "server/cli.hpp"
+#include "server/emulate.hpp"
 #include "server/json_out.hpp"
 #include "server/serve.hpp"
 #include "server/simulation.hpp"
@@ -16,17 +17,13 @@
 namespace softarm::server {
 namespace {
 
-constexpr const char* kCommands = "serve, simulate, check-gains, help, --version";
+constexpr const char* kCommands = "serve, simulate, check-gains, emulate, help, --version";
 
 int simulate(const std::vector<std::string>& args) {
   const SimulateOptions options = parse_simulate(args);
   if (options.help) {
     std::cout << simulate_usage();
     return 0;
-  }
-  if (!options.db.empty()) {
-    std::cerr << "softarm: note: --db is accepted but nothing is written yet; the trial database "
-                 "arrives with a later issue\n";
   }
   return run_simulate(options);
 }
@@ -73,6 +70,8 @@ int help(const std::vector<std::string>& args) {
     std::cout << check_gains_usage();
   } else if (args[0] == "serve") {
     std::cout << serve_usage();
+  } else if (args[0] == "emulate") {
+    std::cout << emulate_usage();
   } else {
     throw CliError("no help for unknown command '" + args[0] + "'; commands: " + kCommands);
   }
@@ -88,6 +87,14 @@ int dispatch(const std::vector<std::string>& args) {
   const std::vector<std::string> rest(args.begin() + 1, args.end());
   if (command == "simulate") return simulate(rest);
   if (command == "check-gains") return check_gains(rest);
+  if (command == "emulate") {
+    const EmulateOptions options = parse_emulate(rest);
+    if (options.help) {
+      std::cout << emulate_usage();
+      return 0;
+    }
+    return run_emulate(options);
+  }
   if (command == "help" || command == "-h" || command == "--help") return help(rest);
   if (command == "--version" || command == "version") {
     std::cout << "softarm " << kVersion << '\n';

@@ -8,6 +8,7 @@
 #include <stdexcept>
 
 #include "control/presets.hpp"
+#include "db/database.hpp"
 #include "db/sample_columns.hpp"
 #include "server/cli.hpp"
 #include "server/json_out.hpp"
@@ -147,6 +148,30 @@ int run_simulate(const SimulateOptions& options) {
     if (!plot->is_open()) throw CliError("cannot write '" + options.plot + "'");
   }
 
+  // --db: the run is stored as a trial, like one of `softarm serve` (plant "sim", the same
+  // columns), in transactions of 10 000 samples.
+  std::optional<db::Database> database;
+  std::int64_t trial_id = 0;
+  std::vector<control::Sample> batch;
+  if (!options.db.empty()) {
+    database.emplace(options.db);
+    db::TrialInfo info;
+    info.name = "simulate " + preset->name + " " + control::to_string(options.estimator);
+    info.preset = preset->name;
+    info.estimator = options.estimator;
+    info.fmas = preset->fmas;
+    info.true_tip = true;
+    Json config{{"gains", gains_to_json(preset->gains)},
+                {"estimator", control::to_string(options.estimator)},
+                {"rbfnn", options.rbfnn},
+                {"duration_s", spec.duration_s},
+                {"source", "softarm simulate"}};
+    if (spec.target_m) config["target_m"] = Json::array({spec.target_m->x(), spec.target_m->y(), spec.target_m->z()});
+    info.config_json = config.dump();
+    trial_id = database->create_trial(info);
+    batch.reserve(10000);
+  }
+
   const auto wall_start = std::chrono::steady_clock::now();
   auto last_progress = wall_start;
   control::Sample sample;
@@ -154,6 +179,13 @@ int run_simulate(const SimulateOptions& options) {
     run.step(sample);
     if (csv) csv->row(sample);
     if (plot) plot->add(sample);
+    if (database) {
+      batch.push_back(sample);
+      if (batch.size() == 10000) {
+        database->insert_samples(trial_id, batch);
+        batch.clear();
+      }
+    }
     if (!options.quiet && (sample.seq & 0x3ff) == 0) {
       const auto now = std::chrono::steady_clock::now();
       if (now - last_progress > std::chrono::milliseconds(500)) {
@@ -172,7 +204,13 @@ int run_simulate(const SimulateOptions& options) {
   const double wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall_start).count();
   if (!options.quiet && last_progress != wall_start) std::cerr << "\rsimulate: 100 %                 \n";
   const double sim_s = static_cast<double>(run.ticks()) * run.period_s();
-  std::cout << metrics_json(run.metrics(), 0, sim_s, wall_s) << std::endl;
+  const std::string metrics = metrics_json(run.metrics(), 0, sim_s, wall_s);
+  if (database) {
+    if (!batch.empty()) database->insert_samples(trial_id, batch);
+    database->finish_trial(trial_id, db::TrialStatus::kCompleted, metrics, 0);
+    if (!options.quiet) std::cerr << "simulate: stored as trial " << trial_id << " in " << options.db << "\n";
+  }
+  std::cout << metrics << std::endl;
   return 0;
 }
 

@@ -7,6 +7,7 @@ set(lib_hardware softarm_hardware)
 set(lib_db softarm_db)
 set(lib_server softarm_server)
 set(lib_closed_loop softarm_server)
+set(serial_tests hardware_emulated_lab_test server_hardware_app_test)
 foreach(module control hardware db server closed_loop)
   file(GLOB tests CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${module}/*_test.cpp)
   foreach(src ${tests})
@@ -15,7 +16,12 @@ foreach(module control hardware db server closed_loop)
     add_executable(${target} ${src})
     target_link_libraries(${target} PRIVATE ${lib_${module}} GTest::gtest GTest::gtest_main GTest::gmock
                           softarm_warnings)
-    gtest_discover_tests(${target} DISCOVERY_TIMEOUT 60 PROPERTIES LABELS ${module}
+    # Closed loops in real time against emulators: alone on the machine, they keep their timing.
+    set(extra)
+    if(target IN_LIST serial_tests)
+      set(extra RUN_SERIAL TRUE)
+    endif()
+    gtest_discover_tests(${target} DISCOVERY_TIMEOUT 60 PROPERTIES LABELS ${module} ${extra}
                          WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
   endforeach()
 endforeach()

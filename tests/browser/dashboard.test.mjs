@@ -259,6 +259,8 @@ describe('dashboard', { timeout: 150000 }, () => {
 
   it('refuses unproven gains with the report, applies them only when forced', async () => {
     await page.fill('[data-gain="km"]', '1');
+    // the report follows the editor before anything is applied (GET /api/stability?km=1)
+    await page.waitForFunction(() => /edited gains, not applied — NOT proven/.test(document.getElementById('report-title').textContent), null, { timeout: 5000 });
     await page.click('#gains-apply');
     await page.waitForFunction(() => /Refused: fails/.test(document.getElementById('gains-msg').textContent), null, { timeout: 5000 });
     assert.match(await page.textContent('#report-title'), /proposed gains/);

@@ -10,6 +10,7 @@ namespace softarm::server {
 namespace {
 
 using ::testing::AllOf;
+using ::testing::Not;
 using ::testing::HasSubstr;
 
 // The message of the CliError that parsing `args` throws ("" if none).
@@ -218,15 +219,17 @@ TEST(ApplyGains, ReplacesOnlyTheNamedGains) {
   EXPECT_THROW(apply_gains(base, {{"gain", 1.0}}), CliError);
 }
 
-TEST(Usage, MentionsEveryOptionAndTheLaterIssues) {
+TEST(Usage, MentionsEveryOptionAndCommand) {
   const std::string s = simulate_usage();
   for (const char* flag : {"--preset", "--estimator", "--rbfnn", "--target", "--gains", "--duration",
                            "--force", "--out", "--db", "--plot", "--seed", "--mapping", "--quiet", "--help"}) {
     EXPECT_THAT(s, HasSubstr(flag));
   }
-  EXPECT_THAT(s, HasSubstr("later issue"));
+  EXPECT_THAT(s, Not(HasSubstr("later issue")));
   EXPECT_THAT(check_gains_usage(), AllOf(HasSubstr("--preset"), HasSubstr("--gains")));
-  EXPECT_THAT(usage(), AllOf(HasSubstr("simulate"), HasSubstr("check-gains"), HasSubstr("--version")));
+  EXPECT_THAT(serve_usage(), AllOf(HasSubstr("--plant sim|hardware"), HasSubstr("--config")));
+  EXPECT_THAT(usage(), AllOf(HasSubstr("simulate"), HasSubstr("check-gains"), HasSubstr("serve"), HasSubstr("emulate"),
+                             HasSubstr("--version")));
 }
 
 }  // namespace

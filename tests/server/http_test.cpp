@@ -60,6 +60,10 @@ class FakeApi : public Api {
   }
   Json config() override { return Json{{"preset", "paper-sim"}, {"rates", {{"state_hz", 50}}}}; }
   Json stability() override { return Json{{"ok", true}}; }
+  ApiResult stability_of(const GainsRequest& proposed) override {
+    record("stability_of kp=" + std::to_string(proposed.gains.count("kp") ? proposed.gains.at("kp") : -1.0));
+    return ApiResult{200, Json{{"ok", false}}};
+  }
   Json workspace() override { return Json{{"fmas", 1}, {"points_m", Json::array({Json::array({0.0, 0.02, 0.0})})}}; }
   ApiResult put_gains(const GainsRequest& request) override {
     record("put_gains");
@@ -448,6 +452,10 @@ TEST_F(HttpServerTest, RoutesReachTheApi) {
   EXPECT_EQ(post("/api/estop", "").status, 200u);
   EXPECT_EQ(post("/api/estop/reset", "").status, 200u);
   EXPECT_EQ(get("/api/stability").json()["ok"], true);
+  EXPECT_EQ(get("/api/stability?kp=0.5").json()["ok"], false);
+  EXPECT_TRUE(api_.called("stability_of kp=0.500000"));
+  EXPECT_EQ(get("/api/stability?kp=abc").status, 422u);
+  EXPECT_EQ(get("/api/stability?gain=1").status, 400u);
   EXPECT_EQ(get("/api/workspace").json()["points_m"].size(), 1u);
   EXPECT_EQ(get("/api/config").json()["preset"], "paper-sim");
   EXPECT_EQ(get("/api/state").json()["type"], "state");

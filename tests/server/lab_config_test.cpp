@@ -44,6 +44,7 @@ TEST(LabConfig, TheExampleReads) {
   // the example's rotation maps tracker +z to base -y
   EXPECT_NEAR((c.calibration.rotation * Eigen::Vector3d::UnitZ() - Eigen::Vector3d(0, -1, 0)).norm(), 0.0, 1e-12);
   EXPECT_NEAR(c.calibration.translation_m.y(), -0.12, 1e-12);
+  EXPECT_NEAR(c.tracker_latency_s, 0.030, 1e-12);
   ASSERT_TRUE(c.safety);
   EXPECT_EQ(c.safety->p_max_kpa[1][2], 250.0);
   EXPECT_EQ(c.safety->fault_after_s, 0.5);

@@ -19,6 +19,8 @@
 #include <string>
 #include <vector>
 
+#include "db/database.hpp"
+
 extern char** environ;
 
 #ifndef SOFTARM_BIN
@@ -218,6 +220,30 @@ void expect_refused(const Outcome& o, const std::string& names) {
   EXPECT_THAT(o.err, StartsWith("softarm:"));
   EXPECT_THAT(o.err, HasSubstr(names));
   EXPECT_EQ(o.out, "") << "nothing on stdout for a refused command";
+}
+
+TEST_F(SimulateCli, DbStoresTheRunAsACompletedTrialWithEverySample) {
+  const fs::path db_path = dir_ / "trials.db";
+  const Outcome o = run({"simulate", "--preset", "fma-1", "--estimator", "rbfnn", "--target", "0.01,0,0.004",
+                         "--duration", "2", "--db", db_path.string()});
+  ASSERT_EQ(o.exit_code, 0) << o.err;
+  EXPECT_THAT(o.err, HasSubstr("stored as trial 1"));
+  db::Database database(db_path);
+  const std::vector<db::TrialRecord> trials = database.list_trials();
+  ASSERT_EQ(trials.size(), 1u);
+  EXPECT_EQ(trials[0].status, db::TrialStatus::kCompleted);
+  EXPECT_EQ(trials[0].preset, "fma-1");
+  EXPECT_EQ(trials[0].estimator, control::EstimatorKind::kRbfnn);
+  EXPECT_EQ(database.sample_count(1), 2000);
+  // the stored metrics are the line printed
+  ASSERT_TRUE(trials[0].metrics_json);
+  EXPECT_EQ(Json::parse(*trials[0].metrics_json)["x"], Json::parse(lines_of(o.out).back())["x"]);
+  std::int64_t expect = 0;
+  database.for_each_sample(1, [&](const control::Sample& sample) { EXPECT_EQ(sample.seq, expect++); });
+  EXPECT_EQ(expect, 2000);
+  // a second run adds a second trial to the same file
+  ASSERT_EQ(run({"simulate", "--preset", "fma-1", "--duration", "1", "--db", db_path.string(), "--quiet"}).exit_code, 0);
+  EXPECT_EQ(database.list_trials().size(), 2u);
 }
 
 TEST_F(SimulateCli, BadInputIsRefusedWithExitCode2) {

@@ -679,14 +679,42 @@ function fillGains(force) {
   }
 }
 
+// The report follows the editor as the user types: GET /api/stability?kp=.. is a dry run of the
+// proposed gains (nothing is applied until Apply).
+let proposedTimer = null;
+let proposedSeq = 0;
+function proposeGains() {
+  clearTimeout(proposedTimer);
+  proposedTimer = setTimeout(async () => {
+    const changed = gainInputs().filter((input) => input.classList.contains('changed'));
+    if (changed.length === 0) {
+      renderStability(app.stability, 'current');
+      return;
+    }
+    const query = new URLSearchParams();
+    for (const input of changed) {
+      if (input.value === '' || !Number.isFinite(Number(input.value))) return;
+      query.set(input.dataset.gain, input.value);
+    }
+    const seq = ++proposedSeq;
+    try {
+      const report = await api.get(`/api/stability?${query}`);
+      if (seq === proposedSeq) renderStability(report, 'draft');
+    } catch { /* an invalid value is refused on Apply with its message */ }
+  }, 150);
+}
+
 for (const input of gainInputs()) {
   input.addEventListener('input', () => {
     const current = app.config?.gains?.[input.dataset.gain];
     input.classList.toggle('changed', Number(input.value) !== current);
+    proposeGains();
   });
 }
 
 $('gains-revert').addEventListener('click', () => {
+  clearTimeout(proposedTimer);
+  ++proposedSeq;
   fillGains(true);
   formMsg('gains-msg', '');
   renderStability(app.stability, 'current');
@@ -694,6 +722,8 @@ $('gains-revert').addEventListener('click', () => {
 
 $('gains-form').addEventListener('submit', async (event) => {
   event.preventDefault();
+  clearTimeout(proposedTimer);
+  ++proposedSeq;  // a dry run still in flight must not overwrite the answer to Apply
   const body = {};
   for (const input of gainInputs()) body[input.dataset.gain] = Number(input.value);
   if ($('gains-force').checked) body.force = true;
@@ -729,7 +759,9 @@ async function loadStability() {
 function renderStability(report, which) {
   const table = $('stability');
   if (!report) { table.replaceChildren(); return; }
-  $('report-title').textContent = which === 'proposed' ? 'stability report: proposed gains (refused)' : `stability report: current gains — ${report.ok ? 'proven' : 'NOT proven'}`;
+  $('report-title').textContent = which === 'proposed' ? 'stability report: proposed gains (refused)'
+    : which === 'draft' ? `stability report: edited gains, not applied — ${report.ok ? 'proven' : 'NOT proven'}`
+    : `stability report: current gains — ${report.ok ? 'proven' : 'NOT proven'}`;
   $('report-title').className = which === 'proposed' || !report.ok ? 'msg error' : 'muted';
   $('alpha-interval').textContent = report.alpha_interval_exists ? `α ∈ (${sig(report.alpha_min, 3)}, ${sig(report.alpha_max, 3)})` : 'no admissible α';
   const head = el('tr', {}, el('th', { text: 'cond.' }), el('th', { text: '' }), el('th', { text: 'margin' }), el('th', { text: 'inequality' }));
