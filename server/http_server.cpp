@@ -992,13 +992,19 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
     if (!relative) return send(error_reply(400, "bad_request", "refused path"));
 
     std::vector<std::pair<std::string, std::string>> headers;
+    // A wrong token still gets the page (401, no cookie): it tells the user how to get a URL
+    // with the right one, where a JSON error would leave them at a dead end.
+    http::status status = http::status::ok;
     if (path == "/" && !query.empty()) {
       const auto query_map = parse_query(query);
       const auto token = query_map.find("token");
       if (token != query_map.end()) {
-        if (!core_.token_matches(token->second)) return send(unauthorized());
-        headers.emplace_back("Set-Cookie", std::string(kTokenCookie) + "=" + token->second +
-                                                          "; Path=/; HttpOnly; SameSite=Strict");
+        if (!core_.token_matches(token->second)) {
+          status = http::status::unauthorized;
+        } else {
+          headers.emplace_back("Set-Cookie", std::string(kTokenCookie) + "=" + token->second +
+                                                            "; Path=/; HttpOnly; SameSite=Strict");
+        }
         headers.emplace_back("Cache-Control", "no-store");
       }
     }
@@ -1029,12 +1035,12 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
       res.keep_alive(keep_alive_);
     };
     if (head_) {
-      auto res = std::make_shared<http::response<http::empty_body>>(http::status::ok, version_);
+      auto res = std::make_shared<http::response<http::empty_body>>(status, version_);
       decorate(*res);
       return write(std::move(res));
     }
     auto res = std::make_shared<http::response<http::file_body>>(
-        std::piecewise_construct, std::make_tuple(std::move(body)), std::make_tuple(http::status::ok, version_));
+        std::piecewise_construct, std::make_tuple(std::move(body)), std::make_tuple(status, version_));
     decorate(*res);
     write(std::move(res));
   }

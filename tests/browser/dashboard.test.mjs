@@ -117,6 +117,11 @@ describe('dashboard', { timeout: 150000 }, () => {
     assert.ok(await pg.isVisible('#token-form'));
     await shot(pg, '02-no-token');
     await ctx.close();
+    // a wrong token in the URL: the server still serves the page (401), which explains
+    const wrong = await newPage(`${server.base}/?token=not-the-token-0000`);
+    await wrong.pg.waitForFunction(() => document.getElementById('conn').dataset.state === 'unauthorized', null, { timeout: 10000 });
+    assert.match(await wrong.pg.textContent('#banner'), /refused the access token/);
+    await wrong.ctx.close();
   });
 
   it('second page is view-only while the first holds the lease', async () => {

@@ -24,28 +24,12 @@
 
 #include "hardware/modbus_emulator.hpp"
 
-// Counts this thread's heap allocations, so the real-time test sees only the driver's calls.
-namespace {
-thread_local long t_allocations = 0;
-}  // namespace
-
-// GCC's -Wmismatched-new-delete cannot see that these deletes pair with the new below.
-#pragma GCC diagnostic push
-#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
-void* operator new(std::size_t size) {
-  ++t_allocations;
-  if (void* p = std::malloc(size == 0 ? 1 : size)) return p;
-  throw std::bad_alloc();
-}
-void* operator new[](std::size_t size) { return operator new(size); }
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete[](void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
-#pragma GCC diagnostic pop
+#include "tests/allocation_counter.hpp"
 
 namespace softarm::hardware {
 namespace {
+
+using testing::t_allocations;
 
 using namespace std::chrono_literals;
 using Registers = std::vector<std::uint16_t>;

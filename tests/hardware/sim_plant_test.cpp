@@ -24,29 +24,12 @@
 #include "control/presets.hpp"
 #include "control/pressure.hpp"
 
-// Counts C++ heap allocations so the real-time test can check read() and write() make none.
-// (MuJoCo allocates only in mj_makeData; its steps use mjData's own arena.)
-namespace {
-std::atomic<long> g_allocations{0};
-}  // namespace
-
-// GCC's -Wmismatched-new-delete cannot see that these deletes pair with the new below.
-#pragma GCC diagnostic push
-#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
-void* operator new(std::size_t size) {
-  g_allocations.fetch_add(1, std::memory_order_relaxed);
-  if (void* p = std::malloc(size == 0 ? 1 : size)) return p;
-  throw std::bad_alloc();
-}
-void* operator new[](std::size_t size) { return operator new(size); }
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete[](void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
-#pragma GCC diagnostic pop
+#include "tests/allocation_counter.hpp"
 
 namespace softarm::hardware {
 namespace {
+
+using testing::g_allocations;
 
 using control::Vec3;
 

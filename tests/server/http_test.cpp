@@ -342,7 +342,10 @@ TEST_F(HttpServerTest, DashboardTokenSetsCookie) {
   EXPECT_THAT(cookie, HasSubstr("SameSite=Strict"));
   EXPECT_EQ(first.header("Referrer-Policy"), "no-referrer");
 
-  EXPECT_EQ(get("/?token=guess", {}).status, 401u);
+  const Response guessed = get("/?token=guess", {});
+  EXPECT_EQ(guessed.status, 401u);
+  EXPECT_EQ(guessed.body, "<html>softarm dashboard</html>");  // the page explains what to do
+  EXPECT_TRUE(guessed.header(http::field::set_cookie).empty());
   const Response plain = get("/", {});
   EXPECT_EQ(plain.status, 200u);
   EXPECT_TRUE(plain.header(http::field::set_cookie).empty());
