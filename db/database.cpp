@@ -71,6 +71,15 @@ CREATE TABLE events (
 );
 CREATE INDEX events_by_trial ON events (trial_id);
 )sql",
+    // 2: derived data kept with a trial (e.g. the decimated plot of a long trial), by name.
+    R"sql(
+CREATE TABLE trial_blobs (
+  trial_id INTEGER NOT NULL REFERENCES trials (id) ON DELETE CASCADE,
+  name TEXT NOT NULL,
+  data BLOB NOT NULL,
+  PRIMARY KEY (trial_id, name)
+) WITHOUT ROWID;
+)sql",
 };
 static_assert(std::size(kMigrations) == Database::kSchemaVersion);
 
@@ -201,6 +210,9 @@ class Use {
   // Static text (e.g. to_string results) is bound without a copy.
   Use& bind_static(int i, const char* v) { return checked(sqlite3_bind_text(s_, i, v, -1, SQLITE_STATIC)); }
   Use& bind_null(int i) { return checked(sqlite3_bind_null(s_, i)); }
+  Use& bind_blob(int i, std::span<const std::uint8_t> v) {
+    return checked(sqlite3_bind_blob64(s_, i, v.data(), v.size(), SQLITE_TRANSIENT));
+  }
 
   // true: a row is ready; false: done.
   bool step() {
@@ -217,6 +229,11 @@ class Use {
   std::int64_t int64(int i) const noexcept { return sqlite3_column_int64(s_, i); }
   double real(int i) const noexcept { return sqlite3_column_double(s_, i); }
   bool is_null(int i) const noexcept { return sqlite3_column_type(s_, i) == SQLITE_NULL; }
+  std::span<const std::uint8_t> blob(int i) const noexcept {
+    const auto* p = static_cast<const std::uint8_t*>(sqlite3_column_blob(s_, i));
+    if (p == nullptr) return {};
+    return {p, static_cast<std::size_t>(sqlite3_column_bytes(s_, i))};
+  }
   std::string_view text(int i) const noexcept {
     const auto* p = reinterpret_cast<const char*>(sqlite3_column_text(s_, i));
     if (p == nullptr) return {};
@@ -537,6 +554,7 @@ struct Database::Impl {
   Statement delete_samples, delete_events, delete_trial;
   Statement insert_event, list_events, list_trial_events;
   Statement insert_sample, insert_samples, count_samples, select_samples, trial_exists, time_range;
+  Statement put_blob, get_blob, delete_blobs;
 
   void begin_immediate() { Use(begin).run(); }
   void commit_now() { Use(commit).run(); }
@@ -635,6 +653,9 @@ void Database::Impl::prepare() {
   // connections only read.
   make(count_samples, "SELECT count(*) FROM samples WHERE trial_id = ?1");
   make(trial_exists, "SELECT 1 FROM trials WHERE id = ?1");
+  make(put_blob, "INSERT OR REPLACE INTO trial_blobs (trial_id, name, data) VALUES (?1, ?2, ?3)");
+  make(get_blob, "SELECT data FROM trial_blobs WHERE trial_id = ?1 AND name = ?2");
+  make(delete_blobs, "DELETE FROM trial_blobs WHERE trial_id = ?1");
   // Both ends through the primary key: O(log n), not a scan of the trial.
   make(time_range,
        "SELECT (SELECT t_s FROM samples WHERE trial_id = ?1 ORDER BY seq LIMIT 1), "
@@ -732,6 +753,7 @@ bool Database::delete_trial(std::int64_t id) {
   Transaction txn(*this);
   Use(impl_->delete_samples).bind(1, id).run();
   Use(impl_->delete_events).bind(1, id).run();
+  Use(impl_->delete_blobs).bind(1, id).run();
   Use(impl_->delete_trial).bind(1, id).run();
   const bool existed = sqlite3_changes(impl_->db) > 0;
   txn.commit();
@@ -816,6 +838,24 @@ std::int64_t Database::sample_count(std::int64_t trial_id) {
   Use use(impl_->count_samples);
   use.bind(1, trial_id);
   return use.step() ? use.int64(0) : 0;
+}
+
+bool Database::put_trial_blob(std::int64_t trial_id, std::string_view name, std::span<const std::uint8_t> data) {
+  {
+    Use exists(impl_->trial_exists);
+    exists.bind(1, trial_id);
+    if (!exists.step()) return false;
+  }
+  Use(impl_->put_blob).bind(1, trial_id).bind(2, name).bind_blob(3, data).run();
+  return true;
+}
+
+std::optional<std::vector<std::uint8_t>> Database::trial_blob(std::int64_t trial_id, std::string_view name) {
+  Use use(impl_->get_blob);
+  use.bind(1, trial_id).bind(2, name);
+  if (!use.step()) return std::nullopt;
+  const std::span<const std::uint8_t> data = use.blob(0);
+  return std::vector<std::uint8_t>(data.begin(), data.end());
 }
 
 std::optional<std::pair<double, double>> Database::time_range(std::int64_t trial_id) {

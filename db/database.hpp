@@ -105,7 +105,7 @@ struct DatabaseOptions {
 class Database {
  public:
   // Latest schema version (PRAGMA user_version); version 1 creates the tables.
-  static constexpr int kSchemaVersion = 1;
+  static constexpr int kSchemaVersion = 2;
 
   // Opens (creating if needed) the file, sets WAL, synchronous=NORMAL, busy_timeout and
   // foreign keys, applies the pending migrations (each in its own transaction), then recovers
@@ -150,6 +150,10 @@ class Database {
   // throws DbError (is_constraint()) and rolls the transaction back, the caller's included.
   void insert_samples(std::int64_t trial_id, std::span<const control::Sample> samples);
   std::int64_t sample_count(std::int64_t trial_id);
+  // Derived data kept with a trial under a name (replaced if it exists; removed with the
+  // trial). put: false if there is no such trial.
+  bool put_trial_blob(std::int64_t trial_id, std::string_view name, std::span<const std::uint8_t> data);
+  std::optional<std::vector<std::uint8_t>> trial_blob(std::int64_t trial_id, std::string_view name);
   // t_s of the trial's first and last sample (by seq); nullopt without samples. O(log n).
   std::optional<std::pair<double, double>> time_range(std::int64_t trial_id);
   // Calls visit for every sample of the trial in seq order, one row at a time; returns how many.

@@ -215,12 +215,18 @@ void App::finish_trial(const LoopEvent& e) {
   control::MetricsAccumulator metrics(control::regulated_axes(preset_));
   bool first = true;
   std::int64_t count = 0;
+  std::vector<std::uint8_t> plot_summary;
   {
     // Its own connection: a long trial's pass does not hold up the API's use of db_.
     db::DatabaseOptions db_options;
     db_options.recover_running = false;
     db::Database reader(options_.db_path, db_options);
+    std::optional<PlotAccumulator> summary;
+    const std::optional<std::pair<double, double>> range = reader.time_range(e.trial_id);
+    if (range && reader.sample_count(e.trial_id) >= options_.plot_summary_min_samples)
+      summary.emplace(range->first, range->second, kPlotSummaryColumns);
     count = reader.for_each_sample(e.trial_id, [&](const control::Sample& s) {
+      if (summary) summary->add(s);
       if (first) {
         metrics.start(s.t_s, s.tip_m, s.target_m);
         first = false;
@@ -229,12 +235,14 @@ void App::finish_trial(const LoopEvent& e) {
       for (int j = 0; j < s.fmas; ++j) effort += s.command[j].u * s.command[j].u;
       metrics.add(s.t_s, preset_.control_period_s, s.tip_m, s.target_m, effort);
     });
+    if (summary) plot_summary = summary->to_bytes();
   }
   const double sim_s = static_cast<double>(count) * preset_.control_period_s;
   const std::string metrics_text = metrics_json(metrics.result(), dropped, sim_s, sim_s / options_.time_scale);
   {
     std::lock_guard lock(db_mutex_);
     db_->finish_trial(e.trial_id, db_status_of(e.code), metrics_text, dropped);
+    if (!plot_summary.empty()) db_->put_trial_blob(e.trial_id, "plot_summary", plot_summary);
     db_->add_event(e.trial_id, std::string("trial_") + status_of(e.code), "{}", e.t_s);
   }
   {
@@ -605,6 +613,16 @@ ApiResult App::export_samples(std::int64_t id, std::string_view format,
   return ApiResult{200, Json::object()};
 }
 
+TrialInfo App::plot_trial_info(const db::TrialRecord& trial, std::int64_t id) const {
+  TrialInfo info;
+  info.name = trial.name.empty() ? "trial " + std::to_string(id) : trial.name;
+  info.preset = trial.preset;
+  info.estimator = control::to_string(trial.estimator);
+  info.axes = control::regulated_axes(preset_);
+  info.u_unit = preset_.plant.regulator.enabled ? "kPa" : "model units";
+  return info;
+}
+
 ApiResult App::plot_png(std::int64_t id, const std::map<std::string, std::string>& query, std::string& png) {
   PlotOptions options;
   std::vector<std::int64_t> ids{id};
@@ -628,6 +646,16 @@ ApiResult App::plot_png(std::int64_t id, const std::map<std::string, std::string
   for (std::int64_t trial_id : ids) {
     const std::optional<db::TrialRecord> trial = reader.get_trial(trial_id);
     if (!trial) return api_error(404, "not_found", "no trial " + std::to_string(trial_id));
+    // A finished long trial has its decimated copy: no pass over the samples.
+    if (trial->status != db::TrialStatus::kRunning && options.width_px <= kPlotSummaryColumns) {
+      if (const auto bytes = reader.trial_blob(trial_id, "plot_summary")) {
+        if (std::optional<PlotAccumulator> summary = PlotAccumulator::from_bytes(*bytes)) {
+          data.push_back(std::make_unique<PlotAccumulator>(std::move(*summary)));
+          trials.push_back(PlotTrial{data.back().get(), plot_trial_info(*trial, trial_id)});
+          continue;
+        }
+      }
+    }
     // The time range first (from the two ends of the trial), so the accumulator keeps O(width)
     // per signal in the one pass over the samples.
     const std::optional<std::pair<double, double>> range = reader.time_range(trial_id);
@@ -637,13 +665,7 @@ ApiResult App::plot_png(std::int64_t id, const std::map<std::string, std::string
                                                      std::span<const PlotSignal>(options.signals)));
     PlotAccumulator& acc = *data.back();
     reader.for_each_sample(trial_id, [&](const control::Sample& s) { acc.add(s); });
-    TrialInfo info;
-    info.name = trial->name.empty() ? "trial " + std::to_string(trial_id) : trial->name;
-    info.preset = trial->preset;
-    info.estimator = control::to_string(trial->estimator);
-    info.axes = control::regulated_axes(preset_);
-    info.u_unit = preset_.plant.regulator.enabled ? "kPa" : "model units";
-    trials.push_back(PlotTrial{&acc, info});
+    trials.push_back(PlotTrial{&acc, plot_trial_info(*trial, trial_id)});
   }
   try {
     const PlotFigure figure =

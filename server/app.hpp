@@ -16,6 +16,7 @@
 #include "server/api.hpp"
 #include "hardware/hardware_plant.hpp"
 #include "server/control_loop.hpp"
+#include "server/plot.hpp"
 
 namespace softarm::server {
 
@@ -26,7 +27,12 @@ struct AppOptions {
   double time_scale = 1.0;
   int state_rate_hz = 50;
   std::filesystem::path config_path;       // lab.json (plant "hardware")
+  // Trials at least this long keep a decimated copy for plot.png (kPlotSummaryColumns bins),
+  // made in the pass that computes their metrics, so their figure needs no read of the samples.
+  std::int64_t plot_summary_min_samples = 100000;
 };
+
+inline constexpr int kPlotSummaryColumns = 2000;  // figures up to this width use the summary
 
 class App final : public Api {
  public:
@@ -72,6 +78,7 @@ class App final : public Api {
   void finish_trial(const LoopEvent& event);
   void emit(const Json& event);
   Json trial_json(const db::TrialRecord& trial);
+  TrialInfo plot_trial_info(const db::TrialRecord& trial, std::int64_t id) const;
   bool send(const LoopCommand& command);
 
   AppOptions options_;

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <cstdio>
 #include <filesystem>
 #include <limits>
@@ -774,6 +775,59 @@ PlotAccumulator::PlotAccumulator(double t0_s, double t1_s, int columns, std::spa
   }
   bins_per_s_ = t1_s > t0_s ? columns / (t1_s - t0_s) : 0.0;
   bins_.resize(static_cast<std::size_t>(columns) * kSignals);
+}
+
+namespace {
+
+// to_bytes() layout, native byte order (the file stays on the machine that wrote it).
+struct PlotBytesHeader {
+  std::uint32_t magic = 0x31504153;  // "SAP1"; a new layout is a new magic
+  std::uint32_t bin_size = sizeof(PlotAccumulator::Bin);
+  double t0_s = 0.0;
+  double t1_s = 0.0;
+  std::int64_t samples = 0;
+  std::int32_t columns = 0;
+  std::int32_t fmas = 1;
+  std::uint8_t has_true_tip = 0;
+  std::array<std::uint8_t, kAllPlotSignals.size()> keeps{};
+};
+
+}  // namespace
+
+std::vector<std::uint8_t> PlotAccumulator::to_bytes() const {
+  PlotBytesHeader h;
+  h.t0_s = t0_s_;
+  h.t1_s = t1_s_;
+  h.samples = samples_;
+  h.columns = columns_;
+  h.fmas = fmas_;
+  h.has_true_tip = has_true_tip_ ? 1 : 0;
+  for (std::size_t i = 0; i < keeps_.size(); ++i) h.keeps[i] = keeps_[i] ? 1 : 0;
+  std::vector<std::uint8_t> out(sizeof h + bins_.size() * sizeof(Bin));
+  std::memcpy(out.data(), &h, sizeof h);
+  std::memcpy(out.data() + sizeof h, bins_.data(), bins_.size() * sizeof(Bin));
+  return out;
+}
+
+std::optional<PlotAccumulator> PlotAccumulator::from_bytes(std::span<const std::uint8_t> bytes) {
+  PlotBytesHeader h;
+  if (bytes.size() < sizeof h) return std::nullopt;
+  std::memcpy(&h, bytes.data(), sizeof h);
+  const PlotBytesHeader expected;
+  if (h.magic != expected.magic || h.bin_size != sizeof(Bin) || h.columns < 1 || h.columns > kMaxPlotSize_px ||
+      h.fmas < 1 || h.fmas > control::kMaxFmas || !std::isfinite(h.t0_s) || !std::isfinite(h.t1_s) || h.t1_s < h.t0_s)
+    return std::nullopt;
+  const std::size_t bins = static_cast<std::size_t>(h.columns) * kSignals;
+  if (bytes.size() != sizeof h + bins * sizeof(Bin)) return std::nullopt;
+  std::vector<PlotSignal> signals;
+  for (std::size_t i = 0; i < kAllPlotSignals.size(); ++i)
+    if (h.keeps[i] != 0) signals.push_back(static_cast<PlotSignal>(i));  // keeps_ is indexed by the enum
+  PlotAccumulator acc(h.t0_s, h.t1_s, h.columns, signals);
+  acc.samples_ = h.samples;
+  acc.fmas_ = h.fmas;
+  acc.has_true_tip_ = h.has_true_tip != 0;
+  std::memcpy(acc.bins_.data(), bytes.data() + sizeof h, bins * sizeof(Bin));
+  return acc;
 }
 
 double PlotAccumulator::bin_time_s(int column) const noexcept {

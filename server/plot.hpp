@@ -14,6 +14,7 @@
 #include <array>
 #include <cstdint>
 #include <fstream>
+#include <optional>
 #include <span>
 #include <string>
 #include <string_view>
@@ -129,6 +130,12 @@ class PlotAccumulator {
   const Bin& bin(int signal, int column) const noexcept {
     return bins_[static_cast<std::size_t>(column) * kSignals + static_cast<std::size_t>(signal)];
   }
+
+  // The accumulator as bytes, e.g. stored with a finished trial so that its figure needs no pass
+  // over the samples; from_bytes() gives it back, or nullopt for anything to_bytes() of this
+  // version did not write (another layout, truncated, inconsistent).
+  std::vector<std::uint8_t> to_bytes() const;
+  static std::optional<PlotAccumulator> from_bytes(std::span<const std::uint8_t> bytes);
 
  private:
   double t0_s_;

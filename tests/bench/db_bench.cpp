@@ -183,6 +183,39 @@ void BM_PlotPngFromDb(benchmark::State& state) {
 }
 BENCHMARK(BM_PlotPngFromDb)->Arg(1000000)->Iterations(2)->UseRealTime()->Unit(benchmark::kMillisecond);
 
+// The same figure for a finished long trial, from the decimated copy kept with it (what
+// plot.png does for a trial of >= 100k samples): read the blob, restore, render.
+void BM_PlotPngFromSummary(benchmark::State& state) {
+  TempDir dir;
+  db::Database database(dir.file("summary.db"));
+  const std::int64_t trial = database.create_trial(info());
+  const auto rows = state.range(0);
+  server::PlotAccumulator made(0.0, 0.001 * static_cast<double>(rows - 1), 2000);
+  for (std::int64_t seq = 0; seq < rows; ++seq) made.add(make_sample(seq));
+  database.put_trial_blob(trial, "plot_summary", made.to_bytes());
+  server::TrialInfo plot_info;
+  plot_info.name = "bench";
+  plot_info.preset = "fma-2";
+  plot_info.estimator = "integral";
+  double read_s = 0.0, render_s = 0.0;
+  std::size_t blob_bytes = 0;
+  for (auto _ : state) {
+    const auto start = Clock::now();
+    const auto bytes = database.trial_blob(trial, "plot_summary");
+    const std::optional<server::PlotAccumulator> acc = server::PlotAccumulator::from_bytes(*bytes);
+    const auto read = Clock::now();
+    const server::PlotFigure figure = server::render_plot(*acc, plot_info, server::PlotOptions{});
+    benchmark::DoNotOptimize(figure.png.data());
+    read_s += std::chrono::duration<double>(read - start).count();
+    render_s += std::chrono::duration<double>(Clock::now() - read).count();
+    blob_bytes = bytes->size();
+  }
+  state.counters["read_ms"] = benchmark::Counter(read_s * 1e3, benchmark::Counter::kAvgIterations);
+  state.counters["render_encode_ms"] = benchmark::Counter(render_s * 1e3, benchmark::Counter::kAvgIterations);
+  state.counters["summary_kB"] = static_cast<double>(blob_bytes) / 1024.0;
+}
+BENCHMARK(BM_PlotPngFromSummary)->Arg(1000000)->UseRealTime()->Unit(benchmark::kMillisecond);
+
 // A fake control loop at 1 kHz (absolute deadlines) for ~2 s through the writer: dropped must
 // be 0; reports the writer's worst batch latency and the longest a sample waited for its batch.
 void BM_SustainedLogging(benchmark::State& state) {

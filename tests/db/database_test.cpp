@@ -176,10 +176,10 @@ TEST_F(DatabaseTest, NewFileGetsTheSchemaInWalMode) {
   }
   Raw raw(path_);
   EXPECT_EQ(raw.value("PRAGMA journal_mode"), "wal");
-  EXPECT_EQ(raw.value("PRAGMA user_version"), "1");
+  EXPECT_EQ(raw.value("PRAGMA user_version"), "2");
   EXPECT_EQ(raw.value("PRAGMA page_size"), "32768");
   EXPECT_EQ(raw.column("SELECT name FROM sqlite_schema WHERE type = 'table' ORDER BY name"),
-            (std::vector<std::string>{"events", "samples", "trials"}));
+            (std::vector<std::string>{"events", "samples", "trial_blobs", "trials"}));
   // One column per SPEC §6 sample column for two FMAs and the true tip, after the key.
   std::vector<std::string> want = {"trial_id"};
   for (const std::string& c : sample_columns(2, true)) want.push_back(c);
@@ -213,8 +213,8 @@ TEST_F(DatabaseTest, MigratesAHandMadeVersionZeroFile) {
     ASSERT_EQ(raw.value("PRAGMA user_version"), "0");
   }
   Database db(path_);
-  EXPECT_EQ(db.migrations_applied(), 1);
-  EXPECT_EQ(db.schema_version(), 1);
+  EXPECT_EQ(db.migrations_applied(), Database::kSchemaVersion);
+  EXPECT_EQ(db.schema_version(), Database::kSchemaVersion);
   const std::int64_t id = db.create_trial(trial_info("after migration"));
   EXPECT_EQ(db.get_trial(id)->status, TrialStatus::kRunning);
   Raw raw(path_);
@@ -358,6 +358,37 @@ TEST_F(DatabaseTest, SamplesRoundTripThroughForEachSample) {
                       "p23_kpa IS NULL AND true_tip_x_m IS NULL"),
             "40");
   EXPECT_EQ(raw.value("SELECT count(*) FROM samples WHERE trial_id = 4 AND theta2_rad IS NOT NULL"), "40");
+}
+
+TEST_F(DatabaseTest, TrialBlobsAreKeptByNameAndGoWithTheTrial) {
+  Database db(path_);
+  const std::int64_t id = db.create_trial(trial_info("blobs"));
+  const std::vector<std::uint8_t> data = {0, 1, 2, 255, 0, 7};
+  EXPECT_FALSE(db.trial_blob(id, "plot"));
+  EXPECT_TRUE(db.put_trial_blob(id, "plot", data));
+  EXPECT_EQ(db.trial_blob(id, "plot"), data);  // NUL bytes included
+  EXPECT_TRUE(db.put_trial_blob(id, "plot", std::vector<std::uint8_t>{9}));
+  EXPECT_EQ(db.trial_blob(id, "plot"), std::vector<std::uint8_t>{9});
+  EXPECT_FALSE(db.put_trial_blob(id + 50, "plot", data));
+  EXPECT_TRUE(db.delete_trial(id));
+  Raw raw(path_);
+  EXPECT_EQ(raw.value("SELECT count(*) FROM trial_blobs"), "0");
+}
+
+TEST_F(DatabaseTest, AVersionOneFileIsMigratedToTwoWithItsTrials) {
+  {
+    Database db(path_);
+    db.create_trial(trial_info("before"));
+  }
+  {
+    Raw raw(path_);
+    raw.exec("DROP TABLE trial_blobs; PRAGMA user_version = 1;");
+  }
+  Database db(path_);
+  EXPECT_EQ(db.migrations_applied(), 1);
+  EXPECT_EQ(db.schema_version(), 2);
+  EXPECT_EQ(db.list_trials().size(), 1u);
+  EXPECT_TRUE(db.put_trial_blob(1, "plot", std::vector<std::uint8_t>{1, 2}));
 }
 
 TEST_F(DatabaseTest, TimeRangeIsTheFirstAndLastSampleBySeq) {

@@ -92,6 +92,38 @@ TEST(App, TrialWithEachEstimatorIsStoredWithEverySampleAndMetrics) {
   EXPECT_EQ(app.plot_png(99, {}, png).status, 404);
 }
 
+TEST(App, LongTrialsKeepADecimatedCopyForTheirFigure) {
+  TempDir dir;
+  AppOptions options{"fma-1", "sim", dir.path / "t.db", 10.0, 50, {}};
+  options.plot_summary_min_samples = 1500;  // "long" for the test: a 2 s trial has 2000 samples
+  App app(options);
+  TrialRequest request;
+  request.name = "long enough";
+  request.target_m = testing::model_tip(*control::find_preset("fma-1"), 0.6, 0.2);
+  request.duration_s = 2.0;
+  const std::int64_t id = app.post_trial(request).body["id"];
+  ASSERT_FALSE(wait_for_trial_end(app, id, 20s).is_null());
+  request.duration_s = 1.0;  // 1000 samples: no copy
+  const std::int64_t short_id = app.post_trial(request).body["id"];
+  ASSERT_FALSE(wait_for_trial_end(app, short_id, 20s).is_null());
+  db::Database db(dir.path / "t.db");
+  const auto bytes = db.trial_blob(id, "plot_summary");
+  ASSERT_TRUE(bytes);
+  const std::optional<PlotAccumulator> summary = PlotAccumulator::from_bytes(*bytes);
+  ASSERT_TRUE(summary);
+  EXPECT_EQ(summary->samples(), 2000);
+  EXPECT_EQ(summary->columns(), kPlotSummaryColumns);
+  EXPECT_FALSE(db.trial_blob(short_id, "plot_summary"));
+  // The figure from the copy, one wider than the copy (read from the samples), and a comparison
+  // of a long and a short trial all decode.
+  for (const std::map<std::string, std::string>& query :
+       {std::map<std::string, std::string>{}, {{"width", "2400"}}, {{"compare", std::to_string(short_id)}}}) {
+    std::string png;
+    ASSERT_EQ(app.plot_png(id, query, png).status, 200);
+    EXPECT_FALSE(cv::imdecode(std::vector<std::uint8_t>(png.begin(), png.end()), cv::IMREAD_COLOR).empty());
+  }
+}
+
 TEST(App, RefusesBadTargetsAndUnstableGainsUnlessForced) {
   TempDir dir;
   App app(AppOptions{"fma-2", "sim", dir.path / "t.db", 1.0, 50, {}});

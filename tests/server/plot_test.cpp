@@ -215,6 +215,27 @@ TEST(PlotAccumulator, KeepsOnlyTheSignalsAskedFor) {
   }
 }
 
+TEST(PlotAccumulator, BytesGiveBackTheSameAccumulatorAndTheSameFigure) {
+  const PlotAccumulator acc = step_trial(10.0, kTau_s, 2000);
+  const std::vector<std::uint8_t> bytes = acc.to_bytes();
+  const std::optional<PlotAccumulator> back = PlotAccumulator::from_bytes(bytes);
+  ASSERT_TRUE(back);
+  EXPECT_EQ(back->samples(), acc.samples());
+  EXPECT_EQ(back->columns(), 2000);
+  EXPECT_EQ(back->t1_s(), acc.t1_s());
+  for (int c = 0; c < 2000; c += 97) {
+    EXPECT_EQ(back->bin(PlotAccumulator::tip_signal(0), c).min, acc.bin(PlotAccumulator::tip_signal(0), c).min);
+    EXPECT_EQ(back->bin(PlotAccumulator::tip_signal(0), c).last, acc.bin(PlotAccumulator::tip_signal(0), c).last);
+  }
+  EXPECT_EQ(render_plot(*back, x_only("step")).png, render_plot(acc, x_only("step")).png);
+  // anything else is refused, not misread
+  EXPECT_FALSE(PlotAccumulator::from_bytes(std::span(bytes).first(bytes.size() - 1)));
+  std::vector<std::uint8_t> other = bytes;
+  other[0] ^= 0xFF;  // another layout's magic
+  EXPECT_FALSE(PlotAccumulator::from_bytes(other));
+  EXPECT_FALSE(PlotAccumulator::from_bytes({}));
+}
+
 TEST(RenderPlot, StepResponseMovesFromStartTowardsTarget) {
   const PlotAccumulator acc = step_trial(10.0);
   const PlotFigure figure = render_plot(acc, x_only("step"));
