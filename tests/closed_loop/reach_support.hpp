@@ -8,6 +8,7 @@
 #include "control/kinematics.hpp"
 #include "control/presets.hpp"
 #include "server/simulation.hpp"
+#include "tests/closed_loop/model_tip.hpp"
 
 namespace softarm::testing {
 
@@ -41,16 +42,6 @@ inline ReachOutcome run_to(server::RunSpec spec, double band_m) {
   out.final_error_m = error;
   if (error <= band_m) out.settle_s = last_outside_s;
   return out;
-}
-
-// Model tip for joint variables inside the preset's box: reachable by construction.
-inline control::Vec3 model_tip(const control::Preset& preset, double theta1, double phi1, double theta2 = 0.0) {
-  control::JointVars q;
-  q.theta_rad[0] = theta1;
-  q.phi_rad[0] = phi1;
-  q.theta_rad[1] = theta2;
-  q.phi_rad[1] = preset.fixed_phi_rad[1];
-  return control::tip_position(control::chain_model(preset), q);
 }
 
 }  // namespace softarm::testing

@@ -26,6 +26,7 @@
 #include "control/workspace.hpp"
 #include "hardware/hardware_plant.hpp"
 #include "hardware/safety.hpp"
+#include "tests/closed_loop/model_tip.hpp"
 
 namespace softarm::hardware {
 namespace {
@@ -37,16 +38,7 @@ using std::chrono::milliseconds;
 constexpr double kBand_m = 1e-3;
 constexpr double kSettledFor_s = 1.5;   // in the band this long counts as reached for good
 
-// Model tip for joint variables inside the preset's box: reachable by construction (as
-// tests/closed_loop/reach_support.hpp, which needs the server library).
-Vec3 model_tip(const control::Preset& preset, double theta1, double phi1, double theta2 = 0.0) {
-  control::JointVars q;
-  q.theta_rad[0] = theta1;
-  q.phi_rad[0] = phi1;
-  q.theta_rad[1] = theta2;
-  q.phi_rad[1] = preset.fixed_phi_rad[1];
-  return control::tip_position(control::chain_model(preset), q);
-}
+using testing::model_tip;
 
 // Error over the regulated coordinates, as the closed-loop tests measure it.
 double regulated_error(const control::Preset& preset, const Vec3& tip, const Vec3& target) {
