@@ -23,6 +23,7 @@
 #include "hardware/igtl_emulator.hpp"
 
 #include "tests/allocation_counter.hpp"
+#include "tests/hardware/driver_support.hpp"
 
 namespace softarm::hardware {
 namespace {
@@ -31,16 +32,8 @@ using testing::t_allocations;
 
 using namespace std::chrono_literals;
 
-// Polls `condition` every millisecond until it holds or `timeout` passes.
-template <typename Condition>
-bool wait_until(Condition condition, std::chrono::milliseconds timeout = 2000ms) {
-  const auto deadline = SteadyClock::now() + timeout;
-  while (SteadyClock::now() < deadline) {
-    if (condition()) return true;
-    std::this_thread::sleep_for(1ms);
-  }
-  return condition();
-}
+using testing::closed_port;
+using testing::wait_until;
 
 // The emulator serves "Tip2ToTracker" first; the tracker wants "Tip1ToTracker" as FMA 0, so
 // tracker tool i is emulator tool 1 - i.
@@ -70,19 +63,6 @@ bool all_ok(const TrackerFrame& frame) {
     if (frame.tool[i].status != ToolStatus::kOk) return false;
   }
   return frame.tools > 0;
-}
-
-// A port on 127.0.0.1 nobody listens on (bound, read, closed).
-int closed_port() {
-  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
-  sockaddr_in address{};
-  address.sin_family = AF_INET;
-  address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  socklen_t length = sizeof(address);
-  ::bind(fd, reinterpret_cast<sockaddr*>(&address), sizeof(address));
-  ::getsockname(fd, reinterpret_cast<sockaddr*>(&address), &length);
-  ::close(fd);
-  return ntohs(address.sin_port);
 }
 
 class IgtlTrackerTest : public ::testing::Test {

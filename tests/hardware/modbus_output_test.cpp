@@ -25,6 +25,7 @@
 #include "hardware/modbus_emulator.hpp"
 
 #include "tests/allocation_counter.hpp"
+#include "tests/hardware/driver_support.hpp"
 
 namespace softarm::hardware {
 namespace {
@@ -34,16 +35,8 @@ using testing::t_allocations;
 using namespace std::chrono_literals;
 using Registers = std::vector<std::uint16_t>;
 
-// Polls `condition` every millisecond until it holds or `timeout` passes.
-template <typename Condition>
-bool wait_until(Condition condition, std::chrono::milliseconds timeout = 2000ms) {
-  const auto deadline = SteadyClock::now() + timeout;
-  while (SteadyClock::now() < deadline) {
-    if (condition()) return true;
-    std::this_thread::sleep_for(1ms);
-  }
-  return condition();
-}
+using testing::closed_port;
+using testing::wait_until;
 
 ChamberPressures uniform(double kpa) {
   ChamberPressures p{};
@@ -68,18 +61,6 @@ std::vector<ModbusChannel> six_channels() {
     }
   }
   return channels;
-}
-
-int closed_port() {
-  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
-  sockaddr_in address{};
-  address.sin_family = AF_INET;
-  address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  socklen_t length = sizeof(address);
-  ::bind(fd, reinterpret_cast<sockaddr*>(&address), sizeof(address));
-  ::getsockname(fd, reinterpret_cast<sockaddr*>(&address), &length);
-  ::close(fd);
-  return ntohs(address.sin_port);
 }
 
 class ModbusOutputTest : public ::testing::Test {
