@@ -100,9 +100,10 @@ PlantStatus SafePlant::write(Seconds now, Seconds period, const control::Command
     vent(now, period);
     return PlantStatus::kFault;
   }
-  if (state == SafetyState::kOk) {
+  {
+    // Holding (stale tracker) keeps the pressures, but a fall (e-stop, vent) always goes through.
     const double dt = period.count() > 0.0 && std::isfinite(period.count()) ? period.count() : 0.0;
-    const double rise = limits_.slew_kpa_per_s * dt;
+    const double rise = state == SafetyState::kOk ? limits_.slew_kpa_per_s * dt : 0.0;
     for (int j = 0; j < applied_.fmas; ++j) {
       control::FmaCommand& a = applied_.fma[j];
       const control::FmaCommand& c = cmd.fma[j];
@@ -121,11 +122,12 @@ PlantStatus SafePlant::write(Seconds now, Seconds period, const control::Command
       }
     }
   }
-  // kHold: applied_ stays as it was.
   const PlantStatus status = inner_->write(now, period, applied_);
   if (status == PlantStatus::kFault) {
+    // The plant reports its own actuator error and has vented already; the next writes vent.
     latch(FaultCode::kActuator);
-    vent(now, period);
+    applied_ = control::Command{};
+    applied_.fmas = std::clamp(cmd.fmas, 1, control::kMaxFmas);
     return PlantStatus::kFault;
   }
   return status;

@@ -45,7 +45,12 @@ ControlLoop::~ControlLoop() { stop(); }
 
 void ControlLoop::start() {
   if (running_.exchange(true)) return;
-  plant_->activate();
+  try {
+    plant_->activate();
+  } catch (...) {
+    running_ = false;  // a later start() tries again
+    throw;
+  }
   // The regulator starts from a measurement: a real tracker needs a moment for its first frame.
   const auto first_frame_deadline = Clock::now() + std::chrono::seconds(3);
   // (Asked of the plant itself: the safety layer would call the wait a lost tracker.)
@@ -61,7 +66,6 @@ void ControlLoop::start() {
     }
     std::this_thread::sleep_for(std::chrono::milliseconds(5));
   }
-  plant_->reset_fault();
   regulator_->reset(measurement_);
   regulator_->set_target(control::rest_tip(preset_));
   thread_ = std::thread([this] { run(); });

@@ -99,16 +99,31 @@ TEST(Safety, StaleFramesHoldThePressuresAndMarkTheMeasurement) {
   f.tick(command(80.0, 20.0));
   EXPECT_FALSE(f.m.hold);
   f.plant->frame_age_s = 0.15;  // > 100 ms: hold
-  f.tick(command(200.0, 0.0));
+  f.tick(command(200.0, 10.0));
   EXPECT_TRUE(f.m.hold);
   EXPECT_EQ(f.safe->state(), SafetyState::kHold);
-  EXPECT_EQ(f.last()[0], 80.0);  // held, not the new command
-  EXPECT_EQ(f.last()[1], 20.0);
+  EXPECT_EQ(f.last()[0], 80.0);  // held: no rise on stale frames
+  EXPECT_EQ(f.last()[1], 10.0);  // a fall is always allowed (venting)
   f.plant->frame_age_s = 0.02;  // fresh again: commands apply
   f.tick(command(60.0));
   EXPECT_FALSE(f.m.hold);
   EXPECT_EQ(f.safe->state(), SafetyState::kOk);
   EXPECT_EQ(f.last()[0], 60.0);
+}
+
+TEST(Safety, AnEstopDuringAHoldVentsAtOnce) {
+  SafetyLimits limits;
+  limits.slew_kpa_per_s = 1e9;
+  Fixture f(limits);
+  f.tick(command(80.0, 20.0));
+  f.plant->frame_age_s = 0.15;  // hold
+  f.tick(command(80.0, 20.0));
+  ASSERT_EQ(f.safe->state(), SafetyState::kHold);
+  f.tick(command(0.0, 0.0));  // the loop's e-stop: every chamber at 0
+  EXPECT_EQ(f.last()[0], 0.0);
+  EXPECT_EQ(f.last()[1], 0.0);
+  f.tick(command(90.0, 30.0));  // but nothing rises while the frames are stale
+  EXPECT_EQ(f.last()[0], 0.0);
 }
 
 TEST(Safety, ALostTrackerVentsAndLatchesAFaultUntilReset) {
@@ -137,7 +152,8 @@ TEST(Safety, AnActuatorErrorVentsAndFaults) {
   f.plant->write_status = PlantStatus::kFault;
   EXPECT_EQ(f.tick(command(1.0)), PlantStatus::kFault);
   EXPECT_EQ(f.safe->fault(), FaultCode::kActuator);
-  // the vent after the failed write
+  // latched: every later write vents, whatever is commanded
+  EXPECT_EQ(f.tick(command(1.0)), PlantStatus::kFault);
   EXPECT_EQ(f.last()[0], 0.0);
 }
 
