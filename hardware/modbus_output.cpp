@@ -113,17 +113,8 @@ void ModbusOutput::start() {
     fail(prefix + "writing zeros to registers " + range_text(first_, span_) + ": " + modbus_strerror(errno));
   }
   counters_.frames.fetch_add(1, std::memory_order_relaxed);
-  if (config_.readback == ReadbackRegisters::kNone) {
-    publish_readback(raw_);
-  } else {
-    const int rc = config_.readback == ReadbackRegisters::kHolding
-                       ? modbus_read_registers(ctx_, config_.readback_base, span_, read_.data())
-                       : modbus_read_input_registers(ctx_, config_.readback_base, span_, read_.data());
-    if (rc == -1) {
-      fail(prefix + "reading back registers " + range_text(config_.readback_base, span_) + ": " +
-           modbus_strerror(errno));
-    }
-    publish_readback(read_);
+  if (read_back() == -1) {
+    fail(prefix + "reading back registers " + range_text(config_.readback_base, span_) + ": " + modbus_strerror(errno));
   }
   retry_ = false;
   watchdog_active_ = false;
@@ -240,6 +231,20 @@ int ModbusOutput::write_registers() noexcept {
   return modbus_write_registers(ctx_, first_, span_, raw_.data());
 }
 
+int ModbusOutput::read_back() noexcept {
+  // Without read-back the values just written stand for what the outputs do.
+  if (config_.readback == ReadbackRegisters::kNone) {
+    publish_readback(raw_);
+    return 0;
+  }
+  const int rc = config_.readback == ReadbackRegisters::kHolding
+                     ? modbus_read_registers(ctx_, config_.readback_base, span_, read_.data())
+                     : modbus_read_input_registers(ctx_, config_.readback_base, span_, read_.data());
+  if (rc == -1) return -1;
+  publish_readback(read_);
+  return rc;
+}
+
 void ModbusOutput::publish_readback(const std::vector<std::uint16_t>& raw) noexcept {
   Readback& slot = readbacks_.back();
   slot.kpa = {};
@@ -279,18 +284,10 @@ bool ModbusOutput::write_cycle() {
     return connected_;
   }
   counters_.frames.fetch_add(1, std::memory_order_relaxed);
-  if (config_.readback == ReadbackRegisters::kNone) {
-    publish_readback(raw_);
-  } else {
-    const int rc = config_.readback == ReadbackRegisters::kHolding
-                       ? modbus_read_registers(ctx_, config_.readback_base, span_, read_.data())
-                       : modbus_read_input_registers(ctx_, config_.readback_base, span_, read_.data());
-    if (rc == -1) {
-      const int error = errno;
-      handle_error(error, "read back registers " + range_text(config_.readback_base, span_));
-      return connected_;
-    }
-    publish_readback(read_);
+  if (read_back() == -1) {
+    const int error = errno;
+    handle_error(error, "read back registers " + range_text(config_.readback_base, span_));
+    return connected_;
   }
   retry_ = false;
   health_.store(DeviceHealth::kOk, std::memory_order_release);

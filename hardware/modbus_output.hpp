@@ -123,6 +123,7 @@ class ModbusOutput final : public PressureOutput {
   void fill_zeros() noexcept;
   bool write_cycle();  // false: the link was closed
   int write_registers() noexcept;  // libmodbus rc; errno set on -1
+  int read_back() noexcept;        // read back (or take the written values) and publish; -1 + errno
   void handle_error(int error, const std::string& what);
   void publish_readback(const std::vector<std::uint16_t>& raw) noexcept;
   bool connect();
