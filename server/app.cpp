@@ -238,7 +238,13 @@ void App::finish_trial(const LoopEvent& e) {
     if (summary) plot_summary = summary->to_bytes();
   }
   const double sim_s = static_cast<double>(count) * preset_.control_period_s;
-  const std::string metrics_text = metrics_json(metrics.result(), dropped, sim_s, sim_s / options_.time_scale);
+  double wall_s = sim_s / options_.time_scale;  // a trial this process did not start (not expected)
+  {
+    std::lock_guard lock(mutex_);
+    if (running_trial_ == e.trial_id)
+      wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - running_trial_started_).count();
+  }
+  const std::string metrics_text = metrics_json(metrics.result(), dropped, sim_s, wall_s);
   {
     std::lock_guard lock(db_mutex_);
     db_->finish_trial(e.trial_id, db_status_of(e.code), metrics_text, dropped);
@@ -439,7 +445,7 @@ ApiResult App::post_trial(const TrialRequest& request) {
   info.plant = options_.plant;
   info.estimator = request.estimator;
   info.fmas = preset_.fmas;
-  info.true_tip = true;
+  info.true_tip = options_.plant == "sim";  // only the simulated plant knows its true tip (SPEC §6)
   info.config_json = config.dump();
   std::int64_t id = 0;
   {
@@ -459,6 +465,7 @@ ApiResult App::post_trial(const TrialRequest& request) {
   }
   if (!loop_->send(c)) return api_error(503, "loop_busy", "the control loop did not take the command");
   running_trial_ = id;
+  running_trial_started_ = std::chrono::steady_clock::now();
   estimator_ = request.estimator;
   emit(Json{{"type", "event"}, {"event", "trial"}, {"trial_id", id}, {"status", "running"}, {"name", request.name}});
   return ApiResult{201, Json{{"id", id}}};
@@ -607,8 +614,15 @@ ApiResult App::export_samples(std::int64_t id, std::string_view format,
   if (!reader.get_trial(id)) return api_error(404, "not_found", "no trial " + std::to_string(id));
   ChunkBuf buffer(sink);
   std::ostream out(&buffer);
-  const bool found = format == "csv" ? reader.export_csv(id, out) : reader.export_json(id, out);
-  out.flush();
+  bool found = true;
+  try {
+    found = format == "csv" ? reader.export_csv(id, out) : reader.export_json(id, out);
+    out.flush();
+  } catch (const std::exception&) {
+    // The sink stopped the download (the client went away): the writer's stream failed on
+    // purpose. Anything else is a real error.
+    if (buffer.ok()) throw;
+  }
   if (!found) return api_error(404, "not_found", "no trial " + std::to_string(id));
   return ApiResult{200, Json::object()};
 }

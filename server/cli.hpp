@@ -45,7 +45,7 @@ struct SimulateOptions {
   double duration_s = 0.0;                       // 0 = the preset's default (caller decides)
   std::optional<ForceSpec> force;
   std::string out;                               // CSV file, empty = none
-  std::string db;                                // accepted; the DB arrives with a later issue
+  std::string db;                                // also store the run as a trial here, empty = none
   std::string plot;                              // PNG figure of the run, empty = none
   std::optional<unsigned> seed;                  // tracker noise seed
   bool quiet = false;                            // no progress on stderr

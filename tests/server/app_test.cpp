@@ -36,6 +36,16 @@ Json wait_for_trial_end(App& app, std::int64_t id, std::chrono::seconds timeout)
   return Json();
 }
 
+// The loop takes commands at its next tick: wait for the state to show it.
+bool wait_for_mode(App& app, const std::string& mode, std::chrono::seconds timeout) {
+  const auto end = std::chrono::steady_clock::now() + timeout;
+  while (std::chrono::steady_clock::now() < end) {
+    if (app.state()["mode"] == mode) return true;
+    std::this_thread::sleep_for(5ms);
+  }
+  return false;
+}
+
 TEST(App, TrialWithEachEstimatorIsStoredWithEverySampleAndMetrics) {
   TempDir dir;
   App app(AppOptions{"fma-1", "sim", dir.path / "t.db", 10.0, 50, {}});
@@ -77,6 +87,10 @@ TEST(App, TrialWithEachEstimatorIsStoredWithEverySampleAndMetrics) {
       ++expect;
     }
     EXPECT_EQ(expect, 8000);
+    // A client that goes away after the first chunk stops the download without an error.
+    int chunks = 0;
+    EXPECT_EQ(app.export_samples(id, "csv", [&](std::string_view) { return ++chunks < 1; }).status, 200);
+    EXPECT_EQ(chunks, 1);
   }
   EXPECT_EQ(app.list_trials().body["trials"].size(), 2u);
   // the figure of one trial and the comparison of both decode as PNGs of the asked size
@@ -203,14 +217,12 @@ TEST(App, EstopVentsStopsTheTrialAndNeedsAReset) {
   EXPECT_EQ(app.post_estop().status, 200);
   const Json trial = wait_for_trial_end(app, started.body["id"], 5s);
   EXPECT_EQ(trial["status"], "estop");
-  std::this_thread::sleep_for(50ms);
+  EXPECT_TRUE(wait_for_mode(app, "estop", 2s));
   const Json state = app.state();
-  EXPECT_EQ(state["mode"], "estop");
   for (const auto& p : state["segments"][0]["pressure_kpa"]) EXPECT_EQ(p.get<double>(), 0.0);
   EXPECT_EQ(app.post_trial(request).status, 409);
   EXPECT_EQ(app.post_estop_reset().status, 200);
-  std::this_thread::sleep_for(50ms);
-  EXPECT_EQ(app.state()["mode"], "idle");
+  EXPECT_TRUE(wait_for_mode(app, "idle", 2s));
   std::lock_guard lock(m);
   EXPECT_NE(std::find(events.begin(), events.end(), "estop"), events.end());
   EXPECT_NE(std::find(events.begin(), events.end(), "trial"), events.end());

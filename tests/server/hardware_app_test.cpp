@@ -131,7 +131,7 @@ TEST(HardwareInTheLoop, Fma1ThroughNdiReachesTheTargetThenAStalledTrackerHoldsFa
   // Once frames flow again, a reset recovers and the next trial reaches its target.
   std::this_thread::sleep_for(1200ms);
   ASSERT_EQ(rig.app->post_estop_reset().status, 200);
-  std::this_thread::sleep_for(100ms);
+  for (int i = 0; i < 200 && rig.app->state()["mode"] != "idle"; ++i) std::this_thread::sleep_for(10ms);
   state = rig.app->state();
   EXPECT_EQ(state["mode"], "idle");
   EXPECT_EQ(state["safety"], "ok");
@@ -144,6 +144,15 @@ TEST(HardwareInTheLoop, Fma1ThroughNdiReachesTheTargetThenAStalledTrackerHoldsFa
   const std::int64_t second = again.body["id"];
   for (int i = 0; i < 100 && rig.trial(second)["status"] == "running"; ++i) std::this_thread::sleep_for(10ms);
   EXPECT_EQ(rig.trial(second)["status"], "estop");
+  // The hardware plant has no true tip: its trials have only the SPEC columns.
+  std::string csv;
+  ASSERT_EQ(rig.app->export_samples(id, "csv", [&](std::string_view chunk) {
+    csv.append(chunk);
+    return csv.size() < 4096;
+  }).status, 200);
+  const std::string header = csv.substr(0, csv.find('\n'));
+  EXPECT_EQ(header.find("true_tip"), std::string::npos) << header;
+  EXPECT_NE(header.find("p13_kpa"), std::string::npos) << header;
 }
 
 TEST(HardwareInTheLoop, Fma2ThroughOpenIgtLinkReachesTheTarget) {

@@ -133,6 +133,9 @@ TEST(LabFlow, TrialsWithBothEstimatorsOverHttpAndTheStream) {
     EXPECT_EQ(metrics["samples"], samples);
     EXPECT_EQ(metrics["dropped_samples"], 0);
     EXPECT_LT(metrics["x"]["final_error_m"].get<double>(), 1e-3);
+    // measured on the wall clock: the plant ran at most kTimeScale times faster
+    EXPECT_GT(metrics["wall_time_s"].get<double>(), 0.0);
+    EXPECT_LE(metrics["realtime_factor"].get<double>(), kTimeScale * 1.05);
 
     // CSV: the SPEC's columns in order, then the true tip; every tick from seq 0 without a gap;
     // the target columns show the first target, then the second.
