@@ -59,6 +59,28 @@ db::TrialInfo info() {
   return i;
 }
 
+// A trial of `rows` samples, stored in transactions of 10 000.
+std::int64_t stored_trial(db::Database& database, std::int64_t rows) {
+  const std::int64_t trial = database.create_trial(info());
+  std::vector<control::Sample> batch;
+  for (std::int64_t seq = 0; seq < rows; ++seq) {
+    batch.push_back(make_sample(seq));
+    if (batch.size() == 10000 || seq + 1 == rows) {
+      database.insert_samples(trial, batch);
+      batch.clear();
+    }
+  }
+  return trial;
+}
+
+server::TrialInfo plot_info() {
+  server::TrialInfo info;
+  info.name = "bench";
+  info.preset = "fma-2";
+  info.estimator = "integral";
+  return info;
+}
+
 // Counts the bytes of an export and throws them away.
 class NullBuffer : public std::streambuf {
  public:
@@ -95,16 +117,8 @@ BENCHMARK(BM_BulkInsert)->Arg(100)->Arg(1000)->Arg(10000)->UseRealTime()->Unit(b
 void BM_CsvExportFromDb(benchmark::State& state) {
   TempDir dir;
   db::Database database(dir.file("export.db"));
-  const std::int64_t trial = database.create_trial(info());
   const auto rows = state.range(0);
-  std::vector<control::Sample> batch;
-  for (std::int64_t seq = 0; seq < rows; ++seq) {
-    batch.push_back(make_sample(seq));
-    if (batch.size() == 10000 || seq + 1 == rows) {
-      database.insert_samples(trial, batch);
-      batch.clear();
-    }
-  }
+  const std::int64_t trial = stored_trial(database, rows);
   NullBuffer sink;
   std::ostream out(&sink);
   for (auto _ : state) database.export_csv(trial, out);
@@ -116,11 +130,8 @@ BENCHMARK(BM_CsvExportFromDb)->Arg(100000)->UseRealTime()->Unit(benchmark::kMill
 void BM_JsonExportFromDb(benchmark::State& state) {
   TempDir dir;
   db::Database database(dir.file("export.db"));
-  const std::int64_t trial = database.create_trial(info());
   const auto rows = state.range(0);
-  std::vector<control::Sample> batch;
-  for (std::int64_t seq = 0; seq < rows; ++seq) batch.push_back(make_sample(seq));
-  database.insert_samples(trial, batch);
+  const std::int64_t trial = stored_trial(database, rows);
   NullBuffer sink;
   std::ostream out(&sink);
   for (auto _ : state) database.export_json(trial, out);
@@ -132,11 +143,8 @@ BENCHMARK(BM_JsonExportFromDb)->Arg(100000)->UseRealTime()->Unit(benchmark::kMil
 void BM_ForEachSample(benchmark::State& state) {
   TempDir dir;
   db::Database database(dir.file("read.db"));
-  const std::int64_t trial = database.create_trial(info());
   const auto rows = state.range(0);
-  std::vector<control::Sample> batch;
-  for (std::int64_t seq = 0; seq < rows; ++seq) batch.push_back(make_sample(seq));
-  database.insert_samples(trial, batch);
+  const std::int64_t trial = stored_trial(database, rows);
   double sum = 0.0;
   for (auto _ : state) database.for_each_sample(trial, [&](const control::Sample& s) { sum += s.tip_m.x(); });
   benchmark::DoNotOptimize(sum);
@@ -150,21 +158,9 @@ BENCHMARK(BM_ForEachSample)->Arg(100000)->UseRealTime()->Unit(benchmark::kMillis
 void BM_PlotPngFromDb(benchmark::State& state) {
   TempDir dir;
   db::Database database(dir.file("plot.db"));
-  const std::int64_t trial = database.create_trial(info());
   const auto rows = state.range(0);
-  std::vector<control::Sample> batch;
-  for (std::int64_t seq = 0; seq < rows; ++seq) {
-    batch.push_back(make_sample(seq));
-    if (batch.size() == 10000 || seq + 1 == rows) {
-      database.insert_samples(trial, batch);
-      batch.clear();
-    }
-  }
+  const std::int64_t trial = stored_trial(database, rows);
   server::PlotOptions options;
-  server::TrialInfo plot_info;
-  plot_info.name = "bench";
-  plot_info.preset = "fma-2";
-  plot_info.estimator = "integral";
   double read_s = 0.0, render_s = 0.0;
   for (auto _ : state) {
     const auto start = Clock::now();
@@ -172,7 +168,7 @@ void BM_PlotPngFromDb(benchmark::State& state) {
     server::PlotAccumulator acc(range->first, range->second, options.width_px, options.signals);
     database.for_each_sample(trial, [&](const control::Sample& s) { acc.add(s); });
     const auto read = Clock::now();
-    const server::PlotFigure figure = server::render_plot(acc, plot_info, options);
+    const server::PlotFigure figure = server::render_plot(acc, plot_info(), options);
     benchmark::DoNotOptimize(figure.png.data());
     read_s += std::chrono::duration<double>(read - start).count();
     render_s += std::chrono::duration<double>(Clock::now() - read).count();
@@ -193,10 +189,6 @@ void BM_PlotPngFromSummary(benchmark::State& state) {
   server::PlotAccumulator made(0.0, 0.001 * static_cast<double>(rows - 1), 2000);
   for (std::int64_t seq = 0; seq < rows; ++seq) made.add(make_sample(seq));
   database.put_trial_blob(trial, "plot_summary", made.to_bytes());
-  server::TrialInfo plot_info;
-  plot_info.name = "bench";
-  plot_info.preset = "fma-2";
-  plot_info.estimator = "integral";
   double read_s = 0.0, render_s = 0.0;
   std::size_t blob_bytes = 0;
   for (auto _ : state) {
@@ -204,7 +196,7 @@ void BM_PlotPngFromSummary(benchmark::State& state) {
     const auto bytes = database.trial_blob(trial, "plot_summary");
     const std::optional<server::PlotAccumulator> acc = server::PlotAccumulator::from_bytes(*bytes);
     const auto read = Clock::now();
-    const server::PlotFigure figure = server::render_plot(*acc, plot_info, server::PlotOptions{});
+    const server::PlotFigure figure = server::render_plot(*acc, plot_info(), server::PlotOptions{});
     benchmark::DoNotOptimize(figure.png.data());
     read_s += std::chrono::duration<double>(read - start).count();
     render_s += std::chrono::duration<double>(Clock::now() - read).count();

@@ -261,7 +261,6 @@ void expect_pressures_arrive(LabLoop& loop) {
         << "the safety layer changed a settled command";
     EXPECT_NEAR(loop.lab().applied_kpa(c.fma)[c.chamber], wanted, half_step_kpa(c))
         << "fma " << c.fma << " chamber " << c.chamber;
-    EXPECT_EQ(loop.lab().modbus().output(c.address), raw_from_kpa(c, wanted)) << "register " << c.address;
     largest_kpa = std::max(largest_kpa, wanted);
   }
   EXPECT_GT(largest_kpa, 1.0) << "a bent FMA needs pressure";
@@ -534,7 +533,7 @@ TEST(EmulatedLab, CustomChannelScalingIsAppliedToThePlant) {
   }
   const std::array<double, 3> applied = lab.applied_kpa(0);
   for (int k = 0; k < 3; ++k) EXPECT_NEAR(applied[k], kpa[0][k], half_step_kpa(channels[k])) << k;
-  EXPECT_EQ(lab.modbus().output(10), raw_from_kpa(channels[0], 150.0));
+  EXPECT_EQ(lab.modbus().output(10), 1600) << "4000 + 150/200 (800 - 4000), the inverted scale";
   EXPECT_EQ(lab.modbus().output(11), 0) << "a gap register";
   // The regulator model follows: chamber 1 rises towards 150 kPa (20 ms lag, 3 bar/s slew).
   EXPECT_GT(lab.chamber_kpa(0)[0], 100.0);

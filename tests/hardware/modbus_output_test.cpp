@@ -38,6 +38,17 @@ using Registers = std::vector<std::uint16_t>;
 using testing::closed_port;
 using testing::wait_until;
 
+// The DeviceError start() throws ("" and a test failure if it does not throw).
+std::string start_error(ModbusOutput& output) {
+  try {
+    output.start();
+  } catch (const DeviceError& error) {
+    return error.what();
+  }
+  ADD_FAILURE() << "start() returned";
+  return "";
+}
+
 ChamberPressures uniform(double kpa) {
   ChamberPressures p{};
   for (auto& fma : p) fma.fill(kpa);
@@ -420,14 +431,9 @@ TEST_F(ModbusOutputTest, StartAgainstAClosedPortThrowsNamingHostAndPort) {
   ModbusConfig config = output_config();
   config.port = closed_port();
   ModbusOutput output(config);
-  try {
-    output.start();
-    FAIL() << "start() returned";
-  } catch (const DeviceError& error) {
-    const std::string message = error.what();
-    EXPECT_NE(message.find("127.0.0.1:" + std::to_string(config.port)), std::string::npos) << message;
-    EXPECT_NE(message.find(modbus_strerror(ECONNREFUSED)), std::string::npos) << message;
-  }
+  const std::string message = start_error(output);
+  EXPECT_NE(message.find("127.0.0.1:" + std::to_string(config.port)), std::string::npos) << message;
+  EXPECT_NE(message.find(modbus_strerror(ECONNREFUSED)), std::string::npos) << message;
   EXPECT_EQ(output.health(), DeviceHealth::kStopped);
   output.stop();
 }
@@ -436,15 +442,10 @@ TEST_F(ModbusOutputTest, StartThrowsWhenTheDeviceRefusesTheRegisters) {
   ModbusConfig config = output_config();
   for (ModbusChannel& c : config.channels) c.address += 100;  // the emulator maps 0..7 only
   ModbusOutput output(config);
-  try {
-    output.start();
-    FAIL() << "start() returned";
-  } catch (const DeviceError& error) {
-    const std::string message = error.what();
-    EXPECT_NE(message.find("127.0.0.1:" + std::to_string(config.port)), std::string::npos) << message;
-    EXPECT_NE(message.find(modbus_strerror(EMBXILADD)), std::string::npos) << message;
-    EXPECT_NE(message.find("100..105"), std::string::npos) << message;
-  }
+  const std::string message = start_error(output);
+  EXPECT_NE(message.find("127.0.0.1:" + std::to_string(config.port)), std::string::npos) << message;
+  EXPECT_NE(message.find(modbus_strerror(EMBXILADD)), std::string::npos) << message;
+  EXPECT_NE(message.find("100..105"), std::string::npos) << message;
   EXPECT_EQ(output.health(), DeviceHealth::kStopped);
   EXPECT_GE(emulator_->exceptions_sent(), 1u);
 }

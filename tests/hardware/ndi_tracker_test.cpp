@@ -15,22 +15,14 @@
 #include "hardware/ndi_emulator.hpp"
 #include "hardware/ndi_protocol.hpp"
 #include "hardware/serial_port.hpp"
+#include "tests/hardware/driver_support.hpp"
 
 namespace softarm::hardware {
 namespace {
 
 using namespace std::chrono_literals;
 using Clock = std::chrono::steady_clock;
-
-template <typename Pred>
-bool wait_until(Pred pred, std::chrono::milliseconds timeout) {
-  const auto deadline = Clock::now() + timeout;
-  while (Clock::now() < deadline) {
-    if (pred()) return true;
-    std::this_thread::sleep_for(1ms);
-  }
-  return pred();
-}
+using testing::wait_until;
 
 NdiConfig config_for(const NdiEmulator& emulator) {
   NdiConfig config;

@@ -59,10 +59,14 @@ TEST(EmulateCli, ServeOnTheEmulatedLabReachesATargetThroughTheDrivers) {
   const auto config = dir.file("lab-emulated.json");
   EmulateProcess emulate({"--preset", "fma-1", "--write-config", config.string()}, dir.file("emulate.log"));
   ASSERT_GT(emulate.pid, 0);
-  for (int i = 0; i < 200 && !std::filesystem::exists(config); ++i) std::this_thread::sleep_for(25ms);
-  std::this_thread::sleep_for(100ms);  // the file is written in one go; let it close
-  ASSERT_TRUE(std::filesystem::exists(config));
-  const Json lab = Json::parse(std::ifstream(config));
+  // Until the whole file is there: it parses.
+  Json lab;
+  for (int i = 0; i < 200 && lab.is_null(); ++i) {
+    std::this_thread::sleep_for(25ms);
+    lab = Json::parse(std::ifstream(config), nullptr, false);
+    if (lab.is_discarded()) lab = Json();
+  }
+  ASSERT_FALSE(lab.is_null()) << "softarm emulate wrote no lab.json";
   EXPECT_EQ(lab["tracker"]["driver"], "ndi");
   EXPECT_EQ(lab["pressure"]["channels"].size(), 3u);
 
