@@ -80,7 +80,11 @@ PlantStatus SafePlant::read(Seconds now, Seconds period, control::Measurement& o
     latch(FaultCode::kTrackerLost);
     return PlantStatus::kFault;
   }
-  const bool stale = status == PlantStatus::kStale || out.frame_age_s > limits_.hold_after_s;
+  // Hysteresis: a hold ends below 80 % of hold_after_s, so a frame age hovering at the threshold
+  // does not flood the loop's event ring with hold / hold-ended pairs.
+  const bool holding = state_.load(std::memory_order_relaxed) == SafetyState::kHold;
+  const double threshold_s = holding ? 0.8 * limits_.hold_after_s : limits_.hold_after_s;
+  const bool stale = status == PlantStatus::kStale || out.frame_age_s > threshold_s;
   state_.store(stale ? SafetyState::kHold : SafetyState::kOk, std::memory_order_relaxed);
   out.hold = stale;
   return stale ? PlantStatus::kStale : PlantStatus::kOk;

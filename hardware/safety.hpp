@@ -4,7 +4,8 @@
 // - Chamber pressures are clamped to [0, p_max_kpa] per chamber, and rises are slew-limited;
 //   falls are not (venting is always allowed at once).
 // - No fresh tracker frame for hold_after_s: read() marks the measurement `hold` (the regulator
-//   freezes its estimators and integrators) and write() holds the last applied pressures.
+//   freezes its estimators and integrators) and write() holds the last applied pressures (falls
+//   still pass). The hold ends when the frame age is back under 80 % of hold_after_s.
 // - No fresh frame for fault_after_s, a fault from the plant's read (tracker failed, sim
 //   divergence), an actuator error from its write, or a non-finite pressure: a latched fault;
 //   every chamber is vented and read()/write() return kFault until reset_fault().
