@@ -246,13 +246,14 @@ void App::finish_trial(const LoopEvent& e) {
   }
   const std::string metrics_text = metrics_json(metrics.result(), dropped, sim_s, wall_s);
   {
-    std::lock_guard lock(db_mutex_);
-    db_->finish_trial(e.trial_id, db_status_of(e.code), metrics_text, dropped);
-    if (!plot_summary.empty()) db_->put_trial_blob(e.trial_id, "plot_summary", plot_summary);
-    db_->add_event(e.trial_id, std::string("trial_") + status_of(e.code), "{}", e.t_s);
-  }
-  {
+    // A client that sees the trial finished may start the next one and read its figure at once:
+    // the stored copy goes in first, and the status changes in the database and here together
+    // (mutex_ before db_mutex_, the order post_trial takes them in).
     std::lock_guard lock(mutex_);
+    std::lock_guard db_lock(db_mutex_);
+    if (!plot_summary.empty()) db_->put_trial_blob(e.trial_id, "plot_summary", plot_summary);
+    db_->finish_trial(e.trial_id, db_status_of(e.code), metrics_text, dropped);
+    db_->add_event(e.trial_id, std::string("trial_") + status_of(e.code), "{}", e.t_s);
     if (running_trial_ == e.trial_id) running_trial_ = -1;
     finished_.insert(e.trial_id);
   }

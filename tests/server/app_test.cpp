@@ -115,10 +115,16 @@ TEST(App, LongTrialsKeepADecimatedCopyForTheirFigure) {
   request.name = "long enough";
   request.target_m = testing::model_tip(*control::find_preset("fma-1"), 0.6, 0.2);
   request.duration_s = 2.0;
-  const std::int64_t id = app.post_trial(request).body["id"];
+  const ApiResult started = app.post_trial(request);
+  ASSERT_EQ(started.status, 201) << started.body.dump();
+  const std::int64_t id = started.body["id"];
   ASSERT_FALSE(wait_for_trial_end(app, id, 20s).is_null());
+  // A trial that shows as ended has its copy stored and makes way for the next one at once.
+  EXPECT_TRUE(db::Database(dir.path / "t.db").trial_blob(id, "plot_summary"));
   request.duration_s = 1.0;  // 1000 samples: no copy
-  const std::int64_t short_id = app.post_trial(request).body["id"];
+  const ApiResult started_short = app.post_trial(request);
+  ASSERT_EQ(started_short.status, 201) << started_short.body.dump();
+  const std::int64_t short_id = started_short.body["id"];
   ASSERT_FALSE(wait_for_trial_end(app, short_id, 20s).is_null());
   db::Database db(dir.path / "t.db");
   const auto bytes = db.trial_blob(id, "plot_summary");
