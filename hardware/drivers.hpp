@@ -3,7 +3,7 @@
 // thread; the control loop only ever touches the real-time calls below (noexcept, no allocation,
 // no blocking), which hand data across through lock-free slots (hardware/handoff.hpp).
 //
-// Not copyable, like every hardware object. start() and stop() are not real-time.
+// Not copyable, like every hardware object (Device). start() and stop() are not real-time.
 #pragma once
 
 #include <Eigen/Core>
@@ -11,7 +11,9 @@
 #include <array>
 #include <atomic>
 #include <chrono>
+#include <condition_variable>
 #include <cstdint>
+#include <mutex>
 #include <stdexcept>
 #include <string>
 
@@ -79,12 +81,54 @@ struct DeviceCounters {
   std::atomic<std::uint64_t> skipped{0};       // messages skipped (unknown type, garbage bytes)
 };
 
-class Tracker {
+// What every driver reports, for /metrics, the safety layer and tests: its health, its
+// counters and its last error in words. The driver's own threads set them; any thread reads.
+class Device {
  public:
-  Tracker() = default;
-  Tracker(const Tracker&) = delete;
-  Tracker& operator=(const Tracker&) = delete;
-  virtual ~Tracker() = default;
+  Device() = default;
+  Device(const Device&) = delete;
+  Device& operator=(const Device&) = delete;
+  virtual ~Device() = default;
+
+  // Real-time.
+  DeviceHealth health() const noexcept { return health_.load(std::memory_order_acquire); }
+  const DeviceCounters& counters() const noexcept { return counters_; }
+  // Not real-time: the last error, in words ("" if none).
+  std::string last_error() const;
+  virtual std::string name() const = 0;  // "ndi", "igtl", "modbus"
+
+ protected:
+  void set_health(DeviceHealth health) noexcept { health_.store(health, std::memory_order_release); }
+  void set_error(std::string text);
+
+  DeviceCounters counters_;
+
+ private:
+  std::atomic<DeviceHealth> health_{DeviceHealth::kStopped};
+  mutable std::mutex error_mutex_;
+  std::string last_error_;
+};
+
+// A driver's request to its I/O thread to stop, which the thread can sleep on: request() wakes
+// every sleeper at once.
+class StopSignal {
+ public:
+  void reset() noexcept { flag_.store(false, std::memory_order_release); }  // before the thread starts
+  void request();
+  bool requested() const noexcept { return flag_.load(std::memory_order_acquire); }
+  const std::atomic<bool>& flag() const noexcept { return flag_; }  // for loops that poll
+  // false if a stop was requested before the deadline (or already).
+  bool sleep_until(SteadyClock::time_point deadline);
+  bool sleep_for(SteadyClock::duration duration) { return sleep_until(SteadyClock::now() + duration); }
+
+ private:
+  std::atomic<bool> flag_{false};
+  std::mutex mutex_;
+  std::condition_variable wake_;
+};
+
+class Tracker : public Device {
+ public:
 
   // Not real-time: connect, run the start-up sequence, start the I/O thread. Throws DeviceError.
   virtual void start() = 0;
@@ -93,12 +137,6 @@ class Tracker {
 
   // Real-time: the newest frame. false until the first frame arrived.
   virtual bool latest(TrackerFrame& out) noexcept = 0;
-  // Real-time.
-  virtual DeviceHealth health() const noexcept = 0;
-  virtual const DeviceCounters& counters() const noexcept = 0;
-  // Not real-time: the last error, in words ("" if none).
-  virtual std::string last_error() const = 0;
-  virtual std::string name() const = 0;  // "ndi", "igtl"
 };
 
 // ---------------------------------------------------------------------------------------------
@@ -107,12 +145,8 @@ class Tracker {
 // Chamber pressures in kPa, [fma][chamber]; chambers a preset does not have are 0.
 using ChamberPressures = std::array<std::array<double, control::kChambers>, control::kMaxFmas>;
 
-class PressureOutput {
+class PressureOutput : public Device {
  public:
-  PressureOutput() = default;
-  PressureOutput(const PressureOutput&) = delete;
-  PressureOutput& operator=(const PressureOutput&) = delete;
-  virtual ~PressureOutput() = default;
 
   // Not real-time: connect, zero every output, start the I/O thread. Throws DeviceError.
   virtual void start() = 0;
@@ -127,10 +161,6 @@ class PressureOutput {
   // Real-time: the last read-back (or, without read-back, the last written values); false if
   // none yet.
   virtual bool readback(ChamberPressures& out) noexcept = 0;
-  virtual DeviceHealth health() const noexcept = 0;
-  virtual const DeviceCounters& counters() const noexcept = 0;
-  virtual std::string last_error() const = 0;
-  virtual std::string name() const = 0;  // "modbus"
 };
 
 }  // namespace softarm::hardware

@@ -168,26 +168,22 @@ std::string IgtlTracker::endpoint() const { return config_.host + ":" + std::to_
 
 void IgtlTracker::start() {
   if (thread_.joinable()) return;
-  stop_.store(false, std::memory_order_release);
+  stop_.reset();
   auto link = std::make_unique<Link>();
-  const std::string error = link->connect(config_, stop_);
+  const std::string error = link->connect(config_, stop_.flag());
   if (!error.empty()) {
     const std::string text = "igtl " + endpoint() + ": connect failed: " + error;
     set_error(text);
     throw DeviceError(text);
   }
-  health_.store(DeviceHealth::kOk, std::memory_order_release);
+  set_health(DeviceHealth::kOk);
   thread_ = std::thread([this, first = std::move(link)]() mutable { run(std::move(first)); });
 }
 
 void IgtlTracker::stop() noexcept {
-  {
-    std::lock_guard lock(mutex_);
-    stop_.store(true, std::memory_order_release);
-  }
-  wake_.notify_all();
+  stop_.request();
   if (thread_.joinable()) thread_.join();
-  health_.store(DeviceHealth::kStopped, std::memory_order_release);
+  set_health(DeviceHealth::kStopped);
 }
 
 bool IgtlTracker::latest(TrackerFrame& out) noexcept {
@@ -203,28 +199,13 @@ bool IgtlTracker::latest(TrackerFrame& out) noexcept {
   return true;
 }
 
-std::string IgtlTracker::last_error() const {
-  std::lock_guard lock(error_mutex_);
-  return last_error_;
-}
-
-void IgtlTracker::set_error(std::string text) {
-  std::lock_guard lock(error_mutex_);
-  last_error_ = std::move(text);
-}
-
-bool IgtlTracker::sleep_for(std::chrono::milliseconds duration) {
-  std::unique_lock lock(mutex_);
-  return !wake_.wait_for(lock, duration, [this] { return stop_.load(std::memory_order_acquire); });
-}
-
 void IgtlTracker::run(std::unique_ptr<Link> link) {
   auto backoff = config_.backoff_min;
-  while (!stop_.load(std::memory_order_acquire)) {
+  while (!stop_.requested()) {
     if (!link) {
-      if (!sleep_for(backoff)) break;
+      if (!stop_.sleep_for(backoff)) break;
       auto next = std::make_unique<Link>();
-      const std::string error = next->connect(config_, stop_);
+      const std::string error = next->connect(config_, stop_.flag());
       if (!error.empty()) {
         set_error("igtl " + endpoint() + ": reconnect failed: " + error);
         backoff = std::min(backoff * 2, config_.backoff_max);
@@ -233,7 +214,7 @@ void IgtlTracker::run(std::unique_ptr<Link> link) {
       link = std::move(next);
       backoff = config_.backoff_min;
       counters_.reconnects.fetch_add(1, std::memory_order_relaxed);
-      health_.store(DeviceHealth::kOk, std::memory_order_release);
+      set_health(DeviceHealth::kOk);
       continue;
     }
     const Outcome outcome = read_message(*link);
@@ -244,7 +225,7 @@ void IgtlTracker::run(std::unique_ptr<Link> link) {
       link->error = "no data for " + std::to_string(config_.idle_timeout.count()) + " ms";
     }
     set_error("igtl " + endpoint() + ": " + link->error + "; reconnecting");
-    health_.store(DeviceHealth::kRecovering, std::memory_order_release);
+    set_health(DeviceHealth::kRecovering);
     link.reset();
   }
 }
@@ -253,7 +234,7 @@ IgtlTracker::Outcome IgtlTracker::read_exact(Link& link, void* data, std::size_t
   auto* bytes = static_cast<unsigned char*>(data);
   std::size_t got = 0;
   while (got < size) {
-    if (stop_.load(std::memory_order_acquire)) return Outcome::kStopped;
+    if (stop_.requested()) return Outcome::kStopped;
     // readFully = 0: with readFully = 1, a receive timeout in the middle of a message makes
     // Socket::Receive return -1 and lose the bytes it already had, so a slow server would put
     // the stream out of step. One recv() per call keeps every byte.

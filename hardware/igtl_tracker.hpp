@@ -18,10 +18,8 @@
 #include <array>
 #include <atomic>
 #include <chrono>
-#include <condition_variable>
 #include <cstdint>
 #include <memory>
-#include <mutex>
 #include <string>
 #include <thread>
 #include <vector>
@@ -60,9 +58,6 @@ class IgtlTracker final : public Tracker {
   // Real-time: the newest frame, tools whose transform is older than `staleness` now kMissing.
   // One caller at a time (the control loop): the triple buffer has a single reader.
   bool latest(TrackerFrame& out) noexcept override;
-  DeviceHealth health() const noexcept override { return health_.load(std::memory_order_acquire); }
-  const DeviceCounters& counters() const noexcept override { return counters_; }
-  std::string last_error() const override;
   std::string name() const override { return "igtl"; }
 
   const IgtlConfig& config() const noexcept { return config_; }
@@ -82,14 +77,10 @@ class IgtlTracker final : public Tracker {
   Outcome read_exact(Link& link, void* data, std::size_t size);
   Outcome skip(Link& link, std::uint64_t size);
   void publish(SteadyClock::time_point now) noexcept;
-  bool sleep_for(std::chrono::milliseconds duration);  // false if stop() came first
-  void set_error(std::string text);
   std::string endpoint() const;
 
   IgtlConfig config_;
   int tools_ = 0;
-  DeviceCounters counters_;
-  std::atomic<DeviceHealth> health_{DeviceHealth::kStopped};
   TripleBuffer<Slot> frames_;
 
   // I/O thread only.
@@ -98,11 +89,7 @@ class IgtlTracker final : public Tracker {
   std::uint64_t sequence_ = 0;
 
   std::thread thread_;
-  std::atomic<bool> stop_{false};
-  std::mutex mutex_;  // stop_'s wake-ups
-  std::condition_variable wake_;
-  mutable std::mutex error_mutex_;
-  std::string last_error_;
+  StopSignal stop_;
 };
 
 }  // namespace softarm::hardware

@@ -118,26 +118,22 @@ void ModbusOutput::start() {
   }
   retry_ = false;
   watchdog_active_ = false;
-  health_.store(DeviceHealth::kOk, std::memory_order_release);
-  stop_.store(false, std::memory_order_release);
+  set_health(DeviceHealth::kOk);
+  stop_.reset();
   thread_ = std::thread([this] { run(); });
 }
 
 void ModbusOutput::stop() noexcept {
   // Commands given before stop() do not come back after a restart.
   vent();
-  {
-    std::lock_guard lock(mutex_);
-    stop_.store(true, std::memory_order_release);
-  }
-  wake_.notify_all();
+  stop_.request();
   if (thread_.joinable()) thread_.join();
   if (ctx_ != nullptr) {
     disconnect();
     modbus_free(ctx_);
     ctx_ = nullptr;
   }
-  health_.store(DeviceHealth::kStopped, std::memory_order_release);
+  set_health(DeviceHealth::kStopped);
 }
 
 void ModbusOutput::set(const ChamberPressures& kpa) noexcept {
@@ -160,21 +156,6 @@ bool ModbusOutput::readback(ChamberPressures& out) noexcept {
   if (!latest.valid) return false;
   out = latest.kpa;
   return true;
-}
-
-std::string ModbusOutput::last_error() const {
-  std::lock_guard lock(error_mutex_);
-  return last_error_;
-}
-
-void ModbusOutput::set_error(std::string text) {
-  std::lock_guard lock(error_mutex_);
-  last_error_ = std::move(text);
-}
-
-bool ModbusOutput::sleep_until(SteadyClock::time_point deadline) {
-  std::unique_lock lock(mutex_);
-  return !wake_.wait_until(lock, deadline, [this] { return stop_.load(std::memory_order_acquire); });
 }
 
 bool ModbusOutput::connect() {
@@ -261,7 +242,7 @@ void ModbusOutput::publish_readback(const std::vector<std::uint16_t>& raw) noexc
 
 void ModbusOutput::handle_error(int error, const std::string& what) {
   retry_ = true;
-  health_.store(DeviceHealth::kRecovering, std::memory_order_release);
+  set_health(DeviceHealth::kRecovering);
   const std::string text = "modbus " + endpoint() + ": " + what + ": " + modbus_strerror(error);
   // An exception reply is the device refusing this request; the link itself is fine.
   if (error >= EMBXILFUN && error <= EMBXGTAR) {
@@ -290,16 +271,16 @@ bool ModbusOutput::write_cycle() {
     return connected_;
   }
   retry_ = false;
-  health_.store(DeviceHealth::kOk, std::memory_order_release);
+  set_health(DeviceHealth::kOk);
   return true;
 }
 
 void ModbusOutput::run() {
   auto backoff = config_.backoff_min;
   auto next = SteadyClock::now();
-  while (!stop_.load(std::memory_order_acquire)) {
+  while (!stop_.requested()) {
     if (!connected_) {
-      if (!sleep_until(SteadyClock::now() + backoff)) break;
+      if (!stop_.sleep_for(backoff)) break;
       if (!connect()) {
         backoff = std::min(backoff * 2, config_.backoff_max);
         continue;
@@ -313,7 +294,7 @@ void ModbusOutput::run() {
     next += config_.write_period;
     const auto now = SteadyClock::now();
     if (next < now) next = now;  // overran: no burst of writes to catch up
-    if (!sleep_until(next)) break;
+    if (!stop_.sleep_until(next)) break;
   }
   // Best effort: the regulators must not keep the last pressure after we leave.
   if (!connected_) connect();

@@ -25,9 +25,7 @@
 #include <array>
 #include <atomic>
 #include <chrono>
-#include <condition_variable>
 #include <cstdint>
-#include <mutex>
 #include <string>
 #include <thread>
 #include <vector>
@@ -97,9 +95,6 @@ class ModbusOutput final : public PressureOutput {
   void vent() noexcept override;
   // Real-time; one caller at a time.
   bool readback(ChamberPressures& out) noexcept override;
-  DeviceHealth health() const noexcept override { return health_.load(std::memory_order_acquire); }
-  const DeviceCounters& counters() const noexcept override { return counters_; }
-  std::string last_error() const override;
   std::string name() const override { return "modbus"; }
 
   // Real-time: how often the watchdog zeroed the outputs because set() stopped.
@@ -128,8 +123,6 @@ class ModbusOutput final : public PressureOutput {
   void publish_readback(const std::vector<std::uint16_t>& raw) noexcept;
   bool connect();
   void disconnect() noexcept;
-  bool sleep_until(SteadyClock::time_point deadline);  // false if stop() came first
-  void set_error(std::string text);
   std::string endpoint() const;
 
   ModbusConfig config_;
@@ -137,8 +130,6 @@ class ModbusOutput final : public PressureOutput {
   int span_ = 0;    // registers from first_ to the highest configured address
   std::chrono::nanoseconds watchdog_{};
 
-  DeviceCounters counters_;
-  std::atomic<DeviceHealth> health_{DeviceHealth::kStopped};
   std::atomic<std::uint64_t> watchdog_trips_{0};
 
   // Control side -> I/O thread.
@@ -160,11 +151,7 @@ class ModbusOutput final : public PressureOutput {
   std::vector<int> slot_of_;           // [span_] channel index per register, -1 for a gap
 
   std::thread thread_;
-  std::atomic<bool> stop_{false};
-  std::mutex mutex_;  // stop_'s wake-ups
-  std::condition_variable wake_;
-  mutable std::mutex error_mutex_;
-  std::string last_error_;
+  StopSignal stop_;
 };
 
 }  // namespace softarm::hardware

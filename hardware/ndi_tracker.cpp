@@ -84,16 +84,6 @@ NdiTracker::NdiTracker(NdiConfig config) : config_(std::move(config)) {
 
 NdiTracker::~NdiTracker() { stop(); }
 
-std::string NdiTracker::last_error() const {
-  std::lock_guard lock(error_mutex_);
-  return last_error_;
-}
-
-void NdiTracker::set_error(std::string message) {
-  std::lock_guard lock(error_mutex_);
-  last_error_ = std::move(message);
-}
-
 std::vector<int> NdiTracker::tool_handles() const { return handles_; }
 
 bool NdiTracker::latest(TrackerFrame& out) noexcept {
@@ -341,7 +331,7 @@ void NdiTracker::startup() {
 
 void NdiTracker::start() {
   if (thread_.joinable()) throw DeviceError("NDI: start() while running; stop() first");
-  health_.store(DeviceHealth::kStopped, std::memory_order_release);
+  set_health(DeviceHealth::kStopped);
   handles_.clear();
   try {
     startup();
@@ -352,11 +342,8 @@ void NdiTracker::start() {
   }
   set_error("");
   last_system_status_ = 0;
-  {
-    std::lock_guard lock(wake_mutex_);
-    stop_requested_ = false;
-  }
-  health_.store(DeviceHealth::kOk, std::memory_order_release);
+  stop_.reset();
+  set_health(DeviceHealth::kOk);
   thread_ = std::thread([this] { run(); });
 }
 
@@ -364,11 +351,7 @@ void NdiTracker::start() {
 // Streaming
 
 void NdiTracker::stop() noexcept {
-  {
-    std::lock_guard lock(wake_mutex_);
-    stop_requested_ = true;
-  }
-  wake_.notify_all();
+  stop_.request();
   if (thread_.joinable()) thread_.join();
   try {
     if (port_.is_open()) {
@@ -379,7 +362,7 @@ void NdiTracker::stop() noexcept {
   } catch (...) {
     port_.close();
   }
-  health_.store(DeviceHealth::kStopped, std::memory_order_release);
+  set_health(DeviceHealth::kStopped);
 }
 
 void NdiTracker::run() noexcept {
@@ -389,26 +372,23 @@ void NdiTracker::run() noexcept {
   int failures = 0;
   try {
     for (;;) {
-      {
-        std::unique_lock lock(wake_mutex_);
-        if (wake_.wait_until(lock, next, [this] { return stop_requested_; })) return;
-      }
+      if (!stop_.sleep_until(next)) return;
       // Absolute deadlines keep the rate; after an overrun (a stall) start afresh, no burst.
       next += period;
       if (const auto now = SteadyClock::now(); next < now) next = now;
       if (poll_once()) {
         failures = 0;
-        health_.store(DeviceHealth::kOk, std::memory_order_release);
+        set_health(DeviceHealth::kOk);
       } else if (++failures >= config_.max_consecutive_failures) {
-        health_.store(DeviceHealth::kFailed, std::memory_order_release);
+        set_health(DeviceHealth::kFailed);
         set_error(last_error() + " (" + std::to_string(failures) + " failed polls in a row: gave up)");
         return;
       } else {
-        health_.store(DeviceHealth::kRecovering, std::memory_order_release);
+        set_health(DeviceHealth::kRecovering);
       }
     }
   } catch (...) {  // allocation failure while building a message
-    health_.store(DeviceHealth::kFailed, std::memory_order_release);
+    set_health(DeviceHealth::kFailed);
   }
 }
 

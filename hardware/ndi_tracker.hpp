@@ -22,10 +22,8 @@
 
 #include <atomic>
 #include <chrono>
-#include <condition_variable>
 #include <cstddef>
 #include <cstdint>
-#include <mutex>
 #include <string>
 #include <string_view>
 #include <thread>
@@ -67,9 +65,6 @@ class NdiTracker final : public Tracker {
 
   // One reader at a time (the control loop), as the triple buffer requires.
   bool latest(TrackerFrame& out) noexcept override;
-  DeviceHealth health() const noexcept override { return health_.load(std::memory_order_acquire); }
-  const DeviceCounters& counters() const noexcept override { return counters_; }
-  std::string last_error() const override;
   std::string name() const override { return "ndi"; }
 
   // Not real-time: the handles the tools were bound to at start() (tool order).
@@ -112,26 +107,19 @@ class NdiTracker final : public Tracker {
   void run() noexcept;
   bool poll_once();
   void publish(const ndi::TxReply& reply, SteadyClock::time_point received) noexcept;
-  void set_error(std::string message);
 
   NdiConfig config_;
   SerialPort port_;
   std::vector<int> handles_;  // tool i -> port handle
 
   std::thread thread_;
-  std::mutex wake_mutex_;
-  std::condition_variable wake_;
-  bool stop_requested_ = false;  // guarded by wake_mutex_
+  StopSignal stop_;
 
   TripleBuffer<TrackerFrame> frames_;
   std::uint64_t sequence_ = 0;   // I/O thread only; counts from construction, across restarts
   std::uint16_t last_system_status_ = 0;
   ndi::TxReply tx_{};            // the I/O thread's parse target (large: kept off the stack)
   std::string line_;             // the I/O thread's read buffer, reused
-  std::atomic<DeviceHealth> health_{DeviceHealth::kStopped};
-  DeviceCounters counters_;
-  mutable std::mutex error_mutex_;
-  std::string last_error_;
 };
 
 }  // namespace softarm::hardware
