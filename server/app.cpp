@@ -178,7 +178,12 @@ void App::event_thread() {
         Json event{{"type", "event"}, {"t_s", e.t_s}};
         Json payload = Json::object();
         switch (e.kind) {
+          case LoopEvent::Kind::kTrialEnded: break;  // above
           case LoopEvent::Kind::kEstop: event["event"] = "estop"; break;
+          case LoopEvent::Kind::kEstopReset:
+            event["event"] = "estop";
+            payload = Json{{"reset", true}};
+            break;
           case LoopEvent::Kind::kFault: {
             const auto code = static_cast<hardware::FaultCode>(e.code);
             event["event"] = "fault";
@@ -193,7 +198,6 @@ void App::event_thread() {
             event["event"] = "safety";
             payload = Json{{"state", "ok"}, {"message", "tracker frames are fresh again"}};
             break;
-          default: event["event"] = "dropped"; break;
         }
         if (e.trial_id >= 0) event["trial_id"] = e.trial_id;
         for (const auto& [key, value] : payload.items()) event[key] = value;
@@ -238,13 +242,7 @@ void App::finish_trial(const LoopEvent& e) {
     if (summary) plot_summary = summary->to_bytes();
   }
   const double sim_s = static_cast<double>(count) * preset_.control_period_s;
-  double wall_s = sim_s / options_.time_scale;  // a trial this process did not start (not expected)
-  {
-    std::lock_guard lock(mutex_);
-    if (running_trial_ == e.trial_id)
-      wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - running_trial_started_).count();
-  }
-  const std::string metrics_text = metrics_json(metrics.result(), dropped, sim_s, wall_s);
+  const std::string metrics_text = metrics_json(metrics.result(), dropped, sim_s, e.wall_s);
   {
     // A client that sees the trial finished may start the next one and read its figure at once:
     // the stored copy goes in first, and the status changes in the database and here together
@@ -255,7 +253,6 @@ void App::finish_trial(const LoopEvent& e) {
     db_->finish_trial(e.trial_id, db_status_of(e.code), metrics_text, dropped);
     db_->add_event(e.trial_id, std::string("trial_") + status_of(e.code), "{}", e.t_s);
     if (running_trial_ == e.trial_id) running_trial_ = -1;
-    finished_.insert(e.trial_id);
   }
   trial_done_.notify_all();
   emit(Json{{"type", "event"}, {"event", "trial"}, {"trial_id", e.trial_id}, {"status", status_of(e.code)},
@@ -466,9 +463,11 @@ ApiResult App::post_trial(const TrialRequest& request) {
   }
   if (!loop_->send(c)) return api_error(503, "loop_busy", "the control loop did not take the command");
   running_trial_ = id;
-  running_trial_started_ = std::chrono::steady_clock::now();
+  const bool switched = estimator_ != request.estimator;
   estimator_ = request.estimator;
   emit(Json{{"type", "event"}, {"event", "trial"}, {"trial_id", id}, {"status", "running"}, {"name", request.name}});
+  if (switched)  // a trial may switch the estimator: clients hear of it as of any other switch
+    emit(Json{{"type", "event"}, {"event", "estimator"}, {"estimator", control::to_string(estimator_)}, {"rbfnn", rbfnn_set_}});
   return ApiResult{201, Json{{"id", id}}};
 }
 
@@ -492,7 +491,7 @@ ApiResult App::stop_trial(std::int64_t id) {
     c.trial_id = id;
     if (!loop_->send(c)) return api_error(503, "loop_busy", "the control loop did not take the command");
     // The metrics are computed from the stored samples once the writer has them all.
-    if (!trial_done_.wait_for(lock, 10s, [&] { return finished_.count(id) > 0; }))
+    if (!trial_done_.wait_for(lock, 10s, [&] { return running_trial_ != id; }))
       return api_error(504, "timeout", "the trial did not end in time");
   }
   return get_trial(id);
@@ -544,9 +543,9 @@ ApiResult App::post_estop() {
 ApiResult App::post_estop_reset() {
   LoopCommand c;
   c.kind = LoopCommand::Kind::kEstopReset;
-  if (!send(c)) return api_error(503, "loop_busy", "the control loop did not take the command");
-  emit(Json{{"type", "event"}, {"event", "estop"}, {"reset", true}});
-  return ApiResult{200, Json{{"mode", "idle"}}};
+  // The loop sends the reset event if it was stopped; the answer gives the mode it left.
+  if (!loop_->send_and_wait(c, 1s)) return api_error(503, "loop_busy", "the control loop did not take the command");
+  return ApiResult{200, Json{{"mode", control::to_string(loop_->state().sample.mode)}}};
 }
 
 std::string App::metrics_text() {

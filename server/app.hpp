@@ -7,7 +7,6 @@
 #include <filesystem>
 #include <memory>
 #include <mutex>
-#include <set>
 #include <thread>
 #include <vector>
 
@@ -98,8 +97,6 @@ class App final : public Api {
   control::EstimatorKind estimator_ = control::EstimatorKind::kIntegral;
   std::string rbfnn_set_ = "default";
   std::int64_t running_trial_ = -1;
-  std::chrono::steady_clock::time_point running_trial_started_{};  // wall clock, for its metrics
-  std::set<std::int64_t> finished_;      // trials whose end the event thread has stored
   std::mutex listeners_mutex_;           // listeners_ only: emit() runs under mutex_ too
   std::vector<std::function<void(const Json&)>> listeners_;
 

@@ -84,7 +84,24 @@ void ControlLoop::stop() {
 
 bool ControlLoop::send(const LoopCommand& command) {
   std::lock_guard lock(send_mutex_);
-  return commands_.push(command);
+  if (!commands_.push(command)) return false;
+  ++sent_;
+  return true;
+}
+
+bool ControlLoop::send_and_wait(const LoopCommand& command, std::chrono::milliseconds timeout) {
+  std::uint64_t mine = 0;
+  {
+    std::lock_guard lock(send_mutex_);
+    if (!commands_.push(command)) return false;
+    mine = ++sent_;
+  }
+  const auto end = Clock::now() + timeout;
+  while (state().commands_applied < mine) {
+    if (Clock::now() > end) return false;
+    std::this_thread::sleep_for(std::chrono::microseconds(200));
+  }
+  return true;
 }
 
 LoopState ControlLoop::state() {
@@ -114,7 +131,6 @@ void ControlLoop::run() noexcept {
 }
 
 void ControlLoop::tick(double period_wall_s) noexcept {
-  period_wall_s_ = period_wall_s;
   ++histogram_[bucket_of(period_wall_s * options_.time_scale)];
   if (ticks_ > 0) {
     const double jitter = std::abs(period_wall_s - preset_.control_period_s / options_.time_scale);
@@ -124,7 +140,10 @@ void ControlLoop::tick(double period_wall_s) noexcept {
   }
   ++ticks_;
   LoopCommand command;
-  while (commands_.pop(command)) apply(command);
+  while (commands_.pop(command)) {
+    apply(command);
+    ++commands_applied_;
+  }
 
   // The simulated plant runs on its own clock, one control period per tick whatever the wall
   // clock did; hardware gets the measured period.
@@ -165,6 +184,7 @@ void ControlLoop::tick(double period_wall_s) noexcept {
   if (trial_id_ >= 0) {
     if (sink_ != nullptr && !sink_->push(trial_id_, s)) ++dropped_;
     ++trial_seq_;
+    trial_wall_s_ += period_wall_s;
     if (trial_ticks_ > 0 && trial_seq_ >= trial_ticks_) end_trial(TrialEnd::kCompleted);
   }
   state.trial_id = trial_id_;
@@ -172,6 +192,8 @@ void ControlLoop::tick(double period_wall_s) noexcept {
   state.ticks = ticks_;
   state.overruns = overruns_;
   state.dropped_samples = dropped_;
+  state.events_dropped = events_dropped_;
+  state.commands_applied = commands_applied_;
   state.period_s = period_wall_s;
   state.rate_hz = period_wall_s > 0.0 ? 1.0 / period_wall_s : 0.0;
   state.frame_age_s = measurement_.frame_age_s;
@@ -196,13 +218,13 @@ void ControlLoop::check_safety() noexcept {
   if (now == hardware::SafetyState::kFault) {
     if (mode_ != control::Mode::kFault) {
       mode_ = control::Mode::kFault;
-      events_.push(LoopEvent{LoopEvent::Kind::kFault, trial_id_, t_s_, static_cast<int>(plant_->fault())});
+      push_event(LoopEvent{LoopEvent::Kind::kFault, trial_id_, t_s_, static_cast<int>(plant_->fault())});
       if (trial_id_ >= 0) end_trial(TrialEnd::kFault);
     }
   } else if (now == hardware::SafetyState::kHold) {
-    events_.push(LoopEvent{LoopEvent::Kind::kHold, trial_id_, t_s_, 0});
+    push_event(LoopEvent{LoopEvent::Kind::kHold, trial_id_, t_s_, 0});
   } else if (was == hardware::SafetyState::kHold) {
-    events_.push(LoopEvent{LoopEvent::Kind::kHoldEnded, trial_id_, t_s_, 0});
+    push_event(LoopEvent{LoopEvent::Kind::kHoldEnded, trial_id_, t_s_, 0});
   }
 }
 
@@ -222,7 +244,7 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
     case Kind::kEstop:
       if (mode_ != control::Mode::kEstop) {
         mode_ = control::Mode::kEstop;
-        events_.push(LoopEvent{LoopEvent::Kind::kEstop, trial_id_, t_s_, 0});
+        push_event(LoopEvent{LoopEvent::Kind::kEstop, trial_id_, t_s_, 0});
         if (trial_id_ >= 0) end_trial(TrialEnd::kEstop);
       }
       break;
@@ -235,6 +257,7 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
         const control::Vec3 target = regulator_->target();
         regulator_->reset(measurement_);
         regulator_->set_target(target);
+        push_event(LoopEvent{LoopEvent::Kind::kEstopReset, -1, t_s_, 0});
       }
       break;
     case Kind::kForce:
@@ -245,7 +268,14 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
       }
       break;
     case Kind::kTrialStart:
-      if (mode_ == control::Mode::kEstop || mode_ == control::Mode::kFault) break;
+      if (mode_ == control::Mode::kEstop || mode_ == control::Mode::kFault) {
+        // Stopped after the API looked: the trial ends before its first sample, so its record
+        // is closed like any other.
+        const TrialEnd how = mode_ == control::Mode::kEstop ? TrialEnd::kEstop : TrialEnd::kFault;
+        push_event(LoopEvent{LoopEvent::Kind::kTrialEnded, c.trial_id, t_s_, static_cast<int>(how)});
+        break;
+      }
+      if (trial_id_ >= 0) end_trial(TrialEnd::kStopped);  // one trial at a time
       if (c.reset && sim_ != nullptr) {
         sim_->reset();
         force_active_ = false;
@@ -257,6 +287,7 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
       if (c.has_joints) regulator_->set_target(c.vec, &c.joints);
       trial_id_ = c.trial_id;
       trial_seq_ = 0;
+      trial_wall_s_ = 0.0;
       dropped_ = 0;
       trial_ticks_ = c.duration_s > 0.0 ? std::llround(c.duration_s / preset_.control_period_s) : 0;
       mode_ = control::Mode::kRunning;
@@ -269,10 +300,19 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
 
 void ControlLoop::end_trial(TrialEnd how) noexcept {
   if (sink_ != nullptr) sink_->trial_ended(trial_id_);
-  events_.push(LoopEvent{LoopEvent::Kind::kTrialEnded, trial_id_, t_s_, static_cast<int>(how)});
+  push_event(LoopEvent{LoopEvent::Kind::kTrialEnded, trial_id_, t_s_, static_cast<int>(how), trial_wall_s_});
   trial_id_ = -1;
   trial_ticks_ = 0;
   if (mode_ == control::Mode::kRunning) mode_ = control::Mode::kIdle;
+}
+
+void ControlLoop::push_event(const LoopEvent& event) noexcept {
+  const bool minor = event.kind == LoopEvent::Kind::kHold || event.kind == LoopEvent::Kind::kHoldEnded;
+  if (minor && events_.size() >= kEventSlots - kReservedEventSlots) {
+    ++events_dropped_;
+    return;
+  }
+  if (!events_.push(event)) ++events_dropped_;
 }
 
 }  // namespace softarm::server

@@ -50,11 +50,12 @@ struct LoopCommand {
 };
 
 struct LoopEvent {
-  enum class Kind : std::uint8_t { kTrialEnded, kEstop, kFault, kDropped, kHold, kHoldEnded };
+  enum class Kind : std::uint8_t { kTrialEnded, kEstop, kEstopReset, kFault, kHold, kHoldEnded };
   Kind kind = Kind::kTrialEnded;
   std::int64_t trial_id = -1;
   double t_s = 0.0;
   int code = 0;                               // trial end status or hardware::FaultCode
+  double wall_s = 0.0;                        // trial ended: the wall-clock time of its ticks
 };
 
 // Trial end statuses carried by LoopEvent::code.
@@ -71,6 +72,8 @@ struct LoopState {
   std::int64_t ticks = 0;
   std::int64_t overruns = 0;                  // missed cycles, skipped
   std::int64_t dropped_samples = 0;           // samples the sink refused (this trial)
+  std::int64_t events_dropped = 0;            // events the (nearly) full event ring could not take
+  std::uint64_t commands_applied = 0;         // commands taken from the ring since start
   double rate_hz = 0.0;                       // from the measured period (wall clock)
   double period_s = 0.0;                      // last measured period (wall clock)
   double frame_age_s = 0.0;
@@ -110,6 +113,9 @@ class ControlLoop {
 
   // Any thread; serialised by a mutex on this (non-real-time) side. False if the ring is full.
   bool send(const LoopCommand& command);
+  // send(), then wait until the loop has applied the command: false if the ring was full or the
+  // loop did not get to it within the timeout.
+  bool send_and_wait(const LoopCommand& command, std::chrono::milliseconds timeout);
   // Any thread: a copy of the newest state.
   LoopState state();
   // One consumer thread: loop events in order.
@@ -123,6 +129,7 @@ class ControlLoop {
   void apply(const LoopCommand& command) noexcept;
   void check_safety() noexcept;  // mode and events from the safety layer's state
   void end_trial(TrialEnd how) noexcept;
+  void push_event(const LoopEvent& event) noexcept;
 
   control::Preset preset_;
   std::unique_ptr<hardware::SafePlant> plant_;  // wraps the plant given to the constructor
@@ -137,7 +144,12 @@ class ControlLoop {
   std::mutex send_mutex_;
   std::mutex read_mutex_;
   hardware::SpscRing<LoopCommand, 256> commands_;
-  hardware::SpscRing<LoopEvent, 256> events_;
+  std::uint64_t sent_ = 0;                    // commands pushed, under send_mutex_
+  static constexpr std::size_t kEventSlots = 256;
+  // Hold events may not take the last of these: a flapping tracker cannot crowd out the trial
+  // end, e-stop or fault events (a handful at most, each needs an operator or a trial).
+  static constexpr std::size_t kReservedEventSlots = 32;
+  hardware::SpscRing<LoopEvent, kEventSlots> events_;
   hardware::TripleBuffer<LoopState> state_;
 
   // loop-thread state
@@ -148,13 +160,15 @@ class ControlLoop {
   std::int64_t trial_id_ = -1;
   std::int64_t trial_seq_ = 0;
   std::int64_t trial_ticks_ = 0;              // samples the trial lasts; 0 = until stopped
+  double trial_wall_s_ = 0.0;                 // wall-clock time of the trial's ticks
   double force_end_s_ = 0.0;
   bool force_active_ = false;
   std::int64_t ticks_ = 0;
   std::int64_t overruns_ = 0;
   hardware::SafetyState safety_ = hardware::SafetyState::kOk;
   std::int64_t dropped_ = 0;
-  double period_wall_s_ = 0.0;
+  std::int64_t events_dropped_ = 0;
+  std::uint64_t commands_applied_ = 0;
   std::array<std::int64_t, kPeriodBuckets> histogram_{};
   double jitter_sum_s_ = 0.0;
   double jitter_square_sum_s2_ = 0.0;

@@ -4,7 +4,9 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <chrono>
+#include <iterator>
 #include <mutex>
 #include <thread>
 #include <vector>
@@ -76,6 +78,9 @@ TEST(ControlLoop, TrialReachesTargetAndEverySampleReachesTheSink) {
   loop->stop();
   ASSERT_TRUE(ended);
   EXPECT_EQ(event.code, static_cast<int>(TrialEnd::kCompleted));
+  // The wall-clock time of its ticks: 6 sim seconds at 5x take 1.2 s, a loaded machine more.
+  EXPECT_GT(event.wall_s, 1.15);
+  EXPECT_LT(event.wall_s, 6.0);
   // 6 s at 1 kHz, seq 0..5999 without gaps, all tagged with the trial
   ASSERT_EQ(sink.seqs.size(), 6000u);
   for (std::size_t i = 0; i < sink.seqs.size(); ++i) {
@@ -111,24 +116,30 @@ TEST(ControlLoop, EstopVentsAndStopsTheTrialUntilReset) {
   const LoopState vented = loop->state();
   for (double p : vented.sample.command[0].pressure_kpa) EXPECT_EQ(p, 0.0);
   EXPECT_EQ(vented.trial_id, -1);
-  // a trial cannot start while e-stopped
+  // A trial cannot start while e-stopped: one that reaches the loop then (the API checked the
+  // mode just before the e-stop) ends at once, so its record is closed.
   start.trial_id = 2;
-  loop->send(start);
-  std::this_thread::sleep_for(50ms);
+  ASSERT_TRUE(loop->send_and_wait(start, 2s));
   EXPECT_EQ(loop->state().trial_id, -1);
   LoopCommand reset;
   reset.kind = LoopCommand::Kind::kEstopReset;
-  loop->send(reset);
-  ASSERT_TRUE(wait_for(*loop, [](const LoopState& s) { return s.sample.mode == control::Mode::kIdle; }, 2s));
-  bool saw_estop = false, saw_end = false;
-  LoopEvent e;
-  while (loop->next_event(e)) {
-    saw_estop |= e.kind == LoopEvent::Kind::kEstop;
-    saw_end |= e.kind == LoopEvent::Kind::kTrialEnded && e.trial_id == 1 && e.code == static_cast<int>(TrialEnd::kEstop);
-  }
+  ASSERT_TRUE(loop->send_and_wait(reset, 2s));
+  EXPECT_EQ(loop->state().sample.mode, control::Mode::kIdle);
+  ASSERT_TRUE(loop->send_and_wait(reset, 2s));  // a reset when not stopped changes nothing
+  std::vector<LoopEvent> events;
+  for (LoopEvent e; loop->next_event(e);) events.push_back(e);
   loop->stop();
-  EXPECT_TRUE(saw_estop);
-  EXPECT_TRUE(saw_end);
+  const auto kind_of = [](const LoopEvent& e) { return e.kind; };
+  std::vector<LoopEvent::Kind> kinds;
+  std::transform(events.begin(), events.end(), std::back_inserter(kinds), kind_of);
+  using K = LoopEvent::Kind;
+  ASSERT_EQ(kinds, (std::vector<K>{K::kEstop, K::kTrialEnded, K::kTrialEnded, K::kEstopReset}));
+  EXPECT_EQ(events[1].trial_id, 1);
+  EXPECT_EQ(events[1].code, static_cast<int>(TrialEnd::kEstop));
+  EXPECT_GT(events[1].wall_s, 0.0);
+  EXPECT_EQ(events[2].trial_id, 2);
+  EXPECT_EQ(events[2].code, static_cast<int>(TrialEnd::kEstop));
+  EXPECT_EQ(events[2].wall_s, 0.0);
 }
 
 TEST(ControlLoop, RefusedSamplesAreCounted) {
