@@ -588,8 +588,12 @@ TEST_F(HttpServerTest, HelloThenStatesAtTheConfiguredRate) {
   ASSERT_GE(arrivals.size(), 10u);
   const double span_s = std::chrono::duration<double>(arrivals.back() - arrivals.front()).count();
   const double rate_hz = static_cast<double>(arrivals.size() - 1) / span_s;
-  EXPECT_NEAR(rate_hz, 50.0, 7.5);  // absolute deadlines; slack for a loaded machine
-  EXPECT_NEAR(calls, 100, 20);  // ~2 s at 50 Hz for two clients, not ~200
+  // Absolute deadlines: never above the 50 Hz asked for; below it only by what a loaded machine
+  // costs (36 Hz seen at a load of 8).
+  EXPECT_LE(rate_hz, 52.5);
+  EXPECT_GE(rate_hz, 25.0);
+  // One state read per tick, shared by both clients: each client gets every one (not ~2x).
+  EXPECT_NEAR(calls, static_cast<int>(arrivals.size()), 3);
 }
 
 TEST_F(HttpServerTest, MessagesAreAnsweredWithTheirId) {
@@ -774,7 +778,10 @@ TEST_F(HttpServerTest, StalledClientIsDroppedWhileOthersKeepTheirRate) {
   ASSERT_GE(arrivals.size(), 10u);
   const double rate_hz = static_cast<double>(arrivals.size() - 1) /
                          std::chrono::duration<double>(arrivals.back() - arrivals.front()).count();
-  EXPECT_NEAR(rate_hz, 50.0, 7.5);  // absolute deadlines; slack for a loaded machine
+  // Absolute deadlines: never above the 50 Hz asked for; below it only by what a loaded machine
+  // costs. The stall itself would show in the longest gap below.
+  EXPECT_LE(rate_hz, 52.5);
+  EXPECT_GE(rate_hz, 25.0);
   std::chrono::steady_clock::duration longest_gap{};
   for (std::size_t i = 1; i < arrivals.size(); ++i) longest_gap = std::max(longest_gap, arrivals[i] - arrivals[i - 1]);
   EXPECT_LT(longest_gap, 400ms);  // a write blocked on the stalled client would show as >= 500 ms
