@@ -81,7 +81,7 @@ Eigen::Vector3d vec3(const Json& v, const std::string& path, double bound) {
 
 void read_ndi(const Json& j, const std::string& path, hardware::NdiConfig& ndi) {
   check_fields(j, path, {"device", "baud", "port_handles", "tools", "reply_timeout_ms", "slow_reply_timeout_ms",
-                         "poll_rate_hz", "soft_reset", "max_consecutive_failures"});
+                         "baud_switch_delay_ms", "poll_rate_hz", "soft_reset", "max_consecutive_failures"});
   ndi.device = text(required(j, path, "device"), path + ".device");
   optional(j, path, "baud", [&](const Json& v, const std::string& p) {
     const int baud = integer(v, p, 9600, 921600);
@@ -112,6 +112,8 @@ void read_ndi(const Json& j, const std::string& path, hardware::NdiConfig& ndi) 
   optional(j, path, "tools", [&](const Json& v, const std::string& p) { ndi.tools = integer(v, p, 0, hardware::kMaxTools); });
   optional(j, path, "reply_timeout_ms", [&](const Json& v, const std::string& p) { ndi.reply_timeout = ms(v, p); });
   optional(j, path, "slow_reply_timeout_ms", [&](const Json& v, const std::string& p) { ndi.slow_reply_timeout = ms(v, p); });
+  optional(j, path, "baud_switch_delay_ms",
+           [&](const Json& v, const std::string& p) { ndi.baud_switch_delay = ms(v, p, 0, 5000); });
   optional(j, path, "poll_rate_hz", [&](const Json& v, const std::string& p) { ndi.poll_rate_hz = number(v, p, 1.0, 100.0); });
   optional(j, path, "soft_reset", [&](const Json& v, const std::string& p) { ndi.soft_reset = boolean(v, p); });
   optional(j, path, "max_consecutive_failures",
@@ -281,6 +283,7 @@ Json lab_config_json(const LabConfig& c) {
                           {"tools", c.ndi.tools},
                           {"reply_timeout_ms", c.ndi.reply_timeout.count()},
                           {"slow_reply_timeout_ms", c.ndi.slow_reply_timeout.count()},
+                          {"baud_switch_delay_ms", c.ndi.baud_switch_delay.count()},
                           {"poll_rate_hz", c.ndi.poll_rate_hz},
                           {"soft_reset", c.ndi.soft_reset},
                           {"max_consecutive_failures", c.ndi.max_consecutive_failures}};
