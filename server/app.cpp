@@ -632,8 +632,10 @@ TrialInfo App::plot_trial_info(const db::TrialRecord& trial, std::int64_t id) co
   info.name = trial.name.empty() ? "trial " + std::to_string(id) : trial.name;
   info.preset = trial.preset;
   info.estimator = control::to_string(trial.estimator);
-  info.axes = control::regulated_axes(preset_);
-  info.u_unit = preset_.plant.regulator.enabled ? "kPa" : "model units";
+  // The trial's own preset: `softarm simulate --db` may have stored one of another preset.
+  const control::Preset preset = control::find_preset(trial.preset).value_or(preset_);
+  info.axes = control::regulated_axes(preset);
+  info.u_unit = preset.plant.regulator.enabled ? "kPa" : "model units";
   return info;
 }
 
@@ -675,7 +677,7 @@ ApiResult App::plot_png(std::int64_t id, const std::map<std::string, std::string
     const std::optional<std::pair<double, double>> range = reader.time_range(trial_id);
     if (!range) return api_error(409, "no_samples", "trial " + std::to_string(trial_id) + " has no samples yet");
     const auto [t0, t1] = *range;
-    data.push_back(std::make_unique<PlotAccumulator>(t0, std::max(t1, t0 + preset_.control_period_s), options.width_px,
+    data.push_back(std::make_unique<PlotAccumulator>(t0, std::max(t1, t0 + 1e-3), options.width_px,
                                                      std::span<const PlotSignal>(options.signals)));
     PlotAccumulator& acc = *data.back();
     reader.for_each_sample(trial_id, [&](const control::Sample& s) { acc.add(s); });

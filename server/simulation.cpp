@@ -154,7 +154,10 @@ int run_simulate(const SimulateOptions& options) {
   std::int64_t trial_id = 0;
   std::vector<control::Sample> batch;
   if (!options.db.empty()) {
-    database.emplace(options.db);
+    // Recovery off: a server using the same file may be running a trial right now.
+    db::DatabaseOptions db_options;
+    db_options.recover_running = false;
+    database.emplace(options.db, db_options);
     db::TrialInfo info;
     info.name = "simulate " + preset->name + " " + control::to_string(options.estimator);
     info.preset = preset->name;

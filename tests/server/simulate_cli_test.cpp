@@ -246,6 +246,26 @@ TEST_F(SimulateCli, DbStoresTheRunAsACompletedTrialWithEverySample) {
   EXPECT_EQ(database.list_trials().size(), 2u);
 }
 
+TEST_F(SimulateCli, DbLeavesAServersRunningTrialAlone) {
+  // `serve` may be running a trial in the same file: simulate adds its own and recovers nothing.
+  const fs::path db_path = dir_ / "shared.db";
+  db::DatabaseOptions no_recovery;
+  no_recovery.recover_running = false;
+  std::int64_t running = 0;
+  {
+    db::Database server_side(db_path, no_recovery);
+    db::TrialInfo info;
+    info.name = "the server's";
+    info.preset = "fma-1";
+    info.fmas = 1;
+    running = server_side.create_trial(info);
+  }
+  ASSERT_EQ(run({"simulate", "--preset", "fma-1", "--duration", "1", "--db", db_path.string(), "--quiet"}).exit_code, 0);
+  db::Database after(db_path, no_recovery);
+  EXPECT_EQ(after.get_trial(running)->status, db::TrialStatus::kRunning);
+  EXPECT_EQ(after.list_trials().size(), 2u);
+}
+
 TEST_F(SimulateCli, BadInputIsRefusedWithExitCode2) {
   expect_refused(run({"simulate", "--preset", "nope", "--quiet"}), "unknown preset 'nope'");
   expect_refused(run({"simulate", "--bogus", "--quiet"}), "unknown option '--bogus'");
