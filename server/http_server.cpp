@@ -920,13 +920,14 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
         GainsRequest proposed;
         for (const auto& [key, value] : parse_query(query)) {
           if (key == "token") continue;
-          if (key != "kp" && key != "km" && key != "kv" && key != "alpha" && key != "ki")
-            return send(error_reply(400, "bad_request", "unknown query parameter '" + key + "' (gains: kp, km, kv, alpha, ki)"));
+          const std::optional<std::string> name = gain_name(key);
+          if (!name)
+            return send(error_reply(400, "bad_request", "unknown query parameter '" + key + "' (gains: kp, km, kv, alpha, ki or kI)"));
           char* end = nullptr;
           const double number = std::strtod(value.c_str(), &end);
           if (value.empty() || end != value.c_str() + value.size() || !std::isfinite(number))
             return send(error_reply(422, "invalid_value", key + " must be a finite number, not '" + value + "'"));
-          proposed.gains[key] = number;
+          proposed.gains[*name] = number;
         }
         if (proposed.gains.empty()) return run_job([core] { return json_reply(200, core->api().stability()); });
         return run_job([core, proposed] { return result_reply(core->api().stability_of(proposed)); });

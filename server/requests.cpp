@@ -181,17 +181,24 @@ Parsed<Json> parse_json(std::string_view text) {
   }
 }
 
+std::optional<std::string> gain_name(std::string_view key) {
+  if (key == "kI") return "ki";  // SPEC's spelling
+  for (std::string_view name : {"kp", "km", "kv", "alpha", "ki"})
+    if (key == name) return std::string(name);
+  return std::nullopt;
+}
+
 Parsed<GainsRequest> parse_gains_request(const Json& body) {
-  static constexpr std::string_view kGains[] = {"kp", "km", "kv", "alpha", "ki"};
-  if (Error e = check_fields(body, {"kp", "km", "kv", "alpha", "ki", "force"})) return *e;
+  if (Error e = check_fields(body, {"kp", "km", "kv", "alpha", "ki", "kI", "force"})) return *e;
   GainsRequest request;
-  for (std::string_view key : kGains) {
-    const Json* value = field(body, key);
-    if (!value) continue;
+  for (const auto& [key, value] : body.items()) {
+    const std::optional<std::string> name = gain_name(key);
+    if (!name) continue;  // "force"
+    if (request.gains.count(*name)) return bad_request("ki and kI are the same gain: give one");
     double gain = 0.0;
-    if (Error e = read_number(*value, key, gain)) return *e;
+    if (Error e = read_number(value, key, gain)) return *e;
     if (!(gain > 0.0)) return invalid_value(key, "must be > 0");
-    request.gains[std::string(key)] = gain;
+    request.gains[*name] = gain;
   }
   if (request.gains.empty()) return bad_request("give at least one of kp, km, kv, alpha, ki");
   if (const Json* value = field(body, "force")) {

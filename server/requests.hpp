@@ -47,9 +47,12 @@ class Parsed {
 // Any JSON text (a body or a WebSocket message).
 Parsed<Json> parse_json(std::string_view text);
 
-// PUT /api/gains: {"kp","km","kv","alpha","ki": numbers > 0 (any subset, at least one),
+// PUT /api/gains: {"kp","km","kv","alpha","ki" (or "kI"): numbers > 0 (any subset, at least one),
 // "force"?: bool}.
 Parsed<GainsRequest> parse_gains_request(const Json& body);
+// A gain's name as the API takes it (kp, km, kv, alpha, ki; kI as SPEC spells it): the name the
+// server uses (kI -> ki), or nullopt for any other key.
+std::optional<std::string> gain_name(std::string_view key);
 // PUT /api/estimator: {"estimator":"integral"|"rbfnn", "rbfnn"?:"paper"|"default"}.
 Parsed<EstimatorRequest> parse_estimator_request(const Json& body);
 // POST /api/target: {"target_m":[x,y,z]}.

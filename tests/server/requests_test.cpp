@@ -59,6 +59,17 @@ TEST(GainsRequest, AcceptsAnySubsetAndForce) {
   EXPECT_FALSE(all.value().force);
 }
 
+TEST(GainsRequest, TakesKIAsSpecSpellsIt) {
+  const Parsed<GainsRequest> request = parse_gains_request(body(R"({"kI":7})"));
+  ASSERT_TRUE(request.ok());
+  EXPECT_EQ(request.value().gains, (std::map<std::string, double>{{"ki", 7.0}}));
+  const Parsed<GainsRequest> both = parse_gains_request(body(R"({"kI":7,"ki":8})"));
+  ASSERT_FALSE(both.ok());
+  EXPECT_EQ(both.error().status, 400);
+  EXPECT_EQ(gain_name("kI"), "ki");
+  EXPECT_EQ(gain_name("KI"), std::nullopt);
+}
+
 TEST(GainsRequest, NamesEveryUnknownField) {
   const Parsed<GainsRequest> request = parse_gains_request(body(R"({"kp":1,"Kp":2,"gain_x":3})"));
   ASSERT_FALSE(request.ok());
