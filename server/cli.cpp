@@ -338,6 +338,10 @@ ServeOptions parse_serve(const std::vector<std::string>& args) {
       {"--token", "T",
        [&](const std::string& v) {
          if (v.size() < 8) throw CliError("--token must have at least 8 characters");
+         // It goes verbatim into URLs, cookies and headers (the server checks the same).
+         for (const char c : v)
+           if (!std::isalnum(static_cast<unsigned char>(c)) && c != '-' && c != '.' && c != '_' && c != '~')
+             throw CliError("--token may hold only A-Z a-z 0-9 - . _ ~");
          o.token = v;
        }},
       {"--time-scale", "X",
@@ -350,6 +354,7 @@ ServeOptions parse_serve(const std::vector<std::string>& args) {
   };
   parse_options("serve", args, specs, o.help);
   if (o.plant == "hardware" && o.config.empty()) throw CliError("--plant hardware needs --config lab.json");
+  if (o.plant == "hardware" && o.time_scale != 1.0) throw CliError("--time-scale applies to the simulated plant only");
   return o;
 }
 

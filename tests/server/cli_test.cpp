@@ -110,6 +110,24 @@ TEST(ParseSimulate, UnknownOptionIsNamedAndValidOnesListed) {
   EXPECT_THAT(simulate_error({"paper-sim"}), HasSubstr("unexpected argument 'paper-sim'"));
 }
 
+TEST(ParseServe, TokenAndTimeScaleAreCheckedBeforeAnythingStarts) {
+  const auto serve_error = [](const std::vector<std::string>& args) -> std::string {
+    try {
+      parse_serve(args);
+    } catch (const CliError& e) {
+      return e.what();
+    }
+    return "";
+  };
+  EXPECT_EQ(serve_error({"--token", "abc-DEF_1.2~"}), "");
+  EXPECT_THAT(serve_error({"--token", "short"}), HasSubstr("at least 8"));
+  EXPECT_THAT(serve_error({"--token", "has space in it"}), HasSubstr("A-Z a-z 0-9 - . _ ~"));
+  EXPECT_THAT(serve_error({"--token", "semi;colon!"}), HasSubstr("A-Z a-z 0-9 - . _ ~"));
+  EXPECT_THAT(serve_error({"--plant", "hardware", "--config", "lab.json", "--time-scale", "5"}),
+              HasSubstr("--time-scale applies to the simulated plant only"));
+  EXPECT_EQ(serve_error({"--plant", "hardware", "--config", "lab.json"}), "");
+}
+
 TEST(ParseSimulate, MissingValueNamesTheOption) {
   EXPECT_THAT(simulate_error({"--target"}), HasSubstr("--target needs a value (X[,Y,Z])"));
   EXPECT_THAT(simulate_error({"--out", "--quiet"}), HasSubstr("--out needs a value"));
