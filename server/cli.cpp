@@ -358,6 +358,40 @@ ServeOptions parse_serve(const std::vector<std::string>& args) {
   return o;
 }
 
+EmulateOptions parse_emulate(const std::vector<std::string>& args) {
+  EmulateOptions o;
+  const std::vector<OptionSpec> specs = {
+      {"--preset", "P",
+       [&](const std::string& v) {
+         check_preset(v);
+         if (!control::find_preset(v)->plant.regulator.enabled)
+           throw CliError("preset " + v + " has no chambers to drive; emulate fma-1 or fma-2");
+         o.preset = v;
+       }},
+      {"--tracker", "ndi|igtl",
+       [&](const std::string& v) {
+         if (v != "ndi" && v != "igtl") throw CliError("--tracker must be ndi or igtl, not '" + v + "'");
+         o.tracker = v;
+       }},
+      {"--modbus-port", "N",
+       [&](const std::string& v) {
+         const double port = parse_number(v, "--modbus-port");
+         if (port < 0 || port > 65535 || port != std::floor(port))
+           throw CliError("--modbus-port must be a port number (0 for any free one), not '" + v + "'");
+         o.modbus_port = static_cast<int>(port);
+       }},
+      {"--write-config", "FILE", [&](const std::string& v) { o.config_out = v; }},
+      {"--noise-mm", "S",
+       [&](const std::string& v) {
+         const double noise = parse_number(v, "--noise-mm");
+         if (!(noise >= 0.0) || noise > 10.0) throw CliError("--noise-mm must be in [0, 10], not '" + v + "'");
+         o.noise_mm = noise;
+       }},
+  };
+  parse_options("emulate", args, specs, o.help);
+  return o;
+}
+
 std::string serve_usage() {
   return "usage: softarm serve [options]\n"
          "\n"

@@ -73,10 +73,21 @@ struct ServeOptions {
   bool help = false;
 };
 
+// softarm emulate (server/emulate.hpp).
+struct EmulateOptions {
+  std::string preset = "fma-2";
+  std::string tracker = "ndi";                       // "ndi" | "igtl"
+  int modbus_port = 0;                               // 0: any free port
+  std::string config_out = "lab-emulated.json";
+  double noise_mm = 0.0;
+  bool help = false;
+};
+
 // `args` are the arguments after the subcommand. Throws CliError naming the problem.
 SimulateOptions parse_simulate(const std::vector<std::string>& args);
 CheckGainsOptions parse_check_gains(const std::vector<std::string>& args);
 ServeOptions parse_serve(const std::vector<std::string>& args);
+EmulateOptions parse_emulate(const std::vector<std::string>& args);
 
 // "kp=0.3,kI=4" -> {kp: 0.3, ki: 4}. Names are case-insensitive (kI == ki); values finite and
 // >= 0, km > 0. Throws CliError.

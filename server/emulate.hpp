@@ -6,21 +6,11 @@
 #pragma once
 
 #include <string>
-#include <vector>
+
+#include "server/cli.hpp"  // EmulateOptions, parse_emulate
 
 namespace softarm::server {
 
-struct EmulateOptions {
-  std::string preset = "fma-2";
-  std::string tracker = "ndi";                       // "ndi" | "igtl"
-  int modbus_port = 0;                               // 0: any free port
-  std::string config_out = "lab-emulated.json";
-  double noise_mm = 0.0;
-  bool help = false;
-};
-
-// Throws CliError (server/cli.hpp) for a bad command line.
-EmulateOptions parse_emulate(const std::vector<std::string>& args);
 std::string emulate_usage();
 int run_emulate(const EmulateOptions& options);
 

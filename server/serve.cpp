@@ -13,13 +13,21 @@
 
 namespace softarm::server {
 
+StopSignals::StopSignals() {
+  sigemptyset(&set_);
+  sigaddset(&set_, SIGINT);
+  sigaddset(&set_, SIGTERM);
+  pthread_sigmask(SIG_BLOCK, &set_, nullptr);
+}
+
+int StopSignals::wait() {
+  int signal = 0;
+  sigwait(&set_, &signal);
+  return signal;
+}
+
 int run_serve(const ServeOptions& options) {
-  // Block the stop signals in every thread we start; this one waits for them below.
-  sigset_t stop_signals;
-  sigemptyset(&stop_signals);
-  sigaddset(&stop_signals, SIGINT);
-  sigaddset(&stop_signals, SIGTERM);
-  pthread_sigmask(SIG_BLOCK, &stop_signals, nullptr);
+  StopSignals stop_signals;  // before any thread starts
 
   App app(AppOptions{options.preset, options.plant, options.db, options.time_scale, 50, options.config});
   HttpServerOptions http;
@@ -35,8 +43,7 @@ int run_serve(const ServeOptions& options) {
             << ", trials in " << options.db << "\n"
             << "dashboard: " << server.dashboard_url() << std::endl;
 
-  int signal = 0;
-  sigwait(&stop_signals, &signal);
+  const int signal = stop_signals.wait();
   std::cout << "softarm: stopping (" << (signal == SIGINT ? "SIGINT" : "SIGTERM") << ")" << std::endl;
   server.stop();
   return 0;

@@ -2,10 +2,24 @@
 // SIGTERM.
 #pragma once
 
+#include <signal.h>
+
 #include "server/cli.hpp"
 
 namespace softarm::server {
 
 int run_serve(const ServeOptions& options);
+
+// The commands that run until Ctrl-C (serve, emulate): made before any thread starts, it blocks
+// SIGINT and SIGTERM in this thread and every thread started later; wait() returns the one that
+// came.
+class StopSignals {
+ public:
+  StopSignals();
+  int wait();
+
+ private:
+  sigset_t set_{};
+};
 
 }  // namespace softarm::server

@@ -128,6 +128,29 @@ TEST(ParseServe, TokenAndTimeScaleAreCheckedBeforeAnythingStarts) {
   EXPECT_EQ(serve_error({"--plant", "hardware", "--config", "lab.json"}), "");
 }
 
+TEST(ParseEmulate, SharesTheOptionRulesOfTheOtherCommands) {
+  const EmulateOptions o = parse_emulate({"--preset=fma-1", "--tracker", "igtl", "--modbus-port", "1502", "--noise-mm", "0.2"});
+  EXPECT_EQ(o.preset, "fma-1");
+  EXPECT_EQ(o.tracker, "igtl");
+  EXPECT_EQ(o.modbus_port, 1502);
+  EXPECT_DOUBLE_EQ(o.noise_mm, 0.2);
+  const auto emulate_error = [](const std::vector<std::string>& args) -> std::string {
+    try {
+      parse_emulate(args);
+    } catch (const CliError& e) {
+      return e.what();
+    }
+    return "";
+  };
+  EXPECT_THAT(emulate_error({"--preset", "paper-sim"}), HasSubstr("no chambers"));
+  EXPECT_THAT(emulate_error({"--preset", "fma-3"}), HasSubstr("presets: "));
+  EXPECT_THAT(emulate_error({"--trakcer", "ndi"}), HasSubstr("did you mean --tracker?"));
+  EXPECT_THAT(emulate_error({"--tracker", "ndi", "--tracker", "igtl"}), HasSubstr("--tracker"));
+  EXPECT_THAT(emulate_error({"--modbus-port", "70000"}), HasSubstr("port number"));
+  EXPECT_THAT(emulate_error({"--noise-mm", "-1"}), HasSubstr("[0, 10]"));
+  EXPECT_TRUE(parse_emulate({"--bogus", "--help"}).help);  // help wins
+}
+
 TEST(ParseSimulate, MissingValueNamesTheOption) {
   EXPECT_THAT(simulate_error({"--target"}), HasSubstr("--target needs a value (X[,Y,Z])"));
   EXPECT_THAT(simulate_error({"--out", "--quiet"}), HasSubstr("--out needs a value"));
