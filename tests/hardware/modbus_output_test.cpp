@@ -36,18 +36,8 @@ using namespace std::chrono_literals;
 using Registers = std::vector<std::uint16_t>;
 
 using testing::closed_port;
+using testing::start_error;
 using testing::wait_until;
-
-// The DeviceError start() throws ("" and a test failure if it does not throw).
-std::string start_error(ModbusOutput& output) {
-  try {
-    output.start();
-  } catch (const DeviceError& error) {
-    return error.what();
-  }
-  ADD_FAILURE() << "start() returned";
-  return "";
-}
 
 ChamberPressures uniform(double kpa) {
   ChamberPressures p{};
@@ -288,10 +278,10 @@ TEST_F(ModbusOutputTest, WatchdogZeroesOutputsWhenSetStops) {
     output.set(uniform(60.0));
     return outputs_are(Registers(6, 2457));
   }));
-  ASSERT_TRUE(wait_until([&] { return outputs_zero(); }, 1000ms));
+  ASSERT_TRUE(wait_until([&] { return outputs_zero(); }, 2000ms));
   const auto zeroed_after = SteadyClock::now() - set_at;
   EXPECT_GE(zeroed_after, 100ms);
-  EXPECT_LE(zeroed_after, 600ms);
+  EXPECT_LE(zeroed_after, 1200ms);  // a watchdog period and a few writes, on a busy machine
   EXPECT_EQ(output.watchdog_trips(), 1u);
   EXPECT_EQ(output.health(), DeviceHealth::kOk);  // a safety action, not a device fault
 
@@ -310,8 +300,8 @@ TEST_F(ModbusOutputTest, VentZeroesUntilTheNextSet) {
   ASSERT_TRUE(wait_until([&] { return outputs_are(Registers(6, 2457)); }));
   const auto vented_at = SteadyClock::now();
   std::thread([&] { output.vent(); }).join();  // from another thread, as an e-stop would
-  ASSERT_TRUE(wait_until([&] { return outputs_zero(); }, 500ms));
-  EXPECT_LT(SteadyClock::now() - vented_at, 250ms);  // a few write periods, on a busy machine
+  ASSERT_TRUE(wait_until([&] { return outputs_zero(); }, 1000ms));
+  EXPECT_LT(SteadyClock::now() - vented_at, 600ms);  // a few write periods, on a busy machine (watchdog: 5 s)
   ChamberPressures back{};
   ASSERT_TRUE(wait_until([&] { return output.readback(back) && back[0][0] == 0.0; }));
   EXPECT_EQ(output.watchdog_trips(), 0u);

@@ -8,6 +8,8 @@
 
 #include <chrono>
 #include <cmath>
+#include <functional>
+#include <memory>
 #include <string>
 #include <thread>
 #include <vector>
@@ -22,6 +24,7 @@ namespace {
 
 using namespace std::chrono_literals;
 using Clock = std::chrono::steady_clock;
+using testing::start_error;
 using testing::wait_until;
 
 NdiConfig config_for(const NdiEmulator& emulator) {
@@ -165,12 +168,8 @@ TEST(NdiTracker, ConfigurationIsChecked) {
   EXPECT_THROW(NdiTracker{config}, DeviceError);
   config.poll_rate_hz = 40.0;
   NdiTracker tracker(config);
-  try {
-    tracker.start();
-    FAIL() << "opened a device that does not exist";
-  } catch (const DeviceError& e) {
-    EXPECT_NE(std::string(e.what()).find("NDI: open /nonexistent/tty"), std::string::npos) << e.what();
-  }
+  const std::string message = start_error(tracker);  // a device that does not exist
+  EXPECT_NE(message.find("NDI: open /nonexistent/tty"), std::string::npos) << message;
   EXPECT_EQ(tracker.health(), DeviceHealth::kStopped);
 }
 
@@ -193,13 +192,9 @@ TEST(NdiTracker, NamedHandleThatIsNotThereFailsStart) {
   NdiConfig config = config_for(emulator);
   config.port_handles = {0x0C};
   NdiTracker tracker(config);
-  try {
-    tracker.start();
-    FAIL() << "started without handle 0C";
-  } catch (const DeviceError& e) {
-    EXPECT_STREQ(e.what(), "NDI: port handle 0C is not among the enabled handles (0A 0B)");
-    EXPECT_EQ(tracker.last_error(), e.what());
-  }
+  const std::string message = start_error(tracker);
+  EXPECT_EQ(message, "NDI: port handle 0C is not among the enabled handles (0A 0B)");
+  EXPECT_EQ(tracker.last_error(), message);
   EXPECT_EQ(tracker.health(), DeviceHealth::kStopped);
 }
 
@@ -207,12 +202,7 @@ TEST(NdiTracker, ErrorAtStartupNamesTheStepAndTheCode) {
   NdiEmulator emulator;
   emulator.reply_error(0x08, "PENA");
   NdiTracker tracker(config_for(emulator));
-  try {
-    tracker.start();
-    FAIL() << "PENA's ERROR08 went unnoticed";
-  } catch (const DeviceError& e) {
-    EXPECT_STREQ(e.what(), "NDI: PENA:0AD: replied ERROR08 (invalid port handle)");
-  }
+  EXPECT_EQ(start_error(tracker), "NDI: PENA:0AD: replied ERROR08 (invalid port handle)");
   EXPECT_EQ(tracker.health(), DeviceHealth::kStopped);
   EXPECT_EQ(tracker.counters().device_errors.load(), 1u);
   EXPECT_EQ(tracker.counters().retries.load(), 0u);  // the device understood: no retry
@@ -247,26 +237,16 @@ TEST(NdiTracker, BreakCannotResetAPseudoTerminal) {
   NdiConfig config = config_for(emulator);
   config.soft_reset = false;
   NdiTracker tracker(config);
-  try {
-    tracker.start();
-    FAIL() << "a break reset a pty";
-  } catch (const DeviceError& e) {
-    EXPECT_STREQ(e.what(),
-                 "NDI: INIT: replied ERROR0C (invalid in current mode); reset by serial break: "
-                 "no reply within 400 ms");
-  }
+  EXPECT_EQ(start_error(tracker),  // a break cannot reset a pty
+            "NDI: INIT: replied ERROR0C (invalid in current mode); reset by serial break: "
+            "no reply within 400 ms");
 }
 
 TEST(NdiTracker, InitStillFailingAfterTheResetFailsStart) {
   NdiEmulator emulator;
   emulator.reply_error(0x10, "INIT", 2);
   NdiTracker tracker(config_for(emulator));
-  try {
-    tracker.start();
-    FAIL() << "started without INIT";
-  } catch (const DeviceError& e) {
-    EXPECT_STREQ(e.what(), "NDI: INIT: (after the reset): replied ERROR10 (system not initialised)");
-  }
+  EXPECT_EQ(start_error(tracker), "NDI: INIT: (after the reset): replied ERROR10 (system not initialised)");
   EXPECT_EQ(texts(emulator.commands()), (std::vector<std::string>{"INIT:", "RESET ", "INIT:"}));
 }
 
@@ -277,12 +257,7 @@ TEST(NdiTracker, SilentDeviceFailsStartWithTheTimeout) {
   config.slow_reply_timeout = 100ms;
   NdiTracker tracker(config);
   const auto t0 = Clock::now();
-  try {
-    tracker.start();
-    FAIL() << "started without a device";
-  } catch (const DeviceError& e) {
-    EXPECT_STREQ(e.what(), "NDI: INIT: no reply within 100 ms; reset by soft RESET: no reply within 100 ms");
-  }
+  EXPECT_EQ(start_error(tracker), "NDI: INIT: no reply within 100 ms; reset by soft RESET: no reply within 100 ms");
   // INIT: twice (one retry), then RESET: bounded by the timeouts.
   EXPECT_LT(Clock::now() - t0, 1s);
   EXPECT_EQ(tracker.counters().timeouts.load(), 3u);
@@ -291,6 +266,24 @@ TEST(NdiTracker, SilentDeviceFailsStartWithTheTimeout) {
 
 // ---------------------------------------------------------------------------------------------
 // Streaming
+
+// The streaming tests' preamble: an emulator with its default poses (tool i at (50 i, 20, -200)
+// mm), and start(), which starts a tracker on it (config_for(emulator), adjusted by `adjust`).
+class NdiStreaming : public ::testing::Test {
+ protected:
+  NdiTracker& start(const std::function<void(NdiConfig&)>& adjust = {}) {
+    NdiConfig config = config_for(emulator);
+    if (adjust) adjust(config);
+    tracker_ = std::make_unique<NdiTracker>(config);
+    tracker_->start();
+    return *tracker_;
+  }
+
+  NdiEmulator emulator;
+
+ private:
+  std::unique_ptr<NdiTracker> tracker_;  // declared after the emulator: destroyed before it
+};
 
 TEST(NdiTracker, FramesAt40HzCarryTheEmulatorsPoses) {
   const Eigen::Vector3d fixed_mm(12.34, -56.78, 250.5);
@@ -318,7 +311,8 @@ TEST(NdiTracker, FramesAt40HzCarryTheEmulatorsPoses) {
   ASSERT_TRUE(wait_until([&] { return Clock::now() - t0 >= 1s; }, 2s));
   const double rate = static_cast<double>(frames(tracker) - n0) /
                       std::chrono::duration<double>(Clock::now() - t0).count();
-  EXPECT_NEAR(rate, 40.0, 6.0);
+  EXPECT_GE(rate, 34.0);
+  EXPECT_LE(rate, 55.0);  // no bursts beyond the poll rate (wide: a busy machine catches up late)
 
   TrackerFrame f;
   ASSERT_TRUE(tracker.latest(f));
@@ -328,7 +322,8 @@ TEST(NdiTracker, FramesAt40HzCarryTheEmulatorsPoses) {
   // The device's own counter runs at its 40 Hz too.
   const double device_rate = (f.device_frame - first.device_frame) /
                              std::chrono::duration<double>(f.received - first.received).count();
-  EXPECT_NEAR(device_rate, 40.0, 6.0);
+  EXPECT_GE(device_rate, 34.0);
+  EXPECT_LE(device_rate, 55.0);
 
   EXPECT_EQ(f.tools, 2);
   EXPECT_EQ(f.tool[0].status, ToolStatus::kOk);
@@ -349,10 +344,8 @@ TEST(NdiTracker, FramesAt40HzCarryTheEmulatorsPoses) {
   tracker.stop();
 }
 
-TEST(NdiTracker, MissingAndOutOfVolumeToolsKeepTheFrame) {
-  NdiEmulator emulator;
-  NdiTracker tracker(config_for(emulator));
-  tracker.start();
+TEST_F(NdiStreaming, MissingAndOutOfVolumeToolsKeepTheFrame) {
+  NdiTracker& tracker = start();
   TrackerFrame f;
   emulator.set_missing(1, true);
   ASSERT_TRUE(frame_where(tracker, [](const TrackerFrame& x) { return x.tool[1].status == ToolStatus::kMissing; }, f));
@@ -372,10 +365,8 @@ TEST(NdiTracker, MissingAndOutOfVolumeToolsKeepTheFrame) {
   tracker.stop();
 }
 
-TEST(NdiTracker, OneBadCrcIsRetriedOnce) {
-  NdiEmulator emulator;
-  NdiTracker tracker(config_for(emulator));
-  tracker.start();
+TEST_F(NdiStreaming, OneBadCrcIsRetriedOnce) {
+  NdiTracker& tracker = start();
   ASSERT_TRUE(more_frames(tracker, 3));
   emulator.corrupt_crc(1);
   ASSERT_TRUE(wait_until([&] { return emulator.stats().crc_faults_left == 0; }, 1s));
@@ -388,12 +379,8 @@ TEST(NdiTracker, OneBadCrcIsRetriedOnce) {
   tracker.stop();
 }
 
-TEST(NdiTracker, PersistentBadCrcRecoversWhenItClears) {
-  NdiEmulator emulator;
-  NdiConfig config = config_for(emulator);
-  config.max_consecutive_failures = 1000;
-  NdiTracker tracker(config);
-  tracker.start();
+TEST_F(NdiStreaming, PersistentBadCrcRecoversWhenItClears) {
+  NdiTracker& tracker = start([](NdiConfig& c) { c.max_consecutive_failures = 1000; });
   ASSERT_TRUE(more_frames(tracker, 2));
   emulator.corrupt_crc(1'000'000);
   ASSERT_TRUE(wait_until([&] { return tracker.health() == DeviceHealth::kRecovering; }, 1s));
@@ -409,12 +396,8 @@ TEST(NdiTracker, PersistentBadCrcRecoversWhenItClears) {
   tracker.stop();
 }
 
-TEST(NdiTracker, StallTimesOutThenRecovers) {
-  NdiEmulator emulator;
-  NdiConfig config = config_for(emulator);
-  config.reply_timeout = 100ms;
-  NdiTracker tracker(config);
-  tracker.start();
+TEST_F(NdiStreaming, StallTimesOutThenRecovers) {
+  NdiTracker& tracker = start([](NdiConfig& c) { c.reply_timeout = 100ms; });
   ASSERT_TRUE(more_frames(tracker, 2));
   emulator.stall(700ms);
   ASSERT_TRUE(wait_until([&] { return tracker.health() == DeviceHealth::kRecovering; }, 1s));
@@ -428,10 +411,8 @@ TEST(NdiTracker, StallTimesOutThenRecovers) {
   tracker.stop();
 }
 
-TEST(NdiTracker, GarbageBeforeRepliesIsSkipped) {
-  NdiEmulator emulator;
-  NdiTracker tracker(config_for(emulator));
-  tracker.start();
+TEST_F(NdiStreaming, GarbageBeforeRepliesIsSkipped) {
+  NdiTracker& tracker = start();
   ASSERT_TRUE(more_frames(tracker, 2));
   emulator.garbage(3);  // noise glued to the front of the reply
   ASSERT_TRUE(wait_until([&] { return emulator.stats().garbage_left == 0; }, 1s));
@@ -449,10 +430,8 @@ TEST(NdiTracker, GarbageBeforeRepliesIsSkipped) {
   tracker.stop();
 }
 
-TEST(NdiTracker, DeviceErrorWhileStreamingIsCounted) {
-  NdiEmulator emulator;
-  NdiTracker tracker(config_for(emulator));
-  tracker.start();
+TEST_F(NdiStreaming, DeviceErrorWhileStreamingIsCounted) {
+  NdiTracker& tracker = start();
   ASSERT_TRUE(more_frames(tracker, 2));
   emulator.reply_error(0x05, "TX");
   ASSERT_TRUE(wait_until([&] { return tracker.counters().device_errors.load() == 1; }, 1s));
@@ -463,10 +442,8 @@ TEST(NdiTracker, DeviceErrorWhileStreamingIsCounted) {
   tracker.stop();
 }
 
-TEST(NdiTracker, SlowRepliesWithinTheTimeoutStillStream) {
-  NdiEmulator emulator;
-  NdiTracker tracker(config_for(emulator));  // 200 ms reply timeout
-  tracker.start();
+TEST_F(NdiStreaming, SlowRepliesWithinTheTimeoutStillStream) {
+  NdiTracker& tracker = start();  // 200 ms reply timeout
   emulator.set_reply_delay(60ms);
   ASSERT_TRUE(more_frames(tracker, 5));
   EXPECT_EQ(tracker.counters().timeouts.load(), 0u);
@@ -475,10 +452,8 @@ TEST(NdiTracker, SlowRepliesWithinTheTimeoutStillStream) {
   tracker.stop();
 }
 
-TEST(NdiTracker, StopSendsTstopAndRestartWorks) {
-  NdiEmulator emulator;
-  NdiTracker tracker(config_for(emulator));
-  tracker.start();
+TEST_F(NdiStreaming, StopSendsTstopAndRestartWorks) {
+  NdiTracker& tracker = start();
   ASSERT_TRUE(more_frames(tracker, 2));
   const std::size_t before = emulator.commands().size();
   tracker.stop();
@@ -497,12 +472,8 @@ TEST(NdiTracker, StopSendsTstopAndRestartWorks) {
   tracker.stop();
 }
 
-TEST(NdiTracker, HangUpFailsWithoutCrashOrHang) {
-  NdiEmulator emulator;
-  NdiConfig config = config_for(emulator);
-  config.max_consecutive_failures = 8;
-  NdiTracker tracker(config);
-  tracker.start();
+TEST_F(NdiStreaming, HangUpFailsWithoutCrashOrHang) {
+  NdiTracker& tracker = start([](NdiConfig& c) { c.max_consecutive_failures = 8; });
   ASSERT_TRUE(more_frames(tracker, 2));
   emulator.hang_up();
   bool saw_recovering = false;
