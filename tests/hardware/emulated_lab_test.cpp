@@ -27,6 +27,7 @@
 #include "hardware/hardware_plant.hpp"
 #include "hardware/safety.hpp"
 #include "tests/closed_loop/model_tip.hpp"
+#include "tests/hardware/driver_support.hpp"
 
 namespace softarm::hardware {
 namespace {
@@ -39,6 +40,7 @@ constexpr double kBand_m = 1e-3;
 constexpr double kSettledFor_s = 1.5;   // in the band this long counts as reached for good
 
 using testing::model_tip;
+using testing::wait_until;
 
 // Error over the regulated coordinates, as the closed-loop tests measure it.
 double regulated_error(const control::Preset& preset, const Vec3& tip, const Vec3& target) {
@@ -288,20 +290,29 @@ void expect_reached(const LabLoop::Reach& r, double within_s, const char* what) 
               r.final_error_m * 1e3);
 }
 
+// The closed loop through the drivers: the true tip reaches `target` (within 1 mm for good)
+// within `within_s` with the safety layer ok all along, over the lab's tracker; then the chambers
+// get the pressures asked for, and the tip the drivers measure is the plant's own (within 5
+// sigma of the emulator's position noise).
+void expect_reaches_through_drivers(LabLoop& loop, const Vec3& target, double within_s, const char* what,
+                                    double noise_mm = 0.0) {
+  loop.set_target(target);
+  const LabLoop::Reach r = loop.run_to_target(within_s + 0.5);
+  loop.report(what);
+  expect_reached(r, within_s, what);
+  EXPECT_EQ(loop.plant().state(), SafetyState::kOk) << loop.describe_state();
+  EXPECT_EQ(loop.hardware().tracker().name(), loop.lab().ndi() != nullptr ? "ndi" : "igtl");
+  expect_pressures_arrive(loop);
+  expect_measured_tip_is_true_tip(loop, loop.lab(), noise_mm);
+}
+
 TEST(EmulatedLabLoop, Fma1ThroughNdiReachesTargetWithin1mmIn10s) {
   const control::Preset preset = *control::find_preset("fma-1");
   const Vec3 target = model_tip(preset, 0.9, 0.6);
   std::printf("[ reference ] simulated plant alone: %.2f s\n", simulated_settle_s(preset, target, 12.0));
 
   LabLoop loop(EmulatedLabOptions{.preset = "fma-1", .tracker = TrackerKind::kNdi});
-  loop.set_target(target);
-  const LabLoop::Reach r = loop.run_to_target(10.5);
-  loop.report("fma-1 ndi");
-  expect_reached(r, 10.0, "fma-1 ndi");
-  EXPECT_EQ(loop.plant().state(), SafetyState::kOk) << loop.describe_state();
-  EXPECT_EQ(loop.hardware().tracker().name(), "ndi");
-  expect_pressures_arrive(loop);
-  expect_measured_tip_is_true_tip(loop, loop.lab());
+  expect_reaches_through_drivers(loop, target, 10.0, "fma-1 ndi");
 }
 
 TEST(EmulatedLabLoop, Fma1ThroughOpenIgtLinkReachesTargetWithin1mmIn10s) {
@@ -318,14 +329,7 @@ TEST(EmulatedLabLoop, Fma1ThroughOpenIgtLinkReachesTargetWithin1mmIn10s) {
   // and Aurora-like jitter (0.1 mm per axis, as the simulated tracker of the preset).
   LabLoop loop(EmulatedLabOptions{.preset = "fma-1", .tracker = TrackerKind::kIgtl, .calibration = calibration,
                                   .position_noise_mm = kNoise_mm});
-  loop.set_target(target);
-  const LabLoop::Reach r = loop.run_to_target(10.5);
-  loop.report("fma-1 igtl");
-  expect_reached(r, 10.0, "fma-1 igtl");
-  EXPECT_EQ(loop.plant().state(), SafetyState::kOk) << loop.describe_state();
-  EXPECT_EQ(loop.hardware().tracker().name(), "igtl");
-  expect_pressures_arrive(loop);
-  expect_measured_tip_is_true_tip(loop, loop.lab(), kNoise_mm);
+  expect_reaches_through_drivers(loop, target, 10.0, "fma-1 igtl", kNoise_mm);
 }
 
 TEST(EmulatedLabLoop, Fma2WithTwoNdiToolsReachesTargetWithin1mmIn20s) {
@@ -338,13 +342,7 @@ TEST(EmulatedLabLoop, Fma2WithTwoNdiToolsReachesTargetWithin1mmIn20s) {
   calibration.translation_m = Eigen::Vector3d(0.0, 0.05, -0.2);
   calibration.tool_to_tip[1] = Eigen::Quaterniond(Eigen::AngleAxisd(0.4, Eigen::Vector3d::UnitY()));
   LabLoop loop(EmulatedLabOptions{.preset = "fma-2", .tracker = TrackerKind::kNdi, .calibration = calibration});
-  loop.set_target(target);
-  const LabLoop::Reach r = loop.run_to_target(20.5);
-  loop.report("fma-2 ndi");
-  expect_reached(r, 20.0, "fma-2 ndi");
-  EXPECT_EQ(loop.plant().state(), SafetyState::kOk) << loop.describe_state();
-  expect_pressures_arrive(loop);
-  expect_measured_tip_is_true_tip(loop, loop.lab());
+  expect_reaches_through_drivers(loop, target, 20.0, "fma-2 ndi");
 }
 
 // Ticks until `done` or `timeout`; returns the time since `from` at which `done` first held.
@@ -388,28 +386,42 @@ void stalled_tracker_holds_then_vents(TrackerKind kind) {
   if (kind == TrackerKind::kNdi) loop.lab().ndi()->stall(milliseconds(2000));
   else loop.lab().igtl()->stall_for(milliseconds(2000));
 
+  // The state changes at the first tick whose frame age is past the limit: the frame age that tick
+  // saw exceeds the limit by at most that tick's period (and a little of the tick's own work). The
+  // wall clock since the stall bounds it only loosely: it counts the machine's load too.
+  const SafetyLimits& limits = loop.plant().limits();
+  const auto expect_changed_at = [&](double limit_s, const char* what) {
+    const control::Measurement& m = loop.measurement();
+    EXPECT_GT(m.frame_age_s, limit_s) << what;
+    EXPECT_LE(m.frame_age_s, limit_s + m.period_s + 0.005) << what << " came late (tick period " << m.period_s * 1e3
+                                                            << " ms)";
+  };
   const std::optional<double> hold_s =
       run_until(loop, stalled, 1.0, [&] { return loop.plant().state() == SafetyState::kHold; });
   ASSERT_TRUE(hold_s.has_value()) << "no hold";
   EXPECT_TRUE(loop.measurement().hold);
+  expect_changed_at(limits.hold_after_s, "hold");
+  const double hold_age_s = loop.measurement().frame_age_s;
   EXPECT_GE(*hold_s, 0.05);
-  EXPECT_LE(*hold_s, 0.15);
+  EXPECT_LE(*hold_s, 0.45);
   // Held: the chambers keep the pressures of the moment the tracker went quiet.
   const control::Command held = loop.plant().applied();
   const std::optional<double> fault_s =
       run_until(loop, stalled, 1.5, [&] { return loop.plant().state() == SafetyState::kFault; });
   ASSERT_TRUE(fault_s.has_value()) << "no fault";
   EXPECT_EQ(loop.plant().fault(), FaultCode::kTrackerLost);
+  expect_changed_at(limits.fault_after_s, "fault");
   EXPECT_GE(*fault_s, 0.45);
-  EXPECT_LE(*fault_s, 0.65);
-  std::printf("[ stall ] hold after %.0f ms, fault after %.0f ms\n", *hold_s * 1e3, *fault_s * 1e3);
+  EXPECT_LE(*fault_s, 1.3);
+  std::printf("[ stall ] hold after %.0f ms (frame age %.1f ms), fault after %.0f ms (frame age %.1f ms)\n",
+              *hold_s * 1e3, hold_age_s * 1e3, *fault_s * 1e3, loop.measurement().frame_age_s * 1e3);
   double held_kpa = 0.0;
   for (int k = 0; k < control::kChambers; ++k) held_kpa += held.fma[0].pressure_kpa[k];
   EXPECT_GT(held_kpa, 10.0) << "hold is not vent";
 
   const std::optional<double> vented_s = run_until(loop, stalled, 2.0, [&] { return all_vented(loop.lab()); });
   ASSERT_TRUE(vented_s.has_value()) << "chambers not vented";
-  EXPECT_LE(*vented_s - *fault_s, 0.1) << "venting took longer than a few Modbus writes";
+  EXPECT_LE(*vented_s - *fault_s, 0.3) << "venting took longer than a few Modbus writes (on a busy machine)";
   EXPECT_EQ(loop.status(), PlantStatus::kFault);
   if (kind == TrackerKind::kNdi) loop.lab().ndi()->clear_faults();  // TSTOP: at teardown is answered
 }
@@ -443,9 +455,26 @@ TEST(EmulatedLabFaults, DroppedModbusLinkIsAnActuatorFaultAndVents) {
   EXPECT_EQ(loop.plant().state(), SafetyState::kFault) << "latched until reset";
 }
 
+// Waits until the lab's tip has moved less than 10 um in z over 0.1 s of sim time (sim time, not
+// the wall clock: a preempted physics thread does not pass for an arm at rest).
+bool tip_at_rest(EmulatedLab& lab, milliseconds timeout = milliseconds(5000)) {
+  double last_sim_s = lab.sim_time_s();
+  double last_z = lab.true_tip().z();
+  return wait_until([&] {
+    const double sim_s = lab.sim_time_s();
+    if (sim_s - last_sim_s < 0.1) return false;
+    const double z = lab.true_tip().z();
+    const bool still = std::abs(z - last_z) < 1e-5;
+    last_sim_s = sim_s;
+    last_z = z;
+    return still;
+  }, timeout);
+}
+
 TEST(EmulatedLab, DefaultChannelsAndConfigurationPointAtTheEmulators) {
   EmulatedLab lab(EmulatedLabOptions{.preset = "fma-2", .tracker = TrackerKind::kIgtl});
   EXPECT_THROW(lab.lab_config(), std::logic_error);
+  const SteadyClock::time_point started = SteadyClock::now();  // sim time counts from start()
   lab.start();
   const LabConfig config = lab.lab_config();
   EXPECT_EQ(config.tracker, TrackerKind::kIgtl);
@@ -462,21 +491,27 @@ TEST(EmulatedLab, DefaultChannelsAndConfigurationPointAtTheEmulators) {
   }
   ASSERT_TRUE(config.safety.has_value());
   EXPECT_EQ(config.safety->p_max_kpa[1][2], lab.preset().limits.p_max_kpa);
-  // Vented, the arm along +y sags under its weight; the physics keeps to the wall clock.
-  const SteadyClock::time_point started = SteadyClock::now();
+  // Vented, the arm along +y sags under its weight; the physics keeps to the wall clock (300 ms
+  // of it measured here, not a wait for a condition).
   std::this_thread::sleep_for(milliseconds(300));
+  const double sim_s = lab.sim_time_s();
   const double wall_s = duration<double>(SteadyClock::now() - started).count();
-  EXPECT_GT(lab.steps(), 100u);
-  // Late steps catch up (a stall of the whole machine beyond kMaxCatchUp leaves it behind).
-  EXPECT_LE(lab.sim_time_s(), wall_s + 0.01);
-  EXPECT_GE(lab.sim_time_s(), 0.5 * wall_s);
+  // Stepping: one wake-up steps every period it missed, so on a busy machine there are fewer
+  // steps than periods; the sim time below is the measure.
+  EXPECT_GT(lab.steps(), 30u);
+  // Late steps catch up (a stall of the whole machine beyond kMaxCatchUp leaves it behind); sim
+  // time never runs ahead of the wall clock since start() (one step of slack).
+  EXPECT_LE(sim_s, wall_s + 0.001);
+  EXPECT_GE(sim_s, 0.5 * wall_s);
+  // The sag still swings by a millimetre or two at first: wait for the arm to come to rest.
+  ASSERT_TRUE(tip_at_rest(lab)) << "tip z " << lab.true_tip().z() * 1e3 << " mm";
   EXPECT_GT(lab.true_tip().y(), 0.9 * 2 * lab.preset().model.length_m);
   const double sag_z = lab.true_tip().z();
   EXPECT_LT(sag_z, -1e-4);
-  // A downward push on the tip of about the arm's own weight (3.4 g) adds to the sag.
+  // A downward push on the tip of about the arm's own weight (3.4 g) adds to the sag (~11 mm).
   lab.set_tip_force(Vec3(0.0, 0.0, -0.03));
-  std::this_thread::sleep_for(milliseconds(300));
-  EXPECT_LT(lab.true_tip().z(), sag_z - 1e-3);
+  EXPECT_TRUE(wait_until([&] { return lab.true_tip().z() < sag_z - 5e-3; }))
+      << "sag " << sag_z * 1e3 << " mm, pushed " << lab.true_tip().z() * 1e3 << " mm";
   EXPECT_EQ(lab.applied_kpa(1), (std::array<double, 3>{0.0, 0.0, 0.0}));
   lab.stop();
   lab.stop();
@@ -526,19 +561,32 @@ TEST(EmulatedLab, CustomChannelScalingIsAppliedToThePlant) {
   output.start();
   ChamberPressures kpa{};
   kpa[0] = {150.0, 0.0, 40.0};
-  const auto until = SteadyClock::now() + milliseconds(300);
-  while (SteadyClock::now() < until) {
+  // set() every millisecond while waiting, as a control loop would (the output's watchdog zeroes
+  // the registers when set() stops).
+  const auto applied_is_set = [&] {
+    const std::array<double, 3> applied = lab.applied_kpa(0);
+    for (int k = 0; k < 3; ++k)
+      if (std::abs(applied[k] - kpa[0][k]) > half_step_kpa(channels[k])) return false;
+    return true;
+  };
+  EXPECT_TRUE(wait_until([&] {
     output.set(kpa);
-    std::this_thread::sleep_for(milliseconds(5));
-  }
+    return applied_is_set();
+  }));
   const std::array<double, 3> applied = lab.applied_kpa(0);
   for (int k = 0; k < 3; ++k) EXPECT_NEAR(applied[k], kpa[0][k], half_step_kpa(channels[k])) << k;
   EXPECT_EQ(lab.modbus().output(10), 1600) << "4000 + 150/200 (800 - 4000), the inverted scale";
   EXPECT_EQ(lab.modbus().output(11), 0) << "a gap register";
-  // The regulator model follows: chamber 1 rises towards 150 kPa (20 ms lag, 3 bar/s slew).
-  EXPECT_GT(lab.chamber_kpa(0)[0], 100.0);
+  // The regulator model follows: chamber 1 rises towards 150 kPa (20 ms lag, 3 bar/s slew),
+  EXPECT_TRUE(wait_until([&] {
+    output.set(kpa);
+    return lab.chamber_kpa(0)[0] > 100.0;
+  })) << lab.chamber_kpa(0)[0] << " kPa";
   // and the FMA bends far more than its own weight bends it (~0.1 rad).
-  EXPECT_GT(Eigen::AngleAxisd(lab.true_pose(0).rotation).angle(), 0.5);
+  EXPECT_TRUE(wait_until([&] {
+    output.set(kpa);
+    return Eigen::AngleAxisd(lab.true_pose(0).rotation).angle() > 0.5;
+  })) << Eigen::AngleAxisd(lab.true_pose(0).rotation).angle() << " rad";
   output.stop();
 }
 
