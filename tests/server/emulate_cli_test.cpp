@@ -8,7 +8,9 @@
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <string>
 #include <thread>
+#include <vector>
 
 #include "tests/server/serve_support.hpp"
 #include "tests/temp_dir.hpp"
@@ -20,44 +22,11 @@ using namespace std::chrono_literals;
 using Json = nlohmann::json;
 using testing::http;
 
-// `softarm emulate`, stopped with SIGTERM.
-struct EmulateProcess {
-  pid_t pid = -1;
-  explicit EmulateProcess(const std::vector<std::string>& extra, const std::filesystem::path& log) {
-    posix_spawn_file_actions_t actions;
-    posix_spawn_file_actions_init(&actions);
-    posix_spawn_file_actions_addopen(&actions, 0, "/dev/null", O_RDONLY, 0);
-    posix_spawn_file_actions_addopen(&actions, 1, log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
-    posix_spawn_file_actions_adddup2(&actions, 1, 2);
-    std::vector<std::string> args = {SOFTARM_BIN, "emulate"};
-    args.insert(args.end(), extra.begin(), extra.end());
-    std::vector<char*> argv;
-    for (auto& a : args) argv.push_back(a.data());
-    argv.push_back(nullptr);
-    if (posix_spawn(&pid, SOFTARM_BIN, &actions, nullptr, argv.data(), environ) != 0) pid = -1;
-    posix_spawn_file_actions_destroy(&actions);
-  }
-  int stop() {
-    int status = -1;
-    if (pid > 0) {
-      ::kill(pid, SIGTERM);
-      waitpid(pid, &status, 0);
-      pid = -1;
-    }
-    return status;
-  }
-  ~EmulateProcess() {
-    if (pid > 0) {
-      ::kill(pid, SIGKILL);
-      waitpid(pid, nullptr, 0);
-    }
-  }
-};
-
 TEST(EmulateCli, ServeOnTheEmulatedLabReachesATargetThroughTheDrivers) {
   testing::TempDir dir("softarm-emulate");
   const auto config = dir.file("lab-emulated.json");
-  EmulateProcess emulate({"--preset", "fma-1", "--write-config", config.string()}, dir.file("emulate.log"));
+  testing::ChildProcess emulate({SOFTARM_BIN, "emulate", "--preset", "fma-1", "--write-config", config.string()},
+                               dir.file("emulate.log"));
   ASSERT_GT(emulate.pid, 0);
   // Until the whole file is there: it parses.
   Json lab;
@@ -66,7 +35,7 @@ TEST(EmulateCli, ServeOnTheEmulatedLabReachesATargetThroughTheDrivers) {
     lab = Json::parse(std::ifstream(config), nullptr, false);
     if (lab.is_discarded()) lab = Json();
   }
-  ASSERT_FALSE(lab.is_null()) << "softarm emulate wrote no lab.json";
+  ASSERT_FALSE(lab.is_null()) << "softarm emulate wrote no lab.json: " << emulate.log_text();
   EXPECT_EQ(lab["tracker"]["driver"], "ndi");
   EXPECT_EQ(lab["pressure"]["channels"].size(), 3u);
 
@@ -93,18 +62,16 @@ TEST(EmulateCli, ServeOnTheEmulatedLabReachesATargetThroughTheDrivers) {
   const int serve_status = serve.stop();
   EXPECT_TRUE(WIFEXITED(serve_status) && WEXITSTATUS(serve_status) == 0) << serve.log_text();
   const int emulate_status = emulate.stop();
-  EXPECT_TRUE(WIFEXITED(emulate_status) && WEXITSTATUS(emulate_status) == 0);
+  EXPECT_TRUE(WIFEXITED(emulate_status) && WEXITSTATUS(emulate_status) == 0) << emulate.log_text();
 }
 
 TEST(EmulateCli, BadOptionsAreRefused) {
   testing::TempDir dir("softarm-emulate");
-  EmulateProcess bad({"--tracker", "optitrack"}, dir.file("bad.log"));
-  int status = 0;
-  waitpid(bad.pid, &status, 0);
-  bad.pid = -1;
-  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 2);
-  std::ifstream in(dir.file("bad.log"));
-  const std::string text((std::istreambuf_iterator<char>(in)), {});
+  testing::ChildProcess bad({SOFTARM_BIN, "emulate", "--tracker", "optitrack"}, dir.file("bad.log"));
+  ASSERT_GT(bad.pid, 0);
+  const int status = bad.wait();
+  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 2) << status;
+  const std::string text = bad.log_text();
   EXPECT_NE(text.find("--tracker must be ndi or igtl"), std::string::npos) << text;
 }
 

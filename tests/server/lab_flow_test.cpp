@@ -17,6 +17,7 @@
 #include "tests/closed_loop/reach_support.hpp"
 #include "tests/server/serve_support.hpp"
 #include "tests/server/ws_client.hpp"
+#include "tests/temp_dir.hpp"
 
 namespace softarm {
 namespace {
@@ -76,9 +77,8 @@ cv::Mat decode(const std::string& png) {
 }
 
 TEST(LabFlow, TrialsWithBothEstimatorsOverHttpAndTheStream) {
-  char pattern[] = "/tmp/softarm-lab-XXXXXX";
-  const std::filesystem::path dir = mkdtemp(pattern);
-  testing::ServeProcess server(dir / "trials.db", dir / "serve.log",
+  const testing::TempDir dir("softarm-lab");
+  testing::ServeProcess server(dir.file("trials.db"), dir.file("serve.log"),
                                {"--preset", "fma-1", "--time-scale", std::to_string(kTimeScale)});
   ASSERT_GT(server.port, 0) << server.log_text();
 
@@ -207,7 +207,6 @@ TEST(LabFlow, TrialsWithBothEstimatorsOverHttpAndTheStream) {
   ws.close();
   const int status = server.stop();
   EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << server.log_text();
-  std::filesystem::remove_all(dir);
 }
 
 }  // namespace

@@ -16,6 +16,7 @@
 #include "server/http_server.hpp"
 #include "tests/closed_loop/reach_support.hpp"
 #include "tests/server/ws_client.hpp"
+#include "tests/temp_dir.hpp"
 
 namespace softarm::server {
 namespace {
@@ -29,9 +30,8 @@ using namespace std::chrono_literals;
 using testing::WsClient;
 
 TEST(Live, OperatorMovesTheTargetAndWatchesTheTipConvergeAViewerCannot) {
-  char pattern[] = "/tmp/softarm-live-XXXXXX";
-  const std::filesystem::path dir = mkdtemp(pattern);
-  App app(AppOptions{"fma-1", "sim", dir / "t.db", 4.0, 50, {}});
+  const testing::TempDir dir("softarm-live");  // outlives the App, which keeps its database open
+  App app(AppOptions{"fma-1", "sim", dir.file("t.db"), 4.0, 50, {}});
   HttpServerOptions options;
   options.port = 0;
   options.token = "live-test-token";
@@ -91,7 +91,6 @@ TEST(Live, OperatorMovesTheTargetAndWatchesTheTipConvergeAViewerCannot) {
   op.close();
   viewer.close();
   server.stop();
-  std::filesystem::remove_all(dir);
 }
 
 }  // namespace

@@ -1,6 +1,7 @@
-// A real `softarm serve` process for the tests: started on an ephemeral loopback port with a
-// known token and its own database, its output in a log file; and a plain HTTP/1.1 client that
-// reads whole responses (chunked ones included) over one connection per request.
+// Child processes for the tests: a program with its output in a log file (ChildProcess), and a
+// real `softarm serve` on it (ServeProcess), started on an ephemeral loopback port with a known
+// token and its own database; and a plain HTTP/1.1 client that reads whole responses (chunked
+// ones included) over one connection per request.
 #pragma once
 
 #include <arpa/inet.h>
@@ -26,40 +27,25 @@ namespace softarm::testing {
 
 inline constexpr const char* kServeToken = "serve-test-token";
 
-struct ServeProcess {
-  pid_t pid = -1;
-  int port = 0;
-  std::filesystem::path log;
-
-  // Extra arguments after `serve --listen 127.0.0.1:0 --db DB --token T`, e.g. a preset.
-  ServeProcess(const std::filesystem::path& db, const std::filesystem::path& log_path,
-               const std::vector<std::string>& extra)
-      : log(log_path) {
+// `args[0]` run with `args` as its argv: stdin from /dev/null, stdout and stderr into `log`.
+// pid is -1 if it could not be started. Destroyed while running: SIGKILL.
+class ChildProcess {
+ public:
+  ChildProcess(std::vector<std::string> args, std::filesystem::path log_path) : log(std::move(log_path)) {
     posix_spawn_file_actions_t actions;
     posix_spawn_file_actions_init(&actions);
     posix_spawn_file_actions_addopen(&actions, 0, "/dev/null", O_RDONLY, 0);
     posix_spawn_file_actions_addopen(&actions, 1, log.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
     posix_spawn_file_actions_adddup2(&actions, 1, 2);
-    std::vector<std::string> args = {SOFTARM_BIN, "serve", "--listen", "127.0.0.1:0",
-                                     "--db",      db.string(), "--token", kServeToken};
-    args.insert(args.end(), extra.begin(), extra.end());
     std::vector<char*> argv;
     for (auto& a : args) argv.push_back(a.data());
     argv.push_back(nullptr);
-    if (posix_spawn(&pid, SOFTARM_BIN, &actions, nullptr, argv.data(), environ) != 0) pid = -1;
+    if (args.empty() || posix_spawn(&pid, args[0].c_str(), &actions, nullptr, argv.data(), environ) != 0) pid = -1;
     posix_spawn_file_actions_destroy(&actions);
-    // The server prints its dashboard URL once it listens.
-    const std::regex url(R"(http://127\.0\.0\.1:(\d+)/)");
-    for (int i = 0; i < 400 && port == 0 && pid > 0; ++i) {
-      std::this_thread::sleep_for(std::chrono::milliseconds(25));
-      std::ifstream in(log);
-      const std::string text((std::istreambuf_iterator<char>(in)), {});
-      std::smatch m;
-      if (std::regex_search(text, m, url)) port = std::stoi(m[1]);
-    }
   }
-  ServeProcess(const ServeProcess&) = delete;
-  ServeProcess& operator=(const ServeProcess&) = delete;
+  ChildProcess(const ChildProcess&) = delete;
+  ChildProcess& operator=(const ChildProcess&) = delete;
+  ~ChildProcess() { kill_hard(); }
 
   void kill_hard() {
     if (pid > 0) {
@@ -68,11 +54,15 @@ struct ServeProcess {
       pid = -1;
     }
   }
-  // SIGTERM and wait; the exit status (or -1).
+  // SIGTERM and wait; the wait status (or -1).
   int stop() {
+    if (pid > 0) ::kill(pid, SIGTERM);
+    return wait();
+  }
+  // Waits for the process to exit by itself; the wait status (or -1).
+  int wait() {
     int status = -1;
     if (pid > 0) {
-      ::kill(pid, SIGTERM);
       waitpid(pid, &status, 0);
       pid = -1;
     }
@@ -82,7 +72,35 @@ struct ServeProcess {
     std::ifstream in(log);
     return std::string((std::istreambuf_iterator<char>(in)), {});
   }
-  ~ServeProcess() { kill_hard(); }
+
+  pid_t pid = -1;
+  const std::filesystem::path log;
+};
+
+struct ServeProcess : ChildProcess {
+  int port = 0;  // 0: it did not print its URL within 10 s
+
+  // Extra arguments after `serve --listen 127.0.0.1:0 --db DB --token T`, e.g. a preset.
+  ServeProcess(const std::filesystem::path& db, const std::filesystem::path& log_path,
+               const std::vector<std::string>& extra)
+      : ChildProcess(arguments(db, extra), log_path) {
+    // The server prints its dashboard URL once it listens.
+    const std::regex url(R"(http://127\.0\.0\.1:(\d+)/)");
+    for (int i = 0; i < 400 && port == 0 && pid > 0; ++i) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(25));
+      const std::string text = log_text();
+      std::smatch m;
+      if (std::regex_search(text, m, url)) port = std::stoi(m[1]);
+    }
+  }
+
+ private:
+  static std::vector<std::string> arguments(const std::filesystem::path& db, const std::vector<std::string>& extra) {
+    std::vector<std::string> args = {SOFTARM_BIN, "serve", "--listen", "127.0.0.1:0",
+                                     "--db",      db.string(), "--token", kServeToken};
+    args.insert(args.end(), extra.begin(), extra.end());
+    return args;
+  }
 };
 
 struct HttpResponse {
