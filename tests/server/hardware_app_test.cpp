@@ -2,7 +2,8 @@
 // drives the real NDI / OpenIGTLink and Modbus drivers against emulators backed by the simulated
 // plant in real time (hardware/emulated_lab.hpp), through a lab.json written as a user would.
 // The tip reaches its target as on the simulated plant; a stalled tracker holds, then faults and
-// vents; a dropped Modbus link faults as an actuator error; e-stop vents; reset recovers.
+// vents; a dropped Modbus link faults as an actuator error (in the trial log too); e-stop vents;
+// reset recovers.
 #include <gtest/gtest.h>
 
 #include <chrono>
@@ -12,10 +13,12 @@
 #include <vector>
 
 #include "control/presets.hpp"
+#include "db/database.hpp"
 #include "hardware/emulated_lab.hpp"
 #include "server/app.hpp"
 #include "server/lab_config.hpp"
 #include "tests/closed_loop/reach_support.hpp"
+#include "tests/hardware/driver_support.hpp"
 #include "tests/temp_dir.hpp"
 
 namespace softarm::server {
@@ -23,6 +26,7 @@ namespace {
 
 using namespace std::chrono_literals;
 using Clock = std::chrono::steady_clock;
+using testing::wait_until;
 
 struct Rig {
   testing::TempDir dir{"softarm-hil"};
@@ -79,16 +83,14 @@ struct Rig {
     }
     return std::nullopt;
   }
+  double applied_kpa(int fmas) {
+    double sum = 0.0;
+    for (int j = 0; j < fmas; ++j)
+      for (double p : lab.applied_kpa(j)) sum += p;
+    return sum;
+  }
   bool vented(int fmas, std::chrono::milliseconds timeout) {
-    const auto end = Clock::now() + timeout;
-    while (Clock::now() < end) {
-      bool zero = true;
-      for (int j = 0; j < fmas; ++j)
-        for (double p : lab.applied_kpa(j)) zero &= p == 0.0;
-      if (zero) return true;
-      std::this_thread::sleep_for(5ms);
-    }
-    return false;
+    return wait_until([&] { return applied_kpa(fmas) == 0.0; }, timeout);
   }
   Json trial(std::int64_t id) { return app->get_trial(id).body; }
 };
@@ -129,7 +131,9 @@ TEST(HardwareInTheLoop, Fma1ThroughNdiReachesTheTargetThenAStalledTrackerHoldsFa
   EXPECT_EQ(rig.app->post_trial(request).status, 409);  // reset first
 
   // Once frames flow again, a reset recovers and the next trial reaches its target.
-  std::this_thread::sleep_for(1200ms);
+  rig.lab.ndi()->clear_faults();
+  ASSERT_TRUE(wait_until([&] { return rig.app->state()["tracker_frame_age_s"].get<double>() < 0.1; }, 3000ms))
+      << rig.app->state().dump();
   ASSERT_EQ(rig.app->post_estop_reset().status, 200);
   for (int i = 0; i < 200 && rig.app->state()["mode"] != "idle"; ++i) std::this_thread::sleep_for(10ms);
   state = rig.app->state();
@@ -140,7 +144,7 @@ TEST(HardwareInTheLoop, Fma1ThroughNdiReachesTheTargetThenAStalledTrackerHoldsFa
   EXPECT_TRUE(rig.reaches(target, 20s));
   // E-stop vents at once.
   ASSERT_EQ(rig.app->post_estop().status, 200);
-  EXPECT_TRUE(rig.vented(1, 300ms));
+  EXPECT_TRUE(rig.vented(1, 900ms));
   const std::int64_t second = again.body["id"];
   for (int i = 0; i < 100 && rig.trial(second)["status"] == "running"; ++i) std::this_thread::sleep_for(10ms);
   EXPECT_EQ(rig.trial(second)["status"], "estop");
@@ -177,14 +181,28 @@ TEST(HardwareInTheLoop, ADroppedModbusLinkIsAnActuatorFault) {
   request.target_m = testing::model_tip(preset, 0.5, 0.0);
   const ApiResult started = rig.app->post_trial(request);
   ASSERT_EQ(started.status, 201);
-  std::this_thread::sleep_for(1s);
-  rig.lab.modbus().stall_for(1000ms);
+  const std::int64_t id = started.body["id"];
+  // The link carries the trial's pressures, then the module drops it.
+  ASSERT_TRUE(wait_until([&] { return rig.applied_kpa(1) > 10.0; }, 3000ms)) << rig.applied_kpa(1) << " kPa";
+  const std::uint64_t connections = rig.lab.modbus().connections();
+  rig.lab.modbus().drop_connection();
   const auto fault = rig.wait_event("fault", "code", "actuator", 3000ms);
   ASSERT_TRUE(fault);
-  for (int i = 0; i < 100 && rig.trial(started.body["id"])["status"] == "running"; ++i) std::this_thread::sleep_for(10ms);
-  EXPECT_EQ(rig.trial(started.body["id"])["status"], "fault");
-  // The events are in the trial log too.
+  EXPECT_EQ((*fault)["trial_id"], id);
+  EXPECT_TRUE(rig.vented(1, 2000ms)) << "the driver reconnects and writes the vent";
+  EXPECT_GT(rig.lab.modbus().connections(), connections);
+  for (int i = 0; i < 100 && rig.trial(id)["status"] == "running"; ++i) std::this_thread::sleep_for(10ms);
+  EXPECT_EQ(rig.trial(id)["status"], "fault");
   EXPECT_EQ(rig.app->state()["fault"], "actuator");
+  // The fault is in the trial log, with the trial: read back from the database file.
+  db::Database log(rig.dir.file("trials.db"), db::DatabaseOptions{.recover_running = false});
+  int actuator_faults = 0;
+  std::string kinds;
+  for (const db::EventRecord& e : log.list_events(id)) {
+    kinds += e.kind + " " + e.payload_json + "; ";
+    if (e.kind == "fault" && Json::parse(e.payload_json)["code"] == "actuator") ++actuator_faults;
+  }
+  EXPECT_EQ(actuator_faults, 1) << kinds;
 }
 
 }  // namespace

@@ -5,6 +5,7 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include <chrono>
 #include <filesystem>
 #include <fstream>
 
@@ -86,26 +87,136 @@ TEST(LabConfig, BadInputNamesTheField) {
   EXPECT_THROW(read_lab_config("/nonexistent/lab.json", 2), LabConfigError);
 }
 
-TEST(LabConfig, WrittenJsonReadsBackTheSame) {
-  hardware::LabConfig c = read_lab_config(kExample, 2);
-  c.tracker = hardware::TrackerKind::kIgtl;
-  c.igtl.host = "127.0.0.1";
-  c.igtl.port = 18944;
-  c.igtl.tools = {"Tip1ToTracker", "Tip2ToTracker"};
-  const hardware::LabConfig back = parse_lab_config(lab_config_json(c), 2);
-  EXPECT_EQ(back.tracker, hardware::TrackerKind::kIgtl);
-  EXPECT_EQ(back.igtl.tools, c.igtl.tools);
-  EXPECT_EQ(back.igtl.port, 18944);
+// Every field of two configurations, one by one (what differs is named). Fields lab.json has no
+// place for (IGTL poll, backoffs and body limit; Modbus gap value and backoffs) are compared too:
+// parsing leaves them at their defaults.
+void expect_same_config(const hardware::LabConfig& back, const hardware::LabConfig& c) {
+  EXPECT_EQ(back.tracker, c.tracker);
+  if (c.tracker == hardware::TrackerKind::kNdi) {
+    EXPECT_EQ(back.ndi.device, c.ndi.device);
+    EXPECT_EQ(back.ndi.baud, c.ndi.baud);
+    EXPECT_EQ(back.ndi.port_handles, c.ndi.port_handles);
+    EXPECT_EQ(back.ndi.tools, c.ndi.tools);
+    EXPECT_EQ(back.ndi.reply_timeout, c.ndi.reply_timeout);
+    EXPECT_EQ(back.ndi.slow_reply_timeout, c.ndi.slow_reply_timeout);
+    EXPECT_EQ(back.ndi.baud_switch_delay, c.ndi.baud_switch_delay)
+        << "ndi.baud_switch_delay is lost: `softarm emulate --write-config` drops the lab's 10 ms";
+    EXPECT_EQ(back.ndi.poll_rate_hz, c.ndi.poll_rate_hz);
+    EXPECT_EQ(back.ndi.soft_reset, c.ndi.soft_reset);
+    EXPECT_EQ(back.ndi.max_consecutive_failures, c.ndi.max_consecutive_failures);
+  } else {
+    EXPECT_EQ(back.igtl.host, c.igtl.host);
+    EXPECT_EQ(back.igtl.port, c.igtl.port);
+    EXPECT_EQ(back.igtl.tools, c.igtl.tools);
+    EXPECT_EQ(back.igtl.staleness, c.igtl.staleness);
+    EXPECT_EQ(back.igtl.connect_timeout, c.igtl.connect_timeout);
+    EXPECT_EQ(back.igtl.idle_timeout, c.igtl.idle_timeout);
+    EXPECT_EQ(back.igtl.poll, c.igtl.poll);
+    EXPECT_EQ(back.igtl.backoff_min, c.igtl.backoff_min);
+    EXPECT_EQ(back.igtl.backoff_max, c.igtl.backoff_max);
+    EXPECT_EQ(back.igtl.max_body_bytes, c.igtl.max_body_bytes);
+  }
+  EXPECT_EQ(back.modbus.host, c.modbus.host);
+  EXPECT_EQ(back.modbus.port, c.modbus.port);
+  EXPECT_EQ(back.modbus.unit_id, c.modbus.unit_id);
+  EXPECT_EQ(back.modbus.gap_value, c.modbus.gap_value);
+  EXPECT_EQ(back.modbus.write_period, c.modbus.write_period);
+  EXPECT_EQ(back.modbus.response_timeout, c.modbus.response_timeout);
+  EXPECT_EQ(back.modbus.readback, c.modbus.readback);
+  EXPECT_EQ(back.modbus.readback_base, c.modbus.readback_base);
+  EXPECT_EQ(back.modbus.watchdog, c.modbus.watchdog);
+  EXPECT_EQ(back.modbus.backoff_min, c.modbus.backoff_min);
+  EXPECT_EQ(back.modbus.backoff_max, c.modbus.backoff_max);
   ASSERT_EQ(back.modbus.channels.size(), c.modbus.channels.size());
   for (std::size_t i = 0; i < c.modbus.channels.size(); ++i) {
-    EXPECT_EQ(back.modbus.channels[i].address, c.modbus.channels[i].address);
-    EXPECT_EQ(back.modbus.channels[i].fma, c.modbus.channels[i].fma);
+    const hardware::ModbusChannel& got = back.modbus.channels[i];
+    const hardware::ModbusChannel& want = c.modbus.channels[i];
+    EXPECT_EQ(got.fma, want.fma) << "channel " << i;
+    EXPECT_EQ(got.chamber, want.chamber) << "channel " << i;
+    EXPECT_EQ(got.address, want.address) << "channel " << i;
+    EXPECT_EQ(got.raw_min, want.raw_min) << "channel " << i;
+    EXPECT_EQ(got.raw_max, want.raw_max) << "channel " << i;
+    EXPECT_EQ(got.p_min_kpa, want.p_min_kpa) << "channel " << i;
+    EXPECT_EQ(got.p_max_kpa, want.p_max_kpa) << "channel " << i;
   }
-  EXPECT_NEAR((back.calibration.rotation - c.calibration.rotation).norm(), 0.0, 1e-12);
-  EXPECT_EQ(back.safety->slew_kpa_per_s, c.safety->slew_kpa_per_s);
-  const hardware::LabConfig ndi = parse_lab_config(lab_config_json(read_lab_config(kExample, 2)), 2);
-  EXPECT_EQ(ndi.ndi.port_handles, (std::vector<int>{0x0A, 0x0B}));
-  EXPECT_EQ(ndi.ndi.device, "/dev/ttyUSB0");
+  // Doubles are written with every digit; a quaternion read back is renormalised (last bits).
+  EXPECT_EQ(back.calibration.rotation, c.calibration.rotation);
+  EXPECT_EQ(back.calibration.translation_m, c.calibration.translation_m);
+  for (std::size_t i = 0; i < c.calibration.tool_to_tip.size(); ++i)
+    EXPECT_LT((back.calibration.tool_to_tip[i].coeffs() - c.calibration.tool_to_tip[i].coeffs()).norm(), 1e-15)
+        << "tool_to_tip[" << i << "]";
+  EXPECT_DOUBLE_EQ(back.tracker_latency_s, c.tracker_latency_s);  // written in ms
+  ASSERT_EQ(back.safety.has_value(), c.safety.has_value());
+  if (c.safety) {
+    EXPECT_EQ(back.safety->p_max_kpa, c.safety->p_max_kpa);
+    EXPECT_EQ(back.safety->slew_kpa_per_s, c.safety->slew_kpa_per_s);
+    EXPECT_EQ(back.safety->hold_after_s, c.safety->hold_after_s);
+    EXPECT_EQ(back.safety->fault_after_s, c.safety->fault_after_s);
+  }
+}
+
+// A configuration whose every lab.json field differs from its default (and from the example's).
+hardware::LabConfig unusual_config(hardware::TrackerKind tracker) {
+  using namespace std::chrono_literals;
+  hardware::LabConfig c;
+  c.tracker = tracker;
+  if (tracker == hardware::TrackerKind::kNdi) {
+    c.ndi.device = "/dev/ttyACM3";
+    c.ndi.baud = 921600;
+    c.ndi.port_handles = {0x0C, 0x0A};
+    c.ndi.tools = 3;
+    c.ndi.reply_timeout = 321ms;
+    c.ndi.slow_reply_timeout = 4321ms;
+    c.ndi.baud_switch_delay = 7ms;
+    c.ndi.poll_rate_hz = 20.5;
+    c.ndi.soft_reset = true;
+    c.ndi.max_consecutive_failures = 33;
+  } else {
+    c.igtl.host = "plus.lab.local";
+    c.igtl.port = 18945;
+    c.igtl.tools = {"StylusToTracker", "Tip2ToTracker", "Spare"};
+    c.igtl.staleness = 150ms;
+    c.igtl.connect_timeout = 1500ms;
+    c.igtl.idle_timeout = 2500ms;
+  }
+  c.modbus.host = "10.0.0.7";
+  c.modbus.port = 1502;
+  c.modbus.unit_id = 9;
+  c.modbus.write_period = 20ms;
+  c.modbus.response_timeout = 75ms;
+  c.modbus.readback = hardware::ReadbackRegisters::kInput;
+  c.modbus.readback_base = 0x300;
+  c.modbus.watchdog = 350ms;
+  for (int k = 0; k < 6; ++k)
+    c.modbus.channels.push_back(hardware::ModbusChannel{.fma = 1 - k / 3, .chamber = 2 - k % 3, .address = 20 + 2 * k,
+                                                        .raw_min = 4000 - k, .raw_max = 800 + k,
+                                                        .p_min_kpa = 0.5 * k, .p_max_kpa = 200.0 + 10.0 / 3.0 * k});
+  c.calibration.rotation = Eigen::AngleAxisd(0.7, Eigen::Vector3d(1.0, -2.0, 0.5).normalized()).toRotationMatrix();
+  c.calibration.translation_m = Eigen::Vector3d(0.12, -0.05, 1.0 / 3.0);
+  for (int i = 0; i < hardware::kMaxTools; ++i)
+    c.calibration.tool_to_tip[i] = Eigen::Quaterniond(Eigen::AngleAxisd(0.3 + 0.4 * i, Eigen::Vector3d(i, 1.0, -2.0).normalized()));
+  c.tracker_latency_s = 0.0123;
+  hardware::SafetyLimits safety;
+  safety.p_max_kpa = {{{210.0, 220.0, 230.0}, {240.0, 250.5, 199.25}}};
+  safety.slew_kpa_per_s = 4321.5;
+  safety.hold_after_s = 0.08;
+  safety.fault_after_s = 0.45;
+  c.safety = safety;
+  return c;
+}
+
+TEST(LabConfig, WrittenJsonReadsBackTheSame) {
+  for (const hardware::TrackerKind tracker : {hardware::TrackerKind::kNdi, hardware::TrackerKind::kIgtl}) {
+    SCOPED_TRACE(tracker == hardware::TrackerKind::kNdi ? "ndi" : "igtl");
+    const hardware::LabConfig c = unusual_config(tracker);
+    expect_same_config(parse_lab_config(lab_config_json(c), 2), c);
+  }
+  // The shipped example, and a configuration without safety limits (the preset's, then).
+  const hardware::LabConfig example_config = read_lab_config(kExample, 2);
+  expect_same_config(parse_lab_config(lab_config_json(example_config), 2), example_config);
+  hardware::LabConfig no_safety = unusual_config(hardware::TrackerKind::kIgtl);
+  no_safety.safety.reset();
+  expect_same_config(parse_lab_config(lab_config_json(no_safety), 2), no_safety);
 }
 
 }  // namespace
