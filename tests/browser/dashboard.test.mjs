@@ -20,6 +20,7 @@ let server;
 let browser;
 let context;
 let page;
+let pageLog;
 let api;
 let token;
 let tmp;
@@ -36,16 +37,26 @@ async function clientPoint(p, view, point) {
   return p.evaluate(([name, q]) => window.softarm.views.clientPoint(name, q), [view, point]);
 }
 
+// Every WebSocket frame and HTTP request a page sends, in order (attached before it loads).
+function recordTraffic(pg) {
+  const log = { frames: [], requests: [] };
+  pg.on('websocket', (ws) => ws.on('framesent', (f) => log.frames.push(String(f.payload))));
+  pg.on('request', (r) => log.requests.push({ method: r.method(), url: r.url() }));
+  return log;
+}
+const targetFrames = (frames) => frames.filter((f) => /"type"\s*:\s*"target"/.test(f));
+
 async function newPage(url) {
   const ctx = await browser.newContext({ viewport: { width: 1280, height: 800 }, acceptDownloads: true });
   const pg = await ctx.newPage();
   pg.on('pageerror', (e) => pageErrors.push(`${e.message}`));
+  const log = recordTraffic(pg);
   await pg.goto(url);
-  return { ctx, pg };
+  return { ctx, pg, log };
 }
 
 async function connected(pg) {
-  await pg.waitForFunction(() => document.getElementById('conn').dataset.state === 'connected', null, { timeout: 15000 });
+  await pg.waitForFunction(() => document.getElementById('conn').textContent === 'connected', null, { timeout: 15000 });
 }
 
 async function converge(label) {
@@ -54,6 +65,163 @@ async function converge(label) {
     const e = dist(s.tip_m, s.target_m);
     return e < 0.0015 ? s : false;
   }, { timeoutMs: 25000, everyMs: 200 });
+}
+
+// What the page shows: the lease pill's state class, the simulated time, the readouts (mm).
+async function leaseShown(pg, lease) {
+  await pg.waitForSelector(`#lease-text.${lease}`, { timeout: 5000 });
+}
+async function simTimeShown(pg) {
+  return Number(await pg.textContent('#sim-time'));
+}
+async function tipShown(pg) {
+  return Promise.all(['x', 'y', 'z'].map(async (a) => Number(await pg.textContent(`#tip-${a}`))));
+}
+// The readouts show this target (m) and an error under mm.
+async function errorShownBelow(pg, target, mm, timeout = 5000) {
+  await pg.waitForFunction(([t, limit]) => {
+    const at = ['x', 'y', 'z'].every((a, i) => Math.abs(Number(document.getElementById(`target-${a}`).textContent) - t[i] * 1000) < 0.006);
+    const m = /^\|e\| (\d+\.\d+)/.exec(document.getElementById('err-readout').textContent);
+    return at && m && Number(m[1]) < limit;
+  }, [target, mm], { timeout });
+}
+const parseMm = (text) => {
+  const m = /\((-?\d+\.\d+), (-?\d+\.\d+), (-?\d+\.\d+)\) mm/.exec(text);
+  return m && [1, 2, 3].map((i) => Number(m[i]) / 1000);
+};
+
+// --- the canvases, read back pixel by pixel
+
+// The colours of web/js/views.js (kColors).
+const kColour = { fma: ['#243b6b', '#168a6a'], tip: '#1f6feb', nearest: '#d97706', background: '#fbfcfd' };
+const rgb = (hex) => [1, 3, 5].map((i) => parseInt(hex.slice(i, i + 2), 16));
+
+// The canvas pixels around where each probe is drawn: a world point p (m) through the view's own
+// transform, plus an offset (dx, dy) in CSS px; r CSS px either side; device pixels (the canvas
+// backing store is devicePixelRatio times its CSS size). A probe may name its own view. One
+// [r, g, b, a] list per probe; one page.evaluate and one read of each canvas.
+async function pixelsAt(pg, view, probes, r) {
+  // as JSON text both ways: Playwright's own serialisation of thousands of small arrays is slow
+  return JSON.parse(await pg.evaluate(([defaultView, json, radius]) => {
+    const list = JSON.parse(json);
+    const frames = new Map();
+    const frameOf = (name) => {
+      if (!frames.has(name)) {
+        const canvas = document.getElementById(`view-${name}`);
+        const rect = canvas.getBoundingClientRect();
+        const { width: w, height: h } = canvas;
+        frames.set(name, { rect, w, h, sx: w / rect.width, sy: h / rect.height, data: canvas.getContext('2d').getImageData(0, 0, w, h).data });
+      }
+      return frames.get(name);
+    };
+    return JSON.stringify(list.map(({ p, dx = 0, dy = 0, view: name = defaultView }) => {
+      const { rect, w, h, sx, sy, data } = frameOf(name);
+      const c = window.softarm.views.clientPoint(name, p);
+      const x = Math.round((c.x - rect.left + dx) * sx);
+      const y = Math.round((c.y - rect.top + dy) * sy);
+      const rx = Math.round(radius * sx);
+      const ry = Math.round(radius * sy);
+      const out = [];
+      for (let j = Math.max(0, y - ry); j <= Math.min(h - 1, y + ry); ++j) {
+        for (let i = Math.max(0, x - rx); i <= Math.min(w - 1, x + rx); ++i) {
+          const k = 4 * (j * w + i);
+          out.push([data[k], data[k + 1], data[k + 2], data[k + 3]]);
+        }
+      }
+      return out;
+    }));
+  }, [view, JSON.stringify(probes), r]));
+}
+// Some pixel of the neighbourhood within tol of the colour in every channel (antialiased edges).
+const hasColour = (pixels, hex, tol = 24) => {
+  const want = rgb(hex);
+  return pixels.some((px) => px[3] === 255 && want.every((v, i) => Math.abs(px[i] - v) <= tol));
+};
+const mid = (a, b) => a.map((v, i) => (v + b[i]) / 2);
+
+// The arm on the top view: every link of the model's backbone for the streamed state
+// (GET /api/state, independent of the page) in its FMA's colour at its midpoint, the tip marker
+// at the measured tip.
+async function assertBackboneDrawn(pg, label) {
+  const config = await api.get('/api/config');
+  return until(`${label}: the backbone drawn on #view-top`, async () => {
+    const state = await api.get('/api/state');
+    const probes = [];
+    backbone(state.segments, config.model.length_m, config.model.n).forEach((points, j) => {
+      for (let i = 1; i < points.length; ++i) probes.push({ what: `FMA ${j + 1} link ${i}`, p: mid(points[i - 1], points[i]), colour: kColour.fma[j] });
+    });
+    probes.push({ what: 'tip', p: state.tip_m, colour: kColour.tip });
+    const seen = await pixelsAt(pg, 'top', probes, 2);
+    const wrong = probes.filter((q, k) => !hasColour(seen[k], q.colour));
+    if (wrong.length) throw new Error(`not drawn: ${wrong.map((q) => `${q.what} (${q.colour}) at ${q.p.map((v) => (v * 1000).toFixed(1))} mm`).join('; ')}`);
+    return probes.length;
+  }, { timeoutMs: 3000, everyMs: 100 });
+}
+
+// The workspace layer of both views: the points of GET /api/workspace are tinted, the plot area
+// away from every one of them keeps the background.
+async function assertWorkspaceDrawn(pg) {
+  const points = (await api.get('/api/workspace')).points_m;
+  const every = Math.ceil(points.length / 300);
+  const sample = points.filter((_, i) => i % every === 0);
+  const visible = await pg.evaluate(() => ({ top: window.softarm.views.visible('top'), side: window.softarm.views.visible('side') }));
+  const probes = [];
+  const gap = 0.004;  // an outside probe is this far (in the view's plane) from every point
+  for (const [view, axis] of [['top', 1], ['side', 2]]) {
+    for (const p of sample) probes.push({ view, p, inside: true });
+    const cells = new Map();  // the points in gap-sized cells of the plane
+    const cell = (h, v) => `${Math.floor(h / gap)},${Math.floor(v / gap)}`;
+    for (const q of points) {
+      const key = cell(q[0], q[axis]);
+      if (!cells.has(key)) cells.set(key, []);
+      cells.get(key).push(q);
+    }
+    const near = (h, v) => [-1, 0, 1].some((i) => [-1, 0, 1].some((j) =>
+      (cells.get(cell(h + i * gap, v + j * gap)) ?? []).some((q) => (q[0] - h) ** 2 + (q[axis] - v) ** 2 < gap ** 2)));
+    const { h: hr, v: vr } = visible[view];
+    const step = 0.003;
+    const inset = 0.006;  // clear of the frame and the axis labels
+    for (let h = hr[0] + inset; h < hr[1] - inset; h += step) {
+      for (let v = vr[0] + inset; v < vr[1] - inset; v += step) {
+        if (near(h, v)) continue;
+        const p = [h, 0, 0];
+        p[axis] = v;
+        probes.push({ view, p, inside: false });
+      }
+    }
+  }
+  const seen = await pixelsAt(pg, 'top', probes, 0);
+  const bg = (px) => hasColour(px, kColour.background, 3);
+  for (const view of ['top', 'side']) {
+    const of = (inside) => probes.map((q, k) => ({ q, px: seen[k] })).filter(({ q }) => q.view === view && q.inside === inside);
+    const inside = of(true);
+    const outside = of(false);
+    assert.ok(outside.length > 30, `${view} view: ${outside.length} probes outside the workspace`);
+    const tinted = inside.filter(({ px }) => !bg(px)).length / inside.length;
+    const clear = outside.filter(({ px }) => bg(px)).length / outside.length;
+    assert.ok(tinted > 0.9, `${view} view: ${(tinted * 100).toFixed(0)} % of ${inside.length} workspace points tinted`);
+    assert.ok(clear > 0.8, `${view} view: ${(clear * 100).toFixed(0)} % of ${outside.length} points outside the workspace show the background`);
+  }
+}
+
+// A click in a view sets the two in-plane coordinates of the target and keeps the third (keptAxis);
+// the page sends it as a target frame, the tip gets there and the error readout says so.
+async function clickSetsTarget(view, point, keptAxis, shotName) {
+  const before = (await api.get('/api/state')).target_m;
+  const inPlane = [0, 1, 2].filter((i) => i !== keptAxis);
+  const sent = pageLog.frames.length;
+  const c = await clientPoint(page, view, point);
+  await page.mouse.click(c.x, c.y);
+  const state = await until(`the new target from the ${view} view`, async () => {
+    const s = await api.get('/api/state');
+    return inPlane.every((i) => Math.abs(s.target_m[i] - point[i]) < 5e-4) ? s : false;
+  });
+  assert.equal(state.target_m[keptAxis], before[keptAxis], `${'xyz'[keptAxis]} keeps the current target value`);
+  await until('the click recorded as a target frame', async () => targetFrames(pageLog.frames.slice(sent)).length >= 1, { timeoutMs: 3000, everyMs: 20 });
+  await converge(`${view} view target`);
+  await errorShownBelow(page, state.target_m, 1.5);
+  await assertBackboneDrawn(page, `${view} view target`);
+  await shot(page, shotName);
 }
 
 describe('dashboard', { timeout: 150000 }, () => {
@@ -65,7 +233,7 @@ describe('dashboard', { timeout: 150000 }, () => {
     server = await startServer({ token, db });
     api = apiClient(server.base, token);
     browser = await chromium.launch({ executablePath: chromiumPath(), headless: true });
-    ({ ctx: context, pg: page } = await newPage(server.url));
+    ({ ctx: context, pg: page, log: pageLog } = await newPage(server.url));
   });
 
   after(async () => {
@@ -76,21 +244,22 @@ describe('dashboard', { timeout: 150000 }, () => {
 
   it('loads with the token and shows the live state', async () => {
     await connected(page);
-    const seq0 = await page.evaluate(() => window.softarm.app.state.seq);
-    await page.waitForFunction((s) => window.softarm.app.state.seq > s + 100, seq0, { timeout: 5000 });
+    await page.waitForFunction(() => /^\d+\.\d$/.test(document.getElementById('sim-time').textContent), null, { timeout: 5000 });
+    const t0 = await simTimeShown(page);
+    // the simulated time shown advances (time x4: 2 s simulated is half a second)
+    await page.waitForFunction((t) => Number(document.getElementById('sim-time').textContent) >= t + 2, t0, { timeout: 5000 });
     const shown = await page.evaluate(() => ({
       preset: document.getElementById('preset').textContent,
       tipX: document.getElementById('tip-x').textContent,
       loop: document.getElementById('loop-rate').textContent,
       plots: document.querySelectorAll('.plot .uplot').length,
-      workspace: window.softarm.views.workspace?.length ?? 0,
     }));
     assert.match(shown.preset, /fma-2/);
     assert.match(shown.tipX, /^-?\d+\.\d\d$/);
     assert.ok(Number(shown.loop) > 0, `loop rate shown: ${shown.loop}`);
     assert.equal(shown.plots, 7, 'seven live plots');
-    const workspace = await api.get('/api/workspace');
-    assert.equal(shown.workspace, workspace.points_m.length, 'workspace drawn from GET /api/workspace');
+    // the workspace of GET /api/workspace, tinted in both views
+    await assertWorkspaceDrawn(page);
     await shot(page, '01-connected');
   });
 
@@ -101,16 +270,13 @@ describe('dashboard', { timeout: 150000 }, () => {
     assert.equal(fmas.length, config.fmas);
     // the model (3 links per FMA) against the plant (5 links) and tracker noise: about 1 mm
     assert.ok(dist(fmas.at(-1).at(-1), state.tip_m) < 0.003, `model tip ${fmas.at(-1).at(-1)} vs measured ${state.tip_m}`);
-    const drawn = await page.evaluate(() => {
-      const v = window.softarm.views;
-      return v.state && v.model;
-    });
-    assert.equal(drawn.links, config.model.n);
+    // on the canvas: each of the 2 x n links in its FMA's colour, and the tip marker
+    assert.equal(await assertBackboneDrawn(page, 'rest pose'), config.fmas * config.model.n + 1);
   });
 
   it('refuses access without a token, with instructions', async () => {
     const { ctx, pg } = await newPage(`${server.base}/`);
-    await pg.waitForFunction(() => document.getElementById('conn').dataset.state === 'unauthorized', null, { timeout: 10000 });
+    await pg.waitForFunction(() => /token refused/.test(document.getElementById('conn').textContent), null, { timeout: 10000 });
     const banner = await pg.textContent('#banner');
     assert.match(banner, /refused the access token/);
     assert.match(banner, /\?token=/);
@@ -119,20 +285,20 @@ describe('dashboard', { timeout: 150000 }, () => {
     await ctx.close();
     // a wrong token in the URL: the server still serves the page (401), which explains
     const wrong = await newPage(`${server.base}/?token=not-the-token-0000`);
-    await wrong.pg.waitForFunction(() => document.getElementById('conn').dataset.state === 'unauthorized', null, { timeout: 10000 });
+    await wrong.pg.waitForFunction(() => /token refused/.test(document.getElementById('conn').textContent), null, { timeout: 10000 });
     assert.match(await wrong.pg.textContent('#banner'), /refused the access token/);
     await wrong.ctx.close();
   });
 
   it('second page is view-only while the first holds the lease', async () => {
     await page.click('#lease-btn');
-    await page.waitForFunction(() => window.softarm.leaseState() === 'mine', null, { timeout: 5000 });
-    assert.match(await page.textContent('#lease-text'), /you have control/);
+    await leaseShown(page, 'mine');
+    const holder = /you have control \((.+)\)/.exec(await page.textContent('#lease-text'))?.[1];
+    assert.ok(holder, 'the lease text names this page');
 
-    const { ctx, pg } = await newPage(server.url);
+    const { ctx, pg, log } = await newPage(server.url);
     await connected(pg);
-    await pg.waitForFunction(() => window.softarm.leaseState() === 'other', null, { timeout: 5000 });
-    const holder = await page.evaluate(() => window.softarm.app.client);
+    await leaseShown(pg, 'other');
     assert.match(await pg.textContent('#lease-text'), new RegExp(`view only.*${holder}`));
     assert.ok(await pg.isVisible('#control-reason'));
     assert.match(await pg.textContent('#control-reason'), new RegExp(holder));
@@ -146,55 +312,44 @@ describe('dashboard', { timeout: 150000 }, () => {
     const config = await api.get('/api/config');
     const p = modelTip(0.5, 0, 0.4, config);
     const c = await clientPoint(pg, 'top', p);
+    const mark = { frames: log.frames.length, requests: log.requests.length };
     await pg.mouse.click(c.x, c.y);
     await pg.waitForFunction(() => /View only/.test(document.getElementById('target-msg').textContent), null, { timeout: 3000 });
-    await new Promise((r) => setTimeout(r, 300));
+    // A request the page makes after the click, as a marker: once it is in the log, whatever the
+    // click handler sent is too (Playwright reports a page's traffic in the order it went out).
+    // Anything sent later still shows in the whole-log check at the end of this test.
+    const marker = `${server.base}/css/dashboard.css?after-view-only-click`;
+    await pg.evaluate((url) => fetch(url).then((r) => r.status), marker);
+    await until('the marker request recorded', async () => log.requests.some((r) => r.url === marker), { timeoutMs: 3000, everyMs: 20 });
+    assert.deepEqual(targetFrames(log.frames.slice(mark.frames)), [], 'no target frame sent');
+    assert.deepEqual(log.requests.slice(mark.requests).filter((r) => r.method !== 'GET'), [], 'no POST /api/target (nor any other write)');
     assert.deepEqual((await api.get('/api/state')).target_m, before, 'a view-only click moves nothing');
     await shot(pg, '03-view-only');
 
     // released, the second page may act; taken back, it is view-only again
     await page.click('#lease-btn');
-    await pg.waitForFunction(() => window.softarm.leaseState() === 'free', null, { timeout: 5000 });
+    await leaseShown(pg, 'free');
     assert.ok(await pg.isEnabled('#trial-start'), 'controls enabled once the lease is free');
     assert.ok(await pg.isHidden('#control-reason'));
     await page.click('#lease-btn');
-    await pg.waitForFunction(() => window.softarm.leaseState() === 'other', null, { timeout: 5000 });
-    await page.waitForFunction(() => window.softarm.leaseState() === 'mine', null, { timeout: 5000 });
+    await leaseShown(pg, 'other');
+    await leaseShown(page, 'mine');
+    assert.deepEqual(targetFrames(log.frames), [], 'the view-only page never sent a target');
     await ctx.close();
   });
 
   it('a click in the top view sets x, y and the tip gets there', async () => {
     const config = await api.get('/api/config');
-    const before = (await api.get('/api/state')).target_m;
     const p = modelTip(0.6, 0, 0.5, config);
-    p[2] = before[2];
-    const c = await clientPoint(page, 'top', p);
-    await page.mouse.click(c.x, c.y);
-    const state = await until('the new target', async () => {
-      const s = await api.get('/api/state');
-      return Math.abs(s.target_m[0] - p[0]) < 5e-4 && Math.abs(s.target_m[1] - p[1]) < 5e-4 ? s : false;
-    });
-    assert.equal(state.target_m[2], before[2], 'z keeps the current target value');
-    await converge('top view target');
-    await page.waitForFunction(() => Number(document.getElementById('err-readout').dataset.errorM) < 0.0015, null, { timeout: 5000 });
-    await shot(page, '04-top-target-reached');
+    p[2] = (await api.get('/api/state')).target_m[2];
+    await clickSetsTarget('top', p, 2, '04-top-target-reached');
   });
 
   it('a click in the side view sets x, z and keeps y', async () => {
     const before = (await api.get('/api/state')).target_m;
     const r = Math.hypot(before[0], before[2]);
     const phi = 0.5;  // the same arm rotated about y: reachable with the same y
-    const p = [r * Math.cos(phi), before[1], r * Math.sin(phi)];
-    const c = await clientPoint(page, 'side', p);
-    await page.mouse.click(c.x, c.y);
-    const state = await until('the new target', async () => {
-      const s = await api.get('/api/state');
-      return Math.abs(s.target_m[0] - p[0]) < 5e-4 && Math.abs(s.target_m[2] - p[2]) < 5e-4 ? s : false;
-    });
-    assert.equal(state.target_m[1], before[1], 'y keeps the current target value');
-    await converge('side view target');
-    await page.waitForFunction(() => Number(document.getElementById('err-readout').dataset.errorM) < 0.0015, null, { timeout: 5000 });
-    await shot(page, '05-side-target-reached');
+    await clickSetsTarget('side', [r * Math.cos(phi), before[1], r * Math.sin(phi)], 1, '05-side-target-reached');
   });
 
   it('arrow keys nudge the target by the step', async () => {
@@ -231,14 +386,21 @@ describe('dashboard', { timeout: 150000 }, () => {
     await page.waitForSelector('#target-msg [data-code="unreachable"]', { timeout: 5000 });
     const message = await page.textContent('#target-msg');
     assert.match(message, /Unreachable/);
-    assert.match(message, /Nearest reachable point \(-?\d+\.\d\d, -?\d+\.\d\d, -?\d+\.\d\d\) mm/);
-    const nearest = await page.evaluate(() => window.softarm.views.nearest);
-    assert.ok(Array.isArray(nearest) && nearest.length === 3, 'nearest point marked in the views');
+    const nearest = parseMm(/Nearest reachable point (.*)/.exec(message)?.[1] ?? '');
+    assert.ok(nearest, `the nearest point in mm: ${message}`);
     assert.ok(dist(nearest, p) > 0.003);
+    // the orange diamond (8 px to each corner) around the point the text gives, in the top view
+    const corners = [[0, -8], [8, 0], [0, 8], [-8, 0]].map(([dx, dy]) => ({ p: nearest, dx, dy }));
+    const marked = (await pixelsAt(page, 'top', corners, 2)).filter((px) => hasColour(px, kColour.nearest)).length;
+    assert.ok(marked >= 3, `nearest-point marker at the point shown: ${marked} of 4 corners orange`);
     assert.deepEqual((await api.get('/api/state')).target_m, before, 'no silent clamp: the target did not move');
     await shot(page, '06-unreachable');
     await page.click('#go-nearest');
-    await until('the target at the nearest point', async () => dist((await api.get('/api/state')).target_m, nearest) < 1e-6);
+    // the text rounds to 0.01 mm
+    await until('the target at the nearest point shown', async () => {
+      const t = (await api.get('/api/state')).target_m;
+      return t.every((v, i) => Math.abs(v - nearest[i]) <= 6e-6);
+    });
   });
 
   it('switches the estimator', async () => {
@@ -252,14 +414,42 @@ describe('dashboard', { timeout: 150000 }, () => {
   });
 
   it('pushes the simulated tip with a disturbance', async () => {
-    await page.fill('#force-x', '5');
-    await page.fill('#force-y', '0');
-    await page.fill('#force-z', '-3');
+    // From the straight arm, 20 mN along (4, 0, -3) for 4 s simulated (1 s here) pushes the tip
+    // ~17 mm along the force at first and ~6 mm until it ends (tip readout noise: < 0.5 mm).
+    const forceMn = [16, 0, -12];
+    const thresholdMm = 3;
+    const u = forceMn.map((f) => f / Math.hypot(...forceMn));
+    const start = [0, 0.04, 0];
+    for (const [i, a] of ['x', 'y', 'z'].entries()) await page.fill(`#set-${a}`, (start[i] * 1000).toFixed(2));
+    await page.click('#target-form button[type="submit"]');
+    await errorShownBelow(page, start, 1.5, 25000);
+    const tip0 = await tipShown(page);
+    await page.fill('#force-x', String(forceMn[0]));
+    await page.fill('#force-y', String(forceMn[1]));
+    await page.fill('#force-z', String(forceMn[2]));
     await page.fill('#force-duration', '4');
     await page.click('#force-btn');
-    await until('the force on the tip', async () => (await api.get('/api/state')).force_active === true, { timeoutMs: 5000, everyMs: 50 });
-    await page.waitForFunction(() => /Pushing the tip with \(5\.0, 0\.0, -3\.0\) mN/.test(document.getElementById('disturbance-msg').textContent), null, { timeout: 3000 });
-    await until('the force over', async () => (await api.get('/api/state')).force_active === false, { timeoutMs: 10000 });
+    // the tip readout while the force badge shows: its displacement along the force
+    let seenPushing = false;
+    let peakMm = -Infinity;
+    const deadline = Date.now() + 5000;
+    for (;;) {
+      const [tip, pushing] = await Promise.all([tipShown(page), page.isVisible('#force-badge')]);
+      const along = tip.reduce((sum, v, i) => sum + (v - tip0[i]) * u[i], 0);
+      if (pushing) {
+        seenPushing = true;
+        peakMm = Math.max(peakMm, along);
+        if (along > thresholdMm) break;
+      } else if (seenPushing || Date.now() > deadline) {
+        assert.fail(seenPushing ? `the force ended with the tip at most ${peakMm.toFixed(2)} mm along it from (${tip0}) mm` : 'the force badge never showed');
+      }
+      await new Promise((r) => setTimeout(r, 20));
+    }
+    await page.waitForFunction(() => /Pushing the tip with \(16\.0, 0\.0, -12\.0\) mN for 4\.0 s/.test(document.getElementById('disturbance-msg').textContent), null, { timeout: 3000 });
+    await page.waitForSelector('#force-badge', { state: 'hidden', timeout: 10000 });
+    assert.equal((await api.get('/api/state')).force_active, false);
+    // and back at the target
+    await errorShownBelow(page, start, 1.5, 15000);
   });
 
   it('refuses unproven gains with the report, applies them only when forced', async () => {
@@ -287,9 +477,10 @@ describe('dashboard', { timeout: 150000 }, () => {
     });
     stoppedId = running.trial_id;
     await page.waitForFunction(() => /running/.test(document.getElementById('trial-status').textContent), null, { timeout: 5000 });
-    assert.equal(await page.evaluate(() => window.softarm.leaseState()), 'mine', 'still in control');
+    assert.match(await page.textContent('#lease-text'), /you have control/, 'still in control');
+    assert.equal(await page.locator('#lease-text.mine').count(), 1);
     await shot(page, '07-trial-running');
-    await new Promise((r) => setTimeout(r, 1500));
+    await until('more than 1000 samples logged', async () => (await api.get(`/api/trials/${stoppedId}`)).samples > 1000, { timeoutMs: 10000, everyMs: 100 });
     await page.click('#trial-stop');
     await until('the trial stopped', async () => (await api.get(`/api/trials/${stoppedId}`)).status === 'stopped');
     await page.waitForFunction(() => /stopped/.test(document.getElementById('trial-msg').textContent), null, { timeout: 5000 });
@@ -360,34 +551,44 @@ describe('dashboard', { timeout: 150000 }, () => {
     await page.focus('#trial-name');
     await page.keyboard.press('Escape');
     await until('e-stop', async () => (await api.get('/api/state')).mode === 'estop');
-    await page.waitForFunction(() => document.getElementById('mode').dataset.mode === 'estop', null, { timeout: 3000 });
-    assert.equal(await page.textContent('#mode'), 'E-STOP');
+    await page.waitForFunction(() => document.getElementById('mode').textContent === 'E-STOP', null, { timeout: 3000 });
     assert.ok(await page.isEnabled('#reset-btn'));
     await shot(page, '10-estop');
     await page.click('#reset-btn');
     await until('idle again', async () => (await api.get('/api/state')).mode === 'idle');
-    await page.waitForFunction(() => document.getElementById('mode').dataset.mode === 'idle', null, { timeout: 3000 });
+    await page.waitForFunction(() => document.getElementById('mode').textContent === 'idle', null, { timeout: 3000 });
   });
 
   it('shows a lost server, reconnects by itself and resyncs', async () => {
     const port = server.port;
-    const seqBefore = await page.evaluate(() => window.softarm.app.state.seq);
+    const timeBefore = await simTimeShown(page);
     await stopServer(server, 'SIGKILL');
-    await page.waitForFunction(() => ['disconnected', 'reconnecting'].includes(document.getElementById('conn').dataset.state), null, { timeout: 5000 });
+    await page.waitForFunction(() => /disconnected|reconnecting/.test(document.getElementById('conn').textContent), null, { timeout: 5000 });
     assert.ok(await page.isVisible('#banner'));
     assert.match(await page.textContent('#banner'), /Connection to the server lost/);
     assert.ok(await page.isDisabled('#trial-start'), 'controls disabled while disconnected');
     await shot(page, '11-disconnected');
 
+    const requestsDown = pageLog.requests.length;
     server = await startServer({ token, db, port });
     api = apiClient(server.base, token);
     await connected(page);
-    await page.waitForFunction((s) => window.softarm.app.state.seq < s, seqBefore, { timeout: 5000 });
+    // the page shows the new server's simulated time (which started again at 0), not the last one
+    // (within 1 s of wall clock: the readout refreshes at 10 Hz, time runs x4)
+    await until('the simulated time of the new server shown', async () => {
+      const [shown, { t_s: now }] = await Promise.all([simTimeShown(page), api.get('/api/state')]);
+      if (shown === timeBefore || !(Math.abs(shown - now) < 4)) throw new Error(`shown ${shown} s, server ${now.toFixed(1)} s, before ${timeBefore} s`);
+      return true;
+    }, { timeoutMs: 5000, everyMs: 100 });
     assert.ok(await page.isHidden('#banner'));
-    assert.equal(await page.evaluate(() => window.softarm.leaseState()), 'free', 'the lease ended with the old connection');
+    await leaseShown(page, 'free');
+    assert.match(await page.textContent('#lease-text'), /control: free/, 'the lease ended with the old connection');
     assert.match(await page.textContent('#control-reason'), /Take control again/);
-    const listed = await page.evaluate(() => window.softarm.trials.trials.map((t) => t.id));
-    assert.ok(listed.includes(stoppedId) && listed.includes(completedId), 'trials resynced from the same log');
+    // the list asked again of the new server, and its rows (the Trials tab) from the same log
+    await until('GET /api/trials after the reconnect', async () => pageLog.requests.slice(requestsDown).some((r) => r.method === 'GET' && new URL(r.url).pathname === '/api/trials'), { timeoutMs: 5000 });
+    for (const [id, status] of [[stoppedId, 'stopped'], [completedId, 'completed']]) {
+      await page.waitForFunction(([i, st]) => new RegExp(st).test(document.querySelector(`#trials-table tr[data-id="${i}"]`)?.textContent ?? ''), [id, status], { timeout: 5000 });
+    }
     await shot(page, '12-reconnected');
   });
 
