@@ -5,7 +5,6 @@
 #include <algorithm>
 #include <cmath>
 #include <optional>
-#include <set>
 #include <stdexcept>
 #include <string>
 #include <utility>
@@ -37,21 +36,6 @@ std::vector<ModbusChannel> default_channels(const control::Preset& preset) {
   return channels;
 }
 
-void check_channels(const std::vector<ModbusChannel>& channels, int fmas) {
-  std::set<std::pair<int, int>> chambers;
-  std::set<int> addresses;
-  for (const ModbusChannel& c : channels) {
-    if (c.fma < 0 || c.fma >= fmas || c.chamber < 0 || c.chamber >= control::kChambers)
-      throw std::invalid_argument("emulated lab: a channel names a chamber the preset does not have");
-    if (!chambers.insert({c.fma, c.chamber}).second)
-      throw std::invalid_argument("emulated lab: a chamber has two channels");
-    if (c.address < 0 || c.address > 0xFFFF || !addresses.insert(c.address).second)
-      throw std::invalid_argument("emulated lab: channel addresses must be distinct, 0..65535");
-    if (c.raw_min == c.raw_max || !(c.p_max_kpa > c.p_min_kpa))
-      throw std::invalid_argument("emulated lab: a channel's scaling is degenerate");
-  }
-}
-
 }  // namespace
 
 EmulatedLab::EmulatedLab(EmulatedLabOptions options)
@@ -59,7 +43,11 @@ EmulatedLab::EmulatedLab(EmulatedLabOptions options)
       options_(std::move(options)),
       channels_(options_.channels.empty() ? default_channels(preset_) : options_.channels),
       rng_(options_.seed) {
-  check_channels(channels_, preset_.fmas);
+  try {
+    check_channels(channels_, preset_.fmas);  // the rules the driver applies
+  } catch (const DeviceError& e) {
+    throw std::invalid_argument(std::string("emulated lab: ") + e.what());
+  }
   if (!(options_.position_noise_mm >= 0.0) || !std::isfinite(options_.position_noise_mm))
     throw std::invalid_argument("emulated lab: position_noise_mm must be >= 0");
   const Eigen::Matrix3d& r = options_.calibration.rotation;
@@ -267,8 +255,8 @@ void EmulatedLab::run() noexcept {
       std::lock_guard lock(mutex_);
       plant_->set_tip_force(force_n_);
     }
-    const PlantStatus status = plant_->write(Seconds(0.0), Seconds(kPeriod * periods), command);
-    if (status == PlantStatus::kFault) plant_fault_.store(true, std::memory_order_relaxed);
+    // A diverged plant latches its fault and steps its reset state: the tracker shows it at rest.
+    (void)plant_->write(Seconds(0.0), Seconds(kPeriod * periods), command);
     publish(command);
     steps_.fetch_add(1, std::memory_order_relaxed);
   }

@@ -109,8 +109,6 @@ class EmulatedLab {
   double sim_time_s() const;                 // the plant's clock (0 at start())
   std::uint64_t steps() const noexcept { return steps_.load(std::memory_order_relaxed); }
   std::uint64_t late_steps() const noexcept { return late_steps_.load(std::memory_order_relaxed); }
-  // The plant diverged (SimPlant's latched fault); the physics keeps stepping its reset state.
-  bool plant_fault() const noexcept { return plant_fault_.load(std::memory_order_relaxed); }
 
   const control::Preset& preset() const noexcept { return preset_; }
   const std::vector<ModbusChannel>& channels() const noexcept { return channels_; }
@@ -151,7 +149,6 @@ class EmulatedLab {
   std::atomic<bool> stop_{false};
   std::atomic<std::uint64_t> steps_{0};
   std::atomic<std::uint64_t> late_steps_{0};
-  std::atomic<bool> plant_fault_{false};
   bool started_ = false;
   bool running_ = false;
   std::thread thread_;

@@ -352,8 +352,7 @@ void IgtlTracker::publish(SteadyClock::time_point now) noexcept {
   slot.frame.device_frame = 0;  // OpenIGTLink has timestamps, no frame numbers
   slot.frame.tools = tools_;
   for (int i = 0; i < tools_; ++i) {
-    slot.frame.tool[i] = pose_[i];
-    if (now - seen_[i] >= config_.staleness) slot.frame.tool[i].status = ToolStatus::kMissing;
+    slot.frame.tool[i] = pose_[i];  // latest() marks the stale ones missing when read
     slot.seen[i] = seen_[i];
   }
   frames_.publish();

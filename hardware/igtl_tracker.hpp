@@ -60,7 +60,6 @@ class IgtlTracker final : public Tracker {
   bool latest(TrackerFrame& out) noexcept override;
   std::string name() const override { return "igtl"; }
 
-  const IgtlConfig& config() const noexcept { return config_; }
 
  private:
   class Link;  // one connection (igtl socket, scratch buffer); defined in the .cpp

@@ -117,16 +117,6 @@ std::uint16_t ModbusEmulator::output(int address) const {
   return outputs()[static_cast<std::size_t>(i)];
 }
 
-std::vector<std::uint16_t> ModbusEmulator::readbacks() const {
-  std::lock_guard lock(mutex_);
-  if (config_.readback == ReadbackRegisters::kNone || mapping_ == nullptr) return {};
-  advance_readback(SteadyClock::now());
-  const std::uint16_t* first = config_.readback == ReadbackRegisters::kHolding
-                                   ? mapping_->tab_registers + (config_.readback_base - holding_start_)
-                                   : mapping_->tab_input_registers;
-  return {first, first + config_.registers};
-}
-
 void ModbusEmulator::stall_for(std::chrono::milliseconds duration) noexcept {
   stall_until_ns_.store(to_ns(SteadyClock::now() + duration));
 }
@@ -136,7 +126,7 @@ void ModbusEmulator::set_exception(int code, int count) noexcept {
   exception_count_.store(count);
 }
 
-void ModbusEmulator::advance_readback(SteadyClock::time_point now) const {
+void ModbusEmulator::advance_readback(SteadyClock::time_point now) {
   if (config_.readback == ReadbackRegisters::kNone || mapping_ == nullptr) return;
   const double dt_s = std::chrono::duration<double>(now - lag_time_).count();
   lag_time_ = now;

@@ -53,8 +53,6 @@ class ModbusEmulator {
   // The output registers now, [registers] from first_register.
   std::vector<std::uint16_t> outputs() const;
   std::uint16_t output(int address) const;  // 0 outside the outputs
-  // The read-back registers now (lag advanced to now), [registers]; empty without read-back.
-  std::vector<std::uint16_t> readbacks() const;
 
   // Fault injection.
   void drop_connection() noexcept { drop_.store(true); }
@@ -83,7 +81,7 @@ class ModbusEmulator {
   void run();
   void serve(const std::uint8_t* query, int length);
   void close_client() noexcept;
-  void advance_readback(SteadyClock::time_point now) const;  // caller holds mutex_
+  void advance_readback(SteadyClock::time_point now);  // caller holds mutex_
   bool in_mapping(int function, int address, int count) const noexcept;
   bool pause(std::chrono::milliseconds duration) const;  // false if stop() came first
 
@@ -101,8 +99,8 @@ class ModbusEmulator {
   int port_ = 0;
 
   mutable std::mutex mutex_;
-  mutable std::vector<double> lagged_;                 // [registers] read-back state
-  mutable SteadyClock::time_point lag_time_{};
+  std::vector<double> lagged_;                 // [registers] read-back state
+  SteadyClock::time_point lag_time_{};
 
   std::thread thread_;
   std::atomic<bool> stop_{false};

@@ -35,17 +35,16 @@ double kpa_from_raw(const ModbusChannel& channel, std::uint16_t raw) noexcept {
                                  static_cast<double>(channel.raw_max - channel.raw_min);
 }
 
-ModbusOutput::ModbusOutput(ModbusConfig config) : config_(std::move(config)) {
+void check_channels(const std::vector<ModbusChannel>& channels, int fmas) {
   const auto fail = [](const std::string& what) { throw DeviceError("modbus: " + what); };
-  const auto& channels = config_.channels;
-  if (channels.empty() || channels.size() > static_cast<std::size_t>(control::kMaxFmas * control::kChambers)) {
-    fail("configure 1 to " + std::to_string(control::kMaxFmas * control::kChambers) + " channels");
+  if (channels.empty() || channels.size() > static_cast<std::size_t>(fmas * control::kChambers)) {
+    fail("configure 1 to " + std::to_string(fmas * control::kChambers) + " channels");
   }
   std::set<int> addresses;
   std::set<std::pair<int, int>> chambers;
   for (const ModbusChannel& c : channels) {
     const std::string which = "channel (fma " + std::to_string(c.fma) + ", chamber " + std::to_string(c.chamber) + ")";
-    if (c.fma < 0 || c.fma >= control::kMaxFmas || c.chamber < 0 || c.chamber >= control::kChambers) {
+    if (c.fma < 0 || c.fma >= fmas || c.chamber < 0 || c.chamber >= control::kChambers) {
       fail(which + " is out of range");
     }
     if (!chambers.insert({c.fma, c.chamber}).second) fail(which + " is configured twice");
@@ -58,8 +57,17 @@ ModbusOutput::ModbusOutput(ModbusConfig config) : config_(std::move(config)) {
       fail(which + ": p_max_kpa must exceed p_min_kpa");
     }
   }
-  first_ = *addresses.begin();
-  span_ = *addresses.rbegin() - first_ + 1;
+}
+
+ModbusOutput::ModbusOutput(ModbusConfig config) : config_(std::move(config)) {
+  const auto fail = [](const std::string& what) { throw DeviceError("modbus: " + what); };
+  const auto& channels = config_.channels;
+  check_channels(channels, control::kMaxFmas);
+  const auto [lowest, highest] = std::minmax_element(channels.begin(), channels.end(), [](const auto& a, const auto& b) {
+    return a.address < b.address;
+  });
+  first_ = lowest->address;
+  span_ = highest->address - first_ + 1;
   if (span_ > MODBUS_MAX_WRITE_REGISTERS) {
     fail("registers " + range_text(first_, span_) + " exceed one write request (" +
          std::to_string(MODBUS_MAX_WRITE_REGISTERS) + " registers)");

@@ -72,6 +72,9 @@ struct ModbusConfig {
 std::uint16_t raw_from_kpa(const ModbusChannel& channel, double kpa) noexcept;
 // The pressure a register value stands for on `channel` (the inverse, not clamped).
 double kpa_from_raw(const ModbusChannel& channel, std::uint16_t raw) noexcept;
+// Throws DeviceError ("modbus: ...") unless every channel names a chamber of the first `fmas`
+// FMAs, once, at its own address in 0..65535, with a raw range in 0..65535 and p_max > p_min.
+void check_channels(const std::vector<ModbusChannel>& channels, int fmas);
 
 class ModbusOutput final : public PressureOutput {
  public:
@@ -101,7 +104,6 @@ class ModbusOutput final : public PressureOutput {
   std::uint64_t watchdog_trips() const noexcept { return watchdog_trips_.load(std::memory_order_relaxed); }
   int first_address() const noexcept { return first_; }
   int span() const noexcept { return span_; }  // registers per write request
-  const ModbusConfig& config() const noexcept { return config_; }
 
  private:
   struct Command {
