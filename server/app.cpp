@@ -561,12 +561,16 @@ std::string App::metrics_text() {
   }
   cumulative += s.period_histogram[kPeriodBuckets - 1];
   out << "softarm_loop_period_seconds_bucket{le=\"+Inf\"} " << cumulative << "\n"
+      << "softarm_loop_period_seconds_sum " << s.period_sum_s << "\n"
       << "softarm_loop_period_seconds_count " << cumulative << "\n"
       << "# HELP softarm_loop_overruns_total Control cycles missed and skipped.\n"
       << "# TYPE softarm_loop_overruns_total counter\n"
       << "softarm_loop_overruns_total " << s.overruns << "\n"
       << "# HELP softarm_loop_ticks_total Control cycles run.\n# TYPE softarm_loop_ticks_total counter\n"
       << "softarm_loop_ticks_total " << s.ticks << "\n"
+      << "# HELP softarm_loop_events_dropped_total Loop events the full event ring could not take.\n"
+      << "# TYPE softarm_loop_events_dropped_total counter\n"
+      << "softarm_loop_events_dropped_total " << s.events_dropped << "\n"
       << "# HELP softarm_db_queue_depth Samples waiting for the DB writer.\n# TYPE softarm_db_queue_depth gauge\n"
       << "softarm_db_queue_depth " << w.queue_depth << "\n"
       << "# HELP softarm_db_samples_written_total Samples committed.\n# TYPE softarm_db_samples_written_total counter\n"

@@ -132,6 +132,7 @@ void ControlLoop::run() noexcept {
 
 void ControlLoop::tick(double period_wall_s) noexcept {
   ++histogram_[bucket_of(period_wall_s * options_.time_scale)];
+  period_sum_s_ += period_wall_s * options_.time_scale;
   if (ticks_ > 0) {
     const double jitter = std::abs(period_wall_s - preset_.control_period_s / options_.time_scale);
     jitter_sum_s_ += jitter;
@@ -203,6 +204,7 @@ void ControlLoop::tick(double period_wall_s) noexcept {
   state.fault = plant_->fault();
   state.stamp_s = std::chrono::duration<double>(Clock::now().time_since_epoch()).count();
   state.period_histogram = histogram_;
+  state.period_sum_s = period_sum_s_;
   state.jitter_sum_s = jitter_sum_s_;
   state.jitter_square_sum_s2 = jitter_square_sum_s2_;
   state.jitter_max_s = jitter_max_s_;

@@ -83,6 +83,7 @@ struct LoopState {
   hardware::SafetyState safety = hardware::SafetyState::kOk;
   hardware::FaultCode fault = hardware::FaultCode::kNone;  // the latched fault, if any
   std::array<std::int64_t, kPeriodBuckets> period_histogram{};  // counts since start
+  double period_sum_s = 0.0;                  // the histogram's sum (sim time, like its buckets)
   // |measured - nominal| wall period since start: the loop's timing error
   double jitter_sum_s = 0.0;
   double jitter_square_sum_s2 = 0.0;
@@ -170,6 +171,7 @@ class ControlLoop {
   std::int64_t events_dropped_ = 0;
   std::uint64_t commands_applied_ = 0;
   std::array<std::int64_t, kPeriodBuckets> histogram_{};
+  double period_sum_s_ = 0.0;
   double jitter_sum_s_ = 0.0;
   double jitter_square_sum_s2_ = 0.0;
   double jitter_max_s_ = 0.0;

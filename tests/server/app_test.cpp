@@ -144,6 +144,27 @@ TEST(App, LongTrialsKeepADecimatedCopyForTheirFigure) {
   }
 }
 
+TEST(App, MetricsGiveTheLoopPeriodHistogramWithItsSum) {
+  TempDir dir;
+  App app(AppOptions{"paper-sim", "sim", dir.path / "t.db", 4.0, 50, {}});
+  ASSERT_TRUE(wait_for_mode(app, "idle", 5s));
+  std::this_thread::sleep_for(300ms);  // some periods to count
+  const std::string text = app.metrics_text();
+  const auto value_of = [&](const std::string& name) {
+    const std::size_t at = text.find("\n" + name + " ");
+    EXPECT_NE(at, std::string::npos) << name << " missing in\n" << text;
+    return at == std::string::npos ? 0.0 : std::stod(text.substr(at + name.size() + 2));
+  };
+  const double count = value_of("softarm_loop_period_seconds_count");
+  const double sum = value_of("softarm_loop_period_seconds_sum");
+  ASSERT_GT(count, 100.0);
+  // Sim time, like the buckets: the mean period is the preset's 1 ms (4x faster on the wall
+  // clock), more only by what a loaded machine costs.
+  EXPECT_GT(sum / count, 0.9e-3);
+  EXPECT_LT(sum / count, 3e-3);
+  EXPECT_EQ(value_of("softarm_loop_events_dropped_total"), 0.0);
+}
+
 TEST(App, RefusesBadTargetsAndUnstableGainsUnlessForced) {
   TempDir dir;
   App app(AppOptions{"fma-2", "sim", dir.path / "t.db", 1.0, 50, {}});
