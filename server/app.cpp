@@ -325,39 +325,37 @@ Json App::config() {
   };
 }
 
+control::StabilityReport App::report_for(const control::Gains& gains) const {
+  return control::stability_report(gains, preset_.model, preset_.sigma_min, preset_.sigma_dot_max);
+}
+
+std::optional<ApiResult> App::merge_gains(const GainsRequest& request, control::Gains& out) {
+  std::lock_guard lock(mutex_);
+  try {
+    out = apply_gains(gains_, request.gains);
+  } catch (const std::exception& e) {
+    return api_error(422, "invalid_value", e.what());
+  }
+  return std::nullopt;
+}
+
 Json App::stability() {
   std::lock_guard lock(mutex_);
-  return stability_report_to_json(
-      control::stability_report(gains_, preset_.model, preset_.sigma_min, preset_.sigma_dot_max));
+  return stability_report_to_json(report_for(gains_));
 }
 
 ApiResult App::stability_of(const GainsRequest& proposed) {
   control::Gains gains;
-  {
-    std::lock_guard lock(mutex_);
-    try {
-      gains = apply_gains(gains_, proposed.gains);
-    } catch (const std::exception& e) {
-      return api_error(422, "invalid_value", e.what());
-    }
-  }
-  Json report = stability_report_to_json(control::stability_report(gains, preset_.model, preset_.sigma_min, preset_.sigma_dot_max));
+  if (std::optional<ApiResult> refused = merge_gains(proposed, gains)) return *refused;
+  Json report = stability_report_to_json(report_for(gains));
   report["gains"] = gains_to_json(gains);
   return ApiResult{200, std::move(report)};
 }
 
 ApiResult App::put_gains(const GainsRequest& request) {
   control::Gains gains;
-  {
-    std::lock_guard lock(mutex_);
-    try {
-      gains = apply_gains(gains_, request.gains);
-    } catch (const std::exception& e) {
-      return api_error(422, "invalid_value", e.what());
-    }
-  }
-  const control::StabilityReport report =
-      control::stability_report(gains, preset_.model, preset_.sigma_min, preset_.sigma_dot_max);
+  if (std::optional<ApiResult> refused = merge_gains(request, gains)) return *refused;
+  const control::StabilityReport report = report_for(gains);
   if (!report.ok && !request.force) {
     return api_error(422, "unstable_gains",
                      "the gains fail the stability conditions (23); send \"force\": true to apply them anyway",

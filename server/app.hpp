@@ -7,10 +7,12 @@
 #include <filesystem>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <thread>
 #include <vector>
 
 #include "control/params.hpp"
+#include "control/stability.hpp"
 #include "db/database.hpp"
 #include "db/writer.hpp"
 #include "server/api.hpp"
@@ -80,6 +82,9 @@ class App final : public Api {
   Json trial_json(const db::TrialRecord& trial);
   TrialInfo plot_trial_info(const db::TrialRecord& trial, std::int64_t id) const;
   bool send(const LoopCommand& command);
+  control::StabilityReport report_for(const control::Gains& gains) const;
+  // The current gains with the request's applied (into out), or the 422 that refuses them.
+  std::optional<ApiResult> merge_gains(const GainsRequest& request, control::Gains& out);
 
   AppOptions options_;
   control::Preset preset_;
