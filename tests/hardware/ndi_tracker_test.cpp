@@ -311,8 +311,10 @@ TEST(NdiTracker, FramesAt40HzCarryTheEmulatorsPoses) {
   ASSERT_TRUE(wait_until([&] { return Clock::now() - t0 >= 1s; }, 2s));
   const double rate = static_cast<double>(frames(tracker) - n0) /
                       std::chrono::duration<double>(Clock::now() - t0).count();
-  EXPECT_GE(rate, 34.0);
-  EXPECT_LE(rate, 55.0);  // no bursts beyond the poll rate (wide: a busy machine catches up late)
+  // No bursts beyond the poll rate; below it only by what a loaded machine costs (after an
+  // overrun the driver starts afresh rather than catching up: 32 Hz seen at a load of 8).
+  EXPECT_GE(rate, 25.0);
+  EXPECT_LE(rate, 55.0);
 
   TrackerFrame f;
   ASSERT_TRUE(tracker.latest(f));
@@ -322,7 +324,7 @@ TEST(NdiTracker, FramesAt40HzCarryTheEmulatorsPoses) {
   // The device's own counter runs at its 40 Hz too.
   const double device_rate = (f.device_frame - first.device_frame) /
                              std::chrono::duration<double>(f.received - first.received).count();
-  EXPECT_GE(device_rate, 34.0);
+  EXPECT_GE(device_rate, 25.0);
   EXPECT_LE(device_rate, 55.0);
 
   EXPECT_EQ(f.tools, 2);

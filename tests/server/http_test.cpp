@@ -760,7 +760,7 @@ TEST_F(HttpServerTest, LeaseEndsOnReleaseAndAfterSilence) {
 TEST_F(HttpServerTest, StalledClientIsDroppedWhileOthersKeepTheirRate) {
   api_.state_padding = 16 * 1024;  // fills a stalled client's buffers in well under a second
   HttpServerOptions o = options();
-  o.ws_stall_timeout = 500ms;
+  o.ws_stall_timeout = 1000ms;
   start(o);
   WsClient stalled(4096);
   ASSERT_EQ(stalled.connect(port_, std::string("/ws?token=") + kToken), 101u);  // and never reads
@@ -784,7 +784,9 @@ TEST_F(HttpServerTest, StalledClientIsDroppedWhileOthersKeepTheirRate) {
   EXPECT_GE(rate_hz, 25.0);
   std::chrono::steady_clock::duration longest_gap{};
   for (std::size_t i = 1; i < arrivals.size(); ++i) longest_gap = std::max(longest_gap, arrivals[i] - arrivals[i - 1]);
-  EXPECT_LT(longest_gap, 400ms);  // a write blocked on the stalled client would show as >= 500 ms
+  // A write blocked on the stalled client would show as a gap of the 1 s stall timeout; a loaded
+  // machine alone gave up to 430 ms.
+  EXPECT_LT(longest_gap, 800ms);
 
   EXPECT_TRUE(eventually([&] { return server_->stats().ws_dropped_stalled == 1; }, 3000ms));
   EXPECT_TRUE(eventually([&] { return server_->stats().ws_clients == 1; }, 1000ms));
