@@ -1,7 +1,5 @@
 // Number formatting with units: the API speaks SI (m, s, rad, N, kPa); the page shows lengths in mm.
 
-export const mm = (m) => m * 1000;
-
 export function fixed(value, digits = 2) {
   if (value === null || value === undefined || !Number.isFinite(Number(value))) return '—';
   const text = Number(value).toFixed(digits);

@@ -66,7 +66,7 @@ export function backbone(segments, lengthM, links) {
   return out;
 }
 
-export function distance(a, b) {
+function distance(a, b) {
   return Math.hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]);
 }
 
@@ -76,10 +76,9 @@ export function distance(a, b) {
 export function drawnBackbone(state, lengthM, links, toleranceFraction = 0.25) {
   const segments = Array.isArray(state.segments) ? state.segments : [];
   const tip = state.tip_m;
-  if (segments.length === 0 || !Array.isArray(tip)) return { fmas: [], modelTipM: null, consistent: false };
+  if (segments.length === 0 || !Array.isArray(tip)) return { fmas: [], consistent: false };
   const fmas = backbone(segments, lengthM, links);
   const modelTip = fmas[fmas.length - 1].at(-1);
   const consistent = distance(modelTip, tip) <= toleranceFraction * lengthM * segments.length;
-  if (consistent) return { fmas, modelTipM: modelTip, consistent };
-  return { fmas: [[[0, 0, 0], tip]], modelTipM: modelTip, consistent };
+  return { fmas: consistent ? fmas : [[[0, 0, 0], tip]], consistent };
 }

@@ -18,7 +18,6 @@ export class Link extends EventTarget {
     this.retryTimer = 0;
     this.nextId = 1;
     this.pending = new Map();      // id -> {resolve, reject, timer}
-    this.lastMessageAt = 0;
   }
 
   start() {
@@ -76,7 +75,6 @@ export class Link extends EventTarget {
   }
 
   onMessage(text) {
-    this.lastMessageAt = performance.now();
     let message;
     try {
       message = JSON.parse(text);

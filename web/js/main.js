@@ -24,14 +24,12 @@ const app = {
   leaseTimeoutS: 5,
   authProblem: false,
   hello: false,
-  bracket: false,                // stepping out of the lease for one HTTP request (see controlHttp)
   hadLease: false,
   downSince: 0,
   stateTimes: [],
   lastStateAt: 0,
   helloAt: 0,
   trialNames: new Map(),
-  lastTrialId: null,
   page: 'live',
   stability: null,
   forcedGains: false,
@@ -46,7 +44,6 @@ const link = new Link(() => {
 // --- lease ---------------------------------------------------------------------------------------
 
 function leaseState() {
-  if (app.bracket) return 'mine';
   if (!link.isOpen() || !app.hello || app.holder === undefined) return 'offline';
   if (app.holder === null) return 'free';
   return app.holder === app.client ? 'mine' : 'other';
@@ -62,7 +59,7 @@ function setHolder(holder) {
   app.holder = holder;
   if (holder !== app.client) api.leaseKey = '';
   const after = leaseState();
-  if (before !== after && !app.bracket) {
+  if (before !== after) {
     if (after === 'mine') logEvent('you have control');
     else if (after === 'other') logEvent(`${holder} has control`, 'warn');
     else if (after === 'free' && before !== 'offline') logEvent('control released');
@@ -90,42 +87,12 @@ async function toggleLease() {
 
 // The lease ends after lease.timeout_s without a message from its holder: keep it alive.
 setInterval(() => {
-  if (leaseState() === 'mine' && !app.bracket) link.post({ type: 'ping' });
+  if (leaseState() === 'mine') link.post({ type: 'ping' });
 }, 1500);
 
-// HTTP requests that need control (trials, gains, disturbance, e-stop reset). The server answers
-// any of them with 409 lease_held while a WebSocket client holds the lease, this page included,
-// unless the request names the lease (X-Softarm-Lease, once the lease reply carries a key). Until
-// then the page steps out of its lease for the one request and takes it back right after.
-let controlQueue = Promise.resolve();
-function controlHttp(method, path, body) {
-  const run = async () => {
-    if (leaseState() !== 'mine' || api.leaseKey) return api.request(method, path, body);
-    app.bracket = true;
-    try {
-      await link.request({ type: 'release' });
-      try {
-        return await api.request(method, path, body);
-      } finally {
-        try {
-          const reply = await link.request({ type: 'acquire' });
-          if (reply.granted && reply.key) api.leaseKey = reply.key;
-          app.holder = reply.holder ?? null;
-          if (!reply.granted) logEvent(`control lost: ${reply.holder} took it`, 'bad');
-        } catch (e) {
-          app.holder = null;
-          logEvent(`control not regained: ${e.message}`, 'bad');
-        }
-      }
-    } finally {
-      app.bracket = false;
-      renderControlState();
-    }
-  };
-  const result = controlQueue.then(run, run);
-  controlQueue = result.catch(() => {});
-  return result;
-}
+// HTTP requests that need control (trials, gains, disturbance, e-stop reset) are refused with
+// 409 lease_held while a WebSocket client holds the lease, unless they name it: every lease the
+// server grants comes with a key, which api sends as X-Softarm-Lease while this page holds it.
 
 // --- rendering of the control state ---------------------------------------------------------------
 
@@ -327,13 +294,7 @@ link.addEventListener('hello', (event) => {
 });
 
 link.addEventListener('state', (event) => onState(event.detail));
-link.addEventListener('lease', (event) => {
-  if (app.bracket) {
-    app.holder = event.detail.holder ?? null;
-    return;
-  }
-  setHolder(event.detail.holder ?? null);
-});
+link.addEventListener('lease', (event) => setHolder(event.detail.holder ?? null));
 link.addEventListener('event', (event) => onServerEvent(event.detail));
 
 api.onUnauthorized = onUnauthorized;
@@ -452,6 +413,16 @@ setInterval(async () => {
   } catch { /* the connection status tells */ }
 }, kConfigPollMs);
 
+// --- messages under the forms ------------------------------------------------------------------------
+
+// text, or a node (the unreachable-target message with its button)
+function formMsg(id, content, kind = '') {
+  const box = $(id);
+  box.className = `msg ${kind}`;
+  if (content instanceof Node) box.replaceChildren(content);
+  else box.textContent = content;
+}
+
 // --- target ----------------------------------------------------------------------------------------
 
 let targetInFlight = false;
@@ -459,17 +430,9 @@ let targetQueued = null;
 let lastAccepted = null;
 let lastRequested = null;
 
-function targetMsg(html, kind) {
-  const box = $('target-msg');
-  box.className = `msg ${kind || ''}`;
-  box.innerHTML = '';
-  if (html instanceof Node) box.append(html);
-  else box.textContent = html;
-}
-
 function sendTarget(point) {
   if (!canControl()) {
-    targetMsg(leaseState() === 'other' ? `View only: ${app.holder} has control.` : 'Not connected.', 'error');
+    formMsg('target-msg', leaseState() === 'other' ? `View only: ${app.holder} has control.` : 'Not connected.', 'error');
     return;
   }
   if (!point.every(Number.isFinite)) return;
@@ -486,7 +449,7 @@ function sendTarget(point) {
         const accepted = reply.result?.target_m || wanted;
         lastAccepted = { p: accepted, at: performance.now() };
         views.setNearest(null);
-        targetMsg(`Target ${fmtPointMm(accepted)} accepted.`, 'ok');
+        formMsg('target-msg', `Target ${fmtPointMm(accepted)} accepted.`, 'ok');
       } catch (e) {
         lastAccepted = null;
         onTargetRefused(wanted, e);
@@ -504,17 +467,17 @@ function onTargetRefused(wanted, e) {
     views.setNearest(nearest);
     const go = el('button', { type: 'button', id: 'go-nearest', text: 'Go to nearest' });
     go.addEventListener('click', () => sendTarget(nearest));
-    targetMsg(el('span', { 'data-code': 'unreachable' },
+    formMsg('target-msg', el('span', { 'data-code': 'unreachable' },
       el('b', { text: 'Unreachable: ' }), `${fmtPointMm(wanted)} is outside the workspace. Nearest reachable point `,
       el('b', { id: 'nearest-text', text: fmtPointMm(nearest) }), ' (marked ◇).', go), 'error');
   } else {
-    targetMsg(`Target refused (${e.code}): ${e.message}`, 'error');
+    formMsg('target-msg', `Target refused (${e.code}): ${e.message}`, 'error');
   }
 }
 
 function onViewTarget(point, phase) {
   if (phase === 'refused') {
-    targetMsg(leaseState() === 'other' ? `View only: ${app.holder} has control; the target stays where it is.` : 'Not connected: the target cannot be set.', 'error');
+    formMsg('target-msg', leaseState() === 'other' ? `View only: ${app.holder} has control; the target stays where it is.` : 'Not connected: the target cannot be set.', 'error');
     return;
   }
   views.setPreview(phase === 'end' ? null : point);
@@ -592,7 +555,7 @@ async function estop() {
 $('estop-btn').addEventListener('click', estop);
 $('reset-btn').addEventListener('click', async () => {
   try {
-    await controlHttp('POST', '/api/estop/reset');
+    await api.post('/api/estop/reset');
     logEvent('e-stop reset');
   } catch (e) {
     logEvent(`reset refused: ${e.message}`, 'bad');
@@ -615,12 +578,6 @@ for (const button of document.querySelectorAll('[data-estimator]')) {
 
 // --- trials ---------------------------------------------------------------------------------------
 
-function formMsg(id, text, kind = '') {
-  const box = $(id);
-  box.className = `msg ${kind}`;
-  box.textContent = text;
-}
-
 $('trial-form').addEventListener('submit', async (event) => {
   event.preventDefault();
   const name = $('trial-name').value.trim();
@@ -630,9 +587,8 @@ $('trial-form').addEventListener('submit', async (event) => {
   if ($('trial-duration').value !== '' && duration > 0) body.duration_s = duration;
   if ($('trial-target').checked && Array.isArray(app.state?.target_m)) body.target_m = app.state.target_m;
   try {
-    const reply = await controlHttp('POST', '/api/trials', body);
+    const reply = await api.post('/api/trials', body);
     app.trialNames.set(reply.id, name);
-    app.lastTrialId = reply.id;
     formMsg('trial-msg', `Trial #${reply.id} started (${body.estimator}${body.duration_s ? `, ${body.duration_s} s` : ', until stopped'}).`, 'ok');
   } catch (e) {
     formMsg('trial-msg', `Not started (${e.code}): ${e.message}`, 'error');
@@ -643,7 +599,7 @@ $('trial-stop').addEventListener('click', async () => {
   const id = app.state?.trial_id;
   if (id === null || id === undefined) return;
   try {
-    const trial = await controlHttp('POST', `/api/trials/${id}/stop`);
+    const trial = await api.post(`/api/trials/${id}/stop`);
     formMsg('trial-msg', `Trial #${id} ${trial.status}: ${trial.samples ?? trial.metrics?.samples ?? '?'} samples.`, 'ok');
   } catch (e) {
     formMsg('trial-msg', `Stop refused (${e.code}): ${e.message}`, 'error');
@@ -657,7 +613,7 @@ $('disturbance-form').addEventListener('submit', async (event) => {
   const force = ['x', 'y', 'z'].map((a) => Number($(`force-${a}`).value) / 1000);
   const duration = Number($('force-duration').value);
   try {
-    await controlHttp('POST', '/api/disturbance', { force_n: force, duration_s: duration });
+    await api.post('/api/disturbance', { force_n: force, duration_s: duration });
     formMsg('disturbance-msg', `Pushing the tip with (${force.map((f) => fixed(f * 1000, 1)).join(', ')}) mN for ${fixed(duration, 1)} s.`, 'ok');
     logEvent(`disturbance ${fixed(Math.hypot(...force) * 1000, 1)} mN for ${fixed(duration, 1)} s`);
   } catch (e) {
@@ -728,7 +684,7 @@ $('gains-form').addEventListener('submit', async (event) => {
   for (const input of gainInputs()) body[input.dataset.gain] = Number(input.value);
   if ($('gains-force').checked) body.force = true;
   try {
-    const reply = await controlHttp('PUT', '/api/gains', body);
+    const reply = await api.put('/api/gains', body);
     app.forcedGains = !!reply.forced;
     formMsg('gains-msg', reply.forced ? 'Applied although the stability conditions fail (forced).' : 'Applied: every gating condition holds.', reply.forced ? 'warn' : 'ok');
     logEvent(`gains ${kGains.map((k) => `${k} ${sig(reply.gains?.[k])}`).join(', ')}${reply.forced ? ' (forced)' : ''}`, reply.forced ? 'warn' : '');

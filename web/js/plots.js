@@ -106,7 +106,6 @@ export class LivePlots {
         vals.append(span);
         entry.valueSpans.push(span);
       }
-      if (def.note) vals.append(el('span', { class: 'muted', text: def.note }));
       if (def.series.length === 0) {
         body.append(el('div', { class: 'note', text: def.empty }));
       } else {
@@ -119,7 +118,6 @@ export class LivePlots {
 
   makePlot(entry) {
     const { def } = entry;
-    const axisFont = '10.5px system-ui, sans-serif';
     const opts = {
       width: Math.max(100, entry.body.clientWidth),
       height: Math.max(40, entry.body.clientHeight),
@@ -129,17 +127,19 @@ export class LivePlots {
         x: { time: false, range: () => this.xRange() },
         y: { range: (u, min, max) => this.yRange(min, max, def) },
       },
-      axes: [
-        { stroke: '#5d6878', font: axisFont, size: 18, space: 60, gap: 2,
-          grid: { stroke: '#edf0f4', width: 1 }, ticks: { stroke: '#d5dbe3', width: 1, size: 3 },
-          values: (u, splits) => splits.map((v) => fixed(v, this.axisDigits(splits))) },
-        { stroke: '#5d6878', font: axisFont, size: 44, space: 22, gap: 3,
-          grid: { stroke: '#edf0f4', width: 1 }, ticks: { stroke: '#d5dbe3', width: 1, size: 3 },
-          values: (u, splits) => splits.map((v) => fixed(v, this.axisDigits(splits))) },
-      ],
+      axes: [this.axis({ size: 18, space: 60, gap: 2 }), this.axis({ size: 44, space: 22, gap: 3 })],
       series: [{}, ...def.series.map((s) => ({ label: s.label, stroke: s.color, width: s.width || 1.5, dash: s.dash, points: { show: false }, spanGaps: false }))],
     };
     return new uPlot(opts, [[], ...def.series.map(() => [])], entry.body);
+  }
+
+  // One uPlot axis (x or y): its size, tick spacing and label gap in px.
+  axis({ size, space, gap }) {
+    return {
+      stroke: '#5d6878', font: '10.5px system-ui, sans-serif', size, space, gap,
+      grid: { stroke: '#edf0f4', width: 1 }, ticks: { stroke: '#d5dbe3', width: 1, size: 3 },
+      values: (u, splits) => splits.map((v) => fixed(v, this.axisDigits(splits))),
+    };
   }
 
   axisDigits(splits) {
@@ -231,7 +231,6 @@ export class LivePlots {
     }
     if (!this.dirty || (this.paused && !force)) return;
     this.dirty = false;
-    if (this.paused && !force) return;
     const [x0] = this.xRange();
     const i0 = Math.max(0, lowerBound(this.t, x0) - 1);
     const t = this.t.slice(i0);

@@ -10,7 +10,7 @@ const kMargin = { left: 38, right: 8, top: 8, bottom: 20 };
 const kTrailLength = 250;          // states (5 s at 50 Hz)
 const kColors = {
   grid: '#e6eaf0', gridMajor: '#cfd6df', axis: '#8792a2', label: '#5d6878',
-  workspace: 'rgba(88, 104, 128, 0.16)', hull: 'rgba(88, 104, 128, 0.55)',
+  workspace: 'rgba(88, 104, 128, 0.16)',
   tip: '#1f6feb', trail: '31, 111, 235', target: '#d1242f', nearest: '#d97706',
   fma: ['#243b6b', '#168a6a', '#6b2a7a', '#8a5a16'], joint: '#ffffff', base: '#3b4656',
 };
@@ -19,6 +19,13 @@ function niceStep(raw) {
   const p = 10 ** Math.floor(Math.log10(raw));
   for (const m of [1, 2, 5, 10]) if (m * p >= raw) return m * p;
   return 10 * p;
+}
+
+// The multiples of step in [lo, hi]: where the grid lines and tick labels go.
+function ticks(lo, hi, step) {
+  const out = [];
+  for (let v = Math.ceil(lo / step) * step; v <= hi; v += step) out.push(v);
+  return out;
 }
 
 class PlaneView {
@@ -160,8 +167,7 @@ export class ArmViews {
 
   layout() {
     if (!this.bounds) this.computeBounds();
-    let changed = false;
-    for (const view of this.views) changed = view.resize() || changed;
+    for (const view of this.views) view.resize();
     const b = this.bounds;
     const xr = b.x[1] - b.x[0];
     let scale = Infinity;
@@ -173,7 +179,6 @@ export class ArmViews {
     for (const view of this.views) {
       view.frame = { h: b.x, v: view.axis === 1 ? b.y : b.z, scale };
     }
-    return changed;
   }
 
   draw() {
@@ -214,18 +219,24 @@ export class ArmViews {
     ctx.rect(kMargin.left, kMargin.top, w, h);
     ctx.clip();
     ctx.lineWidth = 1;
-    for (let v = Math.ceil(range.h[0] / step) * step; v <= range.h[1]; v += step) {
-      const [x] = view.toScreen([v, 0, 0]);
+    const hTicks = ticks(range.h[0], range.h[1], step);
+    const vTicks = ticks(range.v[0], range.v[1], step);
+    const xOf = (v) => view.toScreen([v, 0, 0])[0];
+    const yOf = (v) => {
+      const p = [0, 0, 0];
+      p[view.axis] = v;
+      return view.toScreen(p)[1];
+    };
+    for (const v of hTicks) {
+      const x = xOf(v);
       ctx.strokeStyle = Math.abs(v) < step / 2 ? kColors.gridMajor : kColors.grid;
       ctx.beginPath();
       ctx.moveTo(Math.round(x) + 0.5, kMargin.top);
       ctx.lineTo(Math.round(x) + 0.5, kMargin.top + h);
       ctx.stroke();
     }
-    for (let v = Math.ceil(range.v[0] / step) * step; v <= range.v[1]; v += step) {
-      const p = [0, 0, 0];
-      p[view.axis] = v;
-      const [, y] = view.toScreen(p);
+    for (const v of vTicks) {
+      const y = yOf(v);
       ctx.strokeStyle = Math.abs(v) < step / 2 ? kColors.gridMajor : kColors.grid;
       ctx.beginPath();
       ctx.moveTo(kMargin.left, Math.round(y) + 0.5);
@@ -239,18 +250,10 @@ export class ArmViews {
     const digits = step * 1000 >= 1 ? 0 : 1;
     ctx.textAlign = 'center';
     ctx.textBaseline = 'top';
-    for (let v = Math.ceil(range.h[0] / step) * step; v <= range.h[1]; v += step) {
-      const [x] = view.toScreen([v, 0, 0]);
-      ctx.fillText(fixed(v * 1000, digits), x, kMargin.top + h + 4);
-    }
+    for (const v of hTicks) ctx.fillText(fixed(v * 1000, digits), xOf(v), kMargin.top + h + 4);
     ctx.textAlign = 'right';
     ctx.textBaseline = 'middle';
-    for (let v = Math.ceil(range.v[0] / step) * step; v <= range.v[1]; v += step) {
-      const p = [0, 0, 0];
-      p[view.axis] = v;
-      const [, y] = view.toScreen(p);
-      ctx.fillText(fixed(v * 1000, digits), kMargin.left - 5, y);
-    }
+    for (const v of vTicks) ctx.fillText(fixed(v * 1000, digits), kMargin.left - 5, yOf(v));
     ctx.strokeStyle = kColors.axis;
     ctx.strokeRect(kMargin.left + 0.5, kMargin.top + 0.5, w - 1, h - 1);
   }
@@ -416,9 +419,14 @@ export class ArmViews {
 
   // --- input
 
-  pointFor(view, event) {
+  // (horizontal, vertical) in metres under a pointer event.
+  worldAt(view, event) {
     const rect = view.canvas.getBoundingClientRect();
-    const [hv, vv] = view.toWorld(event.clientX - rect.left, event.clientY - rect.top);
+    return view.toWorld(event.clientX - rect.left, event.clientY - rect.top);
+  }
+
+  pointFor(view, event) {
+    const [hv, vv] = this.worldAt(view, event);
     const base = this.drag ? this.drag.base : (this.state && this.state.target_m) || [0, 0, 0];
     const p = [...base];
     p[0] = hv;
@@ -440,8 +448,7 @@ export class ArmViews {
     });
     canvas.addEventListener('pointermove', (event) => {
       if (view.frame) {
-        const rect = canvas.getBoundingClientRect();
-        const [hv, vv] = view.toWorld(event.clientX - rect.left, event.clientY - rect.top);
+        const [hv, vv] = this.worldAt(view, event);
         view.hover.textContent = `x ${fixed(hv * 1000, 2)}  ${view.axis === 1 ? 'y' : 'z'} ${fixed(vv * 1000, 2)} mm`;
       }
       if (this.drag && this.drag.view === view) this.onTarget(this.pointFor(view, event), 'move');
