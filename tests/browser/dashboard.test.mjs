@@ -413,6 +413,36 @@ describe('dashboard', { timeout: 150000 }, () => {
     await page.waitForSelector('[data-estimator="integral"].active', { timeout: 3000 });
   });
 
+  it('switches the RBFNN set, and the estimator keeps it', async () => {
+    assert.equal((await api.get('/api/config')).rbfnn.set, 'default');
+    assert.equal(await page.inputValue('#rbfnn-set'), 'default');
+    await page.selectOption('#rbfnn-set', 'paper');
+    await until('the paper set in force', async () => (await api.get('/api/config')).rbfnn.set === 'paper', { timeoutMs: 5000 });
+    // the page shows the set and its parameters (GET /api/config after the estimator event)
+    const paper = (await api.get('/api/config')).rbfnn;
+    await page.waitForFunction((n) => {
+      const params = document.getElementById('estimator-params').textContent;
+      return params.includes('RBFNN “paper”') && params.includes(`${n} neurons`);
+    }, paper.neurons, { timeout: 5000 });
+    assert.equal(await page.inputValue('#rbfnn-set'), 'paper');
+    await page.waitForFunction(() => /RBFNN set “paper”/.test(document.getElementById('events').textContent), null, { timeout: 3000 });
+    assert.equal((await api.get('/api/state')).estimator, 'integral', 'the estimator in use stays');
+    await shot(page, '06b-rbfnn-set');
+    // an estimator switch sends the set shown, which stays
+    const sent = pageLog.frames.length;
+    await page.click('[data-estimator="rbfnn"]');
+    await until('rbfnn active', async () => (await api.get('/api/state')).estimator === 'rbfnn');
+    const frame = pageLog.frames.slice(sent).map((f) => JSON.parse(f)).find((m) => m.type === 'estimator');
+    assert.deepEqual([frame?.estimator, frame?.rbfnn], ['rbfnn', 'paper']);
+    assert.equal((await api.get('/api/config')).rbfnn.set, 'paper');
+    // back to the default set and the integral estimator
+    await page.selectOption('#rbfnn-set', 'default');
+    await until('the default set in force', async () => (await api.get('/api/config')).rbfnn.set === 'default', { timeoutMs: 5000 });
+    await page.waitForFunction(() => document.getElementById('estimator-params').textContent.includes('RBFNN “default”'), null, { timeout: 5000 });
+    await page.click('[data-estimator="integral"]');
+    await until('integral active', async () => (await api.get('/api/state')).estimator === 'integral');
+  });
+
   it('pushes the simulated tip with a disturbance', async () => {
     // From the straight arm, 20 mN along (4, 0, -3) for 4 s simulated (1 s here) pushes the tip
     // ~17 mm along the force at first and ~6 mm until it ends (tip readout noise: < 0.5 mm).
@@ -554,9 +584,19 @@ describe('dashboard', { timeout: 150000 }, () => {
     await page.waitForFunction(() => document.getElementById('mode').textContent === 'E-STOP', null, { timeout: 3000 });
     assert.ok(await page.isEnabled('#reset-btn'));
     await shot(page, '10-estop');
-    await page.click('#reset-btn');
+    const [resetReply] = await Promise.all([
+      page.waitForResponse((r) => new URL(r.url()).pathname === '/api/estop/reset', { timeout: 3000 }),
+      page.click('#reset-btn'),
+    ]);
+    assert.equal(resetReply.status(), 200);
     await until('idle again', async () => (await api.get('/api/state')).mode === 'idle');
     await page.waitForFunction(() => document.getElementById('mode').textContent === 'idle', null, { timeout: 3000 });
+    // logged once (by the server's estop event), also once the page has handled the reply
+    const resets = () => page.evaluate(() => [...document.querySelectorAll('#events li')].filter((li) => /e-stop reset$/.test(li.textContent)).length);
+    await until('the reset in the event log', async () => (await resets()) >= 1, { timeoutMs: 3000 });
+    await resetReply.finished();
+    await new Promise((r) => setTimeout(r, 200));
+    assert.equal(await resets(), 1, 'one "e-stop reset" in the event log');
   });
 
   it('shows a lost server, reconnects by itself and resyncs', async () => {

@@ -41,10 +41,20 @@ export class ApiError extends Error {
   }
 }
 
+// The JSON of a body, null if it is empty or not JSON.
+function parseJson(text) {
+  if (!text) return null;
+  try {
+    return JSON.parse(text);
+  } catch {
+    return null;
+  }
+}
+
 export class Api {
   constructor(token) {
     this.token = token;
-    this.leaseKey = '';            // sent as X-Softarm-Lease once the server hands one out
+    this.leaseKey = '';            // sent as X-Softarm-Lease while this page holds the lease
     this.onUnauthorized = null;    // called on every 401
   }
 
@@ -56,7 +66,9 @@ export class Api {
     return h;
   }
 
-  async request(method, path, body) {
+  // The response of a request the server accepted; anything else throws an ApiError (and a 401
+  // calls onUnauthorized).
+  async fetchOk(method, path, body) {
     let response;
     try {
       response = await fetch(path, {
@@ -69,22 +81,24 @@ export class Api {
     } catch (e) {
       throw new ApiError(0, 'network', 'the server does not answer');
     }
-    const text = await response.text();
-    let data = null;
-    if (text) {
-      try {
-        data = JSON.parse(text);
-      } catch {
-        data = null;
-      }
-    }
     if (!response.ok) {
       if (response.status === 401 && this.onUnauthorized) this.onUnauthorized();
-      const error = data && data.error ? data.error : {};
+      const error = parseJson(await response.text())?.error || {};
       throw new ApiError(response.status, error.code || `http_${response.status}`,
         error.message || `${method} ${path}: HTTP ${response.status}`, error);
     }
-    return data;
+    return response;
+  }
+
+  async request(method, path, body) {
+    const response = await this.fetchOk(method, path, body);
+    return parseJson(await response.text());
+  }
+
+  // A binary answer (the PNG figures).
+  async blob(path) {
+    const response = await this.fetchOk('GET', path);
+    return response.blob();
   }
 
   get(path) { return this.request('GET', path); }

@@ -355,7 +355,8 @@ function renderStatus(now) {
   }
   const est = s.estimator;
   for (const b of document.querySelectorAll('[data-estimator]')) b.classList.toggle('active', b.dataset.estimator === est);
-  $('estimator-now').textContent = est ? `active: ${est}` : '';
+  const set = app.config?.rbfnn?.set;
+  $('estimator-now').textContent = est ? `active: ${est}${est === 'rbfnn' && set ? ` (“${set}” set)` : ''}` : '';
   fillTargetInputs(false);
 }
 
@@ -369,6 +370,7 @@ function applyConfig(config) {
   const hasPressures = (config.limits?.p_max_kpa ?? 0) > 0;
   plots.configure({ fmas: config.fmas ?? 1, uUnit: hasPressures ? 'kPa' : 'model units', hasPressures });
   trials.setRegulated(config.regulated);
+  trials.setUnit(config.preset, hasPressures ? 'kPa' : 'model units');
   renderEstimatorParams();
   fillGains(false);
   const sim = config.plant === 'sim';
@@ -387,6 +389,7 @@ function renderEstimatorParams() {
       `kI ${sig(c.gains?.ki)} · ${c.mapping} mapping · regulates ${(c.regulated || []).join(', ')}`),
     el('div', { class: active === 'rbfnn' ? 'on' : '' }, el('b', { text: `RBFNN “${r.set}”` }),
       `${r.neurons} neurons, width ${sig(r.width, 3)}${r.normalise ? ', normalised inputs' : ''}; first fit after ${r.first_batch} pairs, refit every ${r.batch}, window ${r.window}`));
+  if (r.set) $('rbfnn-set').value = r.set;
 }
 
 async function loadWorkspace() {
@@ -398,8 +401,8 @@ async function loadWorkspace() {
   }
 }
 
-setInterval(async () => {
-  if (!app.hello || document.hidden) return;
+// Gains and estimator parameters changed by someone else (polled) or by an estimator event.
+async function refreshConfig() {
   try {
     const config = await api.get('/api/config');
     const changed = JSON.stringify(config.gains) !== JSON.stringify(app.config?.gains) ||
@@ -411,6 +414,10 @@ setInterval(async () => {
       loadStability();
     }
   } catch { /* the connection status tells */ }
+}
+
+setInterval(() => {
+  if (app.hello && !document.hidden) refreshConfig();
 }, kConfigPollMs);
 
 // --- messages under the forms ------------------------------------------------------------------------
@@ -555,8 +562,7 @@ async function estop() {
 $('estop-btn').addEventListener('click', estop);
 $('reset-btn').addEventListener('click', async () => {
   try {
-    await api.post('/api/estop/reset');
-    logEvent('e-stop reset');
+    await api.post('/api/estop/reset');  // the server's estop event logs it
   } catch (e) {
     logEvent(`reset refused: ${e.message}`, 'bad');
   }
@@ -565,16 +571,22 @@ $('lease-btn').addEventListener('click', toggleLease);
 
 // --- estimator ---------------------------------------------------------------------------------------
 
-for (const button of document.querySelectorAll('[data-estimator]')) {
-  button.addEventListener('click', async () => {
-    const estimator = button.dataset.estimator;
-    try {
-      await link.request({ type: 'estimator', estimator });
-    } catch (e) {
-      logEvent(`estimator refused: ${e.message}`, 'bad');
-    }
-  });
+// The estimator goes with the RBFNN set of the selector (a new set starts a fresh network; the
+// same one keeps what it learnt), and a new set with the estimator in use.
+async function sendEstimator(estimator, what) {
+  try {
+    await link.request({ type: 'estimator', estimator, rbfnn: $('rbfnn-set').value });
+  } catch (e) {
+    logEvent(`${what} refused: ${e.message}`, 'bad');
+    renderEstimatorParams();  // the selector back on the set in force
+  }
 }
+
+for (const button of document.querySelectorAll('[data-estimator]')) {
+  button.addEventListener('click', () => sendEstimator(button.dataset.estimator, 'estimator'));
+}
+$('rbfnn-set').addEventListener('change', () =>
+  sendEstimator(app.state?.estimator || app.config?.estimator || 'integral', 'RBFNN set'));
 
 // --- trials ---------------------------------------------------------------------------------------
 
@@ -687,7 +699,6 @@ $('gains-form').addEventListener('submit', async (event) => {
     const reply = await api.put('/api/gains', body);
     app.forcedGains = !!reply.forced;
     formMsg('gains-msg', reply.forced ? 'Applied although the stability conditions fail (forced).' : 'Applied: every gating condition holds.', reply.forced ? 'warn' : 'ok');
-    logEvent(`gains ${kGains.map((k) => `${k} ${sig(reply.gains?.[k])}`).join(', ')}${reply.forced ? ' (forced)' : ''}`, reply.forced ? 'warn' : '');
     if (app.config) app.config.gains = reply.gains;
     fillGains(true);
     renderEstimatorParams();
@@ -746,7 +757,14 @@ function onServerEvent(e) {
       trials.refresh();
       break;
     case 'estimator':
-      logEvent(`estimator → ${e.estimator}`);
+      logEvent(`estimator → ${e.estimator}${e.rbfnn ? `, RBFNN set “${e.rbfnn}”` : ''}`);
+      if (e.rbfnn && e.rbfnn !== app.config?.rbfnn?.set) refreshConfig();  // the set's parameters
+      break;
+    case 'safety':
+      logEvent(`safety ${e.state === 'hold' ? 'HOLD' : e.state}: ${e.message ?? ''}`, e.state === 'hold' ? 'warn' : '');
+      break;
+    case 'gains':
+      logEvent(`gains ${kGains.map((k) => `${k} ${sig(e.gains?.[k])}`).join(', ')}${e.forced ? ' (forced)' : ''}`, e.forced ? 'warn' : '');
       break;
     case 'estop':
       logEvent(e.reset ? 'e-stop reset' : `E-STOP at t = ${fixed(e.t_s, 2)} s`, e.reset ? '' : 'bad');

@@ -38,6 +38,8 @@ export class TrialsPage {
     this.trials = [];
     this.selected = null;
     this.regulated = kAxes;
+    this.preset = '';              // the server's preset and the unit of its u
+    this.uUnit = 'kPa';
     this.figureUrl = '';
     this.figureRequest = 0;
     this.visible = false;
@@ -57,6 +59,15 @@ export class TrialsPage {
   }
 
   setRegulated(axes) { this.regulated = axes && axes.length ? axes : kAxes; }
+  setUnit(preset, uUnit) { this.preset = preset; this.uUnit = uUnit; }
+
+  // The unit of a trial's effort: u in kPa, or in model units on the paper's model (paper-sim,
+  // no pressure regulators). A trial of another preset than the server's (the same database used
+  // with another --preset) is told by its preset's name.
+  effortUnit(trial) {
+    const unit = trial.preset === this.preset ? this.uUnit : trial.preset === 'paper-sim' ? 'model units' : 'kPa';
+    return unit === 'kPa' ? 'kPa²·s' : '(model units)²·s';
+  }
 
   show(visible) {
     this.visible = visible;
@@ -175,7 +186,7 @@ export class TrialsPage {
     }));
     const foot = el('tfoot', {}, el('tr', {}, el('td', {
       colspan: 7,
-      text: `${m.samples} samples, ${m.dropped_samples} dropped · ${fixed(m.sim_time_s, 2)} s simulated in ${fixed(m.wall_time_s, 2)} s (×${fixed(m.realtime_factor, 1)}) · effort ∫Σu² ${sig(m.effort_u2_s, 3)} kPa²·s`,
+      text: `${m.samples} samples, ${m.dropped_samples} dropped · ${fixed(m.sim_time_s, 2)} s simulated in ${fixed(m.wall_time_s, 2)} s (×${fixed(m.realtime_factor, 1)}) · effort ∫Σu² ${sig(m.effort_u2_s, 3)} ${this.effortUnit(trial)}`,
     })));
     table.replaceChildren(head, body, foot);
   }
@@ -197,7 +208,7 @@ export class TrialsPage {
     return q.toString();
   }
 
-  // Fetched (with the token) rather than set as src: a refusal (e.g. 409 no_samples while a trial
+  // Fetched through the Api (token, 401 handling) rather than set as src: a refusal (e.g. 409 no_samples while a trial
   // has not logged anything yet) is JSON with a message to show, and a re-plot of a trial that
   // gained samples is never served from the image cache.
   async loadFigure() {
@@ -207,22 +218,15 @@ export class TrialsPage {
     const request = ++this.figureRequest;
     const path = `/api/trials/${trial.id}/plot.png?${this.figureQuery()}`;
     this.figureMsg.textContent = 'drawing figure…';
-    let response;
+    let blob;
     try {
-      response = await fetch(path, { headers: this.api.headers(false), cache: 'no-store' });
-    } catch {
-      if (request === this.figureRequest) this.figureMsg.textContent = 'figure: the server does not answer';
+      blob = await this.api.blob(path);
+    } catch (e) {
+      if (request !== this.figureRequest) return;
+      if (e.status !== 0) this.figure.hidden = true;
+      this.figureMsg.textContent = `figure: ${e.status === 0 ? e.message : e.details?.message || `HTTP ${e.status}`}`;
       return;
     }
-    if (request !== this.figureRequest) return;
-    if (!response.ok) {
-      let message = `HTTP ${response.status}`;
-      try { message = (await response.json()).error.message; } catch { /* not JSON */ }
-      this.figure.hidden = true;
-      this.figureMsg.textContent = `figure: ${message}`;
-      return;
-    }
-    const blob = await response.blob();
     if (request !== this.figureRequest) return;
     if (this.figureUrl) URL.revokeObjectURL(this.figureUrl);
     this.figureUrl = URL.createObjectURL(blob);
