@@ -22,11 +22,7 @@ using Clock = std::chrono::steady_clock;
   throw std::system_error(errno, std::generic_category(), std::string("NDI emulator: ") + what);
 }
 
-std::string hex2(int value) {
-  char buf[8];
-  std::snprintf(buf, sizeof buf, "%02X", value & 0xFF);
-  return buf;
-}
+std::string hex2(int value) { return ndi::hex(static_cast<std::uint32_t>(value) & 0xFFu, 2); }
 
 std::string error_reply(ndi::ErrorCode code) { return "ERROR" + hex2(static_cast<int>(code)); }
 
@@ -277,13 +273,10 @@ void NdiEmulator::run() noexcept {
 }
 
 NdiEmulator::Port* NdiEmulator::find_port(std::string_view hex) {
-  if (hex.size() != 2) return nullptr;
-  char* end = nullptr;
-  const std::string s(hex);
-  const long handle = std::strtol(s.c_str(), &end, 16);
-  if (end != s.c_str() + 2) return nullptr;
+  std::uint32_t handle = 0;
+  if (hex.size() != 2 || !ndi::parse_hex(hex, handle)) return nullptr;
   for (Port& p : ports_) {
-    if (p.handle == handle) return &p;
+    if (static_cast<std::uint32_t>(p.handle) == handle) return &p;
   }
   return nullptr;
 }
@@ -328,7 +321,7 @@ void NdiEmulator::serve(std::string_view line) {
       payload = error_reply(ndi::ErrorCode::kBadCommandCrc);
     } else if (error_times_ > 0 && (error_command_.empty() || error_command_ == cmd.name)) {
       --error_times_;
-      payload = "ERROR" + hex2(error_code_);
+      payload = error_reply(static_cast<ndi::ErrorCode>(error_code_));
     } else {
       payload = answer(cmd, new_baud);
       want_tx = payload.empty();
@@ -368,13 +361,8 @@ std::string NdiEmulator::answer(const ndi::Command& cmd, unsigned& new_baud) {
   }
   if (name == "COMM") {
     // Only 8N1 without handshake, at the two rates HARDWARE.md documents.
-    if (p == "50000") {
-      new_baud = 115200;
-    } else if (p == "60000") {
-      new_baud = 921600;
-    } else {
-      return error_reply(ErrorCode::kWrongParameterCount);
-    }
+    new_baud = ndi::baud_of_comm(p);
+    if (new_baud == 0) return error_reply(ErrorCode::kWrongParameterCount);
     return "OKAY";
   }
   if (name == "BEEP") return "1";
@@ -497,9 +485,7 @@ void NdiEmulator::send(std::string payload) {
     std::string framed = ndi::frame_reply(payload);
     if (crc_faults_ > 0) {
       --crc_faults_;
-      char crc[8];
-      std::snprintf(crc, sizeof crc, "%04X", static_cast<unsigned>(ndi::crc16(payload) ^ 0x5A5Au));
-      framed.replace(framed.size() - 5, 4, crc);
+      framed.replace(framed.size() - 5, 4, ndi::hex(ndi::crc16(payload) ^ 0x5A5Au, 4));
     }
     wire += framed;
     ++stats_.replies;

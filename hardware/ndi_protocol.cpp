@@ -20,7 +20,8 @@ bool hex_value(char c, unsigned& v) noexcept {
   return true;
 }
 
-// At most 8 digits, so the value fits 32 bits.
+}  // namespace
+
 bool parse_hex(std::string_view s, std::uint32_t& out) noexcept {
   if (s.empty() || s.size() > 8) return false;
   std::uint32_t value = 0;
@@ -32,6 +33,28 @@ bool parse_hex(std::string_view s, std::uint32_t& out) noexcept {
   out = value;
   return true;
 }
+
+std::string hex(std::uint32_t value, int width) {
+  char buf[16];
+  std::snprintf(buf, sizeof buf, "%0*X", width, static_cast<unsigned>(value));
+  return std::string(buf, static_cast<std::size_t>(width));
+}
+
+const char* comm_params(unsigned baud) noexcept {
+  switch (baud) {
+    case 115200: return "50000";
+    case 921600: return "60000";
+    default: return nullptr;
+  }
+}
+
+unsigned baud_of_comm(std::string_view params) noexcept {
+  for (const unsigned baud : {115200u, 921600u})
+    if (params == comm_params(baud)) return baud;
+  return 0;
+}
+
+namespace {
 
 bool printable(char c) noexcept {
   const auto u = static_cast<unsigned char>(c);
@@ -82,11 +105,7 @@ class Cursor {
   std::size_t pos_ = 0;
 };
 
-void append_hex(std::string& out, std::uint32_t value, int width) {
-  char buf[16];
-  std::snprintf(buf, sizeof buf, "%0*X", width, static_cast<unsigned>(value));
-  out.append(buf, static_cast<std::size_t>(width));
-}
+void append_hex(std::string& out, std::uint32_t value, int width) { out += hex(value, width); }
 
 // Sign + (width - 1) digits of round(value * scale), clamped to what the digits can hold.
 void append_signed(std::string& out, double value, double scale, int width) {

@@ -12,6 +12,16 @@
 
 namespace softarm::hardware::ndi {
 
+// Upper-case hex of `value` in exactly `width` digits ("0A"), as the Combined API writes port
+// handles, error codes, status words and CRCs.
+std::string hex(std::uint32_t value, int width);
+// 1 to 8 hex digits of either case; false on anything else.
+bool parse_hex(std::string_view s, std::uint32_t& out) noexcept;
+// The COMM parameters of a streaming baud rate, 8N1 without handshake (HARDWARE.md): "50000" for
+// 115200, "60000" for 921600; nullptr for any other rate. baud_of_comm is the inverse (0 if none).
+const char* comm_params(unsigned baud) noexcept;
+unsigned baud_of_comm(std::string_view params) noexcept;
+
 // CRC-16/ARC (poly 0xA001 reflected, init 0, no final xor), as NDI puts after every command and
 // reply.
 std::uint16_t crc16(std::string_view data) noexcept;

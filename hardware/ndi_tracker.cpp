@@ -14,21 +14,7 @@ using std::chrono::milliseconds;
 constexpr unsigned kResetBaud = 9600;  // the rate after power-up, a break or RESET
 constexpr int kMaxPinitRounds = 4;     // PHSR:02 + PINIT rounds before giving up
 
-// The COMM parameter for a streaming rate: baud digit, then 8 data bits, no parity, 1 stop bit,
-// no handshake (HARDWARE.md: COMM:50000 = 115200 8N1, 6 = 921600).
-const char* comm_params(unsigned baud) {
-  switch (baud) {
-    case 115200: return "50000";
-    case 921600: return "60000";
-    default: return nullptr;
-  }
-}
-
-std::string hex2(int value) {
-  char buf[8];
-  std::snprintf(buf, sizeof buf, "%02X", value & 0xFF);
-  return buf;
-}
+std::string hex2(int value) { return ndi::hex(static_cast<std::uint32_t>(value) & 0xFFu, 2); }
 
 // A received line for an error message: printable bytes as they are, others as \xNN.
 std::string quoted(std::string_view line) {
@@ -60,7 +46,7 @@ std::string handle_list(const std::vector<int>& handles) {
 
 NdiTracker::NdiTracker(NdiConfig config) : config_(std::move(config)) {
   if (config_.device.empty()) throw DeviceError("NDI: no serial device configured");
-  if (comm_params(config_.baud) == nullptr) {
+  if (ndi::comm_params(config_.baud) == nullptr) {
     throw DeviceError("NDI: baud " + std::to_string(config_.baud) + " not supported (115200 or 921600)");
   }
   if (config_.port_handles.size() > static_cast<std::size_t>(kMaxTools)) {
@@ -269,7 +255,7 @@ void NdiTracker::startup() {
   }
 
   // COMM: the OKAY comes at the old rate, then the device switches.
-  const std::string comm = std::string("COMM:") + comm_params(config_.baud);
+  const std::string comm = std::string("COMM:") + ndi::comm_params(config_.baud);
   expect_okay(comm, config_.reply_timeout);
   if (config_.baud_switch_delay.count() > 0) std::this_thread::sleep_for(config_.baud_switch_delay);
   if (const auto ec = port_.set_baud(config_.baud)) {
@@ -409,9 +395,7 @@ bool NdiTracker::poll_once() {
       if (bad & ndi::kSystemSyncError) what += " sync error";
       if (bad & ndi::kSystemCrcError) what += " CRC error";
       if (bad & ndi::kSystemHardwareFailure) what += " hardware failure";
-      char code[8];
-      std::snprintf(code, sizeof code, "%04X", tx_.system_status);
-      set_error(std::string("NDI: TX:0001: system status ") + code + ":" + what);
+      set_error("NDI: TX:0001: system status " + ndi::hex(tx_.system_status, 4) + ":" + what);
     }
   }
   return true;

@@ -6,6 +6,8 @@
 #include <set>
 #include <sstream>
 
+#include "hardware/ndi_protocol.hpp"
+
 namespace softarm::server {
 namespace {
 
@@ -85,7 +87,7 @@ void read_ndi(const Json& j, const std::string& path, hardware::NdiConfig& ndi) 
   ndi.device = text(required(j, path, "device"), path + ".device");
   optional(j, path, "baud", [&](const Json& v, const std::string& p) {
     const int baud = integer(v, p, 9600, 921600);
-    if (baud != 115200 && baud != 921600) fail(p, "must be 115200 or 921600");
+    if (hardware::ndi::comm_params(static_cast<unsigned>(baud)) == nullptr) fail(p, "must be 115200 or 921600");
     ndi.baud = static_cast<unsigned>(baud);
   });
   optional(j, path, "port_handles", [&](const Json& v, const std::string& p) {
@@ -95,15 +97,9 @@ void read_ndi(const Json& j, const std::string& path, hardware::NdiConfig& ndi) 
       const std::string pi = p + "[" + std::to_string(i) + "]";
       if (v[i].is_string()) {
         const std::string h = v[i].get<std::string>();
-        std::size_t used = 0;
-        int value = -1;
-        try {
-          value = std::stoi(h, &used, 16);
-        } catch (const std::exception&) {
-          used = 0;
-        }
-        if (h.size() != 2 || used != 2) fail(pi, "must be two hex digits, e.g. \"0A\"");
-        ndi.port_handles.push_back(value);
+        std::uint32_t value = 0;
+        if (h.size() != 2 || !hardware::ndi::parse_hex(h, value)) fail(pi, "must be two hex digits, e.g. \"0A\"");
+        ndi.port_handles.push_back(static_cast<int>(value));
       } else {
         ndi.port_handles.push_back(integer(v[i], pi, 1, 255));
       }
