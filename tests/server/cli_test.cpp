@@ -14,23 +14,20 @@ using ::testing::Not;
 using ::testing::HasSubstr;
 
 // The message of the CliError that parsing `args` throws ("" if none).
-std::string simulate_error(const std::vector<std::string>& args) {
+template <typename Parse>
+std::string error_of(Parse parse, const std::vector<std::string>& args) {
   try {
-    parse_simulate(args);
+    parse(args);
   } catch (const CliError& e) {
     return e.what();
   }
   return "";
 }
 
-std::string check_gains_error(const std::vector<std::string>& args) {
-  try {
-    parse_check_gains(args);
-  } catch (const CliError& e) {
-    return e.what();
-  }
-  return "";
-}
+std::string simulate_error(const std::vector<std::string>& args) { return error_of(parse_simulate, args); }
+std::string check_gains_error(const std::vector<std::string>& args) { return error_of(parse_check_gains, args); }
+std::string serve_error(const std::vector<std::string>& args) { return error_of(parse_serve, args); }
+std::string emulate_error(const std::vector<std::string>& args) { return error_of(parse_emulate, args); }
 
 TEST(ParseSimulate, DefaultsWithoutArguments) {
   const SimulateOptions o = parse_simulate({});
@@ -111,14 +108,6 @@ TEST(ParseSimulate, UnknownOptionIsNamedAndValidOnesListed) {
 }
 
 TEST(ParseServe, TokenAndTimeScaleAreCheckedBeforeAnythingStarts) {
-  const auto serve_error = [](const std::vector<std::string>& args) -> std::string {
-    try {
-      parse_serve(args);
-    } catch (const CliError& e) {
-      return e.what();
-    }
-    return "";
-  };
   EXPECT_EQ(serve_error({"--token", "abc-DEF_1.2~"}), "");
   EXPECT_THAT(serve_error({"--token", "short"}), HasSubstr("at least 8"));
   EXPECT_THAT(serve_error({"--token", "has space in it"}), HasSubstr("A-Z a-z 0-9 - . _ ~"));
@@ -134,14 +123,6 @@ TEST(ParseEmulate, SharesTheOptionRulesOfTheOtherCommands) {
   EXPECT_EQ(o.tracker, "igtl");
   EXPECT_EQ(o.modbus_port, 1502);
   EXPECT_DOUBLE_EQ(o.noise_mm, 0.2);
-  const auto emulate_error = [](const std::vector<std::string>& args) -> std::string {
-    try {
-      parse_emulate(args);
-    } catch (const CliError& e) {
-      return e.what();
-    }
-    return "";
-  };
   EXPECT_THAT(emulate_error({"--preset", "paper-sim"}), HasSubstr("no chambers"));
   EXPECT_THAT(emulate_error({"--preset", "fma-3"}), HasSubstr("presets: "));
   EXPECT_THAT(emulate_error({"--trakcer", "ndi"}), HasSubstr("did you mean --tracker?"));
