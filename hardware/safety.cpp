@@ -6,6 +6,14 @@
 
 namespace softarm::hardware {
 
+SafetyLimits default_safety(const control::Preset& preset) {
+  SafetyLimits limits;
+  // paper-sim has no chambers (p_max 0): its limits are never reached.
+  const double p_max = preset.limits.p_max_kpa > 0.0 ? preset.limits.p_max_kpa : limits.p_max_kpa[0][0];
+  for (auto& fma : limits.p_max_kpa) fma.fill(p_max);
+  return limits;
+}
+
 const char* to_string(SafetyState state) noexcept {
   switch (state) {
     case SafetyState::kOk: return "ok";

@@ -32,6 +32,10 @@ struct SafetyLimits {
   double fault_after_s = 0.5;       // lost tracker: vent and fault
 };
 
+// The limits a preset implies: every chamber at most the preset's p_max_kpa. What the loop uses
+// without a lab.json `safety` section, and what a partial section starts from.
+SafetyLimits default_safety(const control::Preset& preset);
+
 enum class SafetyState : std::uint8_t { kOk, kHold, kFault };
 
 enum class FaultCode : std::uint8_t {

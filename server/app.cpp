@@ -122,7 +122,7 @@ App::App(const AppOptions& options) : options_(options) {
   writer_ = std::make_unique<db::TrialWriter>(options.db_path);
   sink_ = std::make_unique<Sink>(*writer_);
   if (options.plant == "hardware") {
-    const hardware::LabConfig lab = read_lab_config(options.config_path, preset_.fmas);
+    const hardware::LabConfig lab = read_lab_config(options.config_path, preset_.fmas, hardware::default_safety(preset_));
     std::unique_ptr<hardware::HardwarePlant> plant = hardware::make_hardware_plant(lab, preset_.fmas);
     hardware_ = plant.get();
     loop_ = std::make_unique<ControlLoop>(preset_, std::move(plant), nullptr, sink_.get(), LoopOptions{1.0, false, lab.safety});

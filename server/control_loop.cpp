@@ -22,19 +22,11 @@ int bucket_of(double period_s) noexcept {
 
 }  // namespace
 
-hardware::SafetyLimits default_safety(const control::Preset& preset) {
-  hardware::SafetyLimits limits;
-  // paper-sim has no chambers (p_max 0): its limits are never reached.
-  const double p_max = preset.limits.p_max_kpa > 0.0 ? preset.limits.p_max_kpa : limits.p_max_kpa[0][0];
-  for (auto& fma : limits.p_max_kpa) fma.fill(p_max);
-  return limits;
-}
-
 ControlLoop::ControlLoop(const control::Preset& preset, std::unique_ptr<hardware::Plant> plant,
                          hardware::SimPlant* sim_plant, SampleSink* sink, LoopOptions options)
     : preset_(preset), sim_(sim_plant), sink_(sink), options_(options) {
   if (!plant) throw std::invalid_argument("control loop: no plant");
-  plant_ = std::make_unique<hardware::SafePlant>(std::move(plant), options_.safety.value_or(default_safety(preset_)));
+  plant_ = std::make_unique<hardware::SafePlant>(std::move(plant), options_.safety.value_or(hardware::default_safety(preset_)));
   if (!(options_.time_scale > 0.0) || !std::isfinite(options_.time_scale))
     throw std::invalid_argument("control loop: time scale must be a positive number");
   regulator_ = std::make_unique<control::Regulator>(preset_);

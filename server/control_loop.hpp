@@ -97,8 +97,6 @@ struct LoopOptions {
   std::optional<hardware::SafetyLimits> safety;
 };
 
-// The safety limits a preset implies: every chamber at most the preset's p_max_kpa.
-hardware::SafetyLimits default_safety(const control::Preset& preset);
 
 class ControlLoop {
  public:

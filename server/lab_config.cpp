@@ -220,7 +220,7 @@ void read_safety(const Json& j, const std::string& path, hardware::SafetyLimits&
 
 }  // namespace
 
-LabConfig parse_lab_config(const Json& json, int fmas) {
+LabConfig parse_lab_config(const Json& json, int fmas, const hardware::SafetyLimits& safety) {
   LabConfig config;
   check_fields(json, "$", {"tracker", "pressure", "safety", "comment"});
   const Json& tracker = required(json, "$", "tracker");
@@ -246,14 +246,14 @@ LabConfig parse_lab_config(const Json& json, int fmas) {
            [&](const Json& v, const std::string& p) { read_calibration(v, p, config.calibration); });
   read_modbus(required(json, "$", "pressure"), "$.pressure", fmas, config.modbus);
   optional(json, "$", "safety", [&](const Json& v, const std::string& p) {
-    hardware::SafetyLimits limits;
+    hardware::SafetyLimits limits = safety;
     read_safety(v, p, limits);
     config.safety = limits;
   });
   return config;
 }
 
-LabConfig read_lab_config(const std::filesystem::path& path, int fmas) {
+LabConfig read_lab_config(const std::filesystem::path& path, int fmas, const hardware::SafetyLimits& safety) {
   std::ifstream in(path);
   if (!in) throw LabConfigError("lab config: cannot read " + path.string());
   std::stringstream text_stream;
@@ -264,7 +264,7 @@ LabConfig read_lab_config(const std::filesystem::path& path, int fmas) {
   } catch (const Json::parse_error& e) {
     throw LabConfigError("lab config: " + path.string() + " is not valid JSON: " + e.what());
   }
-  return parse_lab_config(json, fmas);
+  return parse_lab_config(json, fmas, safety);
 }
 
 Json lab_config_json(const LabConfig& c) {

@@ -51,6 +51,18 @@ TEST(LabConfig, TheExampleReads) {
   EXPECT_EQ(c.safety->fault_after_s, 0.5);
 }
 
+TEST(LabConfig, APartialSafetySectionKeepsThePresetsLimitsForTheRest) {
+  Json j = example();
+  j["safety"] = Json{{"slew_kpa_per_s", 1000.0}};
+  hardware::SafetyLimits preset_limits;
+  for (auto& fma : preset_limits.p_max_kpa) fma.fill(180.0);  // a preset with a narrower range
+  const hardware::LabConfig c = parse_lab_config(j, 2, preset_limits);
+  ASSERT_TRUE(c.safety);
+  EXPECT_EQ(c.safety->slew_kpa_per_s, 1000.0);
+  EXPECT_EQ(c.safety->p_max_kpa, preset_limits.p_max_kpa);  // not the struct's 250 kPa
+  EXPECT_EQ(c.safety->hold_after_s, preset_limits.hold_after_s);
+}
+
 TEST(LabConfig, BadInputNamesTheField) {
   Json j = example();
   j["tracker"]["ndi"]["baudrate"] = 9600;
