@@ -218,6 +218,7 @@ void App::finish_trial(const LoopEvent& e) {
   const std::int64_t dropped = sink_->dropped_of(e.trial_id);
   control::MetricsAccumulator metrics(control::regulated_axes(preset_));
   bool first = true;
+  double first_t = 0.0, last_t = 0.0;  // plant time: on hardware it follows the measured periods
   std::int64_t count = 0;
   std::vector<std::uint8_t> plot_summary;
   {
@@ -233,15 +234,17 @@ void App::finish_trial(const LoopEvent& e) {
       if (summary) summary->add(s);
       if (first) {
         metrics.start(s.t_s, s.tip_m, s.target_m);
+        first_t = last_t = s.t_s - preset_.control_period_s;
         first = false;
       }
       double effort = 0.0;
       for (int j = 0; j < s.fmas; ++j) effort += s.command[j].u * s.command[j].u;
-      metrics.add(s.t_s, preset_.control_period_s, s.tip_m, s.target_m, effort);
+      metrics.add(s.t_s, s.t_s - last_t, s.tip_m, s.target_m, effort);
+      last_t = s.t_s;
     });
     if (summary) plot_summary = summary->to_bytes();
   }
-  const double sim_s = static_cast<double>(count) * preset_.control_period_s;
+  const double sim_s = last_t - first_t;  // count periods on the simulated plant
   const std::string metrics_text = metrics_json(metrics.result(), dropped, sim_s, e.wall_s);
   {
     // A client that sees the trial finished may start the next one and read its figure at once:

@@ -69,6 +69,8 @@ TEST(App, TrialWithEachEstimatorIsStoredWithEverySampleAndMetrics) {
     const Json metrics = trial["metrics"].is_string() ? Json::parse(trial["metrics"].get<std::string>()) : trial["metrics"];
     ASSERT_TRUE(metrics.contains("x")) << trial.dump();
     EXPECT_LT(metrics["x"]["final_error_m"].get<double>(), 1e-3);
+    // Plant time from the samples' own t_s: on the simulated plant one period per sample.
+    EXPECT_NEAR(metrics["sim_time_s"].get<double>(), 8.0, 1e-9);
     EXPECT_TRUE(metrics["y"]["final_error_m"].is_null());
     // CSV: every sample, seq without gaps
     std::string csv;
