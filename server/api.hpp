@@ -50,6 +50,15 @@ struct TrialRequest {
   bool reset = true;                    // sim: back to rest first
 };
 
+// GET /api/trials?limit=N&before=ID: the newest `limit` trials with an id below `before` (all
+// ids when unset), listed by id.
+struct TrialPage {
+  static constexpr int kDefaultLimit = 200;
+  static constexpr int kMaxLimit = 1000;
+  int limit = kDefaultLimit;                // 1..kMaxLimit
+  std::optional<std::int64_t> before;       // > 0
+};
+
 struct DisturbanceRequest {
   control::Vec3 force_n = control::Vec3::Zero();
   double duration_s = 0.0;
@@ -74,10 +83,14 @@ class Api {
   virtual ApiResult post_target(const TargetRequest& request) = 0;    // 422 + nearest if unreachable
   virtual ApiResult post_trial(const TrialRequest& request) = 0;      // 201 {"id"}; 409 if running
   virtual ApiResult stop_trial(std::int64_t id) = 0;
-  virtual ApiResult list_trials() = 0;
+  // {"trials":[...],"total":N,"next_before":ID|null}: next_before pages on to older trials.
+  virtual ApiResult list_trials(const TrialPage& page) = 0;
   virtual ApiResult get_trial(std::int64_t id) = 0;
   virtual ApiResult delete_trial(std::int64_t id) = 0;
   virtual ApiResult post_disturbance(const DisturbanceRequest& request) = 0;  // 409 on hardware
+  // Lock-free and wait-free (no pool, lock, allocation on the loop side or database): the
+  // transport calls it on its network thread as soon as the request is read, so the e-stop
+  // never waits behind other work. The loop acts on it at its next tick.
   virtual ApiResult post_estop() = 0;
   virtual ApiResult post_estop_reset() = 0;
   virtual std::string metrics_text() = 0;     // Prometheus text format

@@ -1,5 +1,6 @@
 #include "server/app.hpp"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <sstream>
@@ -498,11 +499,21 @@ ApiResult App::stop_trial(std::int64_t id) {
   return get_trial(id);
 }
 
-ApiResult App::list_trials() {
-  std::lock_guard lock(db_mutex_);
+ApiResult App::list_trials(const TrialPage& page) {
+  std::vector<db::TrialRecord> all;
+  {
+    std::lock_guard lock(db_mutex_);
+    all = db_->list_trials();
+  }
+  std::size_t end = all.size();
+  if (page.before) end = std::lower_bound(all.begin(), all.end(), *page.before,
+                                          [](const db::TrialRecord& t, std::int64_t id) { return t.id < id; }) - all.begin();
+  const std::size_t begin = end > static_cast<std::size_t>(page.limit) ? end - static_cast<std::size_t>(page.limit) : 0;
   Json out = Json::array();
-  for (const db::TrialRecord& t : db_->list_trials()) out.push_back(trial_json(t));
-  return ApiResult{200, Json{{"trials", out}}};
+  for (std::size_t i = begin; i < end; ++i) out.push_back(trial_json(all[i]));
+  return ApiResult{200, Json{{"trials", out},
+                             {"total", all.size()},
+                             {"next_before", begin > 0 ? Json(all[begin].id) : Json(nullptr)}}};
 }
 
 ApiResult App::get_trial(std::int64_t id) {
@@ -535,9 +546,7 @@ ApiResult App::post_disturbance(const DisturbanceRequest& request) {
 }
 
 ApiResult App::post_estop() {
-  LoopCommand c;
-  c.kind = LoopCommand::Kind::kEstop;
-  if (!send(c)) return api_error(503, "loop_busy", "the control loop did not take the command");
+  loop_->request_estop();
   return ApiResult{200, Json{{"mode", "estop"}}};
 }
 

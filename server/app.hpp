@@ -54,7 +54,7 @@ class App final : public Api {
   ApiResult post_target(const TargetRequest& request) override;
   ApiResult post_trial(const TrialRequest& request) override;
   ApiResult stop_trial(std::int64_t id) override;
-  ApiResult list_trials() override;
+  ApiResult list_trials(const TrialPage& page) override;
   ApiResult get_trial(std::int64_t id) override;
   ApiResult delete_trial(std::int64_t id) override;
   ApiResult post_disturbance(const DisturbanceRequest& request) override;

@@ -137,6 +137,12 @@ void ControlLoop::tick(double period_wall_s) noexcept {
     apply(command);
     ++commands_applied_;
   }
+  if (const std::uint64_t requests = estop_requests_.load(std::memory_order_acquire); requests != estop_requests_seen_) {
+    estop_requests_seen_ = requests;
+    LoopCommand estop;
+    estop.kind = LoopCommand::Kind::kEstop;
+    apply(estop);
+  }
 
   // The simulated plant runs on its own clock, one control period per tick whatever the wall
   // clock did; hardware gets the measured period.

@@ -115,6 +115,9 @@ class ControlLoop {
   // send(), then wait until the loop has applied the command: false if the ring was full or the
   // loop did not get to it within the timeout.
   bool send_and_wait(const LoopCommand& command, std::chrono::milliseconds timeout);
+  // Any thread, lock-free and wait-free: the loop vents and stops the trial at its next tick, as
+  // for a kEstop command, but through no ring or mutex, so nothing queued can hold it up.
+  void request_estop() noexcept { estop_requests_.fetch_add(1, std::memory_order_release); }
   // Any thread: a copy of the newest state.
   LoopState state();
   // One consumer thread: loop events in order.
@@ -144,6 +147,8 @@ class ControlLoop {
   std::mutex read_mutex_;
   hardware::SpscRing<LoopCommand, 256> commands_;
   std::uint64_t sent_ = 0;                    // commands pushed, under send_mutex_
+  std::atomic<std::uint64_t> estop_requests_{0};  // request_estop() calls
+  std::uint64_t estop_requests_seen_ = 0;     // loop thread: the count acted on
   static constexpr std::size_t kEventSlots = 256;
   // Hold events may not take the last of these: a flapping tracker cannot crowd out the trial
   // end, e-stop or fault events (a handful at most, each needs an operator or a trial).

@@ -949,7 +949,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
         return run_job([core, r = request.value()] { return result_reply(core->api().post_target(r)); });
       }
       case Route::kTrials: {
-        if (req.method() == http::verb::get) return run_job([core] { return result_reply(core->api().list_trials()); });
+        if (req.method() == http::verb::get) return run_job([core] { return result_reply(core->api().list_trials(TrialPage{})); });
         auto request = parse_trial_request(body);
         if (!request) return send(result_reply(request.error()));
         return run_job([core, r = request.value()] { return result_reply(core->api().post_trial(r)); });

@@ -94,7 +94,7 @@ TEST(App, TrialWithEachEstimatorIsStoredWithEverySampleAndMetrics) {
     EXPECT_EQ(app.export_samples(id, "csv", [&](std::string_view) { return ++chunks < 1; }).status, 200);
     EXPECT_EQ(chunks, 1);
   }
-  EXPECT_EQ(app.list_trials().body["trials"].size(), 2u);
+  EXPECT_EQ(app.list_trials({}).body["trials"].size(), 2u);
   // the figure of one trial and the comparison of both decode as PNGs of the asked size
   std::string png;
   ASSERT_EQ(app.plot_png(1, {{"width", "800"}, {"height", "600"}}, png).status, 200);
@@ -283,7 +283,7 @@ TEST(App, StoppingATrialComputesItsMetricsAndCrashRecoveryAbortsRunningOnes) {
     raw.create_trial(info);
   }
   App app(AppOptions{"paper-sim", "sim", db, 5.0, 50, {}});
-  const Json trials = app.list_trials().body["trials"];
+  const Json trials = app.list_trials({}).body["trials"];
   ASSERT_EQ(trials.size(), 2u);
   EXPECT_EQ(trials[1]["status"], "aborted");
 }

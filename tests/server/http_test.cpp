@@ -87,7 +87,7 @@ class FakeApi : public Api {
     return result;
   }
   ApiResult stop_trial(std::int64_t id) override { return recorded("stop_trial " + std::to_string(id)); }
-  ApiResult list_trials() override {
+  ApiResult list_trials(const TrialPage&) override {
     record("list_trials");
     ApiResult result;
     result.body["trials"] = Json::array();
