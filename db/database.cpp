@@ -80,7 +80,41 @@ CREATE TABLE trial_blobs (
   PRIMARY KEY (trial_id, name)
 ) WITHOUT ROWID;
 )sql",
+    // 3: status 'failed' (the server could not keep logging the trial: disk full or failing)
+    // and end_reason, why a trial ended as it did (NULL when it says nothing more than its
+    // status). SQLite cannot change a CHECK in place: the table is rebuilt (foreign keys off
+    // around it, see Impl::migrate, so the cascades of events and trial_blobs do not fire).
+    R"sql(
+CREATE TABLE trials_v3 (
+  id INTEGER PRIMARY KEY,
+  name TEXT NOT NULL,
+  status TEXT NOT NULL DEFAULT 'running'
+    CHECK (status IN ('running', 'completed', 'stopped', 'aborted', 'estop', 'fault', 'failed')),
+  started_at TEXT NOT NULL,
+  ended_at TEXT,
+  preset TEXT NOT NULL,
+  plant TEXT NOT NULL,
+  estimator TEXT NOT NULL CHECK (estimator IN ('integral', 'rbfnn')),
+  fmas INTEGER NOT NULL CHECK (fmas BETWEEN 1 AND 2),
+  true_tip INTEGER NOT NULL DEFAULT 0 CHECK (true_tip IN (0, 1)),
+  config_json TEXT NOT NULL DEFAULT '{}' CHECK (json_valid(config_json)),
+  metrics_json TEXT CHECK (metrics_json IS NULL OR json_valid(metrics_json)),
+  dropped_samples INTEGER NOT NULL DEFAULT 0,
+  end_reason TEXT
+);
+INSERT INTO trials_v3 (id, name, status, started_at, ended_at, preset, plant, estimator, fmas, true_tip,
+                       config_json, metrics_json, dropped_samples)
+  SELECT id, name, status, started_at, ended_at, preset, plant, estimator, fmas, true_tip, config_json,
+         metrics_json, dropped_samples FROM trials;
+DROP TABLE trials;
+ALTER TABLE trials_v3 RENAME TO trials;
+CREATE INDEX trials_by_status ON trials (status);
+)sql",
 };
+// Steps that rebuild a table others reference: run with foreign keys off (a no-op inside a
+// transaction, so it is set around it), then checked.
+constexpr bool kRebuildsTable[] = {false, false, true};
+static_assert(std::size(kRebuildsTable) == std::size(kMigrations));
 static_assert(std::size(kMigrations) == Database::kSchemaVersion);
 
 // Sample columns as stored, after trial_id (db::sample_columns(2, true), in order).
@@ -154,7 +188,7 @@ int bind_sample(sqlite3_stmt* stmt, int row, const control::Sample& s) noexcept 
 
 constexpr const char* kTrialColumns =
     "id, name, status, started_at, ended_at, preset, plant, estimator, fmas, true_tip, "
-    "config_json, metrics_json, dropped_samples";
+    "config_json, metrics_json, dropped_samples, end_reason";
 
 [[noreturn]] void fail(sqlite3* db, const std::string& what) {
   throw DbError("sqlite: " + what + ": " + sqlite3_errmsg(db), sqlite3_extended_errcode(db));
@@ -300,6 +334,7 @@ TrialRecord read_trial(const Use& row) {
   t.config_json = row.text(10);
   if (!row.is_null(11)) t.metrics_json = std::string(row.text(11));
   t.dropped_samples = row.int64(12);
+  if (!row.is_null(13)) t.end_reason = std::string(row.text(13));
   return t;
 }
 
@@ -478,6 +513,19 @@ bool DbError::is_constraint() const noexcept {
   return primary == SQLITE_CONSTRAINT || primary == SQLITE_MISMATCH || primary == SQLITE_TOOBIG;
 }
 
+bool is_storage_error(int code) noexcept {
+  switch (code & 0xff) {
+    case SQLITE_FULL:
+    case SQLITE_IOERR:
+    case SQLITE_READONLY:
+    case SQLITE_CANTOPEN:
+    case SQLITE_CORRUPT:
+    case SQLITE_NOTADB:
+    case SQLITE_PERM: return true;
+    default: return false;
+  }
+}
+
 const char* to_string(TrialStatus status) noexcept {
   switch (status) {
     case TrialStatus::kRunning: return "running";
@@ -486,13 +534,15 @@ const char* to_string(TrialStatus status) noexcept {
     case TrialStatus::kAborted: return "aborted";
     case TrialStatus::kEstop: return "estop";
     case TrialStatus::kFault: return "fault";
+    case TrialStatus::kFailed: return "failed";
   }
   return "aborted";
 }
 
 std::optional<TrialStatus> parse_trial_status(std::string_view text) noexcept {
   for (const TrialStatus s : {TrialStatus::kRunning, TrialStatus::kCompleted, TrialStatus::kStopped,
-                              TrialStatus::kAborted, TrialStatus::kEstop, TrialStatus::kFault}) {
+                              TrialStatus::kAborted, TrialStatus::kEstop, TrialStatus::kFault,
+                              TrialStatus::kFailed}) {
     if (text == to_string(s)) return s;
   }
   return std::nullopt;
@@ -529,7 +579,8 @@ std::string to_json(const TrialRecord& t) {
                       {"true_tip", t.true_tip},
                       {"config", embedded(t.config_json)},
                       {"metrics", t.metrics_json ? embedded(*t.metrics_json) : nlohmann::json(nullptr)},
-                      {"dropped_samples", t.dropped_samples}};
+                      {"dropped_samples", t.dropped_samples},
+                      {"end_reason", t.end_reason ? nlohmann::json(*t.end_reason) : nlohmann::json(nullptr)}};
   return j.dump();
 }
 
@@ -550,7 +601,7 @@ struct Database::Impl {
 
   // Prepared once, used for the life of the connection (finalised before it closes).
   Statement begin, commit, rollback;
-  Statement insert_trial, finish_trial, set_dropped, get_trial, list_trials;
+  Statement insert_trial, finish_trial, set_dropped, get_trial, list_trials, list_trials_page, count_trials;
   Statement delete_samples, delete_events, delete_trial;
   Statement insert_event, list_events, list_trial_events;
   Statement insert_sample, insert_samples, count_samples, select_samples, trial_exists, time_range;
@@ -577,19 +628,28 @@ void Database::Impl::migrate() {
                   0);
   }
   for (int version = found; version < kSchemaVersion; ++version) {
+    const bool rebuild = kRebuildsTable[version];
+    if (rebuild) exec(db, "PRAGMA foreign_keys = OFF");
     exec(db, "BEGIN IMMEDIATE");
     try {
       // Another connection may have migrated between our read and our lock.
       if (user_version(db) == version) {
         exec(db, kMigrations[version]);
+        if (rebuild) {
+          Statement check_keys(db, "PRAGMA foreign_key_check");
+          if (Use(check_keys).step())
+            throw DbError("sqlite: migration " + std::to_string(version + 1) + " broke a foreign key", 0);
+        }
         exec(db, "PRAGMA user_version = " + std::to_string(version + 1));
         ++migrations_applied;
       }
       exec(db, "COMMIT");
     } catch (...) {
       if (sqlite3_get_autocommit(db) == 0) sqlite3_exec(db, "ROLLBACK", nullptr, nullptr, nullptr);
+      if (rebuild) sqlite3_exec(db, "PRAGMA foreign_keys = ON", nullptr, nullptr, nullptr);
       throw;
     }
+    if (rebuild) exec(db, "PRAGMA foreign_keys = ON");
   }
 }
 
@@ -635,10 +695,15 @@ void Database::Impl::prepare() {
                                  "fmas, true_tip, config_json) VALUES (?1, 'running', ") +
                          kNow + ", ?2, ?3, ?4, ?5, ?6, ?7)");
   make(finish_trial, std::string("UPDATE trials SET status = ?2, ended_at = ") + kNow +
-                         ", metrics_json = ?3, dropped_samples = max(dropped_samples, ?4) WHERE id = ?1 AND status = 'running'");
+                         ", metrics_json = ?3, dropped_samples = max(dropped_samples, ?4), end_reason = ?5 "
+                         "WHERE id = ?1 AND status = 'running'");
   make(set_dropped, "UPDATE trials SET dropped_samples = ?2 WHERE id = ?1");
   make(get_trial, std::string("SELECT ") + kTrialColumns + " FROM trials WHERE id = ?1");
   make(list_trials, std::string("SELECT ") + kTrialColumns + " FROM trials ORDER BY id");
+  // The newest ?1 below id ?2, by id.
+  make(list_trials_page, std::string("SELECT * FROM (SELECT ") + kTrialColumns +
+                             " FROM trials WHERE id < ?2 ORDER BY id DESC LIMIT ?1) ORDER BY id");
+  make(count_trials, "SELECT count(*) FROM trials");
   make(delete_samples, "DELETE FROM samples WHERE trial_id = ?1");
   make(delete_events, "DELETE FROM events WHERE trial_id = ?1");
   make(delete_trial, "DELETE FROM trials WHERE id = ?1");
@@ -673,7 +738,31 @@ Database::Database(const std::filesystem::path& path, const DatabaseOptions& opt
     throw DbError("sqlite: cannot open " + path.string() + ": " + message, rc);
   }
   sqlite3_extended_result_codes(db, 1);
+  try {
+    configure(path, options);
+  } catch (const DbError& e) {
+    // SQLite's messages ("file is not a database") do not say which file.
+    const std::string what = e.what();
+    throw DbError(what.find(path.string()) == std::string::npos ? what + " (" + path.string() + ")" : what, e.code());
+  }
+}
+
+void Database::configure(const std::filesystem::path& path, const DatabaseOptions& options) {
+  sqlite3*& db = impl_->db;
   check(db, sqlite3_busy_timeout(db, options.busy_timeout_ms), "busy_timeout");
+  // A read-only file (permissions, an immutable file, a read-only mount) opens read-only without
+  // an error. Every step below that writes would fail: they are left out and the owner is told
+  // (read_only()); such a file must already have the latest schema.
+  if (sqlite3_db_readonly(db, "main") == 1) {
+    exec(db, "PRAGMA foreign_keys = ON");
+    const int version = user_version(db);
+    if (version != kSchemaVersion)
+      throw DbError("sqlite: " + path.string() + " is read-only and needs schema version " +
+                        std::to_string(kSchemaVersion) + " (it has " + std::to_string(version) + ")",
+                    SQLITE_READONLY);
+    impl_->prepare();
+    return;
+  }
   // 32 KiB pages: a sample row is ~300 bytes and the log is appended and scanned in order; big
   // pages take a sixth of the read/write system calls of the default 4 KiB (measured on 50k-row
   // inserts and exports). Only takes effect while the file is empty, before the first table.
@@ -717,7 +806,7 @@ std::int64_t Database::create_trial(const TrialInfo& info) {
 }
 
 bool Database::finish_trial(std::int64_t id, TrialStatus status, std::string_view metrics_json,
-                            std::int64_t dropped_samples) {
+                            std::int64_t dropped_samples, std::string_view end_reason) {
   if (status == TrialStatus::kRunning) throw std::invalid_argument("finish_trial: the final status cannot be 'running'");
   Use use(impl_->finish_trial);
   use.bind(1, id).bind_static(2, to_string(status)).bind(4, dropped_samples);
@@ -725,6 +814,11 @@ bool Database::finish_trial(std::int64_t id, TrialStatus status, std::string_vie
     use.bind_null(3);
   } else {
     use.bind(3, metrics_json);
+  }
+  if (end_reason.empty()) {
+    use.bind_null(5);
+  } else {
+    use.bind(5, end_reason);
   }
   use.run();
   return sqlite3_changes(impl_->db) > 0;
@@ -748,6 +842,22 @@ std::vector<TrialRecord> Database::list_trials() {
   while (use.step()) out.push_back(read_trial(use));
   return out;
 }
+
+std::vector<TrialRecord> Database::list_trials(int limit, std::optional<std::int64_t> before) {
+  if (limit < 1) throw std::invalid_argument("list_trials: limit must be >= 1");
+  std::vector<TrialRecord> out;
+  Use use(impl_->list_trials_page);
+  use.bind(1, static_cast<std::int64_t>(limit)).bind(2, before.value_or(std::numeric_limits<std::int64_t>::max()));
+  while (use.step()) out.push_back(read_trial(use));
+  return out;
+}
+
+std::int64_t Database::trial_count() {
+  Use use(impl_->count_trials);
+  return use.step() ? use.int64(0) : 0;
+}
+
+bool Database::read_only() const noexcept { return sqlite3_db_readonly(impl_->db, "main") == 1; }
 
 bool Database::delete_trial(std::int64_t id) {
   Transaction txn(*this);

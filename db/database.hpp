@@ -47,7 +47,13 @@ class DbError : public std::runtime_error {
   int code_;
 };
 
-enum class TrialStatus : std::uint8_t { kRunning, kCompleted, kStopped, kAborted, kEstop, kFault };
+// kFailed: the server could not keep logging the trial (disk full or failing) and ended it.
+// SQLite codes (extended or primary) that mean the storage itself failed: disk full, I/O error,
+// read-only, cannot open, corrupt, not a database, permission. Retrying the same write will not
+// help until someone frees space or mends the file.
+bool is_storage_error(int code) noexcept;
+
+enum class TrialStatus : std::uint8_t { kRunning, kCompleted, kStopped, kAborted, kEstop, kFault, kFailed };
 
 const char* to_string(TrialStatus status) noexcept;  // "running", "completed", ...
 std::optional<TrialStatus> parse_trial_status(std::string_view text) noexcept;
@@ -79,11 +85,12 @@ struct TrialRecord {
   std::string config_json;
   std::optional<std::string> metrics_json;  // set by finish_trial
   std::int64_t dropped_samples = 0;         // samples the writer could not keep
+  std::optional<std::string> end_reason;    // why it ended (set by finish_trial), if more than its status
 };
 
 // The trial as a JSON object (the "trial" of export_json, and what the API returns):
 // {"id","name","status","started_at","ended_at"|null,"preset","plant","estimator","fmas",
-// "true_tip","config":{...},"metrics":{...}|null,"dropped_samples"}.
+// "true_tip","config":{...},"metrics":{...}|null,"dropped_samples","end_reason"|null}.
 std::string to_json(const TrialRecord& trial);
 
 struct EventRecord {
@@ -105,7 +112,7 @@ struct DatabaseOptions {
 class Database {
  public:
   // Latest schema version (PRAGMA user_version); version 1 creates the tables.
-  static constexpr int kSchemaVersion = 2;
+  static constexpr int kSchemaVersion = 3;
 
   // Opens (creating if needed) the file, sets WAL, synchronous=NORMAL, busy_timeout and
   // foreign keys, applies the pending migrations (each in its own transaction), then recovers
@@ -130,12 +137,18 @@ class Database {
   // dropped_samples never lowers the count the writer stored (it may have counted refusals too).
   std::int64_t create_trial(const TrialInfo& info);
   bool finish_trial(std::int64_t id, TrialStatus status, std::string_view metrics_json,
-                    std::int64_t dropped_samples);
+                    std::int64_t dropped_samples, std::string_view end_reason = {});
   // Stores the dropped-sample count of a trial (the writer does at end of trial); false if no
   // such trial.
   bool set_dropped_samples(std::int64_t id, std::int64_t dropped_samples);
   std::optional<TrialRecord> get_trial(std::int64_t id);
   std::vector<TrialRecord> list_trials();  // by id
+  // The newest `limit` (>= 1) trials with an id below `before` (all when unset), by id.
+  std::vector<TrialRecord> list_trials(int limit, std::optional<std::int64_t> before = {});
+  std::int64_t trial_count();
+  // The file opened read-only (its permissions or mount): every write fails. Open then skips
+  // migrations and crash recovery (and throws if the schema is not the latest).
+  bool read_only() const noexcept;
   // Removes the trial, its samples and its events in one transaction; false if no such trial.
   bool delete_trial(std::int64_t id);
 
@@ -186,6 +199,7 @@ class Database {
   };
 
  private:
+  void configure(const std::filesystem::path& path, const DatabaseOptions& options);
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };

@@ -160,6 +160,8 @@ TrialWriterStats TrialWriter::stats() const noexcept {
   s.queue_depth = head > tail ? static_cast<std::int64_t>(head - tail) : 0;
   s.commits = commits_.load(std::memory_order_relaxed);
   s.write_errors = write_errors_.load(std::memory_order_relaxed);
+  s.failing = failing_.load(std::memory_order_relaxed);
+  s.last_error_code = last_error_code_.load(std::memory_order_relaxed);
   s.last_batch_samples = last_batch_samples_.load(std::memory_order_relaxed);
   s.last_batch_latency_s = last_batch_latency_s_.load(std::memory_order_relaxed);
   s.max_batch_latency_s = max_batch_latency_s_.load(std::memory_order_relaxed);
@@ -172,8 +174,9 @@ std::string TrialWriter::last_error() const {
   return last_error_;
 }
 
-void TrialWriter::record_error(const std::string& what) {
+void TrialWriter::record_error(const std::string& what, int code) {
   write_errors_.fetch_add(1, std::memory_order_relaxed);
+  last_error_code_.store(code, std::memory_order_relaxed);
   std::lock_guard lock(mutex_);
   last_error_ = what;
 }
@@ -223,23 +226,29 @@ void TrialWriter::run() {
     try {
       const std::int64_t written = commit_batch(tail, take);
       note_commit(written, now, *waiting_since);
+      observe(tail, take);
       publish_tail(tail + take);
       ok = true;
     } catch (const DbError& e) {
-      record_error(e.what());
+      record_error(e.what(), e.code());
       // Refused data fails again on retry: skip what SQLite refuses, one entry at a time.
       if (e.is_constraint()) {
         try {
           commit_one_by_one(tail, take, *waiting_since);
           ok = true;
+        } catch (const DbError& again) {
+          record_error(again.what(), again.code());
         } catch (const std::exception& again) {
-          record_error(again.what());
+          record_error(again.what(), 0);
         }
       }
     } catch (const std::exception& e) {
-      record_error(e.what());
+      record_error(e.what(), 0);
     }
-    if (!ok) {
+    if (ok) {
+      failing_.store(0, std::memory_order_relaxed);
+    } else {
+      failing_.fetch_add(1, std::memory_order_relaxed);
       if (stopping && Clock::now() >= *give_up_at) {
         const std::uint64_t from = tail_.load(std::memory_order_relaxed);
         std::int64_t left = 0;
@@ -297,6 +306,18 @@ std::int64_t TrialWriter::commit_batch(std::uint64_t tail, std::uint64_t n) {
   return written;
 }
 
+void TrialWriter::observe(std::uint64_t tail, std::uint64_t n) noexcept {
+  if (options_.observer == nullptr) return;
+  for (std::uint64_t i = tail; i != tail + n; ++i) {
+    const Tag& tag = tags_[i & mask_];
+    if (tag.kind == Kind::kEndTrial) {
+      options_.observer->trial_closed(tag.trial_id);
+    } else {
+      options_.observer->committed(tag.trial_id, samples_[i & mask_]);
+    }
+  }
+}
+
 void TrialWriter::commit_one_by_one(std::uint64_t tail, std::uint64_t n, Clock::time_point oldest) {
   for (std::uint64_t i = tail; i != tail + n; ++i) {
     const Tag& tag = tags_[i & mask_];
@@ -305,10 +326,12 @@ void TrialWriter::commit_one_by_one(std::uint64_t tail, std::uint64_t n, Clock::
       const auto it = rejected_by_trial_.find(tag.trial_id);
       db_.set_dropped_samples(tag.trial_id, tag.dropped + (it == rejected_by_trial_.end() ? 0 : it->second));
       rejected_by_trial_.erase(tag.trial_id);
+      observe(i, 1);
     } else {
       try {
         db_.insert_samples(tag.trial_id, std::span<const control::Sample>(&samples_[i & mask_], 1));
         note_commit(1, begin, oldest);
+        observe(i, 1);
       } catch (const DbError& e) {
         if (!e.is_constraint()) throw;
         ++rejected_by_trial_[tag.trial_id];

@@ -36,6 +36,16 @@
 
 namespace softarm::db {
 
+// Sees every sample the writer has committed, and each trial's end marker, on the writer thread
+// in ring order, once its transaction committed: what it derives (a figure's decimated copy)
+// covers exactly what is stored. Not real-time; must not throw, and should be quick.
+class CommitObserver {
+ public:
+  virtual ~CommitObserver() = default;
+  virtual void committed(std::int64_t trial_id, const control::Sample& sample) noexcept = 0;
+  virtual void trial_closed(std::int64_t trial_id) noexcept = 0;
+};
+
 struct TrialWriterOptions {
   // Samples the ring holds; the default keeps 8 s at 1 kHz while the disk stalls.
   std::size_t capacity = 8000;
@@ -48,6 +58,7 @@ struct TrialWriterOptions {
   // stop() gives up retrying a failing database after this long; what is left counts as lost.
   std::chrono::milliseconds stop_timeout{5000};
   int busy_timeout_ms = 5000;
+  CommitObserver* observer = nullptr;  // outlives the writer
 };
 
 // Counters for /metrics; each is read atomically on its own (they are not one snapshot).
@@ -61,6 +72,8 @@ struct TrialWriterStats {
   std::int64_t queue_depth = 0;     // ring entries waiting
   std::int64_t commits = 0;         // transactions committed
   std::int64_t write_errors = 0;    // failed transactions (retried)
+  std::int64_t failing = 0;         // failed transactions since the last that committed
+  int last_error_code = 0;          // SQLite's extended code of the last failure (0: none)
   std::int64_t last_batch_samples = 0;
   double last_batch_latency_s = 0.0;  // BEGIN .. COMMIT of the last batch
   double max_batch_latency_s = 0.0;
@@ -132,7 +145,9 @@ class TrialWriter {
   // Waits until the deadline, a flush() or stop().
   void sleep_until_woken(Clock::time_point deadline);
   void publish_tail(std::uint64_t tail);
-  void record_error(const std::string& what);
+  void record_error(const std::string& what, int code);
+  // Tells the observer about entries [tail, tail + n), which have just committed.
+  void observe(std::uint64_t tail, std::uint64_t n) noexcept;
 
   const TrialWriterOptions options_;
   const std::size_t capacity_;  // samples
@@ -158,6 +173,8 @@ class TrialWriter {
   std::atomic<std::int64_t> lost_{0};
   std::atomic<std::int64_t> commits_{0};
   std::atomic<std::int64_t> write_errors_{0};
+  std::atomic<std::int64_t> failing_{0};
+  std::atomic<int> last_error_code_{0};
   std::atomic<std::int64_t> last_batch_samples_{0};
   std::atomic<double> last_batch_latency_s_{0.0};
   std::atomic<double> max_batch_latency_s_{0.0};

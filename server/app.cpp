@@ -1,8 +1,14 @@
 #include "server/app.hpp"
 
+#include <sys/statvfs.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
+#include <ctime>
+#include <iostream>
+#include <limits>
 #include <sstream>
 #include <stdexcept>
 #include <streambuf>
@@ -26,24 +32,41 @@ using namespace std::chrono_literals;
 
 Json vec_json(const Vec3& v) { return Json::array({v.x(), v.y(), v.z()}); }
 
-const char* status_of(int code) {
-  switch (static_cast<TrialEnd>(code)) {
-    case TrialEnd::kCompleted: return "completed";
-    case TrialEnd::kStopped: return "stopped";
-    case TrialEnd::kEstop: return "estop";
-    case TrialEnd::kFault: return "fault";
-  }
-  return "stopped";
-}
-
 db::TrialStatus db_status_of(int code) {
   switch (static_cast<TrialEnd>(code)) {
     case TrialEnd::kCompleted: return db::TrialStatus::kCompleted;
     case TrialEnd::kStopped: return db::TrialStatus::kStopped;
     case TrialEnd::kEstop: return db::TrialStatus::kEstop;
     case TrialEnd::kFault: return db::TrialStatus::kFault;
+    case TrialEnd::kFailed: return db::TrialStatus::kFailed;
   }
   return db::TrialStatus::kStopped;
+}
+
+// ISO-8601 UTC with milliseconds, as the database writes its time stamps.
+std::string iso_now() {
+  const auto now = std::chrono::system_clock::now();
+  const std::time_t seconds = std::chrono::system_clock::to_time_t(now);
+  const auto ms = std::chrono::duration_cast<std::chrono::milliseconds>(now.time_since_epoch()).count() % 1000;
+  std::tm utc{};
+  gmtime_r(&seconds, &utc);
+  char text[64];
+  std::snprintf(text, sizeof text, "%04d-%02d-%02dT%02d:%02d:%02d.%03dZ", utc.tm_year + 1900, utc.tm_mon + 1,
+                utc.tm_mday, utc.tm_hour, utc.tm_min, utc.tm_sec, static_cast<int>(ms));
+  return text;
+}
+
+std::string json_number(double value) { return Json(value).dump(); }
+
+// A whole number as the plot query takes it: digits only (a sign for none), nothing after.
+std::optional<long long> strict_integer(const std::string& text) {
+  if (text.empty() || text.size() > 18) return std::nullopt;
+  long long value = 0;
+  for (const char c : text) {
+    if (c < '0' || c > '9') return std::nullopt;
+    value = value * 10 + (c - '0');
+  }
+  return value;
 }
 
 // An ostream buffer that hands full chunks to a sink: exports stream, never a whole trial.
@@ -104,6 +127,64 @@ class App::Sink final : public SampleSink {
   std::atomic<std::int64_t> last_dropped_{0};
 };
 
+// The decimated copy of each trial for its figure, built on the writer thread from the samples
+// as they commit (so it covers exactly what is stored, and ending a trial costs no pass over
+// them); handed over once the writer has passed the trial's end marker.
+class App::Summaries final : public db::CommitObserver {
+ public:
+  // Twice the widest figure the copy serves. The range starts as long as the shortest trial
+  // that keeps a copy, so a kept copy has, after trimming, kPlotSummaryColumns bins or more.
+  static constexpr int kColumns = 2 * kPlotSummaryColumns;
+
+  Summaries(std::int64_t min_samples, double period_s)
+      : min_samples_(min_samples), initial_span_s_(std::max(1.0, static_cast<double>(min_samples)) * period_s) {}
+
+  void committed(std::int64_t trial_id, const control::Sample& sample) noexcept override {
+    try {
+      if (trial_id != trial_ || !current_) {
+        current_.emplace(PlotAccumulator::growing(sample.t_s, initial_span_s_, kColumns));
+        trial_ = trial_id;
+      }
+      current_->add(sample);
+    } catch (const std::exception&) {
+      current_.reset();  // no copy for this trial: its figure reads the samples
+    }
+  }
+
+  void trial_closed(std::int64_t trial_id) noexcept override {
+    std::vector<std::uint8_t> bytes;
+    try {
+      if (trial_id == trial_ && current_ && current_->samples() >= min_samples_) bytes = current_->trimmed().to_bytes();
+    } catch (const std::exception&) {
+      bytes.clear();
+    }
+    current_.reset();
+    trial_ = 0;
+    std::lock_guard lock(mutex_);
+    ready_[trial_id] = std::move(bytes);
+  }
+
+  // The copy of a closed trial (empty: too short for one), or nullopt if the writer has not
+  // passed its end yet.
+  std::optional<std::vector<std::uint8_t>> take(std::int64_t trial_id) {
+    std::lock_guard lock(mutex_);
+    const auto it = ready_.find(trial_id);
+    if (it == ready_.end()) return std::nullopt;
+    std::vector<std::uint8_t> bytes = std::move(it->second);
+    ready_.erase(it);
+    return bytes;
+  }
+
+ private:
+  const std::int64_t min_samples_;
+  const double initial_span_s_;
+  // writer thread
+  std::int64_t trial_ = 0;
+  std::optional<PlotAccumulator> current_;
+  std::mutex mutex_;
+  std::map<std::int64_t, std::vector<std::uint8_t>> ready_;
+};
+
 App::App(const AppOptions& options) : options_(options) {
   const std::optional<control::Preset> preset = control::find_preset(options.preset);
   if (!preset) throw std::invalid_argument("unknown preset '" + options.preset + "'");
@@ -119,8 +200,20 @@ App::App(const AppOptions& options) : options_(options) {
       points.push_back(Json::array({p.x(), p.y(), p.z()}));
     workspace_ = Json{{"fmas", preset_.fmas}, {"points_m", std::move(points)}};
   }
+  // Before the database opens: a second server must not run crash recovery on the first's
+  // running trial.
+  lock_ = std::make_unique<db::DatabaseLock>(options.db_path);
+  if (!lock_->held()) std::cerr << "softarm: warning: " << lock_->problem() << "\n";
   db_ = std::make_unique<db::Database>(options.db_path);
-  writer_ = std::make_unique<db::TrialWriter>(options.db_path);
+  read_only_ = db_->read_only();
+  if (read_only_) {
+    std::cerr << "softarm: warning: " << options.db_path.string()
+              << " opened read-only (its permissions or file system): stored trials can be read, no trial can start\n";
+  }
+  summaries_ = std::make_unique<Summaries>(options.plot_summary_min_samples, preset_.control_period_s);
+  db::TrialWriterOptions writer_options;
+  writer_options.observer = summaries_.get();
+  writer_ = std::make_unique<db::TrialWriter>(options.db_path, writer_options);
   sink_ = std::make_unique<Sink>(*writer_);
   if (options.plant == "hardware") {
     const hardware::LabConfig lab = read_lab_config(options.config_path, preset_.fmas, hardware::default_safety(preset_));
@@ -133,15 +226,45 @@ App::App(const AppOptions& options) : options_(options) {
     loop_ = std::make_unique<ControlLoop>(preset_, std::move(plant), sim, sink_.get(),
                                           LoopOptions{options.time_scale, true, std::nullopt});
   }
+  check_storage(std::chrono::steady_clock::now());
   loop_->start();
+  records_writer_ = std::thread([this] { records_thread(); });
   events_ = std::thread([this] { event_thread(); });
 }
 
 App::~App() {
-  stopping_ = true;
-  if (events_.joinable()) events_.join();
+  shutdown();
   loop_->stop();
   writer_->stop();
+}
+
+void App::shutdown(std::chrono::milliseconds timeout) {
+  std::lock_guard once(shutdown_mutex_);
+  if (shut_down_) return;
+  shut_down_ = true;
+  const auto deadline = std::chrono::steady_clock::now() + timeout;
+  {
+    std::unique_lock lock(trials_mutex_);
+    const std::int64_t id = running_trial_;
+    if (id >= 0) {
+      LoopCommand c;
+      c.kind = LoopCommand::Kind::kTrialStop;
+      c.trial_id = id;
+      lock.unlock();
+      const bool sent = send(c);
+      lock.lock();
+      if (sent) trial_done_.wait_until(lock, deadline, [&] { return running_trial_ != id; });
+    }
+  }
+  stopping_ = true;
+  if (events_.joinable()) events_.join();  // it hands over the loop's last events first
+  {
+    std::lock_guard lock(records_mutex_);
+    records_stop_ = true;
+    records_deadline_ = std::max(deadline, std::chrono::steady_clock::now() + std::chrono::seconds(1));
+  }
+  records_cv_.notify_all();
+  if (records_writer_.joinable()) records_writer_.join();
 }
 
 bool App::send(const LoopCommand& command) {
@@ -164,18 +287,46 @@ void App::emit(const Json& event) {
     std::lock_guard lock(listeners_mutex_);
     listeners = listeners_;
   }
-  for (const auto& listener : listeners) listener(event);
+  for (const auto& listener : listeners) {
+    try {
+      listener(event);
+    } catch (const std::exception& e) {
+      std::cerr << "softarm: event listener: " << e.what() << "\n";
+    }
+  }
 }
 
+void App::enqueue(Record record) {
+  // Bounded: with the database down, a flapping tracker must not grow this without end. Trial
+  // ends are always kept (each needs an operator or a trial to happen).
+  constexpr std::size_t kMaxRecords = 4096;
+  {
+    std::lock_guard lock(records_mutex_);
+    if (record.kind == Record::Kind::kEvent && records_.size() >= kMaxRecords) {
+      records_dropped_.fetch_add(1);
+      return;
+    }
+    records_.push_back(std::move(record));
+  }
+  records_cv_.notify_one();
+}
+
+// Events go to clients the moment the loop reports them; storing them is the records thread's
+// work, so neither a trial's bookkeeping nor a slow or failing disk delays an e-stop event.
 void App::event_thread() {
-  while (!stopping_) {
-    LoopEvent e;
+  auto drain = [this] {
     bool any = false;
+    LoopEvent e;
     while (loop_->next_event(e)) {
       any = true;
-      if (e.kind == LoopEvent::Kind::kTrialEnded) {
-        finish_trial(e);
-      } else {
+      try {
+        if (e.kind == LoopEvent::Kind::kTrialEnded) {
+          Record r;
+          r.kind = Record::Kind::kTrialEnd;
+          r.end = e;
+          enqueue(std::move(r));
+          continue;
+        }
         Json event{{"type", "event"}, {"t_s", e.t_s}};
         Json payload = Json::object();
         switch (e.kind) {
@@ -202,69 +353,256 @@ void App::event_thread() {
         }
         if (e.trial_id >= 0) event["trial_id"] = e.trial_id;
         for (const auto& [key, value] : payload.items()) event[key] = value;
-        {
-          std::lock_guard lock(db_mutex_);
-          db_->add_event(e.trial_id >= 0 ? std::optional<std::int64_t>(e.trial_id) : std::nullopt,
-                         event["event"].get<std::string>(), payload.dump(), e.t_s);
-        }
         emit(event);
+        Record r;
+        r.trial_id = e.trial_id >= 0 ? std::optional<std::int64_t>(e.trial_id) : std::nullopt;
+        r.event_kind = event["event"].get<std::string>();
+        r.payload_json = payload.dump();
+        r.t_s = e.t_s;
+        enqueue(std::move(r));
+      } catch (const std::exception& ex) {
+        std::cerr << "softarm: event: " << ex.what() << "\n";
       }
+    }
+    return any;
+  };
+  while (!stopping_) {
+    const bool any = drain();
+    try {
+      check_storage(std::chrono::steady_clock::now());
+    } catch (const std::exception& ex) {
+      std::cerr << "softarm: storage check: " << ex.what() << "\n";
     }
     if (!any) std::this_thread::sleep_for(5ms);
   }
+  drain();
 }
 
-void App::finish_trial(const LoopEvent& e) {
-  writer_->flush();
-  const std::int64_t dropped = sink_->dropped_of(e.trial_id);
-  control::MetricsAccumulator metrics(control::regulated_axes(preset_));
-  bool first = true;
-  double first_t = 0.0, last_t = 0.0;  // plant time: on hardware it follows the measured periods
-  std::int64_t count = 0;
-  std::vector<std::uint8_t> plot_summary;
-  {
-    // Its own connection: a long trial's pass does not hold up the API's use of db_.
-    db::DatabaseOptions db_options;
-    db_options.recover_running = false;
-    db::Database reader(options_.db_path, db_options);
-    std::optional<PlotAccumulator> summary;
-    const std::optional<std::pair<double, double>> range = reader.time_range(e.trial_id);
-    if (range && reader.sample_count(e.trial_id) >= options_.plot_summary_min_samples)
-      summary.emplace(range->first, range->second, kPlotSummaryColumns);
-    count = reader.for_each_sample(e.trial_id, [&](const control::Sample& s) {
-      if (summary) summary->add(s);
-      if (first) {
-        metrics.start(s.t_s, s.tip_m, s.target_m);
-        first_t = last_t = s.t_s - preset_.control_period_s;
-        first = false;
+void App::records_thread() {
+  auto backoff = 100ms;
+  for (;;) {
+    Record record;
+    {
+      std::unique_lock lock(records_mutex_);
+      records_cv_.wait(lock, [&] { return !records_.empty() || records_stop_; });
+      if (records_.empty()) return;
+      record = std::move(records_.front());
+      records_.pop_front();
+    }
+    std::optional<TrialEndRecord> prepared;
+    for (;;) {
+      bool done = false;
+      try {
+        done = write_record(record, prepared);
+      } catch (const std::exception& e) {
+        std::cerr << "softarm: trial log: " << e.what() << "\n";
       }
-      double effort = 0.0;
-      for (int j = 0; j < s.fmas; ++j) effort += s.command[j].u * s.command[j].u;
-      metrics.add(s.t_s, s.t_s - last_t, s.tip_m, s.target_m, effort);
-      last_t = s.t_s;
-    });
-    if (summary) plot_summary = summary->to_bytes();
+      if (done) {
+        backoff = 100ms;
+        break;
+      }
+      records_failures_.fetch_add(1);
+      std::unique_lock lock(records_mutex_);
+      if (records_stop_ && std::chrono::steady_clock::now() >= records_deadline_) {
+        // Exiting with the database still failing: the trial stays 'running' in the file and
+        // the next start marks it 'aborted' (its committed samples kept).
+        records_dropped_.fetch_add(1 + static_cast<std::int64_t>(records_.size()));
+        std::cerr << "softarm: trial log: " << records_.size() + 1 << " records could not be written before exit\n";
+        records_.clear();
+        return;
+      }
+      records_cv_.wait_for(lock, backoff, [&] { return records_stop_; });
+      backoff = std::min<std::chrono::milliseconds>(backoff * 2, 2s);
+    }
   }
-  const double sim_s = last_t - first_t;  // count periods on the simulated plant
-  const std::string metrics_text = metrics_json(metrics.result(), dropped, sim_s, e.wall_s);
+}
+
+App::TrialEndRecord App::prepare_trial_end(const LoopEvent& e) {
+  TrialEndRecord end;
+  end.status = db_status_of(e.code);
+  end.dropped = sink_->dropped_of(e.trial_id);
+  end.metrics_json = metrics_json(e.metrics, end.dropped, e.sim_s, e.wall_s);
+  end.ended_at = iso_now();
+  {
+    std::lock_guard lock(reasons_mutex_);
+    const auto it = end_reasons_.find(e.trial_id);
+    if (it != end_reasons_.end()) {
+      end.reason = it->second;
+      end_reasons_.erase(it);
+    }
+  }
+  if (end.reason.empty()) {
+    switch (static_cast<TrialEnd>(e.code)) {
+      case TrialEnd::kEstop: end.reason = "e-stop"; break;
+      case TrialEnd::kFault: end.reason = hardware::describe(loop_->state().fault); break;
+      default: break;
+    }
+  }
+  // The writer commits what it still holds at once; the figure's copy is ready after its end
+  // marker. A failing database does not hold the trial's end up for longer than this.
+  writer_->flush(1s);
+  if (std::optional<std::vector<std::uint8_t>> summary = summaries_->take(e.trial_id)) end.plot_summary = std::move(*summary);
+  return end;
+}
+
+void App::announce_trial_end(std::int64_t id, const TrialEndRecord& end, std::int64_t samples) {
+  Json event{{"type", "event"}, {"event", "trial"}, {"trial_id", id}, {"status", db::to_string(end.status)},
+             {"samples", samples}, {"dropped_samples", end.dropped}};
+  if (!end.reason.empty()) event["reason"] = end.reason;
+  emit(event);
+}
+
+bool App::write_record(const Record& record, std::optional<TrialEndRecord>& prepared) {
+  if (record.kind == Record::Kind::kEvent) {
+    std::lock_guard lock(db_mutex_);
+    db_->add_event(record.trial_id, record.event_kind, record.payload_json, record.t_s);
+    return true;
+  }
+  const LoopEvent& e = record.end;
+  if (!prepared) prepared = prepare_trial_end(e);
+  TrialEndRecord& end = *prepared;
+  std::string error;
   {
     // A client that sees the trial finished may start the next one and read its figure at once:
-    // the stored copy goes in first, and the status changes in the database and here together
-    // (mutex_ before db_mutex_, the order post_trial takes them in).
-    std::lock_guard lock(mutex_);
-    std::lock_guard db_lock(db_mutex_);
-    if (!plot_summary.empty()) db_->put_trial_blob(e.trial_id, "plot_summary", plot_summary);
-    db_->finish_trial(e.trial_id, db_status_of(e.code), metrics_text, dropped);
-    db_->add_event(e.trial_id, std::string("trial_") + status_of(e.code), "{}", e.t_s);
+    // the copy goes in first, and the status changes in the database and here together.
+    std::lock_guard lock(trials_mutex_);
+    try {
+      std::lock_guard db_lock(db_mutex_);
+      db::Database::Transaction txn(*db_);
+      if (!end.plot_summary.empty()) db_->put_trial_blob(e.trial_id, "plot_summary", end.plot_summary);
+      db_->finish_trial(e.trial_id, end.status, end.metrics_json, end.dropped, end.reason);
+      Json payload = Json::object();
+      if (!end.reason.empty()) payload["reason"] = end.reason;
+      db_->add_event(e.trial_id, std::string("trial_") + db::to_string(end.status), payload.dump(), e.t_s);
+      txn.commit();
+      unsaved_.erase(e.trial_id);
+    } catch (const db::DbError& ex) {
+      error = ex.what();
+      // Ended all the same: the API shows the end from here until the database takes it.
+      unsaved_[e.trial_id] = end;
+    }
     if (running_trial_ == e.trial_id) running_trial_ = -1;
   }
   trial_done_.notify_all();
-  emit(Json{{"type", "event"}, {"event", "trial"}, {"trial_id", e.trial_id}, {"status", status_of(e.code)},
-            {"samples", count}, {"dropped_samples", dropped}});
+  if (!end.announced) {
+    end.announced = true;
+    announce_trial_end(e.trial_id, end, e.metrics.samples);
+  }
+  if (!error.empty()) {
+    std::cerr << "softarm: trial " << e.trial_id << ": its end is not stored yet (retrying): " << error << "\n";
+    return false;
+  }
+  return true;
+}
+
+// Free space (every storage_check_period) and the writer's health (every call). A running trial
+// ends as 'failed' when either goes bad; clients hear of each change of state.
+void App::check_storage(std::chrono::steady_clock::time_point now) {
+  if (now >= next_space_check_) {
+    next_space_check_ = now + options_.storage_check_period;
+    struct statvfs fs {};
+    std::filesystem::path dir = std::filesystem::absolute(options_.db_path).parent_path();
+    if (::statvfs(dir.c_str(), &fs) == 0) free_bytes_ = static_cast<std::uint64_t>(fs.f_bavail) * fs.f_frsize;
+  }
+  const db::TrialWriterStats w = writer_->stats();
+  if (w.failing > 0) {
+    if (!writer_failing_since_) writer_failing_since_ = now;
+  } else {
+    writer_failing_since_.reset();
+  }
+  StorageState state = StorageState::kOk;
+  std::string message;
+  const std::uint64_t free = free_bytes_.load();
+  // A storage error (disk full, I/O) is final at once; anything else (a lock another program
+  // holds) after a second of failed commits.
+  if (writer_failing_since_ && (db::is_storage_error(w.last_error_code) || now - *writer_failing_since_ >= 1s)) {
+    state = StorageState::kError;
+    message = "the trial log cannot be written: " + writer_->last_error();
+  } else if (free < options_.min_free_bytes) {
+    state = StorageState::kLow;
+    message = "disk space low: " + std::to_string(free >> 20) + " MiB free, below the " +
+              std::to_string(options_.min_free_bytes >> 20) + " MiB margin";
+  }
+  const StorageState was = storage_state_.exchange(state);
+  {
+    std::lock_guard lock(storage_mutex_);
+    storage_message_ = message;
+  }
+  if (state != StorageState::kOk) end_running_trial_failed(message);
+  if (state == was) return;
+  const char* name = state == StorageState::kOk ? "ok" : state == StorageState::kLow ? "low" : "error";
+  Json payload{{"state", name}, {"free_bytes", free}, {"message", state == StorageState::kOk ? "the trial log is writable again" : message}};
+  Json event{{"type", "event"}, {"event", "storage"}};
+  for (const auto& [key, value] : payload.items()) event[key] = value;
+  emit(event);
+  Record r;
+  r.event_kind = "storage";
+  r.payload_json = payload.dump();
+  enqueue(std::move(r));
+}
+
+void App::end_running_trial_failed(const std::string& reason) {
+  const std::int64_t id = loop_->state().trial_id;
+  if (id < 0) return;
+  {
+    std::lock_guard lock(reasons_mutex_);
+    if (end_reasons_.count(id)) return;  // asked already
+    end_reasons_[id] = reason;
+  }
+  LoopCommand c;
+  c.kind = LoopCommand::Kind::kTrialStop;
+  c.trial_id = id;
+  c.end = static_cast<std::uint8_t>(TrialEnd::kFailed);
+  if (!loop_->send(c)) {
+    std::lock_guard lock(reasons_mutex_);
+    end_reasons_.erase(id);  // tried again at the next check
+  }
+}
+
+Json App::storage_json() const {
+  const StorageState state = storage_state_.load();
+  Json out{{"state", state == StorageState::kOk ? "ok" : state == StorageState::kLow ? "low" : "error"},
+           {"free_bytes", free_bytes_.load()},
+           {"min_free_bytes", options_.min_free_bytes},
+           {"read_only", read_only_}};
+  if (state != StorageState::kOk) {
+    std::lock_guard lock(storage_mutex_);
+    out["message"] = storage_message_;
+  }
+  return out;
+}
+
+std::optional<ApiResult> App::refuse_for_storage(std::optional<double> duration_s) const {
+  if (read_only_)
+    return api_error(503, "read_only", "the database " + options_.db_path.string() + " is read-only: no trial can be logged");
+  const StorageState state = storage_state_.load();
+  if (state == StorageState::kError) {
+    std::lock_guard lock(storage_mutex_);
+    return api_error(503, "storage_error", storage_message_);
+  }
+  const std::uint64_t free = free_bytes_.load();
+  if (state == StorageState::kLow || free < options_.min_free_bytes) {
+    return api_error(507, "insufficient_storage",
+                     "disk space low: " + std::to_string(free >> 20) + " MiB free, below the " +
+                         std::to_string(options_.min_free_bytes >> 20) + " MiB margin");
+  }
+  if (duration_s) {
+    const double bytes = *duration_s / preset_.control_period_s * static_cast<double>(kSampleBytesEstimate);
+    if (bytes > static_cast<double>(free - options_.min_free_bytes)) {
+      return api_error(507, "insufficient_storage",
+                       "a " + json_number(*duration_s) + " s trial needs about " +
+                           std::to_string(static_cast<std::uint64_t>(bytes) >> 20) + " MiB; " +
+                           std::to_string((free - options_.min_free_bytes) >> 20) + " MiB are free above the " +
+                           std::to_string(options_.min_free_bytes >> 20) + " MiB margin",
+                       Json{{"free_bytes", free}, {"needed_bytes", static_cast<std::uint64_t>(bytes)}});
+    }
+  }
+  return std::nullopt;
 }
 
 Json App::health() {
-  return Json{{"status", "ok"}, {"version", kVersion}, {"preset", preset_.name}, {"plant", options_.plant}};
+  return Json{{"status", "ok"}, {"version", kVersion}, {"preset", preset_.name}, {"plant", options_.plant},
+              {"storage", storage_json()}};
 }
 
 Json App::state_json(const LoopState& state, const control::Preset& preset) {
@@ -296,12 +634,16 @@ Json App::state_json(const LoopState& state, const control::Preset& preset) {
   return out;
 }
 
-Json App::state() { return state_json(loop_->state(), preset_); }
+Json App::state() {
+  Json out = state_json(loop_->state(), preset_);
+  out["storage"] = storage_json();
+  return out;
+}
 
 Json App::workspace() { return workspace_; }
 
 Json App::config() {
-  std::lock_guard lock(mutex_);
+  std::lock_guard lock(settings_mutex_);
   Json regulated = Json::array();
   const char* axis[3] = {"x", "y", "z"};
   for (int c = 0; c < preset_.channel_count; ++c) regulated.push_back(axis[preset_.channels[c].coordinate]);
@@ -333,8 +675,11 @@ control::StabilityReport App::report_for(const control::Gains& gains) const {
   return control::stability_report(gains, preset_.model, preset_.sigma_min, preset_.sigma_dot_max);
 }
 
-std::optional<ApiResult> App::merge_gains(const GainsRequest& request, control::Gains& out) {
-  std::lock_guard lock(mutex_);
+std::optional<ApiResult> App::merge_gains_locked(const GainsRequest& request, control::Gains& out) {
+  for (const auto& [name, value] : request.gains) {
+    // As PUT /api/gains checks them, for the dry run too.
+    if (!std::isfinite(value) || !(value > 0.0)) return api_error(422, "invalid_value", name + " must be a finite number > 0");
+  }
   try {
     out = apply_gains(gains_, request.gains);
   } catch (const std::exception& e) {
@@ -344,13 +689,16 @@ std::optional<ApiResult> App::merge_gains(const GainsRequest& request, control::
 }
 
 Json App::stability() {
-  std::lock_guard lock(mutex_);
+  std::lock_guard lock(settings_mutex_);
   return stability_report_to_json(report_for(gains_));
 }
 
 ApiResult App::stability_of(const GainsRequest& proposed) {
   control::Gains gains;
-  if (std::optional<ApiResult> refused = merge_gains(proposed, gains)) return *refused;
+  {
+    std::lock_guard lock(settings_mutex_);
+    if (std::optional<ApiResult> refused = merge_gains_locked(proposed, gains)) return *refused;
+  }
   Json report = stability_report_to_json(report_for(gains));
   report["gains"] = gains_to_json(gains);
   return ApiResult{200, std::move(report)};
@@ -358,19 +706,22 @@ ApiResult App::stability_of(const GainsRequest& proposed) {
 
 ApiResult App::put_gains(const GainsRequest& request) {
   control::Gains gains;
-  if (std::optional<ApiResult> refused = merge_gains(request, gains)) return *refused;
-  const control::StabilityReport report = report_for(gains);
-  if (!report.ok && !request.force) {
-    return api_error(422, "unstable_gains",
-                     "the gains fail the stability conditions (23); send \"force\": true to apply them anyway",
-                     Json{{"report", stability_report_to_json(report)}});
-  }
-  LoopCommand c;
-  c.kind = LoopCommand::Kind::kGains;
-  c.gains = gains;
-  if (!send(c)) return api_error(503, "loop_busy", "the control loop did not take the command");
+  control::StabilityReport report;
   {
-    std::lock_guard lock(mutex_);
+    // Merge, send and keep under one lock: two PUTs at once cannot lose one's gains, and
+    // /api/config says what the loop was told last.
+    std::lock_guard lock(settings_mutex_);
+    if (std::optional<ApiResult> refused = merge_gains_locked(request, gains)) return *refused;
+    report = report_for(gains);
+    if (!report.ok && !request.force) {
+      return api_error(422, "unstable_gains",
+                       "the gains fail the stability conditions (23); send \"force\": true to apply them anyway",
+                       Json{{"report", stability_report_to_json(report)}});
+    }
+    LoopCommand c;
+    c.kind = LoopCommand::Kind::kGains;
+    c.gains = gains;
+    if (!send(c)) return api_error(503, "loop_busy", "the control loop did not take the command");
     gains_ = gains;
   }
   emit(Json{{"type", "event"}, {"event", "gains"}, {"gains", gains_to_json(gains)}, {"forced", !report.ok}});
@@ -383,7 +734,7 @@ ApiResult App::put_estimator(const EstimatorRequest& request) {
   c.estimator = request.estimator;
   std::string set;
   {
-    std::lock_guard lock(mutex_);
+    std::lock_guard lock(settings_mutex_);
     set = request.rbfnn.value_or(rbfnn_set_);
     // A new set starts a fresh network (its data is cleared); the same set keeps what it learnt.
     if (set != rbfnn_set_) c.rbfnn_set = set == "paper" ? 1 : 0;
@@ -428,10 +779,14 @@ ApiResult App::post_trial(const TrialRequest& request) {
   const LoopState now = loop_->state();
   if (now.sample.mode == control::Mode::kEstop || now.sample.mode == control::Mode::kFault)
     return api_error(409, "estop", "the robot is stopped (e-stop or fault); reset it first");
-  std::lock_guard lock(mutex_);
+  std::lock_guard lock(trials_mutex_);
   if (running_trial_ >= 0)
     return api_error(409, "trial_running", "trial " + std::to_string(running_trial_) + " is running",
                      Json{{"trial_id", running_trial_}});
+  if (std::optional<ApiResult> refused = refuse_for_storage(request.duration_s)) return *refused;
+  // The settings the loop runs the trial with, recorded as they are sent: nothing changes them
+  // in between.
+  std::lock_guard settings(settings_mutex_);
   Json config{{"gains", gains_to_json(gains_)},
               {"estimator", control::to_string(request.estimator)},
               {"rbfnn", rbfnn_set_},
@@ -448,9 +803,11 @@ ApiResult App::post_trial(const TrialRequest& request) {
   info.true_tip = options_.plant == "sim";  // only the simulated plant knows its true tip (SPEC §6)
   info.config_json = config.dump();
   std::int64_t id = 0;
-  {
+  try {
     std::lock_guard db_lock(db_mutex_);
     id = db_->create_trial(info);
+  } catch (const db::DbError& e) {
+    return api_error(503, "storage_error", std::string("the trial could not be recorded: ") + e.what());
   }
   LoopCommand c;
   c.kind = LoopCommand::Kind::kTrialStart;
@@ -463,7 +820,16 @@ ApiResult App::post_trial(const TrialRequest& request) {
     c.joints = target->joints;
     c.has_joints = true;
   }
-  if (!loop_->send(c)) return api_error(503, "loop_busy", "the control loop did not take the command");
+  if (!loop_->send(c)) {
+    // It never started: no row may stay 'running' for it.
+    try {
+      std::lock_guard db_lock(db_mutex_);
+      db_->delete_trial(id);
+    } catch (const db::DbError& e) {
+      std::cerr << "softarm: trial " << id << " the loop refused could not be removed: " << e.what() << "\n";
+    }
+    return api_error(503, "loop_busy", "the control loop did not take the command");
+  }
   running_trial_ = id;
   const bool switched = estimator_ != request.estimator;
   estimator_ = request.estimator;
@@ -478,6 +844,20 @@ Json App::trial_json(const db::TrialRecord& trial) {
   return out;
 }
 
+void App::overlay_unsaved(Json& trial) const {
+  const auto id = trial["id"].get<std::int64_t>();
+  std::lock_guard lock(trials_mutex_);
+  const auto it = unsaved_.find(id);
+  if (it == unsaved_.end()) return;
+  const TrialEndRecord& end = it->second;
+  trial["status"] = db::to_string(end.status);
+  trial["ended_at"] = end.ended_at;
+  trial["metrics"] = Json::parse(end.metrics_json);
+  trial["dropped_samples"] = end.dropped;
+  trial["end_reason"] = end.reason.empty() ? Json(nullptr) : Json(end.reason);
+  trial["stored"] = false;  // this end is not in the database yet (it is retried)
+}
+
 ApiResult App::stop_trial(std::int64_t id) {
   std::optional<db::TrialRecord> trial;
   {
@@ -486,13 +866,14 @@ ApiResult App::stop_trial(std::int64_t id) {
   }
   if (!trial) return api_error(404, "not_found", "no trial " + std::to_string(id));
   {
-    std::unique_lock lock(mutex_);
+    std::unique_lock lock(trials_mutex_);
     if (running_trial_ != id) return api_error(409, "not_running", "trial " + std::to_string(id) + " is not running");
     LoopCommand c;
     c.kind = LoopCommand::Kind::kTrialStop;
     c.trial_id = id;
     if (!loop_->send(c)) return api_error(503, "loop_busy", "the control loop did not take the command");
-    // The metrics are computed from the stored samples once the writer has them all.
+    // The metrics come with the loop's end of the trial; the wait is for the writer's last
+    // batch and the record (or, on a failing disk, the first attempt at it).
     if (!trial_done_.wait_for(lock, 10s, [&] { return running_trial_ != id; }))
       return api_error(504, "timeout", "the trial did not end in time");
   }
@@ -500,37 +881,46 @@ ApiResult App::stop_trial(std::int64_t id) {
 }
 
 ApiResult App::list_trials(const TrialPage& page) {
-  std::vector<db::TrialRecord> all;
+  std::vector<db::TrialRecord> trials;
+  std::int64_t total = 0;
   {
     std::lock_guard lock(db_mutex_);
-    all = db_->list_trials();
+    trials = db_->list_trials(std::clamp(page.limit, 1, TrialPage::kMaxLimit), page.before);
+    total = db_->trial_count();
   }
-  std::size_t end = all.size();
-  if (page.before) end = std::lower_bound(all.begin(), all.end(), *page.before,
-                                          [](const db::TrialRecord& t, std::int64_t id) { return t.id < id; }) - all.begin();
-  const std::size_t begin = end > static_cast<std::size_t>(page.limit) ? end - static_cast<std::size_t>(page.limit) : 0;
   Json out = Json::array();
-  for (std::size_t i = begin; i < end; ++i) out.push_back(trial_json(all[i]));
-  return ApiResult{200, Json{{"trials", out},
-                             {"total", all.size()},
-                             {"next_before", begin > 0 ? Json(all[begin].id) : Json(nullptr)}}};
+  for (const db::TrialRecord& t : trials) {
+    Json trial = trial_json(t);
+    overlay_unsaved(trial);
+    out.push_back(std::move(trial));
+  }
+  // Older trials exist below the oldest of this page when the page is full.
+  Json next = trials.size() == static_cast<std::size_t>(page.limit) && trials.front().id > 1 ? Json(trials.front().id) : Json(nullptr);
+  if (!next.is_null()) {
+    std::lock_guard lock(db_mutex_);
+    if (db_->list_trials(1, trials.front().id).empty()) next = nullptr;
+  }
+  return ApiResult{200, Json{{"trials", out}, {"total", total}, {"next_before", next}}};
 }
 
 ApiResult App::get_trial(std::int64_t id) {
-  std::lock_guard lock(db_mutex_);
-  const std::optional<db::TrialRecord> trial = db_->get_trial(id);
-  if (!trial) return api_error(404, "not_found", "no trial " + std::to_string(id));
-  Json out = trial_json(*trial);
-  out["samples"] = db_->sample_count(id);
+  Json out;
+  {
+    std::lock_guard lock(db_mutex_);
+    const std::optional<db::TrialRecord> trial = db_->get_trial(id);
+    if (!trial) return api_error(404, "not_found", "no trial " + std::to_string(id));
+    out = trial_json(*trial);
+    out["samples"] = db_->sample_count(id);
+  }
+  overlay_unsaved(out);
   return ApiResult{200, out};
 }
 
 ApiResult App::delete_trial(std::int64_t id) {
-  {
-    std::lock_guard lock(mutex_);
-    if (running_trial_ == id) return api_error(409, "trial_running", "stop trial " + std::to_string(id) + " first");
-  }
-  std::lock_guard lock(db_mutex_);
+  std::lock_guard lock(trials_mutex_);
+  if (running_trial_ == id) return api_error(409, "trial_running", "stop trial " + std::to_string(id) + " first");
+  if (unsaved_.count(id)) return api_error(409, "not_stored", "trial " + std::to_string(id) + "'s end is not stored yet");
+  std::lock_guard db_lock(db_mutex_);
   if (!db_->delete_trial(id)) return api_error(404, "not_found", "no trial " + std::to_string(id));
   return ApiResult{200, Json{{"deleted", id}}};
 }
@@ -590,7 +980,22 @@ std::string App::metrics_text() {
       << "softarm_db_samples_dropped_total " << w.dropped << "\n"
       << "# HELP softarm_safety_state Safety layer: 0 ok, 1 hold (stale tracker), 2 fault.\n"
       << "# TYPE softarm_safety_state gauge\n"
-      << "softarm_safety_state " << static_cast<int>(s.safety) << "\n";
+      << "softarm_safety_state " << static_cast<int>(s.safety) << "\n"
+      << "# HELP softarm_db_write_failing Failed writer transactions since its last commit (0: healthy).\n"
+      << "# TYPE softarm_db_write_failing gauge\n"
+      << "softarm_db_write_failing " << w.failing << "\n"
+      << "# HELP softarm_db_free_bytes Free space of the database's file system.\n"
+      << "# TYPE softarm_db_free_bytes gauge\n"
+      << "softarm_db_free_bytes " << free_bytes_.load() << "\n"
+      << "# HELP softarm_storage_state Trial log storage: 0 ok, 1 low on space, 2 failing.\n"
+      << "# TYPE softarm_storage_state gauge\n"
+      << "softarm_storage_state " << static_cast<int>(storage_state_.load()) << "\n"
+      << "# HELP softarm_log_records_dropped_total Events that could not be stored in the trial log.\n"
+      << "# TYPE softarm_log_records_dropped_total counter\n"
+      << "softarm_log_records_dropped_total " << records_dropped_.load() << "\n"
+      << "# HELP softarm_log_record_failures_total Failed attempts to store a trial log record (retried).\n"
+      << "# TYPE softarm_log_record_failures_total counter\n"
+      << "softarm_log_record_failures_total " << records_failures_.load() << "\n";
   if (hardware_ != nullptr) {
     // The drivers' own counters (all monotonic) and health, by device.
     struct Device {
@@ -658,11 +1063,20 @@ ApiResult App::plot_png(std::int64_t id, const std::map<std::string, std::string
   std::vector<std::int64_t> ids{id};
   try {
     for (const auto& [key, value] : query) {
-      if (key == "signals") options.signals = parse_plot_signals(value);
-      else if (key == "width") options.width_px = std::stoi(value);
-      else if (key == "height") options.height_px = std::stoi(value);
-      else if (key == "compare") ids.push_back(std::stoll(value));
-      else if (key != "token") return api_error(400, "bad_request", "unknown query parameter '" + key + "'");
+      if (key == "signals") {
+        options.signals = parse_plot_signals(value);
+        continue;
+      }
+      if (key == "token") continue;
+      if (key != "width" && key != "height" && key != "compare")
+        return api_error(400, "bad_request", "unknown query parameter '" + key + "'");
+      // Digits only: "800px", "1e3", "0x10" or "+800" are refused, not read as far as they parse.
+      const std::optional<long long> number = strict_integer(value);
+      if (!number || *number > std::numeric_limits<int>::max())
+        return api_error(422, "invalid_value", "plot: " + key + " must be a whole number, not '" + value + "'");
+      if (key == "width") options.width_px = static_cast<int>(*number);
+      else if (key == "height") options.height_px = static_cast<int>(*number);
+      else ids.push_back(*number);
     }
     validate(options);
   } catch (const std::exception& e) {

@@ -4,7 +4,9 @@
 
 #include <chrono>
 #include <condition_variable>
+#include <deque>
 #include <filesystem>
+#include <map>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -14,6 +16,7 @@
 #include "control/params.hpp"
 #include "control/stability.hpp"
 #include "db/database.hpp"
+#include "db/lock_file.hpp"
 #include "db/writer.hpp"
 #include "server/api.hpp"
 #include "hardware/hardware_plant.hpp"
@@ -29,10 +32,18 @@ struct AppOptions {
   double time_scale = 1.0;
   int state_rate_hz = 50;
   std::filesystem::path config_path;       // lab.json (plant "hardware")
-  // Trials at least this long keep a decimated copy for plot.png (kPlotSummaryColumns bins),
-  // made in the pass that computes their metrics, so their figure needs no read of the samples.
+  // Trials at least this long keep a decimated copy for plot.png (kPlotSummaryColumns bins or
+  // more), made as the writer commits their samples, so their figure needs no read of them.
   std::int64_t plot_summary_min_samples = 100000;
+  // Free space (bytes) the database's file system must keep: a trial is refused below it (or if
+  // its duration would take it below), and a running one ends as 'failed' when it falls below.
+  std::uint64_t min_free_bytes = 64ull << 20;
+  std::chrono::milliseconds storage_check_period{1000};  // how often free space is read
 };
+
+// Bytes a logged sample takes in the database, about (measured: ~304 for fma-2); what a trial's
+// duration is checked against the free space with.
+inline constexpr std::uint64_t kSampleBytesEstimate = 320;
 
 inline constexpr int kPlotSummaryColumns = 2000;  // figures up to this width use the summary
 
@@ -74,39 +85,112 @@ class App final : public Api {
   // (The transport appends its own /metrics lines: connections, clients, dropped frames, lease.)
 
 
+ // Ends a running trial as 'stopped' (metrics, dropped count) and waits until it is stored,
+  // then writes what is still queued for the log; what a clean exit (SIGTERM, SIGINT) does before
+  // the transport and the loop stop. At most `timeout` in all; idempotent. The destructor calls it.
+  void shutdown(std::chrono::milliseconds timeout = std::chrono::seconds(10));
+
  private:
   class Sink;
+  class Summaries;
+  // A write for the trial log, done in order by the records thread and retried while the
+  // database fails.
+  struct Record {
+    enum class Kind : std::uint8_t { kEvent, kTrialEnd };
+    Kind kind = Kind::kEvent;
+    std::optional<std::int64_t> trial_id;  // kEvent
+    std::string event_kind;
+    std::string payload_json = "{}";
+    double t_s = 0.0;
+    LoopEvent end{};                       // kTrialEnd: the loop's trial-ended event
+  };
+  // What a trial's end stores, kept here until the database takes it.
+  struct TrialEndRecord {
+    db::TrialStatus status = db::TrialStatus::kStopped;
+    std::string metrics_json;
+    std::int64_t dropped = 0;
+    std::string reason;                    // empty: nothing more than the status
+    std::string ended_at;                  // ISO-8601 UTC, when the loop ended it
+    std::vector<std::uint8_t> plot_summary;
+    bool announced = false;                // the trial event went out
+  };
+  enum class StorageState : std::uint8_t { kOk, kLow, kError };
+
   void event_thread();
-  void finish_trial(const LoopEvent& event);
+  void records_thread();
+  void enqueue(Record record);
+  // One attempt; false if the database failed (the record is kept and retried).
+  bool write_record(const Record& record, std::optional<TrialEndRecord>& prepared);
+  TrialEndRecord prepare_trial_end(const LoopEvent& e);
+  void announce_trial_end(std::int64_t id, const TrialEndRecord& end, std::int64_t samples);
+  void check_storage(std::chrono::steady_clock::time_point now);
+  void end_running_trial_failed(const std::string& reason);
   void emit(const Json& event);
   Json trial_json(const db::TrialRecord& trial);
+  // The trial as stored, or with the end the database has not taken yet.
+  void overlay_unsaved(Json& trial) const;
   TrialInfo plot_trial_info(const db::TrialRecord& trial, std::int64_t id) const;
   bool send(const LoopCommand& command);
   control::StabilityReport report_for(const control::Gains& gains) const;
-  // The current gains with the request's applied (into out), or the 422 that refuses them.
-  std::optional<ApiResult> merge_gains(const GainsRequest& request, control::Gains& out);
+  // The current gains with the request's applied (into out), or the 422 that refuses them;
+  // settings_mutex_ held by the caller.
+  std::optional<ApiResult> merge_gains_locked(const GainsRequest& request, control::Gains& out);
+  Json storage_json() const;
+  // 507 / 503 if the database cannot take a trial of this length now; nullopt if it can.
+  std::optional<ApiResult> refuse_for_storage(std::optional<double> duration_s) const;
 
+  // Lock order: trials_mutex_, then settings_mutex_, then db_mutex_. The leaves
+  // (listeners_mutex_, records_mutex_, storage_mutex_, reasons_mutex_) are taken alone. The event
+  // thread takes none but the leaves: events never wait for trial bookkeeping or the database.
   AppOptions options_;
   control::Preset preset_;
   Json workspace_;                       // constant: computed once at start
+  std::unique_ptr<db::DatabaseLock> lock_;  // before the database opens: one server per file
   std::unique_ptr<db::Database> db_;     // API reads and trial records; guarded by db_mutex_
   std::mutex db_mutex_;
+  bool read_only_ = false;
+  std::unique_ptr<Summaries> summaries_;  // the writer's observer
   std::unique_ptr<db::TrialWriter> writer_;
   std::unique_ptr<Sink> sink_;
   std::unique_ptr<ControlLoop> loop_;
   hardware::HardwarePlant* hardware_ = nullptr;  // the loop's plant on --plant hardware (metrics)
 
-  std::mutex mutex_;                     // settings and trial bookkeeping below
+  mutable std::mutex trials_mutex_;      // trial bookkeeping below
   std::condition_variable trial_done_;
+  std::int64_t running_trial_ = -1;
+  std::map<std::int64_t, TrialEndRecord> unsaved_;  // ended trials the database has not taken
+
+  mutable std::mutex settings_mutex_;    // what the loop was last told
   control::Gains gains_;
   control::EstimatorKind estimator_ = control::EstimatorKind::kIntegral;
   std::string rbfnn_set_ = "default";
-  std::int64_t running_trial_ = -1;
-  std::mutex listeners_mutex_;           // listeners_ only: emit() runs under mutex_ too
+
+  std::mutex listeners_mutex_;           // listeners_ only
   std::vector<std::function<void(const Json&)>> listeners_;
 
+  std::mutex records_mutex_;
+  std::condition_variable records_cv_;
+  std::deque<Record> records_;
+  bool records_stop_ = false;
+  std::chrono::steady_clock::time_point records_deadline_{};
+  std::atomic<std::int64_t> records_dropped_{0};    // events not logged (queue full or given up)
+  std::atomic<std::int64_t> records_failures_{0};   // failed attempts to write a record
+
+  mutable std::mutex storage_mutex_;     // storage_message_
+  std::atomic<StorageState> storage_state_{StorageState::kOk};
+  std::atomic<std::uint64_t> free_bytes_{0};
+  std::string storage_message_;
+  std::chrono::steady_clock::time_point next_space_check_{};
+  std::optional<std::chrono::steady_clock::time_point> writer_failing_since_;
+
+  std::mutex reasons_mutex_;             // end_reasons_ only
+  std::map<std::int64_t, std::string> end_reasons_;  // why the server asked a trial to end
+
+  std::mutex shutdown_mutex_;
+  bool shut_down_ = false;
   std::atomic<bool> stopping_{false};
   std::thread events_;
+  std::thread records_writer_;
 };
 
 }  // namespace softarm::server

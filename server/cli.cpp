@@ -351,6 +351,12 @@ ServeOptions parse_serve(const std::vector<std::string>& args) {
          o.time_scale = x;
        }},
       {"--web-root", "DIR", [&](const std::string& v) { o.web_root = v; }},
+      {"--min-free-mb", "MB",
+       [&](const std::string& v) {
+         const double mb = parse_number(v, "--min-free-mb");
+         if (!(mb >= 0.0) || mb > 1e7) throw CliError("--min-free-mb must be in [0, 1e7], not '" + v + "'");
+         o.min_free_mb = mb;
+       }},
   };
   parse_options("serve", args, specs, o.help);
   if (o.plant == "hardware" && o.config.empty()) throw CliError("--plant hardware needs --config lab.json");
@@ -407,6 +413,8 @@ std::string serve_usage() {
          "  --token T             access token (default: a random one, printed)\n"
          "  --time-scale X        the simulated plant runs X times faster than the wall clock\n"
          "  --web-root DIR        dashboard files (default: web/ of the source tree)\n"
+         "  --min-free-mb MB      free space the database's disk must keep: trials are refused\n"
+         "                        below it and a running one ends as 'failed' (default: 64)\n"
          "  -h, --help            this text\n";
 }
 

@@ -70,6 +70,7 @@ struct ServeOptions {
   std::string token;                             // empty = generate one and print it
   double time_scale = 1.0;                       // sim only
   std::string web_root;                          // empty = the repository's web/ next to the binary's source
+  double min_free_mb = 64.0;                     // free space the database's disk must keep (MiB)
   bool help = false;
 };
 

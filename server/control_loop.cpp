@@ -24,7 +24,7 @@ int bucket_of(double period_s) noexcept {
 
 ControlLoop::ControlLoop(const control::Preset& preset, std::unique_ptr<hardware::Plant> plant,
                          hardware::SimPlant* sim_plant, SampleSink* sink, LoopOptions options)
-    : preset_(preset), sim_(sim_plant), sink_(sink), options_(options) {
+    : preset_(preset), sim_(sim_plant), sink_(sink), options_(options), metrics_(control::regulated_axes(preset)) {
   if (!plant) throw std::invalid_argument("control loop: no plant");
   plant_ = std::make_unique<hardware::SafePlant>(std::move(plant), options_.safety.value_or(hardware::default_safety(preset_)));
   if (!(options_.time_scale > 0.0) || !std::isfinite(options_.time_scale))
@@ -182,6 +182,11 @@ void ControlLoop::tick(double period_wall_s) noexcept {
   s.true_tip_m = measurement_.true_tip_m;
   if (trial_id_ >= 0) {
     if (sink_ != nullptr && !sink_->push(trial_id_, s)) ++dropped_;
+    if (trial_seq_ == 0) metrics_.start(s.t_s, s.tip_m, s.target_m);
+    double effort = 0.0;
+    for (int j = 0; j < s.fmas; ++j) effort += s.command[j].u * s.command[j].u;
+    metrics_.add(s.t_s, period_s, s.tip_m, s.target_m, effort);
+    trial_sim_s_ += period_s;
     ++trial_seq_;
     trial_wall_s_ += period_wall_s;
     if (trial_ticks_ > 0 && trial_seq_ >= trial_ticks_) end_trial(TrialEnd::kCompleted);
@@ -288,19 +293,25 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
       trial_id_ = c.trial_id;
       trial_seq_ = 0;
       trial_wall_s_ = 0.0;
+      trial_sim_s_ = 0.0;
+      metrics_ = control::MetricsAccumulator(control::regulated_axes(preset_));
       dropped_ = 0;
-      trial_ticks_ = c.duration_s > 0.0 ? std::llround(c.duration_s / preset_.control_period_s) : 0;
+      // At least one tick: a duration shorter than half a period must not round to 0 (= until
+      // stopped).
+      trial_ticks_ = c.duration_s > 0.0 ? std::max<std::int64_t>(1, std::llround(c.duration_s / preset_.control_period_s)) : 0;
       mode_ = control::Mode::kRunning;
       break;
     case Kind::kTrialStop:
-      if (trial_id_ >= 0 && (c.trial_id < 0 || c.trial_id == trial_id_)) end_trial(TrialEnd::kStopped);
+      if (trial_id_ >= 0 && (c.trial_id < 0 || c.trial_id == trial_id_))
+        end_trial(c.end == static_cast<std::uint8_t>(TrialEnd::kFailed) ? TrialEnd::kFailed : TrialEnd::kStopped);
       break;
   }
 }
 
 void ControlLoop::end_trial(TrialEnd how) noexcept {
   if (sink_ != nullptr) sink_->trial_ended(trial_id_);
-  push_event(LoopEvent{LoopEvent::Kind::kTrialEnded, trial_id_, t_s_, static_cast<int>(how), trial_wall_s_});
+  push_event(LoopEvent{LoopEvent::Kind::kTrialEnded, trial_id_, t_s_, static_cast<int>(how), trial_wall_s_,
+                       metrics_.result(), trial_sim_s_});
   trial_id_ = -1;
   trial_ticks_ = 0;
   if (mode_ == control::Mode::kRunning) mode_ = control::Mode::kIdle;

@@ -13,6 +13,7 @@
 #include <optional>
 #include <thread>
 
+#include "control/metrics.hpp"
 #include "control/params.hpp"
 #include "control/regulator.hpp"
 #include "control/types.hpp"
@@ -47,6 +48,7 @@ struct LoopCommand {
   double duration_s = 0.0;                    // force or trial duration; 0 = unlimited
   std::int64_t trial_id = -1;
   bool reset = false;                         // trial start: sim plant back to rest first
+  std::uint8_t end = 1;                       // trial stop: the TrialEnd it ends with (kStopped)
 };
 
 struct LoopEvent {
@@ -56,10 +58,15 @@ struct LoopEvent {
   double t_s = 0.0;
   int code = 0;                               // trial end status or hardware::FaultCode
   double wall_s = 0.0;                        // trial ended: the wall-clock time of its ticks
+  // Trial ended: its metrics, accumulated tick by tick while it ran (so ending a trial of any
+  // length costs no pass over its samples), over `sim_s` of plant time.
+  control::RunMetrics metrics{};
+  double sim_s = 0.0;
 };
 
-// Trial end statuses carried by LoopEvent::code.
-enum class TrialEnd : int { kCompleted = 0, kStopped = 1, kEstop = 2, kFault = 3 };
+// Trial end statuses carried by LoopEvent::code. kFailed: the server ended it because it could
+// not keep logging it (disk full or failing); LoopCommand::end of a kTrialStop.
+enum class TrialEnd : int { kCompleted = 0, kStopped = 1, kEstop = 2, kFault = 3, kFailed = 4 };
 
 inline constexpr int kPeriodBuckets = 12;     // loop period histogram, see kPeriodBucketEdges_s
 inline constexpr std::array<double, kPeriodBuckets - 1> kPeriodBucketEdges_s{
@@ -165,6 +172,8 @@ class ControlLoop {
   std::int64_t trial_seq_ = 0;
   std::int64_t trial_ticks_ = 0;              // samples the trial lasts; 0 = until stopped
   double trial_wall_s_ = 0.0;                 // wall-clock time of the trial's ticks
+  double trial_sim_s_ = 0.0;                  // plant time of the trial's ticks
+  control::MetricsAccumulator metrics_;       // the running trial's
   double force_end_s_ = 0.0;
   bool force_active_ = false;
   std::int64_t ticks_ = 0;

@@ -830,6 +830,72 @@ std::optional<PlotAccumulator> PlotAccumulator::from_bytes(std::span<const std::
   return acc;
 }
 
+PlotAccumulator PlotAccumulator::growing(double t0_s, double span_s, int columns) {
+  if (!(span_s > 0.0) || !std::isfinite(span_s)) throw std::invalid_argument("plot: a growing range needs a span > 0");
+  if (columns < 2 || columns % 2 != 0) throw std::invalid_argument("plot: a growing range needs an even number of columns");
+  PlotAccumulator acc(t0_s, t0_s + span_s, columns);
+  acc.grows_ = true;
+  return acc;
+}
+
+namespace {
+
+// The bin of two neighbouring ones, `a` the earlier.
+Bin merged(const Bin& a, const Bin& b) noexcept {
+  if (b.empty()) return a;
+  if (a.empty()) return b;
+  Bin out;
+  out.min = std::min(a.min, b.min);
+  out.max = std::max(a.max, b.max);
+  out.first = a.first;
+  out.last = b.last;
+  // The earlier bin holds an extreme it shares with the later one (put() keeps the first).
+  const bool min_in_a = a.min <= b.min;
+  const bool max_in_a = a.max >= b.max;
+  if (min_in_a == max_in_a) {
+    out.max_after_min = min_in_a ? a.max_after_min : b.max_after_min;
+  } else {
+    out.max_after_min = min_in_a;  // min in a, max in b: the maximum came later
+  }
+  return out;
+}
+
+}  // namespace
+
+void PlotAccumulator::double_span() noexcept {
+  const int half = columns_ / 2;
+  for (int c = 0; c < half; ++c) {
+    Bin* to = &bins_[static_cast<std::size_t>(c) * kSignals];
+    const Bin* a = &bins_[static_cast<std::size_t>(2 * c) * kSignals];
+    const Bin* b = a + kSignals;
+    for (int k = 0; k < kSignals; ++k) to[k] = merged(a[k], b[k]);
+  }
+  std::fill(bins_.begin() + static_cast<std::ptrdiff_t>(half) * kSignals, bins_.end(), Bin{});
+  t1_s_ = t0_s_ + 2.0 * (t1_s_ - t0_s_);
+  bins_per_s_ = columns_ / (t1_s_ - t0_s_);
+}
+
+PlotAccumulator PlotAccumulator::trimmed() const {
+  int used = 1;
+  for (int c = columns_ - 1; c > 0; --c) {
+    const Bin* row = &bins_[static_cast<std::size_t>(c) * kSignals];
+    if (std::any_of(row, row + kSignals, [](const Bin& b) { return !b.empty(); })) {
+      used = c + 1;
+      break;
+    }
+  }
+  std::vector<PlotSignal> signals;
+  for (std::size_t i = 0; i < kAllPlotSignals.size(); ++i)
+    if (keeps_[i]) signals.push_back(static_cast<PlotSignal>(i));
+  const double t1 = bins_per_s_ > 0.0 ? t0_s_ + used / bins_per_s_ : t0_s_;
+  PlotAccumulator out(t0_s_, t1, used, signals);
+  out.samples_ = samples_;
+  out.fmas_ = fmas_;
+  out.has_true_tip_ = has_true_tip_;
+  std::copy(bins_.begin(), bins_.begin() + static_cast<std::ptrdiff_t>(used) * kSignals, out.bins_.begin());
+  return out;
+}
+
 double PlotAccumulator::bin_time_s(int column) const noexcept {
   return bins_per_s_ > 0.0 ? t0_s_ + (column + 0.5) / bins_per_s_ : t0_s_;
 }
@@ -857,6 +923,10 @@ inline void put(Bin& b, double value) noexcept {
 
 void PlotAccumulator::add(const control::Sample& s) noexcept {
   if (!std::isfinite(s.t_s)) return;
+  if (grows_) {
+    // Past the end (the last bin is [t1 - 1/bins_per_s, t1)): double until it fits.
+    while (s.t_s >= t1_s_ && s.t_s - t0_s_ < 1e12) double_span();
+  }
   const double position = (s.t_s - t0_s_) * bins_per_s_;
   const int column = position <= 0.0 ? 0 : position >= columns_ - 1 ? columns_ - 1 : static_cast<int>(position);
   Bin* row = &bins_[static_cast<std::size_t>(column) * kSignals];

@@ -137,7 +137,19 @@ class PlotAccumulator {
   std::vector<std::uint8_t> to_bytes() const;
   static std::optional<PlotAccumulator> from_bytes(std::span<const std::uint8_t> bytes);
 
+  // For a run whose length is not known in advance (a trial while it is logged): it starts as
+  // [t0_s, t0_s + span_s] in `columns` bins (even, >= 2) and, when a sample lands past its end,
+  // merges neighbouring bins in pairs, doubling the span, as often as that takes (in place, no
+  // allocation). Every signal is kept. Throws as the constructor, and for odd columns or a span
+  // that is not > 0.
+  static PlotAccumulator growing(double t0_s, double span_s, int columns);
+  // The bins up to the last one with a sample (at least one), as an accumulator of a fixed range;
+  // for a growing one that has doubled, between columns / 2 and columns of them.
+  PlotAccumulator trimmed() const;
+
  private:
+  void double_span() noexcept;
+
   double t0_s_;
   double t1_s_;
   int columns_;
@@ -145,6 +157,7 @@ class PlotAccumulator {
   std::int64_t samples_ = 0;
   int fmas_ = 1;
   bool has_true_tip_ = false;
+  bool grows_ = false;
   std::array<bool, kAllPlotSignals.size()> keeps_{};
   std::vector<Bin> bins_;  // [column][signal]: one sample touches one contiguous row
 };

@@ -29,7 +29,14 @@ int StopSignals::wait() {
 int run_serve(const ServeOptions& options) {
   StopSignals stop_signals;  // before any thread starts
 
-  App app(AppOptions{options.preset, options.plant, options.db, options.time_scale, 50, options.config});
+  AppOptions app_options;
+  app_options.preset = options.preset;
+  app_options.plant = options.plant;
+  app_options.db_path = options.db;
+  app_options.time_scale = options.time_scale;
+  app_options.config_path = options.config;
+  app_options.min_free_bytes = static_cast<std::uint64_t>(options.min_free_mb * 1024.0 * 1024.0);
+  App app(app_options);
   HttpServerOptions http;
   http.address = options.listen_host;
   http.port = options.listen_port;
@@ -45,6 +52,9 @@ int run_serve(const ServeOptions& options) {
 
   const int signal = stop_signals.wait();
   std::cout << "softarm: stopping (" << (signal == SIGINT ? "SIGINT" : "SIGTERM") << ")" << std::endl;
+  // The running trial ends as 'stopped' with its metrics while clients can still hear of it;
+  // then the transport closes, and the loop and the writer stop with the App.
+  app.shutdown();
   server.stop();
   return 0;
 }

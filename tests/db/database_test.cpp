@@ -8,6 +8,7 @@
 
 #include <charconv>
 #include <cmath>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <limits>
@@ -176,7 +177,7 @@ TEST_F(DatabaseTest, NewFileGetsTheSchemaInWalMode) {
   }
   Raw raw(path_);
   EXPECT_EQ(raw.value("PRAGMA journal_mode"), "wal");
-  EXPECT_EQ(raw.value("PRAGMA user_version"), "2");
+  EXPECT_EQ(raw.value("PRAGMA user_version"), "3");
   EXPECT_EQ(raw.value("PRAGMA page_size"), "32768");
   EXPECT_EQ(raw.column("SELECT name FROM sqlite_schema WHERE type = 'table' ORDER BY name"),
             (std::vector<std::string>{"events", "samples", "trial_blobs", "trials"}));
@@ -187,7 +188,8 @@ TEST_F(DatabaseTest, NewFileGetsTheSchemaInWalMode) {
   EXPECT_NE(raw.value("SELECT sql FROM sqlite_schema WHERE name = 'samples'").find("WITHOUT ROWID"), std::string::npos);
   EXPECT_EQ(raw.column("SELECT name FROM pragma_table_info('trials') ORDER BY cid"),
             (std::vector<std::string>{"id", "name", "status", "started_at", "ended_at", "preset", "plant", "estimator",
-                                      "fmas", "true_tip", "config_json", "metrics_json", "dropped_samples"}));
+                                      "fmas", "true_tip", "config_json", "metrics_json", "dropped_samples",
+                                      "end_reason"}));
   EXPECT_EQ(raw.column("SELECT name FROM pragma_table_info('events') ORDER BY cid"),
             (std::vector<std::string>{"id", "trial_id", "t_s", "wall_time", "kind", "payload_json"}));
 }
@@ -385,10 +387,109 @@ TEST_F(DatabaseTest, AVersionOneFileIsMigratedToTwoWithItsTrials) {
     raw.exec("DROP TABLE trial_blobs; PRAGMA user_version = 1;");
   }
   Database db(path_);
-  EXPECT_EQ(db.migrations_applied(), 1);
-  EXPECT_EQ(db.schema_version(), 2);
+  EXPECT_EQ(db.migrations_applied(), 2);
+  EXPECT_EQ(db.schema_version(), 3);
   EXPECT_EQ(db.list_trials().size(), 1u);
   EXPECT_TRUE(db.put_trial_blob(1, "plot", std::vector<std::uint8_t>{1, 2}));
+}
+
+// Version 3 rebuilds the trials table (for the 'failed' status): what references it (events and
+// blobs, ON DELETE CASCADE) must survive the rebuild, and the new status and reason be taken.
+TEST_F(DatabaseTest, AVersionTwoFileIsMigratedToThreeKeepingEventsSamplesAndBlobs) {
+  {
+    Database db(path_);
+    const std::int64_t id = db.create_trial(trial_info("before"));
+    db.insert_samples(id, make_samples(10, 1, false));
+    db.add_event(id, "estop", "{}", 1.5);
+    db.put_trial_blob(id, "plot", std::vector<std::uint8_t>{1, 2, 3});
+    db.finish_trial(id, TrialStatus::kStopped, "{}", 0);
+    db.create_trial(trial_info("running when the old server died"));
+  }
+  {
+    // The version 2 table, as that schema made it.
+    Raw raw(path_);
+    raw.exec("PRAGMA foreign_keys = OFF; CREATE TABLE trials_v2 AS SELECT id, name, status, started_at, ended_at, "
+             "preset, plant, estimator, fmas, true_tip, config_json, metrics_json, dropped_samples FROM trials; "
+             "DROP TABLE trials; ALTER TABLE trials_v2 RENAME TO trials; PRAGMA user_version = 2;");
+  }
+  Database db(path_);
+  EXPECT_EQ(db.migrations_applied(), 1);
+  EXPECT_EQ(db.schema_version(), 3);
+  EXPECT_EQ(db.integrity_check(), "ok");
+  ASSERT_EQ(db.list_trials().size(), 2u);
+  EXPECT_EQ(db.list_trials()[0].status, TrialStatus::kStopped);
+  EXPECT_EQ(db.list_trials()[1].status, TrialStatus::kAborted);  // recovered after the migration
+  EXPECT_EQ(db.sample_count(1), 10);
+  EXPECT_EQ(db.trial_blob(1, "plot"), (std::vector<std::uint8_t>{1, 2, 3}));
+  const std::vector<EventRecord> events = db.list_events(1);
+  ASSERT_EQ(events.size(), 1u);
+  EXPECT_EQ(events[0].kind, "estop");
+  const std::int64_t failed = db.create_trial(trial_info("disk full"));
+  EXPECT_TRUE(db.finish_trial(failed, TrialStatus::kFailed, "{}", 3, "disk full"));
+  EXPECT_EQ(db.get_trial(failed)->status, TrialStatus::kFailed);
+  EXPECT_EQ(db.get_trial(failed)->end_reason, "disk full");
+  EXPECT_FALSE(db.get_trial(1)->end_reason);
+  // Foreign keys are on again: deleting a trial still takes its events and blobs.
+  EXPECT_TRUE(db.delete_trial(1));
+  Raw raw(path_);
+  EXPECT_EQ(raw.value("SELECT count(*) FROM trial_blobs"), "0");
+  EXPECT_EQ(raw.value("SELECT count(*) FROM events WHERE trial_id = 1"), "0");
+}
+
+TEST_F(DatabaseTest, TrialsComeInPagesOfTheNewest) {
+  Database db(path_);
+  for (int i = 0; i < 7; ++i) db.create_trial(trial_info(std::to_string(i).c_str()));
+  EXPECT_EQ(db.trial_count(), 7);
+  auto ids = [](const std::vector<TrialRecord>& trials) {
+    std::vector<std::int64_t> out;
+    for (const TrialRecord& t : trials) out.push_back(t.id);
+    return out;
+  };
+  EXPECT_EQ(ids(db.list_trials(3)), (std::vector<std::int64_t>{5, 6, 7}));
+  EXPECT_EQ(ids(db.list_trials(3, 5)), (std::vector<std::int64_t>{2, 3, 4}));
+  EXPECT_EQ(ids(db.list_trials(3, 2)), (std::vector<std::int64_t>{1}));
+  EXPECT_TRUE(db.list_trials(3, 1).empty());
+  EXPECT_EQ(ids(db.list_trials(100)).size(), 7u);
+  EXPECT_THROW(db.list_trials(0), std::invalid_argument);
+}
+
+TEST_F(DatabaseTest, OpenErrorsNameTheFile) {
+  {
+    std::ofstream garbage(path_);
+    garbage << std::string(4096, 'x');
+  }
+  try {
+    Database db(path_);
+    FAIL() << "opened a file that is not a database";
+  } catch (const DbError& e) {
+    EXPECT_NE(std::string(e.what()).find(path_.string()), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("not a database"), std::string::npos) << e.what();
+  }
+}
+
+TEST_F(DatabaseTest, AReadOnlyFileOpensReadOnlyAndSaysSo) {
+  {
+    Database db(path_);
+    db.create_trial(trial_info("kept"));
+    EXPECT_FALSE(db.read_only());
+  }
+  // Immutable (chattr +i) binds root too; without root, the permission bits do.
+  const bool immutable = ::geteuid() == 0 && std::system(("chattr +i '" + path_.string() + "' 2>/dev/null").c_str()) == 0;
+  if (!immutable) std::filesystem::permissions(path_, std::filesystem::perms::owner_read);
+  struct Restore {
+    std::filesystem::path path;
+    bool immutable;
+    ~Restore() {
+      if (immutable) (void)!std::system(("chattr -i '" + path.string() + "'").c_str());
+      std::filesystem::permissions(path, std::filesystem::perms::owner_all);
+    }
+  } restore{path_, immutable};
+  if (!immutable && ::geteuid() == 0) GTEST_SKIP() << "root without chattr writes any file";
+  Database db(path_);
+  EXPECT_TRUE(db.read_only());
+  ASSERT_EQ(db.list_trials().size(), 1u);
+  EXPECT_EQ(db.list_trials()[0].status, TrialStatus::kRunning);  // no crash recovery on a read-only file
+  EXPECT_THROW(db.create_trial(trial_info("refused")), DbError);
 }
 
 TEST_F(DatabaseTest, TimeRangeIsTheFirstAndLastSampleBySeq) {

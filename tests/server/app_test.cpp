@@ -134,7 +134,10 @@ TEST(App, LongTrialsKeepADecimatedCopyForTheirFigure) {
   const std::optional<PlotAccumulator> summary = PlotAccumulator::from_bytes(*bytes);
   ASSERT_TRUE(summary);
   EXPECT_EQ(summary->samples(), 2000);
-  EXPECT_EQ(summary->columns(), kPlotSummaryColumns);
+  // Built as the samples committed, in a range that doubled: between one and two figure widths.
+  EXPECT_GE(summary->columns(), kPlotSummaryColumns);
+  EXPECT_LE(summary->columns(), 2 * kPlotSummaryColumns);
+  EXPECT_NEAR(summary->t1_s() - summary->t0_s(), 2.0, 2.0 * 2.0 / summary->columns());
   EXPECT_FALSE(db.trial_blob(short_id, "plot_summary"));
   // The figure from the copy, one wider than the copy (read from the samples), and a comparison
   // of a long and a short trial all decode.
