@@ -58,6 +58,13 @@ std::string iso_now() {
 
 std::string json_number(double value) { return Json(value).dump(); }
 
+// "3.2 MiB"
+std::string mib(std::uint64_t bytes) {
+  char text[32];
+  std::snprintf(text, sizeof text, "%.1f MiB", static_cast<double>(bytes) / (1024.0 * 1024.0));
+  return text;
+}
+
 // A whole number as the plot query takes it: digits only (a sign for none), nothing after.
 std::optional<long long> strict_integer(const std::string& text) {
   if (text.empty() || text.size() > 18) return std::nullopt;
@@ -381,39 +388,53 @@ void App::event_thread() {
 void App::records_thread() {
   auto backoff = 100ms;
   for (;;) {
-    Record record;
+    Record* front = nullptr;
     {
       std::unique_lock lock(records_mutex_);
       records_cv_.wait(lock, [&] { return !records_.empty() || records_stop_; });
       if (records_.empty()) return;
-      record = std::move(records_.front());
+      front = &records_.front();  // stays valid: only this thread pops, push_back keeps references
+    }
+    bool done = false;
+    try {
+      done = write_record(*front);
+    } catch (const std::exception& e) {
+      std::cerr << "softarm: trial log: " << e.what() << "\n";
+    }
+    if (done) {
+      backoff = 100ms;
+      std::lock_guard lock(records_mutex_);
       records_.pop_front();
+      continue;
     }
-    std::optional<TrialEndRecord> prepared;
-    for (;;) {
-      bool done = false;
+    records_failures_.fetch_add(1);
+    // The database fails: trials that ended behind this record end now all the same (for the
+    // API and the clients); their records wait their turn.
+    std::vector<Record*> ends;
+    {
+      std::lock_guard lock(records_mutex_);
+      for (Record& r : records_)
+        if (r.kind == Record::Kind::kTrialEnd && !r.prepared) ends.push_back(&r);
+    }
+    for (Record* r : ends) {
       try {
-        done = write_record(record, prepared);
+        r->prepared = prepare_trial_end(r->end);
+        settle_unsaved(r->end.trial_id, *r->prepared, r->end.metrics.samples);
       } catch (const std::exception& e) {
-        std::cerr << "softarm: trial log: " << e.what() << "\n";
+        std::cerr << "softarm: trial " << r->end.trial_id << ": " << e.what() << "\n";
       }
-      if (done) {
-        backoff = 100ms;
-        break;
-      }
-      records_failures_.fetch_add(1);
-      std::unique_lock lock(records_mutex_);
-      if (records_stop_ && std::chrono::steady_clock::now() >= records_deadline_) {
-        // Exiting with the database still failing: the trial stays 'running' in the file and
-        // the next start marks it 'aborted' (its committed samples kept).
-        records_dropped_.fetch_add(1 + static_cast<std::int64_t>(records_.size()));
-        std::cerr << "softarm: trial log: " << records_.size() + 1 << " records could not be written before exit\n";
-        records_.clear();
-        return;
-      }
-      records_cv_.wait_for(lock, backoff, [&] { return records_stop_; });
-      backoff = std::min<std::chrono::milliseconds>(backoff * 2, 2s);
     }
+    std::unique_lock lock(records_mutex_);
+    if (records_stop_ && std::chrono::steady_clock::now() >= records_deadline_) {
+      // Exiting with the database still failing: such a trial stays 'running' in the file and
+      // the next start marks it 'aborted' (its committed samples kept).
+      records_dropped_.fetch_add(static_cast<std::int64_t>(records_.size()));
+      std::cerr << "softarm: trial log: " << records_.size() << " records could not be written before exit\n";
+      records_.clear();
+      return;
+    }
+    records_cv_.wait_for(lock, backoff, [&] { return records_stop_; });
+    backoff = std::min<std::chrono::milliseconds>(backoff * 2, 2s);
   }
 }
 
@@ -452,15 +473,28 @@ void App::announce_trial_end(std::int64_t id, const TrialEndRecord& end, std::in
   emit(event);
 }
 
-bool App::write_record(const Record& record, std::optional<TrialEndRecord>& prepared) {
+void App::settle_unsaved(std::int64_t id, TrialEndRecord& end, std::int64_t samples) {
+  {
+    std::lock_guard lock(trials_mutex_);
+    unsaved_[id] = end;
+    if (running_trial_ == id) running_trial_ = -1;
+  }
+  trial_done_.notify_all();
+  if (!end.announced) {
+    end.announced = true;
+    announce_trial_end(id, end, samples);
+  }
+}
+
+bool App::write_record(Record& record) {
   if (record.kind == Record::Kind::kEvent) {
     std::lock_guard lock(db_mutex_);
     db_->add_event(record.trial_id, record.event_kind, record.payload_json, record.t_s);
     return true;
   }
   const LoopEvent& e = record.end;
-  if (!prepared) prepared = prepare_trial_end(e);
-  TrialEndRecord& end = *prepared;
+  if (!record.prepared) record.prepared = prepare_trial_end(e);
+  TrialEndRecord& end = *record.prepared;
   std::string error;
   {
     // A client that sees the trial finished may start the next one and read its figure at once:
@@ -476,21 +510,20 @@ bool App::write_record(const Record& record, std::optional<TrialEndRecord>& prep
       db_->add_event(e.trial_id, std::string("trial_") + db::to_string(end.status), payload.dump(), e.t_s);
       txn.commit();
       unsaved_.erase(e.trial_id);
+      if (running_trial_ == e.trial_id) running_trial_ = -1;
     } catch (const db::DbError& ex) {
       error = ex.what();
-      // Ended all the same: the API shows the end from here until the database takes it.
-      unsaved_[e.trial_id] = end;
     }
-    if (running_trial_ == e.trial_id) running_trial_ = -1;
+  }
+  if (!error.empty()) {
+    std::cerr << "softarm: trial " << e.trial_id << ": its end is not stored yet (retrying): " << error << "\n";
+    settle_unsaved(e.trial_id, end, e.metrics.samples);
+    return false;
   }
   trial_done_.notify_all();
   if (!end.announced) {
     end.announced = true;
     announce_trial_end(e.trial_id, end, e.metrics.samples);
-  }
-  if (!error.empty()) {
-    std::cerr << "softarm: trial " << e.trial_id << ": its end is not stored yet (retrying): " << error << "\n";
-    return false;
   }
   return true;
 }
@@ -520,8 +553,7 @@ void App::check_storage(std::chrono::steady_clock::time_point now) {
     message = "the trial log cannot be written: " + writer_->last_error();
   } else if (free < options_.min_free_bytes) {
     state = StorageState::kLow;
-    message = "disk space low: " + std::to_string(free >> 20) + " MiB free, below the " +
-              std::to_string(options_.min_free_bytes >> 20) + " MiB margin";
+    message = "disk space low: " + mib(free) + " free, below the " + mib(options_.min_free_bytes) + " margin";
   }
   const StorageState was = storage_state_.exchange(state);
   {
@@ -583,17 +615,15 @@ std::optional<ApiResult> App::refuse_for_storage(std::optional<double> duration_
   const std::uint64_t free = free_bytes_.load();
   if (state == StorageState::kLow || free < options_.min_free_bytes) {
     return api_error(507, "insufficient_storage",
-                     "disk space low: " + std::to_string(free >> 20) + " MiB free, below the " +
-                         std::to_string(options_.min_free_bytes >> 20) + " MiB margin");
+                     "disk space low: " + mib(free) + " free, below the " + mib(options_.min_free_bytes) + " margin");
   }
   if (duration_s) {
     const double bytes = *duration_s / preset_.control_period_s * static_cast<double>(kSampleBytesEstimate);
     if (bytes > static_cast<double>(free - options_.min_free_bytes)) {
       return api_error(507, "insufficient_storage",
-                       "a " + json_number(*duration_s) + " s trial needs about " +
-                           std::to_string(static_cast<std::uint64_t>(bytes) >> 20) + " MiB; " +
-                           std::to_string((free - options_.min_free_bytes) >> 20) + " MiB are free above the " +
-                           std::to_string(options_.min_free_bytes >> 20) + " MiB margin",
+                       "a " + json_number(*duration_s) + " s trial needs about " + mib(static_cast<std::uint64_t>(bytes)) +
+                           "; " + mib(free - options_.min_free_bytes) + " are free above the " +
+                           mib(options_.min_free_bytes) + " margin",
                        Json{{"free_bytes", free}, {"needed_bytes", static_cast<std::uint64_t>(bytes)}});
     }
   }

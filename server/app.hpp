@@ -93,17 +93,6 @@ class App final : public Api {
  private:
   class Sink;
   class Summaries;
-  // A write for the trial log, done in order by the records thread and retried while the
-  // database fails.
-  struct Record {
-    enum class Kind : std::uint8_t { kEvent, kTrialEnd };
-    Kind kind = Kind::kEvent;
-    std::optional<std::int64_t> trial_id;  // kEvent
-    std::string event_kind;
-    std::string payload_json = "{}";
-    double t_s = 0.0;
-    LoopEvent end{};                       // kTrialEnd: the loop's trial-ended event
-  };
   // What a trial's end stores, kept here until the database takes it.
   struct TrialEndRecord {
     db::TrialStatus status = db::TrialStatus::kStopped;
@@ -114,14 +103,28 @@ class App final : public Api {
     std::vector<std::uint8_t> plot_summary;
     bool announced = false;                // the trial event went out
   };
+  // A write for the trial log, done in order by the records thread and retried while the
+  // database fails.
+  struct Record {
+    enum class Kind : std::uint8_t { kEvent, kTrialEnd };
+    Kind kind = Kind::kEvent;
+    std::optional<std::int64_t> trial_id;  // kEvent
+    std::string event_kind;
+    std::string payload_json = "{}";
+    double t_s = 0.0;
+    LoopEvent end{};                       // kTrialEnd: the loop's trial-ended event
+    std::optional<TrialEndRecord> prepared;  // kTrialEnd: made once, then stored (retried)
+  };
   enum class StorageState : std::uint8_t { kOk, kLow, kError };
 
   void event_thread();
   void records_thread();
   void enqueue(Record record);
   // One attempt; false if the database failed (the record is kept and retried).
-  bool write_record(const Record& record, std::optional<TrialEndRecord>& prepared);
+  bool write_record(Record& record);
   TrialEndRecord prepare_trial_end(const LoopEvent& e);
+  // A trial end the database has not taken: ended all the same for the API and the clients.
+  void settle_unsaved(std::int64_t id, TrialEndRecord& end, std::int64_t samples);
   void announce_trial_end(std::int64_t id, const TrialEndRecord& end, std::int64_t samples);
   void check_storage(std::chrono::steady_clock::time_point now);
   void end_running_trial_failed(const std::string& reason);

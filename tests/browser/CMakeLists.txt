@@ -15,6 +15,10 @@ if(NODE_EXECUTABLE)
   # The whole page: screenshots of its main states land in artefacts/ of this build folder.
   add_test(NAME browser_dashboard
            COMMAND ${NODE_EXECUTABLE} --test --test-reporter=spec ${CMAKE_CURRENT_SOURCE_DIR}/dashboard.test.mjs)
+  # The page when the trial log's disk runs short (a tmpfs it fills; root, else skipped).
+  add_test(NAME browser_storage
+           COMMAND ${NODE_EXECUTABLE} --test --test-reporter=spec ${CMAKE_CURRENT_SOURCE_DIR}/storage.test.mjs)
+  set_tests_properties(browser_storage PROPERTIES LABELS "browser;faults" TIMEOUT 180 ENVIRONMENT "${browser_env}")
   set_tests_properties(browser_kinematics PROPERTIES LABELS browser TIMEOUT 60)
   set_tests_properties(browser_dashboard PROPERTIES LABELS browser TIMEOUT 300 ENVIRONMENT "${browser_env}")
 else()

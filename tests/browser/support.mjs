@@ -38,9 +38,9 @@ export function chromiumPath() {
 export const newToken = () => randomBytes(12).toString('hex');
 
 // Starts `softarm serve` and resolves once it printed its dashboard URL (the bound port is in it).
-export async function startServer({ token, db, port = 0, timeScale = 4 }) {
+export async function startServer({ token, db, port = 0, timeScale = 4, extra = [] }) {
   const args = ['serve', '--preset', 'fma-2', '--plant', 'sim', '--listen', `127.0.0.1:${port}`, '--token', token,
-    '--db', db, '--time-scale', String(timeScale), '--web-root', path.join(env.source, 'web')];
+    '--db', db, '--time-scale', String(timeScale), '--web-root', path.join(env.source, 'web'), ...extra];
   const child = spawn(env.bin, args, { stdio: ['ignore', 'pipe', 'pipe'] });
   let stderr = '';
   child.stderr.on('data', (d) => { stderr += d; });

@@ -341,6 +341,14 @@ function renderStatus(now) {
   $('sim-time').textContent = fixed(s.t_s, 1);
   $('force-badge').hidden = !s.force_active;
   $('gains-badge').hidden = !app.forcedGains;
+  // The trial log's disk: low on space or failing (trials are refused, a running one ended).
+  const storage = s.storage;
+  const storageBadge = $('storage-badge');
+  storageBadge.hidden = !storage || storage.state === 'ok';
+  if (!storageBadge.hidden) {
+    storageBadge.textContent = storage.state === 'low' ? 'disk low' : 'log not writable';
+    storageBadge.title = storage.message ?? '';
+  }
 
   const ids = ['x', 'y', 'z'];
   ids.forEach((a, i) => {
@@ -753,7 +761,7 @@ function onServerEvent(e) {
     case 'trial':
       if (e.name) app.trialNames.set(e.trial_id, e.name);
       if (e.status === 'running') logEvent(`trial #${e.trial_id}${e.name ? ` “${e.name}”` : ''} started`);
-      else logEvent(`trial #${e.trial_id} ${e.status}: ${e.samples} samples, ${e.dropped_samples} dropped`, e.status === 'completed' || e.status === 'stopped' ? '' : 'bad');
+      else logEvent(`trial #${e.trial_id} ${e.status}: ${e.samples} samples, ${e.dropped_samples} dropped${e.reason ? ` (${e.reason})` : ''}`, e.status === 'completed' || e.status === 'stopped' ? '' : 'bad');
       trials.refresh();
       break;
     case 'estimator':
@@ -771,6 +779,9 @@ function onServerEvent(e) {
       break;
     case 'fault':
       logEvent(`FAULT ${e.code ?? ''} at t = ${fixed(e.t_s, 2)} s`, 'bad');
+      break;
+    case 'storage':
+      logEvent(`trial log: ${e.message ?? e.state}`, e.state === 'ok' ? '' : 'bad');
       break;
     default:
       logEvent(`${e.event ?? 'event'}`);

@@ -103,7 +103,7 @@ export class TrialsPage {
       const row = el('tr', { 'data-id': t.id, class: t.id === this.selected ? 'selected' : '' },
         el('td', { text: t.id }),
         el('td', { class: 'name', text: t.name || '—', title: t.name }),
-        el('td', {}, el('span', { class: `status status-${t.status}`, text: t.status })),
+        el('td', {}, el('span', { class: `status status-${t.status}`, text: t.status, title: t.end_reason ?? null })),
         el('td', { text: t.estimator === 'integral' ? 'integral' : t.estimator === 'rbfnn' ? 'RBFNN' : t.estimator }),
         el('td', { text: shortTime(t.started_at), title: isoToLocal(t.started_at) }),
         el('td', { class: 'num', text: fixed(lengthS(t), 2) }),
@@ -142,7 +142,7 @@ export class TrialsPage {
       return;
     }
     title.textContent = `#${trial.id} ${trial.name || ''}`;
-    sub.textContent = `${trial.status} · ${trial.estimator} · ${trial.preset}/${trial.plant} · ${isoToLocal(trial.started_at)}${trial.ended_at ? ` → ${isoToLocal(trial.ended_at).slice(11)}` : ''}`;
+    sub.textContent = `${trial.status}${trial.end_reason ? ` (${trial.end_reason})` : ''} · ${trial.estimator} · ${trial.preset}/${trial.plant} · ${isoToLocal(trial.started_at)}${trial.ended_at ? ` → ${isoToLocal(trial.ended_at).slice(11)}` : ''}`;
     csv.href = `/api/trials/${trial.id}/samples.csv`;
     csv.setAttribute('download', `trial-${trial.id}.csv`);
     json.href = `/api/trials/${trial.id}/samples.json`;
