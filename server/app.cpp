@@ -307,6 +307,10 @@ void App::enqueue(Record record) {
   // Bounded: with the database down, a flapping tracker must not grow this without end. Trial
   // ends are always kept (each needs an operator or a trial to happen).
   constexpr std::size_t kMaxRecords = 4096;
+  if (read_only_) {
+    records_dropped_.fetch_add(1);  // nothing can be logged (trials cannot start either)
+    return;
+  }
   {
     std::lock_guard lock(records_mutex_);
     if (record.kind == Record::Kind::kEvent && records_.size() >= kMaxRecords) {

@@ -6,6 +6,7 @@
 
 #include <chrono>
 #include <filesystem>
+#include <fstream>
 #include <string>
 
 #include "db/database.hpp"
@@ -130,6 +131,48 @@ TEST(UnwritableDisk, AnImmutableLogFailsTheTrialAndTheServerStaysUp) {
   EXPECT_EQ(WEXITSTATUS(server.stop()), 0) << server.log_text();
   db::Database check(db);
   EXPECT_EQ(check.get_trial(id)->status, db::TrialStatus::kFailed);
+}
+
+TEST(ReadOnlyDatabase, TheServerWarnsServesWhatIsStoredAndRefusesTrials) {
+  const testing::TempDir dir("softarm-fault");
+  const auto db = dir.file("trials.db");
+  {
+    testing::ServeProcess first(db, dir.file("first.log"), {"--preset", "fma-1", "--time-scale", "5"});
+    ASSERT_GT(first.port, 0) << first.log_text();
+    const std::int64_t id = testing::start_trial(first.port, R"({"name":"kept","estimator":"integral","duration_s":0.5})");
+    ASSERT_GT(id, 0);
+    ASSERT_TRUE(wait_until([&] { return testing::trial_of(first.port, id)["status"] == "completed"; }, 10s));
+    EXPECT_EQ(WEXITSTATUS(first.stop()), 0);
+  }
+  testing::Immutable frozen({db});
+  if (!frozen.applied()) GTEST_SKIP() << "chattr +i needs root and a file system that has it";
+  testing::ServeProcess server(db, dir.file("serve.log"), {"--preset", "fma-1"});
+  ASSERT_GT(server.port, 0) << server.log_text();
+  EXPECT_NE(server.log_text().find("opened read-only"), std::string::npos) << server.log_text();
+  EXPECT_NE(server.log_text().find(db.string()), std::string::npos) << server.log_text();
+  EXPECT_EQ(testing::trial_of(server.port, 1)["status"], "completed");
+  EXPECT_EQ(http_json(server.port, "GET", "/api/trials/1/samples.csv").status, 200);
+  const testing::JsonResponse refused = http_json(server.port, "POST", "/api/trials", R"({"name":"no","estimator":"integral"})");
+  EXPECT_EQ(refused.status, 503);
+  EXPECT_EQ(refused.body["error"]["code"], "read_only");
+  EXPECT_EQ(http_json(server.port, "GET", "/api/health").body["storage"]["read_only"], true);
+  expect_alive_and_in_control(server.port);
+  EXPECT_EQ(WEXITSTATUS(server.stop()), 0) << server.log_text();
+}
+
+TEST(NotADatabase, TheServerExitsNamingTheFile) {
+  const testing::TempDir dir("softarm-fault");
+  const auto db = dir.file("notes.txt");
+  {
+    std::ofstream text(db);
+    text << std::string(8192, 'x');
+  }
+  testing::ChildProcess server({SOFTARM_BIN, "serve", "--listen", "127.0.0.1:0", "--db", db.string(), "--token", testing::kServeToken},
+                               dir.file("serve.log"));
+  const int status = server.wait();
+  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 1) << server.log_text();
+  EXPECT_NE(server.log_text().find("not a database"), std::string::npos) << server.log_text();
+  EXPECT_NE(server.log_text().find(db.string()), std::string::npos) << server.log_text();
 }
 
 }  // namespace

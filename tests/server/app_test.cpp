@@ -105,6 +105,10 @@ TEST(App, TrialWithEachEstimatorIsStoredWithEverySampleAndMetrics) {
   image = cv::imdecode(std::vector<std::uint8_t>(png.begin(), png.end()), cv::IMREAD_COLOR);
   EXPECT_EQ(image.cols, 1200);
   EXPECT_EQ(app.plot_png(1, {{"signals", "nonsense"}}, png).status, 422);
+  // The numbers of the query are whole numbers, nothing else: not read as far as they parse.
+  for (const char* width : {"800px", "8e2", "0x320", "+800", " 800", "800.0", ""})
+    EXPECT_EQ(app.plot_png(1, {{"width", width}}, png).status, 422) << "width=" << width;
+  EXPECT_EQ(app.plot_png(1, {{"compare", "2x"}}, png).status, 422);
   EXPECT_EQ(app.plot_png(99, {}, png).status, 404);
 }
 
@@ -188,6 +192,12 @@ TEST(App, RefusesBadTargetsAndUnstableGainsUnlessForced) {
   EXPECT_EQ(app.config()["gains"]["km"], 1.0);
   EXPECT_EQ(app.get_trial(12345).status, 404);
   EXPECT_EQ(app.stop_trial(12345).status, 404);
+  // The dry run refuses what PUT refuses (it answered 200 for kp = -1).
+  for (const double bad : {-1.0, 0.0, std::nan("")}) {
+    GainsRequest proposed;
+    proposed.gains = {{"kp", bad}};
+    EXPECT_EQ(app.stability_of(proposed).status, 422) << bad;
+  }
 }
 
 TEST(App, TheRbfnnSetSwitchesAtRunTimeAndTrialsRecordIt) {
