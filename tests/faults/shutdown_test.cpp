@@ -58,6 +58,25 @@ TEST_P(Shutdown, EndsTheRunningTrialStoppedWithItsMetricsThenExits) {
   EXPECT_EQ(reopened.recovered_trials(), 0);
 }
 
+// A closed terminal (SIGHUP) or a reader of its output that went away (SIGPIPE) must not end the
+// process that controls the arm: it keeps running the trial, and SIGTERM still stops it cleanly.
+TEST(Signals, HangupAndBrokenPipeDoNotEndTheServer) {
+  const testing::TempDir dir("softarm-fault");
+  testing::ServeProcess server(dir.file("trials.db"), dir.file("serve.log"), {"--preset", "fma-1", "--time-scale", "5"});
+  ASSERT_GT(server.port, 0) << server.log_text();
+  const std::int64_t id = testing::start_trial(server.port);
+  ASSERT_GT(id, 0);
+  for (const int signal : {SIGHUP, SIGPIPE}) {
+    ::kill(server.pid, signal);
+    const std::int64_t before = testing::stored_samples(server.port, id);
+    EXPECT_TRUE(wait_until([&] { return testing::stored_samples(server.port, id) > before + 500; }, 10s))
+        << "signal " << signal << ": " << server.log_text();
+  }
+  EXPECT_EQ(testing::trial_of(server.port, id)["status"], "running");
+  const int status = server.stop();
+  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << server.log_text();
+}
+
 INSTANTIATE_TEST_SUITE_P(Signals, Shutdown, ::testing::Values(SIGTERM, SIGINT),
                          [](const ::testing::TestParamInfo<int>& info) { return info.param == SIGTERM ? "Sigterm" : "Sigint"; });
 
