@@ -84,8 +84,9 @@ TEST(RefusedStart, AFullCommandRingLeavesNoRunningTrial) {
     refused = true;
   }
   ASSERT_TRUE(refused) << "the ring never filled";
-  for (const Json& t : testing::http_json(server.port, "GET", "/api/trials").body["trials"])
-    EXPECT_NE(t["status"], "running") << t.dump();
+  const Json trials = testing::http_json(server.port, "GET", "/api/trials").body["trials"];
+  ASSERT_TRUE(trials.is_array());
+  for (const Json& t : trials) EXPECT_NE(t["status"], "running") << t.dump();
   // Once the loop has taken what was queued, trials start again.
   EXPECT_TRUE(wait_until([&] { return testing::start_trial(server.port) > 0; }, 5s));
 }

@@ -31,7 +31,8 @@ TEST(TwoServers, TheSecondOnTheSameDatabaseExitsNamingTheFileAndTheHolder) {
   testing::ChildProcess second({SOFTARM_BIN, "serve", "--listen", "127.0.0.1:0", "--db", db.string(), "--token",
                                 testing::kServeToken, "--preset", "fma-1"},
                                dir.file("second.log"));
-  const int status = second.wait();
+  const int status = testing::wait_exit(second, 10s);
+  ASSERT_NE(status, -1) << "the second server kept running: " << second.log_text();
   ASSERT_TRUE(WIFEXITED(status)) << second.log_text();
   EXPECT_EQ(WEXITSTATUS(status), 1) << second.log_text();
   const std::string message = second.log_text();

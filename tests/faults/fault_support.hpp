@@ -5,6 +5,7 @@
 
 #include <sys/mount.h>
 #include <sys/statvfs.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <chrono>
@@ -42,6 +43,25 @@ inline bool wait_until(const std::function<bool()>& done, std::chrono::milliseco
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
   }
   return true;
+}
+
+// Waits for the process to exit by itself, for at most `timeout`; its wait status, or -1 if it was
+// still running (it is then killed).
+inline int wait_exit(ChildProcess& process, std::chrono::milliseconds timeout) {
+  const auto deadline = std::chrono::steady_clock::now() + timeout;
+  int status = -1;
+  while (process.pid > 0) {
+    if (::waitpid(process.pid, &status, WNOHANG) == process.pid) {
+      process.pid = -1;
+      return status;
+    }
+    if (std::chrono::steady_clock::now() > deadline) {
+      process.kill_hard();
+      return -1;
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  return status;
 }
 
 // GET /api/trials/{id} (null body if it fails).

@@ -35,7 +35,8 @@ TEST_P(Shutdown, EndsTheRunningTrialStoppedWithItsMetricsThenExits) {
     ASSERT_GT(id, 0);
     ASSERT_TRUE(wait_until([&] { return (before = testing::stored_samples(server.port, id)) > 1000; }, 20s));
     ::kill(server.pid, signal);
-    const int status = server.wait();
+    const int status = testing::wait_exit(server, 20s);
+    ASSERT_NE(status, -1) << "still running 20 s after the signal: " << server.log_text();
     ASSERT_TRUE(WIFEXITED(status)) << server.log_text();
     EXPECT_EQ(WEXITSTATUS(status), 0) << server.log_text();
   }

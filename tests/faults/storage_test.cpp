@@ -169,8 +169,8 @@ TEST(NotADatabase, TheServerExitsNamingTheFile) {
   }
   testing::ChildProcess server({SOFTARM_BIN, "serve", "--listen", "127.0.0.1:0", "--db", db.string(), "--token", testing::kServeToken},
                                dir.file("serve.log"));
-  const int status = server.wait();
-  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 1) << server.log_text();
+  const int status = testing::wait_exit(server, 10s);
+  EXPECT_TRUE(status != -1 && WIFEXITED(status) && WEXITSTATUS(status) == 1) << server.log_text();
   EXPECT_NE(server.log_text().find("not a database"), std::string::npos) << server.log_text();
   EXPECT_NE(server.log_text().find(db.string()), std::string::npos) << server.log_text();
 }
