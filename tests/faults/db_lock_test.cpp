@@ -24,9 +24,8 @@ TEST(TwoServers, TheSecondOnTheSameDatabaseExitsNamingTheFileAndTheHolder) {
   const auto db = dir.file("trials.db");
   testing::ServeProcess first(db, dir.file("first.log"), {"--preset", "fma-1", "--time-scale", "5"});
   ASSERT_GT(first.port, 0) << first.log_text();
-  const std::int64_t id = testing::start_trial(first.port);
-  ASSERT_GT(id, 0);
-  ASSERT_TRUE(wait_until([&] { return testing::stored_samples(first.port, id) > 500; }, 20s));
+  const std::int64_t id = testing::start_logged_trial(first.port, 500);
+  ASSERT_GT(id, 0) << "no trial logging";
 
   testing::ChildProcess second({SOFTARM_BIN, "serve", "--listen", "127.0.0.1:0", "--db", db.string(), "--token",
                                 testing::kServeToken, "--preset", "fma-1"},

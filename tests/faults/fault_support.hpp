@@ -146,4 +146,12 @@ inline std::int64_t start_trial(int port, const std::string& body = R"({"name":"
   return r.status == 201 ? r.body["id"].get<std::int64_t>() : -1;
 }
 
+// Starts a trial and waits until more than `samples` of it are stored; its id, or -1.
+inline std::int64_t start_logged_trial(int port, std::int64_t samples,
+                                       std::chrono::milliseconds timeout = std::chrono::seconds(20)) {
+  const std::int64_t id = start_trial(port);
+  if (id < 0 || !wait_until([&] { return stored_samples(port, id) > samples; }, timeout)) return -1;
+  return id;
+}
+
 }  // namespace softarm::testing

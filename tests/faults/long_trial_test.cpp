@@ -23,12 +23,10 @@ TEST(LongTrial, StopAnswersWithinASecondAndEventsDoNotWaitBehindIt) {
   const testing::TempDir dir("softarm-fault");
   testing::ServeProcess server(dir.file("trials.db"), dir.file("serve.log"), {"--preset", "fma-1", "--time-scale", "50"});
   ASSERT_GT(server.port, 0) << server.log_text();
-  const std::int64_t id = testing::start_trial(server.port);
-  ASSERT_GT(id, 0);
   // 300k stored samples: a pass over them at a trial's end took about 2 s.
   constexpr std::int64_t kSamples = 300000;
-  ASSERT_TRUE(wait_until([&] { return testing::stored_samples(server.port, id) >= kSamples; }, 60s))
-      << testing::trial_of(server.port, id).dump();
+  const std::int64_t id = testing::start_logged_trial(server.port, kSamples, 60s);
+  ASSERT_GT(id, 0) << server.log_text();
 
   testing::WsClient client;
   ASSERT_EQ(client.connect(static_cast<std::uint16_t>(server.port), std::string("/ws?token=") + testing::kServeToken), 101u);
@@ -39,7 +37,8 @@ TEST(LongTrial, StopAnswersWithinASecondAndEventsDoNotWaitBehindIt) {
     const testing::JsonResponse r = testing::http_json(server.port, "POST", "/api/trials/" + std::to_string(id) + "/stop");
     return std::make_pair(r, Clock::now());
   });
-  std::this_thread::sleep_for(20ms);  // the stop is on its way; the e-stop follows it
+  // Once the loop has ended the trial (its bookkeeping follows), an e-stop.
+  ASSERT_TRUE(wait_until([&] { return testing::http_json(server.port, "GET", "/api/state").body["trial_id"].is_null(); }, 5s));
   const auto estop_sent = Clock::now();
   EXPECT_EQ(testing::http_json(server.port, "POST", "/api/estop").status, 200);
   std::optional<Json> estop_event;

@@ -41,9 +41,8 @@ TEST(DiskFull, BelowTheMarginTheTrialEndsFailedAndTrialsAreRefusedUntilThereIsRo
   const auto db = dir.path() / "disk" / "trials.db";
   testing::ServeProcess server(db, dir.file("serve.log"), {"--preset", "fma-1", "--time-scale", "5", "--min-free-mb", "8"});
   ASSERT_GT(server.port, 0) << server.log_text();
-  const std::int64_t id = testing::start_trial(server.port);
-  ASSERT_GT(id, 0);
-  ASSERT_TRUE(wait_until([&] { return testing::stored_samples(server.port, id) > 1000; }, 20s));
+  const std::int64_t id = testing::start_logged_trial(server.port, 1000);
+  ASSERT_GT(id, 0) << "no trial logging";
 
   // Another program fills the disk to 4 MiB free: below the 8 MiB margin, not yet full.
   testing::fill_disk(dir.path() / "disk" / "filler", 4u << 20);
@@ -85,9 +84,8 @@ TEST(DiskFull, AFullDiskFailsTheTrialAndItsEndIsStoredOnceThereIsRoom) {
   // No margin: the disk really fills under the writer.
   testing::ServeProcess server(db, dir.file("serve.log"), {"--preset", "fma-1", "--time-scale", "5", "--min-free-mb", "0"});
   ASSERT_GT(server.port, 0) << server.log_text();
-  const std::int64_t id = testing::start_trial(server.port);
-  ASSERT_GT(id, 0);
-  ASSERT_TRUE(wait_until([&] { return testing::stored_samples(server.port, id) > 1000; }, 20s));
+  const std::int64_t id = testing::start_logged_trial(server.port, 1000);
+  ASSERT_GT(id, 0) << "no trial logging";
   testing::fill_disk(dir.path() / "disk" / "filler", 0);
   ASSERT_TRUE(wait_until([&] { return testing::trial_of(server.port, id)["status"] == "failed"; }, 15s))
       << testing::trial_of(server.port, id).dump() << server.log_text();
@@ -116,9 +114,8 @@ TEST(UnwritableDisk, AnImmutableLogFailsTheTrialAndTheServerStaysUp) {
   const auto db = dir.file("trials.db");
   testing::ServeProcess server(db, dir.file("serve.log"), {"--preset", "fma-1", "--time-scale", "5"});
   ASSERT_GT(server.port, 0) << server.log_text();
-  const std::int64_t id = testing::start_trial(server.port);
-  ASSERT_GT(id, 0);
-  ASSERT_TRUE(wait_until([&] { return testing::stored_samples(server.port, id) > 1000; }, 20s));
+  const std::int64_t id = testing::start_logged_trial(server.port, 1000);
+  ASSERT_GT(id, 0) << "no trial logging";
   testing::Immutable frozen({db, db.string() + "-wal"});
   if (!frozen.applied()) GTEST_SKIP() << "chattr +i needs root and a file system that has it";
   ASSERT_TRUE(wait_until([&] { return testing::trial_of(server.port, id)["status"] == "failed"; }, 15s))
