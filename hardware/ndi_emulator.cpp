@@ -40,6 +40,17 @@ unsigned speed_to_baud(speed_t speed) noexcept {
   }
 }
 
+speed_t speed_of(unsigned baud) noexcept {
+  for (const speed_t speed : {B9600, B19200, B38400, B57600, B115200, B230400, B460800, B921600})
+    if (speed_to_baud(speed) == baud) return speed;
+  return B0;
+}
+
+// What a receiver set to another rate makes of a reply: as many bytes, none of them '\r'.
+void garble(std::string& wire) noexcept {
+  for (char& c : wire) c = static_cast<char>(static_cast<unsigned char>(c) | 0x80u);
+}
+
 ToolPose default_pose(int tool) {
   ToolPose pose;
   pose.status = ToolStatus::kOk;
@@ -54,7 +65,7 @@ NdiEmulator::NdiEmulator(NdiEmulatorConfig config, NdiPoseSource poses)
   if (config_.tools < 0 || config_.stale_handles < 0 ||
       config_.tools + config_.stale_handles > ndi::kMaxHandles || config_.first_handle < 1 ||
       config_.first_handle + config_.tools + config_.stale_handles > 0x100 ||
-      !(config_.frame_rate_hz > 0.0)) {
+      !(config_.frame_rate_hz > 0.0) || speed_of(config_.initial_baud) == B0 || config_.reset_time.count() < 0) {
     throw std::invalid_argument("NDI emulator: bad configuration");
   }
   missing_.assign(static_cast<std::size_t>(config_.tools), false);
@@ -95,6 +106,7 @@ NdiEmulator::NdiEmulator(NdiEmulatorConfig config, NdiPoseSource poses)
     throw_errno("pipe2");
   }
 
+  baud_ = config_.initial_baud;
   if (config_.start_tracking) {
     allocate_ports();
     for (Port& p : ports_) p.initialised = p.enabled = p.tool >= 0;
@@ -167,6 +179,13 @@ void NdiEmulator::clear_faults() {
   reply_delay_ = std::chrono::milliseconds(0);
   std::fill(missing_.begin(), missing_.end(), false);
   std::fill(out_of_volume_.begin(), out_of_volume_.end(), false);
+}
+
+void NdiEmulator::power_cycle() {
+  std::lock_guard lock(state_mutex_);
+  initialised_ = tracking_ = false;
+  ports_.clear();
+  baud_ = ndi::kResetBaud;
 }
 
 void NdiEmulator::hang_up() {
@@ -256,6 +275,15 @@ void NdiEmulator::run() noexcept {
     if (fds[1].revents & POLLIN) {
       const ssize_t got = ::read(master_fd_, buf, sizeof buf);
       if (got <= 0) continue;
+      {
+        // Sent at another rate: framing errors, and the command they were part of is lost.
+        std::lock_guard lock(state_mutex_);
+        if (line_baud() != baud_) {
+          stats_.framing_errors += static_cast<std::uint64_t>(got);
+          input_.clear();
+          continue;
+        }
+      }
       input_.append(buf, static_cast<std::size_t>(got));
       for (std::size_t cr; (cr = input_.find('\r')) != std::string::npos;) {
         const std::string line = input_.substr(0, cr);
@@ -306,6 +334,7 @@ void NdiEmulator::serve(std::string_view line) {
   std::string payload;
   unsigned new_baud = 0;
   bool want_tx = false;
+  bool reset = false;
   std::chrono::milliseconds delay{0};
   {
     std::lock_guard lock(state_mutex_);
@@ -325,6 +354,8 @@ void NdiEmulator::serve(std::string_view line) {
     } else {
       payload = answer(cmd, new_baud);
       want_tx = payload.empty();
+      reset = cmd.name == "RESET";
+      if (reset) delay += config_.reset_time;
     }
   }
   // Outside the lock: the pose source may take its time (or read other state of the caller's).
@@ -332,6 +363,10 @@ void NdiEmulator::serve(std::string_view line) {
   if (delay.count() > 0) {
     std::unique_lock lock(state_mutex_);
     if (sleep_cv_.wait_for(lock, delay, [this] { return stop_ || hang_up_requested_; })) return;
+  }
+  if (reset) {
+    std::lock_guard lock(state_mutex_);
+    baud_ = ndi::kResetBaud;
   }
   send(std::move(payload));
   if (new_baud != 0) {
@@ -354,9 +389,9 @@ std::string NdiEmulator::answer(const ndi::Command& cmd, unsigned& new_baud) {
     return "OKAY";
   }
   if (name == "RESET") {
+    // The answer comes reset_time later, at 9600 (serve() switches after the wait).
     initialised_ = tracking_ = false;
     ports_.clear();
-    baud_ = 9600;
     return "RESET";
   }
   if (name == "COMM") {
@@ -488,6 +523,10 @@ void NdiEmulator::send(std::string payload) {
       framed.replace(framed.size() - 5, 4, ndi::hex(ndi::crc16(payload) ^ 0x5A5Au, 4));
     }
     wire += framed;
+    if (line_baud() != baud_) {
+      garble(wire);
+      ++stats_.garbled_replies;
+    }
     ++stats_.replies;
   }
   // The slave's input queue is bounded; a driver that stopped reading loses the reply, as it

@@ -9,9 +9,16 @@
 // runs at frame_rate_hz of the emulator's own clock. Faults can be injected at run time from any
 // thread (thread-safe); each applies from the next command on.
 //
-// A pseudo-terminal has no line rate and no break: COMM only changes the rate the emulator
-// believes in (commands() records the rate the driver had set for each command, read from the
-// terminal's settings), and a serial break never reaches the emulator.
+// Line speed, strictly: a pseudo-terminal moves bytes at any speed, but it carries the termios
+// speed the driver set, which the emulator reads (tcgetattr on the master) for every chunk of
+// bytes it receives and every reply it sends. As on a UART, bytes the driver sent at a rate other
+// than the device's are framing errors: the device drops them and the partial command they
+// belong to (stats().framing_errors); a reply sent while the driver's side is set to another rate
+// arrives as junk bytes without a '\r' (stats().garbled_replies). The device listens at 9600
+// after power-up (or at initial_baud), switches after COMM's OKAY, and comes back to 9600 after
+// RESET (its answer comes reset_time later, at 9600). A serial break never reaches the emulator
+// (a pty cannot carry one). commands() records the commands the device understood, with the
+// rate the driver had set.
 #pragma once
 
 #include <chrono>
@@ -36,6 +43,9 @@ struct NdiEmulatorConfig {
   int stale_handles = 0;          // handles a previous session left for PHSR:01 + PHF (after INIT)
   double frame_rate_hz = 40.0;    // the Aurora's update rate
   bool start_tracking = false;    // as if a previous session ended without TSTOP: (INIT: -> ERROR0C)
+  unsigned initial_baud = 9600;   // the rate it listens at first (115200: left there by a session's COMM)
+  // From RESET to its answer (a real Aurora: seconds); longer than the driver's baud switch delay.
+  std::chrono::milliseconds reset_time{200};
 };
 
 // Tool i's pose at t_s seconds of the emulator's clock. The status is honoured: kMissing is
@@ -51,6 +61,8 @@ struct NdiEmulatorStats {
   std::uint64_t replies = 0;          // replies written
   std::uint64_t unanswered = 0;       // commands dropped by a stall
   std::uint64_t bad_command_crcs = 0; // ERROR04 replies
+  std::uint64_t framing_errors = 0;   // bytes received at a rate other than the device's (dropped)
+  std::uint64_t garbled_replies = 0;  // replies sent while the driver's side was at another rate
   int crc_faults_left = 0;
   int garbage_left = 0;
   int errors_left = 0;
@@ -83,6 +95,9 @@ class NdiEmulator {
   void set_out_of_volume(int tool, bool out);
   void set_reply_delay(std::chrono::milliseconds delay); // every reply this much later
   void clear_faults();                                   // all of the above off
+  // Power off and on: not initialised, not tracking, no ports, listening at 9600 (what the driver
+  // meets after a power glitch or a device that reset itself).
+  void power_cycle();
   // Closes the master side for good: the driver's reads and writes fail (EIO). Returns when done.
   void hang_up();
 

@@ -49,6 +49,7 @@ const char* comm_params(unsigned baud) noexcept {
 }
 
 unsigned baud_of_comm(std::string_view params) noexcept {
+  if (params == kResetCommParams) return kResetBaud;
   for (const unsigned baud : {115200u, 921600u})
     if (params == comm_params(baud)) return baud;
   return 0;

@@ -17,8 +17,13 @@ namespace softarm::hardware::ndi {
 std::string hex(std::uint32_t value, int width);
 // 1 to 8 hex digits of either case; false on anything else.
 bool parse_hex(std::string_view s, std::uint32_t& out) noexcept;
+// The rate a device listens at after power-up, a serial break or RESET, and the COMM parameters
+// that bring it back there (9600 8N1, no handshake): what a session leaves behind at its end.
+inline constexpr unsigned kResetBaud = 9600;
+inline constexpr const char* kResetCommParams = "00000";
 // The COMM parameters of a streaming baud rate, 8N1 without handshake (HARDWARE.md): "50000" for
-// 115200, "60000" for 921600; nullptr for any other rate. baud_of_comm is the inverse (0 if none).
+// 115200, "60000" for 921600; nullptr for any other rate. baud_of_comm is the inverse for those
+// and for kResetCommParams (9600); 0 for anything else.
 const char* comm_params(unsigned baud) noexcept;
 unsigned baud_of_comm(std::string_view params) noexcept;
 

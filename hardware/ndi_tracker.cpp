@@ -11,7 +11,6 @@ namespace {
 
 using std::chrono::milliseconds;
 
-constexpr unsigned kResetBaud = 9600;  // the rate after power-up, a break or RESET
 constexpr int kMaxPinitRounds = 4;     // PHSR:02 + PINIT rounds before giving up
 
 std::string hex2(int value) { return ndi::hex(static_cast<std::uint32_t>(value) & 0xFFu, 2); }
@@ -66,11 +65,18 @@ NdiTracker::NdiTracker(NdiConfig config) : config_(std::move(config)) {
     throw DeviceError("NDI: timeouts must be positive");
   }
   if (config_.max_consecutive_failures < 1) throw DeviceError("NDI: max_consecutive_failures must be >= 1");
+  if (config_.recover_after.count() <= 0 || config_.backoff_min.count() <= 0 ||
+      config_.backoff_max < config_.backoff_min) {
+    throw DeviceError("NDI: recover_after and backoffs must be > 0 and backoff_max >= backoff_min");
+  }
 }
 
 NdiTracker::~NdiTracker() { stop(); }
 
-std::vector<int> NdiTracker::tool_handles() const { return handles_; }
+std::vector<int> NdiTracker::tool_handles() const {
+  std::lock_guard lock(handles_mutex_);
+  return handles_;
+}
 
 bool NdiTracker::latest(TrackerFrame& out) noexcept {
   const TrackerFrame& frame = frames_.read();
@@ -82,14 +88,14 @@ bool NdiTracker::latest(TrackerFrame& out) noexcept {
 // ---------------------------------------------------------------------------------------------
 // Exchanges
 
-NdiTracker::Exchange NdiTracker::read_reply(SteadyClock::time_point deadline) {
+NdiTracker::Exchange NdiTracker::read_reply(SteadyClock::time_point deadline, bool count_timeout) {
   Exchange ex;
   for (;;) {
     const auto left = std::chrono::ceil<milliseconds>(deadline - SteadyClock::now());
     const auto ec = left.count() > 0 ? port_.read_line(line_, left)
                                      : boost::system::error_code(boost::asio::error::timed_out);
     if (ec == boost::asio::error::timed_out) {
-      counters_.timeouts.fetch_add(1, std::memory_order_relaxed);
+      if (count_timeout) counters_.timeouts.fetch_add(1, std::memory_order_relaxed);
       ex.outcome = Outcome::kTimeout;
       return ex;
     }
@@ -129,7 +135,7 @@ NdiTracker::Exchange NdiTracker::read_reply(SteadyClock::time_point deadline) {
   }
 }
 
-NdiTracker::Exchange NdiTracker::attempt(std::string_view wire, milliseconds timeout) {
+NdiTracker::Exchange NdiTracker::attempt(std::string_view wire, milliseconds timeout, bool count_timeout) {
   // Whatever is still queued belongs to an earlier failed exchange (a late reply after a timeout).
   port_.flush_input();
   const auto deadline = SteadyClock::now() + timeout;
@@ -141,7 +147,7 @@ NdiTracker::Exchange NdiTracker::attempt(std::string_view wire, milliseconds tim
       return ex;
     }
   }
-  return read_reply(deadline);
+  return read_reply(deadline, count_timeout);
 }
 
 template <typename Parse>
@@ -206,29 +212,97 @@ NdiTracker::Exchange NdiTracker::init() {
   });
 }
 
-void NdiTracker::reset_device(const std::string& init_answer) {
-  // Both resets bring the device back to 9600 8N1; it says RESET when it is ready again.
-  if (const auto ec = port_.set_baud(kResetBaud)) {
-    throw DeviceError("NDI: setting the line to 9600: " + ec.message());
+NdiTracker::Exchange NdiTracker::break_and_wait() {
+  // A break resets the device from any rate; it says RESET at 9600 when it is ready again.
+  Exchange ex;
+  if (const auto ec = port_.set_baud(ndi::kResetBaud)) {
+    ex.outcome = Outcome::kIoError;
+    ex.detail = "setting the line to 9600: " + ec.message();
+    return ex;
   }
+  port_.flush_input();
+  const auto deadline = SteadyClock::now() + config_.slow_reply_timeout;
+  if (const auto ec = port_.send_break()) {
+    ex.outcome = Outcome::kIoError;
+    ex.detail = "serial break: " + ec.message();
+    return ex;
+  }
+  return read_reply(deadline);
+}
+
+void NdiTracker::reset_device(const std::string& init_answer) {
   Exchange ex;
   const char* how = nullptr;
   if (config_.soft_reset) {
+    // Sent at the rate the device listens at now; it answers at 9600 once it has reset. The line
+    // switches after the same pause as after COMM: a UART must have sent the command first.
     how = "soft RESET";
-    ex = attempt(ndi::frame_plain_command("RESET", ""), config_.slow_reply_timeout);
-  } else {
-    how = "serial break";
     port_.flush_input();
     const auto deadline = SteadyClock::now() + config_.slow_reply_timeout;
-    if (const auto ec = port_.send_break()) {
-      throw DeviceError("NDI: INIT: " + init_answer + "; serial break failed: " + ec.message());
+    if (const auto ec = port_.write_all(ndi::frame_plain_command("RESET", ""), config_.reply_timeout)) {
+      ex.outcome = Outcome::kIoError;
+      ex.detail = "write: " + ec.message();
+    } else if (config_.baud_switch_delay.count() > 0 && !stop_.sleep_for(config_.baud_switch_delay)) {
+      ex.outcome = Outcome::kIoError;
+      ex.detail = "stopped";
+    } else if (const auto baud_ec = port_.set_baud(ndi::kResetBaud)) {
+      ex.outcome = Outcome::kIoError;
+      ex.detail = "setting the line to 9600: " + baud_ec.message();
+    } else {
+      ex = read_reply(deadline);
     }
-    ex = read_reply(deadline);
+  } else {
+    how = "serial break";
+    ex = break_and_wait();
   }
   if (ex.outcome == Outcome::kOk && ex.payload == "RESET") return;
   const std::string got = ex.outcome == Outcome::kOk ? "replied " + quoted(ex.payload) + ", not RESET"
                                                      : describe(ex, config_.slow_reply_timeout);
   throw DeviceError("NDI: INIT: " + init_answer + "; reset by " + how + ": " + got);
+}
+
+void NdiTracker::initialise_here() {
+  // INIT: answers at once in setup mode; a device still tracking (a session that ended without
+  // TSTOP:) refuses it: reset it and try once more.
+  if (const Exchange first = init(); first.outcome != Outcome::kOk) {
+    reset_device(describe(first, config_.slow_reply_timeout));
+    if (const Exchange second = init(); second.outcome != Outcome::kOk) {
+      fail_step("INIT: (after the reset)", second, config_.slow_reply_timeout);
+    }
+  }
+}
+
+void NdiTracker::find_device() {
+  // Where the previous session left it: at the streaming rate (a crash, or a stop that sent only
+  // TSTOP:) or at 9600 (power-up, a reset, a clean stop with COMM:00000). Whatever answers VER at
+  // a rate, even with an error, listens there; bytes at another rate are noise to its UART.
+  const std::string probe = ndi::frame_command(kProbeCommand);
+  const unsigned rates[] = {config_.baud, ndi::kResetBaud};
+  std::string tried;
+  for (const unsigned rate : rates) {
+    if (rate == ndi::kResetBaud && !config_.soft_reset) {
+      const Exchange reset = break_and_wait();
+      if (reset.outcome == Outcome::kOk && reset.payload == "RESET") {
+        initialise_here();
+        return;
+      }
+      tried += "; serial break: " + (reset.outcome == Outcome::kOk ? "replied " + quoted(reset.payload)
+                                                                    : describe(reset, config_.slow_reply_timeout));
+    }
+    if (const auto ec = port_.set_baud(rate)) {
+      throw DeviceError("NDI: setting the line to " + std::to_string(rate) + ": " + ec.message());
+    }
+    // Silence here is an answer (not at this rate), not a device timing out.
+    const Exchange answer = attempt(probe, config_.reply_timeout, false);
+    if (answer.outcome == Outcome::kOk || answer.outcome == Outcome::kDeviceError) {
+      initialise_here();
+      return;
+    }
+    if (answer.outcome == Outcome::kIoError) fail_step(kProbeCommand, answer, config_.reply_timeout);
+    tried += (tried.empty() ? "" : "; ") + std::string("at ") + std::to_string(rate) + " baud: " +
+             describe(answer, config_.reply_timeout);
+  }
+  throw DeviceError("NDI: " + std::string(kProbeCommand) + ": no answer at any rate (" + tried + ")");
 }
 
 ndi::PortHandleList NdiTracker::phsr(int which) {
@@ -240,19 +314,12 @@ ndi::PortHandleList NdiTracker::phsr(int which) {
   return list;
 }
 
-void NdiTracker::startup() {
-  if (const auto ec = port_.open(config_.device, kResetBaud)) {
+void NdiTracker::bring_up() {
+  port_.close();  // a line that hung up (a USB adapter unplugged) comes back only reopened
+  if (const auto ec = port_.open(config_.device, config_.baud)) {
     throw DeviceError("NDI: open " + config_.device + ": " + ec.message());
   }
-
-  // INIT: answers at once when the device already listens at 9600; otherwise (a device still at
-  // a previous session's rate, or still tracking) reset it and try once more.
-  if (const Exchange first = init(); first.outcome != Outcome::kOk) {
-    reset_device(describe(first, config_.slow_reply_timeout));
-    if (const Exchange second = init(); second.outcome != Outcome::kOk) {
-      fail_step("INIT: (after the reset)", second, config_.slow_reply_timeout);
-    }
-  }
+  find_device();
 
   // COMM: the OKAY comes at the old rate, then the device switches.
   const std::string comm = std::string("COMM:") + ndi::comm_params(config_.baud);
@@ -292,14 +359,16 @@ void NdiTracker::startup() {
   const ndi::PortHandleList now_enabled = phsr(4);
   for (int i = 0; i < now_enabled.count; ++i) enabled.push_back(now_enabled.entries[i].handle);
 
-  if (!config_.port_handles.empty()) {
-    for (const int h : config_.port_handles) {
+  // A re-initialisation keeps the tools where start() found them: tool order is FMA order.
+  std::vector<int> bound = tool_handles();
+  if (bound.empty()) bound = config_.port_handles;
+  if (!bound.empty()) {
+    for (const int h : bound) {
       if (std::find(enabled.begin(), enabled.end(), h) == enabled.end()) {
         throw DeviceError("NDI: port handle " + hex2(h) + " is not among the enabled handles (" +
                           handle_list(enabled) + ")");
       }
     }
-    handles_ = config_.port_handles;
   } else {
     const std::size_t want = config_.tools > 0
                                  ? static_cast<std::size_t>(config_.tools)
@@ -309,26 +378,34 @@ void NdiTracker::startup() {
       throw DeviceError("NDI: " + std::to_string(want) + " tools configured, " +
                         std::to_string(enabled.size()) + " enabled (" + handle_list(enabled) + ")");
     }
-    handles_.assign(enabled.begin(), enabled.begin() + static_cast<std::ptrdiff_t>(want));
+    bound.assign(enabled.begin(), enabled.begin() + static_cast<std::ptrdiff_t>(want));
+  }
+  {
+    std::lock_guard lock(handles_mutex_);
+    handles_ = std::move(bound);
   }
 
   expect_okay("TSTART:", config_.slow_reply_timeout);
+  last_system_status_ = 0;
 }
 
 void NdiTracker::start() {
   if (thread_.joinable()) throw DeviceError("NDI: start() while running; stop() first");
   set_health(DeviceHealth::kStopped);
-  handles_.clear();
+  {
+    std::lock_guard lock(handles_mutex_);
+    handles_.clear();
+  }
+  port_.clear_interrupt();
+  stop_.reset();
   try {
-    startup();
+    bring_up();
   } catch (const DeviceError& e) {
     set_error(e.what());
     port_.close();
     throw;
   }
   set_error("");
-  last_system_status_ = 0;
-  stop_.reset();
   set_health(DeviceHealth::kOk);
   thread_ = std::thread([this] { run(); });
 }
@@ -338,11 +415,17 @@ void NdiTracker::start() {
 
 void NdiTracker::stop() noexcept {
   stop_.request();
+  port_.interrupt();  // a re-initialisation in progress gives up its waits at once
   if (thread_.joinable()) thread_.join();
+  port_.clear_interrupt();
   try {
     if (port_.is_open()) {
-      // Best effort, one attempt: leave the device in setup mode for the next session.
+      // Best effort, one attempt each: setup mode, and 9600, where the next session (and a
+      // power-up) looks first.
       (void)attempt(ndi::frame_command("TSTOP:"), config_.reply_timeout);
+      if (port_.baud() != ndi::kResetBaud) {
+        (void)attempt(ndi::frame_command(std::string("COMM:") + ndi::kResetCommParams), config_.reply_timeout);
+      }
       port_.close();
     }
   } catch (...) {
@@ -351,10 +434,28 @@ void NdiTracker::stop() noexcept {
   set_health(DeviceHealth::kStopped);
 }
 
+bool NdiTracker::recover() {
+  auto backoff = config_.backoff_min;
+  for (;;) {
+    try {
+      bring_up();
+      counters_.reconnects.fetch_add(1, std::memory_order_relaxed);
+      return true;
+    } catch (const DeviceError& e) {
+      if (stop_.requested()) return false;
+      set_error(std::string(e.what()) + " (re-initialising the device; next try in " +
+                std::to_string(backoff.count()) + " ms)");
+    }
+    if (!stop_.sleep_for(backoff)) return false;
+    backoff = std::min(backoff * 2, config_.backoff_max);
+  }
+}
+
 void NdiTracker::run() noexcept {
   const auto period = std::chrono::duration_cast<SteadyClock::duration>(
       std::chrono::duration<double>(1.0 / config_.poll_rate_hz));
   auto next = SteadyClock::now();
+  auto last_good = next;
   int failures = 0;
   try {
     for (;;) {
@@ -364,14 +465,22 @@ void NdiTracker::run() noexcept {
       if (const auto now = SteadyClock::now(); next < now) next = now;
       if (poll_once()) {
         failures = 0;
+        last_good = SteadyClock::now();
         set_health(DeviceHealth::kOk);
-      } else if (++failures >= config_.max_consecutive_failures) {
-        set_health(DeviceHealth::kFailed);
-        set_error(last_error() + " (" + std::to_string(failures) + " failed polls in a row: gave up)");
-        return;
-      } else {
-        set_health(DeviceHealth::kRecovering);
+        continue;
       }
+      if (stop_.requested()) return;
+      set_health(DeviceHealth::kRecovering);
+      ++failures;
+      if (failures < config_.max_consecutive_failures && SteadyClock::now() - last_good < config_.recover_after) {
+        continue;  // a passing fault: the retries and the next polls may see it go
+      }
+      // A reset device, one that power-cycled (back at 9600), one that left tracking, a line
+      // that hung up: polling cannot bring any of them back.
+      set_error(last_error() + " (" + std::to_string(failures) + " failed polls in a row: re-initialising the device)");
+      if (!recover()) return;
+      failures = 0;
+      last_good = next = SteadyClock::now();
     }
   } catch (...) {  // allocation failure while building a message
     set_health(DeviceHealth::kFailed);

@@ -1,29 +1,42 @@
 // The NDI Combined API tracker (Aurora; also Polaris) over a serial line (SPEC §8), after
 // HARDWARE.md "NDI Combined API over serial".
 //
-// start(): open at 9600 8N1; INIT: (if it fails: serial break or soft RESET, wait for RESET, INIT:
-// again); COMM to the streaming rate (OKAY at the old rate, then switch); free stale port handles
-// (PHSR:01 + PHF); PINIT until PHSR:02 lists none; PENA:hhD (dynamic) every PHSR:03 handle; bind
-// the tools to the handles PHSR:04 lists as enabled; TSTART:. Then the I/O thread polls TX:0001
-// at poll_rate_hz and publishes each reply as a TrackerFrame through a triple buffer, so latest()
-// never waits.
+// start(): open the line and find the device at the rate the previous session left it: VER:4 at
+// the configured streaming rate (a crash, or a stop that sent only TSTOP:), then at 9600 (power-
+// up, a reset, a clean stop), with a serial break in between unless soft_reset (the break resets
+// the device from any rate; it answers RESET at 9600). Any answer to VER, an ERRORxx included,
+// means the device listens at that rate. There INIT: (if it fails, a device still tracking: soft
+// RESET at that rate or a serial break, its RESET at 9600, INIT: again); COMM to the streaming
+// rate (OKAY at the old rate, then switch); free stale port handles (PHSR:01 + PHF); PINIT until
+// PHSR:02 lists none; PENA:hhD (dynamic) every PHSR:03 handle; bind the tools to the handles
+// PHSR:04 lists as enabled; TSTART:. Then the I/O thread polls TX:0001 at poll_rate_hz and
+// publishes each reply as a TrackerFrame through a triple buffer, so latest() never waits.
 //
 // Faults while streaming: a CRC error or a timeout is retried once; if the retry fails too the
 // poll counts as failed and health() becomes kRecovering (polling goes on); a good reply brings
-// kOk back; max_consecutive_failures failed polls in a row give kFailed (the thread stops polling
-// until stop() + start()). ERRORxx replies count as device errors and failed polls (no retry: the
-// device understood the command). Bytes in front of a reply, or lines of bytes no reply can hold,
-// are skipped and counted. A MISSING tool or one out of the volume keeps the frame: that tool's
+// kOk back. ERRORxx replies count as device errors and failed polls (no retry: the device
+// understood the command). Bytes in front of a reply, or lines of bytes no reply can hold, are
+// skipped and counted. A MISSING tool or one out of the volume keeps the frame: that tool's
 // ToolStatus says so.
 //
-// The driver does not reopen a line that hung up (a USB adapter unplugged): the polls fail until
-// kFailed.
+// Recovery: after max_consecutive_failures failed polls in a row, or recover_after without a good
+// one, whichever comes first, polling cannot help (a device that reset or power-cycled and
+// listens at 9600, one that left tracking, a line that hung up): the I/O thread re-initialises
+// the device as start() does, from reopening the line (a USB adapter unplugged and back) to
+// TSTART:, the tools bound to the handles start() found. If that fails it tries again after a
+// backoff doubling from backoff_min to backoff_max, for as long as it runs; health stays
+// kRecovering meanwhile and `reconnects` counts the re-initialisations that worked. It never
+// gives up: kFailed only if the I/O thread itself dies (out of memory).
+//
+// stop(): TSTOP:, then COMM:00000, so the device waits at 9600 for the next session; a
+// re-initialisation in progress is cut short (stop() never sits out its timeouts).
 #pragma once
 
 #include <atomic>
 #include <chrono>
 #include <cstddef>
 #include <cstdint>
+#include <mutex>
 #include <string>
 #include <string_view>
 #include <thread>
@@ -45,12 +58,17 @@ struct NdiConfig {
   int tools = 0;                      // with empty port_handles: how many (0: all, at most kMaxTools)
   std::chrono::milliseconds reply_timeout{500};        // every command but the slow ones
   std::chrono::milliseconds slow_reply_timeout{3000};  // INIT:, RESET, TSTART: (GUESS: seconds on a real device)
-  std::chrono::milliseconds baud_switch_delay{100};    // after COMM's OKAY, before the switch (GUESS)
+  std::chrono::milliseconds baud_switch_delay{100};    // after COMM's OKAY or a soft RESET, before the switch (GUESS)
   double poll_rate_hz = 40.0;         // the Aurora's update rate
   // If INIT: fails: true sends a soft "RESET " at 9600 (works on a pseudo-terminal and on a device
   // that listens at 9600); false sends a serial break (the hardware reset; a no-op on a pty).
   bool soft_reset = false;
-  int max_consecutive_failures = 20;  // failed polls in a row before kFailed (0.5 s at 40 Hz)
+  // Re-initialise the device after this many failed polls in a row (0.5 s at 40 Hz of fast
+  // failures) or after recover_after without a good poll (timeouts), whichever comes first.
+  int max_consecutive_failures = 20;
+  std::chrono::milliseconds recover_after{1000};
+  std::chrono::milliseconds backoff_min{50};    // after a failed re-initialisation, doubled per failure
+  std::chrono::milliseconds backoff_max{2000};
 };
 
 class NdiTracker final : public Tracker {
@@ -67,7 +85,7 @@ class NdiTracker final : public Tracker {
   bool latest(TrackerFrame& out) noexcept override;
   std::string name() const override { return "ndi"; }
 
-  // Not real-time: the handles the tools were bound to at start() (tool order).
+  // Not real-time, any thread: the handles the tools were bound to at start() (tool order).
   std::vector<int> tool_handles() const;
 
  private:
@@ -88,15 +106,20 @@ class NdiTracker final : public Tracker {
   // what happened.
   template <typename Parse>
   Exchange request(std::string_view command, std::chrono::milliseconds timeout, Parse&& parse);
-  // One attempt: flush input, send `wire`, read the reply.
-  Exchange attempt(std::string_view wire, std::chrono::milliseconds timeout);
+  // One attempt: flush input, send `wire`, read the reply. count_timeout: a silence counts in
+  // counters().timeouts (not where silence is one of the expected answers).
+  Exchange attempt(std::string_view wire, std::chrono::milliseconds timeout, bool count_timeout = true);
   // Lines until one carries a valid CRC (skipping lines of garbage) or the deadline.
-  Exchange read_reply(SteadyClock::time_point deadline);
+  Exchange read_reply(SteadyClock::time_point deadline, bool count_timeout = true);
 
-  // Start-up steps; each throws DeviceError naming the step and the device's answer.
-  void startup();
+  // Start-up steps (start() and every re-initialisation); each throws DeviceError naming the
+  // step and the device's answer.
+  void bring_up();
+  void find_device();        // ends with the device initialised, the line at the rate it answered
+  void initialise_here();    // INIT: at the line's rate, with a reset if it fails
   void expect_okay(std::string_view command, std::chrono::milliseconds timeout);
   Exchange init();
+  Exchange break_and_wait();  // serial break, then the RESET reply at 9600
   void reset_device(const std::string& init_answer);
   ndi::PortHandleList phsr(int which);
   // The device's answer in words, e.g. "replied ERROR0C (invalid in current mode)".
@@ -105,12 +128,17 @@ class NdiTracker final : public Tracker {
                                      std::chrono::milliseconds timeout);
 
   void run() noexcept;
+  bool recover();  // bring_up() with backoff until it works; false if stop() came first
   bool poll_once();
   void publish(const ndi::TxReply& reply, SteadyClock::time_point received) noexcept;
 
   NdiConfig config_;
   SerialPort port_;
-  std::vector<int> handles_;  // tool i -> port handle
+  // Asked at every rate: any answer, an error included, says the device listens there.
+  static constexpr const char* kProbeCommand = "VER:4";
+
+  std::vector<int> handles_;  // tool i -> port handle; written under handles_mutex_ (read by tool_handles())
+  mutable std::mutex handles_mutex_;
 
   std::thread thread_;
   StopSignal stop_;

@@ -1,11 +1,13 @@
 #include "hardware/serial_port.hpp"
 
 #include <poll.h>
+#include <sys/eventfd.h>
 #include <termios.h>
 #include <unistd.h>
 
 #include <boost/asio/error.hpp>
 #include <cerrno>
+#include <cstdint>
 
 namespace softarm::hardware {
 namespace {
@@ -17,9 +19,24 @@ error_code errno_code() { return {errno, boost::system::system_category()}; }
 
 }  // namespace
 
-SerialPort::SerialPort() : port_(io_) {}
+SerialPort::SerialPort() : port_(io_), interrupt_fd_(::eventfd(0, EFD_CLOEXEC | EFD_NONBLOCK)) {}
 
-SerialPort::~SerialPort() { close(); }
+SerialPort::~SerialPort() {
+  close();
+  if (interrupt_fd_ >= 0) ::close(interrupt_fd_);
+}
+
+void SerialPort::interrupt() noexcept {
+  interrupted_.store(true, std::memory_order_release);
+  const std::uint64_t one = 1;
+  [[maybe_unused]] const auto n = ::write(interrupt_fd_, &one, sizeof one);
+}
+
+void SerialPort::clear_interrupt() noexcept {
+  std::uint64_t count = 0;
+  [[maybe_unused]] const auto n = ::read(interrupt_fd_, &count, sizeof count);
+  interrupted_.store(false, std::memory_order_release);
+}
 
 error_code SerialPort::open(const std::string& path, unsigned baud) {
   close();
@@ -56,15 +73,18 @@ error_code SerialPort::set_baud(unsigned baud) {
 
 error_code SerialPort::wait(short events, Clock::time_point deadline) {
   for (;;) {
+    if (interrupted_.load(std::memory_order_acquire)) return boost::asio::error::operation_aborted;
     const auto left = std::chrono::ceil<std::chrono::milliseconds>(deadline - Clock::now());
     if (left.count() <= 0) return boost::asio::error::timed_out;
-    pollfd fd{port_.native_handle(), events, 0};
-    const int n = ::poll(&fd, 1, static_cast<int>(left.count()));
+    pollfd fds[2] = {{port_.native_handle(), events, 0}, {interrupt_fd_, POLLIN, 0}};
+    const int n = ::poll(fds, interrupt_fd_ >= 0 ? 2 : 1, static_cast<int>(left.count()));
     if (n < 0) {
       if (errno == EINTR) continue;
       return errno_code();
     }
     if (n == 0) continue;  // the loop re-checks the deadline
+    if (fds[1].revents & POLLIN) continue;  // the flag above says why
+    const pollfd& fd = fds[0];
     if (fd.revents & POLLNVAL) return boost::asio::error::bad_descriptor;
     // POLLHUP / POLLERR: the read or write that follows reports the error itself.
     return {};

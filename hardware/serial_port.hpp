@@ -1,13 +1,15 @@
 // A small serial line on Boost.Asio's serial_port: 8N1, no flow control, line reads that end at
 // '\r' (the NDI Combined API's terminator) with a timeout. Blocking calls for one I/O thread;
 // every wait is bounded (poll(2) on the native handle), so a silent or hung-up device never
-// blocks the caller past its deadline. Not thread-safe; not real-time.
+// blocks the caller past its deadline, and interrupt() (the one call any thread may make) ends
+// a wait at once. Otherwise not thread-safe; not real-time.
 #pragma once
 
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/serial_port.hpp>
 #include <boost/system/error_code.hpp>
 
+#include <atomic>
 #include <chrono>
 #include <cstddef>
 #include <string>
@@ -48,6 +50,11 @@ class SerialPort {
   // no-op that succeeds.
   [[nodiscard]] boost::system::error_code send_break();
 
+  // Thread-safe: the current wait and every later one fail at once with operation_aborted, until
+  // clear_interrupt() (so an owner's stop() need not sit out a device's timeouts).
+  void interrupt() noexcept;
+  void clear_interrupt() noexcept;
+
  private:
   // Waits until the descriptor is readable (POLLIN) or writable (POLLOUT), or the deadline.
   boost::system::error_code wait(short events, std::chrono::steady_clock::time_point deadline);
@@ -56,6 +63,8 @@ class SerialPort {
   boost::asio::serial_port port_;
   std::string pending_;  // received bytes not yet returned as a line
   unsigned baud_ = 0;
+  int interrupt_fd_ = -1;  // eventfd: readable while interrupted
+  std::atomic<bool> interrupted_{false};
 };
 
 }  // namespace softarm::hardware

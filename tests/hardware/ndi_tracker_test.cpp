@@ -8,6 +8,7 @@
 
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <functional>
 #include <memory>
 #include <string>
@@ -32,7 +33,7 @@ NdiConfig config_for(const NdiEmulator& emulator) {
   config.device = emulator.device_path();
   config.reply_timeout = 200ms;
   config.slow_reply_timeout = 400ms;
-  config.baud_switch_delay = 5ms;
+  config.baud_switch_delay = 20ms;  // the emulator reads a command within it on a loaded machine
   config.soft_reset = true;  // a pseudo-terminal carries no break
   return config;
 }
@@ -88,6 +89,42 @@ TEST(NdiEmulator, AnswersBothCommandFormsAndChecksCrcs) {
   EXPECT_EQ(log[3].baud, 9600u);
 }
 
+// The emulator keeps to its line speed as a UART does (item 11: it used to answer at any rate,
+// which hid a driver that looked for the device at 9600 only).
+TEST(NdiEmulator, UnderstandsOnlyItsOwnLineSpeed) {
+  NdiEmulator emulator;  // at 9600 after power-up
+  SerialPort port;
+  ASSERT_FALSE(port.open(emulator.device_path(), 115200));
+  std::string line;
+  const auto ask = [&](std::string_view wire, std::chrono::milliseconds timeout = 300ms) {
+    port.flush_input();
+    EXPECT_FALSE(port.write_all(wire, 200ms));
+    if (port.read_line(line, timeout)) return std::string("(no reply)");
+    ndi::Reply reply;
+    EXPECT_EQ(ndi::check_reply(line, reply), ndi::ParseError::kNone) << line;
+    return std::string(reply.payload);
+  };
+  EXPECT_EQ(ask(ndi::frame_command("INIT:")), "(no reply)");
+  EXPECT_GT(emulator.stats().framing_errors, 0u);
+  EXPECT_TRUE(emulator.commands().empty()) << "bytes at the wrong rate are no command";
+
+  ASSERT_FALSE(port.set_baud(9600));
+  EXPECT_EQ(ask(ndi::frame_command("INIT:")), "OKAY");
+  EXPECT_EQ(ask(ndi::frame_command("COMM:50000")), "OKAY");  // at the old rate
+  EXPECT_EQ(emulator.baud(), 115200u);
+  EXPECT_EQ(ask(ndi::frame_command("PHSR:00")), "(no reply)");  // still at 9600 on this side
+  ASSERT_FALSE(port.set_baud(115200));
+  EXPECT_EQ(ask(ndi::frame_command("PHSR:00")), "020A0010B001");
+
+  // RESET answers at 9600: a side still at 115200 gets junk without a '\r'.
+  EXPECT_EQ(ask("RESET \r", 500ms), "(no reply)");
+  EXPECT_EQ(emulator.stats().garbled_replies, 1u);
+  EXPECT_EQ(emulator.baud(), 9600u);
+  ASSERT_FALSE(port.set_baud(9600));
+  EXPECT_EQ(ask(ndi::frame_command("COMM:00000")), "OKAY");  // 9600 already: no change
+  EXPECT_EQ(emulator.baud(), 9600u);
+}
+
 TEST(NdiEmulator, SerialReadTimesOutOnSilence) {
   NdiEmulator emulator;
   SerialPort port;
@@ -122,19 +159,24 @@ TEST(NdiTracker, StartupSequenceSwitchesBaudAndStartsTracking) {
   EXPECT_FALSE(emulator.tracking());
 
   const auto log = emulator.commands();
-  const std::vector<std::string> expected = {"INIT:",    "COMM:50000", "PHSR:01",  "PHF:0C",
-                                             "PHSR:02",  "PINIT:0A",   "PINIT:0B", "PHSR:02",
-                                             "PHSR:03",  "PENA:0AD",   "PENA:0BD", "PHSR:04",
-                                             "TSTART:",  "TX:0001"};
-  ASSERT_GE(log.size(), expected.size() + 1);
+  // The VER:4 at 115200 (where a crashed session would have left the device) reached a device
+  // at 9600 as framing errors: not understood, not answered, not logged.
+  EXPECT_GT(emulator.stats().framing_errors, 0u);
+  const std::vector<std::string> expected = {"VER:4",   "INIT:",    "COMM:50000", "PHSR:01",  "PHF:0C",
+                                             "PHSR:02", "PINIT:0A", "PINIT:0B",   "PHSR:02",  "PHSR:03",
+                                             "PENA:0AD", "PENA:0BD", "PHSR:04",   "TSTART:",  "TX:0001"};
+  ASSERT_GE(log.size(), expected.size() + 2);
   const auto all = texts(log);
   EXPECT_EQ(std::vector<std::string>(all.begin(), all.begin() + static_cast<long>(expected.size())), expected);
-  // INIT and COMM at the power-up rate, everything after COMM's OKAY at the new one.
-  EXPECT_EQ(log[0].baud, 9600u);
-  EXPECT_EQ(log[1].baud, 9600u);
-  for (std::size_t i = 2; i < log.size(); ++i) EXPECT_EQ(log[i].baud, 115200u) << log[i].text;
-  EXPECT_EQ(all.back(), "TSTOP:");
-  for (std::size_t i = expected.size(); i + 1 < all.size(); ++i) EXPECT_EQ(all[i], "TX:0001");
+  // VER, INIT and COMM at the power-up rate, everything after COMM's OKAY at the new one.
+  for (std::size_t i = 0; i < 3; ++i) EXPECT_EQ(log[i].baud, 9600u) << log[i].text;
+  for (std::size_t i = 3; i < log.size(); ++i) EXPECT_EQ(log[i].baud, 115200u) << log[i].text;
+  // The end: setup mode, and back at 9600 for whoever comes next.
+  EXPECT_EQ(all[all.size() - 2], "TSTOP:");
+  EXPECT_EQ(all.back(), "COMM:00000");
+  EXPECT_EQ(emulator.baud(), 9600u);
+  for (std::size_t i = expected.size(); i + 2 < all.size(); ++i) EXPECT_EQ(all[i], "TX:0001");
+  EXPECT_EQ(tracker.counters().timeouts.load(), 0u) << "silence at the wrong rate is no device timeout";
 }
 
 TEST(NdiTracker, FastRateSendsComm6) {
@@ -144,12 +186,13 @@ TEST(NdiTracker, FastRateSendsComm6) {
   NdiTracker tracker(config);
   tracker.start();
   ASSERT_TRUE(emulator.wait_for_command("TX:0001", 1s));
+  EXPECT_EQ(emulator.baud(), 921600u);
   tracker.stop();
   const auto log = emulator.commands();
-  ASSERT_GE(log.size(), 3u);
-  EXPECT_EQ(log[1].text, "COMM:60000");
-  EXPECT_EQ(log[2].baud, 921600u);
-  EXPECT_EQ(emulator.baud(), 921600u);
+  ASSERT_GE(log.size(), 4u);
+  EXPECT_EQ(log[2].text, "COMM:60000");
+  EXPECT_EQ(log[3].baud, 921600u);
+  EXPECT_EQ(emulator.baud(), 9600u);  // COMM:00000 at the end
 }
 
 TEST(NdiTracker, ConfigurationIsChecked) {
@@ -222,12 +265,71 @@ TEST(NdiTracker, SoftResetRecoversADeviceLeftTracking) {
   EXPECT_TRUE(more_frames(tracker, 2));
   tracker.stop();
   const auto all = texts(emulator.commands());
-  ASSERT_GE(all.size(), 4u);
-  EXPECT_EQ(all[0], "INIT:");   // ERROR0C: still tracking
-  EXPECT_EQ(all[1], "RESET ");  // the plain form
-  EXPECT_EQ(all[2], "INIT:");
-  EXPECT_EQ(all[3], "COMM:50000");
+  ASSERT_GE(all.size(), 5u);
+  EXPECT_EQ(all[0], "VER:4");   // at 9600: it listens there
+  EXPECT_EQ(all[1], "INIT:");   // ERROR0C: still tracking
+  EXPECT_EQ(all[2], "RESET ");  // the plain form
+  EXPECT_EQ(all[3], "INIT:");
+  EXPECT_EQ(all[4], "COMM:50000");
   EXPECT_EQ(tracker.counters().device_errors.load(), 1u);
+}
+
+// Issue 9, item 11: a session that crashed left the device tracking at the streaming rate. The
+// driver finds it there (not at 9600, where it used to look only), resets it at that rate and
+// hears its RESET at 9600.
+TEST(NdiTracker, RestartAfterACrashFindsTheDeviceTrackingAtTheStreamingRate) {
+  NdiEmulatorConfig ec;
+  ec.start_tracking = true;
+  ec.initial_baud = 115200;
+  NdiEmulator emulator(ec);
+  NdiTracker tracker(config_for(emulator));
+  tracker.start();
+  EXPECT_TRUE(more_frames(tracker, 2));
+  tracker.stop();
+  const auto log = emulator.commands();
+  ASSERT_GE(log.size(), 5u);
+  const std::vector<std::pair<std::string, unsigned>> expected = {
+      {"VER:4", 115200}, {"INIT:", 115200}, {"RESET ", 115200}, {"INIT:", 9600}, {"COMM:50000", 9600}};
+  for (std::size_t i = 0; i < expected.size(); ++i) {
+    EXPECT_EQ(log[i].text, expected[i].first) << i;
+    EXPECT_EQ(log[i].baud, expected[i].second) << log[i].text;
+  }
+  EXPECT_EQ(emulator.stats().garbled_replies, 0u) << "the driver listened at 9600 for the RESET";
+}
+
+// Item 11: a session that stopped with TSTOP: only (as softarm did) left it in setup mode at
+// 115200: found there, no reset needed.
+TEST(NdiTracker, RestartAfterAStopThatLeftTheDeviceAtTheStreamingRate) {
+  NdiEmulatorConfig ec;
+  ec.initial_baud = 115200;
+  NdiEmulator emulator(ec);
+  NdiTracker tracker(config_for(emulator));
+  tracker.start();
+  EXPECT_TRUE(more_frames(tracker, 2));
+  tracker.stop();
+  const auto log = emulator.commands();
+  ASSERT_GE(log.size(), 3u);
+  EXPECT_EQ(texts(std::vector<NdiEmulatorCommand>(log.begin(), log.begin() + 3)),
+            (std::vector<std::string>{"VER:4", "INIT:", "COMM:50000"}));
+  for (std::size_t i = 0; i < log.size(); ++i) EXPECT_EQ(log[i].baud, 115200u) << log[i].text;
+}
+
+// Item 11: one session after another on the same device, as a server restart does: each stop
+// leaves it at 9600, and the next session (a new driver, as in a new process) starts at once.
+TEST(NdiTracker, SessionAfterSessionOnTheSameDevice) {
+  NdiEmulator emulator;
+  for (int session = 0; session < 3; ++session) {
+    SCOPED_TRACE(session);
+    NdiTracker tracker(config_for(emulator));
+    tracker.start();
+    EXPECT_TRUE(more_frames(tracker, 2));
+    EXPECT_EQ(emulator.baud(), 115200u);
+    tracker.stop();
+    EXPECT_EQ(emulator.baud(), 9600u);
+    EXPECT_FALSE(emulator.tracking());
+  }
+  // Every session found the device at 9600 without resetting it.
+  for (const std::string& text : texts(emulator.commands())) EXPECT_NE(text, "RESET ");
 }
 
 TEST(NdiTracker, BreakCannotResetAPseudoTerminal) {
@@ -247,7 +349,7 @@ TEST(NdiTracker, InitStillFailingAfterTheResetFailsStart) {
   emulator.reply_error(0x10, "INIT", 2);
   NdiTracker tracker(config_for(emulator));
   EXPECT_EQ(start_error(tracker), "NDI: INIT: (after the reset): replied ERROR10 (system not initialised)");
-  EXPECT_EQ(texts(emulator.commands()), (std::vector<std::string>{"INIT:", "RESET ", "INIT:"}));
+  EXPECT_EQ(texts(emulator.commands()), (std::vector<std::string>{"VER:4", "INIT:", "RESET ", "INIT:"}));
 }
 
 TEST(NdiTracker, SilentDeviceFailsStartWithTheTimeout) {
@@ -257,11 +359,11 @@ TEST(NdiTracker, SilentDeviceFailsStartWithTheTimeout) {
   config.slow_reply_timeout = 100ms;
   NdiTracker tracker(config);
   const auto t0 = Clock::now();
-  EXPECT_EQ(start_error(tracker), "NDI: INIT: no reply within 100 ms; reset by soft RESET: no reply within 100 ms");
-  // INIT: twice (one retry), then RESET: bounded by the timeouts.
+  EXPECT_EQ(start_error(tracker), "NDI: VER:4: no answer at any rate (at 115200 baud: no reply within 200 ms; "
+                                  "at 9600 baud: no reply within 200 ms)");
+  // One question at each rate: bounded by the timeouts.
   EXPECT_LT(Clock::now() - t0, 1s);
-  EXPECT_EQ(tracker.counters().timeouts.load(), 3u);
-  EXPECT_EQ(tracker.counters().retries.load(), 1u);
+  EXPECT_EQ(tracker.counters().retries.load(), 0u);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -474,21 +576,142 @@ TEST_F(NdiStreaming, StopSendsTstopAndRestartWorks) {
   tracker.stop();
 }
 
-TEST_F(NdiStreaming, HangUpFailsWithoutCrashOrHang) {
+// A line that hung up (a USB adapter pulled) cannot be polled back: the driver keeps trying to
+// reopen it, never gives up, and stop() does not wait on it.
+TEST_F(NdiStreaming, HangUpKeepsRecoveringWithoutCrashOrHang) {
   NdiTracker& tracker = start([](NdiConfig& c) { c.max_consecutive_failures = 8; });
   ASSERT_TRUE(more_frames(tracker, 2));
   emulator.hang_up();
-  bool saw_recovering = false;
-  ASSERT_TRUE(wait_until([&] {
-    saw_recovering = saw_recovering || tracker.health() == DeviceHealth::kRecovering;
-    return tracker.health() == DeviceHealth::kFailed;
-  }, 2s));
-  EXPECT_TRUE(saw_recovering);
-  EXPECT_NE(tracker.last_error().find("I/O error"), std::string::npos) << tracker.last_error();
-  EXPECT_NE(tracker.last_error().find("gave up"), std::string::npos) << tracker.last_error();
+  ASSERT_TRUE(wait_until([&] { return tracker.last_error().find("re-initialising") != std::string::npos; }, 2s))
+      << tracker.last_error();
+  EXPECT_NE(tracker.last_error().find("NDI: open"), std::string::npos) << tracker.last_error();
+  // Still trying, with backoff, 1 s later: not kFailed.
+  const auto t_wait = Clock::now();
+  ASSERT_TRUE(wait_until([&] { return Clock::now() - t_wait > 1s; }, 2s));
+  EXPECT_EQ(tracker.health(), DeviceHealth::kRecovering);
   const auto t0 = Clock::now();
   tracker.stop();
   EXPECT_LT(Clock::now() - t0, 1s);
+  EXPECT_EQ(tracker.health(), DeviceHealth::kStopped);
+}
+
+// Issue 9, item 10: faults that outlast max_consecutive_failures polls used to stop the driver
+// for good (kFailed, no frames until a restart). Now it re-initialises the device with backoff
+// and frames come back once the fault clears. Each test prints how long that took.
+class NdiRecovery : public NdiStreaming {
+ protected:
+  // Waits for the fault to have made the driver re-initialise at least once, clears it with
+  // `clear`, and returns the time from then to the next published frame (or 10 s).
+  double recover_after_clearing(NdiTracker& tracker, const std::function<void()>& clear, const char* what) {
+    bool failed = false;
+    EXPECT_TRUE(wait_until([&] {
+      failed = failed || tracker.health() == DeviceHealth::kFailed;
+      return tracker.last_error().find("re-initialising") != std::string::npos;
+    }, 5s)) << tracker.last_error();
+    // Well past the 20 failed polls that used to end the driver.
+    const auto deep = Clock::now();
+    EXPECT_TRUE(wait_until([&] {
+      failed = failed || tracker.health() == DeviceHealth::kFailed;
+      return Clock::now() - deep > 500ms;
+    }, 2s));
+    EXPECT_FALSE(failed) << "the driver gave up";
+    EXPECT_EQ(tracker.health(), DeviceHealth::kRecovering);
+    const std::uint64_t before = frames(tracker);
+    clear();
+    const auto cleared = Clock::now();
+    EXPECT_TRUE(wait_until([&] { return frames(tracker) > before; }, 10s)) << what << ": " << tracker.last_error();
+    const double took_s = std::chrono::duration<double>(Clock::now() - cleared).count();
+    EXPECT_TRUE(more_frames(tracker, 5));
+    EXPECT_EQ(tracker.health(), DeviceHealth::kOk);
+    std::printf("[ ndi recovery ] %s: good frames %.0f ms after the fault cleared\n", what, took_s * 1e3);
+    return took_s;
+  }
+};
+
+TEST_F(NdiRecovery, BadCrcsForASecond) {
+  NdiTracker& tracker = start();
+  ASSERT_TRUE(more_frames(tracker, 2));
+  emulator.corrupt_crc(1'000'000);
+  const double took_s = recover_after_clearing(tracker, [&] { emulator.corrupt_crc(0); }, "bad CRCs");
+  EXPECT_LT(took_s, 3.0);  // the next try within backoff_max (2 s) and a bring-up
+  EXPECT_GE(tracker.counters().reconnects.load(), 1u);
+  // The tools keep their order: tool 1 is still handle 0B's (50, 20, -200) mm.
+  TrackerFrame f;
+  ASSERT_TRUE(tracker.latest(f));
+  EXPECT_NEAR(f.tool[1].position_mm.x(), 50.0, 1e-9);
+  EXPECT_EQ(tracker.tool_handles(), (std::vector<int>{0x0A, 0x0B}));
+  tracker.stop();
+}
+
+TEST_F(NdiRecovery, Error0cToEveryTx) {
+  NdiTracker& tracker = start();
+  ASSERT_TRUE(more_frames(tracker, 2));
+  emulator.reply_error(0x0C, "TX", 1'000'000);
+  recover_after_clearing(tracker, [&] { emulator.reply_error(0x0C, "TX", 0); }, "ERROR0C to TX");
+  EXPECT_GE(tracker.counters().reconnects.load(), 1u);
+  tracker.stop();
+}
+
+TEST_F(NdiRecovery, ALongSilence) {
+  // 50 ms replies: 20 failed polls (each a timeout and a retry) took 2 s, and the driver gave up.
+  NdiTracker& tracker = start([](NdiConfig& c) { c.reply_timeout = 50ms; });
+  ASSERT_TRUE(more_frames(tracker, 2));
+  emulator.stall(1h);
+  const auto stalled = Clock::now();
+  const double took_s = recover_after_clearing(tracker, [&] {
+    ASSERT_TRUE(wait_until([&] { return Clock::now() - stalled > 3s; }, 5s));
+    emulator.stall(0ms);
+  }, "3 s silence");
+  EXPECT_LT(took_s, 3.0);
+  tracker.stop();
+}
+
+// The device power-cycled (or reset itself): back at 9600, not initialised, tools disabled. The
+// driver finds it at 9600, initialises it and enables the tools again.
+TEST_F(NdiRecovery, ADeviceThatPowerCycled) {
+  NdiTracker& tracker = start([](NdiConfig& c) { c.recover_after = 300ms; });
+  ASSERT_TRUE(more_frames(tracker, 2));
+  const std::size_t before = emulator.commands().size();
+  const std::uint64_t frames_before = frames(tracker);
+  emulator.power_cycle();
+  const auto cycled = Clock::now();
+  ASSERT_TRUE(wait_until([&] { return frames(tracker) > frames_before + 1; }, 10s)) << tracker.last_error();
+  std::printf("[ ndi recovery ] power cycle: good frames %.0f ms after it\n",
+              std::chrono::duration<double, std::milli>(Clock::now() - cycled).count());
+  ASSERT_TRUE(more_frames(tracker, 3));
+  EXPECT_EQ(tracker.health(), DeviceHealth::kOk);
+  EXPECT_EQ(emulator.baud(), 115200u);
+  const auto log = emulator.commands();
+  std::vector<std::string> after;
+  for (std::size_t i = before; i < log.size(); ++i)
+    if (log[i].text != "TX:0001") after.push_back(log[i].text);
+  const std::vector<std::string> expected = {"VER:4",    "INIT:",    "COMM:50000", "PHSR:01", "PHSR:02",
+                                             "PINIT:0A", "PINIT:0B", "PHSR:02",    "PHSR:03", "PENA:0AD",
+                                             "PENA:0BD", "PHSR:04",  "TSTART:"};
+  EXPECT_EQ(after, expected);
+  EXPECT_EQ(tracker.counters().reconnects.load(), 1u);
+  tracker.stop();
+}
+
+// stop() while the driver re-initialises a device that takes its time to reset: it does not sit
+// out the reset's slow timeout.
+TEST(NdiTracker, StopCutsARecoveryShort) {
+  NdiEmulatorConfig ec;
+  ec.reset_time = 30s;
+  NdiEmulator emulator(ec);
+  NdiConfig config = config_for(emulator);
+  config.slow_reply_timeout = 10s;
+  NdiTracker tracker(config);
+  tracker.start();
+  ASSERT_TRUE(more_frames(tracker, 2));
+  const std::size_t before = emulator.commands().size();
+  emulator.reply_error(0x0C, "TX", 1'000'000);  // polling is refused: re-initialise, which resets it
+  ASSERT_TRUE(emulator.wait_for_command("RESET ", 5s, before));
+  const auto t0 = Clock::now();
+  tracker.stop();
+  const auto took = Clock::now() - t0;
+  // TSTOP: and COMM:00000 still get their 200 ms each; the 10 s wait for the RESET does not.
+  EXPECT_LT(took, 2s) << std::chrono::duration<double>(took).count() << " s";
   EXPECT_EQ(tracker.health(), DeviceHealth::kStopped);
 }
 
