@@ -161,6 +161,9 @@ class PressureOutput : public Device {
   // Real-time: the last read-back (or, without read-back, the last written values); false if
   // none yet.
   virtual bool readback(ChamberPressures& out) noexcept = 0;
+  // Real-time: the outputs have failed for good enough to stop (a sustained loss of the device,
+  // after the driver's own retries; not one late reply). The plant faults on it.
+  virtual bool failed(SteadyClock::time_point now) const noexcept = 0;
 };
 
 }  // namespace softarm::hardware

@@ -70,8 +70,9 @@ PlantStatus HardwarePlant::read(Seconds now, Seconds period, control::Measuremen
 }
 
 PlantStatus HardwarePlant::write(Seconds, Seconds, const control::Command& cmd) noexcept {
-  const DeviceHealth health = output_->health();
-  if (health == DeviceHealth::kRecovering || health == DeviceHealth::kFailed) {
+  // A passing error (one late reply, a link made again) is the driver's to retry; only a
+  // sustained loss is an actuator fault.
+  if (output_->failed(SteadyClock::now())) {
     output_->vent();
     return PlantStatus::kFault;
   }

@@ -28,7 +28,7 @@ class HardwarePlant final : public Plant {
   // kStale until a frame with every FMA's tool has arrived; kFault once the tracker failed.
   // frame_age_s: since that frame was received (before the first: since activate()).
   PlantStatus read(Seconds now, Seconds period, control::Measurement& out) noexcept override;
-  // kFault while the outputs report an error (kRecovering or kFailed).
+  // kFault once the outputs have failed (PressureOutput::failed: a sustained loss, not one error).
   PlantStatus write(Seconds now, Seconds period, const control::Command& cmd) noexcept override;
   std::string name() const override { return "hardware"; }
 

@@ -34,22 +34,38 @@ ModbusEmulator::ModbusEmulator(ModbusEmulatorConfig config, WriteCallback on_wri
     throw std::invalid_argument("modbus emulator: outputs must lie in 0..65535");
   }
   if (config_.port < 0 || config_.port > 0xFFFF) throw std::invalid_argument("modbus emulator: port must be 0..65535");
-  holding_start_ = config_.first_register;
-  int holding_end = config_.first_register + n;
+  holding_blocks_.push_back({config_.first_register, n});
+  const auto add_block = [&](int first, int count, const char* what) {
+    if (first < 0 || first + count > 0x10000) throw std::invalid_argument(std::string("modbus emulator: ") + what + " must lie in 0..65535");
+    for (const Block& b : holding_blocks_)
+      if (first < b.first + b.count && b.first < first + count)
+        throw std::invalid_argument(std::string("modbus emulator: ") + what + " overlaps other registers");
+    holding_blocks_.push_back({first, count});
+  };
   if (config_.readback != ReadbackRegisters::kNone) {
     const int base = config_.readback_base;
     if (base < 0 || base + n > 0x10000) throw std::invalid_argument("modbus emulator: read-back must lie in 0..65535");
     if (config_.readback == ReadbackRegisters::kHolding) {
-      if (base < holding_end && config_.first_register < base + n) {
+      if (base < config_.first_register + n && config_.first_register < base + n) {
         throw std::invalid_argument("modbus emulator: read-back overlaps the outputs");
       }
-      holding_start_ = std::min(holding_start_, base);
-      holding_end = std::max(holding_end, base + n);
+      add_block(base, n, "the read-back");
     } else {
       input_start_ = base;
       input_count_ = n;
     }
     lagged_.assign(static_cast<std::size_t>(n), 0.0);
+  }
+  if (config_.watchdog_register >= 0) {
+    add_block(config_.watchdog_register, 1, "the watchdog register");
+    if (config_.watchdog_unit_ms < 1) throw std::invalid_argument("modbus emulator: watchdog_unit_ms must be >= 1");
+  }
+  if (config_.safe_values_register >= 0) add_block(config_.safe_values_register, n, "the safe values");
+  holding_start_ = config_.first_register;
+  int holding_end = config_.first_register + n;
+  for (const Block& b : holding_blocks_) {
+    holding_start_ = std::min(holding_start_, b.first);
+    holding_end = std::max(holding_end, b.first + b.count);
   }
   holding_count_ = holding_end - holding_start_;
   if (!(config_.readback_time_constant_s >= 0.0)) {
@@ -117,6 +133,12 @@ std::uint16_t ModbusEmulator::output(int address) const {
   return outputs()[static_cast<std::size_t>(i)];
 }
 
+std::uint16_t ModbusEmulator::holding_register(int address) const {
+  std::lock_guard lock(mutex_);
+  if (mapping_ == nullptr || !in_mapping(MODBUS_FC_READ_HOLDING_REGISTERS, address, 1)) return 0;
+  return mapping_->tab_registers[address - holding_start_];
+}
+
 void ModbusEmulator::stall_for(std::chrono::milliseconds duration) noexcept {
   stall_until_ns_.store(to_ns(SteadyClock::now() + duration));
 }
@@ -144,10 +166,33 @@ void ModbusEmulator::advance_readback(SteadyClock::time_point now) {
 }
 
 bool ModbusEmulator::in_mapping(int function, int address, int count) const noexcept {
-  const bool input = function == MODBUS_FC_READ_INPUT_REGISTERS;
-  const int start = input ? input_start_ : holding_start_;
-  const int size = input ? input_count_ : holding_count_;
-  return count >= 1 && address >= start && address + count <= start + size;
+  if (count < 1) return false;
+  if (function == MODBUS_FC_READ_INPUT_REGISTERS) {
+    return address >= input_start_ && address + count <= input_start_ + input_count_;
+  }
+  for (const Block& b : holding_blocks_)
+    if (address >= b.first && address + count <= b.first + b.count) return true;
+  return false;
+}
+
+void ModbusEmulator::check_watchdog(SteadyClock::time_point now) {
+  const std::int64_t timeout_ms = watchdog_ms_.load();
+  if (timeout_ms <= 0) return;
+  std::vector<std::uint16_t> safe;
+  {
+    std::lock_guard lock(mutex_);
+    if (watchdog_tripped_ || mapping_ == nullptr || now - last_output_write_ < std::chrono::milliseconds(timeout_ms)) return;
+    std::uint16_t* out = mapping_->tab_registers + (config_.first_register - holding_start_);
+    for (int i = 0; i < config_.registers; ++i) {
+      out[i] = config_.safe_values_register >= 0
+                   ? mapping_->tab_registers[config_.safe_values_register - holding_start_ + i]
+                   : std::uint16_t{0};
+    }
+    watchdog_tripped_ = true;
+    safe.assign(out, out + config_.registers);
+  }
+  watchdog_trips_.fetch_add(1);
+  if (on_write_) on_write_(config_.first_register, safe);
 }
 
 bool ModbusEmulator::pause(std::chrono::milliseconds duration) const {
@@ -169,6 +214,7 @@ void ModbusEmulator::close_client() noexcept {
 void ModbusEmulator::run() {
   std::vector<std::uint8_t> query(MODBUS_TCP_MAX_ADU_LENGTH);
   while (!stop_.load()) {
+    check_watchdog(SteadyClock::now());  // within a wait slice of its time, client or none
     if (client_fd_ < 0) {
       pollfd entry{listen_fd_, POLLIN, 0};
       if (::poll(&entry, 1, kWaitSlice_ms) <= 0) continue;
@@ -228,7 +274,12 @@ void ModbusEmulator::serve(const std::uint8_t* query, int length) {
   const int count = write_one ? 1 : (length >= header + 5 ? big_endian16(query + header + 3) : 0);
   const bool valid = in_mapping(function, address, count);
   const bool write = (write_many || write_one) && valid;
-  if ((write_many || write_one || read) && !valid) exceptions_.fetch_add(1);
+  if ((write_many || write_one || read) && !valid) {
+    // Inside the mapping's span but in no block (a gap) is no register either.
+    exceptions_.fetch_add(1);
+    if (modbus_reply_exception(ctx_, query, MODBUS_EXCEPTION_ILLEGAL_DATA_ADDRESS) == -1) close_client();
+    return;
+  }
   if (read && valid) read_requests_.fetch_add(1);
   if (write) {
     last_write_first_.store(address);
@@ -247,6 +298,16 @@ void ModbusEmulator::serve(const std::uint8_t* query, int length) {
     if (write) {
       const std::uint16_t* first = mapping_->tab_registers + (address - holding_start_);
       written.assign(first, first + count);
+      const auto now = SteadyClock::now();
+      if (address < config_.first_register + config_.registers && config_.first_register < address + count) {
+        last_output_write_ = now;
+        watchdog_tripped_ = false;
+      }
+      if (address == config_.watchdog_register && config_.watchdog_register >= 0) {
+        watchdog_ms_.store(static_cast<std::int64_t>(written[0]) * config_.watchdog_unit_ms);
+        last_output_write_ = now;  // armed now: the time runs from here
+        watchdog_tripped_ = false;
+      }
     }
   }
   if (write && on_write_) on_write_(address, written);

@@ -2,7 +2,16 @@
 // libmodbus's own server side (modbus_tcp_listen / modbus_receive / modbus_reply): output
 // holding registers, optional read-back registers that mirror them (through a first-order lag
 // if configured), a callback on every write, counters, and faults. Listens on 127.0.0.1 only,
-// one client at a time; after it leaves (or drop_connection()) the next one is accepted.
+// one client at a time; after it leaves (or drop_connection()) the next one is accepted. A read
+// or write outside the configured registers (a gap between two blocks included) is refused with
+// illegal data address.
+//
+// Module watchdog (if watchdog_register is set), as analog-output modules have one: a client
+// writes a count n > 0 to watchdog_register to arm it (0 disarms). From then on, when no write
+// has reached the output registers for n * watchdog_unit_ms, the outputs take the safe values
+// (the registers from safe_values_register, 0 without them), the write callback sees them, and
+// they stay until the next write to the outputs. Only writes to the outputs feed it: a client
+// that only reads (a test watching the registers) does not keep the chambers pressurised.
 //
 // All public calls are thread-safe. The write callback runs on the emulator's thread.
 #pragma once
@@ -30,6 +39,9 @@ struct ModbusEmulatorConfig {
   ReadbackRegisters readback = ReadbackRegisters::kNone;
   int readback_base = 0x200;                       // readback_base + i mirrors first_register + i
   double readback_time_constant_s = 0.0;           // lag of the mirror; 0: the value written
+  int watchdog_register = -1;                      // holding register arming the watchdog; -1: none
+  int watchdog_unit_ms = 1;                        // one count of it
+  int safe_values_register = -1;                   // [registers] safe values; -1: 0 on a trip
 };
 
 class ModbusEmulator {
@@ -37,8 +49,8 @@ class ModbusEmulator {
   // `first_address` is the request's first register; `values` what it wrote.
   using WriteCallback = std::function<void(int first_address, std::span<const std::uint16_t> values)>;
 
-  // Throws std::invalid_argument if the register ranges do not fit 0..65535 or overlap, or the
-  // port is not 0..65535.
+  // Throws std::invalid_argument if the register ranges do not fit 0..65535 or overlap, the
+  // watchdog's unit is not positive, or the port is not 0..65535.
   explicit ModbusEmulator(ModbusEmulatorConfig config = {}, WriteCallback on_write = {});
   ~ModbusEmulator();
   ModbusEmulator(const ModbusEmulator&) = delete;
@@ -53,6 +65,7 @@ class ModbusEmulator {
   // The output registers now, [registers] from first_register.
   std::vector<std::uint16_t> outputs() const;
   std::uint16_t output(int address) const;  // 0 outside the outputs
+  std::uint16_t holding_register(int address) const;  // any holding register; 0 outside them
 
   // Fault injection.
   void drop_connection() noexcept { drop_.store(true); }
@@ -76,12 +89,16 @@ class ModbusEmulator {
   std::uint64_t ignored_requests() const noexcept { return ignored_.load(); }    // during a stall
   int last_unit_id() const noexcept { return last_unit_.load(); }
   bool connected() const noexcept { return client_open_.load(); }
+  // The module watchdog: its timeout as armed (0: not armed), and how often it set the safe values.
+  std::chrono::milliseconds watchdog_timeout() const noexcept { return std::chrono::milliseconds(watchdog_ms_.load()); }
+  std::uint64_t watchdog_trips() const noexcept { return watchdog_trips_.load(); }
 
  private:
   void run();
   void serve(const std::uint8_t* query, int length);
   void close_client() noexcept;
   void advance_readback(SteadyClock::time_point now);  // caller holds mutex_
+  void check_watchdog(SteadyClock::time_point now);    // trips it if due (emulator thread)
   bool in_mapping(int function, int address, int count) const noexcept;
   bool pause(std::chrono::milliseconds duration) const;  // false if stop() came first
 
@@ -91,6 +108,11 @@ class ModbusEmulator {
   int holding_count_ = 0;
   int input_start_ = 0;     // and its input block
   int input_count_ = 0;
+  struct Block {
+    int first = 0;
+    int count = 0;
+  };
+  std::vector<Block> holding_blocks_;  // the holding registers that exist (outputs first)
 
   _modbus* ctx_ = nullptr;
   _modbus_mapping_t* mapping_ = nullptr;  // guarded by mutex_ while running
@@ -101,6 +123,8 @@ class ModbusEmulator {
   mutable std::mutex mutex_;
   std::vector<double> lagged_;                 // [registers] read-back state
   SteadyClock::time_point lag_time_{};
+  SteadyClock::time_point last_output_write_{};  // feeds the watchdog
+  bool watchdog_tripped_ = false;              // safe values applied, no write since
 
   std::thread thread_;
   std::atomic<bool> stop_{false};
@@ -120,6 +144,8 @@ class ModbusEmulator {
   std::atomic<std::uint64_t> ignored_{0};
   std::atomic<int> last_unit_{-1};
   std::atomic<bool> client_open_{false};
+  std::atomic<std::int64_t> watchdog_ms_{0};
+  std::atomic<std::uint64_t> watchdog_trips_{0};
 };
 
 }  // namespace softarm::hardware

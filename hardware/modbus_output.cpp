@@ -59,6 +59,12 @@ void check_channels(const std::vector<ModbusChannel>& channels, int fmas) {
   }
 }
 
+int watchdog_count(const ModbusModuleWatchdog& watchdog) noexcept {
+  if (watchdog.timeout_unit_ms <= 0) return 0;
+  const long long ms = watchdog.timeout.count();
+  return static_cast<int>(std::min<long long>((ms + watchdog.timeout_unit_ms - 1) / watchdog.timeout_unit_ms, 0x10000));
+}
+
 ModbusOutput::ModbusOutput(ModbusConfig config) : config_(std::move(config)) {
   const auto fail = [](const std::string& what) { throw DeviceError("modbus: " + what); };
   const auto& channels = config_.channels;
@@ -85,6 +91,24 @@ ModbusOutput::ModbusOutput(ModbusConfig config) : config_(std::move(config)) {
       config_.watchdog <= milliseconds(0) || config_.backoff_min <= milliseconds(0) ||
       config_.backoff_max < config_.backoff_min) {
     fail("periods and timeouts must be > 0 and backoff_max >= backoff_min");
+  }
+  if (!(config_.fault_after > config_.response_timeout) || !(config_.fault_after > config_.write_period)) {
+    fail("fault_after must be longer than response_timeout and write_period (one late reply is no fault)");
+  }
+  if (const auto& w = config_.module_watchdog) {
+    const auto overlaps = [&](int first, int count) { return first < first_ + span_ && first_ < first + count; };
+    if (w->timeout_register < 0 || w->timeout_register > 0xFFFF || overlaps(w->timeout_register, 1)) {
+      fail("module watchdog: timeout_register must be in 0..65535, outside the outputs " + range_text(first_, span_));
+    }
+    if (w->timeout_unit_ms < 1) fail("module watchdog: timeout_unit_ms must be >= 1");
+    if (!(w->timeout > 2 * config_.write_period)) fail("module watchdog: timeout must be longer than twice write_period");
+    if (watchdog_count(*w) > 0xFFFF) fail("module watchdog: the timeout does not fit its register in these units");
+    if (w->safe_values_register >= 0 &&
+        (w->safe_values_register + span_ - 1 > 0xFFFF || overlaps(w->safe_values_register, span_) ||
+         (w->timeout_register >= w->safe_values_register && w->timeout_register < w->safe_values_register + span_))) {
+      fail("module watchdog: safe values " + range_text(w->safe_values_register, span_) +
+           " must lie in 0..65535, apart from the outputs and the timeout register");
+    }
   }
   watchdog_ = config_.watchdog;
   raw_.assign(static_cast<std::size_t>(span_), config_.gap_value);
@@ -116,6 +140,8 @@ void ModbusOutput::start() {
     throw DeviceError(text);
   };
   if (!connect()) fail(last_error());
+  std::string step;
+  if (configure_module_watchdog(step) == -1) fail(prefix + step + ": " + modbus_strerror(errno));
   fill_zeros();
   if (write_registers() == -1) {
     fail(prefix + "writing zeros to registers " + range_text(first_, span_) + ": " + modbus_strerror(errno));
@@ -125,6 +151,8 @@ void ModbusOutput::start() {
     fail(prefix + "reading back registers " + range_text(config_.readback_base, span_) + ": " + modbus_strerror(errno));
   }
   retry_ = false;
+  link_worked_ = true;
+  last_write_ns_.store(to_ns(SteadyClock::now()), std::memory_order_release);
   watchdog_active_ = false;
   set_health(DeviceHealth::kOk);
   stop_.reset();
@@ -164,6 +192,25 @@ bool ModbusOutput::readback(ChamberPressures& out) noexcept {
   if (!latest.valid) return false;
   out = latest.kpa;
   return true;
+}
+
+bool ModbusOutput::failed(SteadyClock::time_point now) const noexcept {
+  return to_ns(now) - last_write_ns_.load(std::memory_order_acquire) >
+         std::chrono::duration_cast<std::chrono::nanoseconds>(config_.fault_after).count();
+}
+
+int ModbusOutput::configure_module_watchdog(std::string& what) {
+  if (!config_.module_watchdog) return 0;
+  const ModbusModuleWatchdog& w = *config_.module_watchdog;
+  // Safe values first: the timeout arms the watchdog, which must know what to set by then.
+  if (w.safe_values_register >= 0) {
+    fill_zeros();
+    what = "writing the module watchdog's safe values to registers " + range_text(w.safe_values_register, span_);
+    if (modbus_write_registers(ctx_, w.safe_values_register, span_, raw_.data()) == -1) return -1;
+  }
+  const auto count = static_cast<std::uint16_t>(watchdog_count(w));
+  what = "writing the module watchdog's timeout to register " + std::to_string(w.timeout_register);
+  return modbus_write_registers(ctx_, w.timeout_register, 1, &count);
 }
 
 bool ModbusOutput::connect() {
@@ -273,6 +320,8 @@ bool ModbusOutput::write_cycle() {
     return connected_;
   }
   counters_.frames.fetch_add(1, std::memory_order_relaxed);
+  last_write_ns_.store(to_ns(SteadyClock::now()), std::memory_order_release);
+  link_worked_ = true;
   if (read_back() == -1) {
     const int error = errno;
     handle_error(error, "read back registers " + range_text(config_.readback_base, span_));
@@ -288,13 +337,24 @@ void ModbusOutput::run() {
   auto next = SteadyClock::now();
   while (!stop_.requested()) {
     if (!connected_) {
-      if (!stop_.sleep_for(backoff)) break;
-      if (!connect()) {
+      // A link that worked is made again at once (a late reply costs one response timeout, not
+      // a backoff on top); one that fails again waits, longer each time.
+      if (link_worked_) {
+        link_worked_ = false;
+        backoff = config_.backoff_min;
+      } else {
+        if (!stop_.sleep_for(backoff)) break;
         backoff = std::min(backoff * 2, config_.backoff_max);
+      }
+      if (!connect()) continue;
+      counters_.reconnects.fetch_add(1, std::memory_order_relaxed);
+      std::string step;
+      if (configure_module_watchdog(step) == -1) {
+        const int error = errno;
+        handle_error(error, step);
+        disconnect();  // refused or not: the next connection configures it again
         continue;
       }
-      counters_.reconnects.fetch_add(1, std::memory_order_relaxed);
-      backoff = config_.backoff_min;
       next = SteadyClock::now();
     }
     fill_registers(SteadyClock::now());

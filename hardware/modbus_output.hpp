@@ -18,14 +18,22 @@
 //
 // Errors (libmodbus: -1 and errno): a Modbus exception reply counts device_errors and keeps the
 // connection; a response timeout counts timeouts; a timeout or any link or protocol error closes
-// the connection and reconnects with exponential backoff. Health is kRecovering from an error to
-// the next successful write.
+// the connection and reconnects: at once if the link had carried a write since it was made, then
+// with exponential backoff. Health is kRecovering from an error to the next successful write.
+// Only a sustained loss is a failure: failed() holds once no write has succeeded for
+// fault_after (one late reply, or a link dropped and made again, is not one).
+//
+// Module watchdog (optional): at every connect, before the first write, the driver writes the
+// module's safe values (each channel's 0 kPa, gap_value in a gap) to safe_values_register and the
+// timeout to timeout_register, so the module itself sets its outputs to them when writes stop
+// for that long: after a crash of the server, which no watchdog in this process survives.
 #pragma once
 
 #include <array>
 #include <atomic>
 #include <chrono>
 #include <cstdint>
+#include <optional>
 #include <string>
 #include <thread>
 #include <vector>
@@ -53,6 +61,16 @@ struct ModbusChannel {
   double p_max_kpa = 100.0;
 };
 
+// The output module's own communication watchdog (register addresses are the module's, from its
+// manual; the ones softarm emulate uses are in the README).
+struct ModbusModuleWatchdog {
+  int timeout_register = 0;                  // holding register that takes the timeout
+  std::chrono::milliseconds timeout{200};    // no write this long: the module sets its safe values
+  int timeout_unit_ms = 1;                   // what one count of that register is (e.g. 100 ms)
+  int safe_values_register = -1;             // first of span() registers for the safe values; -1: none
+                                             // (the module's own fault values, usually 0)
+};
+
 struct ModbusConfig {
   std::string host = "127.0.0.1";                    // name or address
   int port = 502;
@@ -66,6 +84,8 @@ struct ModbusConfig {
   std::chrono::milliseconds watchdog{200};           // no set() this long -> zeros
   std::chrono::milliseconds backoff_min{50};         // wait before a reconnect, doubled per failure
   std::chrono::milliseconds backoff_max{2000};
+  std::chrono::milliseconds fault_after{250};        // no successful write this long: failed()
+  std::optional<ModbusModuleWatchdog> module_watchdog;
 };
 
 // The register value for `kpa` on `channel` (formula above; non-finite -> 0 kPa).
@@ -75,12 +95,17 @@ double kpa_from_raw(const ModbusChannel& channel, std::uint16_t raw) noexcept;
 // Throws DeviceError ("modbus: ...") unless every channel names a chamber of the first `fmas`
 // FMAs, once, at its own address in 0..65535, with a raw range in 0..65535 and p_max > p_min.
 void check_channels(const std::vector<ModbusChannel>& channels, int fmas);
+// The count the module's timeout register takes: the timeout in its units, rounded up.
+int watchdog_count(const ModbusModuleWatchdog& watchdog) noexcept;
 
 class ModbusOutput final : public PressureOutput {
  public:
   // Throws DeviceError if the configuration is unusable (no channels, an (fma, chamber) out of
   // range or repeated, repeated addresses, a span over 123 registers, raw_min == raw_max, raw
-  // outside 0..65535, p_max <= p_min, non-positive periods).
+  // outside 0..65535, p_max <= p_min, non-positive periods, fault_after not above
+  // response_timeout and write_period, a module watchdog whose registers overlap the outputs or
+  // fall outside 0..65535, whose count does not fit a register, or whose timeout is not above
+  // twice write_period).
   explicit ModbusOutput(ModbusConfig config);
   ~ModbusOutput() override;
 
@@ -98,6 +123,8 @@ class ModbusOutput final : public PressureOutput {
   void vent() noexcept override;
   // Real-time; one caller at a time.
   bool readback(ChamberPressures& out) noexcept override;
+  // Real-time, any thread: no write has succeeded for fault_after.
+  bool failed(SteadyClock::time_point now) const noexcept override;
   std::string name() const override { return "modbus"; }
 
   // Real-time: how often the watchdog zeroed the outputs because set() stopped.
@@ -123,6 +150,8 @@ class ModbusOutput final : public PressureOutput {
   int read_back() noexcept;        // read back (or take the written values) and publish; -1 + errno
   void handle_error(int error, const std::string& what);
   void publish_readback(const std::vector<std::uint16_t>& raw) noexcept;
+  // The module watchdog's safe values and timeout; libmodbus rc (-1 + errno), `what` the step.
+  int configure_module_watchdog(std::string& what);
   bool connect();
   void disconnect() noexcept;
   std::string endpoint() const;
@@ -140,6 +169,8 @@ class ModbusOutput final : public PressureOutput {
   std::atomic<std::uint64_t> sets_{0};              // sequence of the newest set()
   std::atomic<std::uint64_t> vented_through_{0};    // commands up to this sequence are void
   std::atomic<std::int64_t> last_set_ns_{0};        // steady clock, for the watchdog
+  // I/O thread -> any thread.
+  std::atomic<std::int64_t> last_write_ns_{0};      // steady clock, the last successful write
   // I/O thread -> control side.
   TripleBuffer<Readback> readbacks_;
 
@@ -148,6 +179,7 @@ class ModbusOutput final : public PressureOutput {
   bool connected_ = false;
   bool watchdog_active_ = false;
   bool retry_ = false;                 // the previous attempt failed
+  bool link_worked_ = false;           // this connection carried a write
   std::vector<std::uint16_t> raw_;     // [span_] the registers to write
   std::vector<std::uint16_t> read_;    // [span_] read-back
   std::vector<int> slot_of_;           // [span_] channel index per register, -1 for a gap

@@ -13,6 +13,7 @@
 
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <limits>
 #include <memory>
@@ -82,6 +83,7 @@ class ModbusOutputTest : public ::testing::Test {
     config.channels = six_channels();
     config.write_period = 10ms;
     config.response_timeout = 1000ms;  // generous: a loaded machine must not fake a timeout
+    config.fault_after = 3000ms;       // tests of a sustained loss shorten it
     config.watchdog = 5000ms;         // tests of the watchdog shorten it
     config.backoff_min = 50ms;
     config.backoff_max = 200ms;
@@ -367,8 +369,10 @@ TEST_F(ModbusOutputTest, DroppedConnectionReconnectsAndWritesResume) {
   output.set(uniform(20.0));
   ASSERT_TRUE(wait_until([&] { return outputs_are(Registers(6, 819)); }));
   emulator_->drop_connection();
-  ASSERT_TRUE(wait_until([&] { return output.health() == DeviceHealth::kRecovering; }, 500ms));
+  // A link that worked is made again at once (no backoff): kRecovering may last no longer than
+  // the reconnect, so what shows is the count.
   ASSERT_TRUE(wait_until([&] { return output.counters().reconnects.load() >= 1 && output.health() == DeviceHealth::kOk; }));
+  EXPECT_FALSE(output.failed(SteadyClock::now()));
   output.set(uniform(40.0));
   ASSERT_TRUE(wait_until([&] { return outputs_are(Registers(6, 1638)); }));
   EXPECT_EQ(output.counters().reconnects.load(), 1u);
@@ -415,6 +419,137 @@ TEST_F(ModbusOutputTest, SlowRepliesAreFineUntilTheyExceedTheResponseTimeout) {
   emulator_->set_reply_delay(0ms);
   requests = emulator_->write_requests();
   ASSERT_TRUE(wait_until([&] { return output.health() == DeviceHealth::kOk && emulator_->write_requests() > requests + 5; }));
+}
+
+// Issue 9, item 13: one error used to end a trial (health kRecovering was an actuator fault, and
+// 9 timeouts in 16 s under load ended one after 2.5 s). Now a late reply or two cost a reconnect;
+// only fault_after without a successful write is a failure.
+TEST_F(ModbusOutputTest, LateRepliesAreNoFailureASustainedLossIs) {
+  ModbusConfig config = output_config();
+  config.response_timeout = 100ms;
+  config.fault_after = 400ms;
+  ModbusOutput output(config);
+  output.start();
+  constexpr int kTimeouts = 10;
+  bool failed = false;
+  const auto keep_setting = [&](std::chrono::milliseconds d) {
+    const auto until = SteadyClock::now() + d;
+    while (SteadyClock::now() < until) {
+      output.set(uniform(20.0));
+      failed = failed || output.failed(SteadyClock::now());
+      std::this_thread::sleep_for(1ms);
+    }
+  };
+  keep_setting(100ms);
+  ASSERT_TRUE(outputs_are(Registers(6, 819)));
+  for (int i = 0; i < kTimeouts; ++i) {
+    const std::uint64_t timeouts = output.counters().timeouts.load();
+    emulator_->stall_for(120ms);  // the request in flight gets no answer: one late reply
+    keep_setting(120ms);
+    ASSERT_TRUE(wait_until([&] {
+      output.set(uniform(20.0));
+      failed = failed || output.failed(SteadyClock::now());
+      return output.counters().timeouts.load() > timeouts && output.health() == DeviceHealth::kOk;
+    })) << i;
+    keep_setting(150ms);
+  }
+  EXPECT_FALSE(failed) << "a single late reply failed the outputs";
+  EXPECT_GE(output.counters().timeouts.load(), static_cast<std::uint64_t>(kTimeouts));
+  EXPECT_GE(output.counters().reconnects.load(), static_cast<std::uint64_t>(kTimeouts));
+
+  // A module that stops answering: failed once no write has gone through for fault_after.
+  emulator_->stall_for(2000ms);
+  const auto stalled = SteadyClock::now();
+  ASSERT_TRUE(wait_until([&] {
+    output.set(uniform(20.0));
+    return output.failed(SteadyClock::now());
+  }, 2000ms));
+  const auto after = SteadyClock::now() - stalled;
+  EXPECT_GE(after, 400ms - config.write_period);
+  EXPECT_LT(after, 1000ms) << "fault_after plus a write period, on a busy machine";
+  // And back once writes go through again.
+  ASSERT_TRUE(wait_until([&] {
+    output.set(uniform(20.0));
+    return !output.failed(SteadyClock::now());
+  }, 5000ms));
+  EXPECT_EQ(output.health(), DeviceHealth::kOk);
+}
+
+// Issue 9, item 12: the module's own watchdog, armed at every connect, vents when the writes
+// stop: here the module stops hearing them (a stall), as it would after a crash of the server.
+TEST_F(ModbusOutputTest, ModuleWatchdogIsArmedAtConnectAndVentsWhenWritesStop) {
+  ModbusEmulatorConfig emulator_config;
+  emulator_config.watchdog_register = 0x1000;
+  emulator_config.watchdog_unit_ms = 100;
+  emulator_config.safe_values_register = 0x1100;
+  start_emulator(emulator_config);
+  ModbusConfig config = output_config();
+  config.response_timeout = 100ms;
+  config.fault_after = 400ms;
+  config.channels[5].raw_min = 4095;  // channel 5 (register 0) inverted: it vents at 4095, not 0
+  config.channels[5].raw_max = 0;
+  config.module_watchdog = ModbusModuleWatchdog{.timeout_register = 0x1000, .timeout = 250ms,
+                                                .timeout_unit_ms = 100, .safe_values_register = 0x1100};
+  ModbusOutput output(config);
+  output.start();
+  EXPECT_EQ(emulator_->watchdog_timeout(), 300ms) << "250 ms in 100 ms counts, rounded up";
+  EXPECT_EQ(emulator_->holding_register(0x1000), 3);
+  const Registers vent = {4095, 0, 0, 0, 0, 0};  // by register
+  Registers safe;
+  for (int i = 0; i < 6; ++i) safe.push_back(emulator_->holding_register(0x1100 + i));
+  EXPECT_EQ(safe, vent) << "each channel's 0 kPa";
+  EXPECT_TRUE(outputs_are(vent));
+  const Registers pressurised = {4095 - 819, 819, 819, 819, 819, 819};
+
+  ASSERT_TRUE(wait_until([&] {
+    output.set(uniform(20.0));
+    return outputs_are(pressurised);
+  }));
+  emulator_->stall_for(1500ms);
+  const auto stalled = SteadyClock::now();
+  ASSERT_TRUE(wait_until([&] {
+    output.set(uniform(20.0));
+    return outputs_are(vent);
+  }, 1500ms)) << ::testing::PrintToString(emulator_->outputs());
+  const auto vented_after = SteadyClock::now() - stalled;
+  std::printf("[ module watchdog ] vented %.0f ms after the writes stopped (timeout 300 ms)\n",
+              std::chrono::duration<double, std::milli>(vented_after).count());
+  EXPECT_GE(vented_after, 250ms);
+  EXPECT_LT(vented_after, 800ms);
+  EXPECT_EQ(emulator_->watchdog_trips(), 1u);
+  // Once it answers again, the driver reconnects, arms it again and the pressures come back.
+  ASSERT_TRUE(wait_until([&] {
+    output.set(uniform(20.0));
+    return outputs_are(pressurised);
+  }, 5000ms));
+  EXPECT_GE(emulator_->connections(), 2u);
+  output.stop();
+}
+
+TEST_F(ModbusOutputTest, AModuleWithoutTheWatchdogRegisterFailsStart) {
+  ModbusConfig config = output_config();
+  config.module_watchdog = ModbusModuleWatchdog{.timeout_register = 0x1000};
+  ModbusOutput output(config);
+  const std::string message = start_error(output);
+  EXPECT_NE(message.find("writing the module watchdog's timeout to register 4096"), std::string::npos) << message;
+  EXPECT_NE(message.find(modbus_strerror(EMBXILADD)), std::string::npos) << message;
+}
+
+TEST(ModbusEmulator, RegistersBetweenItsBlocksAreRefused) {
+  ModbusEmulator emulator(ModbusEmulatorConfig{.registers = 6, .watchdog_register = 0x1000});
+  emulator.start();
+  modbus_t* client = modbus_new_tcp("127.0.0.1", emulator.port());
+  ASSERT_NE(client, nullptr);
+  ASSERT_EQ(modbus_connect(client), 0);
+  std::uint16_t value = 7;
+  EXPECT_EQ(modbus_write_registers(client, 5, 1, &value), 1);
+  EXPECT_EQ(modbus_write_registers(client, 0x1000, 1, &value), 1);
+  EXPECT_EQ(modbus_write_registers(client, 0x800, 1, &value), -1);  // inside the mapping's span: a gap
+  EXPECT_EQ(errno, EMBXILADD);
+  EXPECT_EQ(modbus_read_registers(client, 5, 2, &value), -1);  // runs off the outputs
+  EXPECT_EQ(emulator.watchdog_timeout(), 7ms);
+  modbus_close(client);
+  modbus_free(client);
 }
 
 TEST_F(ModbusOutputTest, StartAgainstAClosedPortThrowsNamingHostAndPort) {
@@ -474,6 +609,21 @@ TEST(ModbusOutputConfig, RejectsUnusableConfigurations) {
   EXPECT_THROW(make([](ModbusConfig& c) { c.channels[0].p_max_kpa = 0.0; }), DeviceError);
   EXPECT_THROW(make([](ModbusConfig& c) { c.unit_id = 300; }), DeviceError);
   EXPECT_THROW(make([](ModbusConfig& c) { c.watchdog = 0ms; }), DeviceError);
+  EXPECT_THROW(make([](ModbusConfig& c) { c.fault_after = c.response_timeout; }), DeviceError);
+  const auto with_watchdog = [&](auto change) {
+    make([&](ModbusConfig& c) {
+      c.module_watchdog = ModbusModuleWatchdog{.timeout_register = 0x1000, .safe_values_register = 0x1100};
+      change(*c.module_watchdog);
+    });
+  };
+  EXPECT_NO_THROW(with_watchdog([](ModbusModuleWatchdog&) {}));
+  EXPECT_THROW(with_watchdog([](ModbusModuleWatchdog& w) { w.timeout_register = 3; }), DeviceError);  // an output
+  EXPECT_THROW(with_watchdog([](ModbusModuleWatchdog& w) { w.safe_values_register = 4; }), DeviceError);
+  EXPECT_THROW(with_watchdog([](ModbusModuleWatchdog& w) { w.safe_values_register = 0x0FFD; }), DeviceError);
+  EXPECT_THROW(with_watchdog([](ModbusModuleWatchdog& w) { w.safe_values_register = 65533; }), DeviceError);
+  EXPECT_THROW(with_watchdog([](ModbusModuleWatchdog& w) { w.timeout = 15ms; }), DeviceError);  // 2 write periods
+  EXPECT_THROW(with_watchdog([](ModbusModuleWatchdog& w) { w.timeout_unit_ms = 0; }), DeviceError);
+  EXPECT_THROW(with_watchdog([](ModbusModuleWatchdog& w) { w.timeout = 70000ms; }), DeviceError);  // 70000 counts
   EXPECT_THROW(make([](ModbusConfig& c) {
     c.readback = ReadbackRegisters::kHolding;
     c.readback_base = 65533;
