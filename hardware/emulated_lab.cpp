@@ -71,7 +71,9 @@ EmulatedLab::EmulatedLab(EmulatedLabOptions options)
   const auto [lo, hi] = std::minmax_element(channels_.begin(), channels_.end(), by_address);
   first_register_ = lo->address;
   ModbusEmulatorConfig modbus{.port = options_.modbus_port, .first_register = first_register_,
-                              .registers = hi->address - lo->address + 1};
+                              .registers = hi->address - lo->address + 1,
+                              .watchdog_register = kWatchdogRegister, .watchdog_unit_ms = kWatchdogUnitMs,
+                              .safe_values_register = kSafeValuesRegister};
   modbus_ = std::make_unique<ModbusEmulator>(
       modbus, [this](int first, std::span<const std::uint16_t> values) { on_write(first, values); });
 
@@ -135,8 +137,9 @@ LabConfig EmulatedLab::lab_config() const {
     // A pty answers in microseconds; the margin is for a machine busy with other work.
     config.ndi.reply_timeout = std::chrono::milliseconds(500);
     config.ndi.slow_reply_timeout = std::chrono::milliseconds(3000);
-    // No UART to settle after COMM: the default pause would only delay start-up.
-    config.ndi.baud_switch_delay = std::chrono::milliseconds(10);
+    // No UART to drain before a switch, but the emulator must have read the command (COMM's
+    // OKAY proves it; a RESET has no answer at the old rate): a margin for a loaded machine.
+    config.ndi.baud_switch_delay = std::chrono::milliseconds(30);
   }
   if (igtl_) {
     config.igtl.host = "127.0.0.1";
@@ -148,9 +151,15 @@ LabConfig EmulatedLab::lab_config() const {
   config.modbus.host = "127.0.0.1";
   config.modbus.port = modbus_->port();
   config.modbus.channels = channels_;
-  // One late reply must not read as a dead module on a loaded machine (a timeout is an actuator
-  // fault to the safety layer); a real module answers in a few ms.
-  config.modbus.response_timeout = std::chrono::milliseconds(250);
+  // A real module answers in a few ms; the margins are for a loaded machine, within SPEC §8's
+  // 0.5 s: a late reply costs one response timeout and a reconnect, only a loss longer than
+  // fault_after is an actuator fault.
+  config.modbus.response_timeout = std::chrono::milliseconds(100);
+  config.modbus.fault_after = std::chrono::milliseconds(400);
+  config.modbus.module_watchdog = ModbusModuleWatchdog{.timeout_register = kWatchdogRegister,
+                                                       .timeout = kModuleWatchdogTimeout,
+                                                       .timeout_unit_ms = kWatchdogUnitMs,
+                                                       .safe_values_register = kSafeValuesRegister};
   config.calibration = options_.calibration;
   SafetyLimits safety;
   for (auto& fma : safety.p_max_kpa) fma.fill(preset_.limits.p_max_kpa);

@@ -11,6 +11,9 @@
 // A step that wakes late advances the physics by the periods it missed (up to kMaxCatchUp), so
 // sim time stays wall time on a loaded machine; such steps are counted (late_steps()).
 //
+// The Modbus emulator has the module watchdog of a real output module (kWatchdogRegister...):
+// when writes stop, a crashed server's included, it vents the chambers by itself.
+//
 // Tracker frame: the emulators report p_tracker_mm = 1000 R^T (p_base - t) and
 // R_tool = R^T R_tip tool_to_tip[i]^-1 for the calibration (R, t, tool_to_tip), the inverse of
 // what HardwarePlant applies, so the drivers' base-frame poses are the plant's own.
@@ -64,6 +67,12 @@ class EmulatedLab {
  public:
   static constexpr std::chrono::milliseconds kPeriod{1};  // physics step
   static constexpr int kMaxCatchUp = 50;     // periods one late step may advance at most
+  // The emulated module's own watchdog (GUESS, like a fieldbus coupler's): the timeout register
+  // counts in 100 ms, the safe values follow the outputs' layout; lab_config() arms it for 200 ms.
+  static constexpr int kWatchdogRegister = 0x1000;
+  static constexpr int kWatchdogUnitMs = 100;
+  static constexpr int kSafeValuesRegister = 0x1100;
+  static constexpr std::chrono::milliseconds kModuleWatchdogTimeout{200};
 
   // Not real-time: builds the plant and the emulators (not started). Throws std::invalid_argument
   // for an unknown preset, unusable channels (an (fma, chamber) out of range or repeated, a
@@ -84,9 +93,9 @@ class EmulatedLab {
 
   // After start(): a complete lab configuration for the real drivers: the NDI emulator's
   // pseudo-terminal (soft reset, since a pty carries no break) or the OpenIGTLink emulator's
-  // 127.0.0.1 port and names; the Modbus emulator's port and channels; the calibration; the
-  // preset's pressure range as safety limits. Timeouts leave room for a loaded machine. Throws
-  // std::logic_error before start().
+  // 127.0.0.1 port and names; the Modbus emulator's port and channels, and its module watchdog
+  // (200 ms); the calibration; the preset's pressure range as safety limits. Timeouts leave room
+  // for a loaded machine. Throws std::logic_error before start().
   LabConfig lab_config() const;
 
   // Fault injection and observation. ndi() / igtl(): null unless that is the tracker; ndi() is

@@ -50,7 +50,10 @@ int run_emulate(const EmulateOptions& options) {
             << (config.tracker == hardware::TrackerKind::kNdi ? "NDI Combined API on " + config.ndi.device
                                                                : "OpenIGTLink on " + config.igtl.host + ":" +
                                                                      std::to_string(config.igtl.port))
-            << "\n  pressure outputs: Modbus TCP on " << config.modbus.host << ":" << config.modbus.port << "\n"
+            << "\n  pressure outputs: Modbus TCP on " << config.modbus.host << ":" << config.modbus.port
+            << ", its own watchdog at register " << hardware::EmulatedLab::kWatchdogRegister << " ("
+            << hardware::EmulatedLab::kWatchdogUnitMs << " ms counts), safe values from register "
+            << hardware::EmulatedLab::kSafeValuesRegister << "\n"
             << "  config: " << options.config_out << "\n"
             << "run: softarm serve --plant hardware --preset " << preset.name << " --config " << options.config_out
             << std::endl;

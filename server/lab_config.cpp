@@ -83,7 +83,8 @@ Eigen::Vector3d vec3(const Json& v, const std::string& path, double bound) {
 
 void read_ndi(const Json& j, const std::string& path, hardware::NdiConfig& ndi) {
   check_fields(j, path, {"device", "baud", "port_handles", "tools", "reply_timeout_ms", "slow_reply_timeout_ms",
-                         "baud_switch_delay_ms", "poll_rate_hz", "soft_reset", "max_consecutive_failures"});
+                         "baud_switch_delay_ms", "poll_rate_hz", "soft_reset", "max_consecutive_failures",
+                         "recover_after_ms"});
   ndi.device = text(required(j, path, "device"), path + ".device");
   optional(j, path, "baud", [&](const Json& v, const std::string& p) {
     const int baud = integer(v, p, 9600, 921600);
@@ -114,6 +115,7 @@ void read_ndi(const Json& j, const std::string& path, hardware::NdiConfig& ndi) 
   optional(j, path, "soft_reset", [&](const Json& v, const std::string& p) { ndi.soft_reset = boolean(v, p); });
   optional(j, path, "max_consecutive_failures",
            [&](const Json& v, const std::string& p) { ndi.max_consecutive_failures = integer(v, p, 1, 10000); });
+  optional(j, path, "recover_after_ms", [&](const Json& v, const std::string& p) { ndi.recover_after = ms(v, p, 10, 60000); });
 }
 
 void read_igtl(const Json& j, const std::string& path, hardware::IgtlConfig& igtl) {
@@ -153,7 +155,7 @@ void read_calibration(const Json& j, const std::string& path, hardware::Calibrat
 
 void read_modbus(const Json& j, const std::string& path, int fmas, hardware::ModbusConfig& m) {
   check_fields(j, path, {"driver", "host", "port", "unit_id", "channels", "write_period_ms", "response_timeout_ms",
-                         "watchdog_ms", "readback", "readback_base"});
+                         "watchdog_ms", "readback", "readback_base", "fault_after_ms", "module_watchdog"});
   if (const Json* d = field(j, "driver"); d != nullptr && text(*d, path + ".driver") != "modbus")
     fail(path + ".driver", "must be \"modbus\" (the only pressure driver)");
   m.host = text(required(j, path, "host"), path + ".host");
@@ -170,6 +172,23 @@ void read_modbus(const Json& j, const std::string& path, int fmas, hardware::Mod
     else fail(p, "must be \"none\", \"holding\" or \"input\"");
   });
   optional(j, path, "readback_base", [&](const Json& v, const std::string& p) { m.readback_base = integer(v, p, 0, 65535); });
+  // SPEC §8: an actuator error vents and faults within 0.5 s, so no window may be longer.
+  optional(j, path, "fault_after_ms", [&](const Json& v, const std::string& p) { m.fault_after = ms(v, p, 10, 500); });
+  if (!(m.fault_after > m.response_timeout) || !(m.fault_after > m.write_period))
+    fail(path + ".fault_after_ms", "must be longer than response_timeout_ms and write_period_ms (" +
+                                       std::to_string(m.fault_after.count()) + " ms is not): one late reply is no fault");
+  optional(j, path, "module_watchdog", [&](const Json& v, const std::string& p) {
+    check_fields(v, p, {"timeout_register", "timeout_ms", "timeout_unit_ms", "safe_values_register"});
+    hardware::ModbusModuleWatchdog w;
+    w.timeout_register = integer(required(v, p, "timeout_register"), p + ".timeout_register", 0, 65535);
+    optional(v, p, "timeout_ms", [&](const Json& x, const std::string& q) { w.timeout = ms(x, q, 20, 10000); });
+    optional(v, p, "timeout_unit_ms", [&](const Json& x, const std::string& q) { w.timeout_unit_ms = integer(x, q, 1, 60000); });
+    optional(v, p, "safe_values_register",
+             [&](const Json& x, const std::string& q) { w.safe_values_register = integer(x, q, 0, 65535); });
+    if (!(w.timeout > 2 * m.write_period)) fail(p + ".timeout_ms", "must be longer than twice write_period_ms");
+    if (hardware::watchdog_count(w) > 65535) fail(p + ".timeout_ms", "does not fit the register in timeout_unit_ms units");
+    m.module_watchdog = w;
+  });
   const Json& channels = required(j, path, "channels");
   if (!channels.is_array()) fail(path + ".channels", "must be a list");
   m.channels.clear();
@@ -282,7 +301,8 @@ Json lab_config_json(const LabConfig& c) {
                           {"baud_switch_delay_ms", c.ndi.baud_switch_delay.count()},
                           {"poll_rate_hz", c.ndi.poll_rate_hz},
                           {"soft_reset", c.ndi.soft_reset},
-                          {"max_consecutive_failures", c.ndi.max_consecutive_failures}};
+                          {"max_consecutive_failures", c.ndi.max_consecutive_failures},
+                          {"recover_after_ms", c.ndi.recover_after.count()}};
   } else {
     tracker["driver"] = "igtl";
     tracker["igtl"] = Json{{"host", c.igtl.host},
@@ -310,7 +330,14 @@ Json lab_config_json(const LabConfig& c) {
                              {"channels", channels}, {"write_period_ms", c.modbus.write_period.count()},
                              {"response_timeout_ms", c.modbus.response_timeout.count()},
                              {"watchdog_ms", c.modbus.watchdog.count()}, {"readback", readback},
-                             {"readback_base", c.modbus.readback_base}}}};
+                             {"readback_base", c.modbus.readback_base},
+                             {"fault_after_ms", c.modbus.fault_after.count()}}}};
+  if (const auto& w = c.modbus.module_watchdog) {
+    Json watchdog{{"timeout_register", w->timeout_register}, {"timeout_ms", w->timeout.count()},
+                  {"timeout_unit_ms", w->timeout_unit_ms}};
+    if (w->safe_values_register >= 0) watchdog["safe_values_register"] = w->safe_values_register;
+    out["pressure"]["module_watchdog"] = watchdog;
+  }
   if (c.safety) {
     Json p_max = Json::array();
     for (const auto& fma : c.safety->p_max_kpa) p_max.push_back(Json::array({fma[0], fma[1], fma[2]}));

@@ -2,8 +2,8 @@
 // deadlines drives the real drivers (NdiTracker / IgtlTracker, ModbusOutput) behind
 // HardwarePlant and SafePlant, and they talk to emulators backed by the simulated plant running
 // in real time. What is asserted is what the lab would see: the true tip reaches the target, the
-// chambers get the pressures the controller asked for, and a stalled tracker or a dropped output
-// link ends in hold, vent and fault as SPEC §8 says.
+// chambers get the pressures the controller asked for, a stalled tracker ends in hold, vent and
+// fault as SPEC §8 says, and so does a silent output module (a dropped link made again does not).
 //
 // Real time: each test runs seconds of wall clock; ctest must not run them in parallel with other
 // real-time tests (the test file's own tests run one after another).
@@ -432,7 +432,29 @@ TEST(EmulatedLabFaults, StalledOpenIgtLinkHoldsThenVentsAndFaults) {
   stalled_tracker_holds_then_vents(TrackerKind::kIgtl);
 }
 
-TEST(EmulatedLabFaults, DroppedModbusLinkIsAnActuatorFaultAndVents) {
+// Issue 9, item 13: a dropped link that the driver makes again at once is no fault (it used to
+// be one: any Modbus error latched an actuator fault).
+TEST(EmulatedLabFaults, DroppedModbusLinkIsMadeAgainWithoutAFault) {
+  const control::Preset preset = *control::find_preset("fma-1");
+  LabLoop loop(EmulatedLabOptions{.preset = "fma-1"});
+  loop.set_target(model_tip(preset, 0.8, -0.3));
+  loop.run_for(1.0);
+  ASSERT_EQ(loop.plant().state(), SafetyState::kOk);
+  ASSERT_GT(total_applied_kpa(loop.lab()), 10.0);
+  for (int i = 0; i < 5; ++i) {
+    const std::uint64_t connections = loop.lab().modbus().connections();
+    loop.lab().modbus().drop_connection();
+    ASSERT_TRUE(run_until(loop, SteadyClock::now(), 2.0, [&] { return loop.lab().modbus().connections() > connections; }));
+    loop.run_for(0.2);
+  }
+  EXPECT_NE(loop.plant().state(), SafetyState::kFault) << to_string(loop.plant().fault());
+  EXPECT_GT(total_applied_kpa(loop.lab()), 10.0) << "still pressurised, still regulating";
+}
+
+// A module that stops answering is a sustained loss: an actuator fault after fault_after, within
+// SPEC §8's 0.5 s; and the module's own watchdog (item 12) has vented the chambers before that,
+// since no write reached it.
+TEST(EmulatedLabFaults, SilentModbusModuleVentsItselfAndIsAnActuatorFault) {
   const control::Preset preset = *control::find_preset("fma-1");
   LabLoop loop(EmulatedLabOptions{.preset = "fma-1"});
   loop.set_target(model_tip(preset, 0.8, -0.3));
@@ -440,18 +462,27 @@ TEST(EmulatedLabFaults, DroppedModbusLinkIsAnActuatorFaultAndVents) {
   ASSERT_EQ(loop.plant().state(), SafetyState::kOk);
   ASSERT_GT(total_applied_kpa(loop.lab()), 10.0);
 
-  const SteadyClock::time_point dropped = SteadyClock::now();
-  loop.lab().modbus().drop_connection();
+  const SteadyClock::time_point silenced = SteadyClock::now();
+  loop.lab().modbus().stall_for(milliseconds(1500));
+  const std::optional<double> vented_s = run_until(loop, silenced, 1.0, [&] { return all_vented(loop.lab()); });
   const std::optional<double> fault_s =
-      run_until(loop, dropped, 1.0, [&] { return loop.plant().state() == SafetyState::kFault; });
+      run_until(loop, silenced, 1.5, [&] { return loop.plant().state() == SafetyState::kFault; });
+  std::printf("[ modbus silent ] module vented itself after %.0f ms, actuator fault after %.0f ms\n",
+              vented_s.value_or(NAN) * 1e3, fault_s.value_or(NAN) * 1e3);
+  ASSERT_TRUE(vented_s.has_value()) << "the module's watchdog did not vent";
+  EXPECT_GE(*vented_s, 0.15);
+  EXPECT_LE(*vented_s, 0.5);
+  EXPECT_EQ(loop.lab().modbus().watchdog_trips(), 1u);
   ASSERT_TRUE(fault_s.has_value()) << "no fault";
   EXPECT_EQ(loop.plant().fault(), FaultCode::kActuator);
-  // The driver reconnects and writes the vent the safety layer keeps asking for.
-  const std::optional<double> vented_s = run_until(loop, dropped, 2.0, [&] { return all_vented(loop.lab()); });
-  std::printf("[ modbus drop ] fault after %.0f ms, vented after %.0f ms\n", *fault_s * 1e3,
-              vented_s.value_or(NAN) * 1e3);
-  ASSERT_TRUE(vented_s.has_value()) << "chambers not vented";
-  EXPECT_GE(loop.lab().modbus().connections(), 2u);
+  EXPECT_GE(*fault_s, 0.3);
+  EXPECT_LE(*fault_s, 0.5 + 0.3) << "fault_after (0.4 s) and a tick, on a busy machine";
+  // When it answers again the driver writes the vent the safety layer keeps asking for.
+  ASSERT_TRUE(run_until(loop, silenced, 4.0, [&] {
+    return SteadyClock::now() - silenced > milliseconds(1500) && loop.hardware().output().health() == DeviceHealth::kOk;
+  }));
+  loop.run_for(0.3);
+  EXPECT_TRUE(all_vented(loop.lab()));
   EXPECT_EQ(loop.plant().state(), SafetyState::kFault) << "latched until reset";
 }
 

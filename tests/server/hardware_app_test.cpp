@@ -2,8 +2,8 @@
 // drives the real NDI / OpenIGTLink and Modbus drivers against emulators backed by the simulated
 // plant in real time (hardware/emulated_lab.hpp), through a lab.json written as a user would.
 // The tip reaches its target as on the simulated plant; a stalled tracker holds, then faults and
-// vents; a dropped Modbus link faults as an actuator error (in the trial log too); e-stop vents;
-// reset recovers.
+// vents; a dropped Modbus link is made again, a silent module faults as an actuator error (in the
+// trial log too); e-stop vents; reset recovers.
 #include <gtest/gtest.h>
 
 #include <chrono>
@@ -173,7 +173,9 @@ TEST(HardwareInTheLoop, Fma2ThroughOpenIgtLinkReachesTheTarget) {
   ASSERT_EQ(rig.app->stop_trial(started.body["id"]).status, 200);
 }
 
-TEST(HardwareInTheLoop, ADroppedModbusLinkIsAnActuatorFault) {
+// Issue 9, item 13: a dropped link is made again without ending the trial; a module that stays
+// silent is an actuator fault (in the trial log too), and has vented itself meanwhile (item 12).
+TEST(HardwareInTheLoop, ADroppedModbusLinkIsSurvivedASilentModuleIsAnActuatorFault) {
   Rig rig("fma-1", hardware::TrackerKind::kNdi);
   const control::Preset preset = *control::find_preset("fma-1");
   TrialRequest request;
@@ -182,15 +184,20 @@ TEST(HardwareInTheLoop, ADroppedModbusLinkIsAnActuatorFault) {
   const ApiResult started = rig.app->post_trial(request);
   ASSERT_EQ(started.status, 201);
   const std::int64_t id = started.body["id"];
-  // The link carries the trial's pressures, then the module drops it.
+  // The link carries the trial's pressures, then the module drops it: the driver makes it again.
   ASSERT_TRUE(wait_until([&] { return rig.applied_kpa(1) > 10.0; }, 3000ms)) << rig.applied_kpa(1) << " kPa";
   const std::uint64_t connections = rig.lab.modbus().connections();
   rig.lab.modbus().drop_connection();
+  ASSERT_TRUE(wait_until([&] { return rig.lab.modbus().connections() > connections; }, 2000ms));
+  EXPECT_FALSE(rig.wait_event("fault", "code", "actuator", 500ms)) << "a dropped link that came back ended the trial";
+  EXPECT_EQ(rig.trial(id)["status"], "running");
+
+  rig.lab.modbus().stall_for(1500ms);
   const auto fault = rig.wait_event("fault", "code", "actuator", 3000ms);
   ASSERT_TRUE(fault);
   EXPECT_EQ((*fault)["trial_id"], id);
-  EXPECT_TRUE(rig.vented(1, 2000ms)) << "the driver reconnects and writes the vent";
-  EXPECT_GT(rig.lab.modbus().connections(), connections);
+  EXPECT_GE(rig.lab.modbus().watchdog_trips(), 1u) << "the module vented itself";
+  EXPECT_TRUE(rig.vented(1, 3000ms)) << "the driver reconnects and writes the vent";
   for (int i = 0; i < 100 && rig.trial(id)["status"] == "running"; ++i) std::this_thread::sleep_for(10ms);
   EXPECT_EQ(rig.trial(id)["status"], "fault");
   EXPECT_EQ(rig.app->state()["fault"], "actuator");

@@ -116,6 +116,9 @@ void expect_same_config(const hardware::LabConfig& back, const hardware::LabConf
     EXPECT_EQ(back.ndi.poll_rate_hz, c.ndi.poll_rate_hz);
     EXPECT_EQ(back.ndi.soft_reset, c.ndi.soft_reset);
     EXPECT_EQ(back.ndi.max_consecutive_failures, c.ndi.max_consecutive_failures);
+    EXPECT_EQ(back.ndi.recover_after, c.ndi.recover_after);
+    EXPECT_EQ(back.ndi.backoff_min, c.ndi.backoff_min);
+    EXPECT_EQ(back.ndi.backoff_max, c.ndi.backoff_max);
   } else {
     EXPECT_EQ(back.igtl.host, c.igtl.host);
     EXPECT_EQ(back.igtl.port, c.igtl.port);
@@ -139,6 +142,14 @@ void expect_same_config(const hardware::LabConfig& back, const hardware::LabConf
   EXPECT_EQ(back.modbus.watchdog, c.modbus.watchdog);
   EXPECT_EQ(back.modbus.backoff_min, c.modbus.backoff_min);
   EXPECT_EQ(back.modbus.backoff_max, c.modbus.backoff_max);
+  EXPECT_EQ(back.modbus.fault_after, c.modbus.fault_after);
+  ASSERT_EQ(back.modbus.module_watchdog.has_value(), c.modbus.module_watchdog.has_value());
+  if (c.modbus.module_watchdog) {
+    EXPECT_EQ(back.modbus.module_watchdog->timeout_register, c.modbus.module_watchdog->timeout_register);
+    EXPECT_EQ(back.modbus.module_watchdog->timeout, c.modbus.module_watchdog->timeout);
+    EXPECT_EQ(back.modbus.module_watchdog->timeout_unit_ms, c.modbus.module_watchdog->timeout_unit_ms);
+    EXPECT_EQ(back.modbus.module_watchdog->safe_values_register, c.modbus.module_watchdog->safe_values_register);
+  }
   ASSERT_EQ(back.modbus.channels.size(), c.modbus.channels.size());
   for (std::size_t i = 0; i < c.modbus.channels.size(); ++i) {
     const hardware::ModbusChannel& got = back.modbus.channels[i];
@@ -183,6 +194,7 @@ hardware::LabConfig unusual_config(hardware::TrackerKind tracker) {
     c.ndi.poll_rate_hz = 20.5;
     c.ndi.soft_reset = true;
     c.ndi.max_consecutive_failures = 33;
+    c.ndi.recover_after = 1234ms;
   } else {
     c.igtl.host = "plus.lab.local";
     c.igtl.port = 18945;
@@ -199,6 +211,9 @@ hardware::LabConfig unusual_config(hardware::TrackerKind tracker) {
   c.modbus.readback = hardware::ReadbackRegisters::kInput;
   c.modbus.readback_base = 0x300;
   c.modbus.watchdog = 350ms;
+  c.modbus.fault_after = 321ms;
+  c.modbus.module_watchdog = hardware::ModbusModuleWatchdog{.timeout_register = 0x2001, .timeout = 450ms,
+                                                            .timeout_unit_ms = 50, .safe_values_register = 0x2100};
   for (int k = 0; k < 6; ++k)
     c.modbus.channels.push_back(hardware::ModbusChannel{.fma = 1 - k / 3, .chamber = 2 - k % 3, .address = 20 + 2 * k,
                                                         .raw_min = 4000 - k, .raw_max = 800 + k,
@@ -228,7 +243,52 @@ TEST(LabConfig, WrittenJsonReadsBackTheSame) {
   expect_same_config(parse_lab_config(lab_config_json(example_config), 2), example_config);
   hardware::LabConfig no_safety = unusual_config(hardware::TrackerKind::kIgtl);
   no_safety.safety.reset();
+  no_safety.modbus.module_watchdog->safe_values_register = -1;  // the module's own safe values
   expect_same_config(parse_lab_config(lab_config_json(no_safety), 2), no_safety);
+  hardware::LabConfig no_watchdog = unusual_config(hardware::TrackerKind::kNdi);
+  no_watchdog.modbus.module_watchdog.reset();
+  expect_same_config(parse_lab_config(lab_config_json(no_watchdog), 2), no_watchdog);
+}
+
+TEST(LabConfig, TheNewFieldsHaveTheirDefaultsAndLimits) {
+  const hardware::LabConfig c = read_lab_config(kExample, 2);
+  EXPECT_EQ(c.ndi.recover_after, std::chrono::milliseconds(1000));
+  EXPECT_EQ(c.modbus.fault_after, std::chrono::milliseconds(250));
+  ASSERT_TRUE(c.modbus.module_watchdog);  // the example configures one
+  Json j = example();
+  j["pressure"].erase("module_watchdog");
+  j["pressure"].erase("fault_after_ms");
+  j["tracker"]["ndi"].erase("recover_after_ms");
+  const hardware::LabConfig d = parse_lab_config(j, 2);
+  EXPECT_FALSE(d.modbus.module_watchdog);
+  EXPECT_EQ(d.modbus.fault_after, hardware::ModbusConfig{}.fault_after);
+  EXPECT_EQ(d.ndi.recover_after, hardware::NdiConfig{}.recover_after);
+  j["pressure"]["module_watchdog"] = Json{{"timeout_register", 4096}};
+  const hardware::LabConfig e = parse_lab_config(j, 2);
+  ASSERT_TRUE(e.modbus.module_watchdog);
+  EXPECT_EQ(e.modbus.module_watchdog->timeout, std::chrono::milliseconds(200));
+  EXPECT_EQ(e.modbus.module_watchdog->timeout_unit_ms, 1);
+  EXPECT_EQ(e.modbus.module_watchdog->safe_values_register, -1);
+
+  j = example();
+  j["pressure"]["fault_after_ms"] = 600;  // SPEC §8's 0.5 s
+  EXPECT_THAT(error_of(j), HasSubstr("$.pressure.fault_after_ms: must be in [10, 500]"));
+  j["pressure"]["fault_after_ms"] = 50;  // the example's response timeout
+  EXPECT_THAT(error_of(j), HasSubstr("$.pressure.fault_after_ms: must be longer than response_timeout_ms"));
+  j = example();
+  j["pressure"]["module_watchdog"].erase("timeout_register");
+  EXPECT_THAT(error_of(j), HasSubstr("$.pressure.module_watchdog.timeout_register: missing"));
+  j = example();
+  j["pressure"]["module_watchdog"]["timeout_ms"] = 15;
+  EXPECT_THAT(error_of(j), HasSubstr("$.pressure.module_watchdog.timeout_ms: must be in [20, 10000]"));
+  j["pressure"]["module_watchdog"]["timeout_ms"] = 20;  // write period 10 ms
+  EXPECT_THAT(error_of(j), HasSubstr("$.pressure.module_watchdog.timeout_ms: must be longer than twice write_period_ms"));
+  j = example();
+  j["pressure"]["module_watchdog"]["enable"] = true;
+  EXPECT_THAT(error_of(j), HasSubstr("$.pressure.module_watchdog.enable: unknown field"));
+  j = example();
+  j["tracker"]["ndi"]["recover_after_ms"] = 5;
+  EXPECT_THAT(error_of(j), HasSubstr("$.tracker.ndi.recover_after_ms: must be in [10, 60000]"));
 }
 
 }  // namespace
