@@ -117,6 +117,8 @@ ModbusOutput::ModbusOutput(ModbusConfig config) : config_(std::move(config)) {
   for (std::size_t i = 0; i < channels.size(); ++i) {
     slot_of_[static_cast<std::size_t>(channels[i].address - first_)] = static_cast<int>(i);
   }
+  fill_zeros();
+  safe_ = raw_;
 }
 
 ModbusOutput::~ModbusOutput() { stop(); }
@@ -204,9 +206,8 @@ int ModbusOutput::configure_module_watchdog(std::string& what) {
   const ModbusModuleWatchdog& w = *config_.module_watchdog;
   // Safe values first: the timeout arms the watchdog, which must know what to set by then.
   if (w.safe_values_register >= 0) {
-    fill_zeros();
     what = "writing the module watchdog's safe values to registers " + range_text(w.safe_values_register, span_);
-    if (modbus_write_registers(ctx_, w.safe_values_register, span_, raw_.data()) == -1) return -1;
+    if (modbus_write_registers(ctx_, w.safe_values_register, span_, safe_.data()) == -1) return -1;
   }
   const auto count = static_cast<std::uint16_t>(watchdog_count(w));
   what = "writing the module watchdog's timeout to register " + std::to_string(w.timeout_register);
@@ -327,6 +328,18 @@ bool ModbusOutput::write_cycle() {
     handle_error(error, "read back registers " + range_text(config_.readback_base, span_));
     return connected_;
   }
+  if (configure_pending_) {
+    // After the pressures: a module that kept its configuration through the link loss (the
+    // usual case) gets them back first.
+    std::string step;
+    if (configure_module_watchdog(step) == -1) {
+      const int error = errno;
+      handle_error(error, step);
+      disconnect();  // refused or not: the next connection configures it again
+      return false;
+    }
+    configure_pending_ = false;
+  }
   retry_ = false;
   set_health(DeviceHealth::kOk);
   return true;
@@ -348,13 +361,7 @@ void ModbusOutput::run() {
       }
       if (!connect()) continue;
       counters_.reconnects.fetch_add(1, std::memory_order_relaxed);
-      std::string step;
-      if (configure_module_watchdog(step) == -1) {
-        const int error = errno;
-        handle_error(error, step);
-        disconnect();  // refused or not: the next connection configures it again
-        continue;
-      }
+      configure_pending_ = config_.module_watchdog.has_value();  // it may have power-cycled
       next = SteadyClock::now();
     }
     fill_registers(SteadyClock::now());

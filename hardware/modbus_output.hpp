@@ -23,10 +23,11 @@
 // Only a sustained loss is a failure: failed() holds once no write has succeeded for
 // fault_after (one late reply, or a link dropped and made again, is not one).
 //
-// Module watchdog (optional): at every connect, before the first write, the driver writes the
-// module's safe values (each channel's 0 kPa, gap_value in a gap) to safe_values_register and the
-// timeout to timeout_register, so the module itself sets its outputs to them when writes stop
-// for that long: after a crash of the server, which no watchdog in this process survives.
+// Module watchdog (optional): start() writes the module's safe values (each channel's 0 kPa,
+// gap_value in a gap) to safe_values_register and the timeout to timeout_register before its
+// first write, so the module itself sets its outputs to them when writes stop for that long:
+// after a crash of the server, which no watchdog in this process survives. After a reconnect it
+// writes them again (the module may have power-cycled), after the first write of pressures.
 #pragma once
 
 #include <array>
@@ -180,6 +181,8 @@ class ModbusOutput final : public PressureOutput {
   bool watchdog_active_ = false;
   bool retry_ = false;                 // the previous attempt failed
   bool link_worked_ = false;           // this connection carried a write
+  bool configure_pending_ = false;     // the module watchdog, after the next write
+  std::vector<std::uint16_t> safe_;    // [span_] each register's vent value (fill_zeros)
   std::vector<std::uint16_t> raw_;     // [span_] the registers to write
   std::vector<std::uint16_t> read_;    // [span_] read-back
   std::vector<int> slot_of_;           // [span_] channel index per register, -1 for a gap

@@ -67,8 +67,10 @@ struct NdiConfig {
   // failures) or after recover_after without a good poll (timeouts), whichever comes first.
   int max_consecutive_failures = 20;
   std::chrono::milliseconds recover_after{1000};
-  std::chrono::milliseconds backoff_min{50};    // after a failed re-initialisation, doubled per failure
-  std::chrono::milliseconds backoff_max{2000};
+  // After a failed re-initialisation, doubled per failure: a few questions on an idle line cost
+  // nothing, and the next try comes within a second of the device being back.
+  std::chrono::milliseconds backoff_min{50};
+  std::chrono::milliseconds backoff_max{1000};
 };
 
 class NdiTracker final : public Tracker {

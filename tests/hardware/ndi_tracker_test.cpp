@@ -633,7 +633,7 @@ TEST_F(NdiRecovery, BadCrcsForASecond) {
   ASSERT_TRUE(more_frames(tracker, 2));
   emulator.corrupt_crc(1'000'000);
   const double took_s = recover_after_clearing(tracker, [&] { emulator.corrupt_crc(0); }, "bad CRCs");
-  EXPECT_LT(took_s, 3.0);  // the next try within backoff_max (2 s) and a bring-up
+  EXPECT_LT(took_s, 3.0);  // the next try within backoff_max (1 s) and a bring-up
   EXPECT_GE(tracker.counters().reconnects.load(), 1u);
   // The tools keep their order: tool 1 is still handle 0B's (50, 20, -200) mm.
   TrackerFrame f;
