@@ -9,7 +9,9 @@ set(lib_server softarm_server)
 set(lib_closed_loop softarm_server)
 # tests/faults: each fault of issue 9 injected into a real `softarm serve` process (label faults).
 set(lib_faults softarm_server)
-set(serial_tests hardware_emulated_lab_test server_hardware_app_test server_emulate_cli_test)
+set(serial_tests hardware_emulated_lab_test server_hardware_app_test server_emulate_cli_test
+                 faults_hw_ndi_recovery_test faults_hw_ndi_restart_test faults_hw_modbus_watchdog_test
+                 faults_hw_modbus_timeouts_test)
 foreach(module control hardware db server closed_loop faults)
   file(GLOB tests CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${module}/*_test.cpp)
   foreach(src ${tests})
