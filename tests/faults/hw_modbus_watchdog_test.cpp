@@ -36,15 +36,9 @@ double pressure_sum_kpa(const Json& state) {
 TEST(HwModbusWatchdog, SigkillOfTheServerVentsTheChambersWithinTheModulesTimeout) {
   testing::TempDir dir("softarm-hw-watchdog");
   const auto config = dir.file("lab.json");
-  testing::ChildProcess emulate({SOFTARM_BIN, "emulate", "--preset", "fma-1", "--write-config", config.string()},
-                               dir.file("emulate.log"));
+  testing::EmulateProcess emulate(config, dir.file("emulate.log"), {"--preset", "fma-1"});
   ASSERT_GT(emulate.pid, 0);
-  Json lab;
-  for (int i = 0; i < 200 && lab.is_null(); ++i) {
-    std::this_thread::sleep_for(25ms);
-    lab = Json::parse(std::ifstream(config), nullptr, false);
-    if (lab.is_discarded()) lab = Json();
-  }
+  const Json& lab = emulate.lab;
   ASSERT_FALSE(lab.is_null()) << emulate.log_text();
   const Json& pressure = lab["pressure"];
   ASSERT_TRUE(pressure.contains("module_watchdog")) << pressure.dump();

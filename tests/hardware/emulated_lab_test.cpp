@@ -432,15 +432,19 @@ TEST(EmulatedLabFaults, StalledOpenIgtLinkHoldsThenVentsAndFaults) {
   stalled_tracker_holds_then_vents(TrackerKind::kIgtl);
 }
 
-// Issue 9, item 13: a dropped link that the driver makes again at once is no fault (it used to
-// be one: any Modbus error latched an actuator fault).
-TEST(EmulatedLabFaults, DroppedModbusLinkIsMadeAgainWithoutAFault) {
-  const control::Preset preset = *control::find_preset("fma-1");
-  LabLoop loop(EmulatedLabOptions{.preset = "fma-1"});
-  loop.set_target(model_tip(preset, 0.8, -0.3));
+// fma-1 on its way to a target that takes pressure, the safety layer content.
+void pressurise(LabLoop& loop) {
+  loop.set_target(model_tip(*control::find_preset("fma-1"), 0.8, -0.3));
   loop.run_for(1.0);
   ASSERT_EQ(loop.plant().state(), SafetyState::kOk);
   ASSERT_GT(total_applied_kpa(loop.lab()), 10.0);
+}
+
+// Issue 9, item 13: a dropped link that the driver makes again at once is no fault (it used to
+// be one: any Modbus error latched an actuator fault).
+TEST(EmulatedLabFaults, DroppedModbusLinkIsMadeAgainWithoutAFault) {
+  LabLoop loop(EmulatedLabOptions{.preset = "fma-1"});
+  ASSERT_NO_FATAL_FAILURE(pressurise(loop));
   for (int i = 0; i < 5; ++i) {
     const std::uint64_t connections = loop.lab().modbus().connections();
     loop.lab().modbus().drop_connection();
@@ -455,12 +459,8 @@ TEST(EmulatedLabFaults, DroppedModbusLinkIsMadeAgainWithoutAFault) {
 // SPEC §8's 0.5 s; and the module's own watchdog (item 12) has vented the chambers before that,
 // since no write reached it.
 TEST(EmulatedLabFaults, SilentModbusModuleVentsItselfAndIsAnActuatorFault) {
-  const control::Preset preset = *control::find_preset("fma-1");
   LabLoop loop(EmulatedLabOptions{.preset = "fma-1"});
-  loop.set_target(model_tip(preset, 0.8, -0.3));
-  loop.run_for(1.0);
-  ASSERT_EQ(loop.plant().state(), SafetyState::kOk);
-  ASSERT_GT(total_applied_kpa(loop.lab()), 10.0);
+  ASSERT_NO_FATAL_FAILURE(pressurise(loop));
 
   const SteadyClock::time_point silenced = SteadyClock::now();
   loop.lab().modbus().stall_for(milliseconds(1500));

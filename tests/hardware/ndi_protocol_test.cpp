@@ -40,6 +40,20 @@ TEST(NdiCrc, HardwareMdVectors) {
   EXPECT_EQ(crc16(""), 0x0000);  // init 0, no final xor
 }
 
+// COMM: the two streaming rates, and the way back to 9600 a session ends with (issue 9, item 11).
+TEST(NdiComm, StreamingRatesAndTheResetRate) {
+  EXPECT_STREQ(ndi::comm_params(115200), "50000");
+  EXPECT_STREQ(ndi::comm_params(921600), "60000");
+  EXPECT_EQ(ndi::comm_params(9600), nullptr) << "9600 is no streaming rate (40 Hz of TX replies do not fit)";
+  EXPECT_EQ(ndi::comm_params(57600), nullptr);
+  EXPECT_EQ(ndi::baud_of_comm("50000"), 115200u);
+  EXPECT_EQ(ndi::baud_of_comm("60000"), 921600u);
+  EXPECT_EQ(ndi::baud_of_comm(ndi::kResetCommParams), ndi::kResetBaud);
+  EXPECT_EQ(ndi::kResetBaud, 9600u);
+  EXPECT_EQ(ndi::baud_of_comm("50001"), 0u);  // handshake: not supported
+  EXPECT_EQ(ndi::baud_of_comm(""), 0u);
+}
+
 TEST(NdiFraming, CommandsCarryTheirCrcAndCarriageReturn) {
   EXPECT_EQ(frame_command("INIT:"), "INIT:E3A5\r");
   EXPECT_EQ(frame_command("TX:0001"), "TX:0001031A\r");

@@ -25,16 +25,9 @@ using testing::http;
 TEST(EmulateCli, ServeOnTheEmulatedLabReachesATargetThroughTheDrivers) {
   testing::TempDir dir("softarm-emulate");
   const auto config = dir.file("lab-emulated.json");
-  testing::ChildProcess emulate({SOFTARM_BIN, "emulate", "--preset", "fma-1", "--write-config", config.string()},
-                               dir.file("emulate.log"));
+  testing::EmulateProcess emulate(config, dir.file("emulate.log"), {"--preset", "fma-1"});
   ASSERT_GT(emulate.pid, 0);
-  // Until the whole file is there: it parses.
-  Json lab;
-  for (int i = 0; i < 200 && lab.is_null(); ++i) {
-    std::this_thread::sleep_for(25ms);
-    lab = Json::parse(std::ifstream(config), nullptr, false);
-    if (lab.is_discarded()) lab = Json();
-  }
+  const Json& lab = emulate.lab;
   ASSERT_FALSE(lab.is_null()) << "softarm emulate wrote no lab.json: " << emulate.log_text();
   EXPECT_EQ(lab["tracker"]["driver"], "ndi");
   EXPECT_EQ(lab["pressure"]["channels"].size(), 3u);

@@ -9,6 +9,8 @@
 #include <filesystem>
 #include <fstream>
 
+#include "hardware/emulated_lab.hpp"
+
 namespace softarm::server {
 namespace {
 
@@ -248,6 +250,20 @@ TEST(LabConfig, WrittenJsonReadsBackTheSame) {
   hardware::LabConfig no_watchdog = unusual_config(hardware::TrackerKind::kNdi);
   no_watchdog.modbus.module_watchdog.reset();
   expect_same_config(parse_lab_config(lab_config_json(no_watchdog), 2), no_watchdog);
+}
+
+// What `softarm emulate --write-config` writes (lab_config_json of the emulated lab's config,
+// the module watchdog included) is what `serve` reads.
+TEST(LabConfig, TheEmulatedLabsConfigReadsBackTheSame) {
+  for (const hardware::TrackerKind tracker : {hardware::TrackerKind::kNdi, hardware::TrackerKind::kIgtl}) {
+    SCOPED_TRACE(tracker == hardware::TrackerKind::kNdi ? "ndi" : "igtl");
+    hardware::EmulatedLab lab(hardware::EmulatedLabOptions{.preset = "fma-2", .tracker = tracker});
+    lab.start();
+    const hardware::LabConfig c = lab.lab_config();
+    ASSERT_TRUE(c.modbus.module_watchdog);
+    EXPECT_EQ(c.modbus.module_watchdog->timeout_register, hardware::EmulatedLab::kWatchdogRegister);
+    expect_same_config(parse_lab_config(lab_config_json(c), 2), c);
+  }
 }
 
 TEST(LabConfig, TheNewFieldsHaveTheirDefaultsAndLimits) {

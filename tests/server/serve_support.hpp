@@ -1,6 +1,7 @@
 // Child processes for the tests: a program with its output in a log file (ChildProcess), and a
 // real `softarm serve` on it (ServeProcess), started on an ephemeral loopback port with a known
-// token and its own database; and a plain HTTP/1.1 client that reads whole responses (chunked
+// token and its own database, or `softarm emulate` (EmulateProcess) with the lab.json it wrote;
+// and a plain HTTP/1.1 client that reads whole responses (chunked
 // ones included) over one connection per request.
 #pragma once
 
@@ -16,6 +17,7 @@
 #include <chrono>
 #include <filesystem>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <regex>
 #include <string>
 #include <thread>
@@ -98,6 +100,29 @@ struct ServeProcess : ChildProcess {
   static std::vector<std::string> arguments(const std::filesystem::path& db, const std::vector<std::string>& extra) {
     std::vector<std::string> args = {SOFTARM_BIN, "serve", "--listen", "127.0.0.1:0",
                                      "--db",      db.string(), "--token", kServeToken};
+    args.insert(args.end(), extra.begin(), extra.end());
+    return args;
+  }
+};
+
+// `softarm emulate --write-config CONFIG` plus `extra` (e.g. a preset); `lab` is the lab.json it
+// wrote, read once the whole file parses (null if it did not within 5 s).
+struct EmulateProcess : ChildProcess {
+  nlohmann::json lab;
+
+  EmulateProcess(const std::filesystem::path& config, const std::filesystem::path& log_path,
+                 const std::vector<std::string>& extra)
+      : ChildProcess(arguments(config, extra), log_path) {
+    for (int i = 0; i < 200 && lab.is_null() && pid > 0; ++i) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(25));
+      lab = nlohmann::json::parse(std::ifstream(config), nullptr, false);
+      if (lab.is_discarded()) lab = nlohmann::json();
+    }
+  }
+
+ private:
+  static std::vector<std::string> arguments(const std::filesystem::path& config, const std::vector<std::string>& extra) {
+    std::vector<std::string> args = {SOFTARM_BIN, "emulate", "--write-config", config.string()};
     args.insert(args.end(), extra.begin(), extra.end());
     return args;
   }
