@@ -224,6 +224,10 @@ App::App(const AppOptions& options) : options_(options) {
   sink_ = std::make_unique<Sink>(*writer_);
   if (options.plant == "hardware") {
     const hardware::LabConfig lab = read_lab_config(options.config_path, preset_.fmas, hardware::default_safety(preset_));
+    if (!lab.modbus.module_watchdog) {
+      std::cerr << "softarm: warning: " << options.config_path.string()
+                << " sets no pressure.module_watchdog: if this process dies, the chambers keep their last pressures\n";
+    }
     std::unique_ptr<hardware::HardwarePlant> plant = hardware::make_hardware_plant(lab, preset_.fmas);
     hardware_ = plant.get();
     loop_ = std::make_unique<ControlLoop>(preset_, std::move(plant), nullptr, sink_.get(), LoopOptions{1.0, false, lab.safety});

@@ -258,6 +258,9 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
         // Start again from the measured state, holding the current target.
         if (sim_ != nullptr && mode_ == control::Mode::kFault) sim_->reset();
         plant_->reset_fault();
+        // What the layer says now: a fault that lasts latches again at the next read, and
+        // check_safety must see that as a change, not as the fault it already knew.
+        safety_ = plant_->state();
         mode_ = control::Mode::kIdle;
         const control::Vec3 target = regulator_->target();
         regulator_->reset(measurement_);

@@ -39,6 +39,26 @@ std::unique_ptr<ControlLoop> make_loop(const char* preset_name, SampleSink* sink
   return std::make_unique<ControlLoop>(preset, std::move(plant), sim, sink, LoopOptions{time_scale, true, std::nullopt});
 }
 
+// The simulated plant whose tracker can be made to fail, for as long as the test says.
+class FailingPlant final : public hardware::Plant {
+ public:
+  explicit FailingPlant(std::unique_ptr<hardware::SimPlant> sim) : sim_(std::move(sim)) {}
+  void activate() override { sim_->activate(); }
+  void deactivate() noexcept override { sim_->deactivate(); }
+  hardware::PlantStatus read(hardware::Seconds now, hardware::Seconds period, control::Measurement& out) noexcept override {
+    const hardware::PlantStatus status = sim_->read(now, period, out);
+    return failing.load() ? hardware::PlantStatus::kFault : status;
+  }
+  hardware::PlantStatus write(hardware::Seconds now, hardware::Seconds period, const control::Command& cmd) noexcept override {
+    return sim_->write(now, period, cmd);
+  }
+  std::string name() const override { return "failing " + sim_->name(); }
+  std::atomic<bool> failing{false};
+
+ private:
+  std::unique_ptr<hardware::SimPlant> sim_;
+};
+
 template <typename Pred>
 bool wait_for(ControlLoop& loop, Pred pred, std::chrono::milliseconds timeout) {
   const auto end = std::chrono::steady_clock::now() + timeout;
@@ -165,6 +185,31 @@ TEST(ControlLoop, RunsNearItsRateAndCountsItsPeriods) {
   std::int64_t counted = 0;
   for (auto c : s.period_histogram) counted += c;
   EXPECT_EQ(counted, s.ticks);
+}
+
+// A reset while the fault lasts: the safety layer latches it again at once, and the loop must
+// say so (mode fault) instead of showing idle with a latched fault that no later reset can clear.
+TEST(ControlLoop, AResetDuringALastingFaultFaultsAgainAndAResetAfterItClears) {
+  const control::Preset preset = *control::find_preset("fma-1");
+  auto sim = std::make_unique<hardware::SimPlant>(preset.plant, hardware::Seconds(preset.control_period_s));
+  auto failing = std::make_unique<FailingPlant>(std::move(sim));
+  FailingPlant* plant = failing.get();
+  ControlLoop loop(preset, std::move(failing), nullptr, nullptr, LoopOptions{5.0, true, std::nullopt});
+  loop.start();
+  plant->failing = true;
+  ASSERT_TRUE(wait_for(loop, [](const LoopState& s) { return s.sample.mode == control::Mode::kFault; }, 2s));
+  LoopCommand reset;
+  reset.kind = LoopCommand::Kind::kEstopReset;
+  ASSERT_TRUE(loop.send_and_wait(reset, 1s));
+  EXPECT_TRUE(wait_for(loop, [](const LoopState& s) {
+    return s.sample.mode == control::Mode::kFault && s.safety == hardware::SafetyState::kFault;
+  }, 2s)) << "mode " << control::to_string(loop.state().sample.mode);
+  plant->failing = false;
+  ASSERT_TRUE(loop.send_and_wait(reset, 1s));
+  EXPECT_TRUE(wait_for(loop, [](const LoopState& s) {
+    return s.sample.mode == control::Mode::kIdle && s.safety == hardware::SafetyState::kOk;
+  }, 2s)) << "mode " << control::to_string(loop.state().sample.mode);
+  loop.stop();
 }
 
 }  // namespace
