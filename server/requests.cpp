@@ -1,6 +1,8 @@
 #include "server/requests.hpp"
 
+#include <cerrno>
 #include <cmath>
+#include <cstdlib>
 #include <initializer_list>
 #include <string>
 #include <vector>
@@ -267,6 +269,78 @@ Parsed<DisturbanceRequest> parse_disturbance_request(const Json& body) {
   return request;
 }
 
+std::optional<double> parse_decimal(std::string_view text) {
+  std::size_t i = 0;
+  auto digits = [&] {
+    const std::size_t start = i;
+    while (i < text.size() && text[i] >= '0' && text[i] <= '9') ++i;
+    return i > start;
+  };
+  if (i < text.size() && text[i] == '-') ++i;
+  if (!digits()) return std::nullopt;
+  if (i < text.size() && text[i] == '.') {
+    ++i;
+    if (!digits()) return std::nullopt;
+  }
+  if (i < text.size() && (text[i] == 'e' || text[i] == 'E')) {
+    ++i;
+    if (i < text.size() && (text[i] == '+' || text[i] == '-')) ++i;
+    if (!digits()) return std::nullopt;
+  }
+  if (i != text.size()) return std::nullopt;
+  // The grammar above is a subset of what strtod reads, so it reads all of it.
+  const std::string copy(text);
+  errno = 0;
+  const double value = std::strtod(copy.c_str(), nullptr);
+  if (errno == ERANGE && std::isinf(value)) return std::nullopt;
+  return value;
+}
+
+Parsed<GainsRequest> parse_stability_query(const std::map<std::string, std::string>& query) {
+  GainsRequest proposed;
+  for (const auto& [key, value] : query) {
+    if (key == "token") continue;
+    const std::optional<std::string> name = gain_name(key);
+    if (!name) return bad_request("unknown query parameter " + quote_name(key) + " (gains: kp, km, kv, alpha, ki or kI)");
+    if (proposed.gains.count(*name)) return bad_request("ki and kI are the same gain: give one");
+    const std::optional<double> number = parse_decimal(value);
+    if (!number) return invalid_value(key, "must be a decimal number such as 0.2 or 2e-3, not " + quote_name(value));
+    proposed.gains[*name] = *number;
+  }
+  return proposed;
+}
+
+Parsed<TrialPage> parse_trial_page(const std::map<std::string, std::string>& query) {
+  TrialPage page;
+  // Up to 18 digits: fits std::int64_t; longer is out of range anyway.
+  auto integer = [](const std::string& text) -> std::optional<std::int64_t> {
+    if (text.empty() || text.size() > 18) return std::nullopt;
+    std::int64_t value = 0;
+    for (const char c : text) {
+      if (c < '0' || c > '9') return std::nullopt;
+      value = value * 10 + (c - '0');
+    }
+    return value;
+  };
+  for (const auto& [key, value] : query) {
+    if (key == "token") continue;
+    if (key != "limit" && key != "before")
+      return bad_request("unknown query parameter " + quote_name(key) + " (known: limit, before)");
+    const bool digits_only = !value.empty() && value.find_first_not_of("0123456789") == std::string::npos;
+    if (!digits_only) return bad_request(quote_name(key) + " must be a whole number, not " + quote_name(value));
+    const std::optional<std::int64_t> number = integer(value);
+    if (key == "limit") {
+      if (!number || *number < 1 || *number > TrialPage::kMaxLimit)
+        return invalid_value(key, "must be 1 to " + std::to_string(TrialPage::kMaxLimit));
+      page.limit = static_cast<int>(*number);
+    } else {
+      if (!number || *number < 1) return invalid_value(key, "must be a trial id > 0");
+      page.before = *number;
+    }
+  }
+  return page;
+}
+
 const char* to_string(ClientMessageType type) noexcept {
   switch (type) {
     case ClientMessageType::kTarget: return "target";
@@ -274,6 +348,7 @@ const char* to_string(ClientMessageType type) noexcept {
     case ClientMessageType::kAcquire: return "acquire";
     case ClientMessageType::kRelease: return "release";
     case ClientMessageType::kPing: return "ping";
+    case ClientMessageType::kEstop: return "estop";
   }
   return "ping";
 }
@@ -317,14 +392,15 @@ Parsed<ClientMessage> parse_client_message(const Json& message) {
     if (const Json* set = field(message, "rbfnn")) {
       if (Error e = read_rbfnn_set(*set, "rbfnn", out.estimator.rbfnn)) return *e;
     }
-  } else if (name == "acquire" || name == "release" || name == "ping") {
+  } else if (name == "acquire" || name == "release" || name == "ping" || name == "estop") {
     out.type = name == "acquire"   ? ClientMessageType::kAcquire
                : name == "release" ? ClientMessageType::kRelease
+               : name == "estop"   ? ClientMessageType::kEstop
                                    : ClientMessageType::kPing;
     if (Error e = check_fields(message, {"type", "id"})) return *e;
   } else {
     return bad_request("unknown message type " + quote_name(name) +
-                       " (known: target, estimator, acquire, release, ping)");
+                       " (known: target, estimator, acquire, release, ping, estop)");
   }
   return out;
 }

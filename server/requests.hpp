@@ -11,7 +11,9 @@
 #pragma once
 
 #include <cstddef>
+#include <map>
 #include <optional>
+#include <string>
 #include <string_view>
 #include <utility>
 
@@ -63,13 +65,26 @@ Parsed<TrialRequest> parse_trial_request(const Json& body);
 // POST /api/disturbance: {"force_n":[fx,fy,fz] with |F| <= 1 N, "duration_s" in (0, 60]}.
 Parsed<DisturbanceRequest> parse_disturbance_request(const Json& body);
 
-enum class ClientMessageType { kTarget, kEstimator, kAcquire, kRelease, kPing };
+// GET /api/stability?kp=..&km=..: the gains to try (any subset of the names gain_name takes; a
+// "token" parameter is ignored), each a plain decimal number as parse_decimal takes it: 400
+// bad_request for an unknown name, 422 invalid_value for any other value.
+Parsed<GainsRequest> parse_stability_query(const std::map<std::string, std::string>& query);
+// GET /api/trials?limit=N&before=ID: decimal integers, limit in 1..TrialPage::kMaxLimit (default
+// TrialPage::kDefaultLimit), before > 0 (default: none); 400 bad_request for another parameter
+// or a value that is not an integer, 422 invalid_value out of range.
+Parsed<TrialPage> parse_trial_page(const std::map<std::string, std::string>& query);
+// A number as a query gives it: optional '-', digits, optionally '.' and digits, optionally an
+// exponent ("0.2", "-1", "2e-3"); nullopt for anything else ("0x10", "inf", " 1", "1.", "+1")
+// and for values beyond double.
+std::optional<double> parse_decimal(std::string_view text);
+
+enum class ClientMessageType { kTarget, kEstimator, kAcquire, kRelease, kPing, kEstop };
 
 const char* to_string(ClientMessageType type) noexcept;
 
 // A WebSocket client message: {"type":"target","target_m":[...]}, {"type":"estimator",
-// "estimator":..,"rbfnn"?}, {"type":"acquire"}, {"type":"release"}, {"type":"ping"}; each may
-// carry an "id" (number or string) that the answer echoes.
+// "estimator":..,"rbfnn"?}, {"type":"acquire"}, {"type":"release"}, {"type":"ping"},
+// {"type":"estop"}; each may carry an "id" (number or string) that the answer echoes.
 struct ClientMessage {
   ClientMessageType type = ClientMessageType::kPing;
   Json id = nullptr;              // null when absent

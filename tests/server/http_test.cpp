@@ -12,9 +12,15 @@
 #include <boost/beast/http.hpp>
 #include <boost/beast/websocket.hpp>
 
+#include <sys/socket.h>
+#include <sys/time.h>
+#include <unistd.h>
+
 #include <atomic>
 #include <chrono>
+#include <condition_variable>
 #include <filesystem>
+#include <future>
 #include <fstream>
 #include <map>
 #include <mutex>
@@ -39,7 +45,39 @@ constexpr const char* kToken = "test-token_42";
 using Headers = testing::Headers;
 
 // ---------------------------------------------------------------------------------------------
-// An Api that answers at once and remembers what it was asked.
+// Holds the Api calls that pass it while closed, as slow work would.
+class Gate {
+ public:
+  void close() {
+    std::lock_guard lock(mutex_);
+    open_ = false;
+  }
+  void open() {
+    std::lock_guard lock(mutex_);
+    open_ = true;
+    cv_.notify_all();
+  }
+  void pass() {
+    std::unique_lock lock(mutex_);
+    ++waiting_;
+    cv_.notify_all();
+    cv_.wait(lock, [&] { return open_; });
+    --waiting_;
+  }
+  // Until n calls wait here.
+  bool wait_for_waiting(int n, std::chrono::milliseconds timeout) {
+    std::unique_lock lock(mutex_);
+    return cv_.wait_for(lock, timeout, [&] { return waiting_ >= n; });
+  }
+
+ private:
+  std::mutex mutex_;
+  std::condition_variable cv_;
+  bool open_ = true;
+  int waiting_ = 0;
+};
+
+// An Api that answers at once (unless a gate holds it) and remembers what it was asked.
 class FakeApi : public Api {
  public:
   std::size_t state_padding = 32;  // bytes of filler in each state (set before start)
@@ -76,6 +114,7 @@ class FakeApi : public Api {
     return ok();
   }
   ApiResult post_target(const TargetRequest& request) override {
+    target_gate.pass();
     record("post_target " + std::to_string(request.target_m.x()));
     return ok();
   }
@@ -87,8 +126,10 @@ class FakeApi : public Api {
     return result;
   }
   ApiResult stop_trial(std::int64_t id) override { return recorded("stop_trial " + std::to_string(id)); }
-  ApiResult list_trials(const TrialPage&) override {
+  ApiResult list_trials(const TrialPage& page) override {
     record("list_trials");
+    record("list_trials limit=" + std::to_string(page.limit) +
+           " before=" + (page.before ? std::to_string(*page.before) : std::string("none")));
     ApiResult result;
     result.body["trials"] = Json::array();
     return result;
@@ -120,6 +161,7 @@ class FakeApi : public Api {
     return ok();
   }
   ApiResult plot_png(std::int64_t id, const std::map<std::string, std::string>& query, std::string& png) override {
+    plot_gate.pass();
     record("plot_png " + std::to_string(id));
     std::lock_guard lock(mutex);
     last_query = query;
@@ -163,6 +205,8 @@ class FakeApi : public Api {
   std::vector<std::function<void(const Json&)>> listeners;
   std::atomic<int> state_calls{0};
   std::atomic<std::int64_t> seq{0};
+  Gate plot_gate;    // holds plot_png (a long render)
+  Gate target_gate;  // holds post_target (App's locks held elsewhere)
 
  private:
   static ApiResult ok() {
@@ -843,6 +887,302 @@ TEST_F(HttpServerTest, StartFailsOnAPortInUse) {
   HttpServer second(api_, o);
   EXPECT_THROW(second.start(), boost::system::system_error);
   EXPECT_EQ(get("/api/health", {}).status, 200u);  // the first one is unaffected
+}
+
+// ---------------------------------------------------------------------------------------------
+// E-stop lane, reply order and backpressure, connection limits, hardening
+
+// A plain socket for requests no HTTP client would send: partial heads, silence.
+class RawSocket {
+ public:
+  explicit RawSocket(std::uint16_t port) : fd_(::socket(AF_INET, SOCK_STREAM, 0)) {
+    sockaddr_in addr{};
+    addr.sin_family = AF_INET;
+    addr.sin_port = htons(port);
+    addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    connected_ = ::connect(fd_, reinterpret_cast<sockaddr*>(&addr), sizeof addr) == 0;
+  }
+  ~RawSocket() { ::close(fd_); }
+  RawSocket(const RawSocket&) = delete;
+  RawSocket& operator=(const RawSocket&) = delete;
+
+  bool connected() const { return connected_; }
+  bool send(const std::string& text) { return ::send(fd_, text.data(), text.size(), MSG_NOSIGNAL) == static_cast<ssize_t>(text.size()); }
+  // What arrives until the server closes (closed = true) or timeout passes.
+  std::string read_until_closed(std::chrono::milliseconds timeout, bool& closed) {
+    std::string out;
+    closed = false;
+    const auto deadline = std::chrono::steady_clock::now() + timeout;
+    while (std::chrono::steady_clock::now() < deadline) {
+      timeval tv{0, 20000};
+      setsockopt(fd_, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof tv);
+      char buffer[4096];
+      const ssize_t n = ::recv(fd_, buffer, sizeof buffer, 0);
+      if (n > 0) {
+        out.append(buffer, static_cast<std::size_t>(n));
+      } else if (n == 0 || (errno != EAGAIN && errno != EWOULDBLOCK)) {
+        closed = true;
+        break;
+      }
+    }
+    return out;
+  }
+
+ private:
+  int fd_;
+  bool connected_ = false;
+};
+
+TEST_F(HttpServerTest, EstopIsAnsweredWhileEveryWorkerIsBusy) {
+  HttpServerOptions o = options();
+  o.worker_threads = 2;
+  start(o);
+  api_.plot_gate.close();
+  std::vector<std::future<Response>> renders;
+  for (int i = 0; i < 3; ++i)
+    renders.push_back(std::async(std::launch::async, [&] { return get("/api/trials/1/plot.png?width=4000"); }));
+  ASSERT_TRUE(api_.plot_gate.wait_for_waiting(2, 5000ms));  // both workers are drawing
+  auto state = std::async(std::launch::async, [&] { return get("/api/state"); });
+
+  auto estop = std::async(std::launch::async, [&] { return post("/api/estop", ""); });
+  const bool answered = estop.wait_for(2000ms) == std::future_status::ready;
+  WsClient ws;
+  ASSERT_EQ(ws.connect(port_, std::string("/ws?token=") + kToken), 101u);
+  ws.send(Json{{"type", "estop"}, {"id", "stop"}});
+  const std::optional<Json> ack = ws.read_type("ack", 2000ms);
+  // WebSocket control messages have their own lane: the busy workers do not hold them up.
+  ws.send(Json{{"type", "target"}, {"target_m", {0.1, 0, 0}}, {"id", "t"}});
+  const std::optional<Json> target_ack = ws.read_type("ack", 2000ms);
+  const bool state_waited = state.wait_for(0ms) != std::future_status::ready;
+  api_.plot_gate.open();
+
+  ASSERT_TRUE(answered) << "POST /api/estop waited for the busy workers";
+  EXPECT_EQ(estop.get().status, 200u);
+  ASSERT_TRUE(ack.has_value()) << "the WebSocket estop got no ack";
+  EXPECT_EQ((*ack)["id"], "stop");
+  EXPECT_EQ((*ack)["request"], "estop");
+  EXPECT_EQ(api_.count("post_estop"), 2u);
+  ASSERT_TRUE(target_ack.has_value());
+  EXPECT_EQ((*target_ack)["id"], "t");
+  EXPECT_TRUE(state_waited);  // the pool really was full
+  EXPECT_EQ(state.get().status, 200u);
+  for (auto& render : renders) EXPECT_EQ(render.get().status, 200u);
+}
+
+TEST_F(HttpServerTest, WebSocketRepliesKeepRequestOrderButTheEstopAckJumpsAhead) {
+  start();
+  WsClient ws;
+  ASSERT_EQ(ws.connect(port_, std::string("/ws?token=") + kToken), 101u);
+  ASSERT_TRUE(ws.read_type("hello"));
+  api_.target_gate.close();
+  ws.send(Json{{"type", "target"}, {"target_m", {0.2, 0, 0}}, {"id", "t"}});
+  ws.send(Json{{"type", "ping"}, {"id", "p"}});
+  ws.send(Json{{"type", "estop"}, {"id", "e"}});
+  const std::optional<Json> first = ws.read_type("ack", 2000ms);
+  api_.target_gate.open();
+  const std::optional<Json> second = ws.read_type("ack", 2000ms);
+  const std::optional<Json> third = ws.read_type("ack", 2000ms);
+  ASSERT_TRUE(first && second && third);
+  EXPECT_EQ((*first)["id"], "e");   // at once, although the target is still running
+  EXPECT_EQ((*second)["id"], "t");  // then in request order: the ping waited for the target
+  EXPECT_EQ((*third)["id"], "p");
+}
+
+TEST_F(HttpServerTest, PipelinedMessagesAreAllAnsweredNotDropped) {
+  HttpServerOptions o = options();
+  o.ws_reply_limit = 4;
+  o.ws_queue_limit = 2;
+  start(o);
+  WsClient ws;
+  ASSERT_EQ(ws.connect(port_, std::string("/ws?token=") + kToken), 101u);
+  ASSERT_TRUE(ws.read_type("hello"));
+  constexpr int kMessages = 100;
+  for (int i = 0; i < kMessages; ++i)
+    ws.send(i % 2 ? Json{{"type", "ping"}, {"id", i}} : Json{{"type", "target"}, {"target_m", {0.1, 0, 0}}, {"id", i}});
+  for (int i = 0; i < kMessages; ++i) {
+    const std::optional<Json> ack = ws.read_type("ack", 3000ms);
+    ASSERT_TRUE(ack.has_value()) << "reply " << i;
+    EXPECT_EQ((*ack)["id"], i);
+  }
+  // Events still fit beside the replies, and the client is still served.
+  api_.emit(Json{{"type", "event"}, {"event", "trial"}, {"n", 1}});
+  EXPECT_TRUE(ws.read_type("event", 2000ms).has_value());
+  ws.send(Json{{"type", "ping"}, {"id", "last"}});
+  EXPECT_EQ((*ws.read_type("ack", 2000ms))["id"], "last");
+  EXPECT_GE(server_->stats().ws_read_pauses, 1u);
+  EXPECT_EQ(server_->stats().ws_dropped_overflow, 0u);
+}
+
+TEST_F(HttpServerTest, HostHeaderMustNameThisServer) {
+  HttpServerOptions o = options();
+  o.allowed_hosts = {"Lab-PC"};
+  start(o);
+  const std::string port = std::to_string(port_);
+  for (const std::string& host : std::vector<std::string>{"evil.example", "evil.example:" + port, "127.0.0.1.evil.example", "10.1.2.3", "lab-pc.evil",
+                                 "localhost:x", "[::1", "a b"}) {
+    const Response res = get("/api/state", {{"Host", host}, {"Authorization", std::string("Bearer ") + kToken}});
+    EXPECT_EQ(res.status, 421u) << host;
+    if (res.status == 421u) {
+      EXPECT_EQ(res.error_code(), "unknown_host") << host;
+    }
+    EXPECT_EQ(get("/", {{"Host", host}}).status, 421u) << host;
+    EXPECT_FALSE(api_.called("post_estop"));
+    EXPECT_EQ(post("/api/estop", "", {{"Host", host}, {"Authorization", std::string("Bearer ") + kToken}}).status, 421u);
+  }
+  EXPECT_FALSE(api_.called("post_estop"));
+  for (const std::string& host : std::vector<std::string>{"127.0.0.1", "127.0.0.1:" + port, "localhost", "LOCALHOST:" + port, "localhost.", "[::1]:" + port,
+                                 "127.0.0.2", "lab-pc", "lab-pc:8080"}) {
+    EXPECT_EQ(get("/api/state", {{"Host", host}, {"Authorization", std::string("Bearer ") + kToken}}).status, 200u) << host;
+  }
+  // The page reached by a configured name may change state: its Origin is its own host.
+  EXPECT_EQ(post("/api/estop", "", {{"Host", "lab-pc:" + port}, {"Origin", "http://lab-pc:" + port},
+                                    {"Authorization", std::string("Bearer ") + kToken}}).status,
+            200u);
+  EXPECT_EQ(post("/api/estop", "", {{"Host", "lab-pc:" + port}, {"Origin", "http://evil.example:" + port},
+                                    {"Authorization", std::string("Bearer ") + kToken}}).status,
+            403u);
+  EXPECT_THROW(HttpServer(api_, [&] {
+                 HttpServerOptions bad = options();
+                 bad.allowed_hosts = {"no spaces"};
+                 return bad;
+               }()),
+               std::invalid_argument);
+}
+
+TEST_F(HttpServerTest, DashboardCarriesItsContentSecurityPolicy) {
+  start();
+  const Response page = get("/", {});
+  EXPECT_EQ(page.status, 200u);
+  const std::string csp = page.header("Content-Security-Policy");
+  EXPECT_THAT(csp, HasSubstr("default-src 'none'"));
+  EXPECT_THAT(csp, HasSubstr("script-src 'self'"));
+  EXPECT_THAT(csp, HasSubstr("connect-src 'self'"));
+  EXPECT_THAT(csp, HasSubstr("frame-ancestors 'none'"));
+  EXPECT_THAT(csp, Not(HasSubstr("unsafe")));
+  EXPECT_EQ(page.header("X-Frame-Options"), "DENY");
+  EXPECT_THAT(get("/app.js", {}).header("Content-Security-Policy"), HasSubstr("frame-ancestors 'none'"));
+  const Response api = get("/api/state");
+  EXPECT_EQ(api.header("X-Frame-Options"), "DENY");
+  EXPECT_THAT(api.header("Content-Security-Policy"), HasSubstr("frame-ancestors 'none'"));
+}
+
+TEST_F(HttpServerTest, SymlinksOutOfTheWebRootAreRefused) {
+  std::filesystem::create_symlink(dir_ / "secret.txt", dir_ / "web" / "leak.txt");
+  std::filesystem::create_symlink(dir_, dir_ / "web" / "up");
+  std::filesystem::create_directories(dir_ / "web-other");
+  write(dir_ / "web-other" / "x.txt", "TOP-SECRET-NEIGHBOUR");
+  std::filesystem::create_symlink(dir_ / "web-other", dir_ / "web" / "neighbour");
+  std::filesystem::create_symlink(dir_ / "web" / "app.js", dir_ / "web" / "alias.js");
+  start();
+  for (const std::string target : {"/leak.txt", "/up/secret.txt", "/neighbour/x.txt"}) {
+    const Response res = get(target, {});
+    EXPECT_EQ(res.status, 404u) << target;
+    EXPECT_THAT(res.body, Not(HasSubstr("TOP-SECRET"))) << target;
+  }
+  const Response alias = get("/alias.js", {});  // a link inside the root is fine
+  EXPECT_EQ(alias.status, 200u);
+  EXPECT_EQ(alias.body, "console.log('hi');");
+}
+
+TEST_F(HttpServerTest, StabilityQueryTakesPlainDecimalsOnly) {
+  start();
+  for (const std::string value : {"0x10", "inf", "nan", "%201", "1%20", "1.", ".5", "+1", "1e", "1e999", "0.5px", ""}) {
+    const Response res = get("/api/stability?kp=" + value);
+    EXPECT_EQ(res.status, 422u) << value;
+    if (res.status == 422u) {
+      EXPECT_EQ(res.error_code(), "invalid_value") << value;
+    }
+  }
+  EXPECT_FALSE(api_.called("stability_of kp=16.000000"));
+  EXPECT_EQ(get("/api/stability?kp=2e-1").status, 200u);
+  EXPECT_TRUE(api_.called("stability_of kp=0.200000"));
+  EXPECT_EQ(get("/api/stability?kp=-1").status, 200u);  // a number: the Api judges it
+  EXPECT_EQ(get("/api/stability?kI=1&ki=2").status, 400u);
+}
+
+TEST_F(HttpServerTest, TrialListIsPaged) {
+  start();
+  EXPECT_EQ(get("/api/trials").status, 200u);
+  EXPECT_TRUE(api_.called("list_trials limit=200 before=none"));
+  EXPECT_EQ(get("/api/trials?limit=5&before=9").status, 200u);
+  EXPECT_TRUE(api_.called("list_trials limit=5 before=9"));
+  EXPECT_EQ(get("/api/trials?limit=1000").status, 200u);
+  EXPECT_TRUE(api_.called("list_trials limit=1000 before=none"));
+  for (const char* query : {"limit=0", "limit=1001", "before=0", "limit=99999999999999999999"}) {
+    const Response res = get(std::string("/api/trials?") + query);
+    EXPECT_EQ(res.status, 422u) << query;
+    if (res.status == 422u) {
+      EXPECT_EQ(res.error_code(), "invalid_value") << query;
+    }
+  }
+  for (const char* query : {"limit=abc", "limit=%2B5", "limit=-1", "before=-1", "limit=1.0", "limit=", "page=2", "before=0x10"}) {
+    const Response res = get(std::string("/api/trials?") + query);
+    EXPECT_EQ(res.status, 400u) << query;
+    if (res.status == 400u) {
+      EXPECT_EQ(res.error_code(), "bad_request") << query;
+    }
+  }
+  EXPECT_EQ(api_.count("list_trials"), 3u);
+}
+
+TEST_F(HttpServerTest, ABodyWithoutTheTokenIsAnsweredFromItsHead) {
+  start();
+  RawSocket socket(port_);
+  ASSERT_TRUE(socket.connected());
+  // Announces 1000 bytes and sends one: answered at once, the body is never waited for.
+  ASSERT_TRUE(socket.send("POST /api/target HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+                          "Content-Length: 1000\r\n\r\n{"));
+  bool closed = false;
+  const auto before = std::chrono::steady_clock::now();
+  const std::string answer = socket.read_until_closed(3000ms, closed);
+  EXPECT_THAT(answer, HasSubstr("401"));
+  EXPECT_TRUE(closed);
+  EXPECT_LT(std::chrono::steady_clock::now() - before, 2000ms);
+}
+
+TEST_F(HttpServerTest, ASocketWithoutARequestHeadIsClosedAfterTheHeadTimeout) {
+  HttpServerOptions o = options();
+  o.http_head_timeout = 300ms;
+  start(o);
+  RawSocket silent(port_);
+  RawSocket slow(port_);
+  ASSERT_TRUE(silent.connected() && slow.connected());
+  ASSERT_TRUE(slow.send("GET /api/health HTTP/1.1\r\n"));
+  const auto before = std::chrono::steady_clock::now();
+  std::thread trickle([&] {
+    for (int i = 0; i < 20 && slow.send("X-A: b\r\n"); ++i) std::this_thread::sleep_for(50ms);
+  });
+  bool closed = false;
+  EXPECT_EQ(silent.read_until_closed(3000ms, closed), "");
+  EXPECT_TRUE(closed);
+  EXPECT_EQ(slow.read_until_closed(3000ms, closed), "");
+  EXPECT_TRUE(closed);
+  trickle.join();
+  EXPECT_LT(std::chrono::steady_clock::now() - before, 2000ms);
+  EXPECT_TRUE(eventually([&] { return server_->stats().head_timeouts == 2; }));
+  // A keep-alive connection gets the same time for its next head.
+  EXPECT_EQ(get("/api/health", {}).status, 200u);
+}
+
+TEST_F(HttpServerTest, IdleSocketsMakeRoomForRequests) {
+  HttpServerOptions o = options();
+  o.max_connections = 16;
+  o.max_idle_per_peer = 4;
+  start(o);
+  std::vector<std::unique_ptr<RawSocket>> idle;
+  for (int i = 0; i < 40; ++i) idle.push_back(std::make_unique<RawSocket>(port_));
+  // Every request gets in although the idle sockets outnumber the slots.
+  for (int i = 0; i < 20; ++i) {
+    EXPECT_EQ(get("/api/state").status, 200u) << i;
+    EXPECT_EQ(post("/api/estop", "").status, 200u) << i;
+  }
+  EXPECT_TRUE(eventually([&] { return server_->stats().connections <= 4; }));
+  EXPECT_GE(server_->stats().connections_evicted, 36u);
+  EXPECT_EQ(server_->stats().connections_refused, 0u);
+  // The server closed them (oldest first, as each newcomer arrived).
+  bool closed = false;
+  idle.front()->read_until_closed(500ms, closed);
+  EXPECT_TRUE(closed);
 }
 
 TEST(ListenAddress, Parses) {

@@ -203,7 +203,8 @@ TEST(ClientMessage, EachTypeWithItsId) {
 
   for (const auto& [text, type] : {std::pair{R"({"type":"acquire"})", ClientMessageType::kAcquire},
                                    std::pair{R"({"type":"release","id":1})", ClientMessageType::kRelease},
-                                   std::pair{R"({"type":"ping"})", ClientMessageType::kPing}}) {
+                                   std::pair{R"({"type":"ping"})", ClientMessageType::kPing},
+                                   std::pair{R"({"type":"estop","id":"s"})", ClientMessageType::kEstop}}) {
     const Parsed<ClientMessage> message = parse_client_message(body(text));
     ASSERT_TRUE(message.ok()) << text;
     EXPECT_EQ(message.value().type, type);
@@ -229,6 +230,60 @@ TEST(ClientMessage, ErrorsKeepTheIdToEcho) {
   EXPECT_TRUE(client_message_id(body(R"({"type":"ping","id":{"a":1}})")).is_null());
   EXPECT_EQ(parse_client_message(body(R"({"id":1})")).error().status, 400);
   EXPECT_EQ(parse_client_message(body(R"("ping")")).error().status, 400);
+  EXPECT_EQ(parse_client_message(body(R"({"type":"estop","force":true})")).error().status, 400);
+}
+
+TEST(Decimal, PlainDecimalNumbersOnly) {
+  for (const auto& [text, value] : {std::pair{"0.2", 0.2}, std::pair{"-1", -1.0}, std::pair{"2e-3", 2e-3},
+                                    std::pair{"10", 10.0}, std::pair{"1.5E+2", 150.0}, std::pair{"007", 7.0}}) {
+    ASSERT_TRUE(parse_decimal(text).has_value()) << text;
+    EXPECT_DOUBLE_EQ(*parse_decimal(text), value) << text;
+  }
+  // strtod takes every one of these.
+  for (const char* text : {"0x10", "inf", "nan", "infinity", " 1", "1 ", "+1", "1.", ".5", "1e", "1e+", "--1", "", "-",
+                           "1e999", "0.5px", "1,5"})
+    EXPECT_FALSE(parse_decimal(text).has_value()) << text;
+}
+
+TEST(StabilityQuery, GainsAsDecimals) {
+  const Parsed<GainsRequest> ok = parse_stability_query({{"kp", "0.3"}, {"kI", "2"}, {"token", "whatever"}});
+  ASSERT_TRUE(ok.ok());
+  EXPECT_DOUBLE_EQ(ok.value().gains.at("kp"), 0.3);
+  EXPECT_DOUBLE_EQ(ok.value().gains.at("ki"), 2.0);
+  EXPECT_EQ(ok.value().gains.size(), 2u);
+  EXPECT_TRUE(parse_stability_query({}).value().gains.empty());
+  const Parsed<GainsRequest> hex = parse_stability_query({{"kp", "0x10"}});
+  ASSERT_FALSE(hex.ok());
+  EXPECT_EQ(code(hex.error()), "invalid_value");
+  EXPECT_THAT(message(hex.error()), HasSubstr("0x10"));
+  EXPECT_EQ(parse_stability_query({{"gain", "1"}}).error().status, 400);
+  EXPECT_EQ(parse_stability_query({{"ki", "1"}, {"kI", "1"}}).error().status, 400);
+}
+
+TEST(TrialPage, LimitAndBeforeAsStrictIntegers) {
+  const Parsed<TrialPage> none = parse_trial_page({});
+  ASSERT_TRUE(none.ok());
+  EXPECT_EQ(none.value().limit, TrialPage::kDefaultLimit);
+  EXPECT_FALSE(none.value().before.has_value());
+  const Parsed<TrialPage> page = parse_trial_page({{"limit", "25"}, {"before", "1234"}});
+  ASSERT_TRUE(page.ok());
+  EXPECT_EQ(page.value().limit, 25);
+  EXPECT_EQ(page.value().before, 1234);
+  EXPECT_EQ(parse_trial_page({{"limit", "1000"}}).value().limit, 1000);
+  for (const auto& [key, value] : {std::pair{"limit", "0"}, std::pair{"limit", "1001"}, std::pair{"before", "0"},
+                                   std::pair{"limit", "9999999999999999999999"}}) {
+    const Parsed<TrialPage> refused = parse_trial_page({{key, value}});
+    ASSERT_FALSE(refused.ok()) << key << "=" << value;
+    EXPECT_EQ(refused.error().status, 422) << key << "=" << value;
+    EXPECT_EQ(refused.error().body["error"]["field"], key);
+  }
+  for (const auto& [key, value] : {std::pair{"limit", "-1"}, std::pair{"limit", "+5"}, std::pair{"limit", "5.0"},
+                                   std::pair{"limit", ""}, std::pair{"before", "1e3"}, std::pair{"before", " 7"},
+                                   std::pair{"page", "1"}}) {
+    const Parsed<TrialPage> refused = parse_trial_page({{key, value}});
+    ASSERT_FALSE(refused.ok()) << key << "=" << value;
+    EXPECT_EQ(refused.error().status, 400) << key << "=" << value;
+  }
 }
 
 }  // namespace

@@ -1,0 +1,372 @@
+#include "server/ws_session.hpp"
+
+#include <boost/asio/post.hpp>
+#include <boost/beast/core.hpp>
+#include <boost/beast/http/field.hpp>
+#include <boost/beast/websocket.hpp>
+
+#include <chrono>
+#include <exception>
+
+#include "server/http_util.hpp"
+#include "server/requests.hpp"
+
+#ifndef SOFTARM_VERSION
+#define SOFTARM_VERSION "dev"
+#endif
+
+namespace softarm::server {
+
+namespace beast = boost::beast;
+namespace http = beast::http;
+namespace websocket = beast::websocket;
+namespace net = boost::asio;
+using tcp = net::ip::tcp;
+using namespace std::chrono_literals;
+using http_util::dump;
+
+namespace {
+
+constexpr const char* kServerName = "softarm/" SOFTARM_VERSION;
+constexpr auto kHandshakeTimeout = 10s;
+constexpr auto kIdleTimeout = 30s;  // pinged at half; no answer: closed
+
+Json ack(const Json& id, const char* request, const Json& result) {
+  Json reply = Json::object();
+  reply["type"] = "ack";
+  reply["id"] = id;
+  reply["request"] = request;
+  if (result.is_object() && !result.empty()) reply["result"] = result;
+  return reply;
+}
+
+Json error(const Json& id, const Json& request, const ApiResult& result) {
+  Json reply = Json::object();
+  reply["type"] = "error";
+  reply["id"] = id;
+  reply["request"] = request;
+  const auto found = result.body.find("error");
+  reply["error"] = found != result.body.end() ? *found : result.body;
+  return reply;
+}
+
+Json answer(const Json& id, const char* request, const ApiResult& result) {
+  return result.status >= 400 ? error(id, request, result) : ack(id, request, result.body);
+}
+
+ApiResult lease_held_error(const std::string& holder) {
+  Json details = Json::object();
+  details["holder"] = holder;
+  return api_error(409, "lease_held", "another operator (" + holder + ") holds the control lease", std::move(details));
+}
+
+}  // namespace
+
+WsSession::WsSession(Hub& hub, tcp::socket&& socket, ConnectionSlot slot)
+    : hub_(hub),
+      ws_(std::move(socket)),
+      slot_(std::move(slot)),
+      id_(hub.next_client_id()),
+      name_("client-" + std::to_string(id_)),
+      stall_timer_(ws_.get_executor()),
+      lease_timer_(ws_.get_executor()) {}
+
+WsSession::~WsSession() {
+  hub_.remove_ws(id_);
+  hub_.ws_closed();
+}
+
+void WsSession::run(const HttpRequest& req) {
+  beast::get_lowest_layer(ws_).expires_never();  // the websocket timeouts below take over
+  if (hub_.options().ws_send_buffer_bytes > 0) {
+    beast::error_code ignored;
+    beast::get_lowest_layer(ws_).socket().set_option(net::socket_base::send_buffer_size(hub_.options().ws_send_buffer_bytes),
+                                                     ignored);
+  }
+  websocket::stream_base::timeout timeouts{};
+  timeouts.handshake_timeout = kHandshakeTimeout;
+  timeouts.idle_timeout = kIdleTimeout;
+  timeouts.keep_alive_pings = true;
+  ws_.set_option(timeouts);
+  ws_.set_option(websocket::stream_base::decorator(
+      [](websocket::response_type& res) { res.set(http::field::server, kServerName); }));
+  ws_.read_message_max(hub_.options().ws_message_limit);
+  ws_.async_accept(req, beast::bind_front_handler(&WsSession::on_accept, shared_from_this()));
+}
+
+void WsSession::offer_state(std::shared_ptr<const std::string> message) {
+  net::post(ws_.get_executor(), [self = shared_from_this(), message = std::move(message)]() mutable {
+    self->queue({std::move(message), Kind::kState, false});
+  });
+}
+
+void WsSession::offer_event(std::shared_ptr<const std::string> message) {
+  net::post(ws_.get_executor(), [self = shared_from_this(), message = std::move(message)]() mutable {
+    self->queue({std::move(message), Kind::kEvent, false});
+  });
+}
+
+void WsSession::close() {
+  net::post(ws_.get_executor(), [self = shared_from_this()] { self->finish({}, nullptr); });
+}
+
+// The hello takes the first answer's place; config() takes App's lock, so it is built on the
+// client lane. Messages are read meanwhile (an e-stop must not wait for the hello); their
+// answers follow it.
+void WsSession::on_accept(beast::error_code ec) {
+  if (ec) return finish(ec, "websocket accept");
+  accepted_ = true;
+  const std::uint64_t seq = reserve_reply();
+  hub_.run_client_work([self = shared_from_this(), seq] {
+    Json config;
+    Json state;
+    try {
+      config = self->hub_.api().config();
+      state = self->hub_.api().state();
+    } catch (const std::exception& e) {
+      self->hub_.log(std::string("websocket hello: ") + e.what());
+      net::post(self->ws_.get_executor(), [self] { self->finish({}, nullptr); });
+      return;
+    }
+    net::post(self->ws_.get_executor(), [self, seq, config = std::move(config), state = std::move(state)]() mutable {
+      self->on_hello(seq, std::move(config), std::move(state));
+    });
+  });
+  maybe_read();
+}
+
+void WsSession::on_hello(std::uint64_t seq, Json config, Json state) {
+  if (closed_) return;
+  Json hello = Json::object();
+  hello["type"] = "hello";
+  hello["client"] = name_;
+  hello["config"] = std::move(config);
+  hello["state"] = std::move(state);
+  Json lease = Json::object();
+  lease["holder"] = hub_.lease_holder_json();
+  lease["timeout_s"] = std::chrono::duration<double>(hub_.options().lease_timeout).count();
+  hello["lease"] = std::move(lease);
+  fill_reply(seq, std::make_shared<const std::string>(dump(hello)));
+  hub_.add_ws(id_, weak_from_this());  // states and events from now on, after the hello
+}
+
+void WsSession::maybe_read() {
+  if (closed_ || !accepted_ || reading_) return;
+  if (outstanding_replies() >= hub_.options().ws_reply_limit) {
+    if (!paused_) hub_.ws_read_pauses.fetch_add(1, std::memory_order_relaxed);
+    paused_ = true;
+    return;
+  }
+  paused_ = false;
+  reading_ = true;
+  ws_.async_read(buffer_, beast::bind_front_handler(&WsSession::on_read, shared_from_this()));
+}
+
+void WsSession::on_read(beast::error_code ec, std::size_t) {
+  reading_ = false;
+  if (ec) return finish(ec, "websocket read");
+  if (holds_lease_) arm_lease_timer();  // any message keeps the lease
+  const std::string text = beast::buffers_to_string(buffer_.data());
+  buffer_.consume(buffer_.size());
+  if (ws_.got_text()) {
+    handle(text);
+  } else {
+    reply(error(nullptr, nullptr, api_error(400, "bad_request", "send JSON in text messages")));
+  }
+  maybe_read();
+}
+
+void WsSession::handle(std::string_view text) {
+  Parsed<Json> json = parse_json(text);
+  if (!json) return reply(error(nullptr, nullptr, json.error()));
+  const Json id = client_message_id(json.value());
+  Parsed<ClientMessage> parsed = parse_client_message(json.value());
+  if (!parsed) {
+    const auto type = json.value().is_object() ? json.value().find("type") : json.value().end();
+    const Json request = json.value().is_object() && type != json.value().end() && type->is_string() ? *type : Json(nullptr);
+    return reply(error(id, request, parsed.error()));
+  }
+  const ClientMessage& message = parsed.value();
+  const char* request = to_string(message.type);
+  switch (message.type) {
+    case ClientMessageType::kEstop: return handle_estop(message.id);
+    case ClientMessageType::kPing: return reply(ack(message.id, request, Json::object()));
+    case ClientMessageType::kAcquire: {
+      const Lease::Outcome outcome = hub_.acquire_lease(id_, name_);
+      if (outcome.granted) {
+        holds_lease_ = true;
+        arm_lease_timer();
+      }
+      Json lease = Json::object();
+      lease["type"] = "lease";
+      lease["id"] = message.id;
+      lease["granted"] = outcome.granted;
+      lease["holder"] = outcome.holder;
+      if (outcome.granted) lease["key"] = outcome.key;
+      lease["timeout_s"] = std::chrono::duration<double>(hub_.options().lease_timeout).count();
+      return reply(lease);
+    }
+    case ClientMessageType::kRelease:
+      if (holds_lease_) {
+        holds_lease_ = false;
+        lease_timer_.cancel();
+        hub_.release_lease(id_);
+      }
+      return reply(ack(message.id, request, Json::object()));
+    case ClientMessageType::kTarget:
+    case ClientMessageType::kEstimator:
+      if (const auto holder = hub_.lease_blocker(id_)) return reply(error(message.id, request, lease_held_error(*holder)));
+      return run_api(message);
+  }
+}
+
+// The e-stop lane: Api::post_estop() is lock-free and wait-free; its ack jumps the queue.
+void WsSession::handle_estop(const Json& id) {
+  ApiResult result;
+  try {
+    result = hub_.api().post_estop();
+  } catch (const std::exception& e) {
+    hub_.log(std::string("websocket estop: ") + e.what());
+    result = api_error(500, "internal_error", e.what());
+  }
+  queue({std::make_shared<const std::string>(dump(answer(id, "estop", result))), Kind::kReply, true});
+}
+
+void WsSession::run_api(const ClientMessage& message) {
+  const std::uint64_t seq = reserve_reply();
+  hub_.run_client_work([self = shared_from_this(), seq, message] {
+    const char* request = to_string(message.type);
+    ApiResult result;
+    try {
+      result = message.type == ClientMessageType::kTarget ? self->hub_.api().post_target(message.target)
+                                                          : self->hub_.api().put_estimator(message.estimator);
+    } catch (const std::exception& e) {
+      self->hub_.log(std::string("websocket ") + request + ": " + e.what());
+      result = api_error(500, "internal_error", e.what());
+    }
+    auto text = std::make_shared<const std::string>(dump(answer(message.id, request, result)));
+    net::post(self->ws_.get_executor(), [self, seq, text = std::move(text)]() mutable {
+      self->fill_reply(seq, std::move(text));
+    });
+  });
+}
+
+std::uint64_t WsSession::reserve_reply() {
+  pending_.push_back(nullptr);
+  return pending_first_ + pending_.size() - 1;
+}
+
+void WsSession::fill_reply(std::uint64_t seq, std::shared_ptr<const std::string> text) {
+  if (closed_ || seq < pending_first_ || seq - pending_first_ >= pending_.size()) return;
+  pending_[seq - pending_first_] = std::move(text);
+  while (!pending_.empty() && pending_.front()) {
+    std::shared_ptr<const std::string> ready = std::move(pending_.front());
+    pending_.pop_front();
+    ++pending_first_;
+    queue({std::move(ready), Kind::kReply, false});
+    if (closed_) return;
+  }
+}
+
+void WsSession::reply(const Json& message) { fill_reply(reserve_reply(), std::make_shared<const std::string>(dump(message))); }
+
+std::size_t WsSession::outstanding_replies() const {
+  return pending_.size() + replies_queued_ + (writing_ && in_flight_.kind == Kind::kReply ? 1 : 0);
+}
+
+void WsSession::queue(Outgoing outgoing) {
+  if (closed_) return;
+  switch (outgoing.kind) {
+    case Kind::kState:
+      for (Outgoing& entry : queue_) {
+        if (entry.kind == Kind::kState) {
+          entry.message = std::move(outgoing.message);
+          hub_.states_replaced.fetch_add(1, std::memory_order_relaxed);
+          return;
+        }
+      }
+      queue_.push_back(std::move(outgoing));
+      break;
+    case Kind::kEvent:
+      if (events_queued_ >= hub_.options().ws_queue_limit) {
+        hub_.dropped_overflow.fetch_add(1, std::memory_order_relaxed);
+        hub_.log(name_ + " dropped: more than " + std::to_string(hub_.options().ws_queue_limit) + " events waiting");
+        return finish({}, nullptr);
+      }
+      queue_.push_back(std::move(outgoing));
+      ++events_queued_;
+      break;
+    case Kind::kReply:
+      ++replies_queued_;
+      if (outgoing.urgent) {
+        queue_.insert(queue_.begin() + static_cast<std::ptrdiff_t>(urgent_queued_), std::move(outgoing));
+        ++urgent_queued_;
+      } else {
+        queue_.push_back(std::move(outgoing));
+      }
+      break;
+  }
+  if (!writing_) do_write();
+}
+
+void WsSession::do_write() {
+  if (closed_ || queue_.empty()) return;
+  in_flight_ = std::move(queue_.front());
+  queue_.pop_front();
+  if (in_flight_.urgent) --urgent_queued_;
+  if (in_flight_.kind == Kind::kEvent) --events_queued_;
+  if (in_flight_.kind == Kind::kReply) --replies_queued_;
+  writing_ = true;
+  ++write_generation_;
+  stall_timer_.expires_after(hub_.options().ws_stall_timeout);
+  stall_timer_.async_wait(beast::bind_front_handler(&WsSession::on_stall, shared_from_this(), write_generation_));
+  ws_.text(true);
+  ws_.async_write(net::buffer(*in_flight_.message), beast::bind_front_handler(&WsSession::on_write, shared_from_this()));
+}
+
+void WsSession::on_write(beast::error_code ec, std::size_t) {
+  writing_ = false;
+  stall_timer_.cancel();
+  if (ec) return finish(ec, "websocket write");
+  if (in_flight_.kind == Kind::kState) hub_.states_sent.fetch_add(1, std::memory_order_relaxed);
+  const bool was_reply = in_flight_.kind == Kind::kReply;
+  in_flight_ = {};
+  do_write();
+  if (was_reply && paused_) maybe_read();
+}
+
+void WsSession::on_stall(std::uint64_t generation, beast::error_code ec) {
+  if (ec || closed_ || !writing_ || generation != write_generation_) return;
+  hub_.dropped_stalled.fetch_add(1, std::memory_order_relaxed);
+  hub_.log(name_ + " dropped: not reading for " + std::to_string(hub_.options().ws_stall_timeout.count()) + " ms");
+  finish({}, nullptr);
+}
+
+void WsSession::arm_lease_timer() {
+  lease_timer_.expires_after(hub_.options().lease_timeout);
+  lease_timer_.async_wait(beast::bind_front_handler(&WsSession::on_lease_timeout, shared_from_this(), ++lease_generation_));
+}
+
+void WsSession::on_lease_timeout(std::uint64_t generation, beast::error_code ec) {
+  if (ec || closed_ || !holds_lease_ || generation != lease_generation_) return;
+  holds_lease_ = false;
+  hub_.release_lease(id_);
+}
+
+void WsSession::finish(beast::error_code ec, const char* what) {
+  if (ec && what) hub_.fail(ec, what);
+  if (closed_) return;
+  closed_ = true;
+  stall_timer_.cancel();
+  lease_timer_.cancel();
+  queue_.clear();
+  pending_.clear();
+  hub_.remove_ws(id_);
+  if (holds_lease_) {
+    holds_lease_ = false;
+    hub_.release_lease(id_);
+  }
+  beast::get_lowest_layer(ws_).close();
+}
+
+}  // namespace softarm::server

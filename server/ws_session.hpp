@@ -1,0 +1,104 @@
+// One WebSocket client of the transport (server/http_server.hpp). Everything but offer_* and
+// close runs on its strand.
+//
+// Client messages are read one at a time. An "estop" calls Api::post_estop() at once, here, and
+// its ack goes out ahead of everything queued. Pings and lease requests are answered here;
+// "target" and "estimator" (App methods that take App's locks) run on the Hub's client lane and
+// their answers come back to this strand. Answers leave in the order of their requests (the
+// e-stop's excepted). While ws_reply_limit answers are outstanding (waiting for the lane or for
+// the socket), the next message is not read: a client that pipelines more than that is slowed
+// down by TCP, not dropped. Events have their own ws_queue_limit on top, so the answers can
+// never push them out; only a client that stops reading altogether loses its connection.
+#pragma once
+
+#include <boost/asio/ip/tcp.hpp>
+#include <boost/asio/steady_timer.hpp>
+#include <boost/beast/core/flat_buffer.hpp>
+#include <boost/beast/core/tcp_stream.hpp>
+#include <boost/beast/websocket/stream.hpp>
+
+#include <cstdint>
+#include <deque>
+#include <memory>
+#include <string>
+#include <string_view>
+
+#include "server/http_hub.hpp"
+
+namespace softarm::server {
+
+struct ClientMessage;
+
+class WsSession : public std::enable_shared_from_this<WsSession> {
+ public:
+  WsSession(Hub& hub, boost::asio::ip::tcp::socket&& socket, ConnectionSlot slot);
+  ~WsSession();
+  WsSession(const WsSession&) = delete;
+  WsSession& operator=(const WsSession&) = delete;
+
+  // The ws slot (Hub::try_open_ws) is taken; on the connection's strand.
+  void run(const HttpRequest& req);
+  // From any thread: the newest state replaces an unsent one.
+  void offer_state(std::shared_ptr<const std::string> message);
+  // From any thread: kept in order; more than ws_queue_limit waiting drops the client.
+  void offer_event(std::shared_ptr<const std::string> message);
+  void close();
+
+ private:
+  enum class Kind { kState, kEvent, kReply };
+  struct Outgoing {
+    std::shared_ptr<const std::string> message;
+    Kind kind = Kind::kState;
+    bool urgent = false;  // the e-stop's ack: ahead of the rest
+  };
+
+  void on_accept(boost::beast::error_code ec);
+  void on_hello(std::uint64_t seq, Json config, Json state);
+  void maybe_read();
+  void on_read(boost::beast::error_code ec, std::size_t);
+  void handle(std::string_view text);
+  void handle_estop(const Json& id);
+  void run_api(const ClientMessage& message);
+
+  // Answers in request order: a reserved place, filled now or when the lane is done.
+  std::uint64_t reserve_reply();
+  void fill_reply(std::uint64_t seq, std::shared_ptr<const std::string> text);
+  void reply(const Json& message);  // reserve + fill
+  std::size_t outstanding_replies() const;
+
+  void queue(Outgoing outgoing);
+  void do_write();
+  void on_write(boost::beast::error_code ec, std::size_t);
+  void on_stall(std::uint64_t generation, boost::beast::error_code ec);
+  void arm_lease_timer();
+  void on_lease_timeout(std::uint64_t generation, boost::beast::error_code ec);
+  // Once: leave the registry, give up the lease, close the socket (pending operations end
+  // with operation_aborted). A client that is dropped gets no close frame: it is not reading.
+  void finish(boost::beast::error_code ec, const char* what);
+
+  Hub& hub_;
+  boost::beast::websocket::stream<boost::beast::tcp_stream> ws_;
+  ConnectionSlot slot_;
+  const std::uint64_t id_;
+  const std::string name_;
+  boost::beast::flat_buffer buffer_;
+  bool accepted_ = false;
+  bool reading_ = false;
+  bool paused_ = false;                                     // not reading: too many replies out
+  std::deque<std::shared_ptr<const std::string>> pending_;  // reserved answers; null: not ready
+  std::uint64_t pending_first_ = 0;                         // seq of pending_.front()
+  std::deque<Outgoing> queue_;  // at most one state, ws_queue_limit events, ws_reply_limit replies
+  std::size_t events_queued_ = 0;
+  std::size_t replies_queued_ = 0;
+  std::size_t urgent_queued_ = 0;
+  Outgoing in_flight_;
+  bool writing_ = false;
+  bool closed_ = false;
+  std::uint64_t write_generation_ = 0;
+  boost::asio::steady_timer stall_timer_;
+  bool holds_lease_ = false;
+  std::uint64_t lease_generation_ = 0;
+  boost::asio::steady_timer lease_timer_;
+};
+
+}  // namespace softarm::server
