@@ -26,6 +26,7 @@ let token;
 let tmp;
 let db;
 const pageErrors = [];
+const cspViolations = [];  // the server's Content-Security-Policy refused something the page did
 
 // A tip of the model inside its joint box (fma-2: FMA 2 bends in FMA 1's plane), so reachable.
 function modelTip(theta1, phi1, theta2, config) {
@@ -50,6 +51,12 @@ async function newPage(url) {
   const ctx = await browser.newContext({ viewport: { width: 1280, height: 800 }, acceptDownloads: true });
   const pg = await ctx.newPage();
   pg.on('pageerror', (e) => pageErrors.push(`${e.message}`));
+  // Chromium reports each refusal on the console, and as an event in the page.
+  pg.on('console', (m) => {
+    if (m.type() === 'error' && /Content Security Policy/i.test(m.text())) cspViolations.push(m.text());
+  });
+  await pg.addInitScript(() => document.addEventListener('securitypolicyviolation',
+    (e) => console.error(`Content Security Policy: ${e.violatedDirective} refused ${e.blockedURI}`)));
   const log = recordTraffic(pg);
   await pg.goto(url);
   return { ctx, pg, log };
@@ -574,13 +581,36 @@ describe('dashboard', { timeout: 150000 }, () => {
     }, completedId, { timeout: 10000 });
     assert.ok(await page.evaluate(() => document.getElementById('figure').naturalWidth) > 0);
     await shot(page, '09-trials-compare');
+
+    // a page at a time (GET /api/trials?limit=&before=): one a page, the list pages on to the older one
+    const { total } = await api.get('/api/trials');
+    const rowsShown = () => page.evaluate(() => document.querySelectorAll('#trials-table tbody tr').length);
+    await page.evaluate(() => {  // as a fresh page would list them, one a page
+      window.softarm.trials.pageSize = 1;
+      window.softarm.trials.trials = [];
+    });
+    await page.click('#trials-refresh');
+    await until('one trial a page', async () => (await rowsShown()) === 1, { timeoutMs: 5000 });
+    assert.equal(await page.textContent('#trials-count'), `1 of ${total} logged`);
+    assert.ok(await page.isVisible('#trials-more'));
+    await page.click('#trials-more');
+    await until('the older page added', async () => (await rowsShown()) === 2, { timeoutMs: 5000 });
+    assert.ok(pageLog.requests.some((r) => new URL(r.url).pathname === '/api/trials' && new URL(r.url).searchParams.get('before') === String(completedId)),
+      'paged on with next_before');
+    assert.equal(await page.isVisible('#trials-more'), total > 2);
+    await page.evaluate(() => { window.softarm.trials.pageSize = 200; });
     await page.click('#tab-live');
   });
 
   it('Escape is the e-stop, even from a text field; Reset leaves it', async () => {
+    const sent = { frames: pageLog.frames.length, requests: pageLog.requests.length };
     await page.focus('#trial-name');
     await page.keyboard.press('Escape');
     await until('e-stop', async () => (await api.get('/api/state')).mode === 'estop');
+    // over the open WebSocket, acknowledged there: no HTTP fallback was needed
+    await until('the estop frame', async () => pageLog.frames.slice(sent.frames).some((f) => /"type"\s*:\s*"estop"/.test(f)), { timeoutMs: 3000, everyMs: 20 });
+    await page.waitForFunction(() => document.getElementById('estop-btn').dataset.via === 'ws', null, { timeout: 3000 });
+    assert.ok(!pageLog.requests.slice(sent.requests).some((r) => new URL(r.url).pathname === '/api/estop'), 'no POST /api/estop');
     await page.waitForFunction(() => document.getElementById('mode').textContent === 'E-STOP', null, { timeout: 3000 });
     assert.ok(await page.isEnabled('#reset-btn'));
     await shot(page, '10-estop');
@@ -607,6 +637,11 @@ describe('dashboard', { timeout: 150000 }, () => {
     assert.ok(await page.isVisible('#banner'));
     assert.match(await page.textContent('#banner'), /Connection to the server lost/);
     assert.ok(await page.isDisabled('#trial-start'), 'controls disabled while disconnected');
+    // E-STOP with the socket down goes over HTTP; with the server gone that fails, and says so
+    const sentDown = pageLog.requests.length;
+    await page.click('#estop-btn');
+    await until('POST /api/estop as the fallback', async () => pageLog.requests.slice(sentDown).some((r) => r.method === 'POST' && new URL(r.url).pathname === '/api/estop'), { timeoutMs: 3000, everyMs: 20 });
+    await page.waitForFunction(() => [...document.querySelectorAll('#events li')].some((li) => /E-STOP FAILED/.test(li.textContent)), null, { timeout: 5000 });
     await shot(page, '11-disconnected');
 
     const requestsDown = pageLog.requests.length;
@@ -632,7 +667,8 @@ describe('dashboard', { timeout: 150000 }, () => {
     await shot(page, '12-reconnected');
   });
 
-  it('raised no page errors', () => {
+  it('raised no page errors and no Content-Security-Policy refusals', () => {
     assert.deepEqual(pageErrors, []);
+    assert.deepEqual(cspViolations, []);
   });
 });

@@ -96,8 +96,9 @@ export class Link extends EventTarget {
     this.dispatchEvent(new CustomEvent(message.type, { detail: message }));
   }
 
-  // Sends a client message and resolves with its answer (rejects with .code on error).
-  request(message) {
+  // Sends a client message and resolves with its answer (rejects with .code on error, or
+  // 'timeout' after timeoutMs).
+  request(message, timeoutMs = kRequestTimeoutMs) {
     return new Promise((resolve, reject) => {
       if (!this.ws || this.ws.readyState !== WebSocket.OPEN) {
         reject(Object.assign(new Error('not connected'), { code: 'network' }));
@@ -107,7 +108,7 @@ export class Link extends EventTarget {
       const timer = setTimeout(() => {
         this.pending.delete(id);
         reject(Object.assign(new Error('no answer from the server'), { code: 'timeout' }));
-      }, kRequestTimeoutMs);
+      }, timeoutMs);
       this.pending.set(id, { resolve, reject, timer });
       this.ws.send(JSON.stringify({ ...message, id }));
     });

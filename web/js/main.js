@@ -547,11 +547,27 @@ window.addEventListener('keydown', (event) => {
 
 // --- e-stop ----------------------------------------------------------------------------------------
 
+// Over the open WebSocket first: the message goes out on a connection that already exists, and
+// the server acts on it as soon as it reads it. If the socket is down, or no ack comes within
+// kEstopWsTimeoutMs (a socket that is open but stuck), POST /api/estop as well.
+const kEstopWsTimeoutMs = 300;
+
 async function estop() {
   const button = $('estop-btn');
   button.dataset.sent = String(Date.now());
+  if (link.isOpen()) {
+    try {
+      await link.request({ type: 'estop' }, kEstopWsTimeoutMs);
+      button.dataset.via = 'ws';
+      logEvent('E-STOP sent', 'bad');
+      return;
+    } catch {
+      // falls through to HTTP
+    }
+  }
   try {
     await api.post('/api/estop');
+    button.dataset.via = 'http';
     logEvent('E-STOP sent', 'bad');
   } catch (e) {
     logEvent(`E-STOP FAILED: ${e.message}`, 'bad');

@@ -102,7 +102,8 @@ export class LivePlots {
       this.container.append(box);
       const entry = { def, box, body, vals, cols: def.series.map(() => []), plot: null, valueSpans: [] };
       for (const s of def.series) {
-        const span = el('span', { style: `color:${s.color}` });
+        const span = el('span');
+        span.style.color = s.color;  // CSSOM, not a style attribute: the page's CSP refuses inline styles
         vals.append(span);
         entry.valueSpans.push(span);
       }

@@ -1,6 +1,8 @@
 // The Trials page: every logged trial with its status and metrics, downloads of its samples
 // (CSV / JSON, streamed by the server), the server's PNG figure of one trial, and the server's
-// comparison figure of two (GET /api/trials/{id}/plot.png?compare=ID).
+// comparison figure of two (GET /api/trials/{id}/plot.png?compare=ID). The list comes a page at
+// a time, newest first (GET /api/trials?limit=N&before=ID); "Load older" pages on with the
+// answer's next_before.
 
 import { el, fixed, isoToLocal, sig } from './format.js';
 
@@ -36,6 +38,9 @@ export class TrialsPage {
     this.canControl = canControl;
     this.onMessage = onMessage;
     this.trials = [];
+    this.pageSize = 200;           // trials per request (the server's default; 1..1000)
+    this.nextBefore = null;        // the id to page on from, null when every trial is listed
+    this.total = 0;
     this.selected = null;
     this.regulated = kAxes;
     this.preset = '';              // the server's preset and the unit of its u
@@ -48,6 +53,7 @@ export class TrialsPage {
     this.figureMsg = document.getElementById('figure-msg');
     this.compare = document.getElementById('compare-with');
     document.getElementById('trials-refresh').addEventListener('click', () => this.refresh());
+    document.getElementById('trials-more').addEventListener('click', () => this.loadOlder());
     this.compare.addEventListener('change', () => this.loadFigure());
     for (const box of document.querySelectorAll('[data-signal]')) box.addEventListener('change', () => this.loadFigure());
     document.getElementById('trial-delete').addEventListener('click', () => this.deleteSelected());
@@ -74,14 +80,51 @@ export class TrialsPage {
     if (visible) this.refresh();
   }
 
+  // One page older than before (before = null: the newest).
+  async fetchPage(before) {
+    const q = new URLSearchParams({ limit: String(this.pageSize) });
+    if (before !== null) q.set('before', String(before));
+    return this.api.get(`/api/trials?${q}`);
+  }
+
+  // The newest trials again, as many pages as were shown (older pages a user loaded stay).
   async refresh() {
+    const wanted = Math.max(this.trials.length, 1);
+    const trials = [];
+    let before = null;
+    let total = 0;
     try {
-      const data = await this.api.get('/api/trials');
-      this.trials = (data.trials || []).slice().sort((a, b) => b.id - a.id);
+      do {
+        const data = await this.fetchPage(before);
+        trials.push(...(data.trials || []));
+        before = data.next_before ?? null;
+        total = data.total ?? trials.length;
+      } while (before !== null && trials.length < wanted);
     } catch (e) {
       this.onMessage(`trials: ${e.message}`, 'bad');
       return;
     }
+    this.setTrials(trials, before, total);
+  }
+
+  async loadOlder() {
+    if (this.nextBefore === null) return;
+    let data;
+    try {
+      data = await this.fetchPage(this.nextBefore);
+    } catch (e) {
+      this.onMessage(`trials: ${e.message}`, 'bad');
+      return;
+    }
+    const known = new Set(this.trials.map((t) => t.id));
+    this.setTrials([...this.trials, ...(data.trials || []).filter((t) => !known.has(t.id))], data.next_before ?? null,
+      data.total ?? this.total);
+  }
+
+  setTrials(trials, nextBefore, total) {
+    this.trials = trials.slice().sort((a, b) => b.id - a.id);
+    this.nextBefore = nextBefore;
+    this.total = total;
     this.renderList();
     if (this.selected !== null) {
       const still = this.trials.find((t) => t.id === this.selected);
@@ -93,7 +136,11 @@ export class TrialsPage {
   }
 
   renderList() {
-    document.getElementById('trials-count').textContent = `${this.trials.length} logged`;
+    const more = this.nextBefore !== null;
+    document.getElementById('trials-count').textContent = more ? `${this.trials.length} of ${this.total} logged` : `${this.trials.length} logged`;
+    const button = document.getElementById('trials-more');
+    button.hidden = !more;
+    button.textContent = `Load older trials (${this.total - this.trials.length} more)`;
     const rows = this.trials.map((t) => {
       const axes = regulatedAxes(t, this.regulated);
       const m = t.metrics;
