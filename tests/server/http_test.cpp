@@ -937,34 +937,39 @@ TEST_F(HttpServerTest, EstopIsAnsweredWhileEveryWorkerIsBusy) {
   HttpServerOptions o = options();
   o.worker_threads = 2;
   start(o);
-  api_.plot_gate.close();
   std::vector<std::future<Response>> renders;
+  std::future<Response> state;
+  std::future<Response> estop;
+  // Opens the gate however the test ends, before the futures wait for their requests.
+  struct Reopen {
+    Gate& gate;
+    ~Reopen() { gate.open(); }
+  } reopen{api_.plot_gate};
+  api_.plot_gate.close();
   for (int i = 0; i < 3; ++i)
     renders.push_back(std::async(std::launch::async, [&] { return get("/api/trials/1/plot.png?width=4000"); }));
   ASSERT_TRUE(api_.plot_gate.wait_for_waiting(2, 5000ms));  // both workers are drawing
-  auto state = std::async(std::launch::async, [&] { return get("/api/state"); });
+  state = std::async(std::launch::async, [&] { return get("/api/state"); });
 
-  auto estop = std::async(std::launch::async, [&] { return post("/api/estop", ""); });
-  const bool answered = estop.wait_for(2000ms) == std::future_status::ready;
+  estop = std::async(std::launch::async, [&] { return post("/api/estop", ""); });
+  ASSERT_EQ(estop.wait_for(2000ms), std::future_status::ready) << "POST /api/estop waited for the busy workers";
+  EXPECT_EQ(estop.get().status, 200u);
   WsClient ws;
   ASSERT_EQ(ws.connect(port_, std::string("/ws?token=") + kToken), 101u);
   ws.send(Json{{"type", "estop"}, {"id", "stop"}});
   const std::optional<Json> ack = ws.read_type("ack", 2000ms);
-  // WebSocket control messages have their own lane: the busy workers do not hold them up.
-  ws.send(Json{{"type", "target"}, {"target_m", {0.1, 0, 0}}, {"id", "t"}});
-  const std::optional<Json> target_ack = ws.read_type("ack", 2000ms);
-  const bool state_waited = state.wait_for(0ms) != std::future_status::ready;
-  api_.plot_gate.open();
-
-  ASSERT_TRUE(answered) << "POST /api/estop waited for the busy workers";
-  EXPECT_EQ(estop.get().status, 200u);
   ASSERT_TRUE(ack.has_value()) << "the WebSocket estop got no ack";
   EXPECT_EQ((*ack)["id"], "stop");
   EXPECT_EQ((*ack)["request"], "estop");
   EXPECT_EQ(api_.count("post_estop"), 2u);
+  // WebSocket control messages have their own lane: the busy workers do not hold them up.
+  ws.send(Json{{"type", "target"}, {"target_m", {0.1, 0, 0}}, {"id", "t"}});
+  const std::optional<Json> target_ack = ws.read_type("ack", 2000ms);
   ASSERT_TRUE(target_ack.has_value());
   EXPECT_EQ((*target_ack)["id"], "t");
-  EXPECT_TRUE(state_waited);  // the pool really was full
+  EXPECT_NE(state.wait_for(0ms), std::future_status::ready);  // the pool really was full
+
+  api_.plot_gate.open();
   EXPECT_EQ(state.get().status, 200u);
   for (auto& render : renders) EXPECT_EQ(render.get().status, 200u);
 }
