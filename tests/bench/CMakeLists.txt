@@ -8,3 +8,6 @@ foreach(src ${benches})
   add_test(NAME bench_smoke_${name} COMMAND ${name} --benchmark_min_time=0.01)
   set_tests_properties(bench_smoke_${name} PROPERTIES LABELS bench)
 endforeach()
+# estop_bench drives a real `softarm serve`.
+target_compile_definitions(estop_bench PRIVATE SOFTARM_BIN="$<TARGET_FILE:softarm>")
+add_dependencies(estop_bench softarm)
