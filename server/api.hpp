@@ -69,7 +69,9 @@ class Api {
   virtual ~Api() = default;
 
   virtual Json health() = 0;                  // {"status":"ok","version","preset","plant"}
-  virtual Json state() = 0;                   // the latest state message (SPEC §5)
+  // The latest state message (SPEC §5). Lock-free or nearly (no lock held across other work, no
+  // database): the transport calls it on its network threads for the 50 Hz stream.
+  virtual Json state() = 0;
   virtual Json config() = 0;
   virtual Json stability() = 0;
   // The report for the current gains changed by `proposed` (nothing is applied): a dry run of

@@ -351,6 +351,21 @@ ServeOptions parse_serve(const std::vector<std::string>& args) {
          o.time_scale = x;
        }},
       {"--web-root", "DIR", [&](const std::string& v) { o.web_root = v; }},
+      {"--allow-host", "NAME[,NAME]",
+       [&](const std::string& v) {
+         std::size_t from = 0;
+         for (;;) {
+           const std::size_t comma = v.find(',', from);
+           const std::string name = v.substr(from, comma == std::string::npos ? std::string::npos : comma - from);
+           if (name.empty() || name.size() > 253) throw CliError("--allow-host needs host names, e.g. lab-pc,lab-pc.example");
+           for (const char c : name)
+             if (!std::isalnum(static_cast<unsigned char>(c)) && c != '-' && c != '.' && c != ':' && c != '[' && c != ']')
+               throw CliError("--allow-host takes host names or addresses, not '" + name + "'");
+           o.allow_hosts.push_back(name);
+           if (comma == std::string::npos) break;
+           from = comma + 1;
+         }
+       }},
       {"--min-free-mb", "MB",
        [&](const std::string& v) {
          const double mb = parse_number(v, "--min-free-mb");
@@ -413,6 +428,8 @@ std::string serve_usage() {
          "  --token T             access token (default: a random one, printed)\n"
          "  --time-scale X        the simulated plant runs X times faster than the wall clock\n"
          "  --web-root DIR        dashboard files (default: web/ of the source tree)\n"
+         "  --allow-host NAMES    accept these names (comma-separated) in the Host header too;\n"
+         "                        loopback names and the listen address always are (DNS rebinding)\n"
          "  --min-free-mb MB      free space the database's disk must keep: trials are refused\n"
          "                        below it and a running one ends as 'failed' (default: 64)\n"
          "  -h, --help            this text\n";

@@ -71,6 +71,7 @@ struct ServeOptions {
   double time_scale = 1.0;                       // sim only
   std::string web_root;                          // empty = the repository's web/ next to the binary's source
   double min_free_mb = 64.0;                     // free space the database's disk must keep (MiB)
+  std::vector<std::string> allow_hosts;          // more Host header names to accept (--allow-host a,b)
   bool help = false;
 };
 

@@ -43,6 +43,7 @@ int run_serve(const ServeOptions& options) {
   http.address = options.listen_host;
   http.port = options.listen_port;
   http.token = options.token.empty() ? generate_token() : options.token;
+  http.allowed_hosts = options.allow_hosts;
   http.web_root = options.web_root.empty() ? std::filesystem::path(SOFTARM_SOURCE_DIR) / "web"
                                            : std::filesystem::path(options.web_root);
   HttpServer server(app, http);

@@ -137,6 +137,10 @@ void WsSession::on_accept(beast::error_code ec) {
 
 void WsSession::on_hello(std::uint64_t seq, Json config, Json state) {
   if (closed_) return;
+  // Registered first, then the lease read: a client that has its hello has every broadcast
+  // (lease changes included) from then on. What is broadcast meanwhile is posted to this strand,
+  // so it is queued after the hello.
+  hub_.add_ws(id_, weak_from_this());
   Json hello = Json::object();
   hello["type"] = "hello";
   hello["client"] = name_;
@@ -147,7 +151,6 @@ void WsSession::on_hello(std::uint64_t seq, Json config, Json state) {
   lease["timeout_s"] = std::chrono::duration<double>(hub_.options().lease_timeout).count();
   hello["lease"] = std::move(lease);
   fill_reply(seq, std::make_shared<const std::string>(dump(hello)));
-  hub_.add_ws(id_, weak_from_this());  // states and events from now on, after the hello
 }
 
 void WsSession::maybe_read() {

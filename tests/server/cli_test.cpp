@@ -117,6 +117,16 @@ TEST(ParseServe, TokenAndTimeScaleAreCheckedBeforeAnythingStarts) {
   EXPECT_EQ(serve_error({"--plant", "hardware", "--config", "lab.json"}), "");
 }
 
+TEST(ParseServe, FreeSpaceMarginAndAllowedHosts) {
+  const ServeOptions o = parse_serve({"--min-free-mb", "128", "--allow-host", "lab-pc,lab-pc.example,10.0.0.7"});
+  EXPECT_EQ(o.min_free_mb, 128.0);
+  EXPECT_EQ(o.allow_hosts, (std::vector<std::string>{"lab-pc", "lab-pc.example", "10.0.0.7"}));
+  EXPECT_EQ(parse_serve({}).min_free_mb, 64.0);
+  EXPECT_THAT(serve_error({"--min-free-mb", "-1"}), HasSubstr("--min-free-mb must be in [0, 1e7]"));
+  EXPECT_THAT(serve_error({"--allow-host", "a,,b"}), HasSubstr("--allow-host needs host names"));
+  EXPECT_THAT(serve_error({"--allow-host", "evil/host"}), HasSubstr("not 'evil/host'"));
+}
+
 TEST(ParseEmulate, SharesTheOptionRulesOfTheOtherCommands) {
   const EmulateOptions o = parse_emulate({"--preset=fma-1", "--tracker", "igtl", "--modbus-port", "1502", "--noise-mm", "0.2"});
   EXPECT_EQ(o.preset, "fma-1");
