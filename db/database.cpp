@@ -80,9 +80,10 @@ CREATE TABLE trial_blobs (
   PRIMARY KEY (trial_id, name)
 ) WITHOUT ROWID;
 )sql",
-    // 3: status 'failed' (the server could not keep logging the trial: disk full or failing)
-    // and end_reason, why a trial ended as it did (NULL when it says nothing more than its
-    // status). SQLite cannot change a CHECK in place: the table is rebuilt (foreign keys off
+    // 3: status 'failed' (the server could not keep logging the trial: disk full or failing),
+    // end_reason, why a trial ended as it did (NULL when it says nothing more than its status),
+    // and stored_samples, the count the writer committed, set at the trial's end (NULL before:
+    // count the rows), so asking for a finished trial costs no scan of its samples. SQLite cannot change a CHECK in place: the table is rebuilt (foreign keys off
     // around it, see Impl::migrate, so the cascades of events and trial_blobs do not fire).
     R"sql(
 CREATE TABLE trials_v3 (
@@ -100,7 +101,8 @@ CREATE TABLE trials_v3 (
   config_json TEXT NOT NULL DEFAULT '{}' CHECK (json_valid(config_json)),
   metrics_json TEXT CHECK (metrics_json IS NULL OR json_valid(metrics_json)),
   dropped_samples INTEGER NOT NULL DEFAULT 0,
-  end_reason TEXT
+  end_reason TEXT,
+  stored_samples INTEGER
 );
 INSERT INTO trials_v3 (id, name, status, started_at, ended_at, preset, plant, estimator, fmas, true_tip,
                        config_json, metrics_json, dropped_samples)
@@ -188,7 +190,7 @@ int bind_sample(sqlite3_stmt* stmt, int row, const control::Sample& s) noexcept 
 
 constexpr const char* kTrialColumns =
     "id, name, status, started_at, ended_at, preset, plant, estimator, fmas, true_tip, "
-    "config_json, metrics_json, dropped_samples, end_reason";
+    "config_json, metrics_json, dropped_samples, end_reason, stored_samples";
 
 [[noreturn]] void fail(sqlite3* db, const std::string& what) {
   throw DbError("sqlite: " + what + ": " + sqlite3_errmsg(db), sqlite3_extended_errcode(db));
@@ -335,6 +337,7 @@ TrialRecord read_trial(const Use& row) {
   if (!row.is_null(11)) t.metrics_json = std::string(row.text(11));
   t.dropped_samples = row.int64(12);
   if (!row.is_null(13)) t.end_reason = std::string(row.text(13));
+  if (!row.is_null(14)) t.stored_samples = row.int64(14);
   return t;
 }
 
@@ -601,7 +604,7 @@ struct Database::Impl {
 
   // Prepared once, used for the life of the connection (finalised before it closes).
   Statement begin, commit, rollback;
-  Statement insert_trial, finish_trial, set_dropped, get_trial, list_trials, list_trials_page, count_trials;
+  Statement insert_trial, finish_trial, set_dropped, set_end_counts, get_trial, list_trials, list_trials_page, count_trials;
   Statement delete_samples, delete_events, delete_trial;
   Statement insert_event, list_events, list_trial_events;
   Statement insert_sample, insert_samples, count_samples, select_samples, trial_exists, time_range;
@@ -698,6 +701,7 @@ void Database::Impl::prepare() {
                          ", metrics_json = ?3, dropped_samples = max(dropped_samples, ?4), end_reason = ?5 "
                          "WHERE id = ?1 AND status = 'running'");
   make(set_dropped, "UPDATE trials SET dropped_samples = ?2 WHERE id = ?1");
+  make(set_end_counts, "UPDATE trials SET dropped_samples = ?2, stored_samples = ?3 WHERE id = ?1");
   make(get_trial, std::string("SELECT ") + kTrialColumns + " FROM trials WHERE id = ?1");
   make(list_trials, std::string("SELECT ") + kTrialColumns + " FROM trials ORDER BY id");
   // The newest ?1 below id ?2, by id.
@@ -821,6 +825,11 @@ bool Database::finish_trial(std::int64_t id, TrialStatus status, std::string_vie
     use.bind(5, end_reason);
   }
   use.run();
+  return sqlite3_changes(impl_->db) > 0;
+}
+
+bool Database::set_end_counts(std::int64_t id, std::int64_t dropped_samples, std::int64_t stored_samples) {
+  Use(impl_->set_end_counts).bind(1, id).bind(2, dropped_samples).bind(3, stored_samples).run();
   return sqlite3_changes(impl_->db) > 0;
 }
 

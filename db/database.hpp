@@ -86,6 +86,9 @@ struct TrialRecord {
   std::optional<std::string> metrics_json;  // set by finish_trial
   std::int64_t dropped_samples = 0;         // samples the writer could not keep
   std::optional<std::string> end_reason;    // why it ended (set by finish_trial), if more than its status
+  // The samples the writer committed, set at the trial's end (unset before, and for trials not
+  // logged by the writer: count them with sample_count()).
+  std::optional<std::int64_t> stored_samples;
 };
 
 // The trial as a JSON object (the "trial" of export_json, and what the API returns):
@@ -141,6 +144,9 @@ class Database {
   // Stores the dropped-sample count of a trial (the writer does at end of trial); false if no
   // such trial.
   bool set_dropped_samples(std::int64_t id, std::int64_t dropped_samples);
+  // The writer, at a trial's end marker: its dropped count and the samples it committed
+  // (TrialRecord::stored_samples from then on); false if no such trial.
+  bool set_end_counts(std::int64_t id, std::int64_t dropped_samples, std::int64_t stored_samples);
   std::optional<TrialRecord> get_trial(std::int64_t id);
   std::vector<TrialRecord> list_trials();  // by id
   // The newest `limit` (>= 1) trials with an id below `before` (all when unset), by id.

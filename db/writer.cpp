@@ -100,7 +100,7 @@ TrialEnd TrialWriter::end_trial() noexcept {
   const std::uint64_t head = head_.load(std::memory_order_relaxed);
   if (head - tail_cache_ >= slots_) tail_cache_ = tail_.load(std::memory_order_acquire);
   if (head - tail_cache_ < slots_) {
-    tags_[head & mask_] = Tag{Kind::kEndTrial, trial_id_, trial_dropped_};
+    tags_[head & mask_] = Tag{Kind::kEndTrial, trial_id_, trial_dropped_, trial_pushed_};
     head_.store(head + 1, std::memory_order_release);
     end.marker_queued = true;
   }
@@ -288,7 +288,8 @@ std::int64_t TrialWriter::commit_batch(std::uint64_t tail, std::uint64_t n) {
     const Tag& tag = tags_[i & mask_];
     if (tag.kind == Kind::kEndTrial) {
       const auto it = rejected_by_trial_.find(tag.trial_id);
-      db_.set_dropped_samples(tag.trial_id, tag.dropped + (it == rejected_by_trial_.end() ? 0 : it->second));
+      const std::int64_t rejected = it == rejected_by_trial_.end() ? 0 : it->second;
+      db_.set_end_counts(tag.trial_id, tag.dropped + rejected, tag.pushed - rejected);
       ended.push_back(tag.trial_id);
       ++i;
       continue;
@@ -324,7 +325,8 @@ void TrialWriter::commit_one_by_one(std::uint64_t tail, std::uint64_t n, Clock::
     const Clock::time_point begin = Clock::now();
     if (tag.kind == Kind::kEndTrial) {
       const auto it = rejected_by_trial_.find(tag.trial_id);
-      db_.set_dropped_samples(tag.trial_id, tag.dropped + (it == rejected_by_trial_.end() ? 0 : it->second));
+      const std::int64_t rejected = it == rejected_by_trial_.end() ? 0 : it->second;
+      db_.set_end_counts(tag.trial_id, tag.dropped + rejected, tag.pushed - rejected);
       rejected_by_trial_.erase(tag.trial_id);
       observe(i, 1);
     } else {

@@ -10,7 +10,7 @@
 // Every ring entry carries its trial id, so a trial switch needs no marker; end_trial puts an
 // end marker in the ring (a few slots are kept for markers so a full ring still takes it) and
 // the writer, after committing the trial's last sample, stores the trial's dropped count in
-// trials.dropped_samples (its status and metrics are the server's: Database::finish_trial).
+// trials.dropped_samples and the count it committed in trials.stored_samples (its status and metrics are the server's: Database::finish_trial).
 //
 // Write failures: a transient SQLite error (busy, I/O, disk full) rolls back and retries the
 // same samples (they stay in the ring; new ones drop when it fills, counted). Samples SQLite
@@ -128,6 +128,7 @@ class TrialWriter {
     Kind kind = Kind::kSample;
     std::int64_t trial_id = 0;
     std::int64_t dropped = 0;  // kEndTrial: the trial's refused pushes
+    std::int64_t pushed = 0;   // kEndTrial: the trial's accepted pushes
   };
   // The ring has at least this many slots beyond capacity_, which only end markers may use.
   static constexpr std::size_t kMarkerSlots = 8;

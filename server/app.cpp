@@ -467,9 +467,10 @@ App::TrialEndRecord App::prepare_trial_end(const LoopEvent& e) {
       default: break;
     }
   }
-  // The writer commits what it still holds at once; the figure's copy is ready after its end
-  // marker. A failing database does not hold the trial's end up for longer than this.
-  writer_->flush(1s);
+  // The writer commits what it still holds at once (at most its ring: 8 s at 1 kHz, tens of ms
+  // to commit); the figure's copy is ready after its end marker. A failing or overloaded
+  // database does not hold the trial's end up for longer than this.
+  writer_->flush(500ms);
   if (std::optional<std::vector<std::uint8_t>> summary = summaries_->take(e.trial_id)) end.plot_summary = std::move(*summary);
   return end;
 }
@@ -948,7 +949,8 @@ ApiResult App::get_trial(std::int64_t id) {
     const std::optional<db::TrialRecord> trial = db_->get_trial(id);
     if (!trial) return api_error(404, "not_found", "no trial " + std::to_string(id));
     out = trial_json(*trial);
-    out["samples"] = db_->sample_count(id);
+    // Counted once by the writer at the trial's end; rows are counted only until then (a scan).
+    out["samples"] = trial->stored_samples ? *trial->stored_samples : db_->sample_count(id);
   }
   overlay_unsaved(out);
   return ApiResult{200, out};

@@ -189,7 +189,7 @@ TEST_F(DatabaseTest, NewFileGetsTheSchemaInWalMode) {
   EXPECT_EQ(raw.column("SELECT name FROM pragma_table_info('trials') ORDER BY cid"),
             (std::vector<std::string>{"id", "name", "status", "started_at", "ended_at", "preset", "plant", "estimator",
                                       "fmas", "true_tip", "config_json", "metrics_json", "dropped_samples",
-                                      "end_reason"}));
+                                      "end_reason", "stored_samples"}));
   EXPECT_EQ(raw.column("SELECT name FROM pragma_table_info('events') ORDER BY cid"),
             (std::vector<std::string>{"id", "trial_id", "t_s", "wall_time", "kind", "payload_json"}));
 }

@@ -169,6 +169,7 @@ TEST_F(TrialWriterTest, OverflowIsCountedAndStoredInTheTrial) {
   Database db(path_, DatabaseOptions{.recover_running = false});
   EXPECT_EQ(db.get_trial(trial)->dropped_samples, 84);
   EXPECT_EQ(db.sample_count(trial), 16);
+  EXPECT_EQ(db.get_trial(trial)->stored_samples, 16);  // counted at the end marker
   expect_contiguous_from_zero(stored_seqs(db, trial));
 }
 
@@ -246,6 +247,7 @@ TEST_F(TrialWriterTest, RefusedSamplesAreSkippedAndCounted) {
   Database db(path_, DatabaseOptions{.recover_running = false});
   EXPECT_EQ(db.sample_count(trial), 51);
   EXPECT_EQ(db.get_trial(trial)->dropped_samples, 1);
+  EXPECT_EQ(db.get_trial(trial)->stored_samples, 51);  // what SQLite refused is not counted
 }
 
 TEST_F(TrialWriterTest, SamplesOfADeletedTrialAreRefusedNotOrphaned) {
