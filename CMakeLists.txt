@@ -18,6 +18,42 @@ if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
   target_compile_options(softarm_warnings INTERFACE -Wno-error=maybe-uninitialized)
 endif()
 
+# Sanitizer builds (scripts/test.sh SANITIZE=address|thread, each in its own build folder):
+#   address  AddressSanitizer + UndefinedBehaviorSanitizer; every UB check is fatal
+#            (-fno-sanitize-recover=all), so a finding fails the test that hit it;
+#   thread   ThreadSanitizer.
+# Every target of the project is instrumented; Debian's libraries (SQLite, libmodbus, MuJoCo,
+# OpenCV, OpenIGTLink) are not. -O1 with frame pointers keeps the reports' stacks whole.
+set(SOFTARM_SANITIZE "" CACHE STRING "Sanitizer build: address (ASan + UBSan), thread (TSan), or empty")
+set_property(CACHE SOFTARM_SANITIZE PROPERTY STRINGS "" address thread)
+# libFuzzer targets (tests/fuzz, CTest label fuzz): clang only, and only in the address build,
+# whose ASan + UBSan then check every input.
+option(SOFTARM_FUZZ "Build the libFuzzer targets of tests/fuzz (clang, SOFTARM_SANITIZE=address)" OFF)
+if(SOFTARM_SANITIZE STREQUAL "address")
+  set(softarm_sanitize_flags -fsanitize=address,undefined -fno-sanitize-recover=all)
+elseif(SOFTARM_SANITIZE STREQUAL "thread")
+  set(softarm_sanitize_flags -fsanitize=thread)
+elseif(NOT SOFTARM_SANITIZE STREQUAL "")
+  message(FATAL_ERROR "SOFTARM_SANITIZE must be address, thread or empty, not '${SOFTARM_SANITIZE}'")
+endif()
+if(SOFTARM_SANITIZE)
+  add_compile_options(${softarm_sanitize_flags} -O1 -g -fno-omit-frame-pointer)
+  add_link_options(${softarm_sanitize_flags})
+  # Every executable gets the runtimes' settings (tests/sanitizers/options.cpp).
+  add_library(softarm_sanitizer_options OBJECT tests/sanitizers/options.cpp)
+  target_compile_definitions(softarm_sanitizer_options PRIVATE
+                             SOFTARM_TSAN_SUPPRESSIONS="${CMAKE_SOURCE_DIR}/tests/sanitizers/tsan.supp")
+  link_libraries(softarm_sanitizer_options)
+endif()
+if(SOFTARM_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang" OR NOT SOFTARM_SANITIZE STREQUAL "address")
+    message(FATAL_ERROR "SOFTARM_FUZZ needs clang (CXX=clang++) and SOFTARM_SANITIZE=address")
+  endif()
+  # Coverage feedback for libFuzzer in every library the targets link; only the fuzz targets
+  # themselves link libFuzzer's main (-fsanitize=fuzzer, tests/fuzz/CMakeLists.txt).
+  add_compile_options(-fsanitize=fuzzer-no-link)
+endif()
+
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)
 # Debian's mujocoConfig.cmake names qhull's include folder, which libmujoco-dev does not pull
 # in; the library and its headers are all we need.

@@ -1,0 +1,92 @@
+// OpenIGTLink headers and bodies into the tracker driver (hardware/igtl_tracker.cpp), exactly as
+// it reads a PLUS server: the real IgtlTracker connects to a listener in this process, and each
+// input is one connection's whole stream (sent, then closed), so the driver reads it through
+// (headers, TRANSFORM bodies with their CRC64, skipped types, garbage) until the end of the
+// stream, drops the link and reconnects, which tells that the input is done. Beyond memory and
+// UB: every pose the driver publishes as kOk is finite with a unit quaternion.
+//
+// Configured tools: "Tip1", "Tip2" (the seeds' TRANSFORM device names).
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cmath>
+#include <cstddef>
+#include <cstdint>
+#include <memory>
+
+#include "hardware/igtl_tracker.hpp"
+#include "tests/fuzz/fuzz_check.hpp"
+
+namespace {
+
+using namespace softarm::hardware;
+using std::chrono::milliseconds;
+
+struct Harness {
+  int listener = -1;
+  int connection = -1;  // the driver's current connection, accepted
+  std::unique_ptr<IgtlTracker> tracker;
+
+  Harness() {
+    listener = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
+    FUZZ_CHECK(listener >= 0);
+    sockaddr_in address{};
+    address.sin_family = AF_INET;
+    address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    socklen_t length = sizeof address;
+    FUZZ_CHECK(::bind(listener, reinterpret_cast<const sockaddr*>(&address), sizeof address) == 0);
+    FUZZ_CHECK(::listen(listener, 4) == 0);
+    FUZZ_CHECK(::getsockname(listener, reinterpret_cast<sockaddr*>(&address), &length) == 0);
+    IgtlConfig config;
+    config.host = "127.0.0.1";
+    config.port = ntohs(address.sin_port);
+    config.tools = {"Tip1", "Tip2"};
+    config.poll = milliseconds(5);
+    config.idle_timeout = milliseconds(5000);  // an input never waits on it: its stream ends
+    config.backoff_min = milliseconds(1);      // reconnect at once: the next input's connection
+    config.backoff_max = milliseconds(1);
+    config.max_body_bytes = 1u << 20;
+    tracker = std::make_unique<IgtlTracker>(config);
+    tracker->start();  // connects; the kernel's backlog holds it until accept()
+    connection = ::accept4(listener, nullptr, nullptr, SOCK_CLOEXEC);
+    FUZZ_CHECK(connection >= 0);
+  }
+};
+
+void check_frame(IgtlTracker& tracker) {
+  TrackerFrame frame;
+  if (!tracker.latest(frame)) return;
+  FUZZ_CHECK(frame.tools == 2);
+  for (int i = 0; i < frame.tools; ++i) {
+    const ToolPose& pose = frame.tool[static_cast<std::size_t>(i)];
+    if (pose.status != ToolStatus::kOk) continue;
+    FUZZ_CHECK(pose.position_mm.allFinite());
+    FUZZ_CHECK(pose.rotation.coeffs().allFinite());
+    FUZZ_CHECK(std::abs(pose.rotation.norm() - 1.0) < 1e-6);
+  }
+}
+
+}  // namespace
+
+extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
+  static Harness harness;
+  std::size_t sent = 0;
+  while (sent < size) {
+    const ssize_t n = ::send(harness.connection, data + sent, size - sent, MSG_NOSIGNAL);
+    if (n <= 0) break;  // the driver dropped the link early (a garbled header)
+    sent += static_cast<std::size_t>(n);
+  }
+  ::shutdown(harness.connection, SHUT_WR);
+  // The driver closes its end once it has read to the end of the stream (or given up on it).
+  std::uint8_t sink[256];
+  while (::recv(harness.connection, sink, sizeof sink, 0) > 0) {
+  }
+  ::close(harness.connection);
+  check_frame(*harness.tracker);
+  harness.connection = ::accept4(harness.listener, nullptr, nullptr, SOCK_CLOEXEC);
+  FUZZ_CHECK(harness.connection >= 0);
+  return 0;
+}
