@@ -1,13 +1,17 @@
-// lab.json (server/lab_config.hpp) from text, as read_lab_config reads a file: Json::parse, then
-// parse_lab_config for a one- and a two-FMA preset with the preset's safety limits. Beyond
+// lab.json (server/lab_config.hpp) from text: each input is the file read_lab_config reads (an
+// in-memory file, by its /proc/self/fd path), for a one- and a two-FMA preset with the preset's
+// safety limits. Beyond
 // memory and UB: a mistake is a LabConfigError (any other exception escapes and is a finding);
 // a config it accepts is one the drivers accept too (their constructors check without I/O),
 // its pressure scaling is finite over every register value, and lab_config_json of it parses
 // back to the same JSON.
+#include <sys/mman.h>
+#include <unistd.h>
+
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
-#include <string_view>
+#include <string>
 
 #include "control/presets.hpp"
 #include "hardware/igtl_tracker.hpp"
@@ -44,18 +48,15 @@ void check_accepted(const hardware::LabConfig& config, int fmas, const hardware:
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
   static const control::Preset fma1 = *control::find_preset("fma-1");
   static const control::Preset fma2 = *control::find_preset("fma-2");
-  const std::string_view text(reinterpret_cast<const char*>(data), size);
-  Json json;
-  try {
-    json = Json::parse(text);
-  } catch (const Json::parse_error&) {
-    return 0;  // read_lab_config: "is not valid JSON"
-  }
+  static const int fd = ::memfd_create("lab.json", MFD_CLOEXEC);
+  static const std::string path = "/proc/self/fd/" + std::to_string(fd);
+  FUZZ_CHECK(fd >= 0 && ::ftruncate(fd, 0) == 0);
+  FUZZ_CHECK(::pwrite(fd, data, size, 0) == static_cast<ssize_t>(size));
   for (const control::Preset* preset : {&fma1, &fma2}) {
     const hardware::SafetyLimits safety = hardware::default_safety(*preset);
     hardware::LabConfig config;
     try {
-      config = server::parse_lab_config(json, preset->fmas, safety);
+      config = server::read_lab_config(path, preset->fmas, safety);
     } catch (const server::LabConfigError&) {
       continue;
     }
