@@ -144,10 +144,16 @@ void ModbusEmulator::advance_readback(SteadyClock::time_point now) {
 }
 
 bool ModbusEmulator::in_mapping(int function, int address, int count) const noexcept {
-  const bool input = function == MODBUS_FC_READ_INPUT_REGISTERS;
-  const int start = input ? input_start_ : holding_start_;
-  const int size = input ? input_count_ : holding_count_;
-  return count >= 1 && address >= start && address + count <= start + size;
+  // libmodbus's mapping is one holding block from the outputs to the read-back registers, gap
+  // included: only the outputs take writes, only they and the read-back can be read.
+  const auto inside = [&](int start, int size) { return count >= 1 && address >= start && address + count <= start + size; };
+  const bool outputs = inside(config_.first_register, config_.registers);
+  const bool readback = inside(config_.readback_base, config_.registers);
+  switch (function) {
+    case MODBUS_FC_READ_HOLDING_REGISTERS: return outputs || (config_.readback == ReadbackRegisters::kHolding && readback);
+    case MODBUS_FC_READ_INPUT_REGISTERS: return config_.readback == ReadbackRegisters::kInput && readback;
+    default: return outputs;
+  }
 }
 
 bool ModbusEmulator::pause(std::chrono::milliseconds duration) const {
@@ -241,9 +247,11 @@ void ModbusEmulator::serve(const std::uint8_t* query, int length) {
   {
     std::lock_guard lock(mutex_);
     advance_readback(SteadyClock::now());
-    // Applies a write to the mapping before answering; out of the mapping it answers with
-    // illegal data address.
-    rc = modbus_reply(ctx_, query, length, mapping_);
+    // Applies a write to the mapping before answering. Registers the module does not have
+    // (and, for a write, anything but the outputs) answer illegal data address.
+    rc = (write_many || write_one || read) && !valid
+             ? modbus_reply_exception(ctx_, query, MODBUS_EXCEPTION_ILLEGAL_DATA_ADDRESS)
+             : modbus_reply(ctx_, query, length, mapping_);
     if (write) {
       const std::uint16_t* first = mapping_->tab_registers + (address - holding_start_);
       written.assign(first, first + count);

@@ -18,6 +18,7 @@
 #include <memory>
 #include <mutex>
 #include <new>
+#include <span>
 #include <string>
 #include <thread>
 #include <vector>
@@ -438,6 +439,35 @@ TEST_F(ModbusOutputTest, StartThrowsWhenTheDeviceRefusesTheRegisters) {
   EXPECT_NE(message.find("100..105"), std::string::npos) << message;
   EXPECT_EQ(output.health(), DeviceHealth::kStopped);
   EXPECT_GE(emulator_->exceptions_sent(), 1u);
+}
+
+// Found by the modbus_request fuzz target: the emulator's mapping is one block from the outputs
+// to the read-back registers, and it took writes anywhere in it (the gap, the read-back itself)
+// and reported them as output writes. A module has only its outputs to write.
+TEST_F(ModbusOutputTest, StartThrowsWhenTheRegistersAreNotTheModulesOutputs) {
+  ModbusEmulatorConfig device;
+  device.readback = ReadbackRegisters::kHolding;
+  device.readback_base = 0x200;
+  int writes = 0;
+  start_emulator(device, [&writes](int, std::span<const std::uint16_t>) { ++writes; });
+  for (const int first : {6, 0x100, 0x200}) {  // past the 8 outputs; the gap; the read-back
+    SCOPED_TRACE(first);
+    ModbusConfig config = output_config();
+    for (ModbusChannel& c : config.channels) c.address += first;
+    ModbusOutput output(config);
+    const std::string message = start_error(output);
+    EXPECT_NE(message.find(modbus_strerror(EMBXILADD)), std::string::npos) << message;
+  }
+  EXPECT_EQ(emulator_->write_requests(), 0u);
+  EXPECT_EQ(writes, 0);
+  // Reading the read-back registers is still fine.
+  ModbusConfig config = output_config();
+  config.readback = ReadbackRegisters::kHolding;
+  config.readback_base = 0x200;
+  ModbusOutput output(config);
+  output.start();
+  EXPECT_GE(emulator_->read_requests(), 1u);
+  output.stop();
 }
 
 TEST_F(ModbusOutputTest, RealTimeCallsNeverAllocate) {
