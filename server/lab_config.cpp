@@ -261,7 +261,7 @@ LabConfig read_lab_config(const std::filesystem::path& path, int fmas, const har
   Json json;
   try {
     json = Json::parse(text_stream.str());
-  } catch (const Json::parse_error& e) {
+  } catch (const Json::exception& e) {  // parse_error, and out_of_range for a number like 1e999
     throw LabConfigError("lab config: " + path.string() + " is not valid JSON: " + e.what());
   }
   return parse_lab_config(json, fmas, safety);

@@ -9,6 +9,8 @@
 #include <filesystem>
 #include <fstream>
 
+#include "tests/temp_dir.hpp"
+
 namespace softarm::server {
 namespace {
 
@@ -215,6 +217,23 @@ hardware::LabConfig unusual_config(hardware::TrackerKind tracker) {
   safety.fault_after_s = 0.45;
   c.safety = safety;
   return c;
+}
+
+// Found by the lab_config fuzz target: a number beyond double (1e999) made the JSON parser throw
+// its out_of_range, which escaped as a bare nlohmann exception without the file's name.
+TEST(LabConfig, AFileThatIsNotJsonNamesTheFile) {
+  const testing::TempDir dir("softarm-lab");
+  for (const char* text : {R"({"tracker": {"driver": "ndi",)", R"({"tracker": {"ndi": {"reply_timeout_ms": 1e999}}})"}) {
+    SCOPED_TRACE(text);
+    const std::filesystem::path path = dir.file("lab.json");
+    std::ofstream(path) << text;
+    try {
+      read_lab_config(path, 2);
+      ADD_FAILURE() << "accepted";
+    } catch (const LabConfigError& e) {
+      EXPECT_THAT(e.what(), HasSubstr(path.string() + " is not valid JSON"));
+    }
+  }
 }
 
 TEST(LabConfig, WrittenJsonReadsBackTheSame) {
