@@ -83,7 +83,7 @@ second_summary=$last_summary
 # as a failure.
 read -r failed total < <(printf '%s\n%s\n' "$first_summary" "$second_summary" |
   awk '{ if (match($0, /[0-9]+ tests? failed out of [0-9]+/)) { split(substr($0, RSTART, RLENGTH), w, " ");
-                                                               f += w[1]; t += w[5] } }
+                                                               f += w[1]; t += w[6] } }
        END { print f + 0, t + 0 }')
 if [[ -z "$first_summary" || -z "$second_summary" ]] && ((failed == 0)); then
   failed=1
