@@ -25,6 +25,12 @@ packages=(
   libmodbus-dev
   libopenigtlink-dev
   chromium
+  # The sanitizer builds and fuzz targets (SANITIZE=address|thread): clang 14 with its runtimes
+  # (ASan, UBSan, TSan, libFuzzer; a Recommends of clang-14 that --no-install-recommends skips)
+  # and llvm-symbolizer, which the runtimes call to put file and line into their reports.
+  clang
+  libclang-rt-14-dev
+  llvm
 )
 # Node.js runs npm for the dashboard's packages and the browser tests. A node already on the
 # machine (whatever its source) is used as it is; Debian's only where there is none.
