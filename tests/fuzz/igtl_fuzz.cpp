@@ -5,10 +5,14 @@
 // stream, drops the link and reconnects, which tells that the input is done. Beyond memory and
 // UB: every pose the driver publishes as kOk is finite with a unit quaternion.
 //
-// Configured tools: "Tip1", "Tip2" (the seeds' TRANSFORM device names).
+// Byte 0 of an input is not sent: with its bit 0 set, the harness first walks the stream's
+// headers and writes each body's true CRC64 into its header, so mutated bodies get past the CRC
+// check (libFuzzer cannot solve a CRC computed in an uninstrumented library) and reach the
+// driver's handling of the values. Configured tools: "Tip1", "Tip2" (the seeds' device names).
 #include <arpa/inet.h>
 #include <netinet/in.h>
 #include <sys/socket.h>
+#include <igtl_util.h>
 #include <unistd.h>
 
 #include <chrono>
@@ -16,6 +20,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <memory>
+#include <vector>
 
 #include "hardware/igtl_tracker.hpp"
 #include "tests/fuzz/fuzz_check.hpp"
@@ -69,13 +74,33 @@ void check_frame(IgtlTracker& tracker) {
   }
 }
 
+// Header (HARDWARE.md): version u16, type[12], name[20], timestamp u64, body size u64, CRC64 u64.
+constexpr std::size_t kHeaderBytes = 58;
+constexpr std::size_t kBodySizeAt = 42;
+constexpr std::size_t kCrcAt = 50;
+
+void fix_crcs(std::vector<std::uint8_t>& stream) {
+  for (std::size_t at = 0; at + kHeaderBytes <= stream.size();) {
+    std::uint64_t body = 0;
+    for (std::size_t i = 0; i < 8; ++i) body = body << 8 | stream[at + kBodySizeAt + i];
+    const std::size_t start = at + kHeaderBytes;
+    if (body > stream.size() - start) return;
+    const std::uint64_t crc = crc64(stream.data() + start, body, 0);
+    for (std::size_t i = 0; i < 8; ++i) stream[at + kCrcAt + i] = static_cast<std::uint8_t>(crc >> (56 - 8 * i));
+    at = start + static_cast<std::size_t>(body);
+  }
+}
+
 }  // namespace
 
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
   static Harness harness;
+  if (size == 0) return 0;
+  std::vector<std::uint8_t> stream(data + 1, data + size);
+  if (data[0] & 0x01) fix_crcs(stream);
   std::size_t sent = 0;
-  while (sent < size) {
-    const ssize_t n = ::send(harness.connection, data + sent, size - sent, MSG_NOSIGNAL);
+  while (sent < stream.size()) {
+    const ssize_t n = ::send(harness.connection, stream.data() + sent, stream.size() - sent, MSG_NOSIGNAL);
     if (n <= 0) break;  // the driver dropped the link early (a garbled header)
     sent += static_cast<std::size_t>(n);
   }
