@@ -3,7 +3,8 @@
 // input is one connection's whole stream (sent, then closed), so the driver reads it through
 // (headers, TRANSFORM bodies with their CRC64, skipped types, garbage) until the end of the
 // stream, drops the link and reconnects, which tells that the input is done. Beyond memory and
-// UB: every pose the driver publishes as kOk is finite with a unit quaternion.
+// UB: every pose the driver publishes as kOk is finite with a unit quaternion, and reconnects
+// leave no descriptor behind (counted every 256 inputs).
 //
 // Byte 0 of an input is not sent: with its bit 0 set, the harness first walks the stream's
 // headers and writes each body's true CRC64 into its header, so mutated bodies get past the CRC
@@ -19,15 +20,19 @@
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
+#include <filesystem>
+#include <iterator>
 #include <memory>
 #include <vector>
 
 #include "hardware/igtl_tracker.hpp"
 #include "tests/fuzz/fuzz_check.hpp"
+#include "tests/fuzz/fuzz_socket.hpp"
 
 namespace {
 
 using namespace softarm::hardware;
+namespace fuzz = softarm::fuzz;
 using std::chrono::milliseconds;
 
 struct Harness {
@@ -38,9 +43,7 @@ struct Harness {
   Harness() {
     listener = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
     FUZZ_CHECK(listener >= 0);
-    sockaddr_in address{};
-    address.sin_family = AF_INET;
-    address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    sockaddr_in address = fuzz::loopback(0);
     socklen_t length = sizeof address;
     FUZZ_CHECK(::bind(listener, reinterpret_cast<const sockaddr*>(&address), sizeof address) == 0);
     FUZZ_CHECK(::listen(listener, 4) == 0);
@@ -55,11 +58,15 @@ struct Harness {
     config.backoff_max = milliseconds(1);
     config.max_body_bytes = 1u << 20;
     tracker = std::make_unique<IgtlTracker>(config);
+    const fuzz::BackgroundThreads quiet;  // the driver's thread never sees libFuzzer's SIGALRM
     tracker->start();  // connects; the kernel's backlog holds it until accept()
-    connection = ::accept4(listener, nullptr, nullptr, SOCK_CLOEXEC);
-    FUZZ_CHECK(connection >= 0);
+    connection = fuzz::accept_one(listener);
   }
 };
+
+long open_descriptors() {
+  return std::distance(std::filesystem::directory_iterator("/proc/self/fd"), std::filesystem::directory_iterator{});
+}
 
 void check_frame(IgtlTracker& tracker) {
   TrackerFrame frame;
@@ -95,23 +102,20 @@ void fix_crcs(std::vector<std::uint8_t>& stream) {
 
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
   static Harness harness;
+  static const long descriptors = open_descriptors();
+  static std::uint64_t inputs = 0;
+  if (++inputs % 256 == 0) FUZZ_CHECK(open_descriptors() <= descriptors + 8);
   if (size == 0) return 0;
   std::vector<std::uint8_t> stream(data + 1, data + size);
   if (data[0] & 0x01) fix_crcs(stream);
-  std::size_t sent = 0;
-  while (sent < stream.size()) {
-    const ssize_t n = ::send(harness.connection, stream.data() + sent, stream.size() - sent, MSG_NOSIGNAL);
-    if (n <= 0) break;  // the driver dropped the link early (a garbled header)
-    sent += static_cast<std::size_t>(n);
-  }
+  fuzz::send_all(harness.connection, stream.data(), stream.size());  // false: the driver dropped the link early
   ::shutdown(harness.connection, SHUT_WR);
   // The driver closes its end once it has read to the end of the stream (or given up on it).
   std::uint8_t sink[256];
-  while (::recv(harness.connection, sink, sizeof sink, 0) > 0) {
+  while (fuzz::receive(harness.connection, sink, sizeof sink) > 0) {
   }
   ::close(harness.connection);
   check_frame(*harness.tracker);
-  harness.connection = ::accept4(harness.listener, nullptr, nullptr, SOCK_CLOEXEC);
-  FUZZ_CHECK(harness.connection >= 0);
+  harness.connection = fuzz::accept_one(harness.listener);
   return 0;
 }

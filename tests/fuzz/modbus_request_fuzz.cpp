@@ -13,9 +13,6 @@
 // frame it finds malformed, libmodbus's server sleeps its response timeout (0.5 s) before
 // flushing, which would hold raw bytes to a few inputs a second, and that framing is libmodbus's,
 // not ours.
-#include <arpa/inet.h>
-#include <netinet/in.h>
-#include <sys/socket.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -27,10 +24,12 @@
 
 #include "hardware/modbus_emulator.hpp"
 #include "tests/fuzz/fuzz_check.hpp"
+#include "tests/fuzz/fuzz_socket.hpp"
 
 namespace {
 
 using namespace softarm::hardware;
+namespace fuzz = softarm::fuzz;
 
 constexpr int kFirst = 0;
 constexpr int kRegisters = 8;
@@ -47,6 +46,7 @@ ModbusEmulator& emulator() {
       FUZZ_CHECK(first >= kFirst && first + static_cast<int>(values.size()) <= kFirst + kRegisters);
       FUZZ_CHECK(!values.empty());
     });
+    const fuzz::BackgroundThreads quiet;  // the emulator's thread never sees libFuzzer's SIGALRM
     e->start();
     return e;
   }();
@@ -79,22 +79,11 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     stream.insert(stream.end(), pdu.begin(), pdu.end());
   }
 
-  const int fd = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
-  FUZZ_CHECK(fd >= 0);
-  sockaddr_in address{};
-  address.sin_family = AF_INET;
-  address.sin_port = htons(static_cast<std::uint16_t>(e.port()));
-  address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  FUZZ_CHECK(::connect(fd, reinterpret_cast<const sockaddr*>(&address), sizeof address) == 0);
-  std::size_t sent = 0;
-  while (sent < stream.size()) {
-    const ssize_t n = ::send(fd, stream.data() + sent, stream.size() - sent, MSG_NOSIGNAL);
-    if (n <= 0) break;  // the emulator hung up early
-    sent += static_cast<std::size_t>(n);
-  }
+  const int fd = fuzz::connect_loopback(e.port());
+  fuzz::send_all(fd, stream.data(), stream.size());  // false: the emulator hung up early
   ::shutdown(fd, SHUT_WR);
   std::uint8_t answer[512];
-  while (::recv(fd, answer, sizeof answer, 0) > 0) {
+  while (fuzz::receive(fd, answer, sizeof answer) > 0) {
   }
   ::close(fd);
   return 0;
