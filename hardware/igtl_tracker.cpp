@@ -88,9 +88,18 @@ class TimedClientSocket : public igtl::ClientSocket {
     return error;
   }
 
+  // igtl 1.11's CloseSocket() (its destructor's too) only shuts the socket down and forgets the
+  // descriptor, never close(2)s it: every connection would leak one, and a server whose PLUS
+  // link drops now and then would run out of descriptors. This closes it.
+  void close_socket() noexcept {
+    const int fd = this->m_SocketDescriptor;
+    this->CloseSocket();
+    if (fd >= 0) ::close(fd);
+  }
+
  protected:
   TimedClientSocket() = default;
-  ~TimedClientSocket() override = default;
+  ~TimedClientSocket() override { close_socket(); }
 
  private:
   static int wait_connected(int fd, SteadyClock::time_point deadline,
@@ -117,7 +126,7 @@ class TimedClientSocket : public igtl::ClientSocket {
 class IgtlTracker::Link {
  public:
   Link() : socket_(TimedClientSocket::New()) {}
-  ~Link() { socket_->CloseSocket(); }
+  ~Link() { socket_->close_socket(); }
   Link(const Link&) = delete;
   Link& operator=(const Link&) = delete;
 

@@ -11,6 +11,8 @@
 #include <atomic>
 #include <chrono>
 #include <cstdlib>
+#include <filesystem>
+#include <iterator>
 #include <memory>
 #include <new>
 #include <optional>
@@ -264,6 +266,34 @@ TEST_F(IgtlTrackerTest, DroppedConnectionRecoversAndIsCounted) {
   EXPECT_EQ(tracker.counters().reconnects.load(), 1u);
   EXPECT_EQ(emulator_->connections(), 2u);
   for (int i = 0; i < 2; ++i) EXPECT_TRUE(pose_matches(frame_of(tracker).tool[i], expected_tracker_pose(i)));
+}
+
+// Found by the igtl fuzz target (it ran out of descriptors): igtl 1.11's CloseSocket() only
+// shuts a socket down, so every connection the driver dropped kept its descriptor.
+TEST_F(IgtlTrackerTest, ReconnectsLeaveNoDescriptorBehind) {
+  const auto open_descriptors = [] {
+    return std::distance(std::filesystem::directory_iterator("/proc/self/fd"), std::filesystem::directory_iterator{});
+  };
+  IgtlConfig config = tracker_config();
+  config.backoff_min = 1ms;
+  config.backoff_max = 1ms;
+  IgtlTracker tracker(config);
+  tracker.start();
+  ASSERT_TRUE(wait_until([&] { return streaming(tracker); }));
+  const auto before = open_descriptors();
+  constexpr std::uint64_t kDrops = 20;
+  for (std::uint64_t i = 1; i <= kDrops; ++i) {
+    emulator_->drop_connection();
+    // Streaming again on the emulator's next connection (a drop asked for before it accepted
+    // would be forgotten).
+    ASSERT_TRUE(wait_until([&] {
+      return tracker.counters().reconnects.load() >= i && emulator_->connections() >= i + 1 && streaming(tracker);
+    }, 3000ms)) << i;
+  }
+  // One connection is open before and after; the emulator's side of each is closed too.
+  EXPECT_LE(open_descriptors(), before + 2);
+  tracker.stop();
+  EXPECT_LE(open_descriptors(), before);
 }
 
 TEST_F(IgtlTrackerTest, BadCrcIsSkippedAndCounted) {
