@@ -186,6 +186,11 @@ void read_modbus(const Json& j, const std::string& path, int fmas, hardware::Mod
     optional(c, p, "raw_max", [&](const Json& v, const std::string& q) { ch.raw_max = integer(v, q, 0, 65535); });
     optional(c, p, "p_min_kpa", [&](const Json& v, const std::string& q) { ch.p_min_kpa = number(v, q, 0.0, 1e4); });
     optional(c, p, "p_max_kpa", [&](const Json& v, const std::string& q) { ch.p_max_kpa = number(v, q, 0.0, 1e4); });
+    // Also when one end of a range is left at its default.
+    if (ch.raw_min == ch.raw_max) fail(p, "raw_min and raw_max must differ (both " + std::to_string(ch.raw_min) + ")");
+    if (!(ch.p_max_kpa > ch.p_min_kpa)) {
+      fail(p, "p_max_kpa (" + Json(ch.p_max_kpa).dump() + ") must exceed p_min_kpa (" + Json(ch.p_min_kpa).dump() + ")");
+    }
     if (!seen.insert({ch.fma, ch.chamber}).second) fail(p, "FMA " + std::to_string(ch.fma + 1) + " chamber " +
                                                              std::to_string(ch.chamber + 1) + " is mapped twice");
     m.channels.push_back(ch);
@@ -194,6 +199,13 @@ void read_modbus(const Json& j, const std::string& path, int fmas, hardware::Mod
     for (int k = 0; k < control::kChambers; ++k)
       if (!seen.count({f, k}))
         fail(path + ".channels", "no channel for FMA " + std::to_string(f + 1) + " chamber " + std::to_string(k + 1));
+  // The driver's checks of the whole layout (registers used twice, a span beyond one write
+  // request, read-back out of range), named here rather than when the server starts it.
+  try {
+    const hardware::ModbusOutput check(m);
+  } catch (const hardware::DeviceError& e) {
+    fail(path, e.what());
+  }
 }
 
 void read_safety(const Json& j, const std::string& path, hardware::SafetyLimits& s) {

@@ -219,6 +219,27 @@ hardware::LabConfig unusual_config(hardware::TrackerKind tracker) {
   return c;
 }
 
+// Found by the lab_config fuzz target: a channel whose range had one end left at its default
+// (p_min_kpa 300 with the default p_max_kpa 100), or registers the driver cannot write in one
+// request, passed lab.json's checks and failed only when the server started the driver, with a
+// message counting FMAs and chambers from 0.
+TEST(LabConfig, TheDriversChecksNameTheField) {
+  Json j = example();
+  j["pressure"]["channels"][3].erase("p_max_kpa");
+  j["pressure"]["channels"][3]["p_min_kpa"] = 300;
+  EXPECT_THAT(error_of(j), HasSubstr("$.pressure.channels[3]: p_max_kpa (100.0) must exceed p_min_kpa (300.0)"));
+  j = example();
+  j["pressure"]["channels"][0].erase("raw_max");
+  j["pressure"]["channels"][0]["raw_min"] = 4095;
+  EXPECT_THAT(error_of(j), HasSubstr("$.pressure.channels[0]: raw_min and raw_max must differ (both 4095)"));
+  j = example();
+  j["pressure"]["channels"][5]["address"] = 1;
+  EXPECT_THAT(error_of(j), HasSubstr("$.pressure: modbus: register 1 is used twice"));
+  j = example();
+  j["pressure"]["channels"][5]["address"] = 200;
+  EXPECT_THAT(error_of(j), HasSubstr("$.pressure: modbus: registers 0..200 exceed one write request"));
+}
+
 // Found by the lab_config fuzz target: a number beyond double (1e999) made the JSON parser throw
 // its out_of_range, which escaped as a bare nlohmann exception without the file's name.
 TEST(LabConfig, AFileThatIsNotJsonNamesTheFile) {
