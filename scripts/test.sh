@@ -24,6 +24,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 ctest_prefix=()
+# Tests whose point is a wall-clock bound that a sanitizer's slowdown, not a bug, can miss; the
+# sanitizer runs leave them to the full run (README, "Sanitizers and fuzzing").
+sanitizer_timing_tests='^TrialWriterTest\.CommitsWithin100msWithoutFlush$'
+
 summary_pattern='^[0-9]+% tests passed, [0-9]+ tests? failed out of [0-9]+'
 
 # run_ctest BUILD_DIR [CTEST ARGS...]: runs CTest, prints its summary line last, and leaves the
@@ -51,14 +55,14 @@ run_suite() {
   SANITIZE="$sanitize" bash scripts/build.sh
   case "$sanitize" in
     "") run_ctest "${BUILD_DIR:-build}" ;;
-    address) run_ctest "${BUILD_DIR:-build-asan}" ;;
+    address) run_ctest "${BUILD_DIR:-build-asan}" -E "$sanitizer_timing_tests" ;;
     thread)
       # clang 14's TSan cannot map its shadow memory beside the 32 bits of address randomisation
       # newer kernels default to ("unexpected memory mapping"); without randomisation it can.
       if (($(cat /proc/sys/vm/mmap_rnd_bits 2>/dev/null || echo 0) > 28)); then
         ctest_prefix=(setarch "$(uname -m)" -R)
       fi
-      run_ctest "${BUILD_DIR:-build-tsan}"
+      run_ctest "${BUILD_DIR:-build-tsan}" -E "$sanitizer_timing_tests"
       ;;
   esac
 }
