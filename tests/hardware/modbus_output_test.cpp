@@ -144,6 +144,9 @@ TEST_F(ModbusOutputTest, OneRequestCarriesEveryChannel) {
   EXPECT_EQ(emulator_->read_requests(), 0u);  // no read-back configured
   EXPECT_EQ(output.counters().device_errors.load(), 0u);
   EXPECT_EQ(output.counters().timeouts.load(), 0u);
+  // The callback writes this test's locals: stop its thread before they go (ThreadSanitizer saw
+  // the last write's callback race with their destruction).
+  emulator_->stop();
 }
 
 TEST_F(ModbusOutputTest, ScalingFollowsTheFormulaAndClamps) {
@@ -468,6 +471,7 @@ TEST_F(ModbusOutputTest, StartThrowsWhenTheRegistersAreNotTheModulesOutputs) {
   output.start();
   EXPECT_GE(emulator_->read_requests(), 1u);
   output.stop();
+  emulator_->stop();  // before `writes`, which its callback counts, goes
 }
 
 TEST_F(ModbusOutputTest, RealTimeCallsNeverAllocate) {
