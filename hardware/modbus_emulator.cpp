@@ -166,12 +166,17 @@ void ModbusEmulator::advance_readback(SteadyClock::time_point now) {
 }
 
 bool ModbusEmulator::in_mapping(int function, int address, int count) const noexcept {
+  // libmodbus's mapping is one holding block over every register the module has, gaps included:
+  // only the blocks are registers. Reads take any of them (the input block for FC4); writes take
+  // the outputs and the watchdog's registers, never the read-back (the module's measurement).
   if (count < 1) return false;
-  if (function == MODBUS_FC_READ_INPUT_REGISTERS) {
-    return address >= input_start_ && address + count <= input_start_ + input_count_;
-  }
+  const auto inside = [&](int first, int size) { return address >= first && address + count <= first + size; };
+  if (function == MODBUS_FC_READ_INPUT_REGISTERS) return input_count_ > 0 && inside(input_start_, input_count_);
+  if (function != MODBUS_FC_READ_HOLDING_REGISTERS && config_.readback == ReadbackRegisters::kHolding &&
+      inside(config_.readback_base, config_.registers))
+    return false;
   for (const Block& b : holding_blocks_)
-    if (address >= b.first && address + count <= b.first + b.count) return true;
+    if (inside(b.first, b.count)) return true;
   return false;
 }
 
@@ -292,9 +297,11 @@ void ModbusEmulator::serve(const std::uint8_t* query, int length) {
   {
     std::lock_guard lock(mutex_);
     advance_readback(SteadyClock::now());
-    // Applies a write to the mapping before answering; out of the mapping it answers with
-    // illegal data address.
-    rc = modbus_reply(ctx_, query, length, mapping_);
+    // Applies a write to the mapping before answering. Registers the module does not have
+    // (and, for a write, anything but the outputs) answer illegal data address.
+    rc = (write_many || write_one || read) && !valid
+             ? modbus_reply_exception(ctx_, query, MODBUS_EXCEPTION_ILLEGAL_DATA_ADDRESS)
+             : modbus_reply(ctx_, query, length, mapping_);
     if (write) {
       const std::uint16_t* first = mapping_->tab_registers + (address - holding_start_);
       written.assign(first, first + count);
