@@ -58,8 +58,14 @@ TEST(LongTrial, StopAnswersWithinASecondAndEventsDoNotWaitBehindIt) {
   const Json& metrics = stopped.body["metrics"];
   ASSERT_TRUE(metrics.is_object()) << stopped.body.dump();
   EXPECT_GE(metrics["samples"].get<std::int64_t>(), kSamples);
-  EXPECT_EQ(metrics["samples"].get<std::int64_t>(),
-            stopped.body["samples"].get<std::int64_t>() + stopped.body["dropped_samples"].get<std::int64_t>());
+  // The answer does not wait for all of the writer's backlog (at most 500 ms); every sample the
+  // loop made is stored or counted as dropped soon after.
+  const std::int64_t made = metrics["samples"].get<std::int64_t>();
+  EXPECT_LE(stopped.body["samples"].get<std::int64_t>() + stopped.body["dropped_samples"].get<std::int64_t>(), made);
+  EXPECT_TRUE(wait_until([&] {
+    const Json t = testing::trial_of(server.port, id);
+    return t["samples"].get<std::int64_t>() + t["dropped_samples"].get<std::int64_t>() == made;
+  }, 10s)) << testing::trial_of(server.port, id).dump();
   EXPECT_FALSE(metrics["x"]["rmse_m"].is_null());
   EXPECT_EQ(WEXITSTATUS(server.stop()), 0);
 }

@@ -174,7 +174,8 @@ TEST(NdiTracker, StartupSequenceSwitchesBaudAndStartsTracking) {
   // The end: setup mode, and back at 9600 for whoever comes next.
   EXPECT_EQ(all[all.size() - 2], "TSTOP:");
   EXPECT_EQ(all.back(), "COMM:00000");
-  EXPECT_EQ(emulator.baud(), 9600u);
+  // The emulator switches after its OKAY has gone out: it may be a moment behind stop().
+  EXPECT_TRUE(wait_until([&] { return emulator.baud() == 9600u; }, 2s)) << emulator.baud();
   for (std::size_t i = expected.size(); i + 2 < all.size(); ++i) EXPECT_EQ(all[i], "TX:0001");
   EXPECT_EQ(tracker.counters().timeouts.load(), 0u) << "silence at the wrong rate is no device timeout";
 }
@@ -192,7 +193,8 @@ TEST(NdiTracker, FastRateSendsComm6) {
   ASSERT_GE(log.size(), 4u);
   EXPECT_EQ(log[2].text, "COMM:60000");
   EXPECT_EQ(log[3].baud, 921600u);
-  EXPECT_EQ(emulator.baud(), 9600u);  // COMM:00000 at the end
+  // The emulator switches after its OKAY has gone out: it may be a moment behind stop().
+  EXPECT_TRUE(wait_until([&] { return emulator.baud() == 9600u; }, 2s)) << emulator.baud();  // COMM:00000 at the end
 }
 
 TEST(NdiTracker, ConfigurationIsChecked) {
@@ -325,7 +327,8 @@ TEST(NdiTracker, SessionAfterSessionOnTheSameDevice) {
     EXPECT_TRUE(more_frames(tracker, 2));
     EXPECT_EQ(emulator.baud(), 115200u);
     tracker.stop();
-    EXPECT_EQ(emulator.baud(), 9600u);
+    // The emulator switches after its OKAY has gone out: it may be a moment behind stop().
+    EXPECT_TRUE(wait_until([&] { return emulator.baud() == 9600u; }, 2s)) << emulator.baud();
     EXPECT_FALSE(emulator.tracking());
   }
   // Every session found the device at 9600 without resetting it.
