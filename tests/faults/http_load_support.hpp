@@ -201,7 +201,8 @@ class WsEstop {
     while (ms_since(start) < 10000.0) {
       const std::optional<server::Json> m = ws_.read(std::chrono::milliseconds(10000));
       if (!m) break;
-      if ((*m)["id"] == id) return {(*m)["type"] == "ack", ms_since(start)};
+      // (operator[] of a const json asserts the key exists: states have no id)
+      if (m->contains("id") && m->at("id") == id) return {m->at("type") == "ack", ms_since(start)};
     }
     ok_ = false;
     return {false, ms_since(start)};

@@ -395,7 +395,9 @@ TEST_F(ModbusOutputTest, StallCountsTimeoutsAndRecovers) {
   const auto stalled_at = SteadyClock::now();
   ASSERT_TRUE(wait_until([&] { return output.counters().timeouts.load() >= 1; }, 600ms));
   EXPECT_EQ(output.health(), DeviceHealth::kRecovering);
-  EXPECT_NE(output.last_error().find(modbus_strerror(ETIMEDOUT)), std::string::npos) << output.last_error();
+  // The message moves on as the driver reconnects: look for the timeout among what it says.
+  EXPECT_TRUE(wait_until([&] { return output.last_error().find(modbus_strerror(ETIMEDOUT)) != std::string::npos; }, 600ms))
+      << output.last_error();
   output.set(uniform(40.0));
   ASSERT_TRUE(wait_until([&] { return output.health() == DeviceHealth::kOk && outputs_are(Registers(6, 1638)); }, 3000ms));
   EXPECT_GE(SteadyClock::now() - stalled_at, 600ms);

@@ -585,9 +585,11 @@ TEST_F(NdiStreaming, HangUpKeepsRecoveringWithoutCrashOrHang) {
   NdiTracker& tracker = start([](NdiConfig& c) { c.max_consecutive_failures = 8; });
   ASSERT_TRUE(more_frames(tracker, 2));
   emulator.hang_up();
-  ASSERT_TRUE(wait_until([&] { return tracker.last_error().find("re-initialising") != std::string::npos; }, 2s))
-      << tracker.last_error();
-  EXPECT_NE(tracker.last_error().find("NDI: open"), std::string::npos) << tracker.last_error();
+  // Read once per look: the message moves on as the driver retries.
+  ASSERT_TRUE(wait_until([&] {
+    const std::string error = tracker.last_error();
+    return error.find("re-initialising") != std::string::npos && error.find("NDI: open") != std::string::npos;
+  }, 2s)) << tracker.last_error();
   // Still trying, with backoff, 1 s later: not kFailed.
   const auto t_wait = Clock::now();
   ASSERT_TRUE(wait_until([&] { return Clock::now() - t_wait > 1s; }, 2s));

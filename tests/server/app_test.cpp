@@ -202,10 +202,11 @@ TEST(App, RefusesBadTargetsAndUnstableGainsUnlessForced) {
 
 TEST(App, TheRbfnnSetSwitchesAtRunTimeAndTrialsRecordIt) {
   TempDir dir;
-  App app(AppOptions{"fma-1", "sim", dir.path / "t.db", 4.0, 50, {}});
-  const control::Preset preset = *control::find_preset("fma-1");
+  // Before the App: its event thread may still call the listener while it shuts down.
   std::vector<Json> events;
   std::mutex m;
+  App app(AppOptions{"fma-1", "sim", dir.path / "t.db", 4.0, 50, {}});
+  const control::Preset preset = *control::find_preset("fma-1");
   app.on_event([&](const Json& e) {
     std::lock_guard lock(m);
     events.push_back(e);
@@ -243,9 +244,10 @@ TEST(App, TheRbfnnSetSwitchesAtRunTimeAndTrialsRecordIt) {
 
 TEST(App, EstopVentsStopsTheTrialAndNeedsAReset) {
   TempDir dir;
-  App app(AppOptions{"fma-1", "sim", dir.path / "t.db", 2.0, 50, {}});
+  // Before the App: its event thread may still call the listener while it shuts down.
   std::vector<std::string> events;
   std::mutex m;
+  App app(AppOptions{"fma-1", "sim", dir.path / "t.db", 2.0, 50, {}});
   app.on_event([&](const Json& e) {
     std::lock_guard lock(m);
     events.push_back(e["event"].get<std::string>());
