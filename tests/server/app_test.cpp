@@ -6,6 +6,7 @@
 
 #include <opencv2/imgcodecs.hpp>
 
+#include <atomic>
 #include <chrono>
 #include <cstdlib>
 #include <filesystem>
@@ -151,6 +152,32 @@ TEST(App, LongTrialsKeepADecimatedCopyForTheirFigure) {
     ASSERT_EQ(app.plot_png(id, query, png).status, 200);
     EXPECT_FALSE(cv::imdecode(std::vector<std::uint8_t>(png.begin(), png.end()), cv::IMREAD_COLOR).empty());
   }
+}
+
+// PUT /api/gains from several clients at once, each its own gain: none is lost (the merge, the
+// command to the loop and the record are one step), and the config ends with every last value.
+TEST(App, ConcurrentGainChangesAreAllKept) {
+  TempDir dir;
+  App app(AppOptions{"fma-1", "sim", dir.path / "t.db", 1.0, 50, {}});
+  const std::vector<std::string> names = {"kp", "km", "kv", "alpha", "ki"};
+  constexpr int kRounds = 400;
+  std::vector<std::thread> clients;
+  std::atomic<int> refused{0};
+  for (std::size_t g = 0; g < names.size(); ++g) {
+    clients.emplace_back([&, g] {
+      for (int r = 1; r <= kRounds; ++r) {
+        GainsRequest request;
+        request.gains = {{names[g], 1.0 + 0.001 * r + static_cast<double>(g)}};
+        request.force = true;
+        if (app.put_gains(request).status != 200) refused.fetch_add(1);
+      }
+    });
+  }
+  for (std::thread& t : clients) t.join();
+  EXPECT_EQ(refused.load(), 0);
+  const Json gains = app.config()["gains"];
+  for (std::size_t g = 0; g < names.size(); ++g)
+    EXPECT_DOUBLE_EQ(gains[names[g]].get<double>(), 1.0 + 0.001 * kRounds + static_cast<double>(g)) << names[g] << " in " << gains.dump();
 }
 
 TEST(App, MetricsGiveTheLoopPeriodHistogramWithItsSum) {
