@@ -33,6 +33,12 @@ Reach reach(const Preset& preset, const Vec3& target_m);
 // 0.03 um on a 30 mm FMA).
 inline constexpr double kReachTolerance = 1e-6;
 
+// Targets this close to the reachable set (over the regulated coordinates) are accepted and
+// regulated to the nearest reachable point (issue 10): 0.1 mm, below the Aurora's accuracy
+// (about 0.5 mm RMS), so a point read off the workspace and rounded (6 decimals of a metre) is
+// never refused.
+inline constexpr double kTargetTolerance_m = 1e-4;
+
 // Tip of the last FMA with every theta = 0 (the straight manipulator: (0, n_fmas * L, 0)).
 Vec3 rest_tip(const Preset& preset);
 

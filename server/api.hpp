@@ -13,7 +13,9 @@
 #include <optional>
 #include <string>
 #include <string_view>
+#include <vector>
 
+#include "control/path.hpp"
 #include "control/types.hpp"
 
 namespace softarm::server {
@@ -38,14 +40,36 @@ struct EstimatorRequest {
   std::optional<std::string> rbfnn;     // "paper" | "default"
 };
 
+// A moving setpoint as the API takes it (server/requests.hpp, parse_path): the centre may be
+// left to the server (the current target, or the rest pose), so it is built into a
+// control::Path by make_path once that is known.
+struct PathRequest {
+  control::PathKind kind = control::PathKind::kSine;
+  int axis = 0;                             // sine: 0 x, 1 y, 2 z; circle: first axis of the plane
+  int axis_b = 1;                           // circle: second axis of the plane
+  double amplitude_m = 0.0;                 // sine amplitude or circle radius
+  double period_s = 1.0;
+  double phase_rad = 0.0;
+  std::optional<control::Vec3> center_m;    // sine, circle
+  std::vector<control::Waypoint> points;    // waypoints
+  control::Interpolation interpolation = control::Interpolation::kLinear;
+};
+
+// Not real-time. Throws std::invalid_argument for what parse_path has not already refused.
+control::Path make_path(const PathRequest& request, const control::Vec3& default_center_m);
+// The API's JSON of a path (what parse_path reads back to the same path), centre included.
+Json path_json(const control::Path& path);
+
 struct TargetRequest {
   control::Vec3 target_m = control::Vec3::Zero();
+  std::optional<PathRequest> path;          // when set, target_m is unused
 };
 
 struct TrialRequest {
   std::string name;
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
   std::optional<control::Vec3> target_m;
+  std::optional<PathRequest> path;          // a sine's or circle's centre defaults to target_m
   std::optional<double> duration_s;
   bool reset = true;                    // sim: back to rest first
 };

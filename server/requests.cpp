@@ -2,6 +2,7 @@
 
 #include <cerrno>
 #include <cmath>
+#include <algorithm>
 #include <cstdlib>
 #include <initializer_list>
 #include <string>
@@ -168,7 +169,175 @@ std::string exception_message(const std::exception& e) {
   return std::string(text);
 }
 
+// Every problem of a nested object, collected so that one answer names every bad field.
+class Problems {
+ public:
+  void bad(std::string field, const std::string& message) {
+    shape_ = true;
+    add(std::move(field), message);
+  }
+  void invalid(std::string field, const std::string& message) { add(std::move(field), message); }
+  bool empty() const noexcept { return fields_.empty(); }
+  // 400 bad_request when any field has the wrong type or shape (or is missing or unknown), else
+  // 422 invalid_value; "fields" lists them all, "field" is the first.
+  ApiResult result() const {
+    std::string message;
+    for (std::size_t i = 0; i < messages_.size(); ++i) message += (i ? "; " : "") + messages_[i];
+    Json details = Json::object();
+    details["field"] = fields_.front();
+    details["fields"] = fields_;
+    return shape_ ? bad_request(std::move(message), std::move(details))
+                  : api_error(422, "invalid_value", std::move(message), std::move(details));
+  }
+
+ private:
+  void add(std::string field, const std::string& message) {
+    messages_.push_back(quote_name(field) + " " + message);
+    fields_.push_back(std::move(field));
+  }
+  bool shape_ = false;
+  std::vector<std::string> messages_;
+  std::vector<std::string> fields_;
+};
+
 }  // namespace
+
+Parsed<PathRequest> parse_path(const Json& value, std::string_view prefix) {
+  const std::string base(prefix);
+  const auto name = [&](std::string_view key) { return base + "." + std::string(key); };
+  Problems problems;
+  if (!value.is_object()) {
+    problems.bad(base, "must be an object such as {\"kind\":\"sine\",\"axis\":\"x\",\"amplitude_m\":0.003,"
+                       "\"period_s\":10}");
+    return problems.result();
+  }
+  PathRequest out;
+  const Json* kind = field(value, "kind");
+  std::vector<std::string_view> allowed{"kind"};
+  if (!kind) {
+    problems.bad(name("kind"), "is missing (sine, circle or waypoints)");
+    return problems.result();
+  }
+  const std::string kind_name = kind->is_string() ? kind->get<std::string>() : std::string();
+  if (kind_name == "sine") {
+    out.kind = control::PathKind::kSine;
+    allowed = {"kind", "axis", "amplitude_m", "period_s", "phase_rad", "center_m"};
+  } else if (kind_name == "circle") {
+    out.kind = control::PathKind::kCircle;
+    allowed = {"kind", "plane", "radius_m", "period_s", "phase_rad", "center_m"};
+  } else if (kind_name == "waypoints") {
+    out.kind = control::PathKind::kWaypoints;
+    allowed = {"kind", "points", "interpolation"};
+  } else {
+    problems.bad(name("kind"), "must be \"sine\", \"circle\" or \"waypoints\"");
+    return problems.result();
+  }
+  for (const auto& item : value.items()) {
+    if (std::find(allowed.begin(), allowed.end(), item.key()) != allowed.end()) continue;
+    std::string list;
+    for (std::string_view a : allowed) list += (list.empty() ? "" : ", ") + std::string(a);
+    problems.bad(name(item.key()), "is not a field of a " + kind_name + " path (allowed: " + list + ")");
+  }
+  // A required or optional number; `check` returns an error text for a bad value.
+  const auto number = [&](std::string_view key, bool required, double& slot, auto check) {
+    const Json* v = field(value, key);
+    if (!v) {
+      if (required) problems.bad(name(key), "is missing");
+      return;
+    }
+    if (!v->is_number()) return problems.bad(name(key), "must be a number");
+    slot = v->get<double>();
+    if (!std::isfinite(slot)) return problems.invalid(name(key), "must be finite");
+    if (const char* error = check(slot)) problems.invalid(name(key), error);
+  };
+  const auto non_negative = [](double x) -> const char* { return x >= 0.0 ? nullptr : "must be >= 0"; };
+  const auto period = [](double x) -> const char* {
+    return !(x > 0.0) ? "must be > 0" : x > kMaxTrialDurationS ? "must be <= 86400" : nullptr;
+  };
+  const auto any = [](double) -> const char* { return nullptr; };
+  if (out.kind != control::PathKind::kWaypoints) {
+    number("period_s", true, out.period_s, period);
+    number("phase_rad", false, out.phase_rad, any);
+    if (const Json* center = field(value, "center_m")) {
+      control::Vec3 c = control::Vec3::Zero();
+      if (Error e = read_vec3(*center, name("center_m"), c)) {
+        if (e->status == 400) problems.bad(name("center_m"), "must be an array of 3 numbers");
+        else problems.invalid(name("center_m"), "must hold finite numbers");
+      } else {
+        out.center_m = c;
+      }
+    }
+  }
+  if (out.kind == control::PathKind::kSine) {
+    number("amplitude_m", true, out.amplitude_m, non_negative);
+    const Json* axis = field(value, "axis");
+    const std::string a = axis && axis->is_string() ? axis->get<std::string>() : std::string();
+    if (!axis) {
+      problems.bad(name("axis"), "is missing (x, y or z)");
+    } else if (!axis->is_string()) {
+      problems.bad(name("axis"), "must be a string: x, y or z");
+    } else if (a == "x" || a == "y" || a == "z") {
+      out.axis = a[0] - 'x';
+    } else {
+      problems.invalid(name("axis"), "must be \"x\", \"y\" or \"z\"");
+    }
+  } else if (out.kind == control::PathKind::kCircle) {
+    number("radius_m", true, out.amplitude_m, non_negative);
+    const Json* plane = field(value, "plane");
+    const std::string p = plane && plane->is_string() ? plane->get<std::string>() : std::string();
+    if (!plane) {
+      problems.bad(name("plane"), "is missing (xy, xz or yz)");
+    } else if (!plane->is_string()) {
+      problems.bad(name("plane"), "must be a string: xy, xz or yz");
+    } else if (p == "xy" || p == "xz" || p == "yz") {
+      out.axis = p[0] - 'x';
+      out.axis_b = p[1] - 'x';
+    } else {
+      problems.invalid(name("plane"), "must be \"xy\", \"xz\" or \"yz\"");
+    }
+  } else {
+    if (const Json* interpolation = field(value, "interpolation")) {
+      const std::string i = interpolation->is_string() ? interpolation->get<std::string>() : std::string();
+      if (!interpolation->is_string()) {
+        problems.bad(name("interpolation"), "must be a string: linear or min-jerk");
+      } else if (i == "linear" || i == "min-jerk") {
+        out.interpolation = i == "linear" ? control::Interpolation::kLinear : control::Interpolation::kMinJerk;
+      } else {
+        problems.invalid(name("interpolation"), "must be \"linear\" or \"min-jerk\"");
+      }
+    }
+    const Json* points = field(value, "points");
+    if (!points) {
+      problems.bad(name("points"), "is missing ([[t_s, x, y, z], ...])");
+    } else if (!points->is_array() || points->empty()) {
+      problems.bad(name("points"), "must be a non-empty array of [t_s, x, y, z]");
+    } else if (points->size() > kMaxPathWaypoints) {
+      problems.invalid(name("points"), "must hold at most " + std::to_string(kMaxPathWaypoints) + " waypoints");
+    } else {
+      for (std::size_t i = 0; i < points->size(); ++i) {
+        const Json& p = (*points)[i];
+        const std::string where = name("points") + "[" + std::to_string(i) + "]";
+        const bool shape = p.is_array() && p.size() == 4 &&
+                           std::all_of(p.begin(), p.end(), [](const Json& x) { return x.is_number(); });
+        if (!shape) {
+          problems.bad(where, "must be [t_s, x_m, y_m, z_m] (4 numbers)");
+          continue;
+        }
+        control::Waypoint w{p[0].get<double>(), control::Vec3(p[1].get<double>(), p[2].get<double>(), p[3].get<double>())};
+        if (!std::isfinite(w.t_s) || !w.position_m.allFinite()) {
+          problems.invalid(where, "must hold finite numbers");
+        } else if (w.t_s < 0.0 || w.t_s > kMaxTrialDurationS) {
+          problems.invalid(where, "t_s must be in [0, 86400]");
+        } else if (!out.points.empty() && !(w.t_s > out.points.back().t_s)) {
+          problems.invalid(where, "t_s must be later than the waypoint before");
+        }
+        out.points.push_back(w);
+      }
+    }
+  }
+  if (!problems.empty()) return problems.result();
+  return out;
+}
 
 Parsed<Json> parse_json(std::string_view text) {
   if (nests_deeper_than(text, kMaxJsonDepth))
@@ -222,16 +391,24 @@ Parsed<EstimatorRequest> parse_estimator_request(const Json& body) {
 }
 
 Parsed<TargetRequest> parse_target_request(const Json& body) {
-  if (Error e = check_fields(body, {"target_m"})) return *e;
+  if (Error e = check_fields(body, {"target_m", "path"})) return *e;
   TargetRequest request;
   const Json* target = field(body, "target_m");
-  if (!target) return missing("target_m");
+  const Json* path = field(body, "path");
+  if (target && path) return bad_request("give \"target_m\" or \"path\", not both");
+  if (path) {
+    Parsed<PathRequest> parsed = parse_path(*path);
+    if (!parsed) return parsed.error();
+    request.path = std::move(parsed.value());
+    return request;
+  }
+  if (!target) return bad_request("missing field \"target_m\" (or \"path\")");
   if (Error e = read_vec3(*target, "target_m", request.target_m)) return *e;
   return request;
 }
 
 Parsed<TrialRequest> parse_trial_request(const Json& body) {
-  if (Error e = check_fields(body, {"name", "estimator", "target_m", "duration_s", "reset"})) return *e;
+  if (Error e = check_fields(body, {"name", "estimator", "target_m", "path", "duration_s", "reset"})) return *e;
   TrialRequest request;
   const Json* name = field(body, "name");
   if (!name) return missing("name");
@@ -243,6 +420,11 @@ Parsed<TrialRequest> parse_trial_request(const Json& body) {
     control::Vec3 target_m = control::Vec3::Zero();
     if (Error e = read_vec3(*target, "target_m", target_m)) return *e;
     request.target_m = target_m;
+  }
+  if (const Json* path = field(body, "path")) {
+    Parsed<PathRequest> parsed = parse_path(*path);
+    if (!parsed) return parsed.error();
+    request.path = std::move(parsed.value());
   }
   if (const Json* duration = field(body, "duration_s")) {
     double duration_s = 0.0;
@@ -379,10 +561,18 @@ Parsed<ClientMessage> parse_client_message(const Json& message) {
 
   if (name == "target") {
     out.type = ClientMessageType::kTarget;
-    if (Error e = check_fields(message, {"type", "id", "target_m"})) return *e;
+    if (Error e = check_fields(message, {"type", "id", "target_m", "path"})) return *e;
     const Json* target = field(message, "target_m");
-    if (!target) return missing("target_m");
-    if (Error e = read_vec3(*target, "target_m", out.target.target_m)) return *e;
+    const Json* path = field(message, "path");
+    if (target && path) return bad_request("give \"target_m\" or \"path\", not both");
+    if (path) {
+      Parsed<PathRequest> parsed = parse_path(*path);
+      if (!parsed) return parsed.error();
+      out.target.path = std::move(parsed.value());
+    } else {
+      if (!target) return bad_request("missing field \"target_m\" (or \"path\")");
+      if (Error e = read_vec3(*target, "target_m", out.target.target_m)) return *e;
+    }
   } else if (name == "estimator") {
     out.type = ClientMessageType::kEstimator;
     if (Error e = check_fields(message, {"type", "id", "estimator", "rbfnn"})) return *e;

@@ -46,6 +46,17 @@ class Parsed {
   ApiResult error_;
 };
 
+inline constexpr std::size_t kMaxPathWaypoints = 10000;
+
+// A path (issue 10; README "Moving setpoints"); prefix names the field in errors ("path"):
+//   {"kind":"sine", "axis":"x"|"y"|"z", "amplitude_m": >= 0, "period_s": (0, 86400],
+//    "phase_rad"?: number (default 0), "center_m"?: [x,y,z]}
+//   {"kind":"circle", "plane":"xy"|"xz"|"yz", "radius_m": >= 0, "period_s", "phase_rad"?, "center_m"?}
+//   {"kind":"waypoints", "points":[[t_s,x_m,y_m,z_m], ...] (1..10000, t_s in [0, 86400] and
+//    increasing), "interpolation"?: "linear" (default) | "min-jerk"}
+// Every bad field is named ("path.amplitude_m"), all in one answer (details "fields").
+Parsed<PathRequest> parse_path(const Json& value, std::string_view prefix = "path");
+
 // Any JSON text (a body or a WebSocket message).
 Parsed<Json> parse_json(std::string_view text);
 
@@ -57,10 +68,12 @@ Parsed<GainsRequest> parse_gains_request(const Json& body);
 std::optional<std::string> gain_name(std::string_view key);
 // PUT /api/estimator: {"estimator":"integral"|"rbfnn", "rbfnn"?:"paper"|"default"}.
 Parsed<EstimatorRequest> parse_estimator_request(const Json& body);
-// POST /api/target: {"target_m":[x,y,z]}.
+// POST /api/target: {"target_m":[x,y,z]} or {"path":{...}} (parse_path; centred on the current
+// target unless it says "center_m").
 Parsed<TargetRequest> parse_target_request(const Json& body);
 // POST /api/trials: {"name": 1..200 characters without control characters, "estimator",
-// "target_m"?, "duration_s"? in (0, 86400], "reset"?: bool}.
+// "target_m"?, "path"? (parse_path; its centre defaults to target_m, else the current target),
+// "duration_s"? in (0, 86400], "reset"?: bool}.
 Parsed<TrialRequest> parse_trial_request(const Json& body);
 // POST /api/disturbance: {"force_n":[fx,fy,fz] with |F| <= 1 N, "duration_s" in (0, 60]}.
 Parsed<DisturbanceRequest> parse_disturbance_request(const Json& body);

@@ -51,6 +51,45 @@ CheckedTarget checked_target(const control::Preset& preset, const std::vector<do
   return checked;
 }
 
+control::Path checked_path(const control::Preset& preset, const control::Path& path) {
+  const std::array<bool, 3> regulated = control::regulated_axes(preset);
+  const auto model_value = [&](const Vec3& p) {
+    const Vec3 nearest = control::reach(preset, p).nearest_m;
+    Vec3 out = p;
+    for (int k = 0; k < 3; ++k)
+      if (!regulated[k]) out[k] = nearest[k];
+    return out;
+  };
+  static constexpr const char* kAxis[] = {"x", "y", "z"};
+  std::string regulated_names;
+  for (int k = 0; k < 3; ++k)
+    if (regulated[k]) regulated_names += (regulated_names.empty() ? "" : ", ") + std::string(kAxis[k]);
+  control::Path out = path;
+  if (path.kind() == control::PathKind::kWaypoints) {
+    std::vector<control::Waypoint> points = path.points();
+    for (control::Waypoint& w : points) w.position_m = model_value(w.position_m);
+    out = control::Path::waypoints(std::move(points), path.interpolation());
+  } else {
+    const std::array<bool, 3> moving = path.moving_axes();
+    for (int k = 0; k < 3; ++k) {
+      if (moving[k] && !regulated[k])
+        throw std::invalid_argument(std::string("the path moves ") + kAxis[k] + ", which " + preset.name +
+                                    " does not regulate (regulated: " + regulated_names + ")");
+    }
+    out = path.with_center(model_value(path.center_m()));
+  }
+  const control::PathReach reach = control::reach_path(preset, out);
+  if (!reach.reachable) {
+    std::ostringstream t;
+    t << reach.t_s;
+    throw UnreachablePath("the path leaves the reachable workspace of " + preset.name + " at t = " + t.str() +
+                              " s: " + format_point(reach.position_m) + "; nearest reachable point " +
+                              format_point(reach.nearest_m),
+                          reach.t_s, reach.position_m, reach.nearest_m);
+  }
+  return out;
+}
+
 SimulatedRun::SimulatedRun(const RunSpec& spec)
     : spec_(spec), metrics_(control::regulated_axes(spec.preset)), period_s_(spec.preset.control_period_s) {
   if (!(spec.duration_s > 0.0) || !std::isfinite(spec.duration_s))

@@ -10,6 +10,7 @@
 
 #include "control/metrics.hpp"
 #include "control/params.hpp"
+#include "control/path.hpp"
 #include "control/regulator.hpp"
 #include "control/types.hpp"
 #include "control/workspace.hpp"
@@ -40,6 +41,15 @@ struct UnreachableTarget : std::runtime_error {
   UnreachableTarget(const std::string& what, const control::Vec3& nearest)
       : std::runtime_error(what), nearest_m(nearest) {}
   control::Vec3 nearest_m;
+};
+
+// Thrown for a path with a point the preset cannot reach: the first such point (time from the
+// path's start, position) and the reachable point nearest to it.
+struct UnreachablePath : UnreachableTarget {
+  UnreachablePath(const std::string& what, double t, const control::Vec3& position, const control::Vec3& nearest)
+      : UnreachableTarget(what, nearest), t_s(t), position_m(position) {}
+  double t_s;
+  control::Vec3 position_m;
 };
 
 class SimulatedRun {
@@ -85,6 +95,14 @@ struct CheckedTarget {
 // coordinates from the rest pose); unregulated coordinates take the model's value. Throws
 // std::invalid_argument (non-finite, wrong size) or UnreachableTarget.
 CheckedTarget checked_target(const control::Preset& preset, const std::vector<double>& target);
+
+// A path checked against the preset's workspace (control::reach_path: every point at most
+// control::kPathCheckSpacing_m apart, each within control::kTargetTolerance_m of the reachable
+// set) and completed: unregulated coordinates take the model's value (at the centre of a sine or
+// circle, at each waypoint). A sine or circle that moves a coordinate the preset does not
+// regulate throws std::invalid_argument; an unreachable path throws UnreachablePath. Not
+// real-time (about a millisecond per checked point).
+control::Path checked_path(const control::Preset& preset, const control::Path& path);
 
 // `softarm simulate`: runs, writes the CSV if asked, prints the metrics line on stdout and
 // progress on stderr. Returns the process exit code.

@@ -204,7 +204,7 @@ TEST(App, MetricsGiveTheLoopPeriodHistogramWithItsSum) {
 TEST(App, RefusesBadTargetsAndUnstableGainsUnlessForced) {
   TempDir dir;
   App app(AppOptions{"fma-2", "sim", dir.path / "t.db", 1.0, 50, {}});
-  const ApiResult far = app.post_target(TargetRequest{control::Vec3(0.5, 0.5, 0.5)});
+  const ApiResult far = app.post_target(TargetRequest{control::Vec3(0.5, 0.5, 0.5), std::nullopt});
   EXPECT_EQ(far.status, 422);
   EXPECT_EQ(far.body["error"]["code"], "unreachable");
   EXPECT_EQ(far.body["error"]["nearest_m"].size(), 3u);

@@ -3,12 +3,14 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <limits>
 #include <string>
 
 namespace softarm::server {
 namespace {
 
+using ::testing::AllOf;
 using ::testing::HasSubstr;
 
 Json body(std::string_view text) {
@@ -126,6 +128,84 @@ TEST(TargetRequest, ThreeFiniteNumbers) {
   Json inf = Json::parse(R"({"target_m":[0,0,0]})");
   inf["target_m"][1] = std::numeric_limits<double>::infinity();
   EXPECT_EQ(parse_target_request(inf).error().status, 422);
+}
+
+TEST(PathRequest, SineCircleAndWaypointsAsTheIssueSpellsThem) {
+  const Parsed<TargetRequest> sine = parse_target_request(
+      body(R"({"path":{"kind":"sine","axis":"x","amplitude_m":0.003,"period_s":10}})"));
+  ASSERT_TRUE(sine.ok()) << sine.error().body.dump();
+  ASSERT_TRUE(sine.value().path);
+  EXPECT_EQ(sine.value().path->kind, control::PathKind::kSine);
+  EXPECT_EQ(sine.value().path->axis, 0);
+  EXPECT_DOUBLE_EQ(sine.value().path->amplitude_m, 0.003);
+  EXPECT_DOUBLE_EQ(sine.value().path->period_s, 10.0);
+  EXPECT_DOUBLE_EQ(sine.value().path->phase_rad, 0.0);
+  EXPECT_FALSE(sine.value().path->center_m);
+
+  const Parsed<PathRequest> circle = parse_path(
+      body(R"({"kind":"circle","plane":"xz","radius_m":0.002,"period_s":8,"phase_rad":1.5,"center_m":[0.006,0,0]})"));
+  ASSERT_TRUE(circle.ok()) << circle.error().body.dump();
+  EXPECT_EQ(circle.value().axis, 0);
+  EXPECT_EQ(circle.value().axis_b, 2);
+  EXPECT_DOUBLE_EQ(circle.value().amplitude_m, 0.002);
+  EXPECT_DOUBLE_EQ(circle.value().phase_rad, 1.5);
+  EXPECT_DOUBLE_EQ(circle.value().center_m->x(), 0.006);
+
+  const Parsed<PathRequest> way = parse_path(
+      body(R"({"kind":"waypoints","points":[[0,0.005,0,0.003],[2,0.006,0,0.002]],"interpolation":"min-jerk"})"));
+  ASSERT_TRUE(way.ok()) << way.error().body.dump();
+  ASSERT_EQ(way.value().points.size(), 2u);
+  EXPECT_DOUBLE_EQ(way.value().points[1].t_s, 2.0);
+  EXPECT_DOUBLE_EQ(way.value().points[1].position_m.z(), 0.002);
+  EXPECT_EQ(way.value().interpolation, control::Interpolation::kMinJerk);
+
+  // What path_json writes, parse_path reads back to the same path.
+  const control::Path built = make_path(circle.value(), control::Vec3::Zero());
+  const Parsed<PathRequest> again = parse_path(path_json(built));
+  ASSERT_TRUE(again.ok()) << again.error().body.dump();
+  EXPECT_EQ(make_path(again.value(), control::Vec3::Ones()).at(1.3), built.at(1.3));
+}
+
+TEST(PathRequest, EveryBadFieldIsNamedInOneAnswer) {
+  const Parsed<PathRequest> bad = parse_path(
+      body(R"({"kind":"sine","axis":"w","amplitude_m":-1,"period_s":0,"phase_rad":"0","radius_m":1})"));
+  ASSERT_FALSE(bad.ok());
+  EXPECT_EQ(bad.error().status, 400);  // a wrong type and an unknown field among them
+  const Json& fields = bad.error().body["error"]["fields"];
+  for (const char* name : {"path.axis", "path.amplitude_m", "path.period_s", "path.phase_rad", "path.radius_m"}) {
+    EXPECT_NE(std::find(fields.begin(), fields.end(), Json(name)), fields.end()) << name << " in " << fields.dump();
+    EXPECT_THAT(message(bad.error()), HasSubstr(name));
+  }
+  // Only bad values: 422.
+  const Parsed<PathRequest> values = parse_path(body(R"({"kind":"circle","plane":"xx","radius_m":-1,"period_s":-2})"));
+  ASSERT_FALSE(values.ok());
+  EXPECT_EQ(values.error().status, 422);
+  EXPECT_EQ(code(values.error()), "invalid_value");
+  EXPECT_EQ(values.error().body["error"]["fields"].size(), 3u);
+  // Missing fields and kinds.
+  EXPECT_THAT(message(parse_path(body(R"({"kind":"circle"})")).error()),
+              AllOf(HasSubstr("path.plane"), HasSubstr("path.radius_m"), HasSubstr("path.period_s")));
+  EXPECT_THAT(message(parse_path(body(R"({"axis":"x"})")).error()), HasSubstr("path.kind"));
+  EXPECT_THAT(message(parse_path(body(R"({"kind":"spiral"})")).error()), HasSubstr("sine"));
+  // Waypoints: each bad point by index.
+  const Parsed<PathRequest> way = parse_path(
+      body(R"({"kind":"waypoints","points":[[0,0,0,0],[0,1,1,1],[1,2,3],[-1,0,0,0]],"interpolation":"cubic"})"));
+  ASSERT_FALSE(way.ok());
+  EXPECT_THAT(message(way.error()), AllOf(HasSubstr("path.points[1]"), HasSubstr("path.points[2]"),
+                                          HasSubstr("path.points[3]"), HasSubstr("path.interpolation")));
+  EXPECT_FALSE(parse_path(body(R"({"kind":"waypoints","points":[]})")).ok());
+  EXPECT_FALSE(parse_path(body(R"({"kind":"waypoints","points":[[0,0,0,0]],"center_m":[0,0,0]})")).ok());
+  // A target is a point or a path, not both; the WebSocket message the same.
+  EXPECT_EQ(parse_target_request(body(R"({"target_m":[0,0,0],"path":{"kind":"sine"}})")).error().status, 400);
+  const Parsed<ClientMessage> ws = parse_client_message(
+      body(R"({"type":"target","id":3,"path":{"kind":"circle","plane":"xz","radius_m":0.001,"period_s":5}})"));
+  ASSERT_TRUE(ws.ok()) << ws.error().body.dump();
+  ASSERT_TRUE(ws.value().target.path);
+  EXPECT_EQ(ws.value().target.path->kind, control::PathKind::kCircle);
+  const Parsed<TrialRequest> trial = parse_trial_request(
+      body(R"({"name":"t","estimator":"integral","path":{"kind":"sine","axis":"z","amplitude_m":0.001,"period_s":5}})"));
+  ASSERT_TRUE(trial.ok()) << trial.error().body.dump();
+  EXPECT_EQ(trial.value().path->axis, 2);
 }
 
 TEST(TrialRequest, RequiredAndOptionalFields) {
