@@ -117,4 +117,84 @@ RunMetrics MetricsAccumulator::result() const noexcept {
   return out;
 }
 
+TrackingAccumulator::TrackingAccumulator()
+    : history_(kHistory, Vec3::Zero()), sum_sq_(3, std::array<double, kLags>{}) {}
+
+void TrackingAccumulator::clear() noexcept {
+  running_ = false;
+  started_ = false;
+  ticks_ = 0;
+  samples_ = 0;
+}
+
+void TrackingAccumulator::start(std::array<bool, 3> regulated, std::array<bool, 3> moving, double tick_s,
+                                double start_s, double period_s) noexcept {
+  regulated_ = regulated;
+  moving_ = moving;
+  tick_s_ = tick_s > 0.0 ? tick_s : 0.001;
+  start_s_ = std::max(start_s, 0.0);
+  const double max_lag_ticks = std::min(0.5 * period_s / tick_s_, static_cast<double>(kHistory - 1));
+  const int max_ticks = std::isfinite(max_lag_ticks) ? std::max(0, static_cast<int>(max_lag_ticks)) : 0;
+  lag_step_ticks_ = std::max(1, (max_ticks + kLags - 2) / (kLags - 1));
+  lags_ = std::min(kLags, max_ticks / lag_step_ticks_ + 1);
+  for (auto& sums : sum_sq_) sums.fill(0.0);
+  max_m_.fill(0.0);
+  ticks_ = 0;
+  samples_ = 0;
+  running_ = true;
+  started_ = true;
+}
+
+void TrackingAccumulator::add(double path_t_s, const Vec3& tip_m, const Vec3& target_m) noexcept {
+  if (!running_) return;
+  history_[static_cast<std::size_t>(ticks_ % kHistory)] = target_m;
+  const long now = ticks_++;
+  // Half a tick early: path_t_s is a sum of periods.
+  if (path_t_s < start_s_ - 0.5 * tick_s_) return;
+  ++samples_;
+  for (int k = 0; k < 3; ++k) {
+    if (!regulated_[k]) continue;
+    max_m_[k] = std::max(max_m_[k], std::abs(tip_m[k] - target_m[k]));
+    std::array<double, kLags>& sums = sum_sq_[static_cast<std::size_t>(k)];
+    for (int i = 0; i < lags_; ++i) {
+      // Before the path began the target was its first value (ticks before 0 clamp to it).
+      const long back = std::max(0L, now - static_cast<long>(i) * lag_step_ticks_);
+      const double e = tip_m[k] - history_[static_cast<std::size_t>(back % kHistory)][k];
+      sums[static_cast<std::size_t>(i)] += e * e;
+    }
+  }
+}
+
+TrackingMetrics TrackingAccumulator::result() const noexcept {
+  TrackingMetrics out{};
+  if (!started_ || samples_ == 0) return out;
+  out.active = true;
+  out.samples = samples_;
+  out.start_s = start_s_;
+  out.max_lag_s = (lags_ - 1) * lag_step_ticks_ * tick_s_;
+  const double n = static_cast<double>(samples_);
+  for (int k = 0; k < 3; ++k) {
+    if (!regulated_[k]) continue;
+    const std::array<double, kLags>& sums = sum_sq_[static_cast<std::size_t>(k)];
+    TrackingAxis& a = out.axis[static_cast<std::size_t>(k)];
+    a.rms_m = std::sqrt(sums[0] / n);
+    a.max_m = max_m_[k];
+    if (!moving_[k]) continue;
+    int best = 0;
+    for (int i = 1; i < lags_; ++i)
+      if (sums[static_cast<std::size_t>(i)] < sums[static_cast<std::size_t>(best)]) best = i;
+    double offset = 0.0;
+    if (best > 0 && best < lags_ - 1) {
+      // Vertex of the parabola through the three sums around the minimum.
+      const double lo = sums[static_cast<std::size_t>(best - 1)];
+      const double mid = sums[static_cast<std::size_t>(best)];
+      const double hi = sums[static_cast<std::size_t>(best + 1)];
+      const double curvature = lo - 2.0 * mid + hi;
+      if (curvature > 0.0) offset = std::clamp(0.5 * (lo - hi) / curvature, -0.5, 0.5);
+    }
+    a.lag_s = (best + offset) * lag_step_ticks_ * tick_s_;
+  }
+  return out;
+}
+
 }  // namespace softarm::control

@@ -4,6 +4,7 @@
 
 #include <array>
 #include <limits>
+#include <vector>
 
 #include "control/params.hpp"
 #include "control/types.hpp"
@@ -30,10 +31,28 @@ struct AxisMetrics {
   bool regulated = false;        // false: every field above is null
 };
 
+// How well the tip followed a moving target (a path), per coordinate, after the path's first
+// period (Path::tracking_start_s). NaN (null) for a coordinate the preset does not regulate; lag
+// also for one the path does not move.
+struct TrackingAxis {
+  double rms_m = kMetricNull;   // RMS of tip(t) - target(t)
+  double max_m = kMetricNull;   // largest |tip(t) - target(t)|
+  double lag_s = kMetricNull;   // the delay d in [0, max lag] that minimises RMS(tip(t) - target(t - d))
+};
+
+struct TrackingMetrics {
+  bool active = false;               // a path ran and its tracking window began
+  std::array<TrackingAxis, 3> axis;  // x, y, z
+  long samples = 0;                  // ticks in the tracking window
+  double start_s = 0.0;              // path time when the window began
+  double max_lag_s = 0.0;            // largest lag tried (lags are searched on a grid in [0, it])
+};
+
 struct RunMetrics {
   std::array<AxisMetrics, 3> axis;  // x, y, z
   long samples = 0;                 // add() calls since start()
   double effort_u2_s = 0.0;         // integral of the effort (sum of u_j^2) dt
+  TrackingMetrics tracking{};       // filled from a TrackingAccumulator when a path ran
 };
 
 // Coordinates that a preset's channels regulate.
@@ -84,6 +103,46 @@ class MetricsAccumulator {
   Vec3 target_m_ = Vec3::Zero();
   long samples_ = 0;
   double effort_u2_s_ = 0.0;
+};
+
+// Tracking figures of a path, incrementally: every tick it stores the target in a fixed ring
+// (kHistory ticks) and, for each candidate lag on a grid of kLags values in [0, max lag], adds
+// (tip(t) - target(t - lag))^2 to a running sum; the lag is the argmin, refined by a parabola
+// through its neighbours. max lag = min(period / 2, (kHistory - 1) ticks). Everything is
+// allocated by the constructor: start() and add() are real-time safe (noexcept, no allocation,
+// O(kLags) per tick), so the control loop can feed it.
+class TrackingAccumulator {
+ public:
+  static constexpr int kHistory = 8192;  // ticks: 8.2 s at 1 kHz
+  static constexpr int kLags = 201;
+
+  TrackingAccumulator();
+
+  // A path begins (path time 0 at the next add()). tick_s: the control period; start_s: when
+  // the window begins (Path::tracking_start_s); period_s: the path's period (bounds the lag).
+  void start(std::array<bool, 3> regulated, std::array<bool, 3> moving, double tick_s, double start_s,
+             double period_s) noexcept;
+  void stop() noexcept { running_ = false; }   // the path ended: later add() calls are ignored
+  void clear() noexcept;                       // no path: result() is inactive
+  // One tick at path time path_t_s (from 0 by tick_s).
+  void add(double path_t_s, const Vec3& tip_m, const Vec3& target_m) noexcept;
+  TrackingMetrics result() const noexcept;
+  bool running() const noexcept { return running_; }
+
+ private:
+  std::vector<Vec3> history_;                          // kHistory targets, a ring
+  std::vector<std::array<double, kLags>> sum_sq_;      // per axis, per candidate lag
+  std::array<double, 3> max_m_{};
+  std::array<bool, 3> regulated_{};
+  std::array<bool, 3> moving_{};
+  long ticks_ = 0;                                      // add() calls since start()
+  long samples_ = 0;                                    // in the window
+  int lag_step_ticks_ = 1;
+  int lags_ = 1;                                        // candidates in use
+  double tick_s_ = 0.001;
+  double start_s_ = 0.0;
+  bool running_ = false;
+  bool started_ = false;
 };
 
 }  // namespace softarm::control

@@ -674,7 +674,18 @@ Json App::state_json(const LoopState& state, const control::Preset& preset) {
 }
 
 Json App::state() {
-  Json out = state_json(loop_->state(), preset_);
+  const LoopState loop = loop_->state();
+  Json out = state_json(loop, preset_);
+  // "path": what the target follows, with its time ("t_s"), or null.
+  out["path"] = nullptr;
+  if (loop.path != nullptr) {
+    const std::shared_ptr<const ActivePath> active = active_path_.load();
+    if (active && active->path == loop.path) {
+      Json path = active->json;
+      path["t_s"] = loop.path_t_s;
+      out["path"] = std::move(path);
+    }
+  }
   out["storage"] = storage_json();
   return out;
 }
@@ -786,7 +797,42 @@ ApiResult App::put_estimator(const EstimatorRequest& request) {
   return ApiResult{200, std::move(body)};
 }
 
+std::optional<ApiResult> App::build_path(const PathRequest& request, const control::Vec3& default_center_m,
+                                         std::shared_ptr<const control::Path>& out) const {
+  try {
+    out = std::make_shared<const control::Path>(checked_path(preset_, make_path(request, default_center_m)));
+  } catch (const UnreachablePath& e) {
+    return api_error(422, "unreachable", e.what(),
+                     Json{{"t_s", e.t_s}, {"position_m", vec_json(e.position_m)}, {"nearest_m", vec_json(e.nearest_m)}});
+  } catch (const std::invalid_argument& e) {
+    return api_error(422, "invalid_value", std::string("path: ") + e.what(), Json{{"field", "path"}});
+  }
+  return std::nullopt;
+}
+
+bool App::send_target(LoopCommand command, std::shared_ptr<const control::Path> path) {
+  std::lock_guard lock(paths_mutex_);
+  command.kind = LoopCommand::Kind::kTarget;
+  command.path = path.get();
+  if (path) {
+    paths_.push_back(path);
+    active_path_.store(std::make_shared<const ActivePath>(ActivePath{path.get(), path_json(*path)}));
+  }
+  if (paths_.empty()) return send(command);
+  // The loop follows at most this command's path once it has applied it.
+  if (!loop_->send_and_wait(command, 1s)) return false;
+  std::erase_if(paths_, [&](const auto& p) { return p != path; });
+  return true;
+}
+
 ApiResult App::post_target(const TargetRequest& request) {
+  if (request.path) {
+    std::shared_ptr<const control::Path> path;
+    if (std::optional<ApiResult> refused = build_path(*request.path, loop_->state().sample.target_m, path))
+      return *refused;
+    if (!send_target(LoopCommand{}, path)) return api_error(503, "loop_busy", "the control loop did not take the command");
+    return ApiResult{200, Json{{"path", path_json(*path)}, {"target_m", vec_json(path->at(0.0))}}};
+  }
   CheckedTarget target;
   try {
     target = checked_target(preset_, {request.target_m.x(), request.target_m.y(), request.target_m.z()});
@@ -796,12 +842,18 @@ ApiResult App::post_target(const TargetRequest& request) {
     return api_error(422, "invalid_value", e.what());
   }
   LoopCommand c;
-  c.kind = LoopCommand::Kind::kTarget;
   c.vec = target.target_m;
   c.joints = target.joints;
   c.has_joints = true;
-  if (!send(c)) return api_error(503, "loop_busy", "the control loop did not take the command");
-  return ApiResult{200, Json{{"target_m", vec_json(target.target_m)}}};
+  if (!send_target(c, nullptr)) return api_error(503, "loop_busy", "the control loop did not take the command");
+  Json body{{"target_m", vec_json(target.target_m)}};
+  if (target.adjusted) {
+    // Within the tolerance of the workspace: regulated to the nearest reachable point.
+    body["adjusted"] = true;
+    body["requested_m"] = vec_json(target.requested_m);
+    body["adjusted_m"] = target.adjusted_m;
+  }
+  return ApiResult{200, std::move(body)};
 }
 
 ApiResult App::post_trial(const TrialRequest& request) {
@@ -814,6 +866,17 @@ ApiResult App::post_trial(const TrialRequest& request) {
     } catch (const std::invalid_argument& e) {
       return api_error(422, "invalid_value", e.what());
     }
+  }
+  std::shared_ptr<const control::Path> path;
+  if (request.path) {
+    if (target && request.path->kind == control::PathKind::kWaypoints)
+      return api_error(400, "bad_request", "a waypoints path gives its own points: leave out \"target_m\"");
+    // Centred on target_m, else on the rest pose if the trial starts from rest, else on the
+    // current target.
+    const control::Vec3 center = target                      ? target->target_m
+                                 : request.reset && options_.plant == "sim" ? control::rest_tip(preset_)
+                                                                            : loop_->state().sample.target_m;
+    if (std::optional<ApiResult> refused = build_path(*request.path, center, path)) return *refused;
   }
   const LoopState now = loop_->state();
   if (now.sample.mode == control::Mode::kEstop || now.sample.mode == control::Mode::kFault)
@@ -832,6 +895,8 @@ ApiResult App::post_trial(const TrialRequest& request) {
               {"reset", request.reset},
               {"time_scale", options_.time_scale}};
   if (target) config["target_m"] = vec_json(target->target_m);
+  if (target && target->adjusted) config["requested_m"] = vec_json(target->requested_m);
+  if (path) config["path"] = path_json(*path);
   if (request.duration_s) config["duration_s"] = *request.duration_s;
   db::TrialInfo info;
   info.name = request.name;
@@ -854,12 +919,20 @@ ApiResult App::post_trial(const TrialRequest& request) {
   c.estimator = request.estimator;
   c.reset = request.reset;
   c.duration_s = request.duration_s.value_or(0.0);
-  if (target) {
+  if (target && !path) {
     c.vec = target->target_m;
     c.joints = target->joints;
     c.has_joints = true;
   }
-  if (!loop_->send(c)) {
+  std::unique_lock paths_lock(paths_mutex_);
+  if (path) {
+    c.path = path.get();
+    paths_.push_back(path);  // until a later kTarget command replaces it
+    active_path_.store(std::make_shared<const ActivePath>(ActivePath{path.get(), path_json(*path)}));
+  }
+  const bool sent = loop_->send(c);
+  paths_lock.unlock();
+  if (!sent) {
     // It never started: no row may stay 'running' for it.
     try {
       std::lock_guard db_lock(db_mutex_);

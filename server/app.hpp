@@ -2,6 +2,7 @@
 // checks a request must pass (reachability, stability) and the events. Implements Api.
 #pragma once
 
+#include <atomic>
 #include <chrono>
 #include <condition_variable>
 #include <deque>
@@ -14,6 +15,7 @@
 #include <vector>
 
 #include "control/params.hpp"
+#include "control/path.hpp"
 #include "control/stability.hpp"
 #include "db/database.hpp"
 #include "db/lock_file.hpp"
@@ -134,6 +136,13 @@ class App final : public Api {
   void overlay_unsaved(Json& trial) const;
   TrialInfo plot_trial_info(const db::TrialRecord& trial, std::int64_t id) const;
   bool send(const LoopCommand& command);
+  // A kTarget command with or without a path (paths_mutex_ held by none): waits until the loop
+  // has applied it, then lets go of the paths it no longer uses.
+  bool send_target(LoopCommand command, std::shared_ptr<const control::Path> path);
+  // The path a request asks for, centred on default_center_m unless it says otherwise, checked
+  // (checked_path); or the 422 that refuses it.
+  std::optional<ApiResult> build_path(const PathRequest& request, const control::Vec3& default_center_m,
+                                      std::shared_ptr<const control::Path>& out) const;
   control::StabilityReport report_for(const control::Gains& gains) const;
   // The current gains with the request's applied (into out), or the 422 that refuses them;
   // settings_mutex_ held by the caller.
@@ -148,6 +157,18 @@ class App final : public Api {
   AppOptions options_;
   control::Preset preset_;
   Json workspace_;                       // constant: computed once at start
+  // Paths the loop may be following (LoopCommand::path points into them): kept until the loop
+  // has applied a later kTarget command, which replaces whatever path it had. paths_mutex_ also
+  // serialises the sends that carry or replace a path; taken after settings_mutex_.
+  std::mutex paths_mutex_;
+  std::vector<std::shared_ptr<const control::Path>> paths_;
+  // The newest path sent and its JSON, for the state message (which shows it while the loop's
+  // state says it follows this path).
+  struct ActivePath {
+    const control::Path* path = nullptr;
+    Json json;
+  };
+  std::atomic<std::shared_ptr<const ActivePath>> active_path_;
   std::unique_ptr<db::DatabaseLock> lock_;  // before the database opens: one server per file
   std::unique_ptr<db::Database> db_;     // API reads and trial records; guarded by db_mutex_
   std::mutex db_mutex_;

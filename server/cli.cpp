@@ -4,6 +4,7 @@
 #include <cctype>
 #include <charconv>
 #include <cmath>
+#include <fstream>
 #include <functional>
 #include <limits>
 #include <set>
@@ -219,6 +220,91 @@ control::Gains apply_gains(control::Gains base, const std::map<std::string, doub
   return base;
 }
 
+namespace {
+
+// --path: see PathSpec.
+PathSpec parse_path_spec(const std::string& text) {
+  std::vector<std::string> parts;
+  std::size_t begin = 0;
+  while (true) {
+    const std::size_t comma = text.find(',', begin);
+    parts.emplace_back(trim(text.substr(begin, comma == std::string::npos ? std::string::npos : comma - begin)));
+    if (comma == std::string::npos) break;
+    begin = comma + 1;
+  }
+  const std::string forms =
+      "sine,AXIS,AMPLITUDE_M,PERIOD_S (AXIS x|y|z), circle,PLANE,RADIUS_M,PERIOD_S (PLANE xy|xz|yz) or "
+      "waypoints,FILE.csv[,linear|min-jerk]";
+  PathSpec p;
+  const std::string& kind = parts[0];
+  if (kind == "waypoints") {
+    if (parts.size() != 2 && parts.size() != 3) throw CliError("--path waypoints takes FILE.csv[,linear|min-jerk]");
+    if (parts[1].empty()) throw CliError("--path waypoints: FILE.csv is empty");
+    p.kind = control::PathKind::kWaypoints;
+    p.file = parts[1];
+    if (parts.size() == 3) {
+      if (parts[2] == "min-jerk") p.interpolation = control::Interpolation::kMinJerk;
+      else if (parts[2] != "linear")
+        throw CliError("--path waypoints: interpolation must be linear or min-jerk, got '" + parts[2] + "'");
+    }
+    return p;
+  }
+  if (kind != "sine" && kind != "circle") throw CliError("--path must be " + forms + ", got '" + text + "'");
+  if (parts.size() != 4) throw CliError("--path " + kind + " takes 3 values after the kind: " + forms);
+  p.kind = kind == "sine" ? control::PathKind::kSine : control::PathKind::kCircle;
+  const std::string& where = parts[1];
+  if (p.kind == control::PathKind::kSine) {
+    if (where != "x" && where != "y" && where != "z")
+      throw CliError("--path sine: AXIS must be x, y or z, got '" + where + "'");
+    p.axis = where[0] - 'x';
+  } else {
+    if (where != "xy" && where != "xz" && where != "yz")
+      throw CliError("--path circle: PLANE must be xy, xz or yz, got '" + where + "'");
+    p.axis = where[0] - 'x';
+    p.axis_b = where[1] - 'x';
+  }
+  const std::string size_name = p.kind == control::PathKind::kSine ? "AMPLITUDE_M" : "RADIUS_M";
+  p.amplitude_m = parse_number(parts[2], "--path " + kind + ": " + size_name);
+  if (p.amplitude_m < 0.0) throw CliError("--path " + kind + ": " + size_name + " must be >= 0 m, got " + parts[2]);
+  p.period_s = parse_number(parts[3], "--path " + kind + ": PERIOD_S");
+  if (!(p.period_s > 0.0)) throw CliError("--path " + kind + ": PERIOD_S must be > 0 s, got " + parts[3]);
+  return p;
+}
+
+}  // namespace
+
+std::vector<control::Waypoint> read_waypoints_csv(const std::string& file) {
+  std::ifstream in(file);
+  if (!in) throw CliError("--path waypoints: cannot read '" + file + "'");
+  std::vector<control::Waypoint> points;
+  std::string line;
+  int number = 0;
+  bool header = false;
+  while (std::getline(in, line)) {
+    ++number;
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    if (trim(line).empty()) continue;
+    if (!header) {  // the header row: its names are not checked beyond being there
+      header = true;
+      continue;
+    }
+    const std::string where = "--path waypoints: " + file + " line " + std::to_string(number);
+    std::vector<double> v;
+    try {
+      v = parse_numbers(line, where);
+    } catch (const CliError& e) {
+      throw CliError(std::string(e.what()) + " (columns t_s,x_m,y_m,z_m)");
+    }
+    if (v.size() != 4) throw CliError(where + ": 4 columns t_s,x_m,y_m,z_m, got " + std::to_string(v.size()));
+    if (v[0] < 0.0) throw CliError(where + ": t_s must be >= 0");
+    if (!points.empty() && !(v[0] > points.back().t_s))
+      throw CliError(where + ": t_s must be later than the line before");
+    points.push_back({v[0], control::Vec3(v[1], v[2], v[3])});
+  }
+  if (points.empty()) throw CliError("--path waypoints: " + file + " has no waypoints (a header row, then t_s,x_m,y_m,z_m)");
+  return points;
+}
+
 SimulateOptions parse_simulate(const std::vector<std::string>& args) {
   SimulateOptions o;
   const std::vector<OptionSpec> specs = {
@@ -247,6 +333,8 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args) {
        }},
       {"--gains", "kp=..,km=..,kv=..,alpha=..,ki=..",
        [&](const std::string& v) { o.gains = parse_gains(v); }},
+      {"--path", "sine,AXIS,AMPLITUDE_M,PERIOD_S|circle,PLANE,RADIUS_M,PERIOD_S|waypoints,FILE.csv",
+       [&](const std::string& v) { o.path = parse_path_spec(v); }},
       {"--duration", "S",
        [&](const std::string& v) {
          const double d = parse_number(v, "--duration");
@@ -475,6 +563,17 @@ std::string simulate_usage() {
        "  --target X[,Y,Z]      tip target in metres; X alone keeps y and z of the rest pose\n"
        "                        (default: the rest pose)\n"
        "  --gains LIST          override gains, e.g. kp=0.2,km=10,kv=10,alpha=1,ki=5 (kI works too)\n"
+       "  --path sine,AXIS,AMPLITUDE_M,PERIOD_S\n"
+       "                        moving target: AXIS x|y|z, centre + AMPLITUDE_M sin(2 pi t /\n"
+       "                        PERIOD_S), centred on --target (else the rest pose)\n"
+       "  --path circle,PLANE,RADIUS_M,PERIOD_S\n"
+       "                        PLANE xy|xz|yz, RADIUS_M about --target (else the rest pose),\n"
+       "                        one turn per PERIOD_S, starting on the plane's first axis\n"
+       "  --path waypoints,FILE.csv[,linear|min-jerk]\n"
+       "                        CSV with a header row, then t_s,x_m,y_m,z_m per line; linear\n"
+       "                        (default) or minimum-jerk between them. A path is checked\n"
+       "                        point by point against the workspace before the run; the\n"
+       "                        metrics gain \"tracking\" (RMS, max error and lag per axis)\n"
        "  --duration S          simulated seconds, 0 < S <= 1e6 (default: "
     << kDefaultSimulateDuration_s
     << ")\n"

@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "control/params.hpp"
+#include "control/path.hpp"
 #include "control/types.hpp"
 
 #ifndef SOFTARM_VERSION
@@ -36,6 +37,18 @@ struct ForceSpec {
   std::optional<double> duration_s;
 };
 
+// --path sine,AXIS,AMPLITUDE_M,PERIOD_S | circle,PLANE,RADIUS_M,PERIOD_S |
+// waypoints,FILE.csv[,linear|min-jerk]: a moving target (README "Moving setpoints").
+struct PathSpec {
+  control::PathKind kind = control::PathKind::kSine;
+  int axis = 0;                 // sine: the axis; circle: the plane's first axis
+  int axis_b = 2;               // circle: the plane's second axis
+  double amplitude_m = 0.0;     // sine amplitude or circle radius
+  double period_s = 1.0;
+  std::string file;             // waypoints: CSV with header, columns t_s,x_m,y_m,z_m
+  control::Interpolation interpolation = control::Interpolation::kLinear;
+};
+
 struct SimulateOptions {
   std::string preset = "paper-sim";
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
@@ -44,6 +57,7 @@ struct SimulateOptions {
   std::map<std::string, double> gains;           // canonical names: kp, km, kv, alpha, ki
   double duration_s = 0.0;                       // 0 = the preset's default (caller decides)
   std::optional<ForceSpec> force;
+  std::optional<PathSpec> path;                  // centred on target (or the rest pose)
   std::string out;                               // CSV file, empty = none
   std::string db;                                // also store the run as a trial here, empty = none
   std::string plot;                              // PNG figure of the run, empty = none
@@ -90,6 +104,10 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args);
 CheckGainsOptions parse_check_gains(const std::vector<std::string>& args);
 ServeOptions parse_serve(const std::vector<std::string>& args);
 EmulateOptions parse_emulate(const std::vector<std::string>& args);
+
+// The waypoints of a CSV file: a header row, then t_s,x_m,y_m,z_m per line (blank lines
+// skipped). Throws CliError naming the line. Checked as Path::waypoints checks them.
+std::vector<control::Waypoint> read_waypoints_csv(const std::string& file);
 
 // "kp=0.3,kI=4" -> {kp: 0.3, ki: 4}. Names are case-insensitive (kI == ki); values finite and
 // >= 0, km > 0. Throws CliError.

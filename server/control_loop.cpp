@@ -31,6 +31,7 @@ ControlLoop::ControlLoop(const control::Preset& preset, std::unique_ptr<hardware
     throw std::invalid_argument("control loop: time scale must be a positive number");
   regulator_ = std::make_unique<control::Regulator>(preset_);
   regulator_->set_target(control::rest_tip(preset_));
+  tracking_ = std::make_unique<control::TrackingAccumulator>();
 }
 
 ControlLoop::~ControlLoop() { stop(); }
@@ -154,6 +155,7 @@ void ControlLoop::tick(double period_wall_s) noexcept {
     sim_->set_tip_force(control::Vec3::Zero());
     force_active_ = false;
   }
+  if (path_ != nullptr) regulator_->set_target(path_->at(path_t_s_));
   plant_->read(now, period, measurement_);
   measurement_.period_s = period_s;
   check_safety();
@@ -186,6 +188,10 @@ void ControlLoop::tick(double period_wall_s) noexcept {
     double effort = 0.0;
     for (int j = 0; j < s.fmas; ++j) effort += s.command[j].u * s.command[j].u;
     metrics_.add(s.t_s, period_s, s.tip_m, s.target_m, effort);
+    if (tracking_->running()) {
+      tracking_->add(tracking_t_s_, s.tip_m, s.target_m);
+      tracking_t_s_ += period_s;
+    }
     trial_sim_s_ += period_s;
     ++trial_seq_;
     trial_wall_s_ += period_wall_s;
@@ -202,6 +208,8 @@ void ControlLoop::tick(double period_wall_s) noexcept {
   state.rate_hz = period_wall_s > 0.0 ? 1.0 / period_wall_s : 0.0;
   state.frame_age_s = measurement_.frame_age_s;
   state.force_active = force_active_;
+  state.path = path_;
+  state.path_t_s = path_t_s_;
   state.realtime_priority = realtime_;
   state.safety = plant_->state();
   state.fault = plant_->fault();
@@ -213,6 +221,25 @@ void ControlLoop::tick(double period_wall_s) noexcept {
   state.jitter_max_s = jitter_max_s_;
   state_.publish();
   t_s_ += period_s;
+  if (path_ != nullptr) path_t_s_ += period_s;
+}
+
+void ControlLoop::start_tracking(bool new_path) noexcept {
+  if (path_ == nullptr || trial_id_ < 0) return;
+  // A path already running when the trial starts: its window opens one period into the trial
+  // (waypoints: at once, or at the first waypoint if still ahead).
+  const double start_s = new_path ? path_->tracking_start_s()
+                         : path_->kind() == control::PathKind::kWaypoints
+                             ? std::max(0.0, path_->tracking_start_s() - path_t_s_)
+                             : path_->period_s();
+  tracking_->start(control::regulated_axes(preset_), path_->moving_axes(), preset_.control_period_s, start_s,
+                   path_->period_s());
+  tracking_t_s_ = 0.0;
+}
+
+void ControlLoop::end_path() noexcept {
+  path_ = nullptr;
+  tracking_->stop();
 }
 
 void ControlLoop::check_safety() noexcept {
@@ -223,6 +250,7 @@ void ControlLoop::check_safety() noexcept {
   if (now == hardware::SafetyState::kFault) {
     if (mode_ != control::Mode::kFault) {
       mode_ = control::Mode::kFault;
+      end_path();
       push_event(LoopEvent{LoopEvent::Kind::kFault, trial_id_, t_s_, static_cast<int>(plant_->fault())});
       if (trial_id_ >= 0) end_trial(TrialEnd::kFault);
     }
@@ -237,6 +265,15 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
   using Kind = LoopCommand::Kind;
   switch (c.kind) {
     case Kind::kTarget:
+      if (c.path != nullptr) {
+        if (mode_ == control::Mode::kEstop || mode_ == control::Mode::kFault) break;  // nothing moves
+        path_ = c.path;
+        path_t_s_ = 0.0;
+        regulator_->set_target(path_->at(0.0));
+        start_tracking(true);
+        break;
+      }
+      end_path();
       regulator_->set_target(c.vec, c.has_joints ? &c.joints : nullptr);
       break;
     case Kind::kEstimator:
@@ -249,6 +286,7 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
     case Kind::kEstop:
       if (mode_ != control::Mode::kEstop) {
         mode_ = control::Mode::kEstop;
+        end_path();
         push_event(LoopEvent{LoopEvent::Kind::kEstop, trial_id_, t_s_, 0});
         if (trial_id_ >= 0) end_trial(TrialEnd::kEstop);
       }
@@ -292,12 +330,20 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
         regulator_->reset(measurement_);
       }
       regulator_->set_estimator(c.estimator);
+      if (c.has_joints || c.path != nullptr) end_path();
       if (c.has_joints) regulator_->set_target(c.vec, &c.joints);
+      if (c.path != nullptr) {
+        path_ = c.path;
+        path_t_s_ = 0.0;
+        regulator_->set_target(path_->at(0.0));
+      }
       trial_id_ = c.trial_id;
       trial_seq_ = 0;
       trial_wall_s_ = 0.0;
       trial_sim_s_ = 0.0;
       metrics_ = control::MetricsAccumulator(control::regulated_axes(preset_));
+      tracking_->clear();
+      start_tracking(c.path != nullptr);
       dropped_ = 0;
       // At least one tick: a duration shorter than half a period must not round to 0 (= until
       // stopped).
@@ -313,8 +359,11 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
 
 void ControlLoop::end_trial(TrialEnd how) noexcept {
   if (sink_ != nullptr) sink_->trial_ended(trial_id_);
+  control::RunMetrics metrics = metrics_.result();
+  metrics.tracking = tracking_->result();
+  tracking_->clear();
   push_event(LoopEvent{LoopEvent::Kind::kTrialEnded, trial_id_, t_s_, static_cast<int>(how), trial_wall_s_,
-                       metrics_.result(), trial_sim_s_});
+                       metrics, trial_sim_s_});
   trial_id_ = -1;
   trial_ticks_ = 0;
   if (mode_ == control::Mode::kRunning) mode_ = control::Mode::kIdle;

@@ -15,6 +15,7 @@
 
 #include "control/metrics.hpp"
 #include "control/params.hpp"
+#include "control/path.hpp"
 #include "control/regulator.hpp"
 #include "control/types.hpp"
 #include "hardware/plant.hpp"
@@ -42,6 +43,12 @@ struct LoopCommand {
   control::Vec3 vec = control::Vec3::Zero();  // target (m) or force (N)
   control::JointVars joints{};                // the model's inverse kinematics of a target
   bool has_joints = false;
+  // kTarget, kTrialStart: a moving target from this command on (path time 0 at the tick that
+  // applies it), replacing any point target. Not owned: the sender keeps it alive until the loop
+  // has applied a later command that replaces it (App keeps it; see send_and_wait). A kTarget
+  // without a path, or a kTrialStart with a target (has_joints), ends the path; e-stop and fault
+  // end it too (the target stays where the path was).
+  const control::Path* path = nullptr;
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
   std::int8_t rbfnn_set = -1;                 // estimator: -1 keep, 0 the preset's default, 1 paper
   control::Gains gains{};
@@ -86,6 +93,8 @@ struct LoopState {
   double frame_age_s = 0.0;
   double stamp_s = 0.0;                       // steady clock when published (latency checks)
   bool force_active = false;
+  const control::Path* path = nullptr;        // the path the target follows, if any (not owned)
+  double path_t_s = 0.0;                      // its time
   bool realtime_priority = false;             // the loop thread runs SCHED_FIFO
   hardware::SafetyState safety = hardware::SafetyState::kOk;
   hardware::FaultCode fault = hardware::FaultCode::kNone;  // the latched fault, if any
@@ -138,6 +147,10 @@ class ControlLoop {
   void apply(const LoopCommand& command) noexcept;
   void check_safety() noexcept;  // mode and events from the safety layer's state
   void end_trial(TrialEnd how) noexcept;
+  // A path begins (new: at its time 0) or a trial begins while one runs: the trial's tracking
+  // window starts.
+  void start_tracking(bool new_path) noexcept;
+  void end_path() noexcept;
   void push_event(const LoopEvent& event) noexcept;
 
   control::Preset preset_;
@@ -174,6 +187,11 @@ class ControlLoop {
   double trial_wall_s_ = 0.0;                 // wall-clock time of the trial's ticks
   double trial_sim_s_ = 0.0;                  // plant time of the trial's ticks
   control::MetricsAccumulator metrics_;       // the running trial's
+  // The running trial's tracking of a path (allocated here, fed per tick).
+  std::unique_ptr<control::TrackingAccumulator> tracking_;
+  double tracking_t_s_ = 0.0;                 // time since tracking_->start()
+  const control::Path* path_ = nullptr;
+  double path_t_s_ = 0.0;
   double force_end_s_ = 0.0;
   bool force_active_ = false;
   std::int64_t ticks_ = 0;

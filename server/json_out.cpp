@@ -101,6 +101,19 @@ Json axis_metrics_to_json(const control::AxisMetrics& axis) {
   return j;
 }
 
+Json tracking_to_json(const control::TrackingMetrics& tracking) {
+  Json j = Json::object();
+  for (std::size_t i = 0; i < 3; ++i) {
+    const control::TrackingAxis& a = tracking.axis[i];
+    j[kAxisNames[i]] = Json{{"rms_m", number_or_null(a.rms_m)}, {"max_m", number_or_null(a.max_m)},
+                            {"lag_s", number_or_null(a.lag_s)}};
+  }
+  j["start_s"] = tracking.start_s;
+  j["max_lag_s"] = tracking.max_lag_s;
+  j["samples"] = tracking.samples;
+  return j;
+}
+
 Json metrics_to_json(const control::RunMetrics& metrics, std::int64_t dropped_samples, double sim_time_s,
                      double wall_time_s) {
   Json j = Json::object();
@@ -111,6 +124,7 @@ Json metrics_to_json(const control::RunMetrics& metrics, std::int64_t dropped_sa
   j["wall_time_s"] = number_or_null(wall_time_s);
   j["realtime_factor"] = wall_time_s > 0.0 ? number_or_null(sim_time_s / wall_time_s) : Json(nullptr);
   j["effort_u2_s"] = number_or_null(metrics.effort_u2_s);
+  if (metrics.tracking.active) j["tracking"] = tracking_to_json(metrics.tracking);
   return j;
 }
 

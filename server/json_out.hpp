@@ -31,9 +31,11 @@ std::string stability_report_table(const control::StabilityReport& report);
 
 // {"final_error_m","overshoot_pct","rise_time_s","settling_time_s","rmse_m","iae_m_s"}
 Json axis_metrics_to_json(const control::AxisMetrics& axis);
+// {"x":{"rms_m","max_m","lag_s"},"y":..,"z":..,"start_s","max_lag_s","samples"}
+Json tracking_to_json(const control::TrackingMetrics& tracking);
 // SPEC §6: {"x":{..},"y":{..},"z":{..},"samples":N,"dropped_samples":N,"sim_time_s":..,
 // "wall_time_s":..,"realtime_factor":..}, then our extra "effort_u2_s" (SPEC §4's control
-// effort). realtime_factor = sim / wall, null when wall_time_s is not positive.
+// effort) and, when a path ran, "tracking" (tracking_to_json). realtime_factor = sim / wall, null when wall_time_s is not positive.
 Json metrics_to_json(const control::RunMetrics& metrics, std::int64_t dropped_samples, double sim_time_s,
                      double wall_time_s);
 // The same on one line, without a trailing newline.

@@ -13,6 +13,7 @@
 #include "server/cli.hpp"
 #include "server/json_out.hpp"
 #include "server/plot.hpp"
+#include "server/api.hpp"
 
 namespace softarm::server {
 namespace {
@@ -37,13 +38,18 @@ CheckedTarget checked_target(const control::Preset& preset, const std::vector<do
   if (target.size() == 1) wanted.x() = target[0];
   else wanted = Vec3(target[0], target[1], target[2]);
   const control::Reach reach = control::reach(preset, wanted);
-  if (!reach.reachable) {
+  if (!reach.reachable && !(reach.distance_m <= control::kTargetTolerance_m)) {
     throw UnreachableTarget("target " + format_point(wanted) + " is outside the reachable workspace of " +
                                 preset.name + "; nearest reachable point " + format_point(reach.nearest_m),
                             reach.nearest_m);
   }
-  // Unregulated coordinates follow the model (e.g. y for fma-1).
+  // Unregulated coordinates follow the model (e.g. y for fma-1); a target just outside (within
+  // the tolerance) is regulated to the nearest reachable point instead.
   CheckedTarget checked{reach.nearest_m, reach.joints};
+  checked.requested_m = wanted;
+  checked.adjusted = !reach.reachable;
+  checked.adjusted_m = checked.adjusted ? reach.distance_m : 0.0;
+  if (checked.adjusted) return checked;
   for (int c = 0; c < preset.channel_count; ++c) {
     const int k = preset.channels[c].coordinate;
     checked.target_m[k] = wanted[k];
@@ -102,19 +108,36 @@ SimulatedRun::SimulatedRun(const RunSpec& spec)
       spec.preset, spec.target_m ? std::vector<double>{spec.target_m->x(), spec.target_m->y(), spec.target_m->z()}
                                  : std::vector<double>{0.0});
   target_m_ = spec.target_m ? target.target_m : control::rest_tip(spec.preset);
+  if (spec.target_m && target.adjusted) adjusted_ = CheckedTargetNote{target.requested_m, target.target_m, target.adjusted_m};
+  if (spec.path) {
+    path_ = checked_path(spec.preset, *spec.path);
+    target_m_ = path_->at(0.0);
+    tracking_ = std::make_unique<control::TrackingAccumulator>();
+    tracking_->start(control::regulated_axes(spec.preset), path_->moving_axes(), period_s_, path_->tracking_start_s(),
+                     path_->period_s());
+  }
   ticks_ = static_cast<std::int64_t>(std::llround(spec.duration_s / period_s_));
   plant_->activate();
   plant_->read(hardware::Seconds(0.0), hardware::Seconds(period_s_), measurement_);
   regulator_->reset(measurement_);
   regulator_->set_estimator(spec.estimator);
-  regulator_->set_target(target_m_, spec.target_m ? &target.joints : nullptr);
+  regulator_->set_target(target_m_, spec.target_m && !path_ ? &target.joints : nullptr);
   metrics_.start(0.0, measurement_.tip[spec.preset.fmas - 1].position_m, target_m_);
 }
 
 void SimulatedRun::set_target(const Vec3& target_m) {
   const CheckedTarget target = checked_target(spec_.preset, {target_m.x(), target_m.y(), target_m.z()});
   target_m_ = target.target_m;
+  if (target.adjusted) adjusted_ = CheckedTargetNote{target.requested_m, target.target_m, target.adjusted_m};
+  path_.reset();  // a point target ends the path
+  if (tracking_) tracking_->stop();
   regulator_->set_target(target_m_, &target.joints);
+}
+
+control::RunMetrics SimulatedRun::metrics() const {
+  control::RunMetrics out = metrics_.result();
+  if (tracking_) out.tracking = tracking_->result();
+  return out;
 }
 
 void SimulatedRun::step(control::Sample& out) noexcept {
@@ -127,6 +150,12 @@ void SimulatedRun::step(control::Sample& out) noexcept {
       plant_->set_tip_force(on ? spec_.force->force_n : Vec3::Zero());
       force_on_ = on;
     }
+  }
+  if (path_) {
+    // Moving target: the model's joints are not recomputed per tick (not real-time), so the
+    // Jacobian mapping gets no feed-forward from them.
+    target_m_ = path_->at(t_s);
+    regulator_->set_target(target_m_);
   }
   plant_->read(now, period, measurement_);
   measurement_.period_s = period_s_;
@@ -148,6 +177,7 @@ void SimulatedRun::step(control::Sample& out) noexcept {
   double effort = 0.0;
   for (int j = 0; j < fmas; ++j) effort += command_.fma[j].u * command_.fma[j].u;
   metrics_.add(t_s, period_s_, out.tip_m, target_m_, effort);
+  if (path_) tracking_->add(t_s, out.tip_m, target_m_);
   ++seq_;
 }
 
@@ -170,7 +200,37 @@ int run_simulate(const SimulateOptions& options) {
     if (options.force->duration_s) force.duration_s = *options.force->duration_s;
     spec.force = force;
   }
-  if (options.target) spec.target_m = checked_target(*preset, *options.target).target_m;
+  if (options.target) {
+    const CheckedTarget target = checked_target(*preset, *options.target);
+    spec.target_m = target.target_m;
+    if (target.adjusted)
+      std::cerr << "simulate: note: target " << format_point(target.requested_m) << " is "
+                << target.adjusted_m * 1e3 << " mm outside the reachable workspace (within the "
+                << control::kTargetTolerance_m * 1e3 << " mm tolerance); regulating to the nearest reachable point "
+                << format_point(target.target_m) << "\n";
+  }
+  if (options.path) {
+    const PathSpec& p = *options.path;
+    const Vec3 center = spec.target_m.value_or(control::rest_tip(*preset));
+    try {
+      switch (p.kind) {
+        case control::PathKind::kSine:
+          spec.path = control::Path::sine(p.axis, p.amplitude_m, p.period_s, 0.0, center);
+          break;
+        case control::PathKind::kCircle:
+          spec.path = control::Path::circle(p.axis, p.axis_b, p.amplitude_m, p.period_s, 0.0, center);
+          break;
+        case control::PathKind::kWaypoints:
+          spec.path = control::Path::waypoints(read_waypoints_csv(p.file), p.interpolation);
+          break;
+      }
+      spec.path = checked_path(*preset, *spec.path);
+    } catch (const UnreachablePath& e) {
+      throw CliError(std::string("--path: ") + e.what());
+    } catch (const std::invalid_argument& e) {
+      throw CliError(std::string("--path: ") + e.what());
+    }
+  }
 
   SimulatedRun run(spec);
   std::ofstream csv_file;
@@ -209,6 +269,7 @@ int run_simulate(const SimulateOptions& options) {
                 {"duration_s", spec.duration_s},
                 {"source", "softarm simulate"}};
     if (spec.target_m) config["target_m"] = Json::array({spec.target_m->x(), spec.target_m->y(), spec.target_m->z()});
+    if (spec.path) config["path"] = path_json(*spec.path);
     info.config_json = config.dump();
     trial_id = database->create_trial(info);
     batch.reserve(10000);

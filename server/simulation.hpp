@@ -34,6 +34,9 @@ struct RunSpec {
   std::optional<control::Vec3> target_m;       // default: the rest pose
   double duration_s = 10.0;
   std::optional<ForceEvent> force;
+  // A moving target from t = 0 (checked with checked_path; replaces target_m, which the caller
+  // may have used as its centre).
+  std::optional<control::Path> path;
 };
 
 // Thrown for a target the preset cannot reach; names the nearest reachable point.
@@ -52,6 +55,13 @@ struct UnreachablePath : UnreachableTarget {
   control::Vec3 position_m;
 };
 
+// A target accepted within the tolerance: what was asked, and by how much it moved.
+struct CheckedTargetNote {
+  control::Vec3 requested_m = control::Vec3::Zero();
+  control::Vec3 target_m = control::Vec3::Zero();
+  double adjusted_m = 0.0;
+};
+
 class SimulatedRun {
  public:
   // Not real-time: builds the plant and the controller, checks the target (throws
@@ -65,7 +75,12 @@ class SimulatedRun {
 
   // Not real-time: checks the target (throws as the constructor) and hands it to the controller.
   void set_target(const control::Vec3& target_m);
-  control::RunMetrics metrics() const { return metrics_.result(); }
+  // With a path, tracking too.
+  control::RunMetrics metrics() const;
+  // The path as run (checked_path's completion), if any.
+  const std::optional<control::Path>& path() const noexcept { return path_; }
+  // The last adjustment of a target within the tolerance (checked_target), if any.
+  const std::optional<CheckedTargetNote>& adjusted() const noexcept { return adjusted_; }
   const control::Regulator& regulator() const noexcept { return *regulator_; }
   control::Regulator& regulator() noexcept { return *regulator_; }
   hardware::SimPlant& plant() noexcept { return *plant_; }
@@ -77,6 +92,9 @@ class SimulatedRun {
   std::unique_ptr<hardware::SimPlant> plant_;
   std::unique_ptr<control::Regulator> regulator_;
   control::MetricsAccumulator metrics_;
+  std::unique_ptr<control::TrackingAccumulator> tracking_;  // with a path
+  std::optional<control::Path> path_;
+  std::optional<CheckedTargetNote> adjusted_;
   control::Measurement measurement_{};
   control::Command command_{};
   control::Vec3 target_m_ = control::Vec3::Zero();
@@ -87,13 +105,18 @@ class SimulatedRun {
 };
 
 struct CheckedTarget {
-  control::Vec3 target_m = control::Vec3::Zero();
+  control::Vec3 target_m = control::Vec3::Zero();  // the point regulated to
   control::JointVars joints{};  // the model's inverse kinematics of it
+  control::Vec3 requested_m = control::Vec3::Zero();  // what was asked (completed to 3 coordinates)
+  bool adjusted = false;     // requested_m was outside, within control::kTargetTolerance_m
+  double adjusted_m = 0.0;   // then its distance to target_m over the regulated coordinates
 };
 
 // The target a user asked for, completed and checked: a 1-element target is x only (the other
-// coordinates from the rest pose); unregulated coordinates take the model's value. Throws
-// std::invalid_argument (non-finite, wrong size) or UnreachableTarget.
+// coordinates from the rest pose); unregulated coordinates take the model's value. A target
+// outside the reachable set by at most control::kTargetTolerance_m is accepted as the nearest
+// reachable point (adjusted). Throws std::invalid_argument (non-finite, wrong size) or
+// UnreachableTarget.
 CheckedTarget checked_target(const control::Preset& preset, const std::vector<double>& target);
 
 // A path checked against the preset's workspace (control::reach_path: every point at most

@@ -7,6 +7,7 @@
 #include <functional>
 #include <numbers>
 
+#include "tests/allocation_counter.hpp"
 #include "control/presets.hpp"
 
 namespace softarm::control {
@@ -169,6 +170,69 @@ TEST(Metrics, RegulatedAxesOfPresets) {
   EXPECT_EQ(regulated_axes(*find_preset("paper-sim")), (std::array<bool, 3>{true, false, false}));
   EXPECT_EQ(regulated_axes(*find_preset("fma-1")), (std::array<bool, 3>{true, false, true}));
   EXPECT_EQ(regulated_axes(*find_preset("fma-2")), (std::array<bool, 3>{true, true, true}));
+}
+
+// --- tracking ----------------------------------------------------------------------------------
+
+// Target x = A sin(w t) (z = A cos(w t) too, y fixed); the tip follows d seconds behind. The
+// error tip - target = A (sin(w (t - d)) - sin(w t)) = -2 A sin(w d / 2) cos(w t - w d / 2): RMS
+// sqrt(2) A sin(w d / 2), largest 2 A sin(w d / 2), and the lag is d.
+TEST(Tracking, DelayedSineGivesItsLagRmsAndMax) {
+  const double a = 0.003;
+  const double period = 10.0;
+  const double w = 2 * kPi / period;
+  const double dt = 0.001;
+  for (double d : {0.0, 0.05, 0.3137, 1.2}) {
+    TrackingAccumulator t;
+    t.start({true, false, true}, {true, false, true}, dt, period, period);
+    for (int k = 0; k < 30000; ++k) {
+      const double time = k * dt;
+      const Vec3 target(a * std::sin(w * time), 0.02, a * std::cos(w * time));
+      const double late = std::max(time - d, 0.0);
+      const Vec3 tip(a * std::sin(w * late), 0.0, a * std::cos(w * late));
+      t.add(time, tip, target);
+    }
+    const TrackingMetrics m = t.result();
+    ASSERT_TRUE(m.active);
+    EXPECT_EQ(m.samples, 20000);  // after the first period
+    EXPECT_NEAR(m.max_lag_s, 5.0, 1e-9);
+    const double amplitude = 2 * a * std::sin(w * d / 2);
+    for (int k : {0, 2}) {
+      EXPECT_NEAR(m.axis[k].rms_m, amplitude / std::sqrt(2.0), 1e-3 * a) << "d " << d << " axis " << k;
+      EXPECT_NEAR(m.axis[k].max_m, amplitude, 1e-3 * a) << "d " << d;
+      EXPECT_NEAR(m.axis[k].lag_s, d, 2e-3) << "axis " << k;  // grid of 25 ms, refined
+    }
+    EXPECT_TRUE(std::isnan(m.axis[1].rms_m));  // not regulated
+    EXPECT_TRUE(std::isnan(m.axis[1].lag_s));
+  }
+}
+
+TEST(Tracking, AxisThatDoesNotMoveHasNoLagAndNothingBeforeTheWindow) {
+  TrackingAccumulator t;
+  EXPECT_FALSE(t.result().active);
+  t.start({true, false, true}, {true, false, false}, 0.001, 2.0, 2.0);
+  for (int k = 0; k < 1000; ++k) t.add(k * 0.001, Vec3(0, 0, 0.001), Vec3(0, 0, 0));
+  EXPECT_FALSE(t.result().active);  // still in the first period
+  for (int k = 1000; k < 3000; ++k) t.add(k * 0.001, Vec3(0, 0, 0.001), Vec3(0, 0, 0));
+  const TrackingMetrics m = t.result();
+  ASSERT_TRUE(m.active);
+  EXPECT_EQ(m.samples, 1000);
+  EXPECT_NEAR(m.axis[2].rms_m, 0.001, 1e-15);
+  EXPECT_NEAR(m.axis[2].max_m, 0.001, 1e-15);
+  EXPECT_TRUE(std::isnan(m.axis[2].lag_s));
+  t.stop();
+  t.add(4.0, Vec3(1, 1, 1), Vec3::Zero());  // ignored once stopped
+  EXPECT_EQ(t.result().samples, 1000);
+}
+
+TEST(Tracking, StartAndAddAllocateNothing) {
+  TrackingAccumulator t;
+  const long before = softarm::testing::t_allocations;
+  t.start({true, true, true}, {true, true, true}, 0.001, 0.0, 100.0);  // lags up to 8.191 s
+  for (int k = 0; k < 20000; ++k) t.add(k * 0.001, Vec3::Zero(), Vec3::Constant(std::sin(k * 1e-3)));
+  const TrackingMetrics m = t.result();
+  EXPECT_EQ(softarm::testing::t_allocations, before);
+  EXPECT_NEAR(m.max_lag_s, 8.191, 0.05);
 }
 
 }  // namespace

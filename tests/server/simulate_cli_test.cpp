@@ -285,6 +285,77 @@ TEST_F(SimulateCli, UnreachableTargetNamesTheNearestReachablePoint) {
   EXPECT_FALSE(fs::exists(csv_path)) << "a refused run writes no CSV";
 }
 
+TEST_F(SimulateCli, PathRunsWithItsTrackingMetricsAndMovingTargetColumns) {
+  // Waypoints from a CSV file, minimum-jerk, on fma-1: the CSV's target columns follow them.
+  const std::string way = path("way.csv");
+  {
+    std::ofstream f(way);
+    f << "t_s,x_m,y_m,z_m\n0,0.005,0,0.003\n0.5,0.007,0,0.003\n1.0,0.007,0,0.001\n";
+  }
+  const std::string csv_path = path("way-run.csv");
+  const Outcome o = run({"simulate", "--preset", "fma-1", "--path", "waypoints," + way + ",min-jerk", "--duration",
+                         "1.5", "--out", csv_path, "--quiet"});
+  ASSERT_EQ(o.exit_code, 0) << o.err;
+  const std::vector<std::string> rows = lines_of(slurp(csv_path));
+  ASSERT_EQ(rows.size(), 1501u);
+  const auto target_x = [&](std::size_t row) { return std::stod(split(rows[row], ',')[7]); };
+  EXPECT_DOUBLE_EQ(target_x(1), 0.005);
+  EXPECT_NEAR(target_x(251), 0.006, 1e-12);  // t = 0.25 s: half-way in time is half-way in space
+  EXPECT_DOUBLE_EQ(target_x(1500), 0.007);
+  const Json metrics = Json::parse(lines_of(o.out).at(0));
+  ASSERT_TRUE(metrics["tracking"].is_object()) << o.out;
+  for (const char* key : {"rms_m", "max_m", "lag_s"}) EXPECT_TRUE(metrics["tracking"]["x"].contains(key));
+  EXPECT_TRUE(metrics["tracking"]["y"]["rms_m"].is_null());
+  // A sine centred on --target.
+  const Outcome sine = run({"simulate", "--preset", "fma-1", "--target", "0.006,0,0.002", "--path", "sine,z,0.001,0.5",
+                            "--duration", "1", "--quiet"});
+  ASSERT_EQ(sine.exit_code, 0) << sine.err;
+  EXPECT_TRUE(Json::parse(lines_of(sine.out).at(0))["tracking"]["z"]["lag_s"].is_number()) << sine.out;
+}
+
+TEST_F(SimulateCli, BadPathsAreRefusedWithExitCode2) {
+  expect_refused(run({"simulate", "--path", "spiral,x,1,1", "--quiet"}), "--path must be sine");
+  expect_refused(run({"simulate", "--path", "sine,w,0.1,1", "--quiet"}), "AXIS must be x, y or z");
+  expect_refused(run({"simulate", "--path", "sine,x,-0.1,1", "--quiet"}), "AMPLITUDE_M must be >= 0");
+  expect_refused(run({"simulate", "--path", "circle,xz,0.1,0", "--quiet"}), "PERIOD_S must be > 0");
+  expect_refused(run({"simulate", "--path", "circle,zx,0.1,1", "--quiet"}), "PLANE must be xy, xz or yz");
+  expect_refused(run({"simulate", "--path", "circle,xz,0.1", "--quiet"}), "takes 3 values");
+  expect_refused(run({"simulate", "--path", "waypoints," + path("missing.csv"), "--quiet"}), "cannot read");
+  const std::string bad = path("bad.csv");
+  {
+    std::ofstream f(bad);
+    f << "t_s,x_m,y_m,z_m\n0,0.005,0,0.003\n0,0.006,0,0.003\n";
+  }
+  expect_refused(run({"simulate", "--preset", "fma-1", "--path", "waypoints," + bad, "--quiet"}), "line 3");
+  // Unreachable: the first unreachable point and the nearest reachable one.
+  const Outcome far = run({"simulate", "--preset", "paper-sim", "--target", "0.5", "--path", "sine,x,0.8,10", "--quiet"});
+  expect_refused(far, "leaves the reachable workspace");
+  EXPECT_THAT(far.err, HasSubstr("nearest reachable point"));
+  // A coordinate the preset does not regulate.
+  expect_refused(run({"simulate", "--preset", "fma-1", "--path", "sine,y,0.001,1", "--quiet"}), "does not regulate");
+  // The help names every field.
+  const Outcome help = run({"simulate", "--help"});
+  for (const char* field : {"sine,AXIS,AMPLITUDE_M,PERIOD_S", "circle,PLANE,RADIUS_M,PERIOD_S", "waypoints,FILE.csv",
+                            "t_s,x_m,y_m,z_m", "min-jerk"})
+    EXPECT_THAT(help.out, HasSubstr(field));
+}
+
+TEST_F(SimulateCli, TargetJustOutsideTheWorkspaceIsRegulatedWithANote) {
+  // paper-sim reaches |x| <= s(1.45) = (1/3)(sin(1.45/3) + sin(2 1.45/3) + sin(1.45)); 50 um
+  // beyond it is within the 0.1 mm tolerance.
+  const double s_max = (std::sin(1.45 / 3) + std::sin(2 * 1.45 / 3) + std::sin(1.45)) / 3;
+  const std::string beyond = std::to_string(s_max + 5e-5);
+  const std::string csv_path = path("edge.csv");
+  const Outcome o = run({"simulate", "--preset", "paper-sim", "--target", beyond, "--duration", "0.01", "--out", csv_path});
+  ASSERT_EQ(o.exit_code, 0) << o.err;
+  EXPECT_THAT(o.err, HasSubstr("note: target"));
+  EXPECT_THAT(o.err, HasSubstr("nearest reachable point"));
+  const std::vector<std::string> rows = lines_of(slurp(csv_path));
+  EXPECT_NEAR(std::stod(split(rows.at(1), ',')[7]), s_max, 1e-6);
+  expect_refused(run({"simulate", "--preset", "paper-sim", "--target", std::to_string(s_max + 2e-4), "--quiet"}),
+                 "outside the reachable workspace");
+}
+
 TEST_F(SimulateCli, CheckGainsReportsPassAndFail) {
   {
     const Outcome o = run({"check-gains", "--preset", "fma-1"});
