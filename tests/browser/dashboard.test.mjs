@@ -410,6 +410,85 @@ describe('dashboard', { timeout: 150000 }, () => {
     });
   });
 
+  it('draws a path on both views before sending it, runs it, refuses an unreachable one, and takes clicked waypoints', async () => {
+    // A centre with room for a 3 mm sine on x (fma-2, checked with control::reach_path).
+    const config = await api.get('/api/config');
+    const c = modelTip(0.5, 0.4, 0.9, config);
+    await page.fill('#set-x', (c[0] * 1000).toFixed(3));
+    await page.fill('#set-y', (c[1] * 1000).toFixed(3));
+    await page.fill('#set-z', (c[2] * 1000).toFixed(3));
+    await page.click('#target-form button[type="submit"]');
+    const center = (await until('the centre as target', async () => {
+      const st = await api.get('/api/state');
+      return dist(st.target_m, c) < 2e-6 ? st : false;
+    })).target_m;
+
+    await page.selectOption('#path-kind', 'sine');
+    await page.selectOption('#path-axis', 'x');
+    await page.fill('#path-size', '3');
+    await page.fill('#path-period', '4');
+    // Drawn (dashed, the target's red) on both views before anything is sent.
+    const framesBefore = pageLog.frames.length;
+    const preview = await page.evaluate(() => window.softarm.views.pathPreview);
+    assert.ok(Array.isArray(preview) && preview.length > 100, 'a path preview');
+    const xs = preview.map((q) => q[0]);
+    assert.ok(Math.abs(Math.max(...xs) - (center[0] + 0.003)) < 1e-6 && Math.abs(Math.min(...xs) - (center[0] - 0.003)) < 1e-6);
+    await page.evaluate(() => window.softarm.views.draw());
+    for (const view of ['top', 'side']) {
+      const probes = [-1, -0.9, 0.9, 1].map((f) => ({ p: [center[0] + 0.003 * f, center[1], center[2]] }));
+      const red = (await pixelsAt(page, view, probes, 3)).filter((px) => hasColour(px, '#d1242f', 40)).length;
+      assert.ok(red >= 2, `the path drawn on the ${view} view: ${red} of 4 probes red`);
+    }
+    assert.equal(pageLog.frames.slice(framesBefore).filter((f) => /"path"/.test(f)).length, 0, 'nothing sent while drawing');
+    await shot(page, '06b-path-preview');
+
+    await page.click('#path-run');
+    await page.waitForFunction(() => /Path sine running/.test(document.getElementById('path-msg').textContent), null, { timeout: 5000 });
+    const sent = JSON.parse(pageLog.frames.filter((f) => /"path"/.test(f)).at(-1));
+    assert.deepEqual(sent.path, { kind: 'sine', axis: 'x', amplitude_m: 0.003, period_s: 4, phase_rad: 0, center_m: center });
+    const a = await until('the state shows the sine', async () => {
+      const st = await api.get('/api/state');
+      return st.path?.kind === 'sine' ? st : false;
+    });
+    const b = await until('the target moving', async () => {
+      const st = await api.get('/api/state');
+      return st.path && Math.abs(st.target_m[0] - a.target_m[0]) > 1e-5 ? st : false;
+    });
+    assert.ok(Math.abs(b.target_m[0] - center[0]) <= 0.003 + 1e-9);
+    await page.waitForFunction(() => /sine running/.test(document.getElementById('path-now').textContent), null, { timeout: 3000 });
+    assert.ok(await page.evaluate(() => window.softarm.views.activePath?.length > 100), 'the active path drawn');
+
+    // Too large: refused with the first unreachable point and the nearest reachable one.
+    await page.fill('#path-size', '40');
+    await page.click('#path-run');
+    await page.waitForSelector('#path-msg [data-code="unreachable"]', { timeout: 5000 });
+    assert.match(await page.textContent('#path-msg'), /at t = \d+\.\d\d s the path is at .* nearest reachable point/);
+    assert.equal((await api.get('/api/state')).path.amplitude_m, 0.003, 'the running path stays');
+
+    // Waypoints: the current target (on the sine), then two clicks in the top view, 2 s apart.
+    await page.click('#path-hold');
+    await until('the path held', async () => (await api.get('/api/state')).path === null);
+    const held = (await api.get('/api/state')).target_m;
+    await page.selectOption('#path-kind', 'waypoints');
+    for (const dx of [0.002, -0.002]) {  // on the sine's segment, so reachable
+      const q = await clientPoint(page, 'top', [center[0] + dx, center[1], held[2]]);
+      await page.mouse.click(q.x, q.y);
+    }
+    const way = await page.evaluate(() => window.softarm.pathEdit.waypoints);
+    assert.equal(way.length, 3);
+    assert.deepEqual(way.map((w) => w[0]), [0, 2, 4]);
+    assert.deepEqual((await api.get('/api/state')).target_m, held, 'clicks add waypoints, they do not move the target');
+    assert.ok((await page.evaluate(() => window.softarm.views.pathPreview?.length)) > 10, 'the waypoints drawn');
+    await page.click('#path-run');
+    await page.waitForFunction(() => /Path waypoints running/.test(document.getElementById('path-msg').textContent), null, { timeout: 5000 })
+      .catch(async (e) => { throw new Error(`${e.message}: ${await page.textContent('#path-msg')} ${JSON.stringify(way)}`); });
+    await until('the waypoints running', async () => (await api.get('/api/state')).path?.kind === 'waypoints');
+    await shot(page, '06c-path-waypoints');
+    await page.click('#path-hold');
+    await until('the path held', async () => (await api.get('/api/state')).path === null);
+    await page.selectOption('#path-kind', 'sine');  // clicks set targets again
+  });
+
   it('switches the estimator', async () => {
     await page.click('[data-estimator="rbfnn"]');
     await until('rbfnn active', async () => (await api.get('/api/state')).estimator === 'rbfnn');

@@ -7,6 +7,7 @@ import { Link } from './link.js';
 import { ArmViews } from './views.js';
 import { LivePlots } from './plots.js';
 import { TrialsPage } from './trials.js';
+import { pathPolyline } from './path.js';
 import { clockTime, el, fixed, fmtMm, fmtPointMm, sig } from './format.js';
 
 const $ = (id) => document.getElementById(id);
@@ -313,6 +314,7 @@ function onState(state) {
   app.stateTimes.push(now);
   while (app.stateTimes.length && app.stateTimes[0] < now - 2000) app.stateTimes.shift();
   views.setState(state);
+  renderActivePath(state);
   plots.push(state);
   if (state.mode !== previousMode || (state.trial_id ?? null) !== previousTrial) {
     renderMode();
@@ -495,6 +497,10 @@ function onViewTarget(point, phase) {
     formMsg('target-msg', leaseState() === 'other' ? `View only: ${app.holder} has control; the target stays where it is.` : 'Not connected: the target cannot be set.', 'error');
     return;
   }
+  if (pathKind() === 'waypoints') {  // clicks add waypoints instead of moving the target
+    if (phase === 'end') addWaypoint(point);
+    return;
+  }
   views.setPreview(phase === 'end' ? null : point);
   sendTarget(point);
 }
@@ -519,6 +525,114 @@ $('target-form').addEventListener('submit', (event) => {
   sendTarget(p);
   document.activeElement?.blur();
 });
+
+// --- path ------------------------------------------------------------------------------------------
+
+// A path as the server takes it (README, "Moving setpoints"): drawn dashed on both views while it
+// is edited, sent with its centre (the target when it was drawn) so what runs is what was drawn.
+const pathEdit = { waypoints: [], center: null };
+const pathKind = () => $('path-kind').value;
+
+function pathFromForm() {
+  const kind = pathKind();
+  if (kind === 'waypoints') {
+    if (!pathEdit.waypoints.length) return null;
+    return { kind, points: pathEdit.waypoints.map((w) => [...w]), interpolation: $('path-interpolation').value };
+  }
+  const center = pathEdit.center || app.state?.target_m;
+  if (!center) return null;
+  const common = { period_s: Number($('path-period').value), phase_rad: Number($('path-phase').value) || 0, center_m: [...center] };
+  const size = Number($('path-size').value) / 1000;
+  return kind === 'sine' ? { kind, axis: $('path-axis').value, amplitude_m: size, ...common }
+    : { kind, plane: $('path-plane').value, radius_m: size, ...common };
+}
+
+function renderPathForm() {
+  const kind = pathKind();
+  for (const node of document.querySelectorAll('[data-path-for]')) node.hidden = !node.dataset.pathFor.split(' ').includes(kind);
+  $('path-size-name').textContent = kind === 'circle' ? 'radius' : 'amplitude';
+  $('path-hint').textContent = kind === 'waypoints'
+    ? `clicks in the views add waypoints (${pathEdit.waypoints.length} so far; the first is the current target)`
+    : 'centred on the current target';
+  const path = pathFromForm();
+  // Sine and circle are drawn once the form is used (its centre is then fixed).
+  const valid = path && (path.kind === 'waypoints' ? path.points.length >= 2
+    : pathEdit.center !== null && path.period_s > 0 && Number.isFinite(path.center_m[0]));
+  views.setPathPreview(valid ? pathPolyline(path) : null);
+}
+
+function addWaypoint(point) {
+  if (!pathEdit.waypoints.length) {
+    const start = app.state?.target_m;
+    if (!start) return;
+    pathEdit.waypoints.push([0, ...start]);
+  }
+  const step = Number($('path-step').value) > 0 ? Number($('path-step').value) : 1;
+  pathEdit.waypoints.push([pathEdit.waypoints.at(-1)[0] + step, ...point]);
+  renderPathForm();
+}
+
+for (const id of ['path-kind', 'path-axis', 'path-plane', 'path-size', 'path-period', 'path-phase', 'path-interpolation']) {
+  $(id).addEventListener('input', () => {
+    if (id === 'path-kind' || !pathEdit.center) pathEdit.center = app.state?.target_m ? [...app.state.target_m] : null;
+    renderPathForm();
+  });
+}
+$('path-form').addEventListener('focusin', () => {
+  if (!pathEdit.center && app.state?.target_m) {
+    pathEdit.center = [...app.state.target_m];
+    renderPathForm();
+  }
+});
+$('path-clear').addEventListener('click', () => { pathEdit.waypoints = []; renderPathForm(); });
+
+$('path-form').addEventListener('submit', async (event) => {
+  event.preventDefault();
+  if (!canControl()) {
+    formMsg('path-msg', leaseState() === 'other' ? `View only: ${app.holder} has control.` : 'Not connected.', 'error');
+    return;
+  }
+  const path = pathFromForm();
+  if (!path) {
+    formMsg('path-msg', pathKind() === 'waypoints' ? 'Click in the views to add waypoints first.' : 'No target to centre the path on yet.', 'error');
+    return;
+  }
+  try {
+    const reply = await link.request({ type: 'target', path });
+    views.setNearest(null);
+    views.setPathPreview(null);
+    pathEdit.center = null;
+    pathEdit.waypoints = [];
+    renderPathForm();
+    formMsg('path-msg', `Path ${reply.result?.path?.kind ?? path.kind} running.`, 'ok');
+  } catch (e) {
+    if (e.code === 'unreachable' && Array.isArray(e.details?.nearest_m)) {
+      views.setNearest(e.details.nearest_m);
+      formMsg('path-msg', el('span', { 'data-code': 'unreachable' }, el('b', { text: 'Unreachable: ' }),
+        `at t = ${fixed(e.details.t_s, 2)} s the path is at ${fmtPointMm(e.details.position_m)}, outside the workspace; nearest reachable point `,
+        el('b', { id: 'path-nearest-text', text: fmtPointMm(e.details.nearest_m) }), ' (marked ◇).'), 'error');
+    } else {
+      formMsg('path-msg', `Path refused (${e.code}): ${e.message}`, 'error');
+    }
+  }
+});
+
+$('path-hold').addEventListener('click', () => {
+  if (app.state?.target_m) sendTarget([...app.state.target_m]);
+});
+
+// The active path, from the state: drawn solid while the target follows it.
+let activePathKey = '';
+function renderActivePath(state) {
+  const path = state.path && typeof state.path === 'object' ? state.path : null;
+  const { t_s: _t, ...shape } = path || {};
+  const key = path ? JSON.stringify(shape) : '';
+  if (key !== activePathKey) {
+    activePathKey = key;
+    views.setActivePath(path ? pathPolyline(path) : null);
+  }
+  $('path-now').textContent = path ? `${path.kind} running, t = ${fixed(path.t_s, 1)} s` : 'no path';
+}
 
 // --- keys ------------------------------------------------------------------------------------------
 
@@ -857,4 +971,5 @@ requestAnimationFrame(frame);
 link.start();
 
 // For the browser tests and for scripting the page from the console: read-only views of the app.
-window.softarm = { app, views, plots, trials, leaseState, canControl };
+window.softarm = { app, views, plots, trials, leaseState, canControl, pathEdit };
+renderPathForm();

@@ -235,7 +235,22 @@ export class TrialsPage {
       colspan: 7,
       text: `${m.samples} samples, ${m.dropped_samples} dropped · ${fixed(m.sim_time_s, 2)} s simulated in ${fixed(m.wall_time_s, 2)} s (×${fixed(m.realtime_factor, 1)}) · effort ∫Σu² ${sig(m.effort_u2_s, 3)} ${this.effortUnit(trial)}`,
     })));
-    table.replaceChildren(head, body, foot);
+    const parts = [head, body];
+    const tr = m.tracking;
+    if (tr) {
+      // A path ran: RMS and max of tip - target and the tip's lag, after the first period.
+      parts.push(el('thead', {}, el('tr', {}, ...[`tracking (from ${fixed(tr.start_s, 1)} s)`, 'RMS mm', 'max mm', 'lag s']
+        .map((h) => el('th', { text: h })))));
+      parts.push(el('tbody', { id: 'tracking-rows' }, ...kAxes.map((a) => {
+        const v = tr[a] || {};
+        return el('tr', { 'data-axis': a }, el('td', { text: a }),
+          el('td', { text: Number.isFinite(v.rms_m) ? fixed(v.rms_m * 1000, 3) : '—' }),
+          el('td', { text: Number.isFinite(v.max_m) ? fixed(v.max_m * 1000, 3) : '—' }),
+          el('td', { text: Number.isFinite(v.lag_s) ? fixed(v.lag_s, 3) : '—' }));
+      })));
+    }
+    parts.push(foot);
+    table.replaceChildren(...parts);
   }
 
   scheduleFigure() {

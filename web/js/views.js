@@ -98,6 +98,8 @@ export class ArmViews {
     this.trail = [];
     this.nearest = null;
     this.preview = null;
+    this.pathPreview = null;       // [[x, y, z], ...] m: a path not sent yet (dashed)
+    this.activePath = null;        // the path the target follows now (solid)
     this.dirty = true;
     this.drag = null;
     for (const view of this.views) this.bindPointer(view);
@@ -132,6 +134,8 @@ export class ArmViews {
   clearTrail() { this.trail = []; this.dirty = true; }
   setNearest(p) { this.nearest = p; this.dirty = true; }
   setPreview(p) { this.preview = p; this.dirty = true; }
+  setPathPreview(points) { this.pathPreview = points; this.dirty = true; }
+  setActivePath(points) { this.activePath = points; this.dirty = true; }
 
   computeBounds() {
     const reach = this.model.lengthM * Math.max(1, this.model.fmas);
@@ -199,6 +203,8 @@ export class ArmViews {
     this.drawWorkspace(view);
     this.drawBase(view);
     this.drawTrail(view);
+    if (this.activePath) this.drawPath(view, this.activePath, false);
+    if (this.pathPreview) this.drawPath(view, this.pathPreview, true);
     if (shape) this.drawArm(view, shape);
     if (this.state && Array.isArray(this.state.target_m)) this.drawTarget(view, this.state.target_m, false);
     if (this.preview) this.drawTarget(view, this.preview, true);
@@ -397,6 +403,24 @@ export class ArmViews {
       ctx.moveTo(x, y + 4); ctx.lineTo(x, y + 13);
       ctx.stroke();
     }
+  }
+
+  drawPath(view, points, pending) {
+    if (!points.length) return;
+    const ctx = view.ctx;
+    ctx.strokeStyle = kColors.target;
+    ctx.lineWidth = pending ? 1.5 : 1;
+    ctx.setLineDash(pending ? [5, 4] : []);
+    ctx.globalAlpha = pending ? 1 : 0.6;
+    ctx.beginPath();
+    points.forEach((p, i) => {
+      const [x, y] = view.toScreen(p);
+      if (i === 0) ctx.moveTo(x, y);
+      else ctx.lineTo(x, y);
+    });
+    ctx.stroke();
+    ctx.setLineDash([]);
+    ctx.globalAlpha = 1;
   }
 
   drawNearest(view, p) {
