@@ -827,9 +827,12 @@ bool App::send_target(LoopCommand command, std::shared_ptr<const control::Path> 
 
 ApiResult App::post_target(const TargetRequest& request) {
   if (request.path) {
+    const LoopState now = loop_->state();
+    // The loop starts no path while vented (ControlLoop::apply): say so rather than accept it.
+    if (now.sample.mode == control::Mode::kEstop || now.sample.mode == control::Mode::kFault)
+      return api_error(409, "estop", "the robot is stopped (e-stop or fault): reset it before starting a path");
     std::shared_ptr<const control::Path> path;
-    if (std::optional<ApiResult> refused = build_path(*request.path, loop_->state().sample.target_m, path))
-      return *refused;
+    if (std::optional<ApiResult> refused = build_path(*request.path, now.sample.target_m, path)) return *refused;
     if (!send_target(LoopCommand{}, path)) return api_error(503, "loop_busy", "the control loop did not take the command");
     return ApiResult{200, Json{{"path", path_json(*path)}, {"target_m", vec_json(path->at(0.0))}}};
   }

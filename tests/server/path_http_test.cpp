@@ -86,6 +86,15 @@ TEST(PathHttp, PathMovesTheTargetAndATrialRecordsItsTracking) {
     EXPECT_NEAR(r, 0.002, 1e-9) << s->dump();
   }
   EXPECT_NE(a["target_m"], b["target_m"]);
+  // Vented, no path starts: 409 estop; reset, it does.
+  ASSERT_EQ(http(server.port, "POST", "/api/estop").status, 200);
+  const auto vented = http(server.port, "POST", "/api/target",
+                           R"({"path":{"kind":"sine","axis":"z","amplitude_m":0.001,"period_s":2}})");
+  EXPECT_EQ(vented.status, 409) << vented.body;
+  EXPECT_TRUE(json::parse(http(server.port, "GET", "/api/state").body)["path"].is_null()) << "the e-stop ended the path";
+  ASSERT_EQ(http(server.port, "POST", "/api/estop/reset").status, 200);
+  ASSERT_EQ(http(server.port, "POST", "/api/target",
+                 R"({"path":{"kind":"circle","plane":"xz","radius_m":0.002,"period_s":2,"center_m":[0.006,0,0.002]}})").status, 200);
   // A point target ends it.
   ASSERT_EQ(http(server.port, "POST", "/api/target", R"({"target_m":[0.006,0,0.002]})").status, 200);
   EXPECT_TRUE(json::parse(http(server.port, "GET", "/api/state").body)["path"].is_null());
