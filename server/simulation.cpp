@@ -134,6 +134,15 @@ void SimulatedRun::set_target(const Vec3& target_m) {
   regulator_->set_target(target_m_, &target.joints);
 }
 
+void SimulatedRun::set_path(const control::Path& path) {
+  control::Path checked = checked_path(spec_.preset, path);
+  path_ = std::move(checked);
+  path_start_s_ = static_cast<double>(seq_) * period_s_;
+  if (!tracking_) tracking_ = std::make_unique<control::TrackingAccumulator>();
+  tracking_->start(control::regulated_axes(spec_.preset), path_->moving_axes(), period_s_, path_->tracking_start_s(),
+                   path_->period_s());
+}
+
 control::RunMetrics SimulatedRun::metrics() const {
   control::RunMetrics out = metrics_.result();
   if (tracking_) out.tracking = tracking_->result();
@@ -154,7 +163,7 @@ void SimulatedRun::step(control::Sample& out) noexcept {
   if (path_) {
     // Moving target: the model's joints are not recomputed per tick (not real-time), so the
     // Jacobian mapping gets no feed-forward from them.
-    target_m_ = path_->at(t_s);
+    target_m_ = path_->at(t_s - path_start_s_);
     regulator_->set_target(target_m_);
   }
   plant_->read(now, period, measurement_);
@@ -177,7 +186,7 @@ void SimulatedRun::step(control::Sample& out) noexcept {
   double effort = 0.0;
   for (int j = 0; j < fmas; ++j) effort += command_.fma[j].u * command_.fma[j].u;
   metrics_.add(t_s, period_s_, out.tip_m, target_m_, effort);
-  if (path_) tracking_->add(t_s, out.tip_m, target_m_);
+  if (path_) tracking_->add(t_s - path_start_s_, out.tip_m, target_m_);
   ++seq_;
 }
 

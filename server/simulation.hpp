@@ -75,6 +75,9 @@ class SimulatedRun {
 
   // Not real-time: checks the target (throws as the constructor) and hands it to the controller.
   void set_target(const control::Vec3& target_m);
+  // Not real-time: checks the path (throws as checked_path) and starts it at the next step()
+  // (path time 0 there), with its tracking metrics; set_target() ends it.
+  void set_path(const control::Path& path);
   // With a path, tracking too.
   control::RunMetrics metrics() const;
   // The path as run (checked_path's completion), if any.
@@ -94,6 +97,7 @@ class SimulatedRun {
   control::MetricsAccumulator metrics_;
   std::unique_ptr<control::TrackingAccumulator> tracking_;  // with a path
   std::optional<control::Path> path_;
+  double path_start_s_ = 0.0;   // run time of the path's t = 0
   std::optional<CheckedTargetNote> adjusted_;
   control::Measurement measurement_{};
   control::Command command_{};

@@ -145,5 +145,37 @@ TEST(PathTracking, Fma2SineAndCircle) {
   }
 }
 
+TEST(PathTracking, APathStartedMidRunBeginsAtItsTimeZeroAndAPointEndsIt) {
+  // What a plan step {"t_s": 1, "path": {...}} does on SimulatedRun.
+  const control::Preset p = *control::find_preset("fma-1");
+  server::RunSpec spec;
+  spec.preset = p;
+  spec.target_m = testing::model_tip(p, 0.6, 0.3);
+  spec.duration_s = 4.0;
+  server::SimulatedRun run(spec);
+  control::Sample s;
+  while (s.t_s < 0.999) run.step(s);
+  const control::Path sine = control::Path::sine(0, 0.002, 1.0, 0.0, run.target());
+  run.set_path(sine);
+  const control::Path& used = *run.path();
+  double worst = 0.0;
+  while (s.t_s < 2.999) {
+    run.step(s);
+    worst = std::max(worst, (s.target_m - used.at(s.t_s - 1.0)).norm());
+  }
+  EXPECT_LT(worst, 1e-12);
+  const control::RunMetrics m = run.metrics();
+  ASSERT_TRUE(m.tracking.active);
+  EXPECT_EQ(m.tracking.samples, 1000);  // from path time 1 s (its first period) to 2 s
+  EXPECT_TRUE(std::isfinite(m.tracking.axis[0].lag_s));
+  const Vec3 hold = s.target_m;
+  run.set_target(hold);
+  run.step(s);
+  run.step(s);
+  EXPECT_NEAR(s.target_m.x(), hold.x(), 1e-12);  // the regulated coordinates stay (y is the model's)
+  EXPECT_NEAR(s.target_m.z(), hold.z(), 1e-12);
+  EXPECT_FALSE(run.path());
+}
+
 }  // namespace
 }  // namespace softarm
