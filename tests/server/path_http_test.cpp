@@ -88,6 +88,11 @@ TEST(PathHttp, PathMovesTheTargetAndATrialRecordsItsTracking) {
   EXPECT_NE(a["target_m"], b["target_m"]);
   // Vented, no path starts: 409 estop; reset, it does.
   ASSERT_EQ(http(server.port, "POST", "/api/estop").status, 200);
+  // (The e-stop's answer comes before the loop's next tick applies it.)
+  const auto vent_deadline = std::chrono::steady_clock::now() + 5s;
+  while (json::parse(http(server.port, "GET", "/api/state").body)["mode"] != "estop" &&
+         std::chrono::steady_clock::now() < vent_deadline)
+    std::this_thread::sleep_for(5ms);
   const auto vented = http(server.port, "POST", "/api/target",
                            R"({"path":{"kind":"sine","axis":"z","amplitude_m":0.001,"period_s":2}})");
   EXPECT_EQ(vented.status, 409) << vented.body;
