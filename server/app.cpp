@@ -23,6 +23,7 @@
 #include "hardware/hardware_plant.hpp"
 #include "server/plot.hpp"
 #include "server/simulation.hpp"
+#include "server/trial_figure.hpp"
 
 namespace softarm::server {
 namespace {
@@ -1086,18 +1087,6 @@ ApiResult App::export_samples(std::int64_t id, std::string_view format,
   return ApiResult{200, Json::object()};
 }
 
-TrialInfo App::plot_trial_info(const db::TrialRecord& trial, std::int64_t id) const {
-  TrialInfo info;
-  info.name = trial.name.empty() ? "trial " + std::to_string(id) : trial.name;
-  info.preset = trial.preset;
-  info.estimator = control::to_string(trial.estimator);
-  // The trial's own preset: `softarm simulate --db` may have stored one of another preset.
-  const control::Preset preset = control::find_preset(trial.preset).value_or(preset_);
-  info.axes = control::regulated_axes(preset);
-  info.u_unit = preset.plant.regulator.enabled ? "kPa" : "model units";
-  return info;
-}
-
 ApiResult App::plot_png(std::int64_t id, const std::map<std::string, std::string>& query, std::string& png) {
   PlotOptions options;
   std::vector<std::int64_t> ids{id};
@@ -1125,37 +1114,12 @@ ApiResult App::plot_png(std::int64_t id, const std::map<std::string, std::string
   db::DatabaseOptions db_options;
   db_options.recover_running = false;
   db::Database reader(options_.db_path, db_options);
-  std::vector<std::unique_ptr<PlotAccumulator>> data;
-  std::vector<PlotTrial> trials;
-  for (std::int64_t trial_id : ids) {
-    const std::optional<db::TrialRecord> trial = reader.get_trial(trial_id);
-    if (!trial) return api_error(404, "not_found", "no trial " + std::to_string(trial_id));
-    // A finished long trial has its decimated copy: no pass over the samples.
-    if (trial->status != db::TrialStatus::kRunning && options.width_px <= kPlotSummaryColumns) {
-      if (const auto bytes = reader.trial_blob(trial_id, "plot_summary")) {
-        if (std::optional<PlotAccumulator> summary = PlotAccumulator::from_bytes(*bytes)) {
-          data.push_back(std::make_unique<PlotAccumulator>(std::move(*summary)));
-          trials.push_back(PlotTrial{data.back().get(), plot_trial_info(*trial, trial_id)});
-          continue;
-        }
-      }
-    }
-    // The time range first (from the two ends of the trial), so the accumulator keeps O(width)
-    // per signal in the one pass over the samples.
-    const std::optional<std::pair<double, double>> range = reader.time_range(trial_id);
-    if (!range) return api_error(409, "no_samples", "trial " + std::to_string(trial_id) + " has no samples yet");
-    const auto [t0, t1] = *range;
-    data.push_back(std::make_unique<PlotAccumulator>(t0, std::max(t1, t0 + 1e-3), options.width_px,
-                                                     std::span<const PlotSignal>(options.signals)));
-    PlotAccumulator& acc = *data.back();
-    reader.for_each_sample(trial_id, [&](const control::Sample& s) { acc.add(s); });
-    trials.push_back(PlotTrial{&acc, plot_trial_info(*trial, trial_id)});
-  }
   try {
-    const PlotFigure figure =
-        trials.size() == 1 ? render_plot(*trials[0].data, trials[0].info, options)
-                           : render_comparison(trials, "trials " + std::to_string(ids[0]) + " and " + std::to_string(ids[1]), options);
+    const PlotFigure figure = render_stored_trials(reader, ids, {}, options, preset_);
     png.assign(figure.png.begin(), figure.png.end());
+  } catch (const StoredTrialError& e) {
+    if (e.kind() == StoredTrialError::Kind::kNotFound) return api_error(404, "not_found", e.what());
+    return api_error(409, "no_samples", e.what());
   } catch (const std::invalid_argument& e) {
     return api_error(422, "invalid_value", std::string("plot: ") + e.what());
   }

@@ -22,6 +22,7 @@
 #include "hardware/hardware_plant.hpp"
 #include "server/control_loop.hpp"
 #include "server/plot.hpp"
+#include "server/trial_figure.hpp"
 
 namespace softarm::server {
 
@@ -44,8 +45,6 @@ struct AppOptions {
 // Bytes a logged sample takes in the database, about (measured: ~304 for fma-2); what a trial's
 // duration is checked against the free space with.
 inline constexpr std::uint64_t kSampleBytesEstimate = 320;
-
-inline constexpr int kPlotSummaryColumns = 2000;  // figures up to this width use the summary
 
 class App final : public Api {
  public:
@@ -132,7 +131,6 @@ class App final : public Api {
   Json trial_json(const db::TrialRecord& trial);
   // The trial as stored, or with the end the database has not taken yet.
   void overlay_unsaved(Json& trial) const;
-  TrialInfo plot_trial_info(const db::TrialRecord& trial, std::int64_t id) const;
   bool send(const LoopCommand& command);
   control::StabilityReport report_for(const control::Gains& gains) const;
   // The current gains with the request's applied (into out), or the 422 that refuses them;

@@ -11,6 +11,7 @@
 #include <string_view>
 
 #include "control/presets.hpp"
+#include "server/plot.hpp"
 
 namespace softarm::server {
 namespace {
@@ -276,6 +277,7 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args) {
       {"--out", "FILE", [&](const std::string& v) { o.out = v; }},
       {"--db", "FILE", [&](const std::string& v) { o.db = v; }},
       {"--plot", "FILE", [&](const std::string& v) { o.plot = v; }},
+      {"--name", "NAME", [&](const std::string& v) { o.name = v; }},
       {"--seed", "N",
        [&](const std::string& v) {
          const std::string_view t = trim(v);
@@ -379,6 +381,57 @@ ServeOptions parse_serve(const std::vector<std::string>& args) {
   return o;
 }
 
+FigureOptions parse_figure(const std::vector<std::string>& args) {
+  FigureOptions o;
+  const auto size = [](const std::string& v, const char* what) {
+    const double px = parse_number(v, what);
+    if (px != std::floor(px) || px < kMinPlotSize_px || px > kMaxPlotSize_px) {
+      throw CliError(std::string(what) + " must be a whole number of pixels from " + std::to_string(kMinPlotSize_px) +
+                     " to " + std::to_string(kMaxPlotSize_px) + ", not '" + v + "'");
+    }
+    return static_cast<int>(px);
+  };
+  const std::vector<OptionSpec> specs = {
+      {"--db", "FILE", [&](const std::string& v) { o.db = v; }},
+      {"--trials", "ID[,ID...]",
+       [&](const std::string& v) {
+         for (const double id : parse_numbers(v, "--trials")) {
+           if (id != std::floor(id) || id < 1 || id > 9e15) {
+             throw CliError("--trials takes trial ids (whole numbers >= 1), not '" + format_number(id) + "'");
+           }
+           const auto n = static_cast<std::int64_t>(id);
+           if (std::find(o.trials.begin(), o.trials.end(), n) != o.trials.end()) {
+             throw CliError("--trials: trial " + std::to_string(n) + " given twice");
+           }
+           o.trials.push_back(n);
+         }
+         if (o.trials.size() > static_cast<std::size_t>(kMaxComparedTrials)) {
+           throw CliError("--trials takes at most " + std::to_string(kMaxComparedTrials) + " trials, got " +
+                          std::to_string(o.trials.size()));
+         }
+       }},
+      {"--out", "FILE.png", [&](const std::string& v) { o.out = v; }},
+      {"--title", "T", [&](const std::string& v) { o.title = v; }},
+      {"--width", "W", [&](const std::string& v) { o.width_px = size(v, "--width"); }},
+      {"--height", "H", [&](const std::string& v) { o.height_px = size(v, "--height"); }},
+      {"--signals", "LIST",
+       [&](const std::string& v) {
+         try {
+           parse_plot_signals(v);
+         } catch (const std::invalid_argument& e) {
+           throw CliError(std::string("--signals: ") + e.what());
+         }
+         o.signals = v;
+       }},
+  };
+  parse_options("figure", args, specs, o.help);
+  if (o.help) return o;
+  if (o.db.empty()) throw CliError("figure needs --db FILE (the database the trials are in)");
+  if (o.trials.empty()) throw CliError("figure needs --trials ID[,ID...] (see the trial ids of softarm simulate --db)");
+  if (o.out.empty()) throw CliError("figure needs --out FILE.png");
+  return o;
+}
+
 EmulateOptions parse_emulate(const std::vector<std::string>& args) {
   EmulateOptions o;
   const std::vector<OptionSpec> specs = {
@@ -435,6 +488,45 @@ std::string serve_usage() {
          "  -h, --help            this text\n";
 }
 
+std::string figure_usage() {
+  std::ostringstream s;
+  s << "usage: softarm figure --db FILE --trials ID[,ID...] --out FILE.png [options]\n"
+       "\n"
+       "Draws trials stored in a database (by softarm simulate --db or softarm serve) as one PNG:\n"
+       "one trial alone, or up to "
+    << kMaxComparedTrials
+    << " overlaid on the same axes, one colour per trial, every legend entry\n"
+       "naming its trial (the trial's name, e.g. simulate --name). The same figure as\n"
+       "GET /api/trials/{id}/plot.png (?compare=ID for two).\n"
+       "\n"
+       "options:\n"
+       "  --db FILE             the database (must exist)\n"
+       "  --trials ID[,ID...]   trial ids, 1 to "
+    << kMaxComparedTrials
+    << ", in legend order\n"
+       "  --out FILE.png        the figure written\n"
+       "  --title T             figure title (default: the trial's name, or \"trials A, B and C\")\n"
+       "  --width W             pixels, "
+    << kMinPlotSize_px << ".." << kMaxPlotSize_px << " (default: " << kDefaultPlotWidth_px
+    << ")\n"
+       "  --height H            pixels, "
+    << kMinPlotSize_px << ".." << kMaxPlotSize_px << " (default: " << kDefaultPlotHeight_px
+    << ")\n"
+       "  --signals LIST        panels, comma-separated: tip, u, pressure, theta, delta\n"
+       "                        (default: tip,u)\n"
+       "  -h, --help            this text\n"
+       "\n"
+       "Exit status: 0 written, 1 an error while drawing or writing, 2 a bad command line, a\n"
+       "missing database, an unknown trial or one without samples.\n"
+       "\n"
+       "example (what scripts/figures.sh does for docs/paper-fig3.png):\n"
+       "  softarm simulate --preset paper-sim --target 0.5 --duration 150 --force 75,0.01,0,0 \\\n"
+       "      --db figs.db --name integral --quiet\n"
+       "  softarm simulate ... --estimator rbfnn --db figs.db --name rbfnn --quiet\n"
+       "  softarm figure --db figs.db --trials 1,2 --out paper-fig3.png --title paper-fig3\n";
+  return s.str();
+}
+
 std::string usage() {
   std::ostringstream s;
   s << "usage: softarm <command> [options]\n"
@@ -448,6 +540,7 @@ std::string usage() {
        "                exit status 1 if they fail it\n"
        "  serve         run the control loop and serve the dashboard and the HTTP API\n"
        "  emulate       the lab's tracker and pressure outputs, emulated on the simulated plant\n"
+       "  figure        draw trials stored by simulate --db or serve, overlaid, as one PNG\n"
        "  help [CMD]    this text, or the options of CMD\n"
        "  --version     print the version\n"
        "\n"
@@ -483,6 +576,8 @@ std::string simulate_usage() {
        "                        (default: to the end), e.g. 75,0.01,0,0 for the paper's Fig. 3\n"
        "  --out FILE            write every sample as CSV (SPEC columns)\n"
        "  --db FILE             also store the run as a trial in this database (as serve does)\n"
+       "  --name NAME           the --db trial's name, shown in its legend by softarm figure\n"
+       "                        (default: \"simulate PRESET ESTIMATOR\")\n"
        "  --plot FILE           write a PNG figure of the run: tip vs target per regulated\n"
        "                        coordinate and u, 1200x800 (as GET /api/trials/{id}/plot.png)\n"
        "  --seed N              seed of the tracker noise (presets with noisy sensing)\n"

@@ -3,6 +3,7 @@
 // numbers, ranges); what needs the plant (reachability, the rest pose) is the caller's.
 #pragma once
 
+#include <cstdint>
 #include <map>
 #include <optional>
 #include <stdexcept>
@@ -47,6 +48,7 @@ struct SimulateOptions {
   std::string out;                               // CSV file, empty = none
   std::string db;                                // also store the run as a trial here, empty = none
   std::string plot;                              // PNG figure of the run, empty = none
+  std::string name;                              // the --db trial's name, empty = "simulate PRESET ESTIMATOR"
   std::optional<unsigned> seed;                  // tracker noise seed
   bool quiet = false;                            // no progress on stderr
   std::optional<control::MappingKind> mapping;
@@ -75,6 +77,18 @@ struct ServeOptions {
   bool help = false;
 };
 
+// softarm figure (server/trial_figure.hpp): trials stored by `simulate --db` or `serve`, overlaid.
+struct FigureOptions {
+  std::string db;                                // required; must exist (never created)
+  std::vector<std::int64_t> trials;              // required, 1 .. kMaxComparedTrials ids, no repeats
+  std::string out;                               // required: the PNG written
+  std::string title;                             // empty: "trials A, B and C" (one trial: its name)
+  std::optional<int> width_px;                   // default kDefaultPlotWidth_px
+  std::optional<int> height_px;                  // default kDefaultPlotHeight_px
+  std::string signals;                           // empty: tip,u (PlotOptions' default)
+  bool help = false;
+};
+
 // softarm emulate (server/emulate.hpp).
 struct EmulateOptions {
   std::string preset = "fma-2";
@@ -90,6 +104,7 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args);
 CheckGainsOptions parse_check_gains(const std::vector<std::string>& args);
 ServeOptions parse_serve(const std::vector<std::string>& args);
 EmulateOptions parse_emulate(const std::vector<std::string>& args);
+FigureOptions parse_figure(const std::vector<std::string>& args);
 
 // "kp=0.3,kI=4" -> {kp: 0.3, ki: 4}. Names are case-insensitive (kI == ki); values finite and
 // >= 0, km > 0. Throws CliError.
@@ -102,5 +117,6 @@ std::string usage();              // the overview: subcommands
 std::string simulate_usage();
 std::string check_gains_usage();
 std::string serve_usage();
+std::string figure_usage();
 
 }  // namespace softarm::server

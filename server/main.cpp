@@ -13,11 +13,12 @@
 #include "server/json_out.hpp"
 #include "server/serve.hpp"
 #include "server/simulation.hpp"
+#include "server/trial_figure.hpp"
 
 namespace softarm::server {
 namespace {
 
-constexpr const char* kCommands = "serve, simulate, check-gains, emulate, help, --version";
+constexpr const char* kCommands = "serve, simulate, check-gains, emulate, figure, help, --version";
 
 int simulate(const std::vector<std::string>& args) {
   const SimulateOptions options = parse_simulate(args);
@@ -72,6 +73,8 @@ int help(const std::vector<std::string>& args) {
     std::cout << serve_usage();
   } else if (args[0] == "emulate") {
     std::cout << emulate_usage();
+  } else if (args[0] == "figure") {
+    std::cout << figure_usage();
   } else {
     throw CliError("no help for unknown command '" + args[0] + "'; commands: " + kCommands);
   }
@@ -94,6 +97,14 @@ int dispatch(const std::vector<std::string>& args) {
       return 0;
     }
     return run_emulate(options);
+  }
+  if (command == "figure") {
+    const FigureOptions options = parse_figure(rest);
+    if (options.help) {
+      std::cout << figure_usage();
+      return 0;
+    }
+    return run_figure(options);
   }
   if (command == "help" || command == "-h" || command == "--help") return help(rest);
   if (command == "--version" || command == "version") {

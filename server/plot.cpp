@@ -28,7 +28,8 @@ constexpr Rgb kRed{214, 39, 40};
 constexpr Rgb kPurple{148, 103, 189};
 constexpr Rgb kBrown{140, 86, 75};
 constexpr Rgb kDarkGray{70, 70, 70};
-constexpr std::array<Rgb, kMaxComparedTrials> kTrialColours{kBlue, kRed, kGreen, kPurple};
+constexpr Rgb kCyan{23, 190, 207};
+constexpr std::array<Rgb, kMaxComparedTrials> kTrialColours{kBlue, kRed, kGreen, kPurple, kBrown, kCyan};
 constexpr std::array<Rgb, control::kMaxFmas> kFmaColours{kBlue, kRed};
 constexpr std::array<std::array<Rgb, control::kChambers>, control::kMaxFmas> kChamberColours{
     {{kBlue, kOrange, kGreen}, {kRed, kPurple, kBrown}}};

@@ -31,7 +31,7 @@ inline constexpr int kMinPlotSize_px = 320;
 inline constexpr int kMaxPlotSize_px = 4000;
 inline constexpr int kDefaultPlotWidth_px = 1200;
 inline constexpr int kDefaultPlotHeight_px = 800;
-inline constexpr int kMaxComparedTrials = 4;
+inline constexpr int kMaxComparedTrials = 6;
 
 // Signal groups, the names of the route's ?signals= (comma-separated). Each group is one panel,
 // except tip: one panel per plotted tip coordinate (measured tip, target, and the simulated

@@ -159,7 +159,8 @@ int run_simulate(const SimulateOptions& options) {
     db_options.recover_running = false;
     database.emplace(options.db, db_options);
     db::TrialInfo info;
-    info.name = "simulate " + preset->name + " " + control::to_string(options.estimator);
+    info.name = options.name.empty() ? "simulate " + preset->name + " " + control::to_string(options.estimator)
+                                     : options.name;
     info.preset = preset->name;
     info.estimator = options.estimator;
     info.fmas = preset->fmas;
@@ -170,6 +171,12 @@ int run_simulate(const SimulateOptions& options) {
                 {"duration_s", spec.duration_s},
                 {"source", "softarm simulate"}};
     if (spec.target_m) config["target_m"] = Json::array({spec.target_m->x(), spec.target_m->y(), spec.target_m->z()});
+    if (options.force) {
+      const control::Vec3& f = options.force->force_n;
+      Json force{{"t0_s", options.force->t0_s}, {"force_n", Json::array({f.x(), f.y(), f.z()})}};
+      if (options.force->duration_s) force["duration_s"] = *options.force->duration_s;
+      config["force"] = force;
+    }
     info.config_json = config.dump();
     trial_id = database->create_trial(info);
     batch.reserve(10000);

@@ -496,7 +496,7 @@ TEST(RenderComparison, DifferentTargetsAndDurations) {
 }
 
 // The paper's Fig. 3 with both estimators on the same axes. With SOFTARM_PLOT_EXAMPLE=FILE the
-// figure is also written there (docs/paper-fig3.png comes from this test).
+// figure is also written there (docs/paper-fig3.png itself comes from scripts/figures.sh).
 TEST(RenderComparison, PaperFig3BothEstimators) {
   const control::Preset preset = *control::find_preset("paper-sim");
   std::vector<PlotAccumulator> data;

@@ -19,6 +19,8 @@
 #include <string>
 #include <vector>
 
+#include <opencv2/imgcodecs.hpp>
+
 #include "db/database.hpp"
 
 extern char** environ;
@@ -274,6 +276,76 @@ TEST_F(SimulateCli, BadInputIsRefusedWithExitCode2) {
   expect_refused(run({"simulate", "--gains", "kp=-1", "--quiet"}), "kp");
   expect_refused(run({"simulate", "--duration", "0", "--quiet"}), "--duration");
   expect_refused(run({"check-gains", "--preset", "nope"}), "unknown preset");
+}
+
+// `softarm figure`: three trials stored by simulate --db, named, drawn overlaid into one PNG of
+// the size asked for, each trial in its own colour (the plot's palette: blue, red, green).
+TEST_F(SimulateCli, FigureOverlaysThreeStoredTrials) {
+  const std::string db_path = path("figs.db");
+  const std::vector<std::string> targets = {"0.3", "0.4", "0.5"};
+  for (std::size_t i = 0; i < targets.size(); ++i) {
+    const Outcome o = run({"simulate", "--preset", "paper-sim", "--target", targets[i], "--duration", "2", "--db",
+                           db_path, "--name", "x* = " + targets[i]});
+    ASSERT_EQ(o.exit_code, 0) << o.err;
+    EXPECT_THAT(o.err, HasSubstr("stored as trial " + std::to_string(i + 1)));
+  }
+  {
+    db::Database database(db_path);
+    EXPECT_EQ(database.get_trial(2)->name, "x* = 0.4");
+  }
+  const std::string png_path = path("three.png");
+  const Outcome o = run({"figure", "--db", db_path, "--trials", "1,2,3", "--out", png_path, "--title", "three",
+                         "--width", "900", "--height", "600"});
+  ASSERT_EQ(o.exit_code, 0) << o.err;
+  EXPECT_TRUE(o.out.empty()) << o.out;
+  const std::string bytes = slurp(png_path);
+  const cv::Mat img = cv::imdecode(std::vector<std::uint8_t>(bytes.begin(), bytes.end()), cv::IMREAD_COLOR);
+  ASSERT_FALSE(img.empty()) << "not a PNG";
+  EXPECT_EQ(img.cols, 900);
+  EXPECT_EQ(img.rows, 600);
+  for (const cv::Vec3b& bgr : {cv::Vec3b(180, 119, 31), cv::Vec3b(40, 39, 214), cv::Vec3b(44, 160, 44)}) {
+    int pixels = 0;
+    for (int r = 0; r < img.rows; ++r)
+      for (int c = 0; c < img.cols; ++c) pixels += img.at<cv::Vec3b>(r, c) == bgr ? 1 : 0;
+    EXPECT_GT(pixels, 200) << "trial colour " << bgr << " missing";
+  }
+  // One trial alone is the single-trial figure, as plot.png without ?compare=.
+  ASSERT_EQ(run({"figure", "--db", db_path, "--trials", "2", "--out", path("one.png")}).exit_code, 0);
+  const std::string one = slurp(path("one.png"));
+  const cv::Mat one_img = cv::imdecode(std::vector<std::uint8_t>(one.begin(), one.end()), cv::IMREAD_COLOR);
+  EXPECT_EQ(one_img.cols, 1200);
+  EXPECT_EQ(one_img.rows, 800);
+}
+
+TEST_F(SimulateCli, FigureBadInputIsRefusedWithExitCode2) {
+  const std::string db_path = path("figs.db");
+  ASSERT_EQ(run({"simulate", "--duration", "1", "--db", db_path, "--quiet"}).exit_code, 0);
+  const std::string png = path("f.png");
+  expect_refused(run({"figure", "--trials", "1", "--out", png}), "--db");
+  expect_refused(run({"figure", "--db", db_path, "--out", png}), "--trials");
+  expect_refused(run({"figure", "--db", db_path, "--trials", "1"}), "--out");
+  expect_refused(run({"figure", "--db", path("missing.db"), "--trials", "1", "--out", png}), "no database file");
+  EXPECT_FALSE(fs::exists(path("missing.db"))) << "a missing database must not be created";
+  expect_refused(run({"figure", "--db", db_path, "--trials", "1,7", "--out", png}), "no trial 7");
+  expect_refused(run({"figure", "--db", db_path, "--trials", "1,x", "--out", png}), "--trials");
+  expect_refused(run({"figure", "--db", db_path, "--trials", "1,1", "--out", png}), "given twice");
+  expect_refused(run({"figure", "--db", db_path, "--trials", "0", "--out", png}), "--trials");
+  expect_refused(run({"figure", "--db", db_path, "--trials", "1,2,3,4,5,6,7", "--out", png}), "at most 6");
+  expect_refused(run({"figure", "--db", db_path, "--trials", "1", "--out", png, "--width", "100"}), "--width");
+  expect_refused(run({"figure", "--db", db_path, "--trials", "1", "--out", png, "--signals", "tip,nope"}),
+                 "--signals");
+  expect_refused(run({"figure", "--db", db_path, "--trials", "1", "--out", png, "--bogus"}), "unknown option");
+  {
+    std::ofstream junk(path("junk.db"));
+    junk << "not a database, not at all, just text long enough to be read as a header\n";
+  }
+  expect_refused(run({"figure", "--db", path("junk.db"), "--trials", "1", "--out", png}), "cannot read");
+  expect_refused(run({"figure", "--db", db_path, "--trials", "1", "--out", path("no-dir/f.png")}), "cannot write");
+  EXPECT_FALSE(fs::exists(png)) << "a refused figure writes nothing";
+  const Outcome help = run({"figure", "--help"});
+  EXPECT_EQ(help.exit_code, 0);
+  EXPECT_THAT(help.out, HasSubstr("--trials ID[,ID...]"));
+  EXPECT_THAT(run({"help"}).out, HasSubstr("figure"));
 }
 
 TEST_F(SimulateCli, UnreachableTargetNamesTheNearestReachablePoint) {

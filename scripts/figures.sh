@@ -1,0 +1,57 @@
+#!/usr/bin/env bash
+# Regenerates the paper's figures in docs/ from scratch: builds, runs each scenario's trials with
+# `softarm simulate --db` into a temporary database (each trial named as its legend shows it),
+# then draws them overlaid with `softarm figure`. Nothing else is read or kept.
+#
+#   bash scripts/figures.sh            every figure
+#   bash scripts/figures.sh paper-fig3 one of them
+#
+# BUILD_DIR as for build.sh. SOFTARM_FIGURES_SKIP_BUILD=1 uses the binary already built there.
+set -euo pipefail
+root="$(cd "$(dirname "$0")/.." && pwd)"
+
+if [[ "${SOFTARM_FIGURES_SKIP_BUILD:-0}" != 1 ]]; then
+  bash "$root/scripts/build.sh" >&2
+fi
+build_dir="${BUILD_DIR:-build}"
+[[ "$build_dir" == /* ]] || build_dir="$root/$build_dir"
+softarm="$build_dir/server/softarm"
+[[ -x "$softarm" ]] || { echo "figures: no softarm binary at $softarm (build first)" >&2; exit 1; }
+
+work="$(mktemp -d)"
+trap 'rm -rf "$work"' EXIT
+
+# run DB NAME ARGS...: one simulate trial stored in DB under NAME; prints its trial id.
+run() {
+  local db="$1" name="$2"
+  shift 2
+  local err
+  err="$("$softarm" simulate --db "$db" --name "$name" "$@" 2>&1 >/dev/null)" || {
+    echo "$err" >&2
+    return 1
+  }
+  # The one line simulate --db prints on stderr when it has stored the trial.
+  grep -o 'stored as trial [0-9]*' <<<"$err" | grep -o '[0-9]*$'
+}
+
+# The paper's Fig. 3 (Sect. 4.1): paper-sim from rest, x* = 0.5, F = 0.01 along +x from 75 s.
+paper_fig3() {
+  local db="$work/paper-fig3.db" ids=()
+  local scenario=(--preset paper-sim --target 0.5 --duration 150 --force 75,0.01,0,0)
+  ids+=("$(run "$db" "integral" "${scenario[@]}" --estimator integral)")
+  ids+=("$(run "$db" "rbfnn (default)" "${scenario[@]}" --estimator rbfnn --rbfnn default)")
+  local list
+  list="$(IFS=,; echo "${ids[*]}")"
+  "$softarm" figure --db "$db" --trials "$list" --out "$root/docs/paper-fig3.png" \
+    --title "paper-fig3: paper-sim, x* = 0.5, F = 0.01 N on the tip from t = 75 s"
+}
+
+figures=(paper-fig3)
+if (($# > 0)); then figures=("$@"); fi
+for figure in "${figures[@]}"; do
+  case "$figure" in
+    paper-fig3) paper_fig3 ;;
+    *) echo "figures: unknown figure '$figure'; figures: paper-fig3" >&2; exit 2 ;;
+  esac
+  echo "figures: docs/$figure.png" >&2
+done

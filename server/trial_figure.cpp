@@ -1,0 +1,137 @@
+#include "server/trial_figure.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <memory>
+#include <optional>
+#include <vector>
+
+#include "control/presets.hpp"
+#include "server/cli.hpp"
+#include "server/json_out.hpp"
+#include "control/metrics.hpp"
+
+namespace softarm::server {
+
+TrialInfo stored_trial_info(const db::TrialRecord& trial, const control::Preset& fallback) {
+  TrialInfo info;
+  info.name = trial.name.empty() ? "trial " + std::to_string(trial.id) : trial.name;
+  info.preset = trial.preset;
+  info.estimator = control::to_string(trial.estimator);
+  const control::Preset preset = control::find_preset(trial.preset).value_or(fallback);
+  info.axes = control::regulated_axes(preset);
+  info.u_unit = preset.plant.regulator.enabled ? "kPa" : "model units";
+  // What the config recorded (`softarm simulate --db`): the RBFNN set, the force's markers as
+  // `simulate --plot` draws them. A config without them (or not an object) just has none.
+  const Json config = Json::parse(trial.config_json, nullptr, false);
+  if (!config.is_object()) return info;
+  if (trial.estimator == control::EstimatorKind::kRbfnn && config.contains("rbfnn") && config["rbfnn"].is_string())
+    info.estimator += " (" + config["rbfnn"].get<std::string>() + ")";
+  const Json force = config.value("force", Json());
+  if (force.is_object() && force.value("t0_s", Json()).is_number() && force.value("force_n", Json()).is_array()) {
+    double norm2 = 0.0;
+    for (const Json& f : force["force_n"])
+      if (f.is_number()) norm2 += f.get<double>() * f.get<double>();
+    char label[64];
+    std::snprintf(label, sizeof label, "force on (%g N)", std::sqrt(norm2));
+    const double t0_s = force["t0_s"].get<double>();
+    info.events.push_back({t0_s, label});
+    if (force.value("duration_s", Json()).is_number())
+      info.events.push_back({t0_s + force["duration_s"].get<double>(), "force off"});
+  }
+  return info;
+}
+
+PlotFigure render_stored_trials(db::Database& reader, std::span<const std::int64_t> ids, const std::string& title,
+                                const PlotOptions& options, const control::Preset& fallback) {
+  if (ids.empty()) throw std::invalid_argument("plot: no trial to draw");
+  if (ids.size() > static_cast<std::size_t>(kMaxComparedTrials)) {
+    throw std::invalid_argument("plot: a comparison takes 2.." + std::to_string(kMaxComparedTrials) +
+                                " trials, got " + std::to_string(ids.size()));
+  }
+  validate(options);
+  std::vector<std::unique_ptr<PlotAccumulator>> data;
+  std::vector<PlotTrial> trials;
+  for (const std::int64_t trial_id : ids) {
+    const std::optional<db::TrialRecord> trial = reader.get_trial(trial_id);
+    if (!trial) throw StoredTrialError(StoredTrialError::Kind::kNotFound, "no trial " + std::to_string(trial_id));
+    // A finished long trial has its decimated copy: no pass over the samples.
+    if (trial->status != db::TrialStatus::kRunning && options.width_px <= kPlotSummaryColumns) {
+      if (const auto bytes = reader.trial_blob(trial_id, "plot_summary")) {
+        if (std::optional<PlotAccumulator> summary = PlotAccumulator::from_bytes(*bytes)) {
+          data.push_back(std::make_unique<PlotAccumulator>(std::move(*summary)));
+          trials.push_back(PlotTrial{data.back().get(), stored_trial_info(*trial, fallback)});
+          continue;
+        }
+      }
+    }
+    // The time range first (from the two ends of the trial), so the accumulator keeps O(width)
+    // per signal in the one pass over the samples.
+    const std::optional<std::pair<double, double>> range = reader.time_range(trial_id);
+    if (!range) {
+      throw StoredTrialError(StoredTrialError::Kind::kNoSamples,
+                             "trial " + std::to_string(trial_id) + " has no samples yet");
+    }
+    const auto [t0, t1] = *range;
+    data.push_back(std::make_unique<PlotAccumulator>(t0, std::max(t1, t0 + 1e-3), options.width_px,
+                                                     std::span<const PlotSignal>(options.signals)));
+    PlotAccumulator& acc = *data.back();
+    reader.for_each_sample(trial_id, [&](const control::Sample& s) { acc.add(s); });
+    trials.push_back(PlotTrial{&acc, stored_trial_info(*trial, fallback)});
+  }
+  if (trials.size() == 1) {
+    if (!title.empty()) trials[0].info.name = title;
+    return render_plot(*trials[0].data, trials[0].info, options);
+  }
+  std::string heading = title;
+  if (heading.empty()) {
+    heading = "trials";
+    for (std::size_t i = 0; i < ids.size(); ++i) {
+      heading += i == 0 ? " " : (i + 1 == ids.size() ? " and " : ", ");
+      heading += std::to_string(ids[i]);
+    }
+  }
+  return render_comparison(trials, heading, options);
+}
+
+int run_figure(const FigureOptions& options) {
+  std::error_code ec;
+  // Opening a missing file would create an empty database: a typo must not pass for "no trial".
+  if (!std::filesystem::is_regular_file(options.db, ec)) {
+    throw CliError("--db: no database file '" + options.db + "'");
+  }
+  PlotOptions plot;
+  if (options.width_px) plot.width_px = *options.width_px;
+  if (options.height_px) plot.height_px = *options.height_px;
+  if (!options.signals.empty()) plot.signals = parse_plot_signals(options.signals);
+  std::optional<db::Database> reader;
+  try {
+    db::DatabaseOptions db_options;
+    db_options.recover_running = false;  // a server may be logging into it right now
+    reader.emplace(options.db, db_options);
+  } catch (const db::DbError& e) {
+    throw CliError("--db: cannot read '" + options.db + "' as a softarm database: " + e.what());
+  }
+  PlotFigure figure;
+  try {
+    figure = render_stored_trials(*reader, options.trials, options.title, plot, *control::find_preset("paper-sim"));
+  } catch (const StoredTrialError& e) {
+    throw CliError(std::string(e.what()) + " in '" + options.db + "'");
+  } catch (const std::invalid_argument& e) {
+    throw CliError(e.what());  // e.g. a height too small for the panels asked for
+  }
+  std::ofstream file(options.out, std::ios::binary | std::ios::trunc);
+  if (!file) throw CliError("cannot write '" + options.out + "'");
+  file.write(reinterpret_cast<const char*>(figure.png.data()), static_cast<std::streamsize>(figure.png.size()));
+  file.flush();
+  if (!file) throw std::runtime_error("error writing '" + options.out + "'");
+  std::cerr << "figure: " << options.trials.size() << (options.trials.size() == 1 ? " trial" : " trials") << " -> "
+            << options.out << " (" << plot.width_px << "x" << plot.height_px << ")\n";
+  return 0;
+}
+
+}  // namespace softarm::server
