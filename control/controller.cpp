@@ -21,7 +21,16 @@ double IdaPbc::input(double theta_rad, double theta_dot_rad_s, double theta_hat_
          gains_.kv / gains_.km * theta_dot_rad_s + delta_hat_;
 }
 
+void IntegralObserver::set_anti_windup(bool on) noexcept {
+  anti_windup_ = on;
+  if (on) value_ = std::clamp(value_, lo_, hi_);
+}
+
 void IntegralObserver::update(double rate, int saturation, double period_s) noexcept {
+  if (!anti_windup_) {
+    value_ += rate * period_s;  // eq. (12) as written
+    return;
+  }
   // Conditional integration: a saturated actuator cannot follow a growing demand, so the
   // observer waits instead of winding up (the paper leaves anti-windup to future work).
   if (saturation != 0 && rate * saturation > 0.0) return;

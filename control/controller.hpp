@@ -32,12 +32,16 @@ class IdaPbc {
   double delta_hat_ = 0.0;
 };
 
-// eq. (12): theta_hat' = kI (x* - x), with the anti-windup of SPEC §4: the state is clamped to
-// [lo, hi] and frozen while the actuator saturates in the direction the update would push.
+// eq. (12): theta_hat' = kI (x* - x). With anti-windup on (ours, SPEC §4; the paper leaves it to
+// future work) the state is clamped to [lo, hi] and frozen while the actuator saturates in the
+// direction the update would push; off, (12) integrates as written, unbounded.
 class IntegralObserver {
  public:
   void reset(double value) noexcept { value_ = value; }
   void set_limits(double lo, double hi) noexcept { lo_ = lo; hi_ = hi; }
+  // Turned on, a state beyond the limits is clamped into them at once.
+  void set_anti_windup(bool on) noexcept;
+  bool anti_windup() const noexcept { return anti_windup_; }
 
   // rate: kI * sign * error (already scaled); saturation: +1/-1 if raising/lowering this
   // variable would push a saturated actuator further, else 0.
@@ -48,6 +52,7 @@ class IntegralObserver {
   double value_ = 0.0;
   double lo_ = -1e9;
   double hi_ = 1e9;
+  bool anti_windup_ = true;
 };
 
 }  // namespace softarm::control

@@ -142,6 +142,10 @@ struct Preset {
   double phi_gate_rad = 0.0;
   double sigma_min = 0.3;              // lower bound of sigma in (20)/(23), as the paper states
   double sigma_dot_max = 0.1;          // bound on |d sigma/dt| assumed by the report (1/s)
+  // Anti-windup of the estimates (ours; the paper leaves it to future work): the integral
+  // observers' clamp to the joint limits and freeze under saturation, and the clamp of RBFNN
+  // predictions to the same limits. Off: (12) and the RBFNN as the paper writes them.
+  bool anti_windup = true;
   PlantParams plant{};
 };
 

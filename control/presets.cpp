@@ -37,6 +37,8 @@ Preset paper_sim() {
   p.theta_dot_cutoff_hz = 0.0;     // ideal sensing: plain difference
   p.sigma_min = 0.3;               // paper: "verify inequalities (23) for all sigma > 0.3"
   p.sigma_dot_max = 0.1;           // ours: the paper gives no bound on d sigma/dt
+  // The paper's (12) has no clamp and no freeze (anti-windup is its future work): as written.
+  p.anti_windup = false;
 
   PlantParams& plant = p.plant;
   plant.fmas = 1;

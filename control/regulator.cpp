@@ -28,6 +28,7 @@ Regulator::Regulator(const Preset& preset)
   }
   length_scale_m_ = preset.observer_length_m > 0.0 ? preset.observer_length_m : preset.model.length_m * preset.fmas;
   mapping_ = preset.mapping;
+  set_anti_windup(preset.anti_windup);
   for (int j = 0; j < preset.fmas; ++j) law_[j] = IdaPbc(preset.model, gains_);
   for (int c = 0; c < preset.channel_count; ++c) {
     const ObserverChannel& ch = preset.channels[c];
@@ -45,6 +46,11 @@ Regulator::Regulator(const Preset& preset)
 void Regulator::set_gains(const Gains& gains) noexcept {
   gains_ = gains;
   for (int j = 0; j < preset_.fmas; ++j) law_[j].set_gains(gains);
+}
+
+void Regulator::set_anti_windup(bool on) noexcept {
+  anti_windup_ = on;
+  for (IntegralObserver& observer : observer_) observer.set_anti_windup(on);
 }
 
 void Regulator::set_rbfnn(const RbfnnParams& params) {
@@ -241,7 +247,9 @@ void Regulator::update_rbfnn(const Measurement& m, const Vec3& tip_m, const Vec3
     if (usable) {
       const double lo = is_theta(ch) ? theta_range(preset_, ch.fma).first : preset_.limits.phi_min_rad;
       const double hi = is_theta(ch) ? theta_range(preset_, ch.fma).second : preset_.limits.phi_max_rad;
-      const double value = std::clamp(rbfnn_[c].predict(wanted), lo, hi);
+      // The paper's theta_hat = W Phi(x*) has no limit; the clamp belongs to the anti-windup switch.
+      const double predicted = rbfnn_[c].predict(wanted);
+      const double value = anti_windup_ ? std::clamp(predicted, lo, hi) : predicted;
       variable(ch) = value;
       observer_[c].reset(value);
     } else {

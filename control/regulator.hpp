@@ -29,6 +29,9 @@ class Regulator {
   // Bumpless: the new estimator starts from the current estimates.
   void set_estimator(EstimatorKind kind) noexcept;
   void set_mapping(MappingKind kind) noexcept { mapping_ = kind; }
+  // Preset::anti_windup at run time. Turned on, an observer beyond its limits is clamped into
+  // them, and the estimate follows at the next update.
+  void set_anti_windup(bool on) noexcept;
 
   // Clears the RBFNN data (the integral observer acts until the next first fit, so the change
   // never jumps). Throws std::invalid_argument for invalid parameters: not real-time.
@@ -54,6 +57,7 @@ class Regulator {
   const Gains& gains() const noexcept { return gains_; }
   EstimatorKind estimator() const noexcept { return estimator_; }
   MappingKind mapping() const noexcept { return mapping_; }
+  bool anti_windup() const noexcept { return anti_windup_; }
   const RbfnnParams& rbfnn_params() const noexcept { return rbfnn_params_; }
   const Preset& preset() const noexcept { return preset_; }
   // True once every RBFNN channel has had its first fit (before it, the integral observer acts).
@@ -76,6 +80,7 @@ class Regulator {
   double length_scale_m_ = 1.0;       // total model length: errors of (12) are normalised by it
   EstimatorKind estimator_ = EstimatorKind::kIntegral;
   MappingKind mapping_ = MappingKind::kDecoupled;
+  bool anti_windup_ = true;
   Vec3 target_m_ = Vec3::Zero();
 
   std::array<IdaPbc, kMaxFmas> law_{};

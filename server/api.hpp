@@ -36,6 +36,7 @@ struct GainsRequest {
 struct EstimatorRequest {
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
   std::optional<std::string> rbfnn;     // "paper" | "default"
+  std::optional<bool> anti_windup;      // unset: keep the current setting (Preset::anti_windup)
 };
 
 struct TargetRequest {

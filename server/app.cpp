@@ -202,6 +202,7 @@ App::App(const AppOptions& options) : options_(options) {
     throw std::invalid_argument("--time-scale applies to the simulated plant only");
   preset_ = *preset;
   gains_ = preset_.gains;
+  anti_windup_ = preset_.anti_windup;
   {
     Json points = Json::array();
     for (const control::Vec3& p : control::workspace_samples(preset_))
@@ -661,6 +662,7 @@ Json App::state_json(const LoopState& state, const control::Preset& preset) {
            {"trial_id", state.trial_id >= 0 ? Json(state.trial_id) : Json(nullptr)},
            {"mode", control::to_string(s.mode)},
            {"estimator", control::to_string(s.estimator)},
+           {"anti_windup", state.anti_windup},
            {"tip_m", vec_json(s.tip_m)},
            {"target_m", vec_json(s.target_m)},
            {"segments", segments},
@@ -697,6 +699,7 @@ Json App::config() {
       {"mapping", preset_.mapping == control::MappingKind::kJacobian ? "jacobian" : "decoupled"},
       {"gains", gains_to_json(gains_)},
       {"estimator", control::to_string(estimator_)},
+      {"anti_windup", anti_windup_},
       {"rbfnn", Json{{"set", r.name}, {"neurons", r.neurons}, {"width", r.width}, {"first_batch", r.first_batch},
                      {"batch", r.batch}, {"window", r.window}, {"normalise", r.normalise}}},
       {"limits", Json{{"theta_min_rad", preset_.limits.theta_min_rad}, {"theta_max_rad", preset_.limits.theta_max_rad},
@@ -773,17 +776,37 @@ ApiResult App::put_estimator(const EstimatorRequest& request) {
   c.kind = LoopCommand::Kind::kEstimator;
   c.estimator = request.estimator;
   std::string set;
+  bool anti_windup = true;
   {
     std::lock_guard lock(settings_mutex_);
     set = request.rbfnn.value_or(rbfnn_set_);
     // A new set starts a fresh network (its data is cleared); the same set keeps what it learnt.
     if (set != rbfnn_set_) c.rbfnn_set = set == "paper" ? 1 : 0;
+    anti_windup = request.anti_windup.value_or(anti_windup_);
+    c.anti_windup = anti_windup ? 1 : 0;
     if (!send(c)) return api_error(503, "loop_busy", "the control loop did not take the command");
     estimator_ = request.estimator;
     rbfnn_set_ = set;
+    anti_windup_ = anti_windup;
   }
-  Json body{{"estimator", control::to_string(request.estimator)}, {"rbfnn", set}};
-  emit(Json{{"type", "event"}, {"event", "estimator"}, {"estimator", body["estimator"]}, {"rbfnn", set}});
+  Json body{{"estimator", control::to_string(request.estimator)}, {"rbfnn", set}, {"anti_windup", anti_windup}};
+  emit(Json{{"type", "event"}, {"event", "estimator"}, {"estimator", body["estimator"]}, {"rbfnn", set},
+            {"anti_windup", anti_windup}});
+  // A switch in the middle of a trial goes into its event log: its config holds only the
+  // settings it started with.
+  std::int64_t trial = -1;
+  {
+    std::lock_guard lock(trials_mutex_);
+    trial = running_trial_;
+  }
+  if (trial >= 0) {
+    Record r;
+    r.trial_id = trial;
+    r.event_kind = "estimator";
+    r.payload_json = body.dump();
+    r.t_s = loop_->state().sample.t_s;
+    enqueue(std::move(r));
+  }
   return ApiResult{200, std::move(body)};
 }
 
@@ -830,6 +853,7 @@ ApiResult App::post_trial(const TrialRequest& request) {
   Json config{{"gains", gains_to_json(gains_)},
               {"estimator", control::to_string(request.estimator)},
               {"rbfnn", rbfnn_set_},
+              {"anti_windup", anti_windup_},
               {"reset", request.reset},
               {"time_scale", options_.time_scale}};
   if (target) config["target_m"] = vec_json(target->target_m);
@@ -875,7 +899,8 @@ ApiResult App::post_trial(const TrialRequest& request) {
   estimator_ = request.estimator;
   emit(Json{{"type", "event"}, {"event", "trial"}, {"trial_id", id}, {"status", "running"}, {"name", request.name}});
   if (switched)  // a trial may switch the estimator: clients hear of it as of any other switch
-    emit(Json{{"type", "event"}, {"event", "estimator"}, {"estimator", control::to_string(estimator_)}, {"rbfnn", rbfnn_set_}});
+    emit(Json{{"type", "event"}, {"event", "estimator"}, {"estimator", control::to_string(estimator_)}, {"rbfnn", rbfnn_set_},
+              {"anti_windup", anti_windup_}});
   return ApiResult{201, Json{{"id", id}}};
 }
 

@@ -165,6 +165,7 @@ class App final : public Api {
   control::Gains gains_;
   control::EstimatorKind estimator_ = control::EstimatorKind::kIntegral;
   std::string rbfnn_set_ = "default";
+  bool anti_windup_ = true;  // the preset's, then as PUT /api/estimator sets it
 
   std::mutex listeners_mutex_;           // listeners_ only
   std::vector<std::function<void(const Json&)>> listeners_;

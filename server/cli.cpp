@@ -291,6 +291,12 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args) {
          o.seed = static_cast<unsigned>(n);
        }},
       {"--quiet", nullptr, [&](const std::string&) { o.quiet = true; }},
+      {"--anti-windup", "on|off",
+       [&](const std::string& v) {
+         if (v == "on") o.anti_windup = true;
+         else if (v == "off") o.anti_windup = false;
+         else throw CliError("--anti-windup must be on or off, not '" + v + "'");
+       }},
       {"--mapping", "decoupled|jacobian",
        [&](const std::string& v) {
          if (v == "decoupled") o.mapping = control::MappingKind::kDecoupled;
@@ -582,6 +588,10 @@ std::string simulate_usage() {
        "                        coordinate and u, 1200x800 (as GET /api/trials/{id}/plot.png)\n"
        "  --seed N              seed of the tracker noise (presets with noisy sensing)\n"
        "  --mapping M           decoupled (the paper's) | jacobian (default: the preset's)\n"
+       "  --anti-windup on|off  on: the estimates are clamped to the joint limits and the\n"
+       "                        integral observer freezes while the actuator saturates (ours);\n"
+       "                        off: (12) and the RBFNN as the paper writes them\n"
+       "                        (default: off for paper-sim, on for fma-1 and fma-2)\n"
        "  --quiet               no progress on stderr\n"
        "  -h, --help            this text\n"
        "\n"

@@ -52,6 +52,7 @@ struct SimulateOptions {
   std::optional<unsigned> seed;                  // tracker noise seed
   bool quiet = false;                            // no progress on stderr
   std::optional<control::MappingKind> mapping;
+  std::optional<bool> anti_windup;               // --anti-windup on|off; unset: the preset's
   bool help = false;                             // -h/--help: print simulate_usage(), exit 0
 };
 

@@ -202,6 +202,7 @@ void ControlLoop::tick(double period_wall_s) noexcept {
   state.rate_hz = period_wall_s > 0.0 ? 1.0 / period_wall_s : 0.0;
   state.frame_age_s = measurement_.frame_age_s;
   state.force_active = force_active_;
+  state.anti_windup = regulator_->anti_windup();
   state.realtime_priority = realtime_;
   state.safety = plant_->state();
   state.fault = plant_->fault();
@@ -241,6 +242,7 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
       break;
     case Kind::kEstimator:
       if (c.rbfnn_set >= 0) regulator_->select_rbfnn_set(c.rbfnn_set == 1);
+      if (c.anti_windup >= 0) regulator_->set_anti_windup(c.anti_windup == 1);
       regulator_->set_estimator(c.estimator);
       break;
     case Kind::kGains:

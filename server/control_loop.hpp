@@ -44,6 +44,7 @@ struct LoopCommand {
   bool has_joints = false;
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
   std::int8_t rbfnn_set = -1;                 // estimator: -1 keep, 0 the preset's default, 1 paper
+  std::int8_t anti_windup = -1;               // estimator: -1 keep, 0 off, 1 on
   control::Gains gains{};
   double duration_s = 0.0;                    // force or trial duration; 0 = unlimited
   std::int64_t trial_id = -1;
@@ -86,6 +87,7 @@ struct LoopState {
   double frame_age_s = 0.0;
   double stamp_s = 0.0;                       // steady clock when published (latency checks)
   bool force_active = false;
+  bool anti_windup = false;                   // the regulator's anti-windup switch
   bool realtime_priority = false;             // the loop thread runs SCHED_FIFO
   hardware::SafetyState safety = hardware::SafetyState::kOk;
   hardware::FaultCode fault = hardware::FaultCode::kNone;  // the latched fault, if any

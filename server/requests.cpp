@@ -210,13 +210,18 @@ Parsed<GainsRequest> parse_gains_request(const Json& body) {
 }
 
 Parsed<EstimatorRequest> parse_estimator_request(const Json& body) {
-  if (Error e = check_fields(body, {"estimator", "rbfnn"})) return *e;
+  if (Error e = check_fields(body, {"estimator", "rbfnn", "anti_windup"})) return *e;
   EstimatorRequest request;
   const Json* estimator = field(body, "estimator");
   if (!estimator) return missing("estimator");
   if (Error e = read_estimator(*estimator, "estimator", request.estimator)) return *e;
   if (const Json* set = field(body, "rbfnn")) {
     if (Error e = read_rbfnn_set(*set, "rbfnn", request.rbfnn)) return *e;
+  }
+  if (const Json* value = field(body, "anti_windup")) {
+    bool on = false;
+    if (Error e = read_bool(*value, "anti_windup", on)) return *e;
+    request.anti_windup = on;
   }
   return request;
 }
@@ -385,12 +390,17 @@ Parsed<ClientMessage> parse_client_message(const Json& message) {
     if (Error e = read_vec3(*target, "target_m", out.target.target_m)) return *e;
   } else if (name == "estimator") {
     out.type = ClientMessageType::kEstimator;
-    if (Error e = check_fields(message, {"type", "id", "estimator", "rbfnn"})) return *e;
+    if (Error e = check_fields(message, {"type", "id", "estimator", "rbfnn", "anti_windup"})) return *e;
     const Json* estimator = field(message, "estimator");
     if (!estimator) return missing("estimator");
     if (Error e = read_estimator(*estimator, "estimator", out.estimator.estimator)) return *e;
     if (const Json* set = field(message, "rbfnn")) {
       if (Error e = read_rbfnn_set(*set, "rbfnn", out.estimator.rbfnn)) return *e;
+    }
+    if (const Json* value = field(message, "anti_windup")) {
+      bool on = false;
+      if (Error e = read_bool(*value, "anti_windup", on)) return *e;
+      out.estimator.anti_windup = on;
     }
   } else if (name == "acquire" || name == "release" || name == "ping" || name == "estop") {
     out.type = name == "acquire"   ? ClientMessageType::kAcquire

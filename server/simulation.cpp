@@ -116,6 +116,7 @@ int run_simulate(const SimulateOptions& options) {
   std::optional<control::Preset> preset = control::find_preset(options.preset);
   if (!preset) throw CliError("unknown preset '" + options.preset + "'");
   if (options.seed) preset->plant.tracker.seed = *options.seed;
+  if (options.anti_windup) preset->anti_windup = *options.anti_windup;
   preset->gains = apply_gains(preset->gains, options.gains);
 
   RunSpec spec;
@@ -168,6 +169,7 @@ int run_simulate(const SimulateOptions& options) {
     Json config{{"gains", gains_to_json(preset->gains)},
                 {"estimator", control::to_string(options.estimator)},
                 {"rbfnn", options.rbfnn},
+                {"anti_windup", preset->anti_windup},
                 {"duration_s", spec.duration_s},
                 {"source", "softarm simulate"}};
     if (spec.target_m) config["target_m"] = Json::array({spec.target_m->x(), spec.target_m->y(), spec.target_m->z()});

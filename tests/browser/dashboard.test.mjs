@@ -450,6 +450,32 @@ describe('dashboard', { timeout: 150000 }, () => {
     await until('integral active', async () => (await api.get('/api/state')).estimator === 'integral');
   });
 
+  it('toggles anti-windup, and an estimator switch keeps it', async () => {
+    // fma-2 has real limits: anti-windup on by default, and the box shows the loop's setting
+    assert.equal((await api.get('/api/config')).anti_windup, true);
+    await page.waitForFunction(() => document.getElementById('anti-windup').checked === true, null, { timeout: 3000 });
+    const sent = pageLog.frames.length;
+    await page.click('#anti-windup');
+    await until('anti-windup off in the loop', async () => (await api.get('/api/state')).anti_windup === false, { timeoutMs: 5000 });
+    assert.equal((await api.get('/api/config')).anti_windup, false);
+    const frame = pageLog.frames.slice(sent).map((f) => JSON.parse(f)).find((m) => m.type === 'estimator');
+    assert.deepEqual([frame?.estimator, frame?.anti_windup], ['integral', false], 'the toggle sends the estimator in use');
+    await page.waitForFunction(() => /no anti-windup/.test(document.getElementById('estimator-now').textContent), null, { timeout: 3000 });
+    await page.waitForFunction(() => /anti-windup off/.test(document.getElementById('events').textContent), null, { timeout: 3000 });
+    assert.equal(await page.isChecked('#anti-windup'), false, 'the box stays as the loop has it');
+    await shot(page, '06c-anti-windup-off');
+    // an estimator switch sends the setting shown, which stays
+    await page.click('[data-estimator="rbfnn"]');
+    await until('rbfnn active', async () => (await api.get('/api/state')).estimator === 'rbfnn');
+    assert.equal((await api.get('/api/state')).anti_windup, false);
+    await page.click('[data-estimator="integral"]');
+    await until('integral active', async () => (await api.get('/api/state')).estimator === 'integral');
+    // and back on
+    await page.click('#anti-windup');
+    await until('anti-windup on again', async () => (await api.get('/api/state')).anti_windup === true, { timeoutMs: 5000 });
+    await page.waitForFunction(() => !/no anti-windup/.test(document.getElementById('estimator-now').textContent), null, { timeout: 3000 });
+  });
+
   it('pushes the simulated tip with a disturbance', async () => {
     // From the straight arm, 20 mN along (4, 0, -3) for 4 s simulated (1 s here) pushes the tip
     // ~17 mm along the force at first and ~6 mm until it ends (tip readout noise: < 0.5 mm).

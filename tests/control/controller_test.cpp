@@ -43,6 +43,7 @@ TEST(IdaPbc, EstimateConvergesToQuasiStaticDisturbanceAtRateAlpha) {
 
 TEST(IntegralObserver, IntegratesClampsAndFreezesOnSaturation) {
   IntegralObserver obs;
+  EXPECT_TRUE(obs.anti_windup()) << "on unless a preset says otherwise";
   obs.set_limits(0.0, 1.0);
   obs.reset(0.5);
   obs.update(2.0, 0, 0.1);  // theta_hat' = kI (x* - x) = 2
@@ -57,6 +58,29 @@ TEST(IntegralObserver, IntegratesClampsAndFreezesOnSaturation) {
   EXPECT_EQ(obs.value(), 1.0);
   obs.update(-100.0, 0, 1.0);
   EXPECT_EQ(obs.value(), 0.0);
+}
+
+// Anti-windup off: (12) as the paper writes it, theta_hat' = kI (x* - x), whatever the limits and
+// the actuator say. Turned back on, the state is clamped into the limits at once.
+TEST(IntegralObserver, WithoutAntiWindupIntegratesAsWritten) {
+  IntegralObserver obs;
+  obs.set_limits(0.0, 1.0);
+  obs.set_anti_windup(false);
+  EXPECT_FALSE(obs.anti_windup());
+  obs.reset(0.5);
+  obs.update(2.0, +1, 0.1);  // saturated at the top: integrates all the same
+  EXPECT_NEAR(obs.value(), 0.7, 1e-15);
+  obs.update(100.0, 0, 1.0);  // past the theta limit
+  EXPECT_NEAR(obs.value(), 100.7, 1e-12);
+  obs.update(-300.0, -1, 1.0);
+  EXPECT_NEAR(obs.value(), -199.3, 1e-12);
+  obs.set_anti_windup(true);
+  EXPECT_EQ(obs.value(), 0.0);
+  obs.set_anti_windup(false);
+  obs.update(20.0, 0, 0.1);
+  EXPECT_NEAR(obs.value(), 2.0, 1e-15);
+  obs.set_anti_windup(true);
+  EXPECT_EQ(obs.value(), 1.0);
 }
 
 }  // namespace

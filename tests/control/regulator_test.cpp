@@ -275,6 +275,7 @@ TEST(Regulator, SelectingAnotherRbfnnSetStartsAFreshNetworkFromTheCurrentEstimat
 
 TEST(Regulator, ObserverFreezesWhileSaturatedAtTheTopAndUnwindsOnNegativeError) {
   Preset p = *find_preset("paper-sim");
+  p.anti_windup = true;  // paper-sim runs (12) as written unless asked (next test)
   p.limits.u_max = 0.01;  // u = kp theta_hat + delta_hat reaches it after ~20 ticks
   Bench b(p, joints(0.0));
   b.reg.set_target(Vec3(0.5, 1.0, 0.0));
@@ -295,6 +296,40 @@ TEST(Regulator, ObserverFreezesWhileSaturatedAtTheTopAndUnwindsOnNegativeError) 
   EXPECT_NEAR(b.est().theta_hat_rad, frozen - 0.0025, 1e-12);
   b.tick();
   EXPECT_NEAR(b.est().theta_hat_rad, frozen - 0.0050, 1e-12);
+}
+
+// paper-sim's default: (12) as the paper writes it keeps integrating while u saturates and
+// past the theta limits; the FMA presets, where real limits exist, have anti-windup on.
+TEST(Regulator, PaperSimIntegratesThroughSaturationAndPastTheLimitsByDefault) {
+  EXPECT_FALSE(find_preset("paper-sim")->anti_windup);
+  EXPECT_TRUE(find_preset("fma-1")->anti_windup);
+  EXPECT_TRUE(find_preset("fma-2")->anti_windup);
+  EXPECT_TRUE(Regulator(*find_preset("fma-1")).anti_windup());
+  Preset p = *find_preset("paper-sim");
+  p.limits.u_max = 0.01;
+  Bench b(p, joints(0.0));
+  EXPECT_FALSE(b.reg.anti_windup());
+  b.reg.set_target(Vec3(0.5, 1.0, 0.0));
+  // (12) with the arm held straight (x = 0): theta_hat grows by kI * 0.5 / 1 * dt = 2.5 mrad a
+  // tick, saturated or not, for 1000 ticks: 2.5 rad, past the 1.45 rad limit.
+  bool saturated = false;
+  for (int i = 1; i <= 1000; ++i) {
+    b.tick();
+    saturated = saturated || b.cmd.fma[0].saturated == 1;
+    ASSERT_NEAR(b.est().theta_hat_rad, 0.0025 * i, 1e-9) << "tick " << i;
+  }
+  EXPECT_TRUE(saturated);
+  EXPECT_GT(b.est().theta_hat_rad, 1.45);
+  // Switched on at run time: back inside the limit at the next tick, then frozen (saturated).
+  b.reg.set_anti_windup(true);
+  b.tick();
+  EXPECT_EQ(b.est().theta_hat_rad, 1.45);
+  b.tick();
+  EXPECT_EQ(b.est().theta_hat_rad, 1.45);
+  // and off again: integrating from there
+  b.reg.set_anti_windup(false);
+  b.tick();
+  EXPECT_NEAR(b.est().theta_hat_rad, 1.4525, 1e-12);
 }
 
 TEST(Regulator, FmaObserverFreezesWhileChambersSaturate) {
@@ -323,7 +358,8 @@ TEST(Regulator, FmaObserverFreezesWhileChambersSaturate) {
 // --- theta limits ------------------------------------------------------------------------------
 
 TEST(Regulator, EstimatesStayWithinTheLimitsForHugeErrors) {
-  const Preset p = *find_preset("paper-sim");
+  Preset p = *find_preset("paper-sim");
+  p.anti_windup = true;  // the limits are the anti-windup's (off by default on paper-sim)
   for (double x : {5.0, -5.0}) {
     Bench b(p, joints(0.0));
     b.reg.set_target(Vec3(x, 1.0, 0.0));

@@ -239,7 +239,7 @@ TEST(App, TheRbfnnSetSwitchesAtRunTimeAndTrialsRecordIt) {
     events.push_back(e);
   });
   EXPECT_EQ(app.config()["rbfnn"]["set"], "default");
-  const ApiResult switched = app.put_estimator(EstimatorRequest{control::EstimatorKind::kRbfnn, "paper"});
+  const ApiResult switched = app.put_estimator(EstimatorRequest{control::EstimatorKind::kRbfnn, "paper", std::nullopt});
   ASSERT_EQ(switched.status, 200) << switched.body.dump();
   EXPECT_EQ(switched.body["rbfnn"], "paper");
   const Json config = app.config();
@@ -264,8 +264,8 @@ TEST(App, TheRbfnnSetSwitchesAtRunTimeAndTrialsRecordIt) {
   ASSERT_FALSE(trial.is_null());
   const Json trial_config = trial["config"].is_string() ? Json::parse(trial["config"].get<std::string>()) : trial["config"];
   EXPECT_EQ(trial_config["rbfnn"], "paper") << trial.dump();
-  EXPECT_EQ(app.put_estimator(EstimatorRequest{control::EstimatorKind::kIntegral, std::nullopt}).body["rbfnn"], "paper");
-  EXPECT_EQ(app.put_estimator(EstimatorRequest{control::EstimatorKind::kIntegral, "default"}).status, 200);
+  EXPECT_EQ(app.put_estimator(EstimatorRequest{control::EstimatorKind::kIntegral, std::nullopt, std::nullopt}).body["rbfnn"], "paper");
+  EXPECT_EQ(app.put_estimator(EstimatorRequest{control::EstimatorKind::kIntegral, "default", std::nullopt}).status, 200);
   EXPECT_EQ(app.config()["rbfnn"]["set"], "default");
 }
 

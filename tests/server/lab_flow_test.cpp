@@ -13,6 +13,7 @@
 #include <string>
 
 #include "control/presets.hpp"
+#include "db/database.hpp"
 #include "server/api.hpp"
 #include "tests/closed_loop/reach_support.hpp"
 #include "tests/server/serve_support.hpp"
@@ -207,6 +208,79 @@ TEST(LabFlow, TrialsWithBothEstimatorsOverHttpAndTheStream) {
   ws.close();
   const int status = server.stop();
   EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << server.log_text();
+}
+
+// The anti-windup switch over the API of a real `softarm serve` on paper-sim (where it is off by
+// default): PUT /api/estimator's "anti_windup" (400 for anything but a bool), the same field of
+// the WebSocket `estimator` message, GET /api/config and /api/state showing it, a trial's config
+// recording the setting it started with, and a switch in the middle of a trial in its events.
+TEST(LabFlow, AntiWindupSwitchOverHttpAndTheStreamIsRecordedWithTheTrial) {
+  const testing::TempDir dir("softarm-aw");
+  testing::ServeProcess server(dir.file("trials.db"), dir.file("serve.log"),
+                               {"--preset", "paper-sim", "--time-scale", std::to_string(kTimeScale)});
+  ASSERT_GT(server.port, 0) << server.log_text();
+  const auto config = [&] { return Json::parse(http(server.port, "GET", "/api/config").body); };
+  const auto state = [&] { return Json::parse(http(server.port, "GET", "/api/state").body); };
+  EXPECT_EQ(config()["anti_windup"], false) << "paper-sim runs (12) as written";
+  EXPECT_EQ(state()["anti_windup"], false);
+
+  for (const char* bad : {R"("yes")", "1", "0", "[true]", "{}"}) {  // null: left out, as every optional field
+    const auto refused = http(server.port, "PUT", "/api/estimator",
+                              std::string(R"({"estimator":"integral","anti_windup":)") + bad + "}");
+    EXPECT_EQ(refused.status, 400) << bad << ": " << refused.body;
+    EXPECT_NE(refused.body.find("anti_windup"), std::string::npos) << refused.body;
+  }
+  EXPECT_EQ(config()["anti_windup"], false) << "a refused request changes nothing";
+
+  const auto on = http(server.port, "PUT", "/api/estimator", R"({"estimator":"integral","anti_windup":true})");
+  ASSERT_EQ(on.status, 200) << on.body;
+  EXPECT_EQ(Json::parse(on.body)["anti_windup"], true);
+  EXPECT_EQ(config()["anti_windup"], true);
+  bool applied = false;  // the loop takes the command at its next tick
+  for (int i = 0; i < 200 && !applied; ++i) {
+    applied = state()["anti_windup"] == true;
+    if (!applied) std::this_thread::sleep_for(10ms);
+  }
+  EXPECT_TRUE(applied) << "the loop's state never showed anti-windup on";
+  // Leaving the field out keeps the setting.
+  ASSERT_EQ(http(server.port, "PUT", "/api/estimator", R"({"estimator":"integral"})").status, 200);
+  EXPECT_EQ(config()["anti_windup"], true);
+
+  const auto started = http(server.port, "POST", "/api/trials",
+                            R"({"name":"aw","estimator":"integral","target_m":[0.5,0.8,0]})");
+  ASSERT_EQ(started.status, 201) << started.body;
+  const std::int64_t id = Json::parse(started.body)["id"];
+  // Switched off in the middle of the trial, over the stream.
+  testing::WsClient ws;
+  ASSERT_EQ(ws.connect(static_cast<std::uint16_t>(server.port), std::string("/ws?token=") + testing::kServeToken), 101u);
+  ASSERT_TRUE(ws.read_type("hello"));
+  ws.send(Json{{"type", "estimator"}, {"id", 1}, {"estimator", "integral"}, {"anti_windup", "off"}});
+  const std::optional<Json> error = ws.read_type("error");
+  ASSERT_TRUE(error);
+  EXPECT_NE(error->dump().find("anti_windup"), std::string::npos) << error->dump();
+  ws.send(Json{{"type", "estimator"}, {"id", 2}, {"estimator", "integral"}, {"anti_windup", false}});
+  const std::optional<Json> ack = ws.read_type("ack");
+  ASSERT_TRUE(ack);
+  EXPECT_EQ((*ack)["id"], 2);
+  EXPECT_EQ(config()["anti_windup"], false);
+  ASSERT_EQ(http(server.port, "POST", "/api/trials/" + std::to_string(id) + "/stop").status, 200);
+  const Json trial = wait_until_not_running(server.port, id);
+  ASSERT_FALSE(trial.is_null());
+  EXPECT_EQ(trial["config"]["anti_windup"], true) << "the setting the trial started with";
+  ws.close();
+  const int status = server.stop();
+  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << server.log_text();
+
+  db::DatabaseOptions options;
+  options.recover_running = false;
+  db::Database database(dir.file("trials.db"), options);
+  bool switch_logged = false;
+  for (const db::EventRecord& e : database.list_events(id)) {
+    if (e.kind != "estimator") continue;
+    const Json payload = Json::parse(e.payload_json);
+    switch_logged = switch_logged || payload["anti_windup"] == false;
+  }
+  EXPECT_TRUE(switch_logged) << "the switch in the middle of the trial is not in its events";
 }
 
 }  // namespace

@@ -9,6 +9,7 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
@@ -276,6 +277,42 @@ TEST_F(SimulateCli, BadInputIsRefusedWithExitCode2) {
   expect_refused(run({"simulate", "--gains", "kp=-1", "--quiet"}), "kp");
   expect_refused(run({"simulate", "--duration", "0", "--quiet"}), "--duration");
   expect_refused(run({"check-gains", "--preset", "nope"}), "unknown preset");
+}
+
+// --anti-windup on|off: paper-sim runs (12) as written by default (theta_hat winds past its
+// 1.45 rad limit within 3 s), "on" clamps it; the trial config records the setting.
+TEST_F(SimulateCli, AntiWindupFlagSwitchesTheClampAndIsRecorded) {
+  const std::string db_path = path("aw.db");
+  const auto max_theta_hat = [&](const std::vector<std::string>& extra) {
+    std::vector<std::string> args = {"simulate", "--preset", "paper-sim", "--target", "0.5", "--duration", "3",
+                                     "--out", path("aw.csv"), "--db", db_path, "--quiet"};
+    args.insert(args.end(), extra.begin(), extra.end());
+    const Outcome o = run(args);
+    EXPECT_EQ(o.exit_code, 0) << o.err;
+    std::istringstream csv(slurp(path("aw.csv")));
+    std::string line;
+    std::getline(csv, line);
+    const std::vector<std::string> header = split(line, ',');
+    const auto column = static_cast<std::size_t>(
+        std::find(header.begin(), header.end(), "theta_hat1_rad") - header.begin());
+    double max = -1e9;
+    while (std::getline(csv, line)) max = std::max(max, std::stod(split(line, ',').at(column)));
+    return max;
+  };
+  EXPECT_GT(max_theta_hat({}), 2.0);
+  EXPECT_GT(max_theta_hat({"--anti-windup", "off"}), 2.0);
+  EXPECT_EQ(max_theta_hat({"--anti-windup", "on"}), 1.45);
+  db::Database database(db_path);
+  const std::vector<db::TrialRecord> trials = database.list_trials();
+  ASSERT_EQ(trials.size(), 3u);
+  EXPECT_EQ(Json::parse(trials[0].config_json)["anti_windup"], false) << "paper-sim's default";
+  EXPECT_EQ(Json::parse(trials[1].config_json)["anti_windup"], false);
+  EXPECT_EQ(Json::parse(trials[2].config_json)["anti_windup"], true);
+  // fma-1 has it on unless told
+  ASSERT_EQ(run({"simulate", "--preset", "fma-1", "--duration", "0.1", "--db", db_path, "--quiet"}).exit_code, 0);
+  EXPECT_EQ(Json::parse(database.get_trial(4)->config_json)["anti_windup"], true);
+  expect_refused(run({"simulate", "--anti-windup", "maybe", "--quiet"}), "--anti-windup must be on or off");
+  EXPECT_THAT(run({"simulate", "--help"}).out, HasSubstr("--anti-windup on|off"));
 }
 
 // `softarm figure`: three trials stored by simulate --db, named, drawn overlaid into one PNG of
