@@ -35,14 +35,18 @@ run() {
 }
 
 # The paper's Fig. 3 (Sect. 4.1): paper-sim from rest, x* = 0.5, F = 0.01 along +x from 75 s.
+# The integral observer as the paper writes it (anti-windup off, paper-sim's default) and with
+# our anti-windup, and the RBFNN (default set, paper-sim's default: anti-windup off).
 paper_fig3() {
   local db="$work/paper-fig3.db" ids=()
   local scenario=(--preset paper-sim --target 0.5 --duration 150 --force 75,0.01,0,0)
-  ids+=("$(run "$db" "integral" "${scenario[@]}" --estimator integral)")
-  ids+=("$(run "$db" "rbfnn (default)" "${scenario[@]}" --estimator rbfnn --rbfnn default)")
+  ids+=("$(run "$db" "integral (12)" "${scenario[@]}" --estimator integral --anti-windup off)")
+  ids+=("$(run "$db" "integral + anti-windup" "${scenario[@]}" --estimator integral --anti-windup on)")
+  ids+=("$(run "$db" "RBFNN" "${scenario[@]}" --estimator rbfnn --rbfnn default --anti-windup off)")
   local list
   list="$(IFS=,; echo "${ids[*]}")"
   "$softarm" figure --db "$db" --trials "$list" --out "$root/docs/paper-fig3.png" \
+    --signals tip,theta,u --width 1200 --height 1000 \
     --title "paper-fig3: paper-sim, x* = 0.5, F = 0.01 N on the tip from t = 75 s"
 }
 
