@@ -539,7 +539,7 @@ TEST(RenderComparison, PaperFig3BothEstimators) {
   EXPECT_THAT(labels(x), ElementsAre("x tip integral", "x tip rbfnn (default)", "x target"));
   EXPECT_EQ(x.t1_s, 150.0);
   EXPECT_LE(x.y_min, 0.0);
-  EXPECT_GE(x.y_max, 0.55);  // the integral observer overshoots by ~15 %
+  EXPECT_GE(x.y_max, 0.55);  // the integral observer overshoots (by 53 % without anti-windup, paper-sim's default)
   for (const PlotLegendEntry& e : x.legend) EXPECT_GT(count_colour(img, x, e.rgb), 300) << e.label;
   // The integral observer's overshoot peak stands out above the RBFNN's line.
   int peak = 0;
