@@ -23,6 +23,7 @@
 #include "hardware/hardware_plant.hpp"
 #include "server/plot.hpp"
 #include "server/simulation.hpp"
+#include "server/trial_figure.hpp"
 
 namespace softarm::server {
 namespace {
@@ -201,6 +202,7 @@ App::App(const AppOptions& options) : options_(options) {
     throw std::invalid_argument("--time-scale applies to the simulated plant only");
   preset_ = *preset;
   gains_ = preset_.gains;
+  anti_windup_ = preset_.anti_windup;
   {
     Json points = Json::array();
     for (const control::Vec3& p : control::workspace_samples(preset_))
@@ -660,6 +662,7 @@ Json App::state_json(const LoopState& state, const control::Preset& preset) {
            {"trial_id", state.trial_id >= 0 ? Json(state.trial_id) : Json(nullptr)},
            {"mode", control::to_string(s.mode)},
            {"estimator", control::to_string(s.estimator)},
+           {"anti_windup", state.anti_windup},
            {"tip_m", vec_json(s.tip_m)},
            {"target_m", vec_json(s.target_m)},
            {"segments", segments},
@@ -707,6 +710,7 @@ Json App::config() {
       {"mapping", preset_.mapping == control::MappingKind::kJacobian ? "jacobian" : "decoupled"},
       {"gains", gains_to_json(gains_)},
       {"estimator", control::to_string(estimator_)},
+      {"anti_windup", anti_windup_},
       {"rbfnn", Json{{"set", r.name}, {"neurons", r.neurons}, {"width", r.width}, {"first_batch", r.first_batch},
                      {"batch", r.batch}, {"window", r.window}, {"normalise", r.normalise}}},
       {"limits", Json{{"theta_min_rad", preset_.limits.theta_min_rad}, {"theta_max_rad", preset_.limits.theta_max_rad},
@@ -783,17 +787,37 @@ ApiResult App::put_estimator(const EstimatorRequest& request) {
   c.kind = LoopCommand::Kind::kEstimator;
   c.estimator = request.estimator;
   std::string set;
+  bool anti_windup = true;
   {
     std::lock_guard lock(settings_mutex_);
     set = request.rbfnn.value_or(rbfnn_set_);
     // A new set starts a fresh network (its data is cleared); the same set keeps what it learnt.
     if (set != rbfnn_set_) c.rbfnn_set = set == "paper" ? 1 : 0;
+    anti_windup = request.anti_windup.value_or(anti_windup_);
+    c.anti_windup = anti_windup ? 1 : 0;
     if (!send(c)) return api_error(503, "loop_busy", "the control loop did not take the command");
     estimator_ = request.estimator;
     rbfnn_set_ = set;
+    anti_windup_ = anti_windup;
   }
-  Json body{{"estimator", control::to_string(request.estimator)}, {"rbfnn", set}};
-  emit(Json{{"type", "event"}, {"event", "estimator"}, {"estimator", body["estimator"]}, {"rbfnn", set}});
+  Json body{{"estimator", control::to_string(request.estimator)}, {"rbfnn", set}, {"anti_windup", anti_windup}};
+  emit(Json{{"type", "event"}, {"event", "estimator"}, {"estimator", body["estimator"]}, {"rbfnn", set},
+            {"anti_windup", anti_windup}});
+  // A switch in the middle of a trial goes into its event log: its config holds only the
+  // settings it started with.
+  std::int64_t trial = -1;
+  {
+    std::lock_guard lock(trials_mutex_);
+    trial = running_trial_;
+  }
+  if (trial >= 0) {
+    Record r;
+    r.trial_id = trial;
+    r.event_kind = "estimator";
+    r.payload_json = body.dump();
+    r.t_s = loop_->state().sample.t_s;
+    enqueue(std::move(r));
+  }
   return ApiResult{200, std::move(body)};
 }
 
@@ -895,6 +919,7 @@ ApiResult App::post_trial(const TrialRequest& request) {
   Json config{{"gains", gains_to_json(gains_)},
               {"estimator", control::to_string(request.estimator)},
               {"rbfnn", rbfnn_set_},
+              {"anti_windup", anti_windup_},
               {"reset", request.reset},
               {"time_scale", options_.time_scale}};
   if (target) config["target_m"] = vec_json(target->target_m);
@@ -950,7 +975,8 @@ ApiResult App::post_trial(const TrialRequest& request) {
   estimator_ = request.estimator;
   emit(Json{{"type", "event"}, {"event", "trial"}, {"trial_id", id}, {"status", "running"}, {"name", request.name}});
   if (switched)  // a trial may switch the estimator: clients hear of it as of any other switch
-    emit(Json{{"type", "event"}, {"event", "estimator"}, {"estimator", control::to_string(estimator_)}, {"rbfnn", rbfnn_set_}});
+    emit(Json{{"type", "event"}, {"event", "estimator"}, {"estimator", control::to_string(estimator_)}, {"rbfnn", rbfnn_set_},
+              {"anti_windup", anti_windup_}});
   return ApiResult{201, Json{{"id", id}}};
 }
 
@@ -1162,18 +1188,6 @@ ApiResult App::export_samples(std::int64_t id, std::string_view format,
   return ApiResult{200, Json::object()};
 }
 
-TrialInfo App::plot_trial_info(const db::TrialRecord& trial, std::int64_t id) const {
-  TrialInfo info;
-  info.name = trial.name.empty() ? "trial " + std::to_string(id) : trial.name;
-  info.preset = trial.preset;
-  info.estimator = control::to_string(trial.estimator);
-  // The trial's own preset: `softarm simulate --db` may have stored one of another preset.
-  const control::Preset preset = control::find_preset(trial.preset).value_or(preset_);
-  info.axes = control::regulated_axes(preset);
-  info.u_unit = preset.plant.regulator.enabled ? "kPa" : "model units";
-  return info;
-}
-
 ApiResult App::plot_png(std::int64_t id, const std::map<std::string, std::string>& query, std::string& png) {
   PlotOptions options;
   std::vector<std::int64_t> ids{id};
@@ -1201,37 +1215,12 @@ ApiResult App::plot_png(std::int64_t id, const std::map<std::string, std::string
   db::DatabaseOptions db_options;
   db_options.recover_running = false;
   db::Database reader(options_.db_path, db_options);
-  std::vector<std::unique_ptr<PlotAccumulator>> data;
-  std::vector<PlotTrial> trials;
-  for (std::int64_t trial_id : ids) {
-    const std::optional<db::TrialRecord> trial = reader.get_trial(trial_id);
-    if (!trial) return api_error(404, "not_found", "no trial " + std::to_string(trial_id));
-    // A finished long trial has its decimated copy: no pass over the samples.
-    if (trial->status != db::TrialStatus::kRunning && options.width_px <= kPlotSummaryColumns) {
-      if (const auto bytes = reader.trial_blob(trial_id, "plot_summary")) {
-        if (std::optional<PlotAccumulator> summary = PlotAccumulator::from_bytes(*bytes)) {
-          data.push_back(std::make_unique<PlotAccumulator>(std::move(*summary)));
-          trials.push_back(PlotTrial{data.back().get(), plot_trial_info(*trial, trial_id)});
-          continue;
-        }
-      }
-    }
-    // The time range first (from the two ends of the trial), so the accumulator keeps O(width)
-    // per signal in the one pass over the samples.
-    const std::optional<std::pair<double, double>> range = reader.time_range(trial_id);
-    if (!range) return api_error(409, "no_samples", "trial " + std::to_string(trial_id) + " has no samples yet");
-    const auto [t0, t1] = *range;
-    data.push_back(std::make_unique<PlotAccumulator>(t0, std::max(t1, t0 + 1e-3), options.width_px,
-                                                     std::span<const PlotSignal>(options.signals)));
-    PlotAccumulator& acc = *data.back();
-    reader.for_each_sample(trial_id, [&](const control::Sample& s) { acc.add(s); });
-    trials.push_back(PlotTrial{&acc, plot_trial_info(*trial, trial_id)});
-  }
   try {
-    const PlotFigure figure =
-        trials.size() == 1 ? render_plot(*trials[0].data, trials[0].info, options)
-                           : render_comparison(trials, "trials " + std::to_string(ids[0]) + " and " + std::to_string(ids[1]), options);
+    const PlotFigure figure = render_stored_trials(reader, ids, {}, options, preset_);
     png.assign(figure.png.begin(), figure.png.end());
+  } catch (const StoredTrialError& e) {
+    if (e.kind() == StoredTrialError::Kind::kNotFound) return api_error(404, "not_found", e.what());
+    return api_error(409, "no_samples", e.what());
   } catch (const std::invalid_argument& e) {
     return api_error(422, "invalid_value", std::string("plot: ") + e.what());
   }

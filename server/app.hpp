@@ -24,6 +24,7 @@
 #include "hardware/hardware_plant.hpp"
 #include "server/control_loop.hpp"
 #include "server/plot.hpp"
+#include "server/trial_figure.hpp"
 
 namespace softarm::server {
 
@@ -46,8 +47,6 @@ struct AppOptions {
 // Bytes a logged sample takes in the database, about (measured: ~304 for fma-2); what a trial's
 // duration is checked against the free space with.
 inline constexpr std::uint64_t kSampleBytesEstimate = 320;
-
-inline constexpr int kPlotSummaryColumns = 2000;  // figures up to this width use the summary
 
 class App final : public Api {
  public:
@@ -134,7 +133,6 @@ class App final : public Api {
   Json trial_json(const db::TrialRecord& trial);
   // The trial as stored, or with the end the database has not taken yet.
   void overlay_unsaved(Json& trial) const;
-  TrialInfo plot_trial_info(const db::TrialRecord& trial, std::int64_t id) const;
   bool send(const LoopCommand& command);
   // A kTarget command with or without a path (paths_mutex_ held by none): waits until the loop
   // has applied it, then lets go of the paths it no longer uses.
@@ -188,6 +186,7 @@ class App final : public Api {
   control::Gains gains_;
   control::EstimatorKind estimator_ = control::EstimatorKind::kIntegral;
   std::string rbfnn_set_ = "default";
+  bool anti_windup_ = true;  // the preset's, then as PUT /api/estimator sets it
 
   std::mutex listeners_mutex_;           // listeners_ only
   std::vector<std::function<void(const Json&)>> listeners_;

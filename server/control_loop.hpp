@@ -51,6 +51,7 @@ struct LoopCommand {
   const control::Path* path = nullptr;
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
   std::int8_t rbfnn_set = -1;                 // estimator: -1 keep, 0 the preset's default, 1 paper
+  std::int8_t anti_windup = -1;               // estimator: -1 keep, 0 off, 1 on
   control::Gains gains{};
   double duration_s = 0.0;                    // force or trial duration; 0 = unlimited
   std::int64_t trial_id = -1;
@@ -95,6 +96,7 @@ struct LoopState {
   bool force_active = false;
   const control::Path* path = nullptr;        // the path the target follows, if any (not owned)
   double path_t_s = 0.0;                      // its time
+  bool anti_windup = false;                   // the regulator's anti-windup switch
   bool realtime_priority = false;             // the loop thread runs SCHED_FIFO
   hardware::SafetyState safety = hardware::SafetyState::kOk;
   hardware::FaultCode fault = hardware::FaultCode::kNone;  // the latched fault, if any

@@ -194,6 +194,7 @@ int run_simulate(const SimulateOptions& options) {
   std::optional<control::Preset> preset = control::find_preset(options.preset);
   if (!preset) throw CliError("unknown preset '" + options.preset + "'");
   if (options.seed) preset->plant.tracker.seed = *options.seed;
+  if (options.anti_windup) preset->anti_windup = *options.anti_windup;
   preset->gains = apply_gains(preset->gains, options.gains);
 
   RunSpec spec;
@@ -267,7 +268,8 @@ int run_simulate(const SimulateOptions& options) {
     db_options.recover_running = false;
     database.emplace(options.db, db_options);
     db::TrialInfo info;
-    info.name = "simulate " + preset->name + " " + control::to_string(options.estimator);
+    info.name = options.name.empty() ? "simulate " + preset->name + " " + control::to_string(options.estimator)
+                                     : options.name;
     info.preset = preset->name;
     info.estimator = options.estimator;
     info.fmas = preset->fmas;
@@ -275,10 +277,17 @@ int run_simulate(const SimulateOptions& options) {
     Json config{{"gains", gains_to_json(preset->gains)},
                 {"estimator", control::to_string(options.estimator)},
                 {"rbfnn", options.rbfnn},
+                {"anti_windup", preset->anti_windup},
                 {"duration_s", spec.duration_s},
                 {"source", "softarm simulate"}};
     if (spec.target_m) config["target_m"] = Json::array({spec.target_m->x(), spec.target_m->y(), spec.target_m->z()});
     if (spec.path) config["path"] = path_json(*spec.path);
+    if (options.force) {
+      const control::Vec3& f = options.force->force_n;
+      Json force{{"t0_s", options.force->t0_s}, {"force_n", Json::array({f.x(), f.y(), f.z()})}};
+      if (options.force->duration_s) force["duration_s"] = *options.force->duration_s;
+      config["force"] = force;
+    }
     info.config_json = config.dump();
     trial_id = database->create_trial(info);
     batch.reserve(10000);
