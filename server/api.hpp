@@ -45,9 +45,11 @@ struct TargetRequest {
 struct TrialRequest {
   std::string name;
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
+  bool estimator_given = true;          // false: a plan's trial without "estimator"
   std::optional<control::Vec3> target_m;
   std::optional<double> duration_s;
   bool reset = true;                    // sim: back to rest first
+  std::optional<Json> plan;             // a trial plan (server/plan.hpp), checked by the Api
 };
 
 // GET /api/trials?limit=N&before=ID: the newest `limit` trials with an id below `before` (all

@@ -365,6 +365,19 @@ void App::event_thread() {
             event["event"] = "safety";
             payload = Json{{"state", "ok"}, {"message", "tracker frames are fresh again"}};
             break;
+          case LoopEvent::Kind::kPlanStep: {
+            event["event"] = "plan_step";
+            Json step = nullptr;
+            {
+              std::lock_guard lock(plan_mutex_);
+              if (plan_run_.trial_id == e.trial_id && e.code >= 0 && static_cast<std::size_t>(e.code) < plan_run_.steps.size()) {
+                step = plan_run_.steps[static_cast<std::size_t>(e.code)];
+                plan_run_.applied = std::max(plan_run_.applied, e.code);
+              }
+            }
+            payload = Json{{"index", e.code}, {"step", std::move(step)}};
+            break;
+          }
         }
         if (e.trial_id >= 0) event["trial_id"] = e.trial_id;
         for (const auto& [key, value] : payload.items()) event[key] = value;
@@ -682,7 +695,7 @@ Json App::state() {
 Json App::workspace() { return workspace_; }
 
 Json App::config() {
-  std::lock_guard lock(settings_mutex_);
+  const auto lock = lock_settings();
   Json regulated = Json::array();
   const char* axis[3] = {"x", "y", "z"};
   for (int c = 0; c < preset_.channel_count; ++c) regulated.push_back(axis[preset_.channels[c].coordinate]);
@@ -710,6 +723,25 @@ Json App::config() {
   };
 }
 
+std::unique_lock<std::mutex> App::lock_settings() {
+  std::unique_lock lock(settings_mutex_);
+  std::lock_guard plan(plan_mutex_);
+  while (plan_run_.synced < plan_run_.applied) {
+    const PlanSettings& s = plan_run_.settings[static_cast<std::size_t>(++plan_run_.synced)];
+    if (s.gains) gains_ = *s.gains;
+    if (s.estimator) estimator_ = *s.estimator;
+    if (s.rbfnn) rbfnn_set_ = *s.rbfnn;
+  }
+  return lock;
+}
+
+ApiResult App::plan_refused(const std::vector<PlanProblem>& problems) {
+  return api_error(422, "invalid_plan",
+                   "the plan has " + std::to_string(problems.size()) + (problems.size() == 1 ? " problem: " : " problems; the first: ") +
+                       plan_problems_text({problems.front()}),
+                   Json{{"problems", plan_problems_json(problems)}});
+}
+
 control::StabilityReport App::report_for(const control::Gains& gains) const {
   return control::stability_report(gains, preset_.model, preset_.sigma_min, preset_.sigma_dot_max);
 }
@@ -728,14 +760,14 @@ std::optional<ApiResult> App::merge_gains_locked(const GainsRequest& request, co
 }
 
 Json App::stability() {
-  std::lock_guard lock(settings_mutex_);
+  const auto lock = lock_settings();
   return stability_report_to_json(report_for(gains_));
 }
 
 ApiResult App::stability_of(const GainsRequest& proposed) {
   control::Gains gains;
   {
-    std::lock_guard lock(settings_mutex_);
+    const auto lock = lock_settings();
     if (std::optional<ApiResult> refused = merge_gains_locked(proposed, gains)) return *refused;
   }
   Json report = stability_report_to_json(report_for(gains));
@@ -749,7 +781,7 @@ ApiResult App::put_gains(const GainsRequest& request) {
   {
     // Merge, send and keep under one lock: two PUTs at once cannot lose one's gains, and
     // /api/config says what the loop was told last.
-    std::lock_guard lock(settings_mutex_);
+    const auto lock = lock_settings();
     if (std::optional<ApiResult> refused = merge_gains_locked(request, gains)) return *refused;
     report = report_for(gains);
     if (!report.ok && !request.force) {
@@ -773,7 +805,7 @@ ApiResult App::put_estimator(const EstimatorRequest& request) {
   c.estimator = request.estimator;
   std::string set;
   {
-    std::lock_guard lock(settings_mutex_);
+    const auto lock = lock_settings();
     set = request.rbfnn.value_or(rbfnn_set_);
     // A new set starts a fresh network (its data is cleared); the same set keeps what it learnt.
     if (set != rbfnn_set_) c.rbfnn_set = set == "paper" ? 1 : 0;
@@ -815,6 +847,15 @@ ApiResult App::post_trial(const TrialRequest& request) {
       return api_error(422, "invalid_value", e.what());
     }
   }
+  std::optional<Plan> plan;
+  std::vector<PlanProblem> shape_problems;  // reported with the complete check's, all at once
+  if (request.plan) {
+    ParsedPlan parsed = parse_plan(*request.plan);
+    if (!parsed.problems.empty() && !control::find_preset(parsed.plan.preset)) return plan_refused(parsed.problems);
+    plan = std::move(parsed.plan);
+    shape_problems = std::move(parsed.problems);
+  }
+  const std::optional<double> duration_s = plan ? std::optional<double>(plan->duration_s) : request.duration_s;
   const LoopState now = loop_->state();
   if (now.sample.mode == control::Mode::kEstop || now.sample.mode == control::Mode::kFault)
     return api_error(409, "estop", "the robot is stopped (e-stop or fault); reset it first");
@@ -822,22 +863,32 @@ ApiResult App::post_trial(const TrialRequest& request) {
   if (running_trial_ >= 0)
     return api_error(409, "trial_running", "trial " + std::to_string(running_trial_) + " is running",
                      Json{{"trial_id", running_trial_}});
-  if (std::optional<ApiResult> refused = refuse_for_storage(request.duration_s)) return *refused;
+  if (std::optional<ApiResult> refused = refuse_for_storage(duration_s)) return *refused;
   // The settings the loop runs the trial with, recorded as they are sent: nothing changes them
   // in between.
-  std::lock_guard settings(settings_mutex_);
+  const auto settings = lock_settings();
+  control::EstimatorKind estimator = request.estimator;
+  CompiledPlan compiled;
+  if (plan) {
+    estimator = apply_estimator_override(
+        *plan, request.estimator_given ? std::optional<control::EstimatorKind>(request.estimator) : std::nullopt, estimator_);
+    compiled = compile_plan(*plan, PlanContext{&preset_, gains_, estimator, options_.plant == "sim"});
+    const std::vector<PlanProblem> problems = merge_problems(std::move(shape_problems), compiled.problems);
+    if (!problems.empty()) return plan_refused(problems);
+  }
   Json config{{"gains", gains_to_json(gains_)},
-              {"estimator", control::to_string(request.estimator)},
+              {"estimator", control::to_string(estimator)},
               {"rbfnn", rbfnn_set_},
               {"reset", request.reset},
               {"time_scale", options_.time_scale}};
   if (target) config["target_m"] = vec_json(target->target_m);
-  if (request.duration_s) config["duration_s"] = *request.duration_s;
+  if (duration_s) config["duration_s"] = *duration_s;
+  if (plan) config["plan"] = plan->json;
   db::TrialInfo info;
   info.name = request.name;
   info.preset = preset_.name;
   info.plant = options_.plant;
-  info.estimator = request.estimator;
+  info.estimator = estimator;
   info.fmas = preset_.fmas;
   info.true_tip = options_.plant == "sim";  // only the simulated plant knows its true tip (SPEC §6)
   info.config_json = config.dump();
@@ -851,15 +902,30 @@ ApiResult App::post_trial(const TrialRequest& request) {
   LoopCommand c;
   c.kind = LoopCommand::Kind::kTrialStart;
   c.trial_id = id;
-  c.estimator = request.estimator;
+  c.estimator = estimator;
   c.reset = request.reset;
-  c.duration_s = request.duration_s.value_or(0.0);
+  c.duration_s = duration_s.value_or(0.0);
   if (target) {
     c.vec = target->target_m;
     c.joints = target->joints;
     c.has_joints = true;
   }
-  if (!loop_->send(c)) {
+  if (plan) {
+    // Its events name their steps from the first tick on.
+    std::lock_guard plan_lock(plan_mutex_);
+    plan_run_ = PlanRun{};
+    plan_run_.trial_id = id;
+    for (const PlanStep& step : plan->steps) plan_run_.steps.push_back(step.json);
+    plan_run_.settings = compiled.settings;
+  }
+  // The plan's commands go first: the loop keeps them for this trial and starts applying them at
+  // the trial's first tick, by its own sample count (exact to the tick, no timing on this side).
+  bool sent = true;
+  for (LoopCommand& step : compiled.schedule) {
+    step.trial_id = id;
+    if (!(sent = send(step))) break;
+  }
+  if (!sent || !loop_->send(c)) {
     // It never started: no row may stay 'running' for it.
     try {
       std::lock_guard db_lock(db_mutex_);
@@ -870,9 +936,11 @@ ApiResult App::post_trial(const TrialRequest& request) {
     return api_error(503, "loop_busy", "the control loop did not take the command");
   }
   running_trial_ = id;
-  const bool switched = estimator_ != request.estimator;
-  estimator_ = request.estimator;
-  emit(Json{{"type", "event"}, {"event", "trial"}, {"trial_id", id}, {"status", "running"}, {"name", request.name}});
+  const bool switched = estimator_ != estimator;
+  estimator_ = estimator;
+  Json started{{"type", "event"}, {"event", "trial"}, {"trial_id", id}, {"status", "running"}, {"name", request.name}};
+  if (plan) started["plan"] = plan->json;
+  emit(started);
   if (switched)  // a trial may switch the estimator: clients hear of it as of any other switch
     emit(Json{{"type", "event"}, {"event", "estimator"}, {"estimator", control::to_string(estimator_)}, {"rbfnn", rbfnn_set_}});
   return ApiResult{201, Json{{"id", id}}};
@@ -951,6 +1019,16 @@ ApiResult App::get_trial(std::int64_t id) {
     out = trial_json(*trial);
     // Counted once by the writer at the trial's end; rows are counted only until then (a scan).
     out["samples"] = trial->stored_samples ? *trial->stored_samples : db_->sample_count(id);
+    // A plan's steps as the loop applied them: where the dashboard marks them on the trial's plots.
+    Json steps = Json::array();
+    for (const db::EventRecord& e : db_->list_events(id)) {
+      if (e.kind != "plan_step") continue;
+      Json step = Json::parse(e.payload_json, nullptr, false);
+      if (step.is_discarded() || !step.is_object()) continue;
+      step["t_s"] = e.t_s ? Json(*e.t_s) : Json(nullptr);
+      steps.push_back(std::move(step));
+    }
+    if (!steps.empty()) out["plan_steps"] = std::move(steps);
   }
   overlay_unsaved(out);
   return ApiResult{200, out};

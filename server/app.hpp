@@ -21,6 +21,7 @@
 #include "server/api.hpp"
 #include "hardware/hardware_plant.hpp"
 #include "server/control_loop.hpp"
+#include "server/plan.hpp"
 #include "server/plot.hpp"
 
 namespace softarm::server {
@@ -138,12 +139,17 @@ class App final : public Api {
   // The current gains with the request's applied (into out), or the 422 that refuses them;
   // settings_mutex_ held by the caller.
   std::optional<ApiResult> merge_gains_locked(const GainsRequest& request, control::Gains& out);
+  // settings_mutex_, locked, with the settings the running plan's applied steps left in force.
+  std::unique_lock<std::mutex> lock_settings();
+  // 422 with every problem of the plan (its shape, or its check against this server).
+  static ApiResult plan_refused(const std::vector<PlanProblem>& problems);
   Json storage_json() const;
   // 507 / 503 if the database cannot take a trial of this length now; nullopt if it can.
   std::optional<ApiResult> refuse_for_storage(std::optional<double> duration_s) const;
 
   // Lock order: trials_mutex_, then settings_mutex_, then db_mutex_. The leaves
-  // (listeners_mutex_, records_mutex_, storage_mutex_, reasons_mutex_) are taken alone. The event
+  // (listeners_mutex_, records_mutex_, storage_mutex_, reasons_mutex_, plan_mutex_) are taken alone
+  // (plan_mutex_ also last under settings_mutex_). The event
   // thread takes none but the leaves: events never wait for trial bookkeeping or the database.
   AppOptions options_;
   control::Preset preset_;
@@ -167,6 +173,19 @@ class App final : public Api {
   control::Gains gains_;
   control::EstimatorKind estimator_ = control::EstimatorKind::kIntegral;
   std::string rbfnn_set_ = "default";
+
+  // The latest plan trial: its steps as written and what each leaves in force. A leaf, taken
+  // after settings_mutex_: the event thread notes the steps the loop applied, lock_settings()
+  // brings gains_, estimator_, rbfnn_set_ up to date with them.
+  struct PlanRun {
+    std::int64_t trial_id = -1;
+    std::vector<Json> steps;
+    std::vector<PlanSettings> settings;
+    int applied = -1;                    // the last step the loop applied
+    int synced = -1;                     // the last step the settings above include
+  };
+  std::mutex plan_mutex_;
+  PlanRun plan_run_;
 
   std::mutex listeners_mutex_;           // listeners_ only
   std::vector<std::function<void(const Json&)>> listeners_;

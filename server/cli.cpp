@@ -228,6 +228,7 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args) {
          if (v == "integral") o.estimator = control::EstimatorKind::kIntegral;
          else if (v == "rbfnn") o.estimator = control::EstimatorKind::kRbfnn;
          else throw CliError("unknown estimator '" + v + "'; estimators: integral, rbfnn");
+         o.estimator_given = true;
        }},
       {"--rbfnn", "paper|default",
        [&](const std::string& v) {
@@ -295,8 +296,20 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args) {
          else if (v == "jacobian") o.mapping = control::MappingKind::kJacobian;
          else throw CliError("--mapping: unknown mapping '" + v + "'; mappings: decoupled, jacobian");
        }},
+      {"--plan", "FILE", [&](const std::string& v) { o.plan = v; }},
   };
   parse_options("simulate", args, specs, o.help);
+  if (!o.plan.empty() && !o.help) {
+    // The plan names these itself; two sources for one setting would leave the reader guessing.
+    std::vector<std::string> clashing;
+    for (const std::string& arg : args) {
+      const std::string name = arg.substr(0, arg.find('='));
+      if (name == "--preset" || name == "--target" || name == "--duration" || name == "--force") clashing.push_back(name);
+    }
+    if (!clashing.empty())
+      throw CliError("--plan sets the preset, duration, targets and forces itself; drop " + join(clashing) +
+                     " (--estimator, --rbfnn, --gains and --seed apply to a plan's run)");
+  }
   return o;
 }
 
@@ -487,6 +500,12 @@ std::string simulate_usage() {
        "                        coordinate and u, 1200x800 (as GET /api/trials/{id}/plot.png)\n"
        "  --seed N              seed of the tracker noise (presets with noisy sensing)\n"
        "  --mapping M           decoupled (the paper's) | jacobian (default: the preset's)\n"
+       "  --plan FILE           run a trial plan (JSON: preset, duration_s, steps with t_s and\n"
+       "                        target_m, estimator, rbfnn, path, force_n, force_duration_s,\n"
+       "                        gains, force); checked completely first, every problem on\n"
+       "                        stderr (exit 2). Not with --preset, --target, --duration,\n"
+       "                        --force; --estimator replaces the estimator of a step at 0 s,\n"
+       "                        --gains are the gains the plan's \"gains\" merge into\n"
        "  --quiet               no progress on stderr\n"
        "  -h, --help            this text\n"
        "\n"

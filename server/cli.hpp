@@ -39,6 +39,7 @@ struct ForceSpec {
 struct SimulateOptions {
   std::string preset = "paper-sim";
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
+  bool estimator_given = false;                  // --estimator on the line (overrides a plan's at 0 s)
   std::string rbfnn = "default";                 // "paper" or "default"
   std::optional<std::vector<double>> target;     // 1 value (x) or 3 (x, y, z), all finite
   std::map<std::string, double> gains;           // canonical names: kp, km, kv, alpha, ki
@@ -50,6 +51,7 @@ struct SimulateOptions {
   std::optional<unsigned> seed;                  // tracker noise seed
   bool quiet = false;                            // no progress on stderr
   std::optional<control::MappingKind> mapping;
+  std::string plan;                              // trial plan (JSON) to run, empty = none
   bool help = false;                             // -h/--help: print simulate_usage(), exit 0
 };
 

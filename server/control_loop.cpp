@@ -31,6 +31,7 @@ ControlLoop::ControlLoop(const control::Preset& preset, std::unique_ptr<hardware
     throw std::invalid_argument("control loop: time scale must be a positive number");
   regulator_ = std::make_unique<control::Regulator>(preset_);
   regulator_->set_target(control::rest_tip(preset_));
+  plan_ = std::make_unique<LoopCommand[]>(kMaxPlanCommands);
 }
 
 ControlLoop::~ControlLoop() { stop(); }
@@ -134,7 +135,8 @@ void ControlLoop::tick(double period_wall_s) noexcept {
   ++ticks_;
   LoopCommand command;
   while (commands_.pop(command)) {
-    apply(command);
+    if (command.at_tick >= 0) stage(command);
+    else apply(command);
     ++commands_applied_;
   }
   if (const std::uint64_t requests = estop_requests_.load(std::memory_order_acquire); requests != estop_requests_seen_) {
@@ -150,7 +152,8 @@ void ControlLoop::tick(double period_wall_s) noexcept {
   const hardware::Seconds now(t_s_);
   const hardware::Seconds period(period_s);
 
-  if (force_active_ && force_end_s_ > 0.0 && t_s_ >= force_end_s_ && sim_ != nullptr) {
+  apply_due_plan_commands();
+  if (force_active_ && force_end_tick_ > 0 && ticks_ >= force_end_tick_ && sim_ != nullptr) {
     sim_->set_tip_force(control::Vec3::Zero());
     force_active_ = false;
   }
@@ -272,7 +275,9 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
       if (sim_ != nullptr) {
         sim_->set_tip_force(c.vec);
         force_active_ = c.vec.squaredNorm() > 0.0;
-        force_end_s_ = c.duration_s > 0.0 ? t_s_ + c.duration_s : 0.0;
+        // Counted in ticks, not summed plant time: a plan's force ends at the same sample as
+        // in a headless run of the plan.
+        force_end_tick_ = c.duration_s > 0.0 ? ticks_ + std::max<std::int64_t>(1, std::llround(c.duration_s / preset_.control_period_s)) : 0;
       }
       break;
     case Kind::kTrialStart:
@@ -303,6 +308,11 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
       // stopped).
       trial_ticks_ = c.duration_s > 0.0 ? std::max<std::int64_t>(1, std::llround(c.duration_s / preset_.control_period_s)) : 0;
       mode_ = control::Mode::kRunning;
+      // Its plan, if one was staged for it; a plan staged for another trial is dropped.
+      if (plan_trial_ != c.trial_id) plan_size_ = 0;
+      plan_next_ = 0;
+      plan_running_ = plan_size_ > 0;
+      plan_step_applied_ = -1;
       break;
     case Kind::kTrialStop:
       if (trial_id_ >= 0 && (c.trial_id < 0 || c.trial_id == trial_id_))
@@ -311,8 +321,32 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
   }
 }
 
+void ControlLoop::stage(const LoopCommand& c) noexcept {
+  if (plan_running_ && trial_id_ >= 0) return;  // the running trial's plan stays as it is
+  if (plan_running_ || plan_trial_ != c.trial_id) {
+    plan_running_ = false;
+    plan_size_ = 0;
+    plan_trial_ = c.trial_id;
+  }
+  if (plan_size_ < kMaxPlanCommands) plan_[plan_size_++] = c;
+}
+
+void ControlLoop::apply_due_plan_commands() noexcept {
+  if (!plan_running_ || trial_id_ != plan_trial_) return;
+  while (plan_next_ < plan_size_ && plan_[plan_next_].at_tick <= trial_seq_) {
+    const LoopCommand& c = plan_[plan_next_++];
+    apply(c);
+    if (c.plan_step != plan_step_applied_) {
+      plan_step_applied_ = c.plan_step;
+      push_event(LoopEvent{LoopEvent::Kind::kPlanStep, trial_id_, t_s_, c.plan_step});
+    }
+  }
+}
+
 void ControlLoop::end_trial(TrialEnd how) noexcept {
   if (sink_ != nullptr) sink_->trial_ended(trial_id_);
+  plan_running_ = false;
+  plan_size_ = 0;
   push_event(LoopEvent{LoopEvent::Kind::kTrialEnded, trial_id_, t_s_, static_cast<int>(how), trial_wall_s_,
                        metrics_.result(), trial_sim_s_});
   trial_id_ = -1;

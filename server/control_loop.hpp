@@ -34,6 +34,10 @@ class SampleSink {
   virtual void trial_ended(std::int64_t /*trial_id*/) noexcept {}
 };
 
+// A trial plan's commands the loop keeps, at most (preallocated; server/plan.hpp compiles a plan
+// to them: one per action of a step).
+inline constexpr std::size_t kMaxPlanCommands = 1024;
+
 struct LoopCommand {
   enum class Kind : std::uint8_t {
     kTarget, kEstimator, kGains, kEstop, kEstopReset, kForce, kTrialStart, kTrialStop
@@ -49,10 +53,15 @@ struct LoopCommand {
   std::int64_t trial_id = -1;
   bool reset = false;                         // trial start: sim plant back to rest first
   std::uint8_t end = 1;                       // trial stop: the TrialEnd it ends with (kStopped)
+  // A trial plan's command (server/plan.hpp): kept until trial `trial_id` starts, then applied
+  // when the trial has run at_tick samples (before that tick's update). -1: apply now.
+  std::int64_t at_tick = -1;
+  std::int32_t plan_step = -1;                // the plan's step it belongs to
 };
 
 struct LoopEvent {
-  enum class Kind : std::uint8_t { kTrialEnded, kEstop, kEstopReset, kFault, kHold, kHoldEnded };
+  // kPlanStep: a plan's step was applied (code: its index), at the tick of its t_s.
+  enum class Kind : std::uint8_t { kTrialEnded, kEstop, kEstopReset, kFault, kHold, kHoldEnded, kPlanStep };
   Kind kind = Kind::kTrialEnded;
   std::int64_t trial_id = -1;
   double t_s = 0.0;
@@ -138,6 +147,9 @@ class ControlLoop {
   void apply(const LoopCommand& command) noexcept;
   void check_safety() noexcept;  // mode and events from the safety layer's state
   void end_trial(TrialEnd how) noexcept;
+  // A plan's command: staged for its trial (which has not started yet), else dropped.
+  void stage(const LoopCommand& command) noexcept;
+  void apply_due_plan_commands() noexcept;
   void push_event(const LoopEvent& event) noexcept;
 
   control::Preset preset_;
@@ -174,7 +186,14 @@ class ControlLoop {
   double trial_wall_s_ = 0.0;                 // wall-clock time of the trial's ticks
   double trial_sim_s_ = 0.0;                  // plant time of the trial's ticks
   control::MetricsAccumulator metrics_;       // the running trial's
-  double force_end_s_ = 0.0;
+  // The plan of the staged or running trial: commands by tick, kMaxPlanCommands preallocated.
+  std::unique_ptr<LoopCommand[]> plan_;
+  std::size_t plan_size_ = 0;
+  std::size_t plan_next_ = 0;                 // the next one due
+  std::int64_t plan_trial_ = -1;              // the trial the plan belongs to
+  bool plan_running_ = false;                 // its trial has started
+  std::int32_t plan_step_applied_ = -1;       // the last step reported (kPlanStep)
+  std::int64_t force_end_tick_ = 0;           // > 0: the tick the force ends at
   bool force_active_ = false;
   std::int64_t ticks_ = 0;
   std::int64_t overruns_ = 0;

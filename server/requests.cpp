@@ -231,14 +231,22 @@ Parsed<TargetRequest> parse_target_request(const Json& body) {
 }
 
 Parsed<TrialRequest> parse_trial_request(const Json& body) {
-  if (Error e = check_fields(body, {"name", "estimator", "target_m", "duration_s", "reset"})) return *e;
+  if (Error e = check_fields(body, {"name", "estimator", "target_m", "duration_s", "reset", "plan"})) return *e;
   TrialRequest request;
   const Json* name = field(body, "name");
   if (!name) return missing("name");
   if (Error e = read_name(*name, "name", request.name)) return *e;
+  if (const Json* plan = field(body, "plan")) {
+    if (!plan->is_object()) return bad_request("\"plan\" must be an object (preset, duration_s, steps)");
+    for (const char* clash : {"target_m", "duration_s"})
+      if (field(body, clash)) return bad_request(quote_name(clash) + " comes from the plan: give it in the plan's steps or duration_s");
+    request.plan = *plan;
+  }
   const Json* estimator = field(body, "estimator");
-  if (!estimator) return missing("estimator");
-  if (Error e = read_estimator(*estimator, "estimator", request.estimator)) return *e;
+  if (!estimator && !request.plan) return missing("estimator");
+  request.estimator_given = estimator != nullptr;
+  if (estimator)
+    if (Error e = read_estimator(*estimator, "estimator", request.estimator)) return *e;
   if (const Json* target = field(body, "target_m")) {
     control::Vec3 target_m = control::Vec3::Zero();
     if (Error e = read_vec3(*target, "target_m", target_m)) return *e;

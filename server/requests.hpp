@@ -60,7 +60,10 @@ Parsed<EstimatorRequest> parse_estimator_request(const Json& body);
 // POST /api/target: {"target_m":[x,y,z]}.
 Parsed<TargetRequest> parse_target_request(const Json& body);
 // POST /api/trials: {"name": 1..200 characters without control characters, "estimator",
-// "target_m"?, "duration_s"? in (0, 86400], "reset"?: bool}.
+// "target_m"?, "duration_s"? in (0, 86400], "reset"?: bool}, or with a plan {"name", "plan":
+// {...}, "estimator"? (replaces the estimator of the plan's step at 0 s), "reset"?}: the plan sets
+// the duration and the targets (400 with target_m or duration_s); the plan's own problems are
+// the Api's to check (one 422 listing them all).
 Parsed<TrialRequest> parse_trial_request(const Json& body);
 // POST /api/disturbance: {"force_n":[fx,fy,fz] with |F| <= 1 N, "duration_s" in (0, 60]}.
 Parsed<DisturbanceRequest> parse_disturbance_request(const Json& body);

@@ -1,6 +1,7 @@
 #include "server/simulation.hpp"
 
 #include <chrono>
+#include <filesystem>
 #include <cmath>
 #include <fstream>
 #include <iostream>
@@ -12,7 +13,9 @@
 #include "db/sample_columns.hpp"
 #include "server/cli.hpp"
 #include "server/json_out.hpp"
+#include "server/plan.hpp"
 #include "server/plot.hpp"
+#include "server/requests.hpp"
 
 namespace softarm::server {
 namespace {
@@ -70,6 +73,41 @@ SimulatedRun::SimulatedRun(const RunSpec& spec)
   regulator_->set_estimator(spec.estimator);
   regulator_->set_target(target_m_, spec.target_m ? &target.joints : nullptr);
   metrics_.start(0.0, measurement_.tip[spec.preset.fmas - 1].position_m, target_m_);
+  applied_.reserve(spec.plan.size());
+}
+
+// As ControlLoop applies a plan's commands (the same tick, before the update).
+void SimulatedRun::apply_plan(double t_s) noexcept {
+  const std::vector<LoopCommand>& plan = spec_.plan;
+  while (plan_next_ < plan.size() && plan[plan_next_].at_tick <= seq_) {
+    const LoopCommand& c = plan[plan_next_++];
+    switch (c.kind) {
+      case LoopCommand::Kind::kTarget:
+        target_m_ = c.vec;
+        regulator_->set_target(c.vec, c.has_joints ? &c.joints : nullptr);
+        break;
+      case LoopCommand::Kind::kEstimator:
+        if (c.rbfnn_set >= 0) regulator_->select_rbfnn_set(c.rbfnn_set == 1);
+        regulator_->set_estimator(c.estimator);
+        break;
+      case LoopCommand::Kind::kGains:
+        regulator_->set_gains(c.gains);
+        break;
+      case LoopCommand::Kind::kForce:
+        plant_->set_tip_force(c.vec);
+        // The end in samples, as the loop counts it.
+        plan_force_end_seq_ = c.duration_s > 0.0 ? seq_ + std::max<std::int64_t>(1, std::llround(c.duration_s / period_s_))
+                                                 : std::numeric_limits<std::int64_t>::max();
+        break;
+      default:
+        break;  // a plan makes no other commands
+    }
+    if (applied_.empty() || applied_.back().step != c.plan_step) applied_.push_back(AppliedStep{c.plan_step, t_s});
+  }
+  if (plan_force_end_seq_ >= 0 && seq_ >= plan_force_end_seq_) {
+    plant_->set_tip_force(Vec3::Zero());
+    plan_force_end_seq_ = -1;
+  }
 }
 
 void SimulatedRun::set_target(const Vec3& target_m) {
@@ -82,6 +120,7 @@ void SimulatedRun::step(control::Sample& out) noexcept {
   const double t_s = static_cast<double>(seq_) * period_s_;
   const hardware::Seconds now(t_s);
   const hardware::Seconds period(period_s_);
+  if (!spec_.plan.empty()) apply_plan(t_s);
   if (spec_.force) {
     const bool on = t_s >= spec_.force->t0_s && t_s < spec_.force->t0_s + spec_.force->duration_s;
     if (on != force_on_) {
@@ -112,9 +151,37 @@ void SimulatedRun::step(control::Sample& out) noexcept {
   ++seq_;
 }
 
+namespace {
+
+// --plan FILE, read and its shape checked; problems are kept for the complete check.
+ParsedPlan read_plan(const std::string& file) {
+  std::ifstream in(file, std::ios::binary);
+  if (!in) throw CliError("cannot read plan '" + file + "'");
+  std::ostringstream text;
+  text << in.rdbuf();
+  const Parsed<Json> json = parse_json(text.str());
+  if (!json) throw CliError("plan " + file + ": not valid JSON: " + json.error().body["error"]["message"].get<std::string>());
+  ParsedPlan parsed = parse_plan(json.value());
+  // Without a known preset there is nothing to check the steps against.
+  if (!parsed.problems.empty() && !control::find_preset(parsed.plan.preset))
+    throw CliError("plan " + file + ": " + std::to_string(parsed.problems.size()) + " problem(s):\n" +
+                   plan_problems_text(parsed.problems));
+  return parsed;
+}
+
+}  // namespace
+
 int run_simulate(const SimulateOptions& options) {
-  std::optional<control::Preset> preset = control::find_preset(options.preset);
-  if (!preset) throw CliError("unknown preset '" + options.preset + "'");
+  std::optional<Plan> plan;
+  std::vector<PlanProblem> plan_problems;
+  if (!options.plan.empty()) {
+    ParsedPlan parsed = read_plan(options.plan);
+    plan = std::move(parsed.plan);
+    plan_problems = std::move(parsed.problems);
+  }
+  const std::string preset_name = plan ? plan->preset : options.preset;
+  std::optional<control::Preset> preset = control::find_preset(preset_name);
+  if (!preset) throw CliError("unknown preset '" + preset_name + "'");
   if (options.seed) preset->plant.tracker.seed = *options.seed;
   preset->gains = apply_gains(preset->gains, options.gains);
 
@@ -124,6 +191,18 @@ int run_simulate(const SimulateOptions& options) {
   spec.rbfnn = options.rbfnn == "paper" ? preset->rbfnn_paper : preset->rbfnn_default;
   spec.mapping = options.mapping;
   spec.duration_s = options.duration_s > 0.0 ? options.duration_s : kDefaultSimulateDuration_s;
+  if (plan) {
+    spec.estimator = apply_estimator_override(
+        *plan, options.estimator_given ? std::optional<control::EstimatorKind>(options.estimator) : std::nullopt,
+        control::EstimatorKind::kIntegral);
+    CompiledPlan compiled = compile_plan(*plan, PlanContext{&*preset, preset->gains, spec.estimator, true});
+    plan_problems = merge_problems(std::move(plan_problems), compiled.problems);
+    if (!plan_problems.empty())
+      throw CliError("plan " + options.plan + ": " + std::to_string(plan_problems.size()) + " problem(s):\n" +
+                     plan_problems_text(plan_problems));
+    spec.plan = std::move(compiled.schedule);
+    spec.duration_s = plan->duration_s;
+  }
   if (options.force) {
     ForceEvent force;
     force.t0_s = options.force->t0_s;
@@ -144,7 +223,14 @@ int run_simulate(const SimulateOptions& options) {
   }
   std::optional<PlotFile> plot;
   if (!options.plot.empty()) {
-    plot.emplace(options.plot, simulate_trial_info(options, *preset), 0.0, spec.duration_s);
+    TrialInfo info = simulate_trial_info(options, *preset);
+    if (plan) {
+      info.estimator = control::to_string(spec.estimator);
+      // The steps as vertical lines, as the server's figure of a plan's trial shows them.
+      for (std::size_t i = 0; i < plan->steps.size(); ++i)
+        info.events.push_back({plan->steps[i].t_s, "step " + std::to_string(i)});
+    }
+    plot.emplace(options.plot, std::move(info), 0.0, spec.duration_s);
     if (!plot->is_open()) throw CliError("cannot write '" + options.plot + "'");
   }
 
@@ -159,17 +245,19 @@ int run_simulate(const SimulateOptions& options) {
     db_options.recover_running = false;
     database.emplace(options.db, db_options);
     db::TrialInfo info;
-    info.name = "simulate " + preset->name + " " + control::to_string(options.estimator);
+    info.name = "simulate " + preset->name + " " + control::to_string(spec.estimator);
+    if (plan) info.name = "plan " + std::filesystem::path(options.plan).stem().string() + " " + control::to_string(spec.estimator);
     info.preset = preset->name;
-    info.estimator = options.estimator;
+    info.estimator = spec.estimator;
     info.fmas = preset->fmas;
     info.true_tip = true;
     Json config{{"gains", gains_to_json(preset->gains)},
-                {"estimator", control::to_string(options.estimator)},
+                {"estimator", control::to_string(spec.estimator)},
                 {"rbfnn", options.rbfnn},
                 {"duration_s", spec.duration_s},
                 {"source", "softarm simulate"}};
     if (spec.target_m) config["target_m"] = Json::array({spec.target_m->x(), spec.target_m->y(), spec.target_m->z()});
+    if (plan) config["plan"] = plan->json;
     info.config_json = config.dump();
     trial_id = database->create_trial(info);
     batch.reserve(10000);
@@ -210,6 +298,11 @@ int run_simulate(const SimulateOptions& options) {
   const std::string metrics = metrics_json(run.metrics(), 0, sim_s, wall_s);
   if (database) {
     if (!batch.empty()) database->insert_samples(trial_id, batch);
+    // Each step applied, as the server logs it.
+    for (const AppliedStep& applied : run.applied_steps())
+      database->add_event(trial_id, "plan_step",
+                          Json{{"index", applied.step}, {"step", plan->steps[static_cast<std::size_t>(applied.step)].json}}.dump(),
+                          applied.t_s);
     database->finish_trial(trial_id, db::TrialStatus::kCompleted, metrics, 0);
     if (!options.quiet) std::cerr << "simulate: stored as trial " << trial_id << " in " << options.db << "\n";
   }

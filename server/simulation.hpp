@@ -14,6 +14,7 @@
 #include "control/types.hpp"
 #include "control/workspace.hpp"
 #include "hardware/sim_plant.hpp"
+#include "server/control_loop.hpp"
 
 namespace softarm::server {
 
@@ -33,6 +34,14 @@ struct RunSpec {
   std::optional<control::Vec3> target_m;       // default: the rest pose
   double duration_s = 10.0;
   std::optional<ForceEvent> force;
+  // A trial plan's schedule (compile_plan): applied at its ticks as the server's loop does.
+  std::vector<LoopCommand> plan;
+};
+
+// A plan's step as a run applied it.
+struct AppliedStep {
+  int step = 0;
+  double t_s = 0.0;
 };
 
 // Thrown for a target the preset cannot reach; names the nearest reachable point.
@@ -61,8 +70,11 @@ class SimulatedRun {
   hardware::SimPlant& plant() noexcept { return *plant_; }
   const control::Vec3& target() const noexcept { return target_m_; }
   double period_s() const noexcept { return period_s_; }
+  const std::vector<AppliedStep>& applied_steps() const noexcept { return applied_; }
 
  private:
+  void apply_plan(double t_s) noexcept;
+
   RunSpec spec_;
   std::unique_ptr<hardware::SimPlant> plant_;
   std::unique_ptr<control::Regulator> regulator_;
@@ -74,6 +86,9 @@ class SimulatedRun {
   std::int64_t ticks_ = 0;
   std::int64_t seq_ = 0;
   bool force_on_ = false;
+  std::size_t plan_next_ = 0;
+  std::int64_t plan_force_end_seq_ = -1;  // >= 0: a plan's force acts until this sample
+  std::vector<AppliedStep> applied_;  // reserved for every step: step() never allocates
 };
 
 struct CheckedTarget {
