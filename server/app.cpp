@@ -373,6 +373,9 @@ void App::event_thread() {
               if (plan_run_.trial_id == e.trial_id && e.code >= 0 && static_cast<std::size_t>(e.code) < plan_run_.steps.size()) {
                 step = plan_run_.steps[static_cast<std::size_t>(e.code)];
                 plan_run_.applied = std::max(plan_run_.applied, e.code);
+                // The state shows the path the loop now follows.
+                if (const auto& path = plan_run_.settings[static_cast<std::size_t>(e.code)].path)
+                  active_path_.store(std::make_shared<const ActivePath>(ActivePath{path.get(), path_json(*path)}));
               }
             }
             payload = Json{{"index", e.code}, {"step", std::move(step)}};
@@ -687,7 +690,18 @@ Json App::state_json(const LoopState& state, const control::Preset& preset) {
 }
 
 Json App::state() {
-  Json out = state_json(loop_->state(), preset_);
+  const LoopState loop = loop_->state();
+  Json out = state_json(loop, preset_);
+  // "path": what the target follows, with its time ("t_s"), or null.
+  out["path"] = nullptr;
+  if (loop.path != nullptr) {
+    const std::shared_ptr<const ActivePath> active = active_path_.load();
+    if (active && active->path == loop.path) {
+      Json path = active->json;
+      path["t_s"] = loop.path_t_s;
+      out["path"] = std::move(path);
+    }
+  }
   out["storage"] = storage_json();
   return out;
 }
@@ -818,7 +832,42 @@ ApiResult App::put_estimator(const EstimatorRequest& request) {
   return ApiResult{200, std::move(body)};
 }
 
+std::optional<ApiResult> App::build_path(const PathRequest& request, const control::Vec3& default_center_m,
+                                         std::shared_ptr<const control::Path>& out) const {
+  try {
+    out = std::make_shared<const control::Path>(checked_path(preset_, make_path(request, default_center_m)));
+  } catch (const UnreachablePath& e) {
+    return api_error(422, "unreachable", e.what(),
+                     Json{{"t_s", e.t_s}, {"position_m", vec_json(e.position_m)}, {"nearest_m", vec_json(e.nearest_m)}});
+  } catch (const std::invalid_argument& e) {
+    return api_error(422, "invalid_value", std::string("path: ") + e.what(), Json{{"field", "path"}});
+  }
+  return std::nullopt;
+}
+
+bool App::send_target(LoopCommand command, std::shared_ptr<const control::Path> path) {
+  std::lock_guard lock(paths_mutex_);
+  command.kind = LoopCommand::Kind::kTarget;
+  command.path = path.get();
+  if (path) {
+    paths_.push_back(path);
+    active_path_.store(std::make_shared<const ActivePath>(ActivePath{path.get(), path_json(*path)}));
+  }
+  if (paths_.empty()) return send(command);
+  // The loop follows at most this command's path once it has applied it.
+  if (!loop_->send_and_wait(command, 1s)) return false;
+  std::erase_if(paths_, [&](const auto& p) { return p != path; });
+  return true;
+}
+
 ApiResult App::post_target(const TargetRequest& request) {
+  if (request.path) {
+    std::shared_ptr<const control::Path> path;
+    if (std::optional<ApiResult> refused = build_path(*request.path, loop_->state().sample.target_m, path))
+      return *refused;
+    if (!send_target(LoopCommand{}, path)) return api_error(503, "loop_busy", "the control loop did not take the command");
+    return ApiResult{200, Json{{"path", path_json(*path)}, {"target_m", vec_json(path->at(0.0))}}};
+  }
   CheckedTarget target;
   try {
     target = checked_target(preset_, {request.target_m.x(), request.target_m.y(), request.target_m.z()});
@@ -828,12 +877,18 @@ ApiResult App::post_target(const TargetRequest& request) {
     return api_error(422, "invalid_value", e.what());
   }
   LoopCommand c;
-  c.kind = LoopCommand::Kind::kTarget;
   c.vec = target.target_m;
   c.joints = target.joints;
   c.has_joints = true;
-  if (!send(c)) return api_error(503, "loop_busy", "the control loop did not take the command");
-  return ApiResult{200, Json{{"target_m", vec_json(target.target_m)}}};
+  if (!send_target(c, nullptr)) return api_error(503, "loop_busy", "the control loop did not take the command");
+  Json body{{"target_m", vec_json(target.target_m)}};
+  if (target.adjusted) {
+    // Within the tolerance of the workspace: regulated to the nearest reachable point.
+    body["adjusted"] = true;
+    body["requested_m"] = vec_json(target.requested_m);
+    body["adjusted_m"] = target.adjusted_m;
+  }
+  return ApiResult{200, std::move(body)};
 }
 
 ApiResult App::post_trial(const TrialRequest& request) {
@@ -856,6 +911,17 @@ ApiResult App::post_trial(const TrialRequest& request) {
     shape_problems = std::move(parsed.problems);
   }
   const std::optional<double> duration_s = plan ? std::optional<double>(plan->duration_s) : request.duration_s;
+  std::shared_ptr<const control::Path> path;
+  if (request.path) {
+    if (target && request.path->kind == control::PathKind::kWaypoints)
+      return api_error(400, "bad_request", "a waypoints path gives its own points: leave out \"target_m\"");
+    // Centred on target_m, else on the rest pose if the trial starts from rest, else on the
+    // current target.
+    const control::Vec3 center = target                      ? target->target_m
+                                 : request.reset && options_.plant == "sim" ? control::rest_tip(preset_)
+                                                                            : loop_->state().sample.target_m;
+    if (std::optional<ApiResult> refused = build_path(*request.path, center, path)) return *refused;
+  }
   const LoopState now = loop_->state();
   if (now.sample.mode == control::Mode::kEstop || now.sample.mode == control::Mode::kFault)
     return api_error(409, "estop", "the robot is stopped (e-stop or fault); reset it first");
@@ -882,6 +948,8 @@ ApiResult App::post_trial(const TrialRequest& request) {
               {"reset", request.reset},
               {"time_scale", options_.time_scale}};
   if (target) config["target_m"] = vec_json(target->target_m);
+  if (target && target->adjusted) config["requested_m"] = vec_json(target->requested_m);
+  if (path) config["path"] = path_json(*path);
   if (duration_s) config["duration_s"] = *duration_s;
   if (plan) config["plan"] = plan->json;
   db::TrialInfo info;
@@ -905,18 +973,28 @@ ApiResult App::post_trial(const TrialRequest& request) {
   c.estimator = estimator;
   c.reset = request.reset;
   c.duration_s = duration_s.value_or(0.0);
-  if (target) {
+  if (target && !path) {
     c.vec = target->target_m;
     c.joints = target->joints;
     c.has_joints = true;
   }
+  std::unique_lock paths_lock(paths_mutex_);
+  if (path) {
+    c.path = path.get();
+    paths_.push_back(path);  // until a later kTarget command replaces it
+    active_path_.store(std::make_shared<const ActivePath>(ActivePath{path.get(), path_json(*path)}));
+  }
   if (plan) {
-    // Its events name their steps from the first tick on.
+    // Its events name their steps from the first tick on. The plan's paths live as long as the
+    // plan's record (a target the API sets meanwhile must not free them); the last plan's go to
+    // paths_, where they stay until the loop has applied a later target.
     std::lock_guard plan_lock(plan_mutex_);
+    paths_.insert(paths_.end(), plan_run_.paths.begin(), plan_run_.paths.end());
     plan_run_ = PlanRun{};
     plan_run_.trial_id = id;
     for (const PlanStep& step : plan->steps) plan_run_.steps.push_back(step.json);
     plan_run_.settings = compiled.settings;
+    plan_run_.paths = compiled.paths;
   }
   // The plan's commands go first: the loop keeps them for this trial and starts applying them at
   // the trial's first tick, by its own sample count (exact to the tick, no timing on this side).
@@ -925,7 +1003,9 @@ ApiResult App::post_trial(const TrialRequest& request) {
     step.trial_id = id;
     if (!(sent = send(step))) break;
   }
-  if (!sent || !loop_->send(c)) {
+  sent = sent && loop_->send(c);
+  paths_lock.unlock();
+  if (!sent) {
     // It never started: no row may stay 'running' for it.
     try {
       std::lock_guard db_lock(db_mutex_);

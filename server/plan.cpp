@@ -42,13 +42,6 @@ std::string message_of(const ApiResult& error) {
 
 std::string format_number(double value) { return Json(value).dump(); }
 
-std::string format_point(const control::Vec3& p) {
-  std::ostringstream s;
-  s.precision(6);
-  s << "(" << p.x() << ", " << p.y() << ", " << p.z() << ") m";
-  return s.str();
-}
-
 class Problems {
  public:
   explicit Problems(std::vector<PlanProblem>& out) : out_(out) {}
@@ -107,7 +100,14 @@ bool parse_step(const Json& json, int index, PlanStep& step, Problems& problems)
   }
   if (present("path")) {
     acts = true;
-    problems.add(index, "path", "paths are not supported by this build");
+    Parsed<PathRequest> path = parse_path(json["path"], "path");
+    if (!path) {
+      problems.add(index, "path", message_of(path.error()));
+    } else {
+      step.path = std::move(path.value());
+      if (present("target_m") && step.path->kind == control::PathKind::kWaypoints)
+        problems.add(index, "path", "a waypoints path gives its own points: leave out target_m in its step");
+    }
   }
   if (present("force_n")) {
     acts = true;
@@ -241,6 +241,7 @@ CompiledPlan compile_plan(const Plan& plan, const PlanContext& context) {
   out.settings.resize(plan.steps.size());
   control::Gains gains = context.gains;
   control::EstimatorKind estimator = context.estimator;
+  control::Vec3 target = control::rest_tip(preset);  // the plan's latest point target
   for (std::size_t i = 0; i < plan.steps.size(); ++i) {
     const PlanStep& step = plan.steps[i];
     const int index = static_cast<int>(i);
@@ -277,19 +278,33 @@ CompiledPlan compile_plan(const Plan& plan, const PlanContext& context) {
     }
     if (step.target_m) {
       try {
-        const CheckedTarget target = checked_target(preset, {step.target_m->x(), step.target_m->y(), step.target_m->z()});
+        const CheckedTarget checked = checked_target(preset, {step.target_m->x(), step.target_m->y(), step.target_m->z()});
+        target = checked.target_m;
+        // With a path in the same step the target is its centre, not a command of its own.
+        if (!step.path) {
+          LoopCommand c = base;
+          c.kind = LoopCommand::Kind::kTarget;
+          c.vec = checked.target_m;
+          c.joints = checked.joints;
+          c.has_joints = true;
+          out.schedule.push_back(c);
+        }
+      } catch (const std::exception& e) {  // UnreachableTarget (names the nearest point), invalid_argument
+        problems.add(index, "target_m", e.what());
+      }
+    }
+    if (step.path) {
+      try {
+        auto path = std::make_shared<const control::Path>(checked_path(preset, make_path(*step.path, target)));
         LoopCommand c = base;
         c.kind = LoopCommand::Kind::kTarget;
-        c.vec = target.target_m;
-        c.joints = target.joints;
-        c.has_joints = true;
+        c.path = path.get();
+        c.vec = path->at(0.0);
         out.schedule.push_back(c);
-      } catch (const UnreachableTarget& e) {
-        problems.add(index, "target_m", "target " + format_point(*step.target_m) +
-                                            " is outside the reachable workspace of " + preset.name +
-                                            "; nearest reachable point " + format_point(e.nearest_m));
-      } catch (const std::invalid_argument& e) {
-        problems.add(index, "target_m", e.what());
+        out.settings[i].path = path;
+        out.paths.push_back(std::move(path));
+      } catch (const std::exception& e) {  // UnreachablePath (time, point, nearest), invalid_argument
+        problems.add(index, "path", e.what());
       }
     }
     if (step.force_n) {

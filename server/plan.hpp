@@ -8,11 +8,13 @@
 #include <cstddef>
 #include <cstdint>
 #include <map>
+#include <memory>
 #include <optional>
 #include <string>
 #include <vector>
 
 #include "control/params.hpp"
+#include "control/path.hpp"
 #include "control/types.hpp"
 #include "server/api.hpp"
 #include "server/control_loop.hpp"
@@ -35,6 +37,7 @@ struct PlanStep {
   std::optional<control::Vec3> target_m;
   std::optional<control::EstimatorKind> estimator;
   std::optional<std::string> rbfnn;                 // "paper" | "default": a fresh network of that set
+  std::optional<PathRequest> path;                  // a moving target from this step (path time 0)
   std::optional<control::Vec3> force_n;             // on the tip (simulated plant only)
   std::optional<double> force_duration_s;           // unset: to the plan's end
   std::map<std::string, double> gains;              // kp, km, kv, alpha, ki: merged into the gains in force
@@ -64,6 +67,7 @@ struct PlanSettings {
   std::optional<control::Gains> gains;              // the merged set sent to the loop
   std::optional<control::EstimatorKind> estimator;
   std::optional<std::string> rbfnn;
+  std::shared_ptr<const control::Path> path;        // the path it starts, if any
 };
 
 struct CompiledPlan {
@@ -72,6 +76,9 @@ struct CompiledPlan {
   // plan_step set; ticks never decrease.
   std::vector<LoopCommand> schedule;
   std::vector<PlanSettings> settings;               // per step
+  // The plan's paths, checked and completed: the schedule's commands point into them, so they
+  // must outlive every run of it (and, on the server, the loop's following of the last one).
+  std::vector<std::shared_ptr<const control::Path>> paths;
   std::int64_t ticks = 0;                           // the trial's length in control periods
 };
 
@@ -83,7 +90,9 @@ struct PlanContext {
 };
 
 // The complete check against the plan's context: the preset named is the context's, every
-// target reachable (the workspace check of checked_target), every merged gain set stable
+// target reachable (the workspace check of checked_target), every path too (checked_path: a
+// sine's or circle's centre defaults to the plan's latest target_m, its own step's included, else
+// the rest pose), every merged gain set stable
 // (control::stability_report, as PUT /api/gains checks it) unless its step says "force": true,
 // force steps only on the simulated plant. Then the schedule.
 CompiledPlan compile_plan(const Plan& plan, const PlanContext& context);

@@ -16,6 +16,7 @@
 #include "server/plan.hpp"
 #include "server/plot.hpp"
 #include "server/requests.hpp"
+#include "server/api.hpp"
 
 namespace softarm::server {
 namespace {
@@ -40,18 +41,62 @@ CheckedTarget checked_target(const control::Preset& preset, const std::vector<do
   if (target.size() == 1) wanted.x() = target[0];
   else wanted = Vec3(target[0], target[1], target[2]);
   const control::Reach reach = control::reach(preset, wanted);
-  if (!reach.reachable) {
+  if (!reach.reachable && !(reach.distance_m <= control::kTargetTolerance_m)) {
     throw UnreachableTarget("target " + format_point(wanted) + " is outside the reachable workspace of " +
                                 preset.name + "; nearest reachable point " + format_point(reach.nearest_m),
                             reach.nearest_m);
   }
-  // Unregulated coordinates follow the model (e.g. y for fma-1).
+  // Unregulated coordinates follow the model (e.g. y for fma-1); a target just outside (within
+  // the tolerance) is regulated to the nearest reachable point instead.
   CheckedTarget checked{reach.nearest_m, reach.joints};
+  checked.requested_m = wanted;
+  checked.adjusted = !reach.reachable;
+  checked.adjusted_m = checked.adjusted ? reach.distance_m : 0.0;
+  if (checked.adjusted) return checked;
   for (int c = 0; c < preset.channel_count; ++c) {
     const int k = preset.channels[c].coordinate;
     checked.target_m[k] = wanted[k];
   }
   return checked;
+}
+
+control::Path checked_path(const control::Preset& preset, const control::Path& path) {
+  const std::array<bool, 3> regulated = control::regulated_axes(preset);
+  const auto model_value = [&](const Vec3& p) {
+    const Vec3 nearest = control::reach(preset, p).nearest_m;
+    Vec3 out = p;
+    for (int k = 0; k < 3; ++k)
+      if (!regulated[k]) out[k] = nearest[k];
+    return out;
+  };
+  static constexpr const char* kAxis[] = {"x", "y", "z"};
+  std::string regulated_names;
+  for (int k = 0; k < 3; ++k)
+    if (regulated[k]) regulated_names += (regulated_names.empty() ? "" : ", ") + std::string(kAxis[k]);
+  control::Path out = path;
+  if (path.kind() == control::PathKind::kWaypoints) {
+    std::vector<control::Waypoint> points = path.points();
+    for (control::Waypoint& w : points) w.position_m = model_value(w.position_m);
+    out = control::Path::waypoints(std::move(points), path.interpolation());
+  } else {
+    const std::array<bool, 3> moving = path.moving_axes();
+    for (int k = 0; k < 3; ++k) {
+      if (moving[k] && !regulated[k])
+        throw std::invalid_argument(std::string("the path moves ") + kAxis[k] + ", which " + preset.name +
+                                    " does not regulate (regulated: " + regulated_names + ")");
+    }
+    out = path.with_center(model_value(path.center_m()));
+  }
+  const control::PathReach reach = control::reach_path(preset, out);
+  if (!reach.reachable) {
+    std::ostringstream t;
+    t << reach.t_s;
+    throw UnreachablePath("the path leaves the reachable workspace of " + preset.name + " at t = " + t.str() +
+                              " s: " + format_point(reach.position_m) + "; nearest reachable point " +
+                              format_point(reach.nearest_m),
+                          reach.t_s, reach.position_m, reach.nearest_m);
+  }
+  return out;
 }
 
 SimulatedRun::SimulatedRun(const RunSpec& spec)
@@ -66,14 +111,23 @@ SimulatedRun::SimulatedRun(const RunSpec& spec)
       spec.preset, spec.target_m ? std::vector<double>{spec.target_m->x(), spec.target_m->y(), spec.target_m->z()}
                                  : std::vector<double>{0.0});
   target_m_ = spec.target_m ? target.target_m : control::rest_tip(spec.preset);
+  if (spec.target_m && target.adjusted) adjusted_ = CheckedTargetNote{target.requested_m, target.target_m, target.adjusted_m};
+  if (spec.path) {
+    path_ = checked_path(spec.preset, *spec.path);
+    target_m_ = path_->at(0.0);
+    tracking_ = std::make_unique<control::TrackingAccumulator>();
+    tracking_->start(control::regulated_axes(spec.preset), path_->moving_axes(), period_s_, path_->tracking_start_s(),
+                     path_->period_s());
+  }
   ticks_ = static_cast<std::int64_t>(std::llround(spec.duration_s / period_s_));
   plant_->activate();
   plant_->read(hardware::Seconds(0.0), hardware::Seconds(period_s_), measurement_);
   regulator_->reset(measurement_);
   regulator_->set_estimator(spec.estimator);
-  regulator_->set_target(target_m_, spec.target_m ? &target.joints : nullptr);
+  regulator_->set_target(target_m_, spec.target_m && !path_ ? &target.joints : nullptr);
   metrics_.start(0.0, measurement_.tip[spec.preset.fmas - 1].position_m, target_m_);
   applied_.reserve(spec.plan.size());
+  if (!tracking_ && !spec.plan_paths.empty()) tracking_ = std::make_unique<control::TrackingAccumulator>();
 }
 
 // As ControlLoop applies a plan's commands (the same tick, before the update).
@@ -83,6 +137,16 @@ void SimulatedRun::apply_plan(double t_s) noexcept {
     const LoopCommand& c = plan[plan_next_++];
     switch (c.kind) {
       case LoopCommand::Kind::kTarget:
+        // As the loop: a path from its time 0 (tracking from its own start), or a point.
+        plan_path_ = c.path;
+        plan_path_t_s_ = 0.0;
+        if (tracking_) tracking_->stop();
+        if (c.path != nullptr) {
+          tracking_->start(control::regulated_axes(spec_.preset), c.path->moving_axes(), period_s_,
+                           c.path->tracking_start_s(), c.path->period_s());
+          plan_tracking_t_s_ = 0.0;
+          break;
+        }
         target_m_ = c.vec;
         regulator_->set_target(c.vec, c.has_joints ? &c.joints : nullptr);
         break;
@@ -113,7 +177,16 @@ void SimulatedRun::apply_plan(double t_s) noexcept {
 void SimulatedRun::set_target(const Vec3& target_m) {
   const CheckedTarget target = checked_target(spec_.preset, {target_m.x(), target_m.y(), target_m.z()});
   target_m_ = target.target_m;
+  if (target.adjusted) adjusted_ = CheckedTargetNote{target.requested_m, target.target_m, target.adjusted_m};
+  path_.reset();  // a point target ends the path
+  if (tracking_) tracking_->stop();
   regulator_->set_target(target_m_, &target.joints);
+}
+
+control::RunMetrics SimulatedRun::metrics() const {
+  control::RunMetrics out = metrics_.result();
+  if (tracking_) out.tracking = tracking_->result();
+  return out;
 }
 
 void SimulatedRun::step(control::Sample& out) noexcept {
@@ -127,6 +200,16 @@ void SimulatedRun::step(control::Sample& out) noexcept {
       plant_->set_tip_force(on ? spec_.force->force_n : Vec3::Zero());
       force_on_ = on;
     }
+  }
+  if (path_) {
+    // Moving target: the model's joints are not recomputed per tick (not real-time), so the
+    // Jacobian mapping gets no feed-forward from them.
+    target_m_ = path_->at(t_s);
+    regulator_->set_target(target_m_);
+  }
+  if (plan_path_ != nullptr) {
+    target_m_ = plan_path_->at(plan_path_t_s_);
+    regulator_->set_target(target_m_);
   }
   plant_->read(now, period, measurement_);
   measurement_.period_s = period_s_;
@@ -148,6 +231,14 @@ void SimulatedRun::step(control::Sample& out) noexcept {
   double effort = 0.0;
   for (int j = 0; j < fmas; ++j) effort += command_.fma[j].u * command_.fma[j].u;
   metrics_.add(t_s, period_s_, out.tip_m, target_m_, effort);
+  if (path_) tracking_->add(t_s, out.tip_m, target_m_);
+  if (plan_path_ != nullptr) {
+    if (tracking_->running()) {
+      tracking_->add(plan_tracking_t_s_, out.tip_m, target_m_);
+      plan_tracking_t_s_ += period_s_;
+    }
+    plan_path_t_s_ += period_s_;
+  }
   ++seq_;
 }
 
@@ -201,6 +292,7 @@ int run_simulate(const SimulateOptions& options) {
       throw CliError("plan " + options.plan + ": " + std::to_string(plan_problems.size()) + " problem(s):\n" +
                      plan_problems_text(plan_problems));
     spec.plan = std::move(compiled.schedule);
+    spec.plan_paths = std::move(compiled.paths);
     spec.duration_s = plan->duration_s;
   }
   if (options.force) {
@@ -210,7 +302,37 @@ int run_simulate(const SimulateOptions& options) {
     if (options.force->duration_s) force.duration_s = *options.force->duration_s;
     spec.force = force;
   }
-  if (options.target) spec.target_m = checked_target(*preset, *options.target).target_m;
+  if (options.target) {
+    const CheckedTarget target = checked_target(*preset, *options.target);
+    spec.target_m = target.target_m;
+    if (target.adjusted)
+      std::cerr << "simulate: note: target " << format_point(target.requested_m) << " is "
+                << target.adjusted_m * 1e3 << " mm outside the reachable workspace (within the "
+                << control::kTargetTolerance_m * 1e3 << " mm tolerance); regulating to the nearest reachable point "
+                << format_point(target.target_m) << "\n";
+  }
+  if (options.path) {
+    const PathSpec& p = *options.path;
+    const Vec3 center = spec.target_m.value_or(control::rest_tip(*preset));
+    try {
+      switch (p.kind) {
+        case control::PathKind::kSine:
+          spec.path = control::Path::sine(p.axis, p.amplitude_m, p.period_s, 0.0, center);
+          break;
+        case control::PathKind::kCircle:
+          spec.path = control::Path::circle(p.axis, p.axis_b, p.amplitude_m, p.period_s, 0.0, center);
+          break;
+        case control::PathKind::kWaypoints:
+          spec.path = control::Path::waypoints(read_waypoints_csv(p.file), p.interpolation);
+          break;
+      }
+      spec.path = checked_path(*preset, *spec.path);
+    } catch (const UnreachablePath& e) {
+      throw CliError(std::string("--path: ") + e.what());
+    } catch (const std::invalid_argument& e) {
+      throw CliError(std::string("--path: ") + e.what());
+    }
+  }
 
   SimulatedRun run(spec);
   std::ofstream csv_file;
@@ -257,6 +379,7 @@ int run_simulate(const SimulateOptions& options) {
                 {"duration_s", spec.duration_s},
                 {"source", "softarm simulate"}};
     if (spec.target_m) config["target_m"] = Json::array({spec.target_m->x(), spec.target_m->y(), spec.target_m->z()});
+    if (spec.path) config["path"] = path_json(*spec.path);
     if (plan) config["plan"] = plan->json;
     info.config_json = config.dump();
     trial_id = database->create_trial(info);

@@ -10,6 +10,7 @@
 
 #include "control/metrics.hpp"
 #include "control/params.hpp"
+#include "control/path.hpp"
 #include "control/regulator.hpp"
 #include "control/types.hpp"
 #include "control/workspace.hpp"
@@ -34,8 +35,13 @@ struct RunSpec {
   std::optional<control::Vec3> target_m;       // default: the rest pose
   double duration_s = 10.0;
   std::optional<ForceEvent> force;
-  // A trial plan's schedule (compile_plan): applied at its ticks as the server's loop does.
+  // A moving target from t = 0 (checked with checked_path; replaces target_m, which the caller
+  // may have used as its centre).
+  std::optional<control::Path> path;
+  // A trial plan's schedule (compile_plan): applied at its ticks as the server's loop does; its
+  // paths (the commands point into them).
   std::vector<LoopCommand> plan;
+  std::vector<std::shared_ptr<const control::Path>> plan_paths;
 };
 
 // A plan's step as a run applied it.
@@ -51,6 +57,22 @@ struct UnreachableTarget : std::runtime_error {
   control::Vec3 nearest_m;
 };
 
+// Thrown for a path with a point the preset cannot reach: the first such point (time from the
+// path's start, position) and the reachable point nearest to it.
+struct UnreachablePath : UnreachableTarget {
+  UnreachablePath(const std::string& what, double t, const control::Vec3& position, const control::Vec3& nearest)
+      : UnreachableTarget(what, nearest), t_s(t), position_m(position) {}
+  double t_s;
+  control::Vec3 position_m;
+};
+
+// A target accepted within the tolerance: what was asked, and by how much it moved.
+struct CheckedTargetNote {
+  control::Vec3 requested_m = control::Vec3::Zero();
+  control::Vec3 target_m = control::Vec3::Zero();
+  double adjusted_m = 0.0;
+};
+
 class SimulatedRun {
  public:
   // Not real-time: builds the plant and the controller, checks the target (throws
@@ -64,7 +86,12 @@ class SimulatedRun {
 
   // Not real-time: checks the target (throws as the constructor) and hands it to the controller.
   void set_target(const control::Vec3& target_m);
-  control::RunMetrics metrics() const { return metrics_.result(); }
+  // With a path, tracking too.
+  control::RunMetrics metrics() const;
+  // The path as run (checked_path's completion), if any.
+  const std::optional<control::Path>& path() const noexcept { return path_; }
+  // The last adjustment of a target within the tolerance (checked_target), if any.
+  const std::optional<CheckedTargetNote>& adjusted() const noexcept { return adjusted_; }
   const control::Regulator& regulator() const noexcept { return *regulator_; }
   control::Regulator& regulator() noexcept { return *regulator_; }
   hardware::SimPlant& plant() noexcept { return *plant_; }
@@ -79,6 +106,9 @@ class SimulatedRun {
   std::unique_ptr<hardware::SimPlant> plant_;
   std::unique_ptr<control::Regulator> regulator_;
   control::MetricsAccumulator metrics_;
+  std::unique_ptr<control::TrackingAccumulator> tracking_;  // with a path
+  std::optional<control::Path> path_;
+  std::optional<CheckedTargetNote> adjusted_;
   control::Measurement measurement_{};
   control::Command command_{};
   control::Vec3 target_m_ = control::Vec3::Zero();
@@ -87,19 +117,35 @@ class SimulatedRun {
   std::int64_t seq_ = 0;
   bool force_on_ = false;
   std::size_t plan_next_ = 0;
-  std::int64_t plan_force_end_seq_ = -1;  // >= 0: a plan's force acts until this sample
+  std::int64_t plan_force_end_seq_ = -1;
+  const control::Path* plan_path_ = nullptr;  // a plan's path the target follows
+  double plan_path_t_s_ = 0.0;                // its time, summed per period as the loop does
+  double plan_tracking_t_s_ = 0.0;  // >= 0: a plan's force acts until this sample
   std::vector<AppliedStep> applied_;  // reserved for every step: step() never allocates
 };
 
 struct CheckedTarget {
-  control::Vec3 target_m = control::Vec3::Zero();
+  control::Vec3 target_m = control::Vec3::Zero();  // the point regulated to
   control::JointVars joints{};  // the model's inverse kinematics of it
+  control::Vec3 requested_m = control::Vec3::Zero();  // what was asked (completed to 3 coordinates)
+  bool adjusted = false;     // requested_m was outside, within control::kTargetTolerance_m
+  double adjusted_m = 0.0;   // then its distance to target_m over the regulated coordinates
 };
 
 // The target a user asked for, completed and checked: a 1-element target is x only (the other
-// coordinates from the rest pose); unregulated coordinates take the model's value. Throws
-// std::invalid_argument (non-finite, wrong size) or UnreachableTarget.
+// coordinates from the rest pose); unregulated coordinates take the model's value. A target
+// outside the reachable set by at most control::kTargetTolerance_m is accepted as the nearest
+// reachable point (adjusted). Throws std::invalid_argument (non-finite, wrong size) or
+// UnreachableTarget.
 CheckedTarget checked_target(const control::Preset& preset, const std::vector<double>& target);
+
+// A path checked against the preset's workspace (control::reach_path: every point at most
+// control::kPathCheckSpacing_m apart, each within control::kTargetTolerance_m of the reachable
+// set) and completed: unregulated coordinates take the model's value (at the centre of a sine or
+// circle, at each waypoint). A sine or circle that moves a coordinate the preset does not
+// regulate throws std::invalid_argument; an unreachable path throws UnreachablePath. Not
+// real-time (about a millisecond per checked point).
+control::Path checked_path(const control::Preset& preset, const control::Path& path);
 
 // `softarm simulate`: runs, writes the CSV if asked, prints the metrics line on stdout and
 // progress on stderr. Returns the process exit code.

@@ -410,6 +410,85 @@ describe('dashboard', { timeout: 150000 }, () => {
     });
   });
 
+  it('draws a path on both views before sending it, runs it, refuses an unreachable one, and takes clicked waypoints', async () => {
+    // A centre with room for a 3 mm sine on x (fma-2, checked with control::reach_path).
+    const config = await api.get('/api/config');
+    const c = modelTip(0.5, 0.4, 0.9, config);
+    await page.fill('#set-x', (c[0] * 1000).toFixed(3));
+    await page.fill('#set-y', (c[1] * 1000).toFixed(3));
+    await page.fill('#set-z', (c[2] * 1000).toFixed(3));
+    await page.click('#target-form button[type="submit"]');
+    const center = (await until('the centre as target', async () => {
+      const st = await api.get('/api/state');
+      return dist(st.target_m, c) < 2e-6 ? st : false;
+    })).target_m;
+
+    await page.selectOption('#path-kind', 'sine');
+    await page.selectOption('#path-axis', 'x');
+    await page.fill('#path-size', '3');
+    await page.fill('#path-period', '4');
+    // Drawn (dashed, the target's red) on both views before anything is sent.
+    const framesBefore = pageLog.frames.length;
+    const preview = await page.evaluate(() => window.softarm.views.pathPreview);
+    assert.ok(Array.isArray(preview) && preview.length > 100, 'a path preview');
+    const xs = preview.map((q) => q[0]);
+    assert.ok(Math.abs(Math.max(...xs) - (center[0] + 0.003)) < 1e-6 && Math.abs(Math.min(...xs) - (center[0] - 0.003)) < 1e-6);
+    await page.evaluate(() => window.softarm.views.draw());
+    for (const view of ['top', 'side']) {
+      const probes = [-1, -0.9, 0.9, 1].map((f) => ({ p: [center[0] + 0.003 * f, center[1], center[2]] }));
+      const red = (await pixelsAt(page, view, probes, 3)).filter((px) => hasColour(px, '#d1242f', 40)).length;
+      assert.ok(red >= 2, `the path drawn on the ${view} view: ${red} of 4 probes red`);
+    }
+    assert.equal(pageLog.frames.slice(framesBefore).filter((f) => /"path"/.test(f)).length, 0, 'nothing sent while drawing');
+    await shot(page, '06b-path-preview');
+
+    await page.click('#path-run');
+    await page.waitForFunction(() => /Path sine running/.test(document.getElementById('path-msg').textContent), null, { timeout: 5000 });
+    const sent = JSON.parse(pageLog.frames.filter((f) => /"path"/.test(f)).at(-1));
+    assert.deepEqual(sent.path, { kind: 'sine', axis: 'x', amplitude_m: 0.003, period_s: 4, phase_rad: 0, center_m: center });
+    const a = await until('the state shows the sine', async () => {
+      const st = await api.get('/api/state');
+      return st.path?.kind === 'sine' ? st : false;
+    });
+    const b = await until('the target moving', async () => {
+      const st = await api.get('/api/state');
+      return st.path && Math.abs(st.target_m[0] - a.target_m[0]) > 1e-5 ? st : false;
+    });
+    assert.ok(Math.abs(b.target_m[0] - center[0]) <= 0.003 + 1e-9);
+    await page.waitForFunction(() => /sine running/.test(document.getElementById('path-now').textContent), null, { timeout: 3000 });
+    assert.ok(await page.evaluate(() => window.softarm.views.activePath?.length > 100), 'the active path drawn');
+
+    // Too large: refused with the first unreachable point and the nearest reachable one.
+    await page.fill('#path-size', '40');
+    await page.click('#path-run');
+    await page.waitForSelector('#path-msg [data-code="unreachable"]', { timeout: 5000 });
+    assert.match(await page.textContent('#path-msg'), /at t = \d+\.\d\d s the path is at .* nearest reachable point/);
+    assert.equal((await api.get('/api/state')).path.amplitude_m, 0.003, 'the running path stays');
+
+    // Waypoints: the current target (on the sine), then two clicks in the top view, 2 s apart.
+    await page.click('#path-hold');
+    await until('the path held', async () => (await api.get('/api/state')).path === null);
+    const held = (await api.get('/api/state')).target_m;
+    await page.selectOption('#path-kind', 'waypoints');
+    for (const dx of [0.002, -0.002]) {  // on the sine's segment, so reachable
+      const q = await clientPoint(page, 'top', [center[0] + dx, center[1], held[2]]);
+      await page.mouse.click(q.x, q.y);
+    }
+    const way = await page.evaluate(() => window.softarm.pathEdit.waypoints);
+    assert.equal(way.length, 3);
+    assert.deepEqual(way.map((w) => w[0]), [0, 2, 4]);
+    assert.deepEqual((await api.get('/api/state')).target_m, held, 'clicks add waypoints, they do not move the target');
+    assert.ok((await page.evaluate(() => window.softarm.views.pathPreview?.length)) > 10, 'the waypoints drawn');
+    await page.click('#path-run');
+    await page.waitForFunction(() => /Path waypoints running/.test(document.getElementById('path-msg').textContent), null, { timeout: 5000 })
+      .catch(async (e) => { throw new Error(`${e.message}: ${await page.textContent('#path-msg')} ${JSON.stringify(way)}`); });
+    await until('the waypoints running', async () => (await api.get('/api/state')).path?.kind === 'waypoints');
+    await shot(page, '06c-path-waypoints');
+    await page.click('#path-hold');
+    await until('the path held', async () => (await api.get('/api/state')).path === null);
+    await page.selectOption('#path-kind', 'sine');  // clicks set targets again
+  });
+
   it('switches the estimator', async () => {
     await page.click('[data-estimator="rbfnn"]');
     await until('rbfnn active', async () => (await api.get('/api/state')).estimator === 'rbfnn');
@@ -600,6 +679,50 @@ describe('dashboard', { timeout: 150000 }, () => {
     assert.equal(await page.isVisible('#trials-more'), total > 2);
     await page.evaluate(() => { window.softarm.trials.pageSize = 200; });
     await page.click('#tab-live');
+  });
+
+  it('loads a plan from a file, shows its problems, saves it and runs it, marking its steps', async () => {
+    const bad = { preset: 'fma-2', duration_s: 3, steps: [{ t_s: 0, target_m: [0.5, 0, 0.5] }, { t_s: 1, estimator: 'kalman' }] };
+    const badFile = path.join(tmp, 'bad-plan.json');
+    fs.writeFileSync(badFile, JSON.stringify(bad));
+    await page.setInputFiles('#plan-file', badFile);
+    await page.waitForFunction(() => /kalman/.test(document.getElementById('plan-text').value), null, { timeout: 3000 });
+    assert.equal(await page.inputValue('#plan-name'), 'bad-plan', 'named after the file');
+    await page.click('#plan-run');
+    await page.waitForFunction(() => document.querySelectorAll('#plan-problems li').length === 2, null, { timeout: 5000 });
+    const problems = await page.$$eval('#plan-problems li', (items) => items.map((li) => li.textContent));
+    assert.match(problems[0], /^step 0 · target_m: .*nearest reachable point/);
+    assert.match(problems[1], /^step 1 · estimator: /);
+    assert.match(await page.textContent('#plan-msg'), /invalid_plan/);
+    await page.fill('#plan-text', '{"preset": ');
+    await page.waitForFunction(() => /not JSON/.test(document.getElementById('plan-problems').textContent), null, { timeout: 3000 });
+
+    const plan = { preset: 'fma-2', duration_s: 3, steps: [
+      { t_s: 0, target_m: [0.025, 0.026, 0.01], estimator: 'integral' },
+      { t_s: 1, estimator: 'rbfnn' },
+      { t_s: 2, estimator: 'integral', gains: { kp: 0.25 } }] };
+    await page.fill('#plan-text', JSON.stringify(plan, null, 2));
+    await page.fill('#plan-name', 'browser plan');
+    assert.equal(await page.locator('#plan-problems li').count(), 0, 'a valid text shows no problem');
+    const [download] = await Promise.all([page.waitForEvent('download'), page.click('#plan-save')]);
+    assert.equal(download.suggestedFilename(), 'browser plan.json');
+    assert.deepEqual(JSON.parse(fs.readFileSync(await download.path(), 'utf8')), plan, 'saved as edited');
+
+    await page.click('#plan-run');
+    await page.waitForFunction(() => /runs the plan \(3 steps, 3 s\)/.test(document.getElementById('plan-msg').textContent), null, { timeout: 5000 });
+    const id = Number((await page.textContent('#plan-msg')).match(/Trial #(\d+)/)[1]);
+    const trial = await until('the plan trial completed', async () => {
+      const t = await api.get(`/api/trials/${id}`);
+      return t.status === 'completed' && t.plan_steps?.length === 3 ? t : false;
+    }, { timeoutMs: 20000 });
+    assert.deepEqual(trial.plan_steps.map((s) => Math.round(s.t_s * 1000)), [0, 1000, 2000], 'each step at its tick');
+    assert.deepEqual(trial.config.plan.steps.length, 3);
+    await page.waitForFunction(() => /step 2 applied/.test(document.getElementById('plan-status').textContent), null, { timeout: 5000 });
+    const marks = Number(await page.getAttribute('#plots', 'data-marks'));
+    assert.ok(marks >= 3, `the steps marked on the live plots: ${marks}`);
+    assert.match(await page.textContent('#events'), /plan step 1 at t = 1\.00 s: estimator/);
+    assert.equal((await api.get('/api/config')).gains.kp, 0.25, 'the last step\'s gains in force');
+    await shot(page, '07b-plan-run');
   });
 
   it('Escape is the e-stop, even from a text field; Reset leaves it', async () => {

@@ -1,7 +1,8 @@
 // The paper's experiments (Sect. 4.2) as the shipped plans in docs/plans/ run them, headless as
 // `softarm simulate --plan docs/plans/NAME.json --estimator E [--rbfnn SET]` does: the headline
 // numbers of README "Reproducing the paper" (Fig. 4 and 5 tables), pinned per estimator. Whole
-// plans: paper-fig4a is 20 s of plant time, paper-fig5 30 s (~1.3 s and ~5 s of CPU each).
+// plans: paper-fig4a is 20 s of plant time, paper-fig4b 45 s, paper-fig5 30 s (~1.3 s, ~1.5 s and
+// ~5 s of CPU each).
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -48,6 +49,7 @@ Scenario run_plan(const std::string& name, EstimatorKind estimator, const std::s
   EXPECT_TRUE(compiled.problems.empty()) << server::plan_problems_text(compiled.problems);
   spec.plan = compiled.schedule;
   spec.duration_s = parsed.plan.duration_s;
+  spec.plan_paths = compiled.paths;
   server::SimulatedRun run(spec);
   control::Sample sample;
   while (!run.done()) run.step(sample);
@@ -86,6 +88,24 @@ TEST(PaperScenarios, Fig4aRbfnnPaperSetMissesByMillimetres) {
   EXPECT_NEAR(s.metrics.axis[kX].final_error_m, 1.0e-3, 0.4e-3);
   EXPECT_NEAR(s.metrics.axis[kZ].final_error_m, 6.5e-3, 1.5e-3);
   EXPECT_TRUE(std::isnan(s.metrics.axis[kZ].settling_time_s));
+}
+
+// Tracking from one period after the path's start (15 s) to the end (45 s).
+TEST(PaperScenarios, Fig4bSineOnXTrackedWithinAMillimetreRms) {
+  const Scenario i = run_plan("paper-fig4b", EstimatorKind::kIntegral);
+  ASSERT_TRUE(i.metrics.tracking.active);
+  EXPECT_NEAR(i.metrics.tracking.start_s, 10.0, 1e-9);
+  EXPECT_NEAR(i.metrics.tracking.axis[kX].rms_m, 0.68e-3, 0.1e-3);
+  EXPECT_NEAR(i.metrics.tracking.axis[kX].max_m, 1.41e-3, 0.25e-3);
+  EXPECT_NEAR(i.metrics.tracking.axis[kX].lag_s, 0.49, 0.1);
+  EXPECT_NEAR(i.metrics.tracking.axis[kZ].rms_m, 0.34e-3, 0.1e-3);
+  const Scenario d = run_plan("paper-fig4b", EstimatorKind::kRbfnn, "default");
+  EXPECT_NEAR(d.metrics.tracking.axis[kX].rms_m, 0.64e-3, 0.1e-3);
+  EXPECT_NEAR(d.metrics.tracking.axis[kX].lag_s, 0.31, 0.1);
+  EXPECT_NEAR(d.metrics.tracking.axis[kZ].rms_m, 0.98e-3, 0.2e-3);
+  const Scenario p = run_plan("paper-fig4b", EstimatorKind::kRbfnn, "paper");
+  EXPECT_NEAR(p.metrics.tracking.axis[kX].rms_m, 2.55e-3, 0.5e-3);
+  EXPECT_NEAR(p.metrics.tracking.axis[kZ].rms_m, 8.0e-3, 1.5e-3);
 }
 
 TEST(PaperScenarios, Fig5IntegralSettlesXyzWithinFourSeconds) {

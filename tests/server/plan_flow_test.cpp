@@ -65,7 +65,8 @@ std::string slurp(const std::filesystem::path& path) {
   return s.str();
 }
 
-// fma-1: two targets, an estimator switch to a fresh RBFNN, a force and a gain change.
+// fma-1: two targets, an estimator switch to a fresh RBFNN, a force, a gain change and a sine
+// about the second target.
 Json test_plan() {
   const control::Preset preset = *control::find_preset("fma-1");
   return Json{{"preset", "fma-1"},
@@ -75,7 +76,8 @@ Json test_plan() {
                             Json{{"t_s", 1.0}, {"estimator", "rbfnn"}, {"rbfnn", "default"}},
                             Json{{"t_s", 1.5}, {"force_n", Json::array({0.002, 0, 0})}, {"force_duration_s", 1.0}},
                             Json{{"t_s", 2.25}, {"target_m", vec(testing::model_tip(preset, 0.5, -0.4))}},
-                            Json{{"t_s", 3.0}, {"gains", Json{{"kp", 0.25}}}, {"estimator", "integral"}}})}};
+                            Json{{"t_s", 3.0}, {"gains", Json{{"kp", 0.25}}}, {"estimator", "integral"}},
+                            Json{{"t_s", 3.25}, {"path", Json{{"kind", "sine"}, {"axis", "x"}, {"amplitude_m", 0.001}, {"period_s", 0.5}}}}})}};
 }
 
 TEST(PlanFlow, HeadlessAndServerRunsAgreeSampleBySample) {
@@ -164,6 +166,11 @@ TEST(PlanFlow, HeadlessAndServerRunsAgreeSampleBySample) {
   const Json config = Json::parse(http(server.port, "GET", "/api/config").body);
   EXPECT_DOUBLE_EQ(config["gains"]["kp"].get<double>(), 0.25);
   EXPECT_EQ(config["estimator"], "integral");
+  // The sine moved the target from 3.25 s on, about the second target.
+  const int target_x = served.column("target_x_m");
+  const double centre_x = plan["steps"][3]["target_m"][0].get<double>();
+  EXPECT_EQ(std::stod(served.rows[3250][static_cast<std::size_t>(target_x)]), centre_x);
+  EXPECT_NEAR(std::stod(served.rows[3375][static_cast<std::size_t>(target_x)]), centre_x + 0.001, 1e-9);
 }
 
 TEST(PlanFlow, ABadPlanIsOne422ListingEveryProblem) {
