@@ -25,6 +25,7 @@
 #include "server/control_loop.hpp"
 #include "server/plan.hpp"
 #include "server/plot.hpp"
+#include "server/trial_figure.hpp"
 
 namespace softarm::server {
 
@@ -47,8 +48,6 @@ struct AppOptions {
 // Bytes a logged sample takes in the database, about (measured: ~304 for fma-2); what a trial's
 // duration is checked against the free space with.
 inline constexpr std::uint64_t kSampleBytesEstimate = 320;
-
-inline constexpr int kPlotSummaryColumns = 2000;  // figures up to this width use the summary
 
 class App final : public Api {
  public:
@@ -135,7 +134,6 @@ class App final : public Api {
   Json trial_json(const db::TrialRecord& trial);
   // The trial as stored, or with the end the database has not taken yet.
   void overlay_unsaved(Json& trial) const;
-  TrialInfo plot_trial_info(const db::TrialRecord& trial, std::int64_t id) const;
   bool send(const LoopCommand& command);
   // A kTarget command with or without a path (paths_mutex_ held by none): waits until the loop
   // has applied it, then lets go of the paths it no longer uses.
@@ -194,6 +192,7 @@ class App final : public Api {
   control::Gains gains_;
   control::EstimatorKind estimator_ = control::EstimatorKind::kIntegral;
   std::string rbfnn_set_ = "default";
+  bool anti_windup_ = true;  // the preset's, then as PUT /api/estimator sets it
 
   // The latest plan trial: its steps as written and what each leaves in force. A leaf, taken
   // after settings_mutex_: the event thread notes the steps the loop applied, lock_settings()
