@@ -50,12 +50,43 @@ paper_fig3() {
     --title "paper-fig3: paper-sim, x* = 0.5, F = 0.01 N on the tip from t = 75 s"
 }
 
-figures=(paper-fig3)
+# The paper's experiments (Sect. 4.2, Fig. 4 and 5) as the plans in docs/plans/: one plan, the
+# estimators overlaid (--estimator replaces the plan's estimator at 0 s): the integral observer
+# and the RBFNN with our default set and with the paper's.
+paper_plan() {
+  local name="$1" title="$2" signals="$3" height="$4"
+  local db="$work/$name.db" ids=() plan="$root/docs/plans/$name.json"
+  ids+=("$(run "$db" "integral (12)" --plan "$plan" --estimator integral)")
+  ids+=("$(run "$db" "RBFNN (default)" --plan "$plan" --estimator rbfnn --rbfnn default)")
+  ids+=("$(run "$db" "RBFNN (paper)" --plan "$plan" --estimator rbfnn --rbfnn paper)")
+  local list
+  list="$(IFS=,; echo "${ids[*]}")"
+  "$softarm" figure --db "$db" --trials "$list" --out "$root/docs/$name.png" \
+    --signals "$signals" --width 1200 --height "$height" --title "$title"
+}
+
+paper_fig4a() {
+  paper_plan paper-fig4a "paper-fig4a: fma-1 from rest to (x*, z*) = (9, 4) mm" tip,u 800
+}
+
+paper_fig4b() {
+  paper_plan paper-fig4b "paper-fig4b: fma-1, x* = 9 mm + 3 mm sin(2 pi t / 10 s) from 5 s, z* = 4 mm" tip,u 800
+}
+
+paper_fig5() {
+  paper_plan paper-fig5 "paper-fig5: fma-2 from rest to (x*, y*, z*) = (25, 26, 10) mm" tip,u 1000
+}
+
+all_figures=(paper-fig3 paper-fig4a paper-fig4b paper-fig5)
+figures=("${all_figures[@]}")
 if (($# > 0)); then figures=("$@"); fi
 for figure in "${figures[@]}"; do
   case "$figure" in
     paper-fig3) paper_fig3 ;;
-    *) echo "figures: unknown figure '$figure'; figures: paper-fig3" >&2; exit 2 ;;
+    paper-fig4a) paper_fig4a ;;
+    paper-fig4b) paper_fig4b ;;
+    paper-fig5) paper_fig5 ;;
+    *) echo "figures: unknown figure '$figure'; figures: ${all_figures[*]}" >&2; exit 2 ;;
   esac
   echo "figures: docs/$figure.png" >&2
 done

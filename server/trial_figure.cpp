@@ -46,6 +46,17 @@ TrialInfo stored_trial_info(const db::TrialRecord& trial, const control::Preset&
   return info;
 }
 
+// A plan's steps, as the trial's plan_step events logged them: vertical lines "step i".
+TrialInfo with_plan_steps(db::Database& reader, std::int64_t trial_id, TrialInfo info) {
+  for (const db::EventRecord& e : reader.list_events(trial_id)) {
+    if (e.kind != "plan_step" || !e.t_s) continue;
+    const Json payload = Json::parse(e.payload_json, nullptr, false);
+    const std::string index = payload.is_object() && payload.contains("index") ? payload["index"].dump() : "?";
+    info.events.push_back({*e.t_s, "step " + index});
+  }
+  return info;
+}
+
 PlotFigure render_stored_trials(db::Database& reader, std::span<const std::int64_t> ids, const std::string& title,
                                 const PlotOptions& options, const control::Preset& fallback) {
   if (ids.empty()) throw std::invalid_argument("plot: no trial to draw");
@@ -64,7 +75,7 @@ PlotFigure render_stored_trials(db::Database& reader, std::span<const std::int64
       if (const auto bytes = reader.trial_blob(trial_id, "plot_summary")) {
         if (std::optional<PlotAccumulator> summary = PlotAccumulator::from_bytes(*bytes)) {
           data.push_back(std::make_unique<PlotAccumulator>(std::move(*summary)));
-          trials.push_back(PlotTrial{data.back().get(), stored_trial_info(*trial, fallback)});
+          trials.push_back(PlotTrial{data.back().get(), with_plan_steps(reader, trial_id, stored_trial_info(*trial, fallback))});
           continue;
         }
       }
@@ -81,7 +92,7 @@ PlotFigure render_stored_trials(db::Database& reader, std::span<const std::int64
                                                      std::span<const PlotSignal>(options.signals)));
     PlotAccumulator& acc = *data.back();
     reader.for_each_sample(trial_id, [&](const control::Sample& s) { acc.add(s); });
-    trials.push_back(PlotTrial{&acc, stored_trial_info(*trial, fallback)});
+    trials.push_back(PlotTrial{&acc, with_plan_steps(reader, trial_id, stored_trial_info(*trial, fallback))});
   }
   if (trials.size() == 1) {
     if (!title.empty()) trials[0].info.name = title;

@@ -42,6 +42,10 @@ TrialInfo stored_trial_info(const db::TrialRecord& trial, const control::Preset&
 PlotFigure render_stored_trials(db::Database& reader, std::span<const std::int64_t> ids, const std::string& title,
                                 const PlotOptions& options, const control::Preset& fallback);
 
+// info with the trial's plan steps added as markers "step i" at their times (its plan_step
+// events): what every stored figure of a plan's trial shows, plot.png and `softarm figure`.
+TrialInfo with_plan_steps(db::Database& reader, std::int64_t trial_id, TrialInfo info);
+
 struct FigureOptions;
 
 // `softarm figure`: draws the trials into options.out. Throws CliError (exit 2) for a missing or

@@ -279,6 +279,45 @@ TEST_F(SimulateCli, BadInputIsRefusedWithExitCode2) {
   expect_refused(run({"check-gains", "--preset", "nope"}), "unknown preset");
 }
 
+// --plan: every problem of the plan on stderr at once, exit 2; flags the plan sets are refused;
+// --db keeps the plan in the config and each step as a plan_step event at its time.
+TEST_F(SimulateCli, PlanProblemsAllOnStderrAndStepsLoggedWithDb) {
+  {
+    std::ofstream(path("bad.json")) << R"({"preset": "fma-1", "duration_s": 10, "colour": 1, "steps": [
+      {"t_s": 0, "target_m": [0.5, 0.0, 0.5]}, {"t_s": 1, "gains": {"km": 1}}, {"t_s": 0.5, "estimator": "kalman"}]})";
+  }
+  const Outcome bad = run({"simulate", "--plan", path("bad.json"), "--quiet"});
+  EXPECT_EQ(bad.exit_code, 2);
+  EXPECT_TRUE(bad.out.empty());
+  EXPECT_THAT(bad.err, HasSubstr("5 problem(s)"));
+  EXPECT_THAT(bad.err, HasSubstr("colour: unknown field"));
+  EXPECT_THAT(bad.err, HasSubstr("step 0: target_m: target (0.5, 0, 0.5) m is outside the reachable workspace"));
+  EXPECT_THAT(bad.err, HasSubstr("step 1: gains: the merged gains fail the stability conditions (23a)"));
+  EXPECT_THAT(bad.err, HasSubstr("step 2: estimator:"));
+  EXPECT_THAT(bad.err, HasSubstr("step 2: t_s: times must increase"));
+  expect_refused(run({"simulate", "--plan", path("bad.json"), "--target", "0.01", "--duration", "3", "--quiet"}),
+                 "drop --target, --duration");
+
+  {
+    std::ofstream(path("good.json")) << R"({"preset": "fma-1", "duration_s": 2, "steps": [
+      {"t_s": 0, "target_m": [0.009, 0.0, 0.004], "estimator": "integral"}, {"t_s": 1.5, "estimator": "rbfnn"}]})";
+  }
+  const Outcome good = run({"simulate", "--plan", path("good.json"), "--db", path("plan.db"), "--quiet"});
+  ASSERT_EQ(good.exit_code, 0) << good.err;
+  EXPECT_EQ(Json::parse(good.out)["samples"], 2000);
+  db::Database database(path("plan.db"));
+  const std::vector<db::TrialRecord> trials = database.list_trials();
+  ASSERT_EQ(trials.size(), 1u);
+  EXPECT_EQ(trials[0].name, "plan good integral");
+  EXPECT_EQ(Json::parse(trials[0].config_json)["plan"]["steps"].size(), 2u);
+  std::vector<double> times;
+  for (const db::EventRecord& e : database.list_events(trials[0].id))
+    if (e.kind == "plan_step") times.push_back(*e.t_s);
+  ASSERT_EQ(times.size(), 2u);
+  EXPECT_EQ(times[0], 0.0);
+  EXPECT_NEAR(times[1], 1.5, 1e-12);
+}
+
 // --anti-windup on|off: paper-sim runs (12) as written by default (theta_hat winds past its
 // 1.45 rad limit within 3 s), "on" clamps it; the trial config records the setting.
 TEST_F(SimulateCli, AntiWindupFlagSwitchesTheClampAndIsRecorded) {

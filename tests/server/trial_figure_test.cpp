@@ -99,6 +99,22 @@ TEST_F(TrialFigure, ConfigGivesTheRbfnnSetAndTheForceMarkers) {
   EXPECT_TRUE(stored_trial_info(trial, fallback_).events.empty());
 }
 
+// A plan's trial: its plan_step events become the figure's markers, after the config's.
+TEST_F(TrialFigure, PlanStepsAreMarkedAtTheirTimes) {
+  const std::int64_t id = store_trial(database_, "plan", 0.5);
+  const std::int64_t other = store_trial(database_, "no plan", 0.5);
+  database_.add_event(id, "plan_step", R"({"index":0,"step":{"t_s":0,"target_m":[0.5,0,0]}})", 0.0);
+  database_.add_event(id, "estop", "{}", 1.0);
+  database_.add_event(id, "plan_step", R"({"index":1,"step":{"t_s":1.5,"estimator":"rbfnn"}})", 1.5);
+  const TrialInfo info = with_plan_steps(database_, id, stored_trial_info(*database_.get_trial(id), fallback_));
+  ASSERT_EQ(info.events.size(), 2u);
+  EXPECT_EQ(info.events[0].t_s, 0.0);
+  EXPECT_EQ(info.events[0].label, "step 0");
+  EXPECT_EQ(info.events[1].t_s, 1.5);
+  EXPECT_EQ(info.events[1].label, "step 1");
+  EXPECT_TRUE(with_plan_steps(database_, other, stored_trial_info(*database_.get_trial(other), fallback_)).events.empty());
+}
+
 TEST_F(TrialFigure, MissingOrEmptyTrialIsATypedError) {
   const std::int64_t a = store_trial(database_, "a", 0.3);
   db::TrialInfo info;
