@@ -15,6 +15,7 @@
 #include "control/types.hpp"
 #include "control/workspace.hpp"
 #include "hardware/sim_plant.hpp"
+#include "server/control_loop.hpp"
 
 namespace softarm::server {
 
@@ -37,6 +38,16 @@ struct RunSpec {
   // A moving target from t = 0 (checked with checked_path; replaces target_m, which the caller
   // may have used as its centre).
   std::optional<control::Path> path;
+  // A trial plan's schedule (compile_plan): applied at its ticks as the server's loop does; its
+  // paths (the commands point into them).
+  std::vector<LoopCommand> plan;
+  std::vector<std::shared_ptr<const control::Path>> plan_paths;
+};
+
+// A plan's step as a run applied it.
+struct AppliedStep {
+  int step = 0;
+  double t_s = 0.0;
 };
 
 // Thrown for a target the preset cannot reach; names the nearest reachable point.
@@ -89,8 +100,11 @@ class SimulatedRun {
   hardware::SimPlant& plant() noexcept { return *plant_; }
   const control::Vec3& target() const noexcept { return target_m_; }
   double period_s() const noexcept { return period_s_; }
+  const std::vector<AppliedStep>& applied_steps() const noexcept { return applied_; }
 
  private:
+  void apply_plan(double t_s) noexcept;
+
   RunSpec spec_;
   std::unique_ptr<hardware::SimPlant> plant_;
   std::unique_ptr<control::Regulator> regulator_;
@@ -106,6 +120,12 @@ class SimulatedRun {
   std::int64_t ticks_ = 0;
   std::int64_t seq_ = 0;
   bool force_on_ = false;
+  std::size_t plan_next_ = 0;
+  std::int64_t plan_force_end_seq_ = -1;
+  const control::Path* plan_path_ = nullptr;  // a plan's path the target follows
+  double plan_path_t_s_ = 0.0;                // its time, summed per period as the loop does
+  double plan_tracking_t_s_ = 0.0;  // >= 0: a plan's force acts until this sample
+  std::vector<AppliedStep> applied_;  // reserved for every step: step() never allocates
 };
 
 struct CheckedTarget {

@@ -707,6 +707,50 @@ describe('dashboard', { timeout: 150000 }, () => {
     await page.click('#tab-live');
   });
 
+  it('loads a plan from a file, shows its problems, saves it and runs it, marking its steps', async () => {
+    const bad = { preset: 'fma-2', duration_s: 3, steps: [{ t_s: 0, target_m: [0.5, 0, 0.5] }, { t_s: 1, estimator: 'kalman' }] };
+    const badFile = path.join(tmp, 'bad-plan.json');
+    fs.writeFileSync(badFile, JSON.stringify(bad));
+    await page.setInputFiles('#plan-file', badFile);
+    await page.waitForFunction(() => /kalman/.test(document.getElementById('plan-text').value), null, { timeout: 3000 });
+    assert.equal(await page.inputValue('#plan-name'), 'bad-plan', 'named after the file');
+    await page.click('#plan-run');
+    await page.waitForFunction(() => document.querySelectorAll('#plan-problems li').length === 2, null, { timeout: 5000 });
+    const problems = await page.$$eval('#plan-problems li', (items) => items.map((li) => li.textContent));
+    assert.match(problems[0], /^step 0 · target_m: .*nearest reachable point/);
+    assert.match(problems[1], /^step 1 · estimator: /);
+    assert.match(await page.textContent('#plan-msg'), /invalid_plan/);
+    await page.fill('#plan-text', '{"preset": ');
+    await page.waitForFunction(() => /not JSON/.test(document.getElementById('plan-problems').textContent), null, { timeout: 3000 });
+
+    const plan = { preset: 'fma-2', duration_s: 3, steps: [
+      { t_s: 0, target_m: [0.025, 0.026, 0.01], estimator: 'integral' },
+      { t_s: 1, estimator: 'rbfnn' },
+      { t_s: 2, estimator: 'integral', gains: { kp: 0.25 } }] };
+    await page.fill('#plan-text', JSON.stringify(plan, null, 2));
+    await page.fill('#plan-name', 'browser plan');
+    assert.equal(await page.locator('#plan-problems li').count(), 0, 'a valid text shows no problem');
+    const [download] = await Promise.all([page.waitForEvent('download'), page.click('#plan-save')]);
+    assert.equal(download.suggestedFilename(), 'browser plan.json');
+    assert.deepEqual(JSON.parse(fs.readFileSync(await download.path(), 'utf8')), plan, 'saved as edited');
+
+    await page.click('#plan-run');
+    await page.waitForFunction(() => /runs the plan \(3 steps, 3 s\)/.test(document.getElementById('plan-msg').textContent), null, { timeout: 5000 });
+    const id = Number((await page.textContent('#plan-msg')).match(/Trial #(\d+)/)[1]);
+    const trial = await until('the plan trial completed', async () => {
+      const t = await api.get(`/api/trials/${id}`);
+      return t.status === 'completed' && t.plan_steps?.length === 3 ? t : false;
+    }, { timeoutMs: 20000 });
+    assert.deepEqual(trial.plan_steps.map((s) => Math.round(s.t_s * 1000)), [0, 1000, 2000], 'each step at its tick');
+    assert.deepEqual(trial.config.plan.steps.length, 3);
+    await page.waitForFunction(() => /step 2 applied/.test(document.getElementById('plan-status').textContent), null, { timeout: 5000 });
+    const marks = Number(await page.getAttribute('#plots', 'data-marks'));
+    assert.ok(marks >= 3, `the steps marked on the live plots: ${marks}`);
+    assert.match(await page.textContent('#events'), /plan step 1 at t = 1\.00 s: estimator/);
+    assert.equal((await api.get('/api/config')).gains.kp, 0.25, 'the last step\'s gains in force');
+    await shot(page, '07b-plan-run');
+  });
+
   it('Escape is the e-stop, even from a text field; Reset leaves it', async () => {
     const sent = { frames: pageLog.frames.length, requests: pageLog.requests.length };
     await page.focus('#trial-name');

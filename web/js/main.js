@@ -767,6 +767,64 @@ $('trial-stop').addEventListener('click', async () => {
   }
 });
 
+// --- plans ---------------------------------------------------------------------------------------
+// A plan (README "Trial plans"): loaded from a file, edited as JSON, saved, run as a trial. The
+// server checks it completely; its problems (step, field, message) are listed under the text.
+
+function showPlanProblems(problems) {
+  const list = $('plan-problems');
+  list.replaceChildren(...problems.map((p) => el('li', {
+    text: `${p.step === null || p.step === undefined ? 'plan' : `step ${p.step}`}${p.field ? ` · ${p.field}` : ''}: ${p.message}`,
+  })));
+}
+
+// The text as JSON, or null with the parse error shown as the one problem.
+function planFromText() {
+  const text = $('plan-text').value.trim();
+  if (!text) {
+    showPlanProblems([{ step: null, field: '', message: 'no plan: load a file or type one' }]);
+    return null;
+  }
+  try {
+    const plan = JSON.parse(text);
+    showPlanProblems([]);
+    return plan;
+  } catch (e) {
+    showPlanProblems([{ step: null, field: '', message: `not JSON: ${e.message}` }]);
+    return null;
+  }
+}
+
+$('plan-text').addEventListener('input', () => planFromText());
+$('plan-file').addEventListener('change', async () => {
+  const file = $('plan-file').files?.[0];
+  if (!file) return;
+  $('plan-text').value = await file.text();
+  if (!$('plan-name').value) $('plan-name').value = file.name.replace(/\.json$/i, '');
+  if (planFromText()) formMsg('plan-msg', `Loaded ${file.name}.`, 'ok');
+});
+$('plan-save').addEventListener('click', () => {
+  const blob = new Blob([$('plan-text').value], { type: 'application/json' });
+  const link = el('a', { href: URL.createObjectURL(blob), download: `${$('plan-name').value.trim() || 'plan'}.json` });
+  document.body.append(link);
+  link.click();
+  link.remove();
+  setTimeout(() => URL.revokeObjectURL(link.href), 1000);
+});
+$('plan-run').addEventListener('click', async () => {
+  const plan = planFromText();
+  if (!plan) return;
+  const name = $('plan-name').value.trim() || 'plan';
+  try {
+    const reply = await api.post('/api/trials', { name, plan });
+    app.trialNames.set(reply.id, name);
+    formMsg('plan-msg', `Trial #${reply.id} runs the plan (${plan.steps?.length ?? 0} steps, ${plan.duration_s} s).`, 'ok');
+  } catch (e) {
+    if (Array.isArray(e.details?.problems)) showPlanProblems(e.details.problems);
+    formMsg('plan-msg', `Not started (${e.code}): ${e.details?.problems ? `${e.details.problems.length} problem(s), listed above` : e.message}`, 'error');
+  }
+});
+
 // --- disturbance ---------------------------------------------------------------------------------
 
 $('disturbance-form').addEventListener('submit', async (event) => {
@@ -923,6 +981,11 @@ function onServerEvent(e) {
       break;
     case 'storage':
       logEvent(`trial log: ${e.message ?? e.state}`, e.state === 'ok' ? '' : 'bad');
+      break;
+    case 'plan_step':
+      plots.mark(e.t_s, `${e.index}`);
+      logEvent(`plan step ${e.index} at t = ${fixed(e.t_s, 2)} s: ${Object.keys(e.step ?? {}).filter((k) => k !== 't_s').join(', ')}`);
+      $('plan-status').textContent = `trial #${e.trial_id}: step ${e.index} applied`;
       break;
     default:
       logEvent(`${e.event ?? 'event'}`);

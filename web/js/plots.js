@@ -82,6 +82,38 @@ export class LivePlots {
     this.lastHeader = 0;
     this.latest = null;
     this.frozenAt = null;
+    this.marks = [];                // plan steps: { t, label } in plant time, drawn as vertical lines
+  }
+
+  // A plan step applied at plant time t: a vertical line on every plot.
+  mark(t, label) {
+    if (!Number.isFinite(t)) return;
+    this.marks.push({ t, label });
+    if (this.marks.length > 300) this.marks.shift();
+    this.container.dataset.marks = String(this.marks.length);
+    this.dirty = true;
+  }
+
+  drawMarks(u) {
+    if (!this.marks.length) return;
+    const { ctx } = u;
+    const { left, top, width, height } = u.bbox;
+    ctx.save();
+    ctx.strokeStyle = '#8250df';
+    ctx.fillStyle = '#8250df';
+    ctx.lineWidth = Math.max(1, devicePixelRatio);
+    ctx.setLineDash([4 * devicePixelRatio, 3 * devicePixelRatio]);
+    ctx.font = `${10 * devicePixelRatio}px system-ui, sans-serif`;
+    for (const m of this.marks) {
+      const x = u.valToPos(m.t, 'x', true);
+      if (!(x >= left && x <= left + width)) continue;
+      ctx.beginPath();
+      ctx.moveTo(x, top);
+      ctx.lineTo(x, top + height);
+      ctx.stroke();
+      if (m.label) ctx.fillText(m.label, x + 2 * devicePixelRatio, top + 10 * devicePixelRatio);
+    }
+    ctx.restore();
   }
 
   // (Re)builds the plots for a preset; keeps the data if nothing changed.
@@ -130,6 +162,7 @@ export class LivePlots {
       },
       axes: [this.axis({ size: 18, space: 60, gap: 2 }), this.axis({ size: 44, space: 22, gap: 3 })],
       series: [{}, ...def.series.map((s) => ({ label: s.label, stroke: s.color, width: s.width || 1.5, dash: s.dash, points: { show: false }, spanGaps: false }))],
+      hooks: { draw: [(u) => this.drawMarks(u)] },
     };
     return new uPlot(opts, [[], ...def.series.map(() => [])], entry.body);
   }
@@ -187,7 +220,12 @@ export class LivePlots {
   push(state) {
     const t = state.t_s;
     if (!Number.isFinite(t)) return;
-    if (this.t.length && t < this.t[this.t.length - 1]) this.clear();  // plant reset (trial start) or new server
+    if (this.t.length && t < this.t[this.t.length - 1]) {
+      this.clear();  // plant reset (trial start) or new server
+      // A plan's first step may have come before this first state of the new run.
+      this.marks = this.marks.filter((m) => m.t <= t);
+      this.container.dataset.marks = String(this.marks.length);
+    }
     this.t.push(t);
     for (const p of this.plots) {
       p.def.series.forEach((s, i) => {
