@@ -400,10 +400,12 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args) {
     std::vector<std::string> clashing;
     for (const std::string& arg : args) {
       const std::string name = arg.substr(0, arg.find('='));
-      if (name == "--preset" || name == "--target" || name == "--duration" || name == "--force") clashing.push_back(name);
+      if (name == "--preset" || name == "--target" || name == "--duration" || name == "--force" ||
+          name == "--path")
+        clashing.push_back(name);
     }
     if (!clashing.empty())
-      throw CliError("--plan sets the preset, duration, targets and forces itself; drop " + join(clashing) +
+      throw CliError("--plan sets the preset, duration, targets, paths and forces itself; drop " + join(clashing) +
                      " (--estimator, --rbfnn, --gains and --seed apply to a plan's run)");
   }
   return o;

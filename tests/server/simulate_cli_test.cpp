@@ -297,6 +297,7 @@ TEST_F(SimulateCli, PlanProblemsAllOnStderrAndStepsLoggedWithDb) {
   EXPECT_THAT(bad.err, HasSubstr("step 2: t_s: times must increase"));
   expect_refused(run({"simulate", "--plan", path("bad.json"), "--target", "0.01", "--duration", "3", "--quiet"}),
                  "drop --target, --duration");
+  expect_refused(run({"simulate", "--plan", path("bad.json"), "--path", "sine,x,0.001,4", "--quiet"}), "drop --path");
 
   {
     std::ofstream(path("good.json")) << R"({"preset": "fma-1", "duration_s": 2, "steps": [
