@@ -422,6 +422,12 @@ describe('dashboard', { timeout: 150000 }, () => {
       const st = await api.get('/api/state');
       return dist(st.target_m, c) < 2e-6 ? st : false;
     })).target_m;
+    // The path is centred on the page's own latest state (its stream), which may trail the API.
+    await until('the page has the centre as target', () =>
+      page.evaluate((want) => {
+        const t = window.softarm.app.state?.target_m;
+        return !!t && t.every((v, i) => Math.abs(v - want[i]) < 1e-9);
+      }, center));
 
     await page.selectOption('#path-kind', 'sine');
     await page.selectOption('#path-axis', 'x');
@@ -432,7 +438,7 @@ describe('dashboard', { timeout: 150000 }, () => {
     const preview = await page.evaluate(() => window.softarm.views.pathPreview);
     assert.ok(Array.isArray(preview) && preview.length > 100, 'a path preview');
     const xs = preview.map((q) => q[0]);
-    assert.ok(Math.abs(Math.max(...xs) - (center[0] + 0.003)) < 1e-6 && Math.abs(Math.min(...xs) - (center[0] - 0.003)) < 1e-6);
+    assert.ok(Math.abs(Math.max(...xs) - (center[0] + 0.003)) < 1e-6 && Math.abs(Math.min(...xs) - (center[0] - 0.003)) < 1e-6, `preview x ${Math.min(...xs)}..${Math.max(...xs)} centre ${center} first ${JSON.stringify(preview.slice(0,2))}`);
     await page.evaluate(() => window.softarm.views.draw());
     for (const view of ['top', 'side']) {
       const probes = [-1, -0.9, 0.9, 1].map((f) => ({ p: [center[0] + 0.003 * f, center[1], center[2]] }));
