@@ -354,13 +354,7 @@ export class ArmViews {
       ctx.strokeStyle = shape.consistent ? kColors.fma[j % kColors.fma.length] : '#7b8494';
       ctx.lineWidth = 6;
       ctx.setLineDash(shape.consistent ? [] : [6, 4]);
-      ctx.beginPath();
-      points.forEach((p, i) => {
-        const [x, y] = view.toScreen(p);
-        if (i === 0) ctx.moveTo(x, y);
-        else ctx.lineTo(x, y);
-      });
-      ctx.stroke();
+      this.strokePolyline(view, points);
       ctx.setLineDash([]);
       for (const p of points.slice(1, -1)) {
         const [x, y] = view.toScreen(p);
@@ -370,6 +364,18 @@ export class ArmViews {
         ctx.fill();
       }
     });
+  }
+
+  // One open line through points (model metres) in the view's current stroke style.
+  strokePolyline(view, points) {
+    const ctx = view.ctx;
+    ctx.beginPath();
+    points.forEach((p, i) => {
+      const [x, y] = view.toScreen(p);
+      if (i === 0) ctx.moveTo(x, y);
+      else ctx.lineTo(x, y);
+    });
+    ctx.stroke();
   }
 
   drawTip(view, p) {
@@ -412,13 +418,7 @@ export class ArmViews {
     ctx.lineWidth = pending ? 1.5 : 1;
     ctx.setLineDash(pending ? [5, 4] : []);
     ctx.globalAlpha = pending ? 1 : 0.6;
-    ctx.beginPath();
-    points.forEach((p, i) => {
-      const [x, y] = view.toScreen(p);
-      if (i === 0) ctx.moveTo(x, y);
-      else ctx.lineTo(x, y);
-    });
-    ctx.stroke();
+    this.strokePolyline(view, points);
     ctx.setLineDash([]);
     ctx.globalAlpha = 1;
   }
