@@ -112,22 +112,33 @@ SimulatedRun::SimulatedRun(const RunSpec& spec)
                                  : std::vector<double>{0.0});
   target_m_ = spec.target_m ? target.target_m : control::rest_tip(spec.preset);
   if (spec.target_m && target.adjusted) adjusted_ = CheckedTargetNote{target.requested_m, target.target_m, target.adjusted_m};
+  if (spec.path || !spec.plan_paths.empty()) tracking_ = std::make_unique<control::TrackingAccumulator>();
   if (spec.path) {
-    path_ = checked_path(spec.preset, *spec.path);
-    target_m_ = path_->at(0.0);
-    tracking_ = std::make_unique<control::TrackingAccumulator>();
-    tracking_->start(control::regulated_axes(spec.preset), path_->moving_axes(), period_s_, path_->tracking_start_s(),
-                     path_->period_s());
+    own_path_ = checked_path(spec.preset, *spec.path);
+    start_path(&*own_path_);
+    target_m_ = own_path_->at(0.0);
   }
   ticks_ = static_cast<std::int64_t>(std::llround(spec.duration_s / period_s_));
   plant_->activate();
   plant_->read(hardware::Seconds(0.0), hardware::Seconds(period_s_), measurement_);
   regulator_->reset(measurement_);
   regulator_->set_estimator(spec.estimator);
-  regulator_->set_target(target_m_, spec.target_m && !path_ ? &target.joints : nullptr);
+  regulator_->set_target(target_m_, spec.target_m && path_ == nullptr ? &target.joints : nullptr);
   metrics_.start(0.0, measurement_.tip[spec.preset.fmas - 1].position_m, target_m_);
   applied_.reserve(spec.plan.size());
-  if (!tracking_ && !spec.plan_paths.empty()) tracking_ = std::make_unique<control::TrackingAccumulator>();
+}
+
+// As ControlLoop::apply starts a path: path time 0 and the tracking window's clock at the next
+// step(), both summed per period as the loop sums them; nullptr ends the path. tracking_ exists
+// whenever a path can start (constructor, set_path), so nothing allocates here.
+void SimulatedRun::start_path(const control::Path* path) noexcept {
+  path_ = path;
+  path_t_s_ = 0.0;
+  tracking_t_s_ = 0.0;
+  if (tracking_) tracking_->stop();
+  if (path != nullptr)
+    tracking_->start(control::regulated_axes(spec_.preset), path->moving_axes(), period_s_, path->tracking_start_s(),
+                     path->period_s());
 }
 
 // As ControlLoop applies a plan's commands (the same tick, before the update).
@@ -138,15 +149,8 @@ void SimulatedRun::apply_plan(double t_s) noexcept {
     switch (c.kind) {
       case LoopCommand::Kind::kTarget:
         // As the loop: a path from its time 0 (tracking from its own start), or a point.
-        plan_path_ = c.path;
-        plan_path_t_s_ = 0.0;
-        if (tracking_) tracking_->stop();
-        if (c.path != nullptr) {
-          tracking_->start(control::regulated_axes(spec_.preset), c.path->moving_axes(), period_s_,
-                           c.path->tracking_start_s(), c.path->period_s());
-          plan_tracking_t_s_ = 0.0;
-          break;
-        }
+        start_path(c.path);
+        if (c.path != nullptr) break;
         target_m_ = c.vec;
         regulator_->set_target(c.vec, c.has_joints ? &c.joints : nullptr);
         break;
@@ -178,18 +182,17 @@ void SimulatedRun::set_target(const Vec3& target_m) {
   const CheckedTarget target = checked_target(spec_.preset, {target_m.x(), target_m.y(), target_m.z()});
   target_m_ = target.target_m;
   if (target.adjusted) adjusted_ = CheckedTargetNote{target.requested_m, target.target_m, target.adjusted_m};
-  path_.reset();  // a point target ends the path
-  if (tracking_) tracking_->stop();
+  start_path(nullptr);  // a point target ends the path
+  own_path_.reset();
   regulator_->set_target(target_m_, &target.joints);
 }
 
 void SimulatedRun::set_path(const control::Path& path) {
   control::Path checked = checked_path(spec_.preset, path);
-  path_ = std::move(checked);
-  path_start_s_ = static_cast<double>(seq_) * period_s_;
   if (!tracking_) tracking_ = std::make_unique<control::TrackingAccumulator>();
-  tracking_->start(control::regulated_axes(spec_.preset), path_->moving_axes(), period_s_, path_->tracking_start_s(),
-                   path_->period_s());
+  start_path(nullptr);  // nothing points at the old copy while it is replaced
+  own_path_ = std::move(checked);
+  start_path(&*own_path_);
 }
 
 control::RunMetrics SimulatedRun::metrics() const {
@@ -210,14 +213,10 @@ void SimulatedRun::step(control::Sample& out) noexcept {
       force_on_ = on;
     }
   }
-  if (path_) {
+  if (path_ != nullptr) {
     // Moving target: the model's joints are not recomputed per tick (not real-time), so the
     // Jacobian mapping gets no feed-forward from them.
-    target_m_ = path_->at(t_s - path_start_s_);
-    regulator_->set_target(target_m_);
-  }
-  if (plan_path_ != nullptr) {
-    target_m_ = plan_path_->at(plan_path_t_s_);
+    target_m_ = path_->at(path_t_s_);
     regulator_->set_target(target_m_);
   }
   plant_->read(now, period, measurement_);
@@ -240,13 +239,12 @@ void SimulatedRun::step(control::Sample& out) noexcept {
   double effort = 0.0;
   for (int j = 0; j < fmas; ++j) effort += command_.fma[j].u * command_.fma[j].u;
   metrics_.add(t_s, period_s_, out.tip_m, target_m_, effort);
-  if (path_) tracking_->add(t_s - path_start_s_, out.tip_m, target_m_);
-  if (plan_path_ != nullptr) {
+  if (path_ != nullptr) {
     if (tracking_->running()) {
-      tracking_->add(plan_tracking_t_s_, out.tip_m, target_m_);
-      plan_tracking_t_s_ += period_s_;
+      tracking_->add(tracking_t_s_, out.tip_m, target_m_);
+      tracking_t_s_ += period_s_;
     }
-    plan_path_t_s_ += period_s_;
+    path_t_s_ += period_s_;
   }
   ++seq_;
 }

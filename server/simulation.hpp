@@ -92,7 +92,7 @@ class SimulatedRun {
   // With a path, tracking too.
   control::RunMetrics metrics() const;
   // The path as run (checked_path's completion), if any.
-  const std::optional<control::Path>& path() const noexcept { return path_; }
+  const std::optional<control::Path>& path() const noexcept { return own_path_; }
   // The last adjustment of a target within the tolerance (checked_target), if any.
   const std::optional<CheckedTargetNote>& adjusted() const noexcept { return adjusted_; }
   const control::Regulator& regulator() const noexcept { return *regulator_; }
@@ -104,14 +104,19 @@ class SimulatedRun {
 
  private:
   void apply_plan(double t_s) noexcept;
+  void start_path(const control::Path* path) noexcept;
 
   RunSpec spec_;
   std::unique_ptr<hardware::SimPlant> plant_;
   std::unique_ptr<control::Regulator> regulator_;
   control::MetricsAccumulator metrics_;
   std::unique_ptr<control::TrackingAccumulator> tracking_;  // with a path
-  std::optional<control::Path> path_;
-  double path_start_s_ = 0.0;   // run time of the path's t = 0
+  std::optional<control::Path> own_path_;  // --path's or set_path()'s checked copy
+  // The path the target follows (own_path_ or a plan's, which the spec owns), its time and the
+  // tracking window's clock, summed per period as ControlLoop sums them.
+  const control::Path* path_ = nullptr;
+  double path_t_s_ = 0.0;
+  double tracking_t_s_ = 0.0;
   std::optional<CheckedTargetNote> adjusted_;
   control::Measurement measurement_{};
   control::Command command_{};
@@ -121,10 +126,7 @@ class SimulatedRun {
   std::int64_t seq_ = 0;
   bool force_on_ = false;
   std::size_t plan_next_ = 0;
-  std::int64_t plan_force_end_seq_ = -1;
-  const control::Path* plan_path_ = nullptr;  // a plan's path the target follows
-  double plan_path_t_s_ = 0.0;                // its time, summed per period as the loop does
-  double plan_tracking_t_s_ = 0.0;  // >= 0: a plan's force acts until this sample
+  std::int64_t plan_force_end_seq_ = -1;  // >= 0: a plan's force acts until this sample
   std::vector<AppliedStep> applied_;  // reserved for every step: step() never allocates
 };
 
