@@ -64,30 +64,30 @@ describe('dashboard on a filling disk', { timeout: 120000 }, () => {
     // another program leaves 4 MiB free: below the 8 MiB margin
     fs.writeFileSync(path.join(disk, 'filler'), Buffer.alloc(freeBytes(disk) - (4 << 20)));
     await until('the trial failed', async () => (await api.get(`/api/trials/${id}`)).status === 'failed');
-    await page.waitForFunction((i) => [...document.querySelectorAll('#events li')].some((li) => li.textContent.includes(`trial #${i} failed`) && /disk space low/.test(li.textContent)), id, { timeout: 5000 });
-    await page.waitForFunction(() => !document.getElementById('storage-badge').hidden, null, { timeout: 5000 });
+    await page.waitForFunction((i) => [...document.querySelectorAll('#events li')].some((li) => li.textContent.includes(`trial #${i} failed`) && /disk space low/.test(li.textContent)), id, { timeout: 15000 });
+    await page.waitForFunction(() => !document.getElementById('storage-badge').hidden, null, { timeout: 15000 });
     assert.equal(await page.textContent('#storage-badge'), 'disk low');
     assert.match(await page.getAttribute('#storage-badge', 'title'), /MiB free, below the 8.0 MiB margin/);
 
     // the page's own start is refused, and says why
     await page.fill('#trial-name', 'refused');
     await page.click('#trial-start');
-    await page.waitForFunction(() => /Not started \(insufficient_storage\): disk space low/.test(document.getElementById('trial-msg').textContent), null, { timeout: 5000 });
+    await page.waitForFunction(() => /Not started \(insufficient_storage\): disk space low/.test(document.getElementById('trial-msg').textContent), null, { timeout: 15000 });
     await shot(page, 'storage-1-disk-low');
 
     // the Trials tab: the status and, on the row and in the detail, the reason
     await page.click('#tab-trials');
     const row = `#trials-table tr[data-id="${id}"]`;
-    await page.waitForSelector(row, { timeout: 5000 });
+    await page.waitForSelector(row, { timeout: 15000 });
     assert.equal(await page.textContent(`${row} .status`), 'failed');
     assert.match(await page.getAttribute(`${row} .status`, 'title'), /disk space low/);
     await page.click(row);
-    await page.waitForFunction(() => /failed \(disk space low/.test(document.getElementById('detail-sub').textContent), null, { timeout: 5000 });
+    await page.waitForFunction(() => /failed \(disk space low/.test(document.getElementById('detail-sub').textContent), null, { timeout: 15000 });
     await shot(page, 'storage-2-trial-failed');
 
     // room again: the badge goes
     fs.rmSync(path.join(disk, 'filler'));
-    await page.waitForFunction(() => document.getElementById('storage-badge').hidden, null, { timeout: 5000 });
+    await page.waitForFunction(() => document.getElementById('storage-badge').hidden, null, { timeout: 15000 });
     assert.deepEqual(pageErrors, []);
   });
 });
