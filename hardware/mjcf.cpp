@@ -4,6 +4,7 @@
 #include <charconv>
 #include <cmath>
 #include <cstring>
+#include <mutex>
 #include <stdexcept>
 #include <string_view>
 
@@ -165,6 +166,10 @@ ModelPtr load_mjcf(const std::string& xml) {
   std::memcpy(vfs->filedata[index], xml.data(), xml.size());
 
   std::array<char, 1024> error{};
+  // MuJoCo 2.2's XML loader keeps a global model for mj_saveLastXML: one load at a time (a sweep
+  // builds plants on several threads).
+  static std::mutex load_mutex;
+  std::lock_guard lock(load_mutex);
   ModelPtr model(mj_loadXML(kVfsFileName, vfs.get(), error.data(), static_cast<int>(error.size())));
   if (!model) throw std::runtime_error(std::string("mujoco: ") + error.data());
   return model;

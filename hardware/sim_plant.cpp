@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstdio>
 #include <limits>
+#include <mutex>
 #include <stdexcept>
 #include <string>
 
@@ -40,7 +41,9 @@ bool finite(double value) noexcept { return std::isfinite(value); }
 
 SimPlant::SimPlant(const control::PlantParams& params, Seconds control_period)
     : params_(params), control_period_s_(control_period.count()), rng_(params.tracker.seed) {
-  mju_user_warning = warning_to_stderr;
+  // Process-wide hook: set once, so plants built on several threads (a sweep) do not race on it.
+  static std::once_flag warning_hook;
+  std::call_once(warning_hook, [] { mju_user_warning = warning_to_stderr; });
   const double h = params_.timestep_s;
   if (!(control_period_s_ > 0.0) || !finite(control_period_s_)) {
     throw std::invalid_argument("sim plant: control period must be > 0");

@@ -1,0 +1,158 @@
+#include "server/sweep.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <exception>
+#include <mutex>
+#include <thread>
+
+namespace softarm::server {
+namespace {
+
+using control::Vec3;
+
+// |a - b| over the coordinates the preset regulates.
+double regulated_distance(const std::array<bool, 3>& regulated, const Vec3& a, const Vec3& b) {
+  double sum = 0.0;
+  for (int k = 0; k < 3; ++k)
+    if (regulated[k]) sum += (a[k] - b[k]) * (a[k] - b[k]);
+  return std::sqrt(sum);
+}
+
+constexpr double kMinStep_m = 1e-3;
+
+}  // namespace
+
+const char* to_string(SweepFailure failure) noexcept {
+  switch (failure) {
+    case SweepFailure::kNone: return "";
+    case SweepFailure::kNeverWithinBand: return "never_within_1mm";
+    case SweepFailure::kUnreachable: return "unreachable";
+    case SweepFailure::kFault: return "fault";
+  }
+  return "fault";
+}
+
+int sweep_jobs(int jobs) noexcept {
+  if (jobs > 0) return jobs;
+  return std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
+}
+
+SweepResult run_sweep_case(const SweepSettings& settings, const SweepRun& run) {
+  const auto wall_start = std::chrono::steady_clock::now();
+  SweepResult out;
+  auto finish = [&] {
+    out.wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall_start).count();
+    return out;
+  };
+  try {
+    RunSpec spec;
+    spec.preset = settings.preset;
+    if (run.gains) spec.preset.gains = *run.gains;
+    spec.estimator = run.estimator;
+    spec.rbfnn = run.rbfnn;
+    spec.target_m = run.target_m;
+    spec.duration_s = settings.duration_s;
+    spec.force = settings.force;
+    SimulatedRun sim(spec);
+    const std::array<bool, 3> regulated = control::regulated_axes(settings.preset);
+    const Vec3 target = sim.target();
+    const double period_s = sim.period_s();
+    const std::int64_t window_ticks =
+        std::max<std::int64_t>(1, std::llround(settings.final_window_s / period_s));
+    const std::int64_t window_from = std::max<std::int64_t>(0, sim.ticks() - window_ticks);
+
+    control::Sample s;
+    bool first = true;
+    Vec3 step_dir = Vec3::Zero();
+    double step_m = 0.0;
+    double max_beyond_m = 0.0;
+    double last_outside_s = 0.0;
+    double error_m = 0.0;
+    double window_sum_m = 0.0;
+    std::int64_t window_n = 0;
+    double iae = 0.0;
+    double effort = 0.0;
+    while (!sim.done()) {
+      sim.step(s);
+      const Vec3 tip = s.has_true_tip ? s.true_tip_m : s.tip_m;
+      if (!tip.allFinite()) {
+        out.failure = SweepFailure::kFault;
+        out.detail = "the simulated tip left the finite numbers at t = " + std::to_string(s.t_s) + " s";
+        return finish();
+      }
+      if (first) {
+        // The step: from where the arm starts to the target, over the regulated coordinates.
+        Vec3 step = target - tip;
+        for (int k = 0; k < 3; ++k)
+          if (!regulated[k]) step[k] = 0.0;
+        step_m = step.norm();
+        if (step_m > 0.0) step_dir = step / step_m;
+        first = false;
+      }
+      error_m = regulated_distance(regulated, tip, target);
+      if (error_m > settings.band_m) last_outside_s = s.t_s;
+      if (step_m >= kMinStep_m) max_beyond_m = std::max(max_beyond_m, (tip - target).dot(step_dir));
+      iae += error_m * period_s;
+      double u2 = 0.0;
+      for (int j = 0; j < s.fmas; ++j) u2 += s.command[j].u * s.command[j].u;
+      effort += u2 * period_s;
+      if (s.seq >= window_from) {
+        window_sum_m += error_m;
+        ++window_n;
+      }
+    }
+    out.step_m = step_m;
+    out.overshoot_pct = step_m >= kMinStep_m ? 100.0 * max_beyond_m / step_m : std::numeric_limits<double>::quiet_NaN();
+    out.final_error_m = window_n > 0 ? window_sum_m / static_cast<double>(window_n) : error_m;
+    out.iae_m_s = iae;
+    out.effort_u2_s = effort;
+    out.reached = error_m <= settings.band_m;
+    if (out.reached) out.settle_s = last_outside_s;
+    else out.failure = SweepFailure::kNeverWithinBand;
+  } catch (const UnreachableTarget& e) {
+    out.failure = SweepFailure::kUnreachable;
+    out.detail = e.what();
+  } catch (const std::exception& e) {
+    out.failure = SweepFailure::kFault;
+    out.detail = e.what();
+  }
+  return finish();
+}
+
+std::vector<SweepResult> run_sweep(const SweepSettings& settings, const std::vector<SweepRun>& runs, int jobs,
+                                   const SweepProgress& progress, const std::atomic<bool>* cancel) {
+  std::vector<SweepResult> results(runs.size());
+  std::atomic<std::size_t> next{0};
+  std::size_t done = 0;
+  std::mutex progress_mutex;
+  auto worker = [&] {
+    for (;;) {
+      if (cancel != nullptr && cancel->load(std::memory_order_relaxed)) return;
+      const std::size_t i = next.fetch_add(1, std::memory_order_relaxed);
+      if (i >= runs.size()) return;
+      results[i] = run_sweep_case(settings, runs[i]);
+      std::lock_guard lock(progress_mutex);
+      ++done;
+      if (progress) progress(done, runs.size());
+    }
+  };
+  const int threads = std::min<int>(sweep_jobs(jobs), std::max<std::size_t>(1, runs.size()));
+  std::vector<std::thread> pool;
+  pool.reserve(static_cast<std::size_t>(threads - 1));
+  for (int t = 1; t < threads; ++t) pool.emplace_back(worker);
+  worker();  // the calling thread is one of the workers
+  for (std::thread& t : pool) t.join();
+  if (cancel != nullptr && cancel->load()) {
+    for (std::size_t i = 0; i < runs.size(); ++i) {
+      if (results[i].failure == SweepFailure::kNone && std::isnan(results[i].final_error_m)) {
+        results[i].failure = SweepFailure::kFault;
+        results[i].detail = "cancelled";
+      }
+    }
+  }
+  return results;
+}
+
+}  // namespace softarm::server

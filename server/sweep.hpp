@@ -1,0 +1,77 @@
+// The sweep engine: many closed-loop runs on the simulated plant, in-process, spread over worker
+// threads (each run builds its own plant and controller, nothing is shared between runs). It
+// scores each run as a lab would: the true tip (the plant's, noise-free) against the target over
+// the preset's regulated coordinates. `softarm sweep` and `softarm tune` drive it.
+#pragma once
+
+#include <atomic>
+#include <cstddef>
+#include <functional>
+#include <limits>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "control/params.hpp"
+#include "control/types.hpp"
+#include "server/simulation.hpp"
+
+namespace softarm::server {
+
+// What every run of a sweep shares.
+struct SweepSettings {
+  control::Preset preset;              // with its tracker noise, latency and regulators
+  double duration_s = 12.0;            // per run
+  std::optional<ForceEvent> force;     // the same disturbance in every run
+  double band_m = 1e-3;                // "reached": within this of the target, for good
+  double final_window_s = 1.0;         // final_error_m is the mean error over the last window
+};
+
+// One run: a target, an estimator and a gains set. Rows keep the order of the runs they came from.
+struct SweepRun {
+  std::size_t index = 0;                      // the run's place in the whole sweep (all shards)
+  int target_index = 0;                       // the target's row in the target list
+  control::Vec3 target_m = control::Vec3::Zero();
+  std::string estimator_label = "integral";   // as written in the CSV ("rbfnn:paper", ...)
+  control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
+  std::optional<control::RbfnnParams> rbfnn;  // default: the preset's default set
+  int gains_index = -1;                       // -1: the preset's gains
+  std::optional<control::Gains> gains;
+};
+
+enum class SweepFailure { kNone, kNeverWithinBand, kUnreachable, kFault };
+const char* to_string(SweepFailure failure) noexcept;  // "", "never_within_1mm", "unreachable", "fault"
+
+struct SweepResult {
+  bool reached = false;                  // within band_m at the end, and from settle_s on
+  double settle_s = std::numeric_limits<double>::quiet_NaN();  // last time outside the band; NaN if not reached
+  // Largest excursion of the true tip beyond the target along the step (target - start), in % of
+  // the step's length; 0 if it never went beyond, NaN for a step under 1 mm.
+  double overshoot_pct = std::numeric_limits<double>::quiet_NaN();
+  double final_error_m = std::numeric_limits<double>::quiet_NaN();  // mean |error| over the final window
+  double iae_m_s = std::numeric_limits<double>::quiet_NaN();        // integral of |error| dt
+  double effort_u2_s = std::numeric_limits<double>::quiet_NaN();    // integral of sum_j u_j^2 dt
+  double step_m = std::numeric_limits<double>::quiet_NaN();         // |target - start|
+  SweepFailure failure = SweepFailure::kNone;
+  std::string detail;                    // the failure's message (unreachable, fault)
+  double wall_s = 0.0;                   // the run's own wall time
+};
+
+// One run, on the calling thread. Never throws: an unreachable target or a failing plant is a
+// failure of the row.
+SweepResult run_sweep_case(const SweepSettings& settings, const SweepRun& run);
+
+// progress(done, total) after each finished run, from the worker that finished it (calls are
+// serialised, never concurrent).
+using SweepProgress = std::function<void(std::size_t done, std::size_t total)>;
+
+// Every run on `jobs` worker threads (<= 0: all cores); results[i] belongs to runs[i]. A set
+// `cancel` stops handing out runs; the rows not run are left with failure kFault and detail
+// "cancelled".
+std::vector<SweepResult> run_sweep(const SweepSettings& settings, const std::vector<SweepRun>& runs, int jobs,
+                                   const SweepProgress& progress = {}, const std::atomic<bool>* cancel = nullptr);
+
+// Worker threads for `jobs` (<= 0: std::thread::hardware_concurrency(), at least 1).
+int sweep_jobs(int jobs) noexcept;
+
+}  // namespace softarm::server
