@@ -1,6 +1,17 @@
 find_package(GTest REQUIRED)
 include(GoogleTest)
 
+# libFuzzer's coverage feedback (SOFTARM_FUZZ, top-level CMakeLists.txt) serves the fuzz targets
+# and the libraries they link; the test files themselves are left without it (it costs ~13 % of
+# their compile time). tests/fuzz adds -fsanitize=fuzzer to its own targets.
+get_directory_property(softarm_test_options COMPILE_OPTIONS)
+list(REMOVE_ITEM softarm_test_options -fsanitize=fuzzer-no-link)
+set_directory_properties(PROPERTIES COMPILE_OPTIONS "${softarm_test_options}")
+
+# Test helpers with heavy dependencies (Beast), compiled once rather than in every test.
+add_library(softarm_test_support STATIC server/ws_client.cpp)
+target_link_libraries(softarm_test_support PUBLIC softarm_server PRIVATE softarm_warnings)
+
 # One executable per test file; tests/<module>/<unit>_test.cpp.
 set(lib_control softarm_control)
 set(lib_hardware softarm_hardware)
@@ -27,6 +38,9 @@ foreach(module ${test_modules})
     add_executable(${target} ${src})
     target_link_libraries(${target} PRIVATE ${lib_${module}} GTest::gtest GTest::gtest_main GTest::gmock
                           softarm_warnings)
+    if(module STREQUAL "server" OR module STREQUAL "faults")
+      target_link_libraries(${target} PRIVATE softarm_test_support)
+    endif()
     # Closed loops in real time against emulators: alone on the machine, they keep their timing.
     set(extra)
     if(target IN_LIST serial_tests)

@@ -11,3 +11,4 @@ endforeach()
 # estop_bench drives a real `softarm serve`.
 target_compile_definitions(estop_bench PRIVATE SOFTARM_BIN="$<TARGET_FILE:softarm>")
 add_dependencies(estop_bench softarm)
+target_link_libraries(estop_bench PRIVATE softarm_test_support)

@@ -2,10 +2,6 @@
 // the lease, moves the target and watches the stream converge; a second client is view-only.
 #include <gtest/gtest.h>
 
-#include <boost/asio/ip/tcp.hpp>
-#include <boost/beast/core.hpp>
-#include <boost/beast/websocket.hpp>
-
 #include <chrono>
 #include <cmath>
 #include <filesystem>
@@ -21,10 +17,6 @@
 namespace softarm::server {
 namespace {
 
-namespace beast = boost::beast;
-namespace websocket = beast::websocket;
-namespace net = boost::asio;
-using tcp = net::ip::tcp;
 using namespace std::chrono_literals;
 
 using testing::WsClient;
