@@ -1,6 +1,7 @@
 #include "server/cli.hpp"
 
 #include <algorithm>
+#include <array>
 #include <cctype>
 #include <charconv>
 #include <cmath>
@@ -13,6 +14,7 @@
 
 #include "control/presets.hpp"
 #include "server/plot.hpp"
+#include "server/requests.hpp"
 
 namespace softarm::server {
 namespace {
@@ -306,6 +308,51 @@ std::vector<control::Waypoint> read_waypoints_csv(const std::string& file) {
   return points;
 }
 
+namespace {
+
+// --force T0,FX,FY,FZ[,DURATION] (simulate and sweep).
+ForceSpec parse_force_spec(const std::string& v) {
+  const std::vector<double> f = parse_numbers(v, "--force");
+  if (f.size() != 4 && f.size() != 5) {
+    throw CliError("--force takes T0,FX,FY,FZ[,DURATION] (4 or 5 numbers), got " + std::to_string(f.size()));
+  }
+  if (f[0] < 0.0) throw CliError("--force: T0 must be >= 0 s, got " + format_number(f[0]));
+  ForceSpec force;
+  force.t0_s = f[0];
+  force.force_n = control::Vec3(f[1], f[2], f[3]);
+  if (f.size() == 5) {
+    if (f[4] <= 0.0) throw CliError("--force: DURATION must be > 0 s, got " + format_number(f[4]));
+    force.duration_s = f[4];
+  }
+  return force;
+}
+
+double parse_duration(const std::string& v) {
+  const double d = parse_number(v, "--duration");
+  if (d <= 0.0) throw CliError("--duration must be > 0 s, got " + std::string(trim(v)));
+  if (d > kMaxSimulateDuration_s) throw CliError("--duration must be at most 1e6 s, got " + std::string(trim(v)));
+  return d;
+}
+
+unsigned parse_seed(const std::string& v) {
+  const std::string_view t = trim(v);
+  unsigned long long n = 0;
+  const auto r = std::from_chars(t.data(), t.data() + t.size(), n);
+  if (t.empty() || r.ec != std::errc{} || r.ptr != t.data() + t.size() || n > std::numeric_limits<unsigned>::max()) {
+    throw CliError("--seed must be an integer from 0 to " + std::to_string(std::numeric_limits<unsigned>::max()) +
+                   ", got '" + v + "'");
+  }
+  return static_cast<unsigned>(n);
+}
+
+control::MappingKind parse_mapping(const std::string& v) {
+  if (v == "decoupled") return control::MappingKind::kDecoupled;
+  if (v == "jacobian") return control::MappingKind::kJacobian;
+  throw CliError("--mapping: unknown mapping '" + v + "'; mappings: decoupled, jacobian");
+}
+
+}  // namespace
+
 SimulateOptions parse_simulate(const std::vector<std::string>& args) {
   SimulateOptions o;
   const std::vector<OptionSpec> specs = {
@@ -337,48 +384,13 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args) {
        [&](const std::string& v) { o.gains = parse_gains(v); }},
       {"--path", "sine,AXIS,AMPLITUDE_M,PERIOD_S|circle,PLANE,RADIUS_M,PERIOD_S|waypoints,FILE.csv",
        [&](const std::string& v) { o.path = parse_path_spec(v); }},
-      {"--duration", "S",
-       [&](const std::string& v) {
-         const double d = parse_number(v, "--duration");
-         if (d <= 0.0) throw CliError("--duration must be > 0 s, got " + std::string(trim(v)));
-         if (d > kMaxSimulateDuration_s) {
-           throw CliError("--duration must be at most 1e6 s, got " + std::string(trim(v)));
-         }
-         o.duration_s = d;
-       }},
-      {"--force", "T0,FX,FY,FZ[,DURATION]",
-       [&](const std::string& v) {
-         const std::vector<double> f = parse_numbers(v, "--force");
-         if (f.size() != 4 && f.size() != 5) {
-           throw CliError("--force takes T0,FX,FY,FZ[,DURATION] (4 or 5 numbers), got " +
-                          std::to_string(f.size()));
-         }
-         if (f[0] < 0.0) throw CliError("--force: T0 must be >= 0 s, got " + format_number(f[0]));
-         ForceSpec force;
-         force.t0_s = f[0];
-         force.force_n = control::Vec3(f[1], f[2], f[3]);
-         if (f.size() == 5) {
-           if (f[4] <= 0.0) throw CliError("--force: DURATION must be > 0 s, got " + format_number(f[4]));
-           force.duration_s = f[4];
-         }
-         o.force = force;
-       }},
+      {"--duration", "S", [&](const std::string& v) { o.duration_s = parse_duration(v); }},
+      {"--force", "T0,FX,FY,FZ[,DURATION]", [&](const std::string& v) { o.force = parse_force_spec(v); }},
       {"--out", "FILE", [&](const std::string& v) { o.out = v; }},
       {"--db", "FILE", [&](const std::string& v) { o.db = v; }},
       {"--plot", "FILE", [&](const std::string& v) { o.plot = v; }},
       {"--name", "NAME", [&](const std::string& v) { o.name = v; }},
-      {"--seed", "N",
-       [&](const std::string& v) {
-         const std::string_view t = trim(v);
-         unsigned long long n = 0;
-         const auto r = std::from_chars(t.data(), t.data() + t.size(), n);
-         if (t.empty() || r.ec != std::errc{} || r.ptr != t.data() + t.size() ||
-             n > std::numeric_limits<unsigned>::max()) {
-           throw CliError("--seed must be an integer from 0 to " +
-                          std::to_string(std::numeric_limits<unsigned>::max()) + ", got '" + v + "'");
-         }
-         o.seed = static_cast<unsigned>(n);
-       }},
+      {"--seed", "N", [&](const std::string& v) { o.seed = parse_seed(v); }},
       {"--quiet", nullptr, [&](const std::string&) { o.quiet = true; }},
       {"--anti-windup", "on|off",
        [&](const std::string& v) {
@@ -386,12 +398,7 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args) {
          else if (v == "off") o.anti_windup = false;
          else throw CliError("--anti-windup must be on or off, not '" + v + "'");
        }},
-      {"--mapping", "decoupled|jacobian",
-       [&](const std::string& v) {
-         if (v == "decoupled") o.mapping = control::MappingKind::kDecoupled;
-         else if (v == "jacobian") o.mapping = control::MappingKind::kJacobian;
-         else throw CliError("--mapping: unknown mapping '" + v + "'; mappings: decoupled, jacobian");
-       }},
+      {"--mapping", "decoupled|jacobian", [&](const std::string& v) { o.mapping = parse_mapping(v); }},
       {"--plan", "FILE", [&](const std::string& v) { o.plan = v; }},
   };
   parse_options("simulate", args, specs, o.help);
@@ -575,6 +582,254 @@ EmulateOptions parse_emulate(const std::vector<std::string>& args) {
   return o;
 }
 
+std::vector<control::Vec3> read_targets_csv(const std::string& file) {
+  std::ifstream in(file);
+  if (!in) throw CliError("--targets: cannot read '" + file + "'");
+  std::vector<control::Vec3> targets;
+  std::array<int, 3> column{-1, -1, -1};  // of x_m, y_m, z_m
+  std::size_t columns = 0;
+  std::string line;
+  int number = 0;
+  bool header = false;
+  const auto split = [](const std::string& text) {
+    std::vector<std::string> parts;
+    std::size_t begin = 0;
+    for (;;) {
+      const std::size_t comma = text.find(',', begin);
+      parts.emplace_back(trim(std::string_view(text).substr(begin, comma == std::string::npos ? std::string::npos : comma - begin)));
+      if (comma == std::string::npos) return parts;
+      begin = comma + 1;
+    }
+  };
+  while (std::getline(in, line)) {
+    ++number;
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    if (trim(line).empty()) continue;
+    const std::vector<std::string> cells = split(line);
+    if (!header) {
+      header = true;
+      columns = cells.size();
+      static constexpr const char* kNames[3] = {"x_m", "y_m", "z_m"};
+      for (int k = 0; k < 3; ++k) {
+        const auto it = std::find(cells.begin(), cells.end(), kNames[k]);
+        if (it == cells.end())
+          throw CliError("--targets: " + file + " line " + std::to_string(number) + ": the header has no column " +
+                         kNames[k] + " (it needs x_m,y_m,z_m, in any order)");
+        column[k] = static_cast<int>(it - cells.begin());
+      }
+      continue;
+    }
+    const std::string where = "--targets: " + file + " line " + std::to_string(number);
+    if (cells.size() != columns)
+      throw CliError(where + ": " + std::to_string(cells.size()) + " columns, the header has " + std::to_string(columns));
+    control::Vec3 t;
+    for (int k = 0; k < 3; ++k) t[k] = parse_number(cells[static_cast<std::size_t>(column[k])], where);
+    targets.push_back(t);
+  }
+  if (!header) throw CliError("--targets: " + file + " is empty (a header row naming x_m,y_m,z_m, then one target per line)");
+  if (targets.empty()) throw CliError("--targets: " + file + " has no targets after its header");
+  return targets;
+}
+
+std::vector<std::map<std::string, double>> parse_gain_sets(const std::string& text) {
+  std::vector<std::map<std::string, double>> sets;
+  std::size_t begin = 0;
+  for (;;) {
+    const std::size_t semicolon = text.find(';', begin);
+    sets.push_back(parse_gains(text.substr(begin, semicolon == std::string::npos ? std::string::npos : semicolon - begin)));
+    if (semicolon == std::string::npos) return sets;
+    begin = semicolon + 1;
+  }
+}
+
+namespace {
+
+// "rbfnn:paper" -> the API's parse of {"estimator":"rbfnn","rbfnn":"paper"}: the names the API
+// takes, and only those, whatever estimators it gains.
+SweepEstimator parse_sweep_estimator(const std::string& text) {
+  const std::size_t colon = text.find(':');
+  Json request{{"estimator", text.substr(0, colon)}};
+  if (colon != std::string::npos) request["rbfnn"] = text.substr(colon + 1);
+  const Parsed<EstimatorRequest> parsed = parse_estimator_request(request);
+  if (!parsed) {
+    throw CliError("--estimators: '" + text + "': " + parsed.error().body["error"]["message"].get<std::string>() +
+                   " (an RBFNN set follows a colon, e.g. rbfnn:paper)");
+  }
+  return SweepEstimator{text, parsed.value().estimator, parsed.value().rbfnn};
+}
+
+// theta -> theta1, phi -> phi1; empty for a name that is no joint variable.
+std::string canonical_grid_axis(std::string_view name) {
+  const std::string n = lower(trim(name));
+  if (n == "theta") return "theta1";
+  if (n == "phi") return "phi1";
+  if (n == "theta1" || n == "phi1" || n == "theta2" || n == "phi2") return n;
+  return {};
+}
+
+std::vector<GridAxis> parse_grid(const std::string& text) {
+  std::vector<GridAxis> axes;
+  std::size_t begin = 0;
+  for (;;) {
+    const std::size_t comma = text.find(',', begin);
+    std::string_view item = trim(std::string_view(text).substr(begin, comma == std::string::npos ? std::string::npos : comma - begin));
+    const std::size_t eq = item.find('=');
+    if (eq != std::string_view::npos) {
+      const std::string name = canonical_grid_axis(item.substr(0, eq));
+      if (name.empty())
+        throw CliError("--grid: unknown axis '" + std::string(item.substr(0, eq)) +
+                       "'; axes: theta1 (or theta), phi1 (or phi), theta2");
+      for (const GridAxis& a : axes)
+        if (a.name == name) throw CliError("--grid: axis " + name + " given twice");
+      axes.push_back(GridAxis{name, {}});
+      item = trim(item.substr(eq + 1));
+    } else if (axes.empty()) {
+      throw CliError("--grid must start with an axis name, e.g. theta=0.3,0.6,phi=-0.4:0.4:3, not '" + text + "'");
+    }
+    const std::string what = "--grid: " + axes.back().name;
+    if (item.empty()) throw CliError(what + ": empty value in '" + text + "'");
+    if (item.find(':') != std::string_view::npos) {
+      // A:B:N, N values from A to B, both ends exact.
+      const std::size_t c1 = item.find(':');
+      const std::size_t c2 = item.find(':', c1 + 1);
+      if (c2 == std::string_view::npos || item.find(':', c2 + 1) != std::string_view::npos)
+        throw CliError(what + ": a range is A:B:N (N values from A to B), not '" + std::string(item) + "'");
+      const double a = parse_number(item.substr(0, c1), what);
+      const double b = parse_number(item.substr(c1 + 1, c2 - c1 - 1), what);
+      const double n = parse_number(item.substr(c2 + 1), what);
+      if (n != std::floor(n) || n < 1 || n > 1000)
+        throw CliError(what + ": N of A:B:N must be a whole number from 1 to 1000, not '" + std::string(item) + "'");
+      const int count = static_cast<int>(n);
+      if (count == 1 && a != b) throw CliError(what + ": A:B:1 needs A == B, got '" + std::string(item) + "'");
+      for (int k = 0; k < count; ++k)
+        axes.back().values_rad.push_back(k == count - 1 ? b : a + (b - a) * k / std::max(1, count - 1));
+    } else {
+      axes.back().values_rad.push_back(parse_number(item, what));
+    }
+    if (comma == std::string::npos) break;
+    begin = comma + 1;
+  }
+  return axes;
+}
+
+int parse_count(const std::string& v, const std::string& what, int min, int max) {
+  const double n = parse_number(v, what);
+  if (n != std::floor(n) || n < min || n > max)
+    throw CliError(what + " must be a whole number from " + std::to_string(min) + " to " + std::to_string(max) +
+                   ", not '" + v + "'");
+  return static_cast<int>(n);
+}
+
+}  // namespace
+
+SweepOptions parse_sweep(const std::vector<std::string>& args) {
+  SweepOptions o;
+  o.args = args;
+  bool shard_given = false;
+  std::string grid_text;
+  const std::vector<OptionSpec> specs = {
+      {"--preset", "P", [&](const std::string& v) { check_preset(v); o.preset = v; }},
+      {"--estimators", "E1,E2,...",
+       [&](const std::string& v) {
+         std::size_t begin = 0;
+         for (;;) {
+           const std::size_t comma = v.find(',', begin);
+           const std::string item(trim(std::string_view(v).substr(begin, comma == std::string::npos ? std::string::npos : comma - begin)));
+           if (item.empty()) throw CliError("--estimators: empty name in '" + v + "'");
+           for (const SweepEstimator& e : o.estimators)
+             if (e.label == item) throw CliError("--estimators: " + item + " given twice");
+           o.estimators.push_back(parse_sweep_estimator(item));
+           if (comma == std::string::npos) break;
+           begin = comma + 1;
+         }
+       }},
+      {"--targets", "FILE.csv", [&](const std::string& v) { o.targets = v; }},
+      {"--grid", "AXIS=VALUES,...",
+       [&](const std::string& v) {
+         grid_text = v;
+         o.grid = parse_grid(v);
+       }},
+      {"--gains", "kp=..,ki=..[;kp=..]", [&](const std::string& v) { o.gains = parse_gain_sets(v); }},
+      {"--force", "T0,FX,FY,FZ[,DURATION]", [&](const std::string& v) { o.force = parse_force_spec(v); }},
+      {"--duration", "S", [&](const std::string& v) { o.duration_s = parse_duration(v); }},
+      {"--jobs", "N", [&](const std::string& v) { o.jobs = parse_count(v, "--jobs", 1, 1024); }},
+      {"--out", "FILE.csv", [&](const std::string& v) { o.out = v; }},
+      {"--plot", "DIR", [&](const std::string& v) { o.plot = v; }},
+      {"--shard", "I/N",
+       [&](const std::string& v) {
+         const std::size_t slash = v.find('/');
+         if (slash == std::string::npos) throw CliError("--shard takes I/N (0-based: 0/4 .. 3/4), not '" + v + "'");
+         o.shard_count = parse_count(v.substr(slash + 1), "--shard: N", 1, 100000);
+         o.shard_index = parse_count(v.substr(0, slash), "--shard: I", 0, 100000);
+         if (o.shard_index >= o.shard_count)
+           throw CliError("--shard: I is 0-based and below N (0/" + std::to_string(o.shard_count) + " .. " +
+                          std::to_string(o.shard_count - 1) + "/" + std::to_string(o.shard_count) + "), not '" + v + "'");
+         shard_given = true;
+       }},
+      {"--emit-slurm", "FILE", [&](const std::string& v) { o.emit_slurm = v; }},
+      {"--shards", "N", [&](const std::string& v) { o.shards = parse_count(v, "--shards", 1, 100000); }},
+      {"--mapping", "decoupled|jacobian", [&](const std::string& v) { o.mapping = parse_mapping(v); }},
+      {"--seed", "N", [&](const std::string& v) { o.seed = parse_seed(v); }},
+      {"--quiet", nullptr, [&](const std::string&) { o.quiet = true; }},
+  };
+  parse_options("sweep", args, specs, o.help);
+  if (o.help) return o;
+  if (o.preset.empty()) throw CliError("sweep needs --preset P (" + join(control::preset_names()) + ")");
+  if (o.estimators.empty()) throw CliError("sweep needs --estimators E1,E2,... (e.g. integral,rbfnn)");
+  if (o.targets.empty() == o.grid.empty())
+    throw CliError(o.targets.empty() ? "sweep needs --targets FILE.csv or --grid AXIS=VALUES,..."
+                                     : "give --targets or --grid, not both");
+  if (!o.grid.empty()) {
+    // One axis per joint variable the preset regulates, each given.
+    const control::Preset preset = *control::find_preset(o.preset);
+    std::vector<std::string> wanted;
+    for (int c = 0; c < preset.channel_count; ++c)
+      wanted.push_back((preset.channels[c].variable == control::ObserverChannel::Variable::kTheta ? "theta" : "phi") +
+                       std::to_string(preset.channels[c].fma + 1));
+    for (const GridAxis& a : o.grid)
+      if (std::find(wanted.begin(), wanted.end(), a.name) == wanted.end())
+        throw CliError("--grid: " + o.preset + " does not regulate " + a.name + "; its axes: " + join(wanted));
+    std::vector<std::string> missing;
+    for (const std::string& w : wanted)
+      if (std::none_of(o.grid.begin(), o.grid.end(), [&](const GridAxis& a) { return a.name == w; })) missing.push_back(w);
+    if (!missing.empty())
+      throw CliError("--grid: " + o.preset + " needs a value list for " + join(missing) + " too (one value fixes it, e.g. " +
+                     missing[0] + "=0.5)");
+  }
+  if (!o.emit_slurm.empty() && o.shards == 0) throw CliError("--emit-slurm FILE needs --shards N (the array's size)");
+  if (o.shards != 0 && o.emit_slurm.empty()) throw CliError("--shards N goes with --emit-slurm FILE (one shard: --shard I/N)");
+  if (!o.emit_slurm.empty() && shard_given) throw CliError("--emit-slurm writes every shard's command; drop --shard");
+  if (!o.emit_slurm.empty() && o.out.empty()) throw CliError("--emit-slurm needs --out FILE.csv (the merged result)");
+  return o;
+}
+
+SweepMergeOptions parse_sweep_merge(const std::vector<std::string>& args) {
+  SweepMergeOptions o;
+  std::vector<std::string> files;
+  std::vector<std::string> options;
+  for (std::size_t i = 0; i < args.size(); ++i) {
+    if (args[i] == "--runs" && i + 1 < args.size()) {
+      options.push_back(args[i]);
+      options.push_back(args[++i]);
+    } else if (args[i].compare(0, 2, "--") == 0 || args[i] == "-h") {
+      options.push_back(args[i]);
+    } else {
+      files.push_back(args[i]);
+    }
+  }
+  const std::vector<OptionSpec> specs = {
+      {"--runs", "N", [&](const std::string& v) { o.runs = static_cast<std::size_t>(parse_count(v, "--runs", 1, 1000000000)); }},
+  };
+  parse_options("sweep-merge", options, specs, o.help);
+  if (o.help) return o;
+  if (files.size() < 2) throw CliError("sweep-merge needs OUT.csv and at least one shard CSV (sweep-merge OUT.csv IN1.csv IN2.csv ...)");
+  o.out = files[0];
+  o.inputs.assign(files.begin() + 1, files.end());
+  for (const std::string& in : o.inputs)
+    if (in == o.out) throw CliError("sweep-merge: the output " + o.out + " is also an input");
+  return o;
+}
+
 std::string serve_usage() {
   return "usage: softarm serve [options]\n"
          "\n"
@@ -636,6 +891,71 @@ std::string figure_usage() {
   return s.str();
 }
 
+std::string sweep_usage() {
+  std::ostringstream s;
+  s << "usage: softarm sweep --preset P --estimators E1,E2,... (--targets FILE.csv | --grid SPEC)\n"
+       "                     [options]\n"
+       "\n"
+       "Runs one closed loop per (target, estimator, gains set) on the simulated plant, in-process\n"
+       "on worker threads (each run with its own plant), and scores each from the true tip:\n"
+       "reached within 1 mm, settle time, overshoot along the step, final error (mean over the\n"
+       "last second), IAE, effort. Progress on stderr; one JSON line of summary on stdout.\n"
+       "\n"
+       "options:\n"
+       "  --preset P            "
+    << join(control::preset_names(), " | ")
+    << "\n"
+       "  --estimators LIST     comma-separated estimator names as the API takes them, an RBFNN\n"
+       "                        parameter set after a colon: integral,rbfnn,rbfnn:paper\n"
+       "  --targets FILE.csv    a header naming x_m,y_m,z_m (any order, other columns ignored),\n"
+       "                        then one target per line\n"
+       "  --grid SPEC           model tips over joint variables: AXIS=VALUES per variable the\n"
+       "                        preset regulates (theta1 or theta, phi1 or phi, theta2), VALUES a\n"
+       "                        comma list or A:B:N (N values from A to B), e.g.\n"
+       "                        fma-1: theta=0.3,0.6,0.9,1.2,1.35,phi=-1.2:1.2:7\n"
+       "                        fma-2: theta1=0.2:1.1:4,theta2=0.2:1.1:4,phi1=0.5\n"
+       "  --gains SETS          gain sets separated by ';', each as simulate's --gains, e.g.\n"
+       "                        \"kp=0.2,ki=10;kp=0.3\" (default: the preset's gains)\n"
+       "  --force T0,FX,FY,FZ[,DURATION]\n"
+       "                        the same force in every run, as simulate's --force\n"
+       "  --duration S          simulated seconds per run (default: "
+    << kDefaultSweepDuration_s
+    << ")\n"
+       "  --mapping M           decoupled | jacobian (default: the preset's)\n"
+       "  --seed N              seed of the tracker noise (the same in every run)\n"
+       "  --jobs N              worker threads (default: all cores)\n"
+       "  --out FILE.csv        one row per run (README \"Sweeps\" lists the columns)\n"
+       "  --plot DIR            a settle-time heatmap PNG per estimator (and gains set) and\n"
+       "                        summary.json\n"
+       "  --shard I/N           run only the runs whose index % N == I (0-based I); join the\n"
+       "                        shards' CSVs with softarm sweep-merge\n"
+       "  --emit-slurm FILE     write a script that submits the sweep as a Slurm array of\n"
+       "  --shards N            N shards and a merge job after them, and exit (needs --out)\n"
+       "  --quiet               no progress on stderr\n"
+       "  -h, --help            this text\n"
+       "\n"
+       "Exit status: 0 every run finished (a miss is a result, not an error), 1 an error while\n"
+       "running or writing, 2 a bad command line.\n"
+       "\n"
+       "example (README \"Workspace maps\"):\n"
+       "  softarm sweep --preset fma-1 --estimators integral \\\n"
+       "      --grid theta=0.3,0.6,0.9,1.2,1.35,phi=-1.2:1.2:7 --out fma1.csv --plot fma1-plots\n";
+  return s.str();
+}
+
+std::string sweep_merge_usage() {
+  return "usage: softarm sweep-merge OUT.csv IN1.csv IN2.csv ... [--runs N]\n"
+         "\n"
+         "Joins the CSVs of softarm sweep --shard I/N runs into OUT.csv, rows in run-index order:\n"
+         "the same file one unsharded sweep writes. Refuses files whose headers differ, a run\n"
+         "index in two files, and missing indexes (gaps; with --runs N, also any index from 0 to\n"
+         "N-1 not present, and any beyond).\n"
+         "\n"
+         "options:\n"
+         "  --runs N              the whole sweep's run count (sweep prints it as \"runs_total\")\n"
+         "  -h, --help            this text\n";
+}
+
 std::string usage() {
   std::ostringstream s;
   s << "usage: softarm <command> [options]\n"
@@ -650,6 +970,9 @@ std::string usage() {
        "  serve         run the control loop and serve the dashboard and the HTTP API\n"
        "  emulate       the lab's tracker and pressure outputs, emulated on the simulated plant\n"
        "  figure        draw trials stored by simulate --db or serve, overlaid, as one PNG\n"
+       "  sweep         many closed-loop runs (targets x estimators x gains) on all cores, one\n"
+       "                CSV row each, heatmaps and a summary\n"
+       "  sweep-merge   join the CSVs of sweep --shard runs, in run order\n"
        "  help [CMD]    this text, or the options of CMD\n"
        "  --version     print the version\n"
        "\n"

@@ -116,16 +116,70 @@ struct EmulateOptions {
   bool help = false;
 };
 
+// softarm sweep (server/sweep_command.hpp): many closed-loop runs, README "Sweeps".
+struct SweepEstimator {
+  std::string label;                             // as written: "integral", "rbfnn:paper", ...
+  control::EstimatorKind kind = control::EstimatorKind::kIntegral;
+  std::optional<std::string> rbfnn_set;          // "paper" | "default"; unset: the preset's default
+};
+
+// --grid: one axis per joint variable the preset regulates (theta1, phi1, theta2; theta and phi
+// name theta1 and phi1), each a list of values or A:B:N (N evenly spaced from A to B).
+struct GridAxis {
+  std::string name;                              // canonical: theta1, phi1, theta2
+  std::vector<double> values_rad;
+};
+
+struct SweepOptions {
+  std::string preset;                            // required
+  std::vector<SweepEstimator> estimators;        // required, no repeats
+  std::string targets;                           // CSV with columns x_m,y_m,z_m (or --grid)
+  std::vector<GridAxis> grid;                    // in the order given: the first is the outermost
+  std::vector<std::map<std::string, double>> gains;  // gain sets (';'-separated); empty: the preset's
+  std::optional<ForceSpec> force;
+  double duration_s = 0.0;                       // 0: kDefaultSweepDuration_s
+  int jobs = 0;                                  // 0: all cores
+  std::string out;                               // CSV file, empty = none
+  std::string plot;                              // directory for the heatmaps and summary.json
+  int shard_index = 0;                           // --shard I/N, 0-based
+  int shard_count = 1;
+  std::string emit_slurm;                        // write a Slurm script for --shards N and exit
+  int shards = 0;                                // --shards N (with --emit-slurm)
+  std::optional<control::MappingKind> mapping;
+  std::optional<unsigned> seed;
+  bool quiet = false;
+  bool help = false;
+  std::vector<std::string> args;                 // the command line as given (for --emit-slurm)
+};
+inline constexpr double kDefaultSweepDuration_s = 12.0;
+
+// softarm sweep-merge OUT.csv IN.csv...: shard CSVs back into one, in run-index order.
+struct SweepMergeOptions {
+  std::string out;
+  std::vector<std::string> inputs;
+  std::optional<std::size_t> runs;               // --runs N: the full sweep's run count
+  bool help = false;
+};
+
 // `args` are the arguments after the subcommand. Throws CliError naming the problem.
 SimulateOptions parse_simulate(const std::vector<std::string>& args);
 CheckGainsOptions parse_check_gains(const std::vector<std::string>& args);
 ServeOptions parse_serve(const std::vector<std::string>& args);
 EmulateOptions parse_emulate(const std::vector<std::string>& args);
 FigureOptions parse_figure(const std::vector<std::string>& args);
+SweepOptions parse_sweep(const std::vector<std::string>& args);
+SweepMergeOptions parse_sweep_merge(const std::vector<std::string>& args);
 
 // The waypoints of a CSV file: a header row, then t_s,x_m,y_m,z_m per line (blank lines
 // skipped). Throws CliError naming the line. Checked as Path::waypoints checks them.
 std::vector<control::Waypoint> read_waypoints_csv(const std::string& file);
+
+// The targets of a CSV file: a header naming x_m, y_m and z_m (any order, other columns
+// ignored), then one target per line (blank lines skipped). Throws CliError naming the line.
+std::vector<control::Vec3> read_targets_csv(const std::string& file);
+
+// "kp=0.2,ki=5;kp=0.3" -> two gain sets, each as parse_gains. Throws CliError.
+std::vector<std::map<std::string, double>> parse_gain_sets(const std::string& text);
 
 // "kp=0.3,kI=4" -> {kp: 0.3, ki: 4}. Names are case-insensitive (kI == ki); values finite and
 // >= 0, km > 0. Throws CliError.
@@ -139,5 +193,7 @@ std::string simulate_usage();
 std::string check_gains_usage();
 std::string serve_usage();
 std::string figure_usage();
+std::string sweep_usage();
+std::string sweep_merge_usage();
 
 }  // namespace softarm::server

@@ -13,12 +13,13 @@
 #include "server/json_out.hpp"
 #include "server/serve.hpp"
 #include "server/simulation.hpp"
+#include "server/sweep_command.hpp"
 #include "server/trial_figure.hpp"
 
 namespace softarm::server {
 namespace {
 
-constexpr const char* kCommands = "serve, simulate, check-gains, emulate, figure, help, --version";
+constexpr const char* kCommands = "serve, simulate, check-gains, emulate, figure, sweep, sweep-merge, help, --version";
 
 int simulate(const std::vector<std::string>& args) {
   const SimulateOptions options = parse_simulate(args);
@@ -75,6 +76,10 @@ int help(const std::vector<std::string>& args) {
     std::cout << emulate_usage();
   } else if (args[0] == "figure") {
     std::cout << figure_usage();
+  } else if (args[0] == "sweep") {
+    std::cout << sweep_usage();
+  } else if (args[0] == "sweep-merge") {
+    std::cout << sweep_merge_usage();
   } else {
     throw CliError("no help for unknown command '" + args[0] + "'; commands: " + kCommands);
   }
@@ -105,6 +110,22 @@ int dispatch(const std::vector<std::string>& args) {
       return 0;
     }
     return run_figure(options);
+  }
+  if (command == "sweep") {
+    const SweepOptions options = parse_sweep(rest);
+    if (options.help) {
+      std::cout << sweep_usage();
+      return 0;
+    }
+    return run_sweep_command(options);
+  }
+  if (command == "sweep-merge") {
+    const SweepMergeOptions options = parse_sweep_merge(rest);
+    if (options.help) {
+      std::cout << sweep_merge_usage();
+      return 0;
+    }
+    return run_sweep_merge(options);
   }
   if (command == "help" || command == "-h" || command == "--help") return help(rest);
   if (command == "--version" || command == "version") {

@@ -962,8 +962,13 @@ void PlotAccumulator::add(const control::Sample& s) noexcept {
 
 PlotFigure render_plot(const PlotAccumulator& trial, const TrialInfo& info, const PlotOptions& options) {
   const PlotTrial one{&trial, info};
-  std::string count = std::to_string(trial.samples());
-  for (int i = static_cast<int>(count.size()) - 3; i > 0; i -= 3) count.insert(static_cast<std::size_t>(i), ",");
+  // Thousands separated; appended, not inserted (GCC 12 -O3 warns falsely on insert, -Wrestrict).
+  const std::string digits = std::to_string(trial.samples());
+  std::string count;
+  for (std::size_t i = 0; i < digits.size(); ++i) {
+    if (i > 0 && (digits.size() - i) % 3 == 0 && digits[i - 1] != '-') count += ',';
+    count += digits[i];
+  }
   const std::string note = count + (trial.samples() == 1 ? " sample" : " samples");
   return render(std::span<const PlotTrial>(&one, 1), trial_title(info), note, options, false);
 }
@@ -974,6 +979,125 @@ PlotFigure render_comparison(std::span<const PlotTrial> trials, const std::strin
                                 " trials, got " + std::to_string(trials.size()));
   }
   return render(trials, title.empty() ? "comparison" : title, {}, options, true);
+}
+
+std::vector<std::uint8_t> render_heatmap(const Heatmap& map, int width_px, int height_px) {
+  const std::size_t rows = map.row_labels.size();
+  const std::size_t columns = map.column_labels.size();
+  if (rows == 0 || columns == 0 || map.cells.size() != rows * columns)
+    throw std::invalid_argument("heatmap: " + std::to_string(map.cells.size()) + " cells for " + std::to_string(rows) +
+                                " rows and " + std::to_string(columns) + " columns");
+  PlotOptions size;
+  size.width_px = width_px;
+  size.height_px = height_px;
+  validate(size);
+  const Style st(size);
+  double lo = std::numeric_limits<double>::infinity();
+  double hi = -lo;
+  for (const HeatmapCell& c : map.cells)
+    if (c.kind == HeatmapCell::Kind::kValue && std::isfinite(c.value)) {
+      lo = std::min(lo, c.value);
+      hi = std::max(hi, c.value);
+    }
+  if (!(lo <= hi)) lo = 0.0, hi = 1.0;
+  if (lo >= 0.0) lo = 0.0;
+  if (hi <= lo) hi = lo + 1.0;
+  const Ticks bar_ticks = nice_ticks(lo, hi, 6);
+  // A 256-entry viridis table: OpenCV's colour map applied to a ramp.
+  cv::Mat ramp(1, 256, CV_8UC1);
+  for (int i = 0; i < 256; ++i) ramp.at<std::uint8_t>(0, i) = static_cast<std::uint8_t>(i);
+  cv::Mat lut;
+  cv::applyColorMap(ramp, lut, cv::COLORMAP_VIRIDIS);
+  const auto colour_of = [&](double v) {
+    const int i = std::clamp(static_cast<int>(std::lround((v - lo) / (hi - lo) * 255.0)), 0, 255);
+    const cv::Vec3b c = lut.at<cv::Vec3b>(0, i);
+    return cv::Scalar(c[0], c[1], c[2]);
+  };
+
+  int row_label_w = 0;
+  for (const std::string& l : map.row_labels) row_label_w = std::max(row_label_w, st.text_width(l));
+  int bar_label_w = 0;
+  for (double v : bar_ticks.values) bar_label_w = std::max(bar_label_w, st.text_width(tick_label(v, bar_ticks)));
+  const int title_h = 2 * st.pad + cv::getTextSize("Ag", kFont, st.title_font, st.text_thickness, nullptr).height;
+  const int left = st.pad * 3 + st.text_h + row_label_w + st.tick;
+  const int bar_w = std::max(12, width_px / 50);
+  const int right = st.pad * 4 + bar_w + st.tick + bar_label_w + st.text_h + st.pad;
+  const int bottom = st.pad * 3 + 2 * st.text_h + st.tick;
+  const int plot_w = width_px - left - right;
+  const int plot_h = height_px - title_h - bottom;
+  if (plot_w < static_cast<int>(columns) || plot_h < static_cast<int>(rows))
+    throw std::invalid_argument("heatmap: " + std::to_string(width_px) + "x" + std::to_string(height_px) +
+                                " px is too small for " + std::to_string(rows) + "x" + std::to_string(columns) + " cells");
+  cv::Mat img(height_px, width_px, CV_8UC3, cv::Scalar::all(255));
+  // Title, shrunk to fit.
+  double scale = st.title_font;
+  while (st.text_width(map.title, scale) > width_px - 2 * st.pad && scale > 0.3) scale *= 0.92;
+  put_text(img, map.title, {st.pad, title_h - st.pad - 2}, scale, Rgb{20, 20, 20}, st.text_thickness);
+
+  const auto cell_x = [&](std::size_t c) { return left + static_cast<int>(plot_w * c / columns); };
+  const auto cell_y = [&](std::size_t r) { return title_h + static_cast<int>(plot_h * r / rows); };
+  const Rgb grey{200, 200, 200};
+  for (std::size_t r = 0; r < rows; ++r) {
+    for (std::size_t c = 0; c < columns; ++c) {
+      const HeatmapCell& cell = map.cells[r * columns + c];
+      const cv::Rect box(cell_x(c), cell_y(r), cell_x(c + 1) - cell_x(c), cell_y(r + 1) - cell_y(r));
+      if (cell.kind == HeatmapCell::Kind::kValue) {
+        cv::rectangle(img, box, colour_of(cell.value), cv::FILLED);
+        // The value itself where it fits, dark on the bright end of the map, white on the dark.
+        const std::string text = tick_label(cell.value, Ticks{{}, 2, false});
+        if (st.text_width(text) + 4 < box.width && st.text_h * 2 < box.height) {
+          const bool bright = (cell.value - lo) / (hi - lo) > 0.6;
+          put_text(img, text, {box.x + (box.width - st.text_width(text)) / 2, box.y + (box.height + st.text_h) / 2}, st.font,
+                   bright ? Rgb{20, 20, 20} : Rgb{255, 255, 255}, st.text_thickness);
+        }
+      } else if (cell.kind == HeatmapCell::Kind::kMiss) {
+        cv::rectangle(img, box, bgr(Rgb{235, 235, 235}), cv::FILLED);
+        const int inset = std::max(2, std::min(box.width, box.height) / 6);
+        const cv::Point a(box.x + inset, box.y + inset), b(box.x + box.width - inset, box.y + box.height - inset);
+        cv::line(img, a, b, bgr(kRed), st.line + 1, cv::LINE_AA);
+        cv::line(img, {a.x, b.y}, {b.x, a.y}, bgr(kRed), st.line + 1, cv::LINE_AA);
+      }
+      cv::rectangle(img, box, bgr(grey), st.thin);
+    }
+  }
+  cv::rectangle(img, cv::Rect(left, title_h, plot_w, plot_h), bgr(kDarkGray), st.thin);
+  // Row labels left of their rows, column labels under their columns (every k-th if crowded).
+  for (std::size_t r = 0; r < rows; ++r) {
+    const int y = (cell_y(r) + cell_y(r + 1) + st.text_h) / 2;
+    put_text(img, map.row_labels[r], {left - st.tick - st.text_width(map.row_labels[r]), y}, st.font, kDarkGray,
+             st.text_thickness);
+  }
+  int widest = 0;
+  for (const std::string& l : map.column_labels) widest = std::max(widest, st.text_width(l));
+  const std::size_t every = std::max<std::size_t>(1, static_cast<std::size_t>((widest + 2 * st.pad) * static_cast<int>(columns) / plot_w + 1));
+  for (std::size_t c = 0; c < columns; c += every) {
+    const int x = (cell_x(c) + cell_x(c + 1)) / 2;
+    put_text(img, map.column_labels[c], {x - st.text_width(map.column_labels[c]) / 2, title_h + plot_h + st.tick + st.text_h + st.pad / 2},
+             st.font, kDarkGray, st.text_thickness);
+  }
+  if (!map.column_title.empty())
+    put_text(img, map.column_title, {left + (plot_w - st.text_width(map.column_title)) / 2, height_px - st.pad}, st.font,
+             kDarkGray, st.text_thickness);
+  if (!map.row_title.empty())
+    put_vertical_text(img, map.row_title, {st.pad + st.text_h / 2 + 1, title_h + plot_h / 2}, st.font, st.text_thickness);
+  // Colour bar with ticks and its title.
+  const int bar_x = left + plot_w + 3 * st.pad;
+  for (int y = 0; y < plot_h; ++y) {
+    const double v = hi - (hi - lo) * (y + 0.5) / plot_h;
+    cv::line(img, {bar_x, title_h + y}, {bar_x + bar_w - 1, title_h + y}, colour_of(v), 1);
+  }
+  cv::rectangle(img, cv::Rect(bar_x, title_h, bar_w, plot_h), bgr(kDarkGray), st.thin);
+  for (double v : bar_ticks.values) {
+    const int y = title_h + static_cast<int>(std::lround((hi - v) / (hi - lo) * plot_h));
+    cv::line(img, {bar_x + bar_w, y}, {bar_x + bar_w + st.tick, y}, bgr(kDarkGray), st.thin);
+    put_text(img, tick_label(v, bar_ticks), {bar_x + bar_w + st.tick + 2, y + st.text_h / 2}, st.font, kDarkGray,
+             st.text_thickness);
+  }
+  put_vertical_text(img, map.value_title, {width_px - st.pad - st.text_h / 2 - 1, title_h + plot_h / 2}, st.font,
+                    st.text_thickness);
+  std::vector<std::uint8_t> png;
+  if (!cv::imencode(".png", img, png)) throw std::runtime_error("heatmap: PNG encoding failed");
+  return png;
 }
 
 namespace {

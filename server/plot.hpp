@@ -234,6 +234,33 @@ class PlotFile {
   std::ofstream file_;
 };
 
+// A heatmap of one value over a table of cells (`softarm sweep --plot`: settle time over a grid
+// of targets), with a colour bar; misses are crossed out, empty cells (no run) left white.
+struct HeatmapCell {
+  enum class Kind : std::uint8_t { kEmpty, kValue, kMiss };
+  Kind kind = Kind::kEmpty;
+  double value = 0.0;  // kValue
+};
+
+struct Heatmap {
+  std::string title;
+  std::string value_title;                  // the colour bar's, with unit
+  std::string row_title;                    // the vertical axis's, with unit
+  std::string column_title;                 // the horizontal axis's
+  std::vector<std::string> row_labels;      // top to bottom
+  std::vector<std::string> column_labels;   // left to right
+  std::vector<HeatmapCell> cells;           // [row][column]
+};
+
+inline constexpr int kDefaultHeatmapWidth_px = 1000;
+inline constexpr int kDefaultHeatmapHeight_px = 700;
+
+// The PNG. Colours: viridis from the smallest to the largest value (0 at the bottom when all
+// values are >= 0). Throws std::invalid_argument for a table whose cells do not match its labels
+// or a size outside kMinPlotSize_px .. kMaxPlotSize_px.
+std::vector<std::uint8_t> render_heatmap(const Heatmap& map, int width_px = kDefaultHeatmapWidth_px,
+                                         int height_px = kDefaultHeatmapHeight_px);
+
 // Title, legend and panels for a `softarm simulate` run: named after the plot file's stem
 // ("paper-fig3.png" -> "paper-fig3"), the preset's regulated coordinates, the estimator with its
 // RBFNN parameter set, force on/off markers.

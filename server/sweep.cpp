@@ -5,6 +5,7 @@
 #include <cmath>
 #include <exception>
 #include <mutex>
+#include <sstream>
 #include <thread>
 
 namespace softarm::server {
@@ -55,6 +56,7 @@ SweepResult run_sweep_case(const SweepSettings& settings, const SweepRun& run) {
     spec.target_m = run.target_m;
     spec.duration_s = settings.duration_s;
     spec.force = settings.force;
+    spec.mapping = settings.mapping;
     SimulatedRun sim(spec);
     const std::array<bool, 3> regulated = control::regulated_axes(settings.preset);
     const Vec3 target = sim.target();
@@ -153,6 +155,37 @@ std::vector<SweepResult> run_sweep(const SweepSettings& settings, const std::vec
     }
   }
   return results;
+}
+
+SweepProgressBar::SweepProgressBar(std::ostream& out, bool terminal, std::string label)
+    : out_(out), terminal_(terminal), label_(std::move(label)), start_(std::chrono::steady_clock::now()),
+      last_line_(start_) {}
+
+void SweepProgressBar::update(std::size_t done, std::size_t total) {
+  const auto now = std::chrono::steady_clock::now();
+  const bool last = done >= total;
+  const std::size_t step = total > 0 ? done * 20 / total : 20;  // 5 % steps
+  if (!terminal_ && !last && step == last_step_ && now - last_line_ < std::chrono::seconds(10)) return;
+  last_step_ = step;
+  last_line_ = now;
+  const double elapsed_s = std::chrono::duration<double>(now - start_).count();
+  const double rate = elapsed_s > 0.0 ? static_cast<double>(done) / elapsed_s : 0.0;
+  std::ostringstream line;
+  line.setf(std::ios::fixed);
+  line.precision(1);
+  line << label_ << ": ";
+  if (terminal_) {
+    constexpr int kWidth = 30;
+    const int filled = total > 0 ? static_cast<int>(kWidth * done / total) : kWidth;
+    line << '[' << std::string(static_cast<std::size_t>(filled), '#') << std::string(static_cast<std::size_t>(kWidth - filled), '.')
+         << "] ";
+  }
+  line << done << "/" << total << " runs, " << rate << " runs/s, ";
+  if (last) line << "done in " << elapsed_s << " s";
+  else if (rate > 0.0) line << "ETA " << static_cast<double>(total - done) / rate << " s";
+  else line << "ETA -";
+  if (terminal_) out_ << '\r' << line.str() << "   " << (last ? "\n" : "") << std::flush;
+  else out_ << line.str() << '\n' << std::flush;
 }
 
 }  // namespace softarm::server

@@ -5,10 +5,12 @@
 #pragma once
 
 #include <atomic>
+#include <chrono>
 #include <cstddef>
 #include <functional>
 #include <limits>
 #include <optional>
+#include <ostream>
 #include <string>
 #include <vector>
 
@@ -25,6 +27,7 @@ struct SweepSettings {
   std::optional<ForceEvent> force;     // the same disturbance in every run
   double band_m = 1e-3;                // "reached": within this of the target, for good
   double final_window_s = 1.0;         // final_error_m is the mean error over the last window
+  std::optional<control::MappingKind> mapping;  // default: the preset's
 };
 
 // One run: a target, an estimator and a gains set. Rows keep the order of the runs they came from.
@@ -70,6 +73,24 @@ using SweepProgress = std::function<void(std::size_t done, std::size_t total)>;
 // "cancelled".
 std::vector<SweepResult> run_sweep(const SweepSettings& settings, const std::vector<SweepRun>& runs, int jobs,
                                    const SweepProgress& progress = {}, const std::atomic<bool>* cancel = nullptr);
+
+// A progress bar for run_sweep's progress on stderr: runs done / total, runs per second and the
+// ETA. On a terminal it redraws one line with '\r'; otherwise (a CI log, a Slurm output file) it
+// writes a line each time another 5 % is done or 10 s have passed, and the last one.
+class SweepProgressBar {
+ public:
+  SweepProgressBar(std::ostream& out, bool terminal, std::string label);
+  // As SweepProgress (serialised calls).
+  void update(std::size_t done, std::size_t total);
+
+ private:
+  std::ostream& out_;
+  bool terminal_;
+  std::string label_;
+  std::chrono::steady_clock::time_point start_;
+  std::chrono::steady_clock::time_point last_line_;
+  std::size_t last_step_ = 0;  // 5 % steps written (not on a terminal)
+};
 
 // Worker threads for `jobs` (<= 0: std::thread::hardware_concurrency(), at least 1).
 int sweep_jobs(int jobs) noexcept;
