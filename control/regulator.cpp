@@ -35,7 +35,7 @@ Regulator::Regulator(const Preset& preset)
     if (is_theta(ch)) observer_[c].set_limits(theta_range(preset, ch.fma).first, theta_range(preset, ch.fma).second);
     else observer_[c].set_limits(preset.limits.phi_min_rad, preset.limits.phi_max_rad);
   }
-  for (int c = 0; c < preset.channel_count; ++c) rbfnn_input_range_[c] = coordinate_range(preset, c);
+  rbfnn_input_range_ = coordinate_ranges(preset);
   // Both preset sets are checked here, so select_rbfnn_set() cannot fail later.
   set_rbfnn(preset.rbfnn_paper);
   set_rbfnn(preset.rbfnn_default);

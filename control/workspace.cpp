@@ -224,19 +224,31 @@ Reach reach(const Preset& preset, const Vec3& target_m) {
 
 std::pair<double, double> coordinate_range(const Preset& preset, int channel) {
   if (channel < 0 || channel >= std::clamp(preset.channel_count, 0, kMaxChannels)) return {0.0, 0.0};
-  const int coordinate = preset.channels[channel].coordinate;
-  if (coordinate < 0 || coordinate > 2) return {0.0, 0.0};
+  return coordinate_ranges(preset)[static_cast<std::size_t>(channel)];
+}
+
+std::array<std::pair<double, double>, kMaxChannels> coordinate_ranges(const Preset& preset) {
+  std::array<std::pair<double, double>, kMaxChannels> out{};
+  const int channels = std::clamp(preset.channel_count, 0, kMaxChannels);
+  std::array<int, kMaxChannels> coordinate{};
+  for (int c = 0; c < channels; ++c) coordinate[c] = preset.channels[c].coordinate;
   const Problem p = make_problem(preset);
-  // ~5000 evaluations whatever the dimension; the grid includes the box corners.
+  // ~5000 evaluations whatever the dimension; the grid includes the box corners. One pass for
+  // every channel: each tip gives all three coordinates.
   const int points = p.var_count <= 1 ? 401 : (p.var_count == 2 ? 71 : 17);
-  double lo = std::numeric_limits<double>::infinity();
-  double hi = -std::numeric_limits<double>::infinity();
+  std::array<double, 3> lo, hi;
+  lo.fill(std::numeric_limits<double>::infinity());
+  hi.fill(-std::numeric_limits<double>::infinity());
   for_each_grid_point(p, points, [&](const VecN& x) {
-    const double value = tip_position(p.chain, joints_of(p, x))[coordinate];
-    lo = std::min(lo, value);
-    hi = std::max(hi, value);
+    const Vec3 tip = tip_position(p.chain, joints_of(p, x));
+    for (int k = 0; k < 3; ++k) {
+      lo[k] = std::min(lo[k], tip[k]);
+      hi[k] = std::max(hi[k], tip[k]);
+    }
   });
-  return {lo, hi};
+  for (int c = 0; c < channels; ++c)
+    if (coordinate[c] >= 0 && coordinate[c] <= 2) out[c] = {lo[coordinate[c]], hi[coordinate[c]]};
+  return out;
 }
 
 std::vector<Vec3> workspace_samples(const Preset& preset, int max_points) {

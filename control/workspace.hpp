@@ -4,6 +4,7 @@
 // a target is set, not in the control loop.
 #pragma once
 
+#include <array>
 #include <utility>
 #include <vector>
 
@@ -45,6 +46,9 @@ Vec3 rest_tip(const Preset& preset);
 // Smallest and largest value of channel `channel`'s coordinate over the joint box, from a grid
 // (used to normalise the RBFNN inputs). Returns {0, 0} for a channel index out of range.
 std::pair<double, double> coordinate_range(const Preset& preset, int channel);
+// coordinate_range of every channel (index c < channel_count; {0, 0} beyond), from one pass over
+// the grid.
+std::array<std::pair<double, double>, kMaxChannels> coordinate_ranges(const Preset& preset);
 
 // Model tip positions on a grid over the same joint box as reach() (the same number of values of
 // each channel variable, box corners included): a sample of the reachable workspace, e.g. for

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstring>
 #include <mutex>
+#include <vector>
 #include <stdexcept>
 #include <string_view>
 
@@ -175,6 +176,35 @@ ModelPtr load_mjcf(const std::string& xml) {
   return model;
 }
 
-ModelPtr make_model(const control::PlantParams& params) { return load_mjcf(make_mjcf(params)); }
+ModelPtr make_model(const control::PlantParams& params) {
+  // The XML compile costs about a millisecond, the copy tens of microseconds: a sweep builds one
+  // plant per run from the same few parameter sets. Same text, same compiled model, so a copy of
+  // an earlier compile is the model a new compile would give, value for value.
+  struct Compiled {
+    std::string xml;
+    ModelPtr model;
+  };
+  static std::mutex cache_mutex;
+  static std::vector<Compiled> cache;  // newest last, at most kCached
+  constexpr std::size_t kCached = 8;
+  std::string xml = make_mjcf(params);
+  {
+    std::lock_guard lock(cache_mutex);
+    for (const Compiled& c : cache) {
+      if (c.xml != xml) continue;
+      ModelPtr copy(mj_copyModel(nullptr, c.model.get()));
+      if (!copy) throw std::runtime_error("mujoco: mj_copyModel failed");
+      return copy;
+    }
+  }
+  ModelPtr model = load_mjcf(xml);
+  ModelPtr kept(mj_copyModel(nullptr, model.get()));
+  if (kept) {
+    std::lock_guard lock(cache_mutex);
+    if (cache.size() == kCached) cache.erase(cache.begin());
+    cache.push_back(Compiled{std::move(xml), std::move(kept)});
+  }
+  return model;
+}
 
 }  // namespace softarm::hardware

@@ -59,7 +59,8 @@ std::string make_mjcf(const control::PlantParams& params);
 // std::runtime_error with MuJoCo's message on failure.
 ModelPtr load_mjcf(const std::string& xml);
 
-// Not real-time. load_mjcf(make_mjcf(params)).
+// Not real-time. load_mjcf(make_mjcf(params)), or a copy (mj_copyModel) of the model an earlier call
+// compiled from the same MJCF text (the last 8 texts are kept): the same model, built faster.
 ModelPtr make_model(const control::PlantParams& params);
 
 }  // namespace softarm::hardware

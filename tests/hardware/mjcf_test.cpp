@@ -6,6 +6,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstring>
 #include <numbers>
 #include <stdexcept>
 #include <vector>
@@ -237,6 +238,31 @@ TEST(Mjcf, MuJoCoErrorsBecomeExceptions) {
     EXPECT_NE(std::string(error.what()).find("mujoco:"), std::string::npos);
     EXPECT_GT(std::string(error.what()).size(), std::string("mujoco: ").size()) << error.what();
   }
+}
+
+// make_model hands out copies of an earlier compile of the same text (a sweep builds a plant per
+// run): each its own model, equal to a fresh compile in every array.
+TEST(Mjcf, RepeatedModelsAreIndependentCopiesOfTheSameCompile) {
+  for (const char* name : {"fma-1", "fma-2"}) {
+    const control::PlantParams params = preset_plant(name);
+    const ModelPtr fresh = load_mjcf(make_mjcf(params));
+    const ModelPtr a = make_model(params);
+    const ModelPtr b = make_model(params);
+    ASSERT_NE(a.get(), b.get());
+    ASSERT_EQ(a->nbuffer, fresh->nbuffer) << name;
+    ASSERT_EQ(b->nbuffer, fresh->nbuffer) << name;
+    EXPECT_EQ(std::memcmp(a->buffer, fresh->buffer, static_cast<std::size_t>(fresh->nbuffer)), 0) << name;
+    EXPECT_EQ(std::memcmp(b->buffer, fresh->buffer, static_cast<std::size_t>(fresh->nbuffer)), 0) << name;
+    EXPECT_EQ(a->opt.timestep, fresh->opt.timestep) << name;
+    // Independent: changing one leaves the next copy as compiled.
+    a->body_mass[1] *= 2.0;
+    const ModelPtr c = make_model(params);
+    EXPECT_EQ(c->body_mass[1], fresh->body_mass[1]) << name;
+  }
+  // Other parameters, another model.
+  control::PlantParams heavier = preset_plant("fma-1");
+  heavier.fma[0].mass_kg *= 2.0;
+  EXPECT_NE(make_model(heavier)->body_mass[1], make_model(preset_plant("fma-1"))->body_mass[1]);
 }
 
 }  // namespace
