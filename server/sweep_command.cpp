@@ -218,6 +218,7 @@ std::vector<std::string> shard_arguments(const SweepOptions& o) {
 }
 
 void write_slurm(const SweepOptions& o, std::size_t total_runs) {
+  // The jobs run in the result's directory (their logs in slurm-logs/ there).
   const fs::path out_csv = fs::absolute(o.out);
   const std::string stem = out_csv.parent_path() / out_csv.stem();
   const std::string exe = fs::read_symlink("/proc/self/exe").string();
@@ -233,7 +234,7 @@ void write_slurm(const SweepOptions& o, std::size_t total_runs) {
     << "\n"
        "set -euo pipefail\n"
        "cd "
-    << shell_quote(fs::current_path().string())
+    << shell_quote(out_csv.parent_path().string())
     << "\n"
        "mkdir -p slurm-logs\n"
        "array_id=$(sbatch --parsable <<'SHARD'\n"
