@@ -173,7 +173,14 @@ void write_heatmaps(const SweepPlan& plan, const std::vector<SweepRun>& runs, co
       if (!any) continue;  // another shard's
       const std::string name = "settle_" + file_label(estimators[e].label) +
                                (plan.gains.size() > 1 ? "_gains" + std::to_string(g) : "") + ".png";
-      const std::vector<std::uint8_t> png = render_heatmap(map);
+      std::vector<std::uint8_t> png;
+      try {
+        png = render_heatmap(map);
+      } catch (const std::invalid_argument& e) {
+        // Thousands of targets leave no pixel per cell: the CSV and summary still stand.
+        std::cerr << "sweep: --plot: no " << name << ": " << e.what() << "\n";
+        continue;
+      }
       std::ofstream file(dir / name, std::ios::binary | std::ios::trunc);
       file.write(reinterpret_cast<const char*>(png.data()), static_cast<std::streamsize>(png.size()));
       if (!file) throw std::runtime_error("cannot write " + (dir / name).string());
