@@ -16,6 +16,10 @@ ApiResult api_error(int status, std::string code, std::string message, Json deta
   return result;
 }
 
+ApiResult Api::post_tune(const TuneRequest&) { return api_error(404, "not_found", "this server has no tuner"); }
+ApiResult Api::get_tune() { return api_error(404, "not_found", "this server has no tuner"); }
+ApiResult Api::delete_tune() { return api_error(404, "not_found", "this server has no tuner"); }
+
 namespace {
 
 const char* axis_name(int axis) noexcept { return axis == 0 ? "x" : axis == 1 ? "y" : "z"; }

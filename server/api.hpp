@@ -91,6 +91,16 @@ struct DisturbanceRequest {
   double duration_s = 0.0;
 };
 
+// POST /api/tune (README "Tune"): a background tune on a simulated copy of the server's preset,
+// around the gains in force; every field may be left to the server.
+struct TuneRequest {
+  std::optional<control::EstimatorKind> estimator;   // default: the estimator in force
+  std::vector<control::Vec3> targets_m;              // default: the preset's small set
+  std::optional<Json> plan;                          // a trial plan as the scenario instead
+  std::optional<int> budget_runs;                    // default: kDefaultTuneBudgetRuns
+  std::optional<double> duration_s;                  // per run (targets only)
+};
+
 class Api {
  public:
   virtual ~Api() = default;
@@ -132,6 +142,13 @@ class Api {
   // PNG figure of a trial; query: signals, width, height, compare (another trial id).
   virtual ApiResult plot_png(std::int64_t id, const std::map<std::string, std::string>& query,
                              std::string& png) = 0;
+
+  // POST /api/tune: 202 and the job's status (one at a time: 409 tune_running); GET /api/tune:
+  // its status, progress and, when done, the result; DELETE /api/tune: cancels it. An Api without
+  // a tuner answers 404.
+  virtual ApiResult post_tune(const TuneRequest& request);
+  virtual ApiResult get_tune();
+  virtual ApiResult delete_tune();
 
   // Events ({"type":"event","event":"trial"|"estimator"|"fault"|"estop",...}) as they happen,
   // called from a non-real-time thread of the implementation.

@@ -24,6 +24,7 @@
 #include "server/plot.hpp"
 #include "server/simulation.hpp"
 #include "server/trial_figure.hpp"
+#include "server/tune.hpp"
 
 namespace softarm::server {
 namespace {
@@ -243,6 +244,7 @@ App::App(const AppOptions& options) : options_(options) {
   loop_->start();
   records_writer_ = std::thread([this] { records_thread(); });
   events_ = std::thread([this] { event_thread(); });
+  tune_ = std::make_unique<TuneJob>([this](const Json& event) { emit(event); });
 }
 
 App::~App() {
@@ -255,6 +257,7 @@ void App::shutdown(std::chrono::milliseconds timeout) {
   std::lock_guard once(shutdown_mutex_);
   if (shut_down_) return;
   shut_down_ = true;
+  if (tune_) tune_->stop();  // a tune in progress ends within a simulated second of each run
   const auto deadline = std::chrono::steady_clock::now() + timeout;
   {
     std::unique_lock lock(trials_mutex_);
@@ -1311,5 +1314,54 @@ ApiResult App::plot_png(std::int64_t id, const std::map<std::string, std::string
   }
   return ApiResult{200, Json::object()};
 }
+
+ApiResult App::post_tune(const TuneRequest& request) {
+  TuneSettings settings;
+  settings.sweep.preset = preset_;  // a copy: the tune builds its own simulated plants from it
+  settings.jobs = 0;
+  {
+    const auto lock = lock_settings();
+    settings.sweep.preset.gains = gains_;
+    settings.sweep.preset.anti_windup = anti_windup_;
+    settings.estimator = request.estimator.value_or(estimator_);
+  }
+  settings.estimator_label = control::to_string(settings.estimator);
+  settings.budget_runs = request.budget_runs.value_or(kDefaultTuneBudgetRuns);
+  const control::Preset& preset = settings.sweep.preset;
+  if (request.plan) {
+    ParsedPlan parsed = parse_plan(*request.plan);
+    if (!parsed.problems.empty() && !control::find_preset(parsed.plan.preset)) return plan_refused(parsed.problems);
+    settings.estimator = apply_estimator_override(parsed.plan, request.estimator, settings.estimator);
+    settings.estimator_label = control::to_string(settings.estimator);
+    // Force steps are the simulated copy's to take, whatever plant the server runs.
+    CompiledPlan compiled = compile_plan(parsed.plan, PlanContext{&preset, preset.gains, settings.estimator, true});
+    const std::vector<PlanProblem> problems = merge_problems(std::move(parsed.problems), compiled.problems);
+    if (!problems.empty()) return plan_refused(problems);
+    settings.plan = std::make_shared<const CompiledPlan>(std::move(compiled));
+  } else {
+    std::vector<control::Vec3> targets = request.targets_m.empty() ? default_tune_targets(preset) : request.targets_m;
+    for (std::size_t i = 0; i < targets.size(); ++i) {
+      try {
+        targets[i] = checked_target(preset, {targets[i].x(), targets[i].y(), targets[i].z()}).target_m;
+      } catch (const UnreachableTarget& e) {
+        return api_error(422, "unreachable", "targets_m[" + std::to_string(i) + "]: " + e.what(),
+                         Json{{"field", "targets_m"}, {"index", i}, {"nearest_m", vec_json(e.nearest_m)}});
+      } catch (const std::invalid_argument& e) {
+        return api_error(422, "invalid_value", "targets_m[" + std::to_string(i) + "]: " + e.what());
+      }
+    }
+    settings.targets = std::move(targets);
+    settings.sweep.duration_s = request.duration_s.value_or(default_tune_duration_s(preset));
+  }
+  const std::size_t per = settings.plan ? 1 : settings.targets.size();
+  if (static_cast<std::size_t>(settings.budget_runs) < per)
+    return api_error(422, "invalid_value", "\"budget\" must cover the scenario once (" + std::to_string(per) + " runs)",
+                     Json{{"field", "budget"}});
+  return tune_->start(std::move(settings));
+}
+
+ApiResult App::get_tune() { return ApiResult{200, tune_->status()}; }
+
+ApiResult App::delete_tune() { return tune_->cancel(); }
 
 }  // namespace softarm::server

@@ -26,6 +26,7 @@
 #include "server/plan.hpp"
 #include "server/plot.hpp"
 #include "server/trial_figure.hpp"
+#include "server/tune_job.hpp"
 
 namespace softarm::server {
 
@@ -79,6 +80,10 @@ class App final : public Api {
   ApiResult plot_png(std::int64_t id, const std::map<std::string, std::string>& query,
                      std::string& png) override;
   void on_event(std::function<void(const Json& event)> callback) override;
+  // A tune on a simulated copy of the preset around the gains in force (TuneJob).
+  ApiResult post_tune(const TuneRequest& request) override;
+  ApiResult get_tune() override;
+  ApiResult delete_tune() override;
 
   LoopState loop_state() { return loop_->state(); }
 
@@ -234,6 +239,7 @@ class App final : public Api {
   std::atomic<bool> stopping_{false};
   std::thread events_;
   std::thread records_writer_;
+  std::unique_ptr<TuneJob> tune_;  // last: stopped first (shutdown), it only reads preset_ copies
 };
 
 }  // namespace softarm::server

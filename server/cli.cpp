@@ -13,6 +13,7 @@
 
 #include "control/presets.hpp"
 #include "server/plot.hpp"
+#include "server/requests.hpp"
 
 namespace softarm::server {
 namespace {
@@ -274,10 +275,15 @@ PathSpec parse_path_spec(const std::string& text) {
 
 }  // namespace
 
-std::vector<control::Waypoint> read_waypoints_csv(const std::string& file) {
+namespace {
+
+// Every data row of a CSV file with a header row (blank lines skipped) as numbers, with "OPTION:
+// FILE line N" for its messages; `what` is the option ("--path waypoints"), `columns` its columns
+// ("t_s,x_m,y_m,z_m").
+void for_each_csv_row(const std::string& file, const std::string& what, const std::string& columns,
+                      const std::function<void(const std::string& where, const std::vector<double>& row)>& take) {
   std::ifstream in(file);
-  if (!in) throw CliError("--path waypoints: cannot read '" + file + "'");
-  std::vector<control::Waypoint> points;
+  if (!in) throw CliError(what + ": cannot read '" + file + "'");
   std::string line;
   int number = 0;
   bool header = false;
@@ -289,21 +295,40 @@ std::vector<control::Waypoint> read_waypoints_csv(const std::string& file) {
       header = true;
       continue;
     }
-    const std::string where = "--path waypoints: " + file + " line " + std::to_string(number);
+    const std::string where = what + ": " + file + " line " + std::to_string(number);
     std::vector<double> v;
     try {
       v = parse_numbers(line, where);
     } catch (const CliError& e) {
-      throw CliError(std::string(e.what()) + " (columns t_s,x_m,y_m,z_m)");
+      throw CliError(std::string(e.what()) + " (columns " + columns + ")");
     }
+    take(where, v);
+  }
+}
+
+}  // namespace
+
+std::vector<control::Waypoint> read_waypoints_csv(const std::string& file) {
+  std::vector<control::Waypoint> points;
+  for_each_csv_row(file, "--path waypoints", "t_s,x_m,y_m,z_m", [&](const std::string& where, const std::vector<double>& v) {
     if (v.size() != 4) throw CliError(where + ": 4 columns t_s,x_m,y_m,z_m, got " + std::to_string(v.size()));
     if (v[0] < 0.0) throw CliError(where + ": t_s must be >= 0");
     if (!points.empty() && !(v[0] > points.back().t_s))
       throw CliError(where + ": t_s must be later than the line before");
     points.push_back({v[0], control::Vec3(v[1], v[2], v[3])});
-  }
+  });
   if (points.empty()) throw CliError("--path waypoints: " + file + " has no waypoints (a header row, then t_s,x_m,y_m,z_m)");
   return points;
+}
+
+std::vector<control::Vec3> read_targets_csv(const std::string& file) {
+  std::vector<control::Vec3> targets;
+  for_each_csv_row(file, "--targets", "x_m,y_m,z_m", [&](const std::string& where, const std::vector<double>& v) {
+    if (v.size() != 3) throw CliError(where + ": 3 columns x_m,y_m,z_m, got " + std::to_string(v.size()));
+    targets.emplace_back(v[0], v[1], v[2]);
+  });
+  if (targets.empty()) throw CliError("--targets: " + file + " has no targets (a header row, then x_m,y_m,z_m)");
+  return targets;
 }
 
 SimulateOptions parse_simulate(const std::vector<std::string>& args) {
@@ -541,6 +566,57 @@ FigureOptions parse_figure(const std::vector<std::string>& args) {
   return o;
 }
 
+TuneOptions parse_tune(const std::vector<std::string>& args) {
+  TuneOptions o;
+  const auto non_negative = [](const std::string& v, const char* what) {
+    const double x = parse_number(v, what);
+    if (x < 0.0) throw CliError(std::string(what) + " must be >= 0, not '" + v + "'");
+    return x;
+  };
+  const auto whole = [](const std::string& v, const char* what, double lo, double hi) {
+    const double x = parse_number(v, what);
+    if (x != std::floor(x) || x < lo || x > hi)
+      throw CliError(std::string(what) + " must be a whole number from " + format_number(lo) + " to " +
+                     format_number(hi) + ", not '" + v + "'");
+    return x;
+  };
+  const std::vector<OptionSpec> specs = {
+      {"--preset", "P", [&](const std::string& v) { check_preset(v); o.preset = v; }},
+      {"--estimator", "E",
+       [&](const std::string& v) {
+         const std::optional<control::EstimatorKind> kind = estimator_from_name(v);
+         if (!kind) throw CliError("unknown estimator '" + v + "'; estimators: integral, rbfnn");
+         o.estimator = *kind;
+         o.estimator_given = true;
+       }},
+      {"--targets", "FILE.csv", [&](const std::string& v) { o.targets = v; }},
+      {"--plan", "FILE.json", [&](const std::string& v) { o.plan = v; }},
+      {"--duration", "S",
+       [&](const std::string& v) {
+         const double d = parse_number(v, "--duration");
+         if (!(d > 0.0) || d > kMaxSimulateDuration_s)
+           throw CliError("--duration must be in (0, " + format_number(kMaxSimulateDuration_s) + "], not '" + v + "'");
+         o.duration_s = d;
+       }},
+      {"--jobs", "N", [&](const std::string& v) { o.jobs = static_cast<int>(whole(v, "--jobs", 1, 1024)); }},
+      {"--budget", "RUNS",
+       [&](const std::string& v) { o.budget = static_cast<int>(whole(v, "--budget", 1, kMaxTuneBudgetRuns)); }},
+      {"--out", "DIR", [&](const std::string& v) { o.out = v; }},
+      {"--seed", "N", [&](const std::string& v) { o.seed = static_cast<unsigned>(whole(v, "--seed", 0, 4294967295.0)); }},
+      {"--miss-penalty", "S", [&](const std::string& v) { o.weights.miss_penalty_s = non_negative(v, "--miss-penalty"); }},
+      {"--overshoot-weight", "S_PER_PCT",
+       [&](const std::string& v) { o.weights.overshoot_s_per_pct = non_negative(v, "--overshoot-weight"); }},
+      {"--effort-weight", "S", [&](const std::string& v) { o.weights.effort_s = non_negative(v, "--effort-weight"); }},
+      {"--quiet", nullptr, [&](const std::string&) { o.quiet = true; }},
+  };
+  parse_options("tune", args, specs, o.help);
+  if (o.help) return o;
+  if (!o.plan.empty() && !o.targets.empty()) throw CliError("--plan and --targets exclude each other (the plan sets the targets)");
+  if (!o.plan.empty() && o.duration_s > 0.0) throw CliError("--plan sets the duration; --duration is for targets");
+  if (o.plan.empty() && o.preset.empty()) throw CliError("tune needs --preset P; presets: " + join(control::preset_names()));
+  return o;
+}
+
 EmulateOptions parse_emulate(const std::vector<std::string>& args) {
   EmulateOptions o;
   const std::vector<OptionSpec> specs = {
@@ -636,6 +712,54 @@ std::string figure_usage() {
   return s.str();
 }
 
+std::string tune_usage() {
+  std::ostringstream s;
+  const TuneWeights w;
+  s << "usage: softarm tune --preset P [options]\n"
+       "\n"
+       "Searches kp, km, kv, alpha and kI for the lowest cost over a scenario, evaluating only gains\n"
+       "for which the gating conditions (23a) and (23b) hold (the report of check-gains). Runs on\n"
+       "the simulated plant on all cores, with a progress bar on stderr; prints the tuned gains,\n"
+       "their stability report and a before/after table (preset gains vs tuned) on stdout.\n"
+       "\n"
+       "Cost per run (s): settle time to 1 mm (a miss: the run's duration + --miss-penalty)\n"
+       "+ --overshoot-weight x overshoot % + --effort-weight x effort / the preset gains' effort;\n"
+       "a gain set's cost is the mean over the scenario.\n"
+       "\n"
+       "options:\n"
+       "  --preset P            "
+    << join(control::preset_names(), " | ")
+    << " (a --plan names its own)\n"
+       "  --estimator E         integral | rbfnn (default: integral)\n"
+       "  --targets FILE.csv    targets, header x_m,y_m,z_m (default: 2 or 3 model tips of the preset)\n"
+       "  --plan FILE.json      a trial plan as the scenario instead (as simulate --plan)\n"
+       "  --duration S          simulated seconds per run (default: 30 paper-sim, 12 fma-1, 20 fma-2)\n"
+       "  --jobs N              worker threads (default: all cores)\n"
+       "  --budget RUNS         closed-loop runs in all, the preset gains' included (default: "
+    << kDefaultTuneBudgetRuns
+    << ")\n"
+       "  --seed N              seed of the search's Latin-hypercube sample (default: 1)\n"
+       "  --miss-penalty S      (default: "
+    << w.miss_penalty_s
+    << ")\n"
+       "  --overshoot-weight S  seconds per % of overshoot (default: "
+    << w.overshoot_s_per_pct
+    << ")\n"
+       "  --effort-weight S     seconds per unit of effort relative to the preset gains' (default: "
+    << w.effort_s
+    << ")\n"
+       "  --out DIR             also write DIR/tune.json and DIR/tune.png (true tip vs target,\n"
+       "                        preset gains and tuned gains overlaid)\n"
+       "  --quiet               no progress bar\n"
+       "  -h, --help            this text\n"
+       "\n"
+       "Exit status: 0 done, 1 no certified gains ran without a fault, 2 a bad command line.\n"
+       "\n"
+       "example:\n"
+       "  softarm tune --preset fma-1 --budget 120 --out tune-fma1\n";
+  return s.str();
+}
+
 std::string usage() {
   std::ostringstream s;
   s << "usage: softarm <command> [options]\n"
@@ -650,6 +774,7 @@ std::string usage() {
        "  serve         run the control loop and serve the dashboard and the HTTP API\n"
        "  emulate       the lab's tracker and pressure outputs, emulated on the simulated plant\n"
        "  figure        draw trials stored by simulate --db or serve, overlaid, as one PNG\n"
+       "  tune          search certified gains (23a)/(23b) for the lowest settle/overshoot/effort cost\n"
        "  help [CMD]    this text, or the options of CMD\n"
        "  --version     print the version\n"
        "\n"

@@ -78,6 +78,36 @@ struct CheckGainsOptions {
   bool help = false;
 };
 
+inline constexpr int kDefaultTuneBudgetRuns = 120;
+inline constexpr int kMaxTuneBudgetRuns = 100000;
+
+// Cost of one run, in seconds: settle time to the band (a miss: the run's duration plus
+// miss_penalty_s), plus overshoot_s_per_pct per % of overshoot, plus effort_s times the run's
+// effort (integral of u^2) relative to the preset gains' effort on the same run. A candidate's
+// cost is the mean over the scenario's runs; a faulting run makes it infinite.
+struct TuneWeights {
+  double miss_penalty_s = 10.0;
+  double overshoot_s_per_pct = 0.05;   // 10 % overshoot costs 0.5 s
+  double effort_s = 0.5;               // twice the preset's effort costs 0.5 s more than it
+};
+
+// softarm tune (server/tune.hpp, README "Tune").
+struct TuneOptions {
+  std::string preset;                            // required unless --plan names it
+  control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
+  bool estimator_given = false;                  // overrides a plan's estimator at 0 s
+  std::string targets;                           // CSV x_m,y_m,z_m; empty: the preset's default set
+  std::string plan;                              // trial plan JSON; not with --targets or --duration
+  double duration_s = 0.0;                       // per run; 0: the preset's default
+  int jobs = 0;                                  // 0: all cores
+  int budget = kDefaultTuneBudgetRuns;           // closed-loop runs in all
+  std::string out;                               // DIR for tune.json and tune.png, empty = none
+  unsigned seed = 1;                             // of the search's sample
+  TuneWeights weights;
+  bool quiet = false;
+  bool help = false;
+};
+
 // softarm serve (SPEC §5).
 struct ServeOptions {
   std::string preset = "fma-2";
@@ -122,6 +152,11 @@ CheckGainsOptions parse_check_gains(const std::vector<std::string>& args);
 ServeOptions parse_serve(const std::vector<std::string>& args);
 EmulateOptions parse_emulate(const std::vector<std::string>& args);
 FigureOptions parse_figure(const std::vector<std::string>& args);
+TuneOptions parse_tune(const std::vector<std::string>& args);
+
+// Targets of a CSV file: a header row x_m,y_m,z_m, then one target per line (blank lines
+// skipped). Throws CliError naming the line.
+std::vector<control::Vec3> read_targets_csv(const std::string& file);
 
 // The waypoints of a CSV file: a header row, then t_s,x_m,y_m,z_m per line (blank lines
 // skipped). Throws CliError naming the line. Checked as Path::waypoints checks them.
@@ -139,5 +174,6 @@ std::string simulate_usage();
 std::string check_gains_usage();
 std::string serve_usage();
 std::string figure_usage();
+std::string tune_usage();
 
 }  // namespace softarm::server

@@ -27,6 +27,7 @@ constexpr RouteSpec kRoutes[] = {
     {"/api/disturbance", Route::kDisturbance, kPost, Access::kToken, kPost, kPost, Lane::kWork},
     {"/api/estop", Route::kEstop, kPost, Access::kToken, kNone, kNone, Lane::kNetwork},
     {"/api/estop/reset", Route::kEstopReset, kPost, Access::kToken, kPost, kNone, Lane::kWork},
+    {"/api/tune", Route::kTune, kGet | kPost | kDelete, Access::kToken, kPost | kDelete, kPost, Lane::kWork},
 };
 
 constexpr std::string_view kIdSegment = "/{id}";

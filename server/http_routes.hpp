@@ -34,6 +34,7 @@ enum class Route {
   kDisturbance,
   kEstop,
   kEstopReset,
+  kTune,
 };
 
 // Method sets as bit masks.

@@ -335,6 +335,13 @@ void HttpSession::handle_api(HttpRequest req, const std::string& path, const std
       return run_job([hub, r = request.value()] { return result_reply(hub->api().post_disturbance(r)); });
     }
     case Route::kEstopReset: return run_job([hub] { return result_reply(hub->api().post_estop_reset()); });
+    case Route::kTune: {
+      if (req.method() == http::verb::get) return run_job([hub] { return result_reply(hub->api().get_tune()); });
+      if (req.method() == http::verb::delete_) return run_job([hub] { return result_reply(hub->api().delete_tune()); });
+      auto request = parse_tune_request(body);
+      if (!request) return send(result_reply(request.error()));
+      return run_job([hub, r = request.value()] { return result_reply(hub->api().post_tune(r)); });
+    }
     case Route::kEstop: break;  // the network lane, above
   }
   send(error_reply(404, "not_found", "no route " + path));

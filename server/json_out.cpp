@@ -58,6 +58,23 @@ std::string stability_report_json(const control::StabilityReport& report) {
   return stability_report_to_json(report).dump();
 }
 
+Json check_gains_to_json(const control::Preset& preset, const control::Gains& gains,
+                         const control::StabilityReport& report) {
+  // What was checked comes first, so the line stands on its own in a log.
+  Json out = Json::object();
+  out["preset"] = preset.name;
+  out["gains"] = gains_to_json(gains);
+  out["model"] = {{"n", preset.model.n},
+                  {"k", number_or_null(preset.model.k)},
+                  {"r", number_or_null(preset.model.r)},
+                  {"mass_kg", number_or_null(preset.model.mass_kg)}};
+  out["sigma_min"] = number_or_null(preset.sigma_min);
+  out["sigma_dot_max"] = number_or_null(preset.sigma_dot_max);
+  const Json report_json = stability_report_to_json(report);
+  for (const auto& item : report_json.items()) out[item.key()] = item.value();
+  return out;
+}
+
 std::string stability_report_table(const control::StabilityReport& report) {
   std::size_t id_width = 2;
   for (const control::Inequality& q : report.inequalities) id_width = std::max(id_width, q.id.size());

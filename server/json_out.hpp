@@ -26,6 +26,10 @@ Json gains_to_json(const control::Gains& gains);
 // "expression","lhs","rhs","margin","holds","gating","note"}, ...]}
 Json stability_report_to_json(const control::StabilityReport& report);
 std::string stability_report_json(const control::StabilityReport& report);
+// What `softarm check-gains` prints: {"preset","gains","model":{"n","k","r","mass_kg"},"sigma_min",
+// "sigma_dot_max"} followed by the report's fields (stability_report_to_json).
+Json check_gains_to_json(const control::Preset& preset, const control::Gains& gains,
+                         const control::StabilityReport& report);
 // The same report as an aligned text table for people (check-gains prints it on stderr).
 std::string stability_report_table(const control::StabilityReport& report);
 

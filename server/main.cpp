@@ -14,11 +14,12 @@
 #include "server/serve.hpp"
 #include "server/simulation.hpp"
 #include "server/trial_figure.hpp"
+#include "server/tune.hpp"
 
 namespace softarm::server {
 namespace {
 
-constexpr const char* kCommands = "serve, simulate, check-gains, emulate, figure, help, --version";
+constexpr const char* kCommands = "serve, simulate, check-gains, emulate, figure, tune, help, --version";
 
 int simulate(const std::vector<std::string>& args) {
   const SimulateOptions options = parse_simulate(args);
@@ -41,18 +42,7 @@ int check_gains(const std::vector<std::string>& args) {
   const control::StabilityReport report =
       control::stability_report(gains, preset->model, preset->sigma_min, preset->sigma_dot_max);
 
-  // What was checked comes first, so the line stands on its own in a log.
-  Json out = Json::object();
-  out["preset"] = preset->name;
-  out["gains"] = gains_to_json(gains);
-  out["model"] = {{"n", preset->model.n},
-                  {"k", number_or_null(preset->model.k)},
-                  {"r", number_or_null(preset->model.r)},
-                  {"mass_kg", number_or_null(preset->model.mass_kg)}};
-  out["sigma_min"] = number_or_null(preset->sigma_min);
-  out["sigma_dot_max"] = number_or_null(preset->sigma_dot_max);
-  const Json report_json = stability_report_to_json(report);
-  for (const auto& item : report_json.items()) out[item.key()] = item.value();
+  const Json out = check_gains_to_json(*preset, gains, report);
   std::cout << out.dump() << std::endl;
 
   std::cerr << "stability report (20)/(23), preset " << preset->name << ": kp=" << gains.kp
@@ -75,6 +65,8 @@ int help(const std::vector<std::string>& args) {
     std::cout << emulate_usage();
   } else if (args[0] == "figure") {
     std::cout << figure_usage();
+  } else if (args[0] == "tune") {
+    std::cout << tune_usage();
   } else {
     throw CliError("no help for unknown command '" + args[0] + "'; commands: " + kCommands);
   }
@@ -105,6 +97,14 @@ int dispatch(const std::vector<std::string>& args) {
       return 0;
     }
     return run_figure(options);
+  }
+  if (command == "tune") {
+    const TuneOptions options = parse_tune(rest);
+    if (options.help) {
+      std::cout << tune_usage();
+      return 0;
+    }
+    return run_tune_command(options);
   }
   if (command == "help" || command == "-h" || command == "--help") return help(rest);
   if (command == "--version" || command == "version") {

@@ -94,14 +94,9 @@ Error read_vec3(const Json& value, std::string_view key, control::Vec3& out) {
 
 Error read_estimator(const Json& value, std::string_view key, control::EstimatorKind& out) {
   if (!value.is_string()) return bad_request(quote_name(key) + " must be a string");
-  const auto& name = value.get_ref<const std::string&>();
-  if (name == "integral") {
-    out = control::EstimatorKind::kIntegral;
-  } else if (name == "rbfnn") {
-    out = control::EstimatorKind::kRbfnn;
-  } else {
-    return invalid_value(key, "must be \"integral\" or \"rbfnn\"");
-  }
+  const std::optional<control::EstimatorKind> kind = estimator_from_name(value.get_ref<const std::string&>());
+  if (!kind) return invalid_value(key, "must be \"integral\" or \"rbfnn\"");
+  out = *kind;
   return std::nullopt;
 }
 
@@ -339,6 +334,12 @@ Parsed<PathRequest> parse_path(const Json& value, std::string_view prefix) {
   return out;
 }
 
+std::optional<control::EstimatorKind> estimator_from_name(std::string_view name) {
+  if (name == "integral") return control::EstimatorKind::kIntegral;
+  if (name == "rbfnn") return control::EstimatorKind::kRbfnn;
+  return std::nullopt;
+}
+
 Parsed<Json> parse_json(std::string_view text) {
   if (nests_deeper_than(text, kMaxJsonDepth))
     return api_error(400, "bad_json", "JSON nested deeper than " + std::to_string(kMaxJsonDepth) + " levels");
@@ -461,6 +462,44 @@ Parsed<DisturbanceRequest> parse_disturbance_request(const Json& body) {
   const Json* duration = field(body, "duration_s");
   if (!duration) return missing("duration_s");
   if (Error e = read_positive(*duration, "duration_s", kMaxDisturbanceDurationS, request.duration_s)) return *e;
+  return request;
+}
+
+Parsed<TuneRequest> parse_tune_request(const Json& body) {
+  if (Error e = check_fields(body, {"estimator", "targets_m", "plan", "budget", "duration_s"})) return *e;
+  TuneRequest request;
+  if (const Json* estimator = field(body, "estimator")) {
+    control::EstimatorKind kind{};
+    if (Error e = read_estimator(*estimator, "estimator", kind)) return *e;
+    request.estimator = kind;
+  }
+  if (const Json* targets = field(body, "targets_m")) {
+    if (!targets->is_array()) return bad_request("\"targets_m\" must be an array of [x,y,z] targets");
+    if (targets->empty() || targets->size() > kMaxTuneTargets)
+      return invalid_value("targets_m", "must hold 1 to " + std::to_string(kMaxTuneTargets) + " targets");
+    for (const Json& t : *targets) {
+      control::Vec3 v;
+      if (Error e = read_vec3(t, "targets_m", v)) return *e;
+      request.targets_m.push_back(v);
+    }
+  }
+  if (const Json* plan = field(body, "plan")) {
+    if (!plan->is_object()) return bad_request("\"plan\" must be an object (a trial plan)");
+    if (!request.targets_m.empty()) return bad_request("\"plan\" and \"targets_m\" exclude each other");
+    request.plan = *plan;
+  }
+  if (const Json* budget = field(body, "budget")) {
+    double runs = 0.0;
+    if (Error e = read_positive(*budget, "budget", kMaxApiTuneBudget, runs)) return *e;
+    if (runs != std::floor(runs)) return invalid_value("budget", "must be a whole number of runs");
+    request.budget_runs = static_cast<int>(runs);
+  }
+  if (const Json* duration = field(body, "duration_s")) {
+    if (request.plan) return bad_request("\"plan\" sets the duration; \"duration_s\" is for targets");
+    double d = 0.0;
+    if (Error e = read_positive(*duration, "duration_s", kMaxTuneDurationS, d)) return *e;
+    request.duration_s = d;
+  }
   return request;
 }
 

@@ -57,6 +57,10 @@ inline constexpr std::size_t kMaxPathWaypoints = 10000;
 // Every bad field is named ("path.amplitude_m"), all in one answer (details "fields").
 Parsed<PathRequest> parse_path(const Json& value, std::string_view prefix = "path");
 
+// An estimator's name as the API spells it ("integral", "rbfnn"), or nullopt: the one list the
+// request bodies and the command line (`softarm tune --estimator`) take.
+std::optional<control::EstimatorKind> estimator_from_name(std::string_view name);
+
 // Any JSON text (a body or a WebSocket message).
 Parsed<Json> parse_json(std::string_view text);
 
@@ -79,6 +83,13 @@ Parsed<TargetRequest> parse_target_request(const Json& body);
 // duration, targets and paths (400 with target_m, path or duration_s); the plan's own problems
 // are the Api's to check (one 422 listing them all).
 Parsed<TrialRequest> parse_trial_request(const Json& body);
+// POST /api/tune: {"estimator"?, "targets_m"?: [[x,y,z], ...] (1..kMaxTuneTargets), "plan"?: {...}
+// (not with targets_m or duration_s; checked by the Api), "budget"?: runs in 1..kMaxApiTuneBudget,
+// "duration_s"? in (0, kMaxTuneDurationS]}; {} tunes the preset's default scenario.
+inline constexpr std::size_t kMaxTuneTargets = 64;
+inline constexpr int kMaxApiTuneBudget = 5000;
+inline constexpr double kMaxTuneDurationS = 600.0;
+Parsed<TuneRequest> parse_tune_request(const Json& body);
 // POST /api/disturbance: {"force_n":[fx,fy,fz] with |F| <= 1 N, "duration_s" in (0, 60]}.
 Parsed<DisturbanceRequest> parse_disturbance_request(const Json& body);
 

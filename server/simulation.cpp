@@ -249,9 +249,6 @@ void SimulatedRun::step(control::Sample& out) noexcept {
   ++seq_;
 }
 
-namespace {
-
-// --plan FILE, read and its shape checked; problems are kept for the complete check.
 ParsedPlan read_plan(const std::string& file) {
   std::ifstream in(file, std::ios::binary);
   if (!in) throw CliError("cannot read plan '" + file + "'");
@@ -267,7 +264,17 @@ ParsedPlan read_plan(const std::string& file) {
   return parsed;
 }
 
-}  // namespace
+CompiledPlan compile_plan_file(const std::string& file, Plan& plan, std::vector<PlanProblem> shape_problems,
+                               const control::Preset& preset, std::optional<control::EstimatorKind> override_kind,
+                               control::EstimatorKind& estimator) {
+  estimator = apply_estimator_override(plan, override_kind, estimator);
+  CompiledPlan compiled = compile_plan(plan, PlanContext{&preset, preset.gains, estimator, true});
+  const std::vector<PlanProblem> problems = merge_problems(std::move(shape_problems), compiled.problems);
+  if (!problems.empty())
+    throw CliError("plan " + file + ": " + std::to_string(problems.size()) + " problem(s):\n" +
+                   plan_problems_text(problems));
+  return compiled;
+}
 
 int run_simulate(const SimulateOptions& options) {
   std::optional<Plan> plan;
@@ -291,14 +298,11 @@ int run_simulate(const SimulateOptions& options) {
   spec.mapping = options.mapping;
   spec.duration_s = options.duration_s > 0.0 ? options.duration_s : kDefaultSimulateDuration_s;
   if (plan) {
-    spec.estimator = apply_estimator_override(
-        *plan, options.estimator_given ? std::optional<control::EstimatorKind>(options.estimator) : std::nullopt,
-        control::EstimatorKind::kIntegral);
-    CompiledPlan compiled = compile_plan(*plan, PlanContext{&*preset, preset->gains, spec.estimator, true});
-    plan_problems = merge_problems(std::move(plan_problems), compiled.problems);
-    if (!plan_problems.empty())
-      throw CliError("plan " + options.plan + ": " + std::to_string(plan_problems.size()) + " problem(s):\n" +
-                     plan_problems_text(plan_problems));
+    spec.estimator = control::EstimatorKind::kIntegral;
+    CompiledPlan compiled = compile_plan_file(
+        options.plan, *plan, std::move(plan_problems), *preset,
+        options.estimator_given ? std::optional<control::EstimatorKind>(options.estimator) : std::nullopt,
+        spec.estimator);
     spec.plan = std::move(compiled.schedule);
     spec.plan_paths = std::move(compiled.paths);
     spec.duration_s = plan->duration_s;

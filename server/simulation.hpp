@@ -153,6 +153,22 @@ CheckedTarget checked_target(const control::Preset& preset, const std::vector<do
 // real-time (about a millisecond per checked point).
 control::Path checked_path(const control::Preset& preset, const control::Path& path);
 
+struct ParsedPlan;
+// --plan FILE (simulate, tune): read and its shape checked; the problems are kept for the
+// complete check (compile_plan). Throws CliError for a file that cannot be read, is not JSON, or
+// has problems and no known preset.
+ParsedPlan read_plan(const std::string& file);
+struct Plan;
+struct PlanProblem;
+struct CompiledPlan;
+// The complete check of a plan read_plan read (with its shape problems) for a headless run on
+// preset, with the gains it has: the estimator override applied (apply_estimator_override;
+// estimator is the fallback in, the plan's start estimator out), then compile_plan. Throws
+// CliError listing every problem, naming the file.
+CompiledPlan compile_plan_file(const std::string& file, Plan& plan, std::vector<PlanProblem> shape_problems,
+                               const control::Preset& preset, std::optional<control::EstimatorKind> override_kind,
+                               control::EstimatorKind& estimator);
+
 // `softarm simulate`: runs, writes the CSV if asked, prints the metrics line on stdout and
 // progress on stderr. Returns the process exit code.
 int run_simulate(const SimulateOptions& options);

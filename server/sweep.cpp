@@ -7,6 +7,8 @@
 #include <mutex>
 #include <thread>
 
+#include "server/plan.hpp"
+
 namespace softarm::server {
 namespace {
 
@@ -39,7 +41,7 @@ int sweep_jobs(int jobs) noexcept {
   return std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
 }
 
-SweepResult run_sweep_case(const SweepSettings& settings, const SweepRun& run) {
+SweepResult run_sweep_case(const SweepSettings& settings, const SweepRun& run, const std::atomic<bool>* cancel) {
   const auto wall_start = std::chrono::steady_clock::now();
   SweepResult out;
   auto finish = [&] {
@@ -55,9 +57,14 @@ SweepResult run_sweep_case(const SweepSettings& settings, const SweepRun& run) {
     spec.target_m = run.target_m;
     spec.duration_s = settings.duration_s;
     spec.force = settings.force;
+    if (run.plan) {
+      spec.plan = run.plan->schedule;
+      spec.plan_paths = run.plan->paths;
+      spec.duration_s = static_cast<double>(run.plan->ticks) * settings.preset.control_period_s;
+    }
     SimulatedRun sim(spec);
     const std::array<bool, 3> regulated = control::regulated_axes(settings.preset);
-    const Vec3 target = sim.target();
+    Vec3 target = sim.target();
     const double period_s = sim.period_s();
     const std::int64_t window_ticks =
         std::max<std::int64_t>(1, std::llround(settings.final_window_s / period_s));
@@ -68,27 +75,52 @@ SweepResult run_sweep_case(const SweepSettings& settings, const SweepRun& run) {
     Vec3 step_dir = Vec3::Zero();
     double step_m = 0.0;
     double max_beyond_m = 0.0;
+    double overshoot_pct = std::numeric_limits<double>::quiet_NaN();  // the largest over the steps
+    double step_t0_s = 0.0;
     double last_outside_s = 0.0;
+    // A step's overshoot, in % of its length, into overshoot_pct (steps under 1 mm have none).
+    auto end_step = [&] {
+      if (step_m < kMinStep_m) return;
+      const double pct = 100.0 * max_beyond_m / step_m;
+      overshoot_pct = std::isnan(overshoot_pct) ? pct : std::max(overshoot_pct, pct);
+    };
     double error_m = 0.0;
     double window_sum_m = 0.0;
     std::int64_t window_n = 0;
     double iae = 0.0;
     double effort = 0.0;
+    const std::int64_t ticks_per_s = std::max<std::int64_t>(1, std::llround(1.0 / period_s));
     while (!sim.done()) {
+      if (cancel != nullptr && s.seq % ticks_per_s == 0 && cancel->load(std::memory_order_relaxed)) {
+        out.failure = SweepFailure::kFault;
+        out.detail = "cancelled";
+        return finish();
+      }
       sim.step(s);
+      if (run.on_sample) run.on_sample(s);
       const Vec3 tip = s.has_true_tip ? s.true_tip_m : s.tip_m;
       if (!tip.allFinite()) {
         out.failure = SweepFailure::kFault;
         out.detail = "the simulated tip left the finite numbers at t = " + std::to_string(s.t_s) + " s";
         return finish();
       }
-      if (first) {
-        // The step: from where the arm starts to the target, over the regulated coordinates.
+      bool new_step = first;
+      if (run.plan) {
+        // A plan moves the target: a jump starts a new step, a path is followed within one.
+        if (!first && regulated_distance(regulated, s.target_m, target) >= kMinStep_m) new_step = true;
+        target = s.target_m;
+      }
+      if (new_step) {
+        // The step: from where the arm is to the target, over the regulated coordinates.
+        if (!first) end_step();
         Vec3 step = target - tip;
         for (int k = 0; k < 3; ++k)
           if (!regulated[k]) step[k] = 0.0;
         step_m = step.norm();
-        if (step_m > 0.0) step_dir = step / step_m;
+        step_dir = step_m > 0.0 ? Vec3(step / step_m) : Vec3::Zero();
+        max_beyond_m = 0.0;
+        step_t0_s = s.t_s;
+        last_outside_s = s.t_s;
         first = false;
       }
       error_m = regulated_distance(regulated, tip, target);
@@ -103,13 +135,14 @@ SweepResult run_sweep_case(const SweepSettings& settings, const SweepRun& run) {
         ++window_n;
       }
     }
+    end_step();
     out.step_m = step_m;
-    out.overshoot_pct = step_m >= kMinStep_m ? 100.0 * max_beyond_m / step_m : std::numeric_limits<double>::quiet_NaN();
+    out.overshoot_pct = overshoot_pct;
     out.final_error_m = window_n > 0 ? window_sum_m / static_cast<double>(window_n) : error_m;
     out.iae_m_s = iae;
     out.effort_u2_s = effort;
     out.reached = error_m <= settings.band_m;
-    if (out.reached) out.settle_s = last_outside_s;
+    if (out.reached) out.settle_s = last_outside_s - step_t0_s;
     else out.failure = SweepFailure::kNeverWithinBand;
   } catch (const UnreachableTarget& e) {
     out.failure = SweepFailure::kUnreachable;
@@ -132,7 +165,7 @@ std::vector<SweepResult> run_sweep(const SweepSettings& settings, const std::vec
       if (cancel != nullptr && cancel->load(std::memory_order_relaxed)) return;
       const std::size_t i = next.fetch_add(1, std::memory_order_relaxed);
       if (i >= runs.size()) return;
-      results[i] = run_sweep_case(settings, runs[i]);
+      results[i] = run_sweep_case(settings, runs[i], cancel);
       std::lock_guard lock(progress_mutex);
       ++done;
       if (progress) progress(done, runs.size());

@@ -8,6 +8,7 @@
 #include <cstddef>
 #include <functional>
 #include <limits>
+#include <memory>
 #include <optional>
 #include <string>
 #include <vector>
@@ -19,6 +20,8 @@
 namespace softarm::server {
 
 // What every run of a sweep shares.
+struct CompiledPlan;
+
 struct SweepSettings {
   control::Preset preset;              // with its tracker noise, latency and regulators
   double duration_s = 12.0;            // per run
@@ -37,6 +40,13 @@ struct SweepRun {
   std::optional<control::RbfnnParams> rbfnn;  // default: the preset's default set
   int gains_index = -1;                       // -1: the preset's gains
   std::optional<control::Gains> gains;
+  // A trial plan to run instead of target_m (compile_plan's schedule and paths, shared by every
+  // run of it; its duration replaces SweepSettings::duration_s). Scored against the target in
+  // force at each tick: a target change of 1 mm or more starts a new step (overshoot: the
+  // largest over the steps; settle_s: from the last step's start).
+  std::shared_ptr<const CompiledPlan> plan;
+  // Called with every sample on the worker thread that runs it (e.g. to draw the run).
+  std::function<void(const control::Sample&)> on_sample;
 };
 
 enum class SweepFailure { kNone, kNeverWithinBand, kUnreachable, kFault };
@@ -58,8 +68,10 @@ struct SweepResult {
 };
 
 // One run, on the calling thread. Never throws: an unreachable target or a failing plant is a
-// failure of the row.
-SweepResult run_sweep_case(const SweepSettings& settings, const SweepRun& run);
+// failure of the row. A set `cancel` ends it within a simulated second (failure kFault, detail
+// "cancelled"), so a server's stop never waits for a whole run.
+SweepResult run_sweep_case(const SweepSettings& settings, const SweepRun& run,
+                           const std::atomic<bool>* cancel = nullptr);
 
 // progress(done, total) after each finished run, from the worker that finished it (calls are
 // serialised, never concurrent).
