@@ -63,5 +63,12 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     FUZZ_CHECK(finite(r.force_n) && r.force_n.norm() <= kMaxDisturbanceForceN);
     FUZZ_CHECK(r.duration_s > 0.0 && r.duration_s <= kMaxDisturbanceDurationS);
   });
+  check(parse_tune_request(body), [](const TuneRequest& r) {
+    FUZZ_CHECK(r.targets_m.size() <= kMaxTuneTargets);
+    for (const auto& t : r.targets_m) FUZZ_CHECK(finite(t));
+    FUZZ_CHECK(!(r.plan && !r.targets_m.empty()));
+    FUZZ_CHECK(!r.budget_runs || (*r.budget_runs >= 1 && *r.budget_runs <= kMaxApiTuneBudget));
+    FUZZ_CHECK(!r.duration_s || (*r.duration_s > 0.0 && *r.duration_s <= kMaxTuneDurationS));
+  });
   return 0;
 }

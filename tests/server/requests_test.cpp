@@ -267,6 +267,38 @@ TEST(DisturbanceRequest, ForceAndDurationBounded) {
   EXPECT_EQ(parse_disturbance_request(body(R"({"duration_s":1})")).error().status, 400);
 }
 
+TEST(TuneRequest, EveryFieldOptionalAndChecked) {
+  const Parsed<TuneRequest> empty = parse_tune_request(body("{}"));
+  ASSERT_TRUE(empty.ok());
+  EXPECT_FALSE(empty.value().estimator);
+  EXPECT_TRUE(empty.value().targets_m.empty());
+  const Parsed<TuneRequest> full =
+      parse_tune_request(body(R"({"estimator":"rbfnn","targets_m":[[0.1,0.2,0.3]],"budget":40,"duration_s":12})"));
+  ASSERT_TRUE(full.ok());
+  EXPECT_EQ(*full.value().estimator, control::EstimatorKind::kRbfnn);
+  ASSERT_EQ(full.value().targets_m.size(), 1u);
+  EXPECT_DOUBLE_EQ(full.value().targets_m[0].z(), 0.3);
+  EXPECT_EQ(*full.value().budget_runs, 40);
+  EXPECT_TRUE(parse_tune_request(body(R"({"plan":{"preset":"fma-1"}})")).ok());  // the plan is the Api's to check
+  EXPECT_EQ(parse_tune_request(body(R"({"estimator":"kalman"})")).error().status, 422);
+  EXPECT_EQ(parse_tune_request(body(R"({"budget":0})")).error().status, 422);
+  EXPECT_EQ(parse_tune_request(body(R"({"budget":2.5})")).error().status, 422);
+  EXPECT_EQ(parse_tune_request(body(R"({"budget":5001})")).error().status, 422);
+  EXPECT_EQ(parse_tune_request(body(R"({"targets_m":[]})")).error().status, 422);
+  EXPECT_EQ(parse_tune_request(body(R"({"targets_m":[[1,2]]})")).error().status, 400);
+  EXPECT_EQ(parse_tune_request(body(R"({"plan":{},"targets_m":[[1,2,3]]})")).error().status, 400);
+  EXPECT_EQ(parse_tune_request(body(R"({"plan":{},"duration_s":3})")).error().status, 400);
+  EXPECT_EQ(parse_tune_request(body(R"({"duration_s":601})")).error().status, 422);
+  EXPECT_EQ(parse_tune_request(body(R"({"gains":{}})")).error().status, 400);
+}
+
+TEST(EstimatorName, TheApiNamesOnly) {
+  EXPECT_EQ(estimator_from_name("integral"), control::EstimatorKind::kIntegral);
+  EXPECT_EQ(estimator_from_name("rbfnn"), control::EstimatorKind::kRbfnn);
+  EXPECT_FALSE(estimator_from_name("Integral"));
+  EXPECT_FALSE(estimator_from_name(""));
+}
+
 TEST(ClientMessage, EachTypeWithItsId) {
   const Parsed<ClientMessage> target = parse_client_message(body(R"({"type":"target","target_m":[1,2,3],"id":7})"));
   ASSERT_TRUE(target.ok());
