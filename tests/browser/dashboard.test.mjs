@@ -613,6 +613,23 @@ describe('dashboard', { timeout: 150000 }, () => {
     assert.equal(await page.inputValue('[data-gain="km"]'), '20');
   });
 
+  it('tunes on a simulated copy of the preset and fills the editor, without applying', async () => {
+    const before = (await api.get('/api/config')).gains;
+    await page.fill('#tune-budget', '6');
+    await page.click('#gains-tune');
+    await page.waitForFunction(() => /Tuned gains in the editor/.test(document.getElementById('gains-msg').textContent), null, { timeout: 180000 });
+    const status = await api.get('/api/tune');
+    assert.equal(status.status, 'done');
+    assert.ok(status.result.runs <= 6 && status.result.stability.ok, 'certified, within its budget');
+    for (const k of ['kp', 'km', 'kv', 'alpha', 'ki']) {
+      assert.equal(Number(await page.inputValue(`[data-gain="${k}"]`)), status.result.gains[k], `${k} in the editor`);
+    }
+    assert.match(await page.textContent('#tune-status'), /tuned in \d+ runs/);
+    assert.deepEqual((await api.get('/api/config')).gains, before, 'the loop keeps its gains until Apply');
+    await page.click('#gains-revert');
+    assert.equal(await page.inputValue('[data-gain="km"]'), String(before.km));
+  });
+
   let stoppedId;
   let completedId;
   it('starts and stops a trial', async () => {

@@ -292,6 +292,7 @@ link.addEventListener('hello', (event) => {
   renderConnection();
   loadWorkspace();
   loadStability();
+  pollTune();  // a tune started before (this page or another) shows its progress
   trials.refresh();
 });
 
@@ -922,6 +923,81 @@ $('gains-form').addEventListener('submit', async (event) => {
   }
 });
 
+// --- tune -----------------------------------------------------------------------------------------
+// POST /api/tune searches certified gains on a simulated copy of the preset in the background
+// (README "Tune"); the page polls GET /api/tune and, when the tune it started is done, fills the
+// editor with the tuned gains: they are applied like any edited gains (Apply, with the stability
+// check).
+
+let tunePoll = null;
+let tuneFill = false;  // this page started the tune: its result goes into the editor
+
+function renderTune(status) {
+  const running = status?.status === 'running';
+  $('gains-tune').disabled = running;
+  $('gains-tune-cancel').hidden = !running;
+  const p = status?.progress;
+  const best = p && p.best_cost !== null ? ` · best cost ${sig(p.best_cost, 3)} s` : '';
+  if (running) {
+    $('tune-status').textContent = `tune: round ${(p?.round ?? 0) + 1}/${p?.rounds ?? '?'} · ${p?.runs_done ?? 0}/${p?.runs_total ?? '?'} runs${best}`;
+  } else if (status?.status === 'done' && status.result) {
+    const r = status.result;
+    $('tune-status').textContent = `tuned in ${r.runs} runs (${fixed(r.wall_s, 1)} s): cost ${sig(r.preset_cost, 3)} s → ${sig(r.cost, 3)} s`;
+  } else if (status?.status === 'cancelled' || status?.status === 'failed') {
+    $('tune-status').textContent = `tune ${status.status}${status.error ? `: ${status.error}` : ''}`;
+  }
+}
+
+function fillTunedGains(gains) {
+  for (const input of gainInputs()) {
+    const value = gains?.[input.dataset.gain];
+    if (typeof value !== 'number') continue;
+    input.value = String(value);
+    input.classList.toggle('changed', value !== app.config?.gains?.[input.dataset.gain]);
+  }
+  formMsg('gains-msg', 'Tuned gains in the editor, not applied: Apply to use them.', 'ok');
+  proposeGains();
+}
+
+async function pollTune() {
+  clearTimeout(tunePoll);
+  let status;
+  try {
+    status = await api.get('/api/tune');
+  } catch {
+    tunePoll = setTimeout(pollTune, 2000);
+    return;
+  }
+  renderTune(status);
+  if (status.status === 'running') {
+    tunePoll = setTimeout(pollTune, 500);
+    return;
+  }
+  if (tuneFill && status.status === 'done' && status.result) fillTunedGains(status.result.gains);
+  tuneFill = false;
+}
+
+$('gains-tune').addEventListener('click', async () => {
+  const budget = Number($('tune-budget').value);
+  const body = Number.isInteger(budget) && budget > 0 ? { budget } : {};
+  try {
+    renderTune(await api.post('/api/tune', body));
+    tuneFill = true;
+    pollTune();
+  } catch (e) {
+    formMsg('gains-msg', `Tune refused (${e.code}): ${e.message}`, 'error');
+  }
+});
+
+$('gains-tune-cancel').addEventListener('click', async () => {
+  try {
+    await api.del('/api/tune');
+  } catch (e) {
+    formMsg('gains-msg', `Cancel refused (${e.code}): ${e.message}`, 'error');
+  }
+  pollTune();
+});
+
 async function loadStability() {
   try {
     app.stability = await api.get('/api/stability');
@@ -981,6 +1057,10 @@ function onServerEvent(e) {
       break;
     case 'storage':
       logEvent(`trial log: ${e.message ?? e.state}`, e.state === 'ok' ? '' : 'bad');
+      break;
+    case 'tune':
+      if (e.status !== 'running') logEvent(`tune ${e.status}${e.error ? `: ${e.error}` : ''}`, e.status === 'failed' ? 'bad' : '');
+      if (e.progress && e.status === 'running') renderTune(e);
       break;
     case 'plan_step':
       plots.mark(e.t_s, `${e.index}`);
