@@ -83,3 +83,7 @@ target_compile_definitions(server_sweep_cli_test PRIVATE SOFTARM_BIN="$<TARGET_F
 add_dependencies(server_sweep_cli_test softarm)
 target_compile_definitions(server_path_http_test PRIVATE SOFTARM_BIN="$<TARGET_FILE:softarm>")
 add_dependencies(server_path_http_test softarm)
+foreach(target server_tune_cli_test server_tune_http_test)
+  target_compile_definitions(${target} PRIVATE SOFTARM_BIN="$<TARGET_FILE:softarm>")
+  add_dependencies(${target} softarm)
+endforeach()
