@@ -48,6 +48,12 @@ struct RbfnnParams {
   double ridge = 1e-6;           // Tikhonov regularisation of the least-squares fit
   bool affine = true;            // add a bias and a linear term to the Gaussian layer
   bool interpolate_only = true;  // use the fit only for targets inside its data's input range
+  // rbfnn-joint only (ours): the network starts from a fit of the model's inverse kinematics over
+  // the joint box, and the run-time pairs fit a Gaussian correction to it (README "Estimators").
+  bool model_prior = false;
+  // rbfnn-residual / rbfnn-joint (ours): time constant of the hand-over offset (what (12) wound
+  // up before the network took over decays over it instead of jumping away).
+  double handover_s = 0.3;
 };
 inline constexpr int kMaxNeurons = 16;
 inline constexpr int kMaxRbfnnWindow = 8192;

@@ -26,7 +26,8 @@ Preset paper_sim() {
   // Ours: 7 centres spread over the normalised reachable range of x, width = spacing.
   p.rbfnn_default = RbfnnParams{.name = "default", .neurons = 7, .centre_lo = 0.0, .centre_hi = 1.0,
                                 .width = 1.0 / 6.0, .first_batch = 2000, .batch = 100, .window = 4000,
-                                .normalise = true, .ridge = 1e-6, .affine = true, .interpolate_only = true};
+                                .normalise = true, .ridge = 1e-6, .affine = true, .interpolate_only = true,
+                                .model_prior = true};
   // Planar: signed theta. |theta| < pi/2 as the paper's prototypes; no chambers, so u is an
   // ideal moment bounded only for safety.
   p.limits = Limits{.theta_min_rad = -1.45, .theta_max_rad = 1.45, .phi_min_rad = 0.0,
@@ -105,7 +106,8 @@ Preset fma_common() {
   // Ours: tracker frames arrive at 40 Hz, so batches count frames: first fit after 2 s.
   p.rbfnn_default = RbfnnParams{.name = "default", .neurons = 7, .centre_lo = 0.0, .centre_hi = 1.0,
                                 .width = 1.0 / 6.0, .first_batch = 80, .batch = 20, .window = 400,
-                                .normalise = true, .ridge = 1e-6, .affine = true, .interpolate_only = true};
+                                .normalise = true, .ridge = 1e-6, .affine = true, .interpolate_only = true,
+                                .model_prior = true};
   p.limits = Limits{.theta_min_rad = 0.0, .theta_max_rad = 1.45, .phi_min_rad = -1.3,
                     .phi_max_rad = 1.3, .p_max_kpa = 250.0, .u_max = 1e9};
   p.control_period_s = 0.001;

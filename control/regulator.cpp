@@ -35,12 +35,20 @@ Regulator::Regulator(const Preset& preset)
     if (is_theta(ch)) observer_[c].set_limits(theta_range(preset, ch.fma).first, theta_range(preset, ch.fma).second);
     else observer_[c].set_limits(preset.limits.phi_min_rad, preset.limits.phi_max_rad);
   }
-  for (int c = 0; c < preset.channel_count; ++c) rbfnn_input_range_[c] = coordinate_range(preset, c);
+  for (int c = 0; c < preset.channel_count; ++c) {
+    rbfnn_input_range_[c] = coordinate_range(preset, c);
+    joint_lo_[c] = rbfnn_input_range_[c].first;
+    joint_hi_[c] = rbfnn_input_range_[c].second;
+  }
+  // The prior is fitted once, here: selecting a set at run time must stay real-time.
+  if (preset.rbfnn_default.model_prior) fit_joint_prior(preset.rbfnn_default);
+  else if (preset.rbfnn_paper.model_prior) fit_joint_prior(preset.rbfnn_paper);
   // Both preset sets are checked here, so select_rbfnn_set() cannot fail later.
   set_rbfnn(preset.rbfnn_paper);
   set_rbfnn(preset.rbfnn_default);
   command_.fmas = preset.fmas;
   target_m_ = rest_tip(preset);
+  tip_m_ = target_m_;
 }
 
 void Regulator::set_gains(const Gains& gains) noexcept {
@@ -51,13 +59,72 @@ void Regulator::set_gains(const Gains& gains) noexcept {
 void Regulator::set_anti_windup(bool on) noexcept {
   anti_windup_ = on;
   for (IntegralObserver& observer : observer_) observer.set_anti_windup(on);
+  for (IntegralObserver& residual : residual_) residual.set_anti_windup(on);
+}
+
+void Regulator::configure_joint(const RbfnnParams& params) {
+  joint_has_prior_ = params.model_prior && joint_prior_.fitted();
+  RbfnnParams correction = params;
+  // Without a bias and a linear term the correction decays to 0 away from its data: there the
+  // prior alone speaks.
+  if (joint_has_prior_) correction.affine = false;
+  joint_.configure(correction, preset_.channel_count, preset_.channel_count, joint_lo_, joint_hi_);
+  joint_prediction_valid_ = false;
+}
+
+void Regulator::fit_joint_prior(const RbfnnParams& params) {
+  // The model's inverse kinematics as pairs (regulated coordinates, channel variables) on a grid
+  // over the joint box: 200, 48^2 or 16^3 points for 1, 2 or 3 channels.
+  const int count = preset_.channel_count;
+  const int per = count == 1 ? 200 : (count == 2 ? 48 : 16);
+  int total = 1;
+  for (int c = 0; c < count; ++c) total *= per;
+  RbfnnParams prior = params;
+  prior.affine = true;
+  prior.window = total;
+  prior.first_batch = total;
+  prior.batch = total;
+  joint_prior_.configure(prior, count, count, joint_lo_, joint_hi_);
+  for (int i = 0; i < total; ++i) {
+    JointVars q;
+    for (int j = 0; j < preset_.fmas; ++j) q.phi_rad[j] = preset_.fixed_phi_rad[j];
+    JointRbfnn::Input in = JointRbfnn::Input::Zero();
+    JointRbfnn::Output out = JointRbfnn::Output::Zero();
+    int rest = i;
+    for (int c = 0; c < count; ++c) {
+      const ObserverChannel& ch = preset_.channels[c];
+      const double s = static_cast<double>(rest % per) / (per - 1);
+      rest /= per;
+      const auto [lo, hi] = is_theta(ch) ? theta_range(preset_, ch.fma)
+                                         : std::pair<double, double>{preset_.limits.phi_min_rad, preset_.limits.phi_max_rad};
+      out[c] = lo + s * (hi - lo);
+      (is_theta(ch) ? q.theta_rad[ch.fma] : q.phi_rad[ch.fma]) = out[c];
+    }
+    const Vec3 tip = tip_position(chain_, q);
+    for (int c = 0; c < count; ++c) in[c] = tip[preset_.channels[c].coordinate];
+    joint_prior_.add(in, out);
+  }
+  if (!joint_prior_.fitted()) throw std::invalid_argument("rbfnn-joint: the model prior cannot be fitted");
+}
+
+void Regulator::clear_learning() noexcept {
+  for (int c = 0; c < preset_.channel_count; ++c) {
+    rbfnn_[c].clear();
+    residual_[c].reset(0.0);
+    residual_active_[c] = false;
+    handover_offset_[c] = 0.0;
+  }
+  joint_.clear();
+  joint_prediction_valid_ = false;
 }
 
 void Regulator::set_rbfnn(const RbfnnParams& params) {
   for (int c = 0; c < preset_.channel_count; ++c)
     rbfnn_[c].configure(params, rbfnn_input_range_[c].first, rbfnn_input_range_[c].second);
+  configure_joint(params);
   rbfnn_params_ = params;
   // A fresh network hands over from the current estimate, as set_estimator() does.
+  clear_learning();
   for (int c = 0; c < preset_.channel_count; ++c) observer_[c].reset(variable(preset_.channels[c]));
 }
 
@@ -70,13 +137,24 @@ void Regulator::select_rbfnn_set(bool paper) noexcept {
 }
 
 void Regulator::set_target(const Vec3& target_m, const JointVars* model_joints) noexcept {
+  if (estimator_ == EstimatorKind::kRbfnnResidual || estimator_ == EstimatorKind::kRbfnnJoint) {
+    // A network usable at the old target hands over there (bumpless), so that the new target
+    // moves theta_hat by what the network says separates the two: the learned feedforward.
+    std::array<double, kMaxChannels> feedforward{};
+    std::array<bool, kMaxChannels> usable{};
+    learned_feedforward(target_m_, feedforward, usable);
+    hand_over(feedforward, usable);
+  }
   target_m_ = target_m;
-  if (model_joints == nullptr || mapping_ != MappingKind::kJacobian || estimator_ != EstimatorKind::kIntegral) return;
+  joint_prediction_valid_ = false;
+  if (model_joints == nullptr || mapping_ != MappingKind::kJacobian || estimator_ == EstimatorKind::kRbfnn) return;
   // Feed-forward from the model, then integral action through its Jacobian removes the model's
   // error: without it the estimates can stall at a joint limit on the wrong branch (a straight
-  // proximal FMA, where phi moves nothing).
+  // proximal FMA, where phi moves nothing). A residual estimator's channel whose network is in
+  // use keeps its learned feedforward.
   for (int c = 0; c < preset_.channel_count; ++c) {
     const ObserverChannel& ch = preset_.channels[c];
+    if (residual_active_[c]) continue;
     const double value = is_theta(ch) ? model_joints->theta_rad[ch.fma] : model_joints->phi_rad[ch.fma];
     observer_[c].reset(value);
     variable(ch) = observer_[c].value();
@@ -84,6 +162,7 @@ void Regulator::set_target(const Vec3& target_m, const JointVars* model_joints) 
 }
 
 bool Regulator::rbfnn_fitted() const noexcept {
+  if (estimator_ == EstimatorKind::kRbfnnJoint) return joint_.fitted();
   for (int c = 0; c < preset_.channel_count; ++c)
     if (!rbfnn_[c].fitted()) return false;
   return true;
@@ -101,12 +180,10 @@ int Regulator::saturation_for(const ObserverChannel& c) const noexcept {
 void Regulator::set_estimator(EstimatorKind kind) noexcept {
   if (kind == estimator_) return;
   estimator_ = kind;
-  for (int c = 0; c < preset_.channel_count; ++c) {
-    observer_[c].reset(variable(preset_.channels[c]));
-    // A fresh RBFNN runs the integral observer from the current estimate until its first fit,
-    // so the switch itself never jumps.
-    rbfnn_[c].clear();
-  }
+  // A fresh RBFNN runs the integral observer from the current estimate until its first fit,
+  // so the switch itself never jumps.
+  clear_learning();
+  for (int c = 0; c < preset_.channel_count; ++c) observer_[c].reset(variable(preset_.channels[c]));
 }
 
 void Regulator::reset(const Measurement& m) noexcept {
@@ -129,6 +206,7 @@ void Regulator::reset(const Measurement& m) noexcept {
   }
   have_prev_frame_ = false;
   update_bending(m);
+  if (m.tip[preset_.fmas - 1].position_m.allFinite()) tip_m_ = m.tip[preset_.fmas - 1].position_m;
   for (int c = 0; c < preset_.channel_count; ++c) {
     const ObserverChannel& ch = preset_.channels[c];
     if (is_theta(ch)) {
@@ -136,8 +214,8 @@ void Regulator::reset(const Measurement& m) noexcept {
       variable(ch) = std::clamp(theta_plane_rad_[ch.fma], lo, hi);
     }
     observer_[c].reset(variable(ch));
-    rbfnn_[c].clear();
   }
+  clear_learning();
   // Start (11) at its equilibrium for the resting arm (u = 0, theta' = 0): whatever bends it
   // now (gravity) is the disturbance, so the first command does not fight it.
   for (int j = 0; j < preset_.fmas; ++j) {
@@ -178,9 +256,9 @@ void Regulator::update_bending(const Measurement& m) noexcept {
   }
 }
 
-void Regulator::update_integral(const Vec3& error_m, double period_s) noexcept {
+void Regulator::integral_rates(const Vec3& error_m, std::array<double, kMaxChannels>& rate) const noexcept {
   const int count = preset_.channel_count;
-  std::array<double, kMaxChannels> rate{};
+  rate.fill(0.0);
   if (mapping_ == MappingKind::kDecoupled) {
     // eq. (12), one observer per coordinate; errors in units of the manipulator's length so that
     // kI and sigma are those of the paper's unit-length model.
@@ -217,12 +295,24 @@ void Regulator::update_integral(const Vec3& error_m, double period_s) noexcept {
     const Eigen::Vector3d step = normal.inverse() * (a.transpose() * e);
     for (int c = 0; c < count; ++c) rate[c] = gains_.ki * preset_.sigma_min * step[c];
   }
+}
+
+void Regulator::update_integral(const Vec3& error_m, double period_s) noexcept {
+  const int count = preset_.channel_count;
+  std::array<double, kMaxChannels> rate{};
+  integral_rates(error_m, rate);
   for (int c = 0; c < count; ++c) {
     const ObserverChannel& ch = preset_.channels[c];
     if (phi_frozen(ch)) continue;
     observer_[c].update(rate[c], saturation_for(ch), period_s);
     variable(ch) = observer_[c].value();
   }
+}
+
+bool Regulator::plane_regulated(int fma) const noexcept {
+  for (int c = 0; c < preset_.channel_count; ++c)
+    if (!is_theta(preset_.channels[c]) && preset_.channels[c].fma == fma) return true;
+  return false;
 }
 
 bool Regulator::phi_frozen(const ObserverChannel& c) const noexcept {
@@ -263,6 +353,129 @@ void Regulator::update_rbfnn(const Measurement& m, const Vec3& tip_m, const Vec3
   }
 }
 
+void Regulator::learned_feedforward(const Vec3& target, std::array<double, kMaxChannels>& feedforward,
+                                    std::array<bool, kMaxChannels>& usable) const noexcept {
+  const int count = preset_.channel_count;
+  feedforward.fill(0.0);
+  usable.fill(false);
+  if (estimator_ == EstimatorKind::kRbfnnJoint) {
+    JointRbfnn::Input wanted = JointRbfnn::Input::Zero();
+    for (int c = 0; c < count; ++c) wanted[c] = target[preset_.channels[c].coordinate];
+    JointRbfnn::Output predicted = JointRbfnn::Output::Zero();
+    bool use = false;
+    if (joint_has_prior_) {
+      use = true;
+      predicted = joint_prior_.predict(wanted);
+      if (joint_.fitted()) predicted += joint_.predict(wanted);
+    } else {
+      use = rbfnn_params_.interpolate_only ? joint_.covers(wanted) : joint_.fitted();
+      if (use) predicted = joint_.predict(wanted);
+    }
+    for (int c = 0; c < count; ++c) {
+      usable[c] = use;
+      feedforward[c] = predicted[c];
+    }
+    return;
+  }
+  for (int c = 0; c < count; ++c) {
+    const double wanted = target[preset_.channels[c].coordinate];
+    usable[c] = rbfnn_params_.interpolate_only ? rbfnn_[c].covers(wanted) : rbfnn_[c].fitted();
+    feedforward[c] = usable[c] ? rbfnn_[c].predict(wanted) : 0.0;
+  }
+}
+
+void Regulator::hand_over(const std::array<double, kMaxChannels>& feedforward,
+                          const std::array<bool, kMaxChannels>& usable) noexcept {
+  bool any = false;
+  for (int c = 0; c < preset_.channel_count; ++c) any |= usable[c] && !residual_active_[c];
+  if (!any) return;
+  // The residual starts at the network's error at the measured pose (what it misses of the arm
+  // as it is), not at theta_hat - feedforward: that would keep whatever (12) wound up before the
+  // fit. The difference is an offset that decays with handover_s, so theta_hat does not jump.
+  std::array<double, kMaxChannels> at_tip{};
+  std::array<bool, kMaxChannels> usable_at_tip{};
+  learned_feedforward(tip_m_, at_tip, usable_at_tip);
+  for (int c = 0; c < preset_.channel_count; ++c) {
+    if (!usable[c] || residual_active_[c]) continue;
+    const ObserverChannel& ch = preset_.channels[c];
+    double measured_error = 0.0;
+    if (usable_at_tip[c]) {
+      if (is_theta(ch)) {
+        const bool joint = estimator_ == EstimatorKind::kRbfnnJoint && plane_regulated(ch.fma);
+        measured_error = (joint ? estimate_[ch.fma].theta_rad : theta_plane_rad_[ch.fma]) - at_tip[c];
+      } else if (estimate_[ch.fma].theta_rad > 0.05) {
+        measured_error = estimate_[ch.fma].phi_rad - at_tip[c];
+      }
+    }
+    residual_[c].reset(measured_error);
+    handover_offset_[c] = variable(ch) - feedforward[c] - measured_error;
+    residual_active_[c] = true;
+  }
+}
+
+void Regulator::update_residual(const Measurement& m, const Vec3& tip_m, const Vec3& error_m,
+                                double period_s) noexcept {
+  const int count = preset_.channel_count;
+  const bool joint = estimator_ == EstimatorKind::kRbfnnJoint;
+  if (m.fresh) {
+    // Pairs (regulated coordinates, joint variables) as measured; a straight FMA has no plane.
+    JointRbfnn::Input in = JointRbfnn::Input::Zero();
+    JointRbfnn::Output variables = JointRbfnn::Output::Zero();
+    bool has_plane = true;
+    for (int c = 0; c < count; ++c) {
+      const ObserverChannel& ch = preset_.channels[c];
+      in[c] = tip_m[ch.coordinate];
+      // The joint network learns the bend and its plane together: the measured bend where a
+      // channel regulates the plane (its projection on a plane the arm has not reached yet would
+      // bias the pair), the in-plane (signed) bend where the plane is fixed.
+      if (is_theta(ch) && joint && plane_regulated(ch.fma)) variables[c] = estimate_[ch.fma].theta_rad;
+      else if (is_theta(ch)) variables[c] = theta_plane_rad_[ch.fma];
+      else if (estimate_[ch.fma].theta_rad > 0.05) variables[c] = estimate_[ch.fma].phi_rad;
+      else has_plane = false;
+      if (!joint && (is_theta(ch) || estimate_[ch.fma].theta_rad > 0.05)) rbfnn_[c].add(in[c], variables[c]);
+    }
+    // With the prior, the network learns what the measured arm adds to the model's inverse.
+    if (joint && has_plane) joint_.add(in, joint_has_prior_ ? JointRbfnn::Output(variables - joint_prior_.predict(in)) : variables);
+  }
+  std::array<double, kMaxChannels> feedforward{};
+  std::array<bool, kMaxChannels> usable{};
+  if (joint) {
+    if (!joint_prediction_valid_ || joint_prediction_fit_ != joint_.fits()) {
+      learned_feedforward(target_m_, joint_prediction_, joint_usable_);
+      joint_prediction_fit_ = joint_.fits();
+      joint_prediction_valid_ = true;
+    }
+    feedforward = joint_prediction_;
+    usable = joint_usable_;
+  } else {
+    learned_feedforward(target_m_, feedforward, usable);
+  }
+  hand_over(feedforward, usable);
+  std::array<double, kMaxChannels> rate{};
+  integral_rates(error_m, rate);
+  const double tau_s = rbfnn_params_.handover_s;
+  const double offset_decay = tau_s > 0.0 ? std::max(0.0, 1.0 - period_s / tau_s) : 0.0;
+  for (int c = 0; c < count; ++c) {
+    const ObserverChannel& ch = preset_.channels[c];
+    if (!usable[c]) {
+      // No fit yet (or the target lies outside its data): (12) moves the arm and gathers pairs.
+      residual_active_[c] = false;
+      if (phi_frozen(ch)) continue;
+      observer_[c].update(rate[c], saturation_for(ch), period_s);
+      variable(ch) = observer_[c].value();
+      continue;
+    }
+    const double lo = is_theta(ch) ? theta_range(preset_, ch.fma).first : preset_.limits.phi_min_rad;
+    const double hi = is_theta(ch) ? theta_range(preset_, ch.fma).second : preset_.limits.phi_max_rad;
+    residual_[c].set_limits(lo - feedforward[c] - handover_offset_[c], hi - feedforward[c] - handover_offset_[c]);
+    if (!phi_frozen(ch)) residual_[c].update(rate[c], saturation_for(ch), period_s);
+    handover_offset_[c] *= offset_decay;
+    const double value = feedforward[c] + residual_[c].value() + handover_offset_[c];
+    variable(ch) = anti_windup_ ? std::clamp(value, lo, hi) : value;
+    observer_[c].reset(variable(ch));
+  }
+}
+
 void Regulator::update(const Measurement& m, Command& out) noexcept {
   if (m.hold) {
     // The safety layer holds the pressures while the tracker is stale: nothing is integrated
@@ -273,10 +486,12 @@ void Regulator::update(const Measurement& m, Command& out) noexcept {
   const double period_s = m.period_s > 0.0 ? m.period_s : preset_.control_period_s;
   update_bending(m);
   const Vec3 tip_m = m.tip[preset_.fmas - 1].position_m;
+  if (tip_m.allFinite()) tip_m_ = tip_m;
   Vec3 error_m = target_m_ - tip_m;
   if (!error_m.allFinite()) error_m.setZero();
   if (estimator_ == EstimatorKind::kIntegral) update_integral(error_m, period_s);
-  else update_rbfnn(m, tip_m, error_m, period_s);
+  else if (estimator_ == EstimatorKind::kRbfnn) update_rbfnn(m, tip_m, error_m, period_s);
+  else update_residual(m, tip_m, error_m, period_s);
 
   const bool chambers = preset_.limits.p_max_kpa > 0.0;
   for (int j = 0; j < preset_.fmas; ++j) {

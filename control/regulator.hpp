@@ -1,6 +1,7 @@
 // The whole controller of one manipulator for one tick: bending from the measured tip poses,
 // filtered theta', the estimators of the target joint variables (integral observers (12) or
-// RBFNNs, one per regulated coordinate as Corollary 1), the control law (24) per FMA, and the
+// RBFNNs, one per regulated coordinate as Corollary 1, alone or as the feedforward of a residual
+// integral action, or one multivariable RBFNN), the control law (24) per FMA, and the
 // allocation to chamber pressures. Everything is allocated at construction; update() and the
 // setters marked so are real-time safe.
 #pragma once
@@ -60,15 +61,31 @@ class Regulator {
   bool anti_windup() const noexcept { return anti_windup_; }
   const RbfnnParams& rbfnn_params() const noexcept { return rbfnn_params_; }
   const Preset& preset() const noexcept { return preset_; }
-  // True once every RBFNN channel has had its first fit (before it, the integral observer acts).
+  // True once every RBFNN channel (rbfnn-joint: its network) has had its first fit (before it,
+  // the integral observer acts).
   bool rbfnn_fitted() const noexcept;
+  const JointRbfnn& joint_rbfnn() const noexcept { return joint_; }
 
  private:
   double& variable(const ObserverChannel& c) noexcept;  // the estimate a channel drives
   int saturation_for(const ObserverChannel& c) const noexcept;
   bool phi_frozen(const ObserverChannel& c) const noexcept;
+  bool plane_regulated(int fma) const noexcept;  // a channel regulates FMA fma's bending plane
   void update_bending(const Measurement& m) noexcept;
+  // The rate of (12) per channel: per coordinate (decoupled) or through the model Jacobian.
+  void integral_rates(const Vec3& error_m, std::array<double, kMaxChannels>& rate) const noexcept;
   void update_integral(const Vec3& error_m, double period_s) noexcept;
+  // rbfnn-residual and rbfnn-joint: theta_hat = feedforward + residual integral (12).
+  void update_residual(const Measurement& m, const Vec3& tip_m, const Vec3& error_m, double period_s) noexcept;
+  void configure_joint(const RbfnnParams& params);
+  void fit_joint_prior(const RbfnnParams& params);  // not real-time
+  // The learned feedforward at `target`: per channel whether the network may be used there and
+  // what it predicts. Real-time (the joint network's 64 Gaussians: call it once per target).
+  void learned_feedforward(const Vec3& target, std::array<double, kMaxChannels>& feedforward,
+                           std::array<bool, kMaxChannels>& usable) const noexcept;
+  void clear_learning() noexcept;
+  // Channels whose network has become usable start their residual (see regulator.cpp).
+  void hand_over(const std::array<double, kMaxChannels>& feedforward, const std::array<bool, kMaxChannels>& usable) noexcept;  // every network and residual forgets (bumpless hand-over)
   void update_rbfnn(const Measurement& m, const Vec3& tip_m, const Vec3& error_m,
                     double period_s) noexcept;
 
@@ -86,6 +103,23 @@ class Regulator {
   std::array<IdaPbc, kMaxFmas> law_{};
   std::array<IntegralObserver, kMaxChannels> observer_{};
   std::array<Rbfnn, kMaxChannels> rbfnn_{};
+  // Residual integral action of rbfnn-residual / rbfnn-joint: r' = (12)'s rate, theta_hat =
+  // feedforward + r; its limits follow the feedforward so that the clamp acts on theta_hat.
+  std::array<IntegralObserver, kMaxChannels> residual_{};
+  std::array<bool, kMaxChannels> residual_active_{};  // the channel's feedforward is in use
+  std::array<double, kMaxChannels> handover_offset_{}; // decays to 0 after a hand-over
+  Vec3 tip_m_ = Vec3::Zero();                          // last measured tip (hand-over at a target change)
+  JointRbfnn joint_;        // rbfnn-joint's network (with a model prior: the correction to it)
+  JointRbfnn joint_prior_;  // fit of the model's inverse kinematics, at construction
+  bool joint_has_prior_ = false;
+  JointRbfnn::Input joint_lo_ = JointRbfnn::Input::Zero();  // reachable range of each input
+  JointRbfnn::Input joint_hi_ = JointRbfnn::Input::Zero();
+  // The joint network's prediction at the target, recomputed only when the target or the fit
+  // changes (64 Gaussians cost more than a tick's budget).
+  std::array<double, kMaxChannels> joint_prediction_{};
+  std::array<bool, kMaxChannels> joint_usable_{};
+  long joint_prediction_fit_ = -1;
+  bool joint_prediction_valid_ = false;
   std::array<FmaEstimate, kMaxFmas> estimate_{};
   Command command_{};
 

@@ -13,7 +13,21 @@ const char* to_string(Mode mode) noexcept {
 }
 
 const char* to_string(EstimatorKind kind) noexcept {
-  return kind == EstimatorKind::kRbfnn ? "rbfnn" : "integral";
+  switch (kind) {
+    case EstimatorKind::kIntegral: return "integral";
+    case EstimatorKind::kRbfnn: return "rbfnn";
+    case EstimatorKind::kRbfnnResidual: return "rbfnn-residual";
+    case EstimatorKind::kRbfnnJoint: return "rbfnn-joint";
+  }
+  return "integral";
 }
+
+std::optional<EstimatorKind> estimator_from_string(std::string_view name) noexcept {
+  for (const EstimatorKind kind : kEstimatorKinds)
+    if (name == to_string(kind)) return kind;
+  return std::nullopt;
+}
+
+const char* estimator_names() noexcept { return "integral, rbfnn, rbfnn-residual, rbfnn-joint"; }
 
 }  // namespace softarm::control

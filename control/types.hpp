@@ -5,6 +5,8 @@
 #include <Eigen/Core>
 #include <array>
 #include <cstdint>
+#include <optional>
+#include <string_view>
 
 #include "control/params.hpp"
 
@@ -56,10 +58,24 @@ struct FmaEstimate {
 };
 
 enum class Mode : std::uint8_t { kIdle, kRunning, kEstop, kFault };
-enum class EstimatorKind : std::uint8_t { kIntegral, kRbfnn };
+// The values are logged (samples, trials): never renumber them.
+enum class EstimatorKind : std::uint8_t {
+  kIntegral = 0,       // "integral": the integral observer (12)
+  kRbfnn = 1,          // "rbfnn": one RBFNN per regulated coordinate (Sect. 4.1)
+  kRbfnnResidual = 2,  // "rbfnn-residual": the RBFNNs as feedforward plus integral action (12)
+  kRbfnnJoint = 3,     // "rbfnn-joint": one network (x*, y*, z*) -> all channel variables, plus (12)
+};
+inline constexpr EstimatorKind kEstimatorKinds[] = {EstimatorKind::kIntegral, EstimatorKind::kRbfnn,
+                                                    EstimatorKind::kRbfnnResidual, EstimatorKind::kRbfnnJoint};
 
 const char* to_string(Mode mode) noexcept;
 const char* to_string(EstimatorKind kind) noexcept;
+// The estimator named `name` (as to_string spells it), or nullopt.
+std::optional<EstimatorKind> estimator_from_string(std::string_view name) noexcept;
+// "integral, rbfnn, rbfnn-residual, rbfnn-joint": for messages that list the names.
+const char* estimator_names() noexcept;
+// The estimators that learn an RBFNN (and take the preset's paper/default set).
+constexpr bool is_rbfnn(EstimatorKind kind) noexcept { return kind != EstimatorKind::kIntegral; }
 
 // One control tick as logged (SPEC §6 sample columns).
 struct Sample {

@@ -7,12 +7,14 @@
 
 #include <algorithm>
 #include <cmath>
+#include <memory>
 #include <numbers>
 
 #include "control/kinematics.hpp"
 #include "control/presets.hpp"
 #include "control/pressure.hpp"
 #include "control/workspace.hpp"
+#include "tests/allocation_counter.hpp"
 
 namespace softarm::control {
 namespace {
@@ -545,6 +547,147 @@ TEST(Regulator, JacobianMappingStartsFromTheModelJointsOfTheTarget) {
   EXPECT_EQ(dec.est(0).phi_hat_rad, e0.phi_hat_rad);
   EXPECT_EQ(dec.est(0).theta_hat_rad, 0.0);
   EXPECT_EQ(dec.est(0).phi_hat_rad, 0.0);
+}
+
+// --- rbfnn-residual and rbfnn-joint ------------------------------------------------------------
+
+// A paper-sim arm that bends to theta_hat less a constant 0.05 rad (what an unmodelled load does
+// to the plain RBFNN: its W Phi(x*) is the inverse map, so the tip rests off x*). Fits on a sweep
+// first, then runs the toy loop; returns the final x error.
+double toy_loop_error(EstimatorKind kind) {
+  auto b = std::make_unique<Bench>(fitting_preset(), joints(0.2));
+  b->reg.set_target(Vec3(0.5, 1.0, 0.0));
+  b->reg.set_estimator(kind);
+  for (int i = 0; i < 200; ++i) {
+    b->q = joints(0.1 + 1.0 * (i % 50) / 49.0);
+    b->tick();
+  }
+  EXPECT_TRUE(b->reg.rbfnn_fitted());
+  // 3 s: the sweep's pairs stay in the default set's 4000-pair window, so x* stays inside the
+  // data and the plain network keeps predicting.
+  for (int i = 0; i < 3000; ++i) {
+    b->q = joints(b->est().theta_hat_rad - 0.05);
+    b->tick();
+  }
+  return 0.5 - paper_x(b->q.theta_rad[0]);
+}
+
+TEST(Regulator, ResidualIntegralRemovesTheBiasThatThePlainRbfnnLeaves) {
+  const double plain = toy_loop_error(EstimatorKind::kRbfnn);
+  const double residual = toy_loop_error(EstimatorKind::kRbfnnResidual);
+  // plain: x(theta* - 0.05) with dx/dtheta ~ 0.55 at theta* = 0.81: ~ 27 mm on the unit arm
+  EXPECT_GT(std::abs(plain), 0.02);
+  EXPECT_LT(std::abs(residual), 1e-3);  // and falling
+}
+
+TEST(Regulator, ResidualHandsOverBumplessAtTheFirstFitThenFeedsForwardANewTarget) {
+  const Preset p = fitting_preset();
+  Regulator integral(p);
+  auto residual = std::make_unique<Regulator>(p);
+  const Measurement start = measure(p, joints(0.2), 0.0);
+  integral.reset(start);
+  residual->reset(start);
+  residual->set_estimator(EstimatorKind::kRbfnnResidual);
+  integral.set_target(Vec3(0.5, 1.0, 0.0));
+  residual->set_target(Vec3(0.5, 1.0, 0.0));
+  Command a, c;
+  double t = 0.0;
+  // Until its first fit the residual estimator is (12): the same estimate every tick.
+  double previous = 0.0;
+  for (int i = 0; i < p.rbfnn_default.first_batch; ++i) {
+    t += kDt;
+    const Measurement m = measure(p, joints(0.1 + 1.0 * (i % 50) / 49.0), t);
+    previous = residual->estimates()[0].theta_hat_rad;
+    integral.update(m, a);
+    residual->update(m, c);
+    if (i + 1 < p.rbfnn_default.first_batch) {
+      ASSERT_NEAR(residual->estimates()[0].theta_hat_rad, integral.estimates()[0].theta_hat_rad, 1e-12) << i;
+    }
+  }
+  ASSERT_TRUE(residual->rbfnn_fitted());
+  // At the fit theta_hat does not jump: the offset to the network decays over handover_s (0.3 s),
+  // so a tick moves it by at most |offset| dt / 0.3 s plus a step of (12).
+  const double offset = previous - paper_inverse(0.5);
+  ASSERT_GT(std::abs(offset), 0.1);  // the plain RBFNN would jump by this much
+  EXPECT_LT(std::abs(residual->estimates()[0].theta_hat_rad - previous), std::abs(offset) * kDt / 0.3 + 1e-3);
+  // A new target inside the data: theta_hat moves at once by what the network says separates them.
+  const double before = residual->estimates()[0].theta_hat_rad;
+  residual->set_target(Vec3(0.4, 1.0, 0.0));
+  t += kDt;
+  residual->update(measure(p, joints(0.3), t), c);
+  EXPECT_NEAR(residual->estimates()[0].theta_hat_rad - before, paper_inverse(0.4) - paper_inverse(0.5), 5e-3);
+}
+
+TEST(Regulator, JointNetworkWithTheModelPriorFeedsTheModelInverseForwardAtOnce) {
+  // The default set starts rbfnn-joint from the model's inverse kinematics: from rest, a target
+  // moves theta_hat and phi_hat to (about) the model joints of the target before any pair is in.
+  const Preset p = *find_preset("fma-1");
+  ASSERT_TRUE(p.rbfnn_default.model_prior);
+  auto b = std::make_unique<Bench>(p, joints(0.0));
+  b->reg.set_estimator(EstimatorKind::kRbfnnJoint);
+  EXPECT_FALSE(b->reg.rbfnn_fitted());
+  b->tick();
+  const JointVars want = joints(0.7, 0.3);
+  b->reg.set_target(tip_position(chain_model(p), want));
+  b->tick();
+  EXPECT_NEAR(b->est().theta_hat_rad, 0.7, 0.03);
+  EXPECT_NEAR(b->est().phi_hat_rad, 0.3, 0.05);  // the prior alone; (12) removes the rest
+  // the same without the prior (the paper set's structure): nothing learnt, theta_hat stays put
+  Preset literal = p;
+  literal.rbfnn_default.model_prior = false;
+  auto c = std::make_unique<Bench>(literal, joints(0.0));
+  c->reg.set_estimator(EstimatorKind::kRbfnnJoint);
+  c->tick();
+  c->reg.set_target(tip_position(chain_model(p), want));
+  c->tick();
+  EXPECT_LT(c->est().theta_hat_rad, 0.05);
+}
+
+TEST(Regulator, JointNetworkLearnsTheMeasuredInverseMapOfFma1) {
+  Preset p = *find_preset("fma-1");
+  p.rbfnn_default.model_prior = false;  // the network alone, on the pairs
+  p.rbfnn_default.first_batch = 600;
+  p.rbfnn_default.window = 600;
+  auto b = std::make_unique<Bench>(p, joints(0.3, 0.2));
+  b->reg.set_estimator(EstimatorKind::kRbfnnJoint);
+  const JointVars want = joints(0.7, 0.3);
+  const Vec3 target = tip_position(chain_model(p), want);
+  b->reg.set_target(target);
+  // The arm visits a grid of bends and planes around the target, one pose per tick.
+  for (int i = 0; i < 600; ++i) {
+    b->q = joints(0.3 + 0.8 * (i % 20) / 19.0, -0.5 + 1.4 * (i / 20) / 29.0);
+    b->tick();
+  }
+  ASSERT_TRUE(b->reg.rbfnn_fitted());
+  const JointRbfnn& net = b->reg.joint_rbfnn();
+  EXPECT_EQ(net.inputs(), 2);   // x and z
+  EXPECT_EQ(net.outputs(), 2);  // theta1 and phi1
+  const JointRbfnn::Output got = net.predict(JointRbfnn::Input(target.x(), target.z(), 0.0));
+  EXPECT_NEAR(got[0], 0.7, 0.01);
+  EXPECT_NEAR(got[1], 0.3, 0.01);
+}
+
+TEST(Regulator, LearnedEstimatorsUpdateWithoutAllocatingThroughFitsAndRefits) {
+  for (const char* name : {"fma-1", "fma-2", "paper-sim"}) {
+    for (const EstimatorKind kind : {EstimatorKind::kRbfnnResidual, EstimatorKind::kRbfnnJoint}) {
+      Preset p = *find_preset(name);
+      p.rbfnn_default.first_batch = 100;
+      p.rbfnn_default.batch = 20;
+      p.rbfnn_default.window = 150;
+      auto b = std::make_unique<Bench>(p, joints(0.3, 0.2, 0.3));
+      b->reg.set_estimator(kind);
+      b->reg.set_target(tip_position(chain_model(p), joints(0.6, 0.2, 0.3)));
+      std::vector<Measurement> frames;
+      for (int i = 0; i < 400; ++i) {
+        const double s = 0.3 + 0.4 * (i % 40) / 39.0;
+        frames.push_back(measure(p, joints(s, 0.2 + 0.3 * s, 0.9 - s), (i + 1) * kDt));
+      }
+      const long before = testing::t_allocations;
+      for (const Measurement& m : frames) b->reg.update(m, b->cmd);
+      EXPECT_EQ(testing::t_allocations, before) << name << " " << to_string(kind);
+      EXPECT_TRUE(b->reg.rbfnn_fitted()) << name << " " << to_string(kind);
+    }
+  }
 }
 
 }  // namespace
