@@ -112,10 +112,39 @@ DROP TABLE trials;
 ALTER TABLE trials_v3 RENAME TO trials;
 CREATE INDEX trials_by_status ON trials (status);
 )sql",
+    // 4: the estimators 'rbfnn-residual' and 'rbfnn-joint' (issue 11); the table is rebuilt as in
+    // step 3 to widen the CHECK. Samples keep their estimator as text without a CHECK.
+    R"sql(
+CREATE TABLE trials_v4 (
+  id INTEGER PRIMARY KEY,
+  name TEXT NOT NULL,
+  status TEXT NOT NULL DEFAULT 'running'
+    CHECK (status IN ('running', 'completed', 'stopped', 'aborted', 'estop', 'fault', 'failed')),
+  started_at TEXT NOT NULL,
+  ended_at TEXT,
+  preset TEXT NOT NULL,
+  plant TEXT NOT NULL,
+  estimator TEXT NOT NULL CHECK (estimator IN ('integral', 'rbfnn', 'rbfnn-residual', 'rbfnn-joint')),
+  fmas INTEGER NOT NULL CHECK (fmas BETWEEN 1 AND 2),
+  true_tip INTEGER NOT NULL DEFAULT 0 CHECK (true_tip IN (0, 1)),
+  config_json TEXT NOT NULL DEFAULT '{}' CHECK (json_valid(config_json)),
+  metrics_json TEXT CHECK (metrics_json IS NULL OR json_valid(metrics_json)),
+  dropped_samples INTEGER NOT NULL DEFAULT 0,
+  end_reason TEXT,
+  stored_samples INTEGER
+);
+INSERT INTO trials_v4 (id, name, status, started_at, ended_at, preset, plant, estimator, fmas, true_tip,
+                       config_json, metrics_json, dropped_samples, end_reason, stored_samples)
+  SELECT id, name, status, started_at, ended_at, preset, plant, estimator, fmas, true_tip, config_json,
+         metrics_json, dropped_samples, end_reason, stored_samples FROM trials;
+DROP TABLE trials;
+ALTER TABLE trials_v4 RENAME TO trials;
+CREATE INDEX trials_by_status ON trials (status);
+)sql",
 };
 // Steps that rebuild a table others reference: run with foreign keys off (a no-op inside a
 // transaction, so it is set around it), then checked.
-constexpr bool kRebuildsTable[] = {false, false, true};
+constexpr bool kRebuildsTable[] = {false, false, true, true};
 static_assert(std::size(kRebuildsTable) == std::size(kMigrations));
 static_assert(std::size(kMigrations) == Database::kSchemaVersion);
 
@@ -552,9 +581,7 @@ std::optional<TrialStatus> parse_trial_status(std::string_view text) noexcept {
 }
 
 std::optional<control::EstimatorKind> parse_estimator(std::string_view text) noexcept {
-  if (text == "integral") return control::EstimatorKind::kIntegral;
-  if (text == "rbfnn") return control::EstimatorKind::kRbfnn;
-  return std::nullopt;
+  return control::estimator_from_string(text);
 }
 
 std::optional<control::Mode> parse_mode(std::string_view text) noexcept {

@@ -115,7 +115,7 @@ struct DatabaseOptions {
 class Database {
  public:
   // Latest schema version (PRAGMA user_version); version 1 creates the tables.
-  static constexpr int kSchemaVersion = 3;
+  static constexpr int kSchemaVersion = 4;
 
   // Opens (creating if needed) the file, sets WAL, synchronous=NORMAL, busy_timeout and
   // foreign keys, applies the pending migrations (each in its own transaction), then recovers

@@ -14,6 +14,7 @@
 #include <streambuf>
 
 #include "control/metrics.hpp"
+#include "control/rbfnn.hpp"
 #include "control/presets.hpp"
 #include "control/stability.hpp"
 #include "control/workspace.hpp"
@@ -717,6 +718,7 @@ Json App::config() {
   const char* axis[3] = {"x", "y", "z"};
   for (int c = 0; c < preset_.channel_count; ++c) regulated.push_back(axis[preset_.channels[c].coordinate]);
   const control::RbfnnParams& r = rbfnn_set_ == "paper" ? preset_.rbfnn_paper : preset_.rbfnn_default;
+  const control::JointLayout joint = control::joint_layout(r, preset_.channel_count);
   return Json{
       {"preset", preset_.name},
       {"description", preset_.description},
@@ -729,6 +731,7 @@ Json App::config() {
       {"anti_windup", anti_windup_},
       {"rbfnn", Json{{"set", r.name}, {"neurons", r.neurons}, {"width", r.width}, {"first_batch", r.first_batch},
                      {"batch", r.batch}, {"window", r.window}, {"normalise", r.normalise}}},
+      {"rbfnn_joint", Json{{"grid", joint.grid}, {"neurons", joint.neurons}, {"width", joint.width}}},
       {"limits", Json{{"theta_min_rad", preset_.limits.theta_min_rad}, {"theta_max_rad", preset_.limits.theta_max_rad},
                       {"phi_min_rad", preset_.limits.phi_min_rad}, {"phi_max_rad", preset_.limits.phi_max_rad},
                       {"p_max_kpa", preset_.limits.p_max_kpa}}},

@@ -310,11 +310,11 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args) {
   SimulateOptions o;
   const std::vector<OptionSpec> specs = {
       {"--preset", "P", [&](const std::string& v) { check_preset(v); o.preset = v; }},
-      {"--estimator", "integral|rbfnn",
+      {"--estimator", "integral|rbfnn|rbfnn-residual|rbfnn-joint",
        [&](const std::string& v) {
-         if (v == "integral") o.estimator = control::EstimatorKind::kIntegral;
-         else if (v == "rbfnn") o.estimator = control::EstimatorKind::kRbfnn;
-         else throw CliError("unknown estimator '" + v + "'; estimators: integral, rbfnn");
+         const auto kind = control::estimator_from_string(v);
+         if (!kind) throw CliError("unknown estimator '" + v + "'; estimators: " + control::estimator_names());
+         o.estimator = *kind;
          o.estimator_given = true;
        }},
       {"--rbfnn", "paper|default",
@@ -671,7 +671,7 @@ std::string simulate_usage() {
        "  --preset P            "
     << join(control::preset_names(), " | ")
     << " (default: paper-sim)\n"
-       "  --estimator E         integral | rbfnn (default: integral)\n"
+       "  --estimator E         integral | rbfnn | rbfnn-residual | rbfnn-joint (default: integral)\n"
        "  --rbfnn SET           RBFNN parameters: paper (as printed in the paper) | default\n"
        "                        (ours, normalised inputs; default)\n"
        "  --target X[,Y,Z]      tip target in metres; X alone keeps y and z of the rest pose\n"

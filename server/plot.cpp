@@ -1006,7 +1006,8 @@ TrialInfo simulate_trial_info(const SimulateOptions& options, const control::Pre
   info.name = std::filesystem::path(options.plot).stem().string();
   if (info.name.empty()) info.name = "simulate";
   info.preset = preset.name;
-  info.estimator = options.estimator == control::EstimatorKind::kRbfnn ? "rbfnn (" + options.rbfnn + ")" : "integral";
+  info.estimator = control::to_string(options.estimator);
+  if (control::is_rbfnn(options.estimator)) info.estimator += " (" + options.rbfnn + ")";
   info.axes = control::regulated_axes(preset);
   // SPEC §2: u is in model units, kPa for the FMA presets; paper-sim's u is an ideal moment.
   info.u_unit = preset.plant.regulator.enabled ? "kPa" : "model units";

@@ -94,14 +94,9 @@ Error read_vec3(const Json& value, std::string_view key, control::Vec3& out) {
 
 Error read_estimator(const Json& value, std::string_view key, control::EstimatorKind& out) {
   if (!value.is_string()) return bad_request(quote_name(key) + " must be a string");
-  const auto& name = value.get_ref<const std::string&>();
-  if (name == "integral") {
-    out = control::EstimatorKind::kIntegral;
-  } else if (name == "rbfnn") {
-    out = control::EstimatorKind::kRbfnn;
-  } else {
-    return invalid_value(key, "must be \"integral\" or \"rbfnn\"");
-  }
+  const auto kind = control::estimator_from_string(value.get_ref<const std::string&>());
+  if (!kind) return invalid_value(key, std::string("must be one of ") + control::estimator_names());
+  out = *kind;
   return std::nullopt;
 }
 

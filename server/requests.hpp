@@ -66,7 +66,7 @@ Parsed<GainsRequest> parse_gains_request(const Json& body);
 // A gain's name as the API takes it (kp, km, kv, alpha, ki; kI as SPEC spells it): the name the
 // server uses (kI -> ki), or nullopt for any other key.
 std::optional<std::string> gain_name(std::string_view key);
-// PUT /api/estimator: {"estimator":"integral"|"rbfnn", "rbfnn"?:"paper"|"default",
+// PUT /api/estimator: {"estimator":"integral"|"rbfnn"|"rbfnn-residual"|"rbfnn-joint", "rbfnn"?:"paper"|"default",
 // "anti_windup"?: bool}.
 Parsed<EstimatorRequest> parse_estimator_request(const Json& body);
 // POST /api/target: {"target_m":[x,y,z]} or {"path":{...}} (parse_path; centred on the current

@@ -29,7 +29,7 @@ TrialInfo stored_trial_info(const db::TrialRecord& trial, const control::Preset&
   // `simulate --plot` draws them. A config without them (or not an object) just has none.
   const Json config = Json::parse(trial.config_json, nullptr, false);
   if (!config.is_object()) return info;
-  if (trial.estimator == control::EstimatorKind::kRbfnn && config.contains("rbfnn") && config["rbfnn"].is_string())
+  if (control::is_rbfnn(trial.estimator) && config.contains("rbfnn") && config["rbfnn"].is_string())
     info.estimator += " (" + config["rbfnn"].get<std::string>() + ")";
   const Json force = config.value("force", Json());
   if (force.is_object() && force.value("t0_s", Json()).is_number() && force.value("force_n", Json()).is_array()) {

@@ -496,10 +496,12 @@ describe('dashboard', { timeout: 150000 }, () => {
   });
 
   it('switches the estimator', async () => {
-    await page.click('[data-estimator="rbfnn"]');
-    await until('rbfnn active', async () => (await api.get('/api/state')).estimator === 'rbfnn');
-    await page.waitForSelector('[data-estimator="rbfnn"].active', { timeout: 3000 });
-    assert.equal((await api.get('/api/config')).estimator, 'rbfnn');
+    for (const name of ['rbfnn', 'rbfnn-residual', 'rbfnn-joint']) {
+      await page.click(`[data-estimator="${name}"]`);
+      await until(`${name} active`, async () => (await api.get('/api/state')).estimator === name);
+      await page.waitForSelector(`[data-estimator="${name}"].active`, { timeout: 3000 });
+      assert.equal((await api.get('/api/config')).estimator, name);
+    }
     await page.click('[data-estimator="integral"]');
     await until('integral active', async () => (await api.get('/api/state')).estimator === 'integral');
     await page.waitForSelector('[data-estimator="integral"].active', { timeout: 3000 });

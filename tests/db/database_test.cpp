@@ -177,7 +177,7 @@ TEST_F(DatabaseTest, NewFileGetsTheSchemaInWalMode) {
   }
   Raw raw(path_);
   EXPECT_EQ(raw.value("PRAGMA journal_mode"), "wal");
-  EXPECT_EQ(raw.value("PRAGMA user_version"), "3");
+  EXPECT_EQ(raw.value("PRAGMA user_version"), "4");
   EXPECT_EQ(raw.value("PRAGMA page_size"), "32768");
   EXPECT_EQ(raw.column("SELECT name FROM sqlite_schema WHERE type = 'table' ORDER BY name"),
             (std::vector<std::string>{"events", "samples", "trial_blobs", "trials"}));
@@ -387,8 +387,8 @@ TEST_F(DatabaseTest, AVersionOneFileIsMigratedToTwoWithItsTrials) {
     raw.exec("DROP TABLE trial_blobs; PRAGMA user_version = 1;");
   }
   Database db(path_);
-  EXPECT_EQ(db.migrations_applied(), 2);
-  EXPECT_EQ(db.schema_version(), 3);
+  EXPECT_EQ(db.migrations_applied(), 3);
+  EXPECT_EQ(db.schema_version(), 4);
   EXPECT_EQ(db.list_trials().size(), 1u);
   EXPECT_TRUE(db.put_trial_blob(1, "plot", std::vector<std::uint8_t>{1, 2}));
 }
@@ -413,8 +413,8 @@ TEST_F(DatabaseTest, AVersionTwoFileIsMigratedToThreeKeepingEventsSamplesAndBlob
              "DROP TABLE trials; ALTER TABLE trials_v2 RENAME TO trials; PRAGMA user_version = 2;");
   }
   Database db(path_);
-  EXPECT_EQ(db.migrations_applied(), 1);
-  EXPECT_EQ(db.schema_version(), 3);
+  EXPECT_EQ(db.migrations_applied(), 2);
+  EXPECT_EQ(db.schema_version(), 4);
   EXPECT_EQ(db.integrity_check(), "ok");
   ASSERT_EQ(db.list_trials().size(), 2u);
   EXPECT_EQ(db.list_trials()[0].status, TrialStatus::kStopped);
@@ -434,6 +434,55 @@ TEST_F(DatabaseTest, AVersionTwoFileIsMigratedToThreeKeepingEventsSamplesAndBlob
   Raw raw(path_);
   EXPECT_EQ(raw.value("SELECT count(*) FROM trial_blobs"), "0");
   EXPECT_EQ(raw.value("SELECT count(*) FROM events WHERE trial_id = 1"), "0");
+}
+
+// Version 4 widens the estimator CHECK (issue 11): a version 3 file keeps its trials, their
+// reasons and sample counts, and takes trials and samples of the new estimators, read back by name.
+TEST_F(DatabaseTest, AVersionThreeFileIsMigratedToFourAndTakesTheNewEstimators) {
+  {
+    Database db(path_);
+    const std::int64_t id = db.create_trial(trial_info("before"));
+    db.insert_samples(id, make_samples(10, 1, false));
+    db.add_event(id, "estop", "{}", 1.5);
+    db.finish_trial(id, TrialStatus::kFailed, "{}", 0, "disk full");
+  }
+  {
+    // The version 3 table, as that schema made it (its CHECK knows two estimators).
+    Raw raw(path_);
+    raw.exec("PRAGMA foreign_keys = OFF; CREATE TABLE trials_v3 (id INTEGER PRIMARY KEY, name TEXT NOT NULL, "
+             "status TEXT NOT NULL DEFAULT 'running', started_at TEXT NOT NULL, ended_at TEXT, preset TEXT NOT NULL, "
+             "plant TEXT NOT NULL, estimator TEXT NOT NULL CHECK (estimator IN ('integral', 'rbfnn')), "
+             "fmas INTEGER NOT NULL, true_tip INTEGER NOT NULL DEFAULT 0, config_json TEXT NOT NULL DEFAULT '{}', "
+             "metrics_json TEXT, dropped_samples INTEGER NOT NULL DEFAULT 0, end_reason TEXT, stored_samples INTEGER); "
+             "INSERT INTO trials_v3 SELECT * FROM trials; DROP TABLE trials; ALTER TABLE trials_v3 RENAME TO trials; "
+             "PRAGMA user_version = 3;");
+  }
+  Database db(path_);
+  EXPECT_EQ(db.migrations_applied(), 1);
+  EXPECT_EQ(db.schema_version(), 4);
+  EXPECT_EQ(db.integrity_check(), "ok");
+  ASSERT_EQ(db.list_trials().size(), 1u);
+  EXPECT_EQ(db.get_trial(1)->status, TrialStatus::kFailed);
+  EXPECT_EQ(db.get_trial(1)->end_reason, "disk full");
+  EXPECT_EQ(db.get_trial(1)->estimator, control::EstimatorKind::kRbfnn);
+  EXPECT_EQ(db.sample_count(1), 10);
+  EXPECT_EQ(db.list_events(1).size(), 1u);
+  for (const control::EstimatorKind kind : {control::EstimatorKind::kRbfnnResidual, control::EstimatorKind::kRbfnnJoint}) {
+    TrialInfo info = trial_info(control::to_string(kind));
+    info.estimator = kind;
+    const std::int64_t id = db.create_trial(info);
+    std::vector<control::Sample> samples = make_samples(3, 1, false);
+    for (control::Sample& s : samples) s.estimator = kind;
+    db.insert_samples(id, samples);
+    db.finish_trial(id, TrialStatus::kCompleted, "{}", 0);
+    EXPECT_EQ(db.get_trial(id)->estimator, kind);
+    int read = 0;
+    db.for_each_sample(id, [&](const control::Sample& back) {
+      EXPECT_EQ(back.estimator, kind);
+      ++read;
+    });
+    EXPECT_EQ(read, 3);
+  }
 }
 
 TEST_F(DatabaseTest, TrialsComeInPagesOfTheNewest) {

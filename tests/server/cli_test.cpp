@@ -161,7 +161,10 @@ TEST(ParseSimulate, UnknownPresetListsPresets) {
 
 TEST(ParseSimulate, UnknownEstimatorAndSets) {
   EXPECT_THAT(simulate_error({"--estimator", "kalman"}),
-              AllOf(HasSubstr("unknown estimator 'kalman'"), HasSubstr("integral"), HasSubstr("rbfnn")));
+              AllOf(HasSubstr("unknown estimator 'kalman'"), HasSubstr("integral"), HasSubstr("rbfnn-residual"),
+                    HasSubstr("rbfnn-joint")));
+  EXPECT_EQ(parse_simulate({"--estimator", "rbfnn-residual"}).estimator, control::EstimatorKind::kRbfnnResidual);
+  EXPECT_EQ(parse_simulate({"--estimator", "rbfnn-joint"}).estimator, control::EstimatorKind::kRbfnnJoint);
   EXPECT_THAT(simulate_error({"--rbfnn", "custom"}),
               AllOf(HasSubstr("--rbfnn"), HasSubstr("'custom'"), HasSubstr("paper"), HasSubstr("default")));
   EXPECT_THAT(simulate_error({"--mapping", "coupled"}),

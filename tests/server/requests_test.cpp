@@ -109,7 +109,18 @@ TEST(EstimatorRequest, KnownNamesOnly) {
   ASSERT_TRUE(integral.ok());
   EXPECT_EQ(integral.value().estimator, control::EstimatorKind::kIntegral);
   EXPECT_FALSE(integral.value().rbfnn.has_value());
-  EXPECT_EQ(parse_estimator_request(body(R"({"estimator":"kalman"})")).error().status, 422);
+  for (const control::EstimatorKind kind : control::kEstimatorKinds) {
+    const Parsed<EstimatorRequest> named = parse_estimator_request(
+        body(std::string(R"({"estimator":")") + control::to_string(kind) + R"(","rbfnn":"default"})"));
+    ASSERT_TRUE(named.ok()) << control::to_string(kind);
+    EXPECT_EQ(named.value().estimator, kind);
+    EXPECT_EQ(named.value().rbfnn, "default");
+  }
+  const Parsed<EstimatorRequest> unknown = parse_estimator_request(body(R"({"estimator":"kalman"})"));
+  EXPECT_EQ(unknown.error().status, 422);
+  EXPECT_EQ(unknown.error().body["error"]["field"], "estimator");
+  EXPECT_THAT(unknown.error().body.dump(),
+              AllOf(HasSubstr("integral"), HasSubstr("rbfnn,"), HasSubstr("rbfnn-residual"), HasSubstr("rbfnn-joint")));
   EXPECT_EQ(parse_estimator_request(body(R"({"estimator":"rbfnn","rbfnn":"fast"})")).error().status, 422);
   EXPECT_EQ(parse_estimator_request(body(R"({"estimator":1})")).error().status, 400);
   EXPECT_EQ(parse_estimator_request(body(R"({})")).error().status, 400);
@@ -280,6 +291,9 @@ TEST(ClientMessage, EachTypeWithItsId) {
   EXPECT_EQ(estimator.value().type, ClientMessageType::kEstimator);
   EXPECT_EQ(estimator.value().id, "e1");
   EXPECT_EQ(estimator.value().estimator.estimator, control::EstimatorKind::kRbfnn);
+  const Parsed<ClientMessage> joint = parse_client_message(body(R"({"type":"estimator","estimator":"rbfnn-joint"})"));
+  ASSERT_TRUE(joint.ok());
+  EXPECT_EQ(joint.value().estimator.estimator, control::EstimatorKind::kRbfnnJoint);
 
   for (const auto& [text, type] : {std::pair{R"({"type":"acquire"})", ClientMessageType::kAcquire},
                                    std::pair{R"({"type":"release","id":1})", ClientMessageType::kRelease},

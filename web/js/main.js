@@ -367,7 +367,7 @@ function renderStatus(now) {
   const est = s.estimator;
   for (const b of document.querySelectorAll('[data-estimator]')) b.classList.toggle('active', b.dataset.estimator === est);
   const set = app.config?.rbfnn?.set;
-  $('estimator-now').textContent = est ? `active: ${est}${est === 'rbfnn' && set ? ` (“${set}” set)` : ''}${s.anti_windup === false ? ', no anti-windup' : ''}` : '';
+  $('estimator-now').textContent = est ? `active: ${est}${est.startsWith('rbfnn') && set ? ` (“${set}” set)` : ''}${s.anti_windup === false ? ', no anti-windup' : ''}` : '';
   // The loop's setting, except while a change of ours is on its way (no flicker back).
   if (typeof s.anti_windup === 'boolean' && !app.antiWindupPending) $('anti-windup').checked = s.anti_windup;
   fillTargetInputs(false);
@@ -396,12 +396,17 @@ function renderEstimatorParams() {
   const c = app.config;
   if (!c) return;
   const r = c.rbfnn || {};
+  const j = c.rbfnn_joint || {};
   const active = app.state?.estimator || c.estimator;
   $('estimator-params').replaceChildren(
     el('div', { class: active === 'integral' ? 'on' : '' }, el('b', { text: 'integral (12)' }),
       `kI ${sig(c.gains?.ki)} · ${c.mapping} mapping · regulates ${(c.regulated || []).join(', ')}`),
     el('div', { class: active === 'rbfnn' ? 'on' : '' }, el('b', { text: `RBFNN “${r.set}”` }),
-      `${r.neurons} neurons, width ${sig(r.width, 3)}${r.normalise ? ', normalised inputs' : ''}; first fit after ${r.first_batch} pairs, refit every ${r.batch}, window ${r.window}`));
+      `${r.neurons} neurons, width ${sig(r.width, 3)}${r.normalise ? ', normalised inputs' : ''}; first fit after ${r.first_batch} pairs, refit every ${r.batch}, window ${r.window}`),
+    el('div', { class: active === 'rbfnn-residual' ? 'on' : '' }, el('b', { text: 'RBFNN + (12)' }),
+      `θ̂ = W Φ(x*) + ∫ kI e: the “${r.set}” networks as feedforward, (12) on what error remains`),
+    el('div', { class: active === 'rbfnn-joint' ? 'on' : '' }, el('b', { text: 'joint RBFNN + (12)' }),
+      `one network (${(c.regulated || []).join(', ')}) → every joint variable: ${j.grid}^${(c.regulated || []).length} centres, ${j.neurons} neurons, width ${sig(j.width, 3)}; plus (12)`));
   if (r.set) $('rbfnn-set').value = r.set;
 }
 
