@@ -54,6 +54,9 @@ struct RbfnnParams {
   // rbfnn-residual / rbfnn-joint (ours): time constant of the hand-over offset (what (12) wound
   // up before the network took over decays over it instead of jumping away).
   double handover_s = 0.3;
+  // rbfnn-residual / rbfnn-joint (ours): the residual integral (12) integrates the error clamped
+  // to this fraction of the observer length (a bounded rate: no wind-up over a transient).
+  double residual_band = 0.01;
 };
 inline constexpr int kMaxNeurons = 16;
 inline constexpr int kMaxRbfnnWindow = 8192;

@@ -108,6 +108,9 @@ Preset fma_common() {
                                 .width = 1.0 / 6.0, .first_batch = 80, .batch = 20, .window = 400,
                                 .normalise = true, .ridge = 1e-6, .affine = true, .interpolate_only = true,
                                 .model_prior = true};
+  // Ours, from the small grids of tests/closed_loop/estimators_test: the residual integrates
+  // errors up to 2 mm (4 % of the 5 cm observer length) at (12)'s full rate.
+  p.rbfnn_default.residual_band = 0.04;
   p.limits = Limits{.theta_min_rad = 0.0, .theta_max_rad = 1.45, .phi_min_rad = -1.3,
                     .phi_max_rad = 1.3, .p_max_kpa = 250.0, .u_max = 1e9};
   p.control_period_s = 0.001;

@@ -453,6 +453,16 @@ void Regulator::update_residual(const Measurement& m, const Vec3& tip_m, const V
   hand_over(feedforward, usable);
   std::array<double, kMaxChannels> rate{};
   integral_rates(error_m, rate);
+  // The residual integrates the error clamped to residual_band (a fraction of the observer
+  // length): with the feedforward in place the error of a transient is not a bias, and (12) at
+  // full rate would wind up over it as it does without the network.
+  std::array<double, kMaxChannels> residual_rate{};
+  const double band_m = rbfnn_params_.residual_band * length_scale_m_;
+  Vec3 regulated_m = Vec3::Zero();  // the error over the regulated coordinates only
+  for (int c = 0; c < count; ++c) regulated_m[preset_.channels[c].coordinate] = error_m[preset_.channels[c].coordinate];
+  const double error_norm_m = regulated_m.norm();
+  if (error_norm_m > band_m && error_norm_m > 0.0) regulated_m *= band_m / error_norm_m;
+  integral_rates(regulated_m, residual_rate);
   const double tau_s = rbfnn_params_.handover_s;
   const double offset_decay = tau_s > 0.0 ? std::max(0.0, 1.0 - period_s / tau_s) : 0.0;
   for (int c = 0; c < count; ++c) {
@@ -468,7 +478,7 @@ void Regulator::update_residual(const Measurement& m, const Vec3& tip_m, const V
     const double lo = is_theta(ch) ? theta_range(preset_, ch.fma).first : preset_.limits.phi_min_rad;
     const double hi = is_theta(ch) ? theta_range(preset_, ch.fma).second : preset_.limits.phi_max_rad;
     residual_[c].set_limits(lo - feedforward[c] - handover_offset_[c], hi - feedforward[c] - handover_offset_[c]);
-    if (!phi_frozen(ch)) residual_[c].update(rate[c], saturation_for(ch), period_s);
+    if (!phi_frozen(ch)) residual_[c].update(residual_rate[c], saturation_for(ch), period_s);
     handover_offset_[c] *= offset_decay;
     const double value = feedforward[c] + residual_[c].value() + handover_offset_[c];
     variable(ch) = anti_windup_ ? std::clamp(value, lo, hi) : value;

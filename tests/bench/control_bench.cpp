@@ -39,22 +39,28 @@ Scene make_scene(const char* name, control::EstimatorKind kind) {
 
 void BM_RegulatorUpdate(benchmark::State& state) {
   const char* name = kPresets[state.range(0)];
-  const auto kind = state.range(1) ? control::EstimatorKind::kRbfnn : control::EstimatorKind::kIntegral;
+  const auto kind = control::kEstimatorKinds[state.range(1)];
+  // range(2): a fresh tracker frame every range(2) ticks: 1 is the worst case (every estimator
+  // learns from every tick), 25 the Aurora's 40 Hz at 1 kHz.
+  const long frame_every = state.range(2);
   Scene scene = make_scene(name, kind);
   control::Command command;
   double t = 2.0;
+  long tick = 0;
   for (auto _ : state) {
     t += 0.001;
-    scene.measurement.t_s = t;  // every tick a fresh frame: the worst case
+    scene.measurement.fresh = ++tick % frame_every == 0;
+    if (scene.measurement.fresh) scene.measurement.t_s = t;
     scene.regulator->update(scene.measurement, command);
     benchmark::DoNotOptimize(command);
   }
-  state.SetLabel(std::string(name) + (state.range(1) ? " rbfnn" : " integral"));
+  state.SetLabel(std::string(name) + " " + control::to_string(kind) + (frame_every == 1 ? "" : " 40 Hz frames"));
   // seconds per FMA update (printed with an SI prefix, e.g. 250n = 250 ns)
   state.counters["per_fma"] = benchmark::Counter(static_cast<double>(state.iterations()) * scene.preset.fmas,
                                                  benchmark::Counter::kIsRate | benchmark::Counter::kInvert);
 }
-BENCHMARK(BM_RegulatorUpdate)->ArgsProduct({{0, 1, 2}, {0, 1}});
+BENCHMARK(BM_RegulatorUpdate)->ArgsProduct({{0, 1, 2}, {0, 1}, {1}});
+BENCHMARK(BM_RegulatorUpdate)->ArgsProduct({{0, 1, 2}, {2, 3}, {1, 25}});
 
 void BM_IdaPbcLaw(benchmark::State& state) {
   const control::Preset preset = *control::find_preset("fma-1");

@@ -7,6 +7,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <optional>
 
 #include "control/presets.hpp"
@@ -149,6 +150,37 @@ TEST(PaperFig3, DefaultRbfnnSettlesFasterThanTheIntegralObserver) {
     EXPECT_NEAR(x.iae_m_s, anti_windup ? 1.05 : 0.78, 0.08);
     if (anti_windup) EXPECT_LE(rbfnn.theta_hat_max_rad, kThetaLimit_rad + 1e-12);
     else EXPECT_GT(rbfnn.theta_hat_max_rad, kThetaLimit_rad);
+  }
+}
+
+// Issue 11's goal on paper-fig3, as measured (README "Estimators"): both learned estimators with
+// residual integral action settle and recover from the force with no steady error, where the
+// paper-set RBFNN never settles; rbfnn-residual settles 3-5x sooner than (12) of the same
+// setting (7.6 s off, 10.2 s on) but later than the plain default RBFNN (4.2 s / 5.2 s): the goal
+// "beats the default set's 5.2 s / 3.0 %" is missed. rbfnn-joint's model prior gives theta_hat
+// = 0.81 rad at once, and this arm's weak kp (0.2 against k = 5) alone takes 6 s to rise: 29 s.
+TEST(PaperFig3, ResidualAndJointRbfnnSettleWhereThePaperSetDoesNot) {
+  for (const bool anti_windup : {false, true}) {
+    SCOPED_TRACE(anti_windup ? "anti-windup on" : "anti-windup off");
+    const Fig3 integral = run_fig3(control::EstimatorKind::kIntegral, "default", anti_windup);
+    for (const auto kind : {control::EstimatorKind::kRbfnnResidual, control::EstimatorKind::kRbfnnJoint}) {
+      SCOPED_TRACE(control::to_string(kind));
+      const Fig3 learned = run_fig3(kind, "default", anti_windup);
+      expect_settles_and_recovers(learned);
+      const control::AxisMetrics& x = learned.metrics.axis[0];
+      std::printf("%s anti-windup %s: overshoot %.1f %%, rise %.2f s, settling %.2f s, IAE %.3f m s, "
+                  "after the force %.2f mm\n",
+                  control::to_string(kind), anti_windup ? "on" : "off", x.overshoot_pct, x.rise_time_s,
+                  x.settling_time_s, x.iae_m_s, 1e3 * learned.max_dev_after_force_m);
+      if (kind == control::EstimatorKind::kRbfnnResidual) {
+        EXPECT_LT(x.settling_time_s, 0.5 * integral.metrics.axis[0].settling_time_s);
+        EXPECT_NEAR(x.settling_time_s, anti_windup ? 10.2 : 7.6, 1.0);
+        EXPECT_NEAR(x.overshoot_pct, anti_windup ? 5.3 : 22.3, 1.5);
+      } else {
+        EXPECT_NEAR(x.settling_time_s, 29.1, 2.0);
+        EXPECT_NEAR(x.overshoot_pct, 15.4, 1.5);
+      }
+    }
   }
 }
 
