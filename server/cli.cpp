@@ -371,11 +371,11 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args) {
   SimulateOptions o;
   const std::vector<OptionSpec> specs = {
       {"--preset", "P", [&](const std::string& v) { check_preset(v); o.preset = v; }},
-      {"--estimator", "integral|rbfnn",
+      {"--estimator", "integral|rbfnn|rbfnn-residual|rbfnn-joint",
        [&](const std::string& v) {
-         if (v == "integral") o.estimator = control::EstimatorKind::kIntegral;
-         else if (v == "rbfnn") o.estimator = control::EstimatorKind::kRbfnn;
-         else throw CliError("unknown estimator '" + v + "'; estimators: integral, rbfnn");
+         const auto kind = control::estimator_from_string(v);
+         if (!kind) throw CliError("unknown estimator '" + v + "'; estimators: " + control::estimator_names());
+         o.estimator = *kind;
          o.estimator_given = true;
        }},
       {"--rbfnn", "paper|default",
@@ -971,7 +971,8 @@ std::string sweep_usage() {
     << join(control::preset_names(), " | ")
     << "\n"
        "  --estimators LIST     comma-separated estimator names as the API takes them, an RBFNN\n"
-       "                        parameter set after a colon: integral,rbfnn,rbfnn:paper\n"
+       "                        parameter set after a colon: integral,rbfnn,rbfnn:paper,\n"
+       "                        rbfnn-residual, rbfnn-joint\n"
        "  --targets FILE.csv    a header naming x_m,y_m,z_m (any order, other columns ignored),\n"
        "                        then one target per line\n"
        "  --grid SPEC           model tips over joint variables: AXIS=VALUES per variable the\n"
@@ -1039,7 +1040,7 @@ std::string tune_usage() {
        "  --preset P            "
     << join(control::preset_names(), " | ")
     << " (a --plan names its own)\n"
-       "  --estimator E         integral | rbfnn (default: integral)\n"
+       "  --estimator E         integral | rbfnn | rbfnn-residual | rbfnn-joint (default: integral)\n"
        "  --targets FILE.csv    targets, header x_m,y_m,z_m (default: 2 or 3 model tips of the preset)\n"
        "  --plan FILE.json      a trial plan as the scenario instead (as simulate --plan)\n"
        "  --duration S          simulated seconds per run (default: 30 paper-sim, 12 fma-1, 20 fma-2)\n"
@@ -1108,7 +1109,7 @@ std::string simulate_usage() {
        "  --preset P            "
     << join(control::preset_names(), " | ")
     << " (default: paper-sim)\n"
-       "  --estimator E         integral | rbfnn (default: integral)\n"
+       "  --estimator E         integral | rbfnn | rbfnn-residual | rbfnn-joint (default: integral)\n"
        "  --rbfnn SET           RBFNN parameters: paper (as printed in the paper) | default\n"
        "                        (ours, normalised inputs; default)\n"
        "  --target X[,Y,Z]      tip target in metres; X alone keeps y and z of the rest pose\n"

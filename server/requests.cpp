@@ -94,8 +94,8 @@ Error read_vec3(const Json& value, std::string_view key, control::Vec3& out) {
 
 Error read_estimator(const Json& value, std::string_view key, control::EstimatorKind& out) {
   if (!value.is_string()) return bad_request(quote_name(key) + " must be a string");
-  const std::optional<control::EstimatorKind> kind = estimator_from_name(value.get_ref<const std::string&>());
-  if (!kind) return invalid_value(key, "must be \"integral\" or \"rbfnn\"");
+  const auto kind = control::estimator_from_string(value.get_ref<const std::string&>());
+  if (!kind) return invalid_value(key, std::string("must be one of ") + control::estimator_names());
   out = *kind;
   return std::nullopt;
 }
@@ -335,9 +335,7 @@ Parsed<PathRequest> parse_path(const Json& value, std::string_view prefix) {
 }
 
 std::optional<control::EstimatorKind> estimator_from_name(std::string_view name) {
-  if (name == "integral") return control::EstimatorKind::kIntegral;
-  if (name == "rbfnn") return control::EstimatorKind::kRbfnn;
-  return std::nullopt;
+  return control::estimator_from_string(name);
 }
 
 Parsed<Json> parse_json(std::string_view text) {

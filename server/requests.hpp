@@ -57,7 +57,7 @@ inline constexpr std::size_t kMaxPathWaypoints = 10000;
 // Every bad field is named ("path.amplitude_m"), all in one answer (details "fields").
 Parsed<PathRequest> parse_path(const Json& value, std::string_view prefix = "path");
 
-// An estimator's name as the API spells it ("integral", "rbfnn"), or nullopt: the one list the
+// An estimator's name as the API spells it (control::estimator_from_string), or nullopt: what the
 // request bodies and the command line (`softarm tune --estimator`) take.
 std::optional<control::EstimatorKind> estimator_from_name(std::string_view name);
 
@@ -70,7 +70,7 @@ Parsed<GainsRequest> parse_gains_request(const Json& body);
 // A gain's name as the API takes it (kp, km, kv, alpha, ki; kI as SPEC spells it): the name the
 // server uses (kI -> ki), or nullopt for any other key.
 std::optional<std::string> gain_name(std::string_view key);
-// PUT /api/estimator: {"estimator":"integral"|"rbfnn", "rbfnn"?:"paper"|"default",
+// PUT /api/estimator: {"estimator":"integral"|"rbfnn"|"rbfnn-residual"|"rbfnn-joint", "rbfnn"?:"paper"|"default",
 // "anti_windup"?: bool}.
 Parsed<EstimatorRequest> parse_estimator_request(const Json& body);
 // POST /api/target: {"target_m":[x,y,z]} or {"path":{...}} (parse_path; centred on the current
