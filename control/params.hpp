@@ -52,6 +52,12 @@ struct RbfnnParams {
 inline constexpr int kMaxNeurons = 16;
 inline constexpr int kMaxRbfnnWindow = 8192;
 
+// Bounds of the reference prefilter (control/shaping.hpp); both > 0.
+struct ShapingLimits {
+  double speed_m_s = 0.01;    // |r'| relative to the target's own motion
+  double accel_m_s2 = 0.02;   // |r''|
+};
+
 // Limits the controller keeps to (anti-windup and allocation).
 struct Limits {
   double theta_min_rad = 0.0;      // planar presets allow negative (signed) bending
@@ -146,6 +152,11 @@ struct Preset {
   // observers' clamp to the joint limits and freeze under saturation, and the clamp of RBFNN
   // predictions to the same limits. Off: (12) and the RBFNN as the paper writes them.
   bool anti_windup = true;
+  // Reference shaping (ours, issue 11): the estimators regulate to a rate- and
+  // acceleration-limited reference that moves to the target, so a step does not whip a light
+  // FMA. Off: they regulate to the target itself, as the paper.
+  bool shaping = false;
+  ShapingLimits shaping_limits{};
   PlantParams plant{};
 };
 

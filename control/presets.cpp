@@ -39,6 +39,11 @@ Preset paper_sim() {
   p.sigma_dot_max = 0.1;           // ours: the paper gives no bound on d sigma/dt
   // The paper's (12) has no clamp and no freeze (anti-windup is its future work): as written.
   p.anti_windup = false;
+  // Reference shaping is ours: off, so the preset runs the paper's equations as written. The
+  // bounds, should a user turn it on, are the FMA presets' scaled by the arm's length (1 m
+  // against 20 mm).
+  p.shaping = false;
+  p.shaping_limits = ShapingLimits{.speed_m_s = 0.5, .accel_m_s2 = 2.5};
 
   PlantParams& plant = p.plant;
   plant.fmas = 1;
@@ -115,6 +120,11 @@ Preset fma_common() {
   p.phi_gate_rad = 0.1;            // ours: below 0.1 rad, z barely depends on phi
   p.sigma_min = 0.2;               // paper: "verify inequalities (23) for all sigma > 0.2"
   p.sigma_dot_max = 0.1;
+  // Reference shaping (ours, issue 11): 10 mm/s and 50 mm/s^2, chosen among candidates on the
+  // issue's fma-2 step (README, "Reference shaping"): a 10 mm step takes ~1.2 s, about the
+  // arm's own settling time, and fig4b's sine (1.9 mm/s, 1.2 mm/s^2) passes unchanged.
+  p.shaping = false;  // fma_2() turns it on; on fma-1 it does not win (README)
+  p.shaping_limits = ShapingLimits{.speed_m_s = 0.01, .accel_m_s2 = 0.05};
 
   PlantParams& plant = p.plant;
   plant.planar = false;
@@ -167,6 +177,9 @@ Preset fma_2() {
   // steepest target planes (the decoupled mapping needs cos(phi) > 0, the Jacobian does not).
   p.limits.phi_min_rad = -1.5;
   p.limits.phi_max_rad = 1.5;
+  // The issue's whip (an 11 mm step in x: x 139 % beyond, y 9 mm down) is this preset's; shaped,
+  // 5 % and 0.25 mm (README, "Reference shaping").
+  p.shaping = true;
   return p;
 }
 

@@ -6,6 +6,7 @@
 #include <numbers>
 #include <stdexcept>
 
+#include "control/metrics.hpp"
 #include "control/pressure.hpp"
 #include "control/workspace.hpp"
 
@@ -41,6 +42,10 @@ Regulator::Regulator(const Preset& preset)
   set_rbfnn(preset.rbfnn_default);
   command_.fmas = preset.fmas;
   target_m_ = rest_tip(preset);
+  shaper_.set_limits(preset.shaping_limits);
+  shaper_.set_shaped_axes(regulated_axes(preset));
+  shaper_.reset(target_m_);
+  shaping_ = preset.shaping;
 }
 
 void Regulator::set_gains(const Gains& gains) noexcept {
@@ -51,6 +56,17 @@ void Regulator::set_gains(const Gains& gains) noexcept {
 void Regulator::set_anti_windup(bool on) noexcept {
   anti_windup_ = on;
   for (IntegralObserver& observer : observer_) observer.set_anti_windup(on);
+}
+
+void Regulator::set_shaping(bool on) noexcept {
+  if (on == shaping_) return;
+  shaping_ = on;
+  if (on) {
+    shaper_.reset(target_m_);
+    return;
+  }
+  shaper_.set_goal(target_m_);
+  shaper_.jump();
 }
 
 void Regulator::set_rbfnn(const RbfnnParams& params) {
@@ -71,7 +87,16 @@ void Regulator::select_rbfnn_set(bool paper) noexcept {
 
 void Regulator::set_target(const Vec3& target_m, const JointVars* model_joints) noexcept {
   target_m_ = target_m;
+  shaper_.set_goal(target_m);
   if (model_joints == nullptr || mapping_ != MappingKind::kJacobian || estimator_ != EstimatorKind::kIntegral) return;
+  // Shaped, once the integral action has learnt something, the model's joints are not jumped to:
+  // they would drop it (on fma-2 the tilt of a plane that holds the distal FMA against gravity),
+  // and the disturbance estimate (11) of the old plane would land in the new one: that, not the
+  // step itself, whips the arm (README, "Reference shaping"). The integral action follows the
+  // shaped reference instead, as it follows a path. Fresh from reset there is nothing to lose:
+  // the model's joints, and the reference on the target with them.
+  if (shaping_ && learnt_) return;
+  if (shaping_) shaper_.jump();
   // Feed-forward from the model, then integral action through its Jacobian removes the model's
   // error: without it the estimates can stall at a joint limit on the wrong branch (a straight
   // proximal FMA, where phi moves nothing).
@@ -144,6 +169,10 @@ void Regulator::reset(const Measurement& m) noexcept {
     law_[j].reset(-preset_.model.k * theta_plane_rad_[j] / preset_.model.n);
     estimate_[j].delta_hat = preset_.model.u_unit_kpa * law_[j].delta_hat();
   }
+  learnt_ = false;
+  const Vec3 tip_m = m.tip[preset_.fmas - 1].position_m;
+  shaper_.reset(tip_m.allFinite() ? tip_m : target_m_);
+  shaper_.set_goal(target_m_);
 }
 
 void Regulator::update_bending(const Measurement& m) noexcept {
@@ -242,7 +271,7 @@ void Regulator::update_rbfnn(const Measurement& m, const Vec3& tip_m, const Vec3
       if (is_theta(ch)) rbfnn_[c].add(tip_m[ch.coordinate], theta_plane_rad_[ch.fma]);
       else if (estimate_[ch.fma].theta_rad > 0.05) rbfnn_[c].add(tip_m[ch.coordinate], estimate_[ch.fma].phi_rad);
     }
-    const double wanted = target_m_[ch.coordinate];
+    const double wanted = reference()[ch.coordinate];
     const bool usable = rbfnn_params_.interpolate_only ? rbfnn_[c].covers(wanted) : rbfnn_[c].fitted();
     if (usable) {
       const double lo = is_theta(ch) ? theta_range(preset_, ch.fma).first : preset_.limits.phi_min_rad;
@@ -271,12 +300,14 @@ void Regulator::update(const Measurement& m, Command& out) noexcept {
     return;
   }
   const double period_s = m.period_s > 0.0 ? m.period_s : preset_.control_period_s;
+  if (shaping_) shaper_.advance(period_s);
   update_bending(m);
   const Vec3 tip_m = m.tip[preset_.fmas - 1].position_m;
-  Vec3 error_m = target_m_ - tip_m;
+  Vec3 error_m = reference() - tip_m;
   if (!error_m.allFinite()) error_m.setZero();
   if (estimator_ == EstimatorKind::kIntegral) update_integral(error_m, period_s);
   else update_rbfnn(m, tip_m, error_m, period_s);
+  learnt_ = true;
 
   const bool chambers = preset_.limits.p_max_kpa > 0.0;
   for (int j = 0; j < preset_.fmas; ++j) {

@@ -12,6 +12,7 @@
 #include "control/kinematics.hpp"
 #include "control/params.hpp"
 #include "control/rbfnn.hpp"
+#include "control/shaping.hpp"
 #include "control/types.hpp"
 
 namespace softarm::control {
@@ -32,6 +33,10 @@ class Regulator {
   // Preset::anti_windup at run time. Turned on, an observer beyond its limits is clamped into
   // them, and the estimate follows at the next update.
   void set_anti_windup(bool on) noexcept;
+  // Preset::shaping at run time. Turned on, the reference starts at rest on the target; turned
+  // off, it jumps to the target. Shaped, the Jacobian variant takes no model feed-forward
+  // (model_joints of set_target): its integral action follows the reference, as a path.
+  void set_shaping(bool on) noexcept;
 
   // Clears the RBFNN data (the integral observer acts until the next first fit, so the change
   // never jumps). Throws std::invalid_argument for invalid parameters: not real-time.
@@ -40,7 +45,8 @@ class Regulator {
   // construction; same effect as set_rbfnn().
   void select_rbfnn_set(bool paper) noexcept;
 
-  // Start from the measured state: estimates = measured joint variables, delta_hat = 0.
+  // Start from the measured state: estimates = measured joint variables, delta_hat = 0; the
+  // shaped reference at rest at the measured tip.
   void reset(const Measurement& m) noexcept;
 
   // One tick: reads m, writes the command. m.period_s is the measured period. With m.hold
@@ -54,6 +60,9 @@ class Regulator {
   const std::array<FmaEstimate, kMaxFmas>& estimates() const noexcept { return estimate_; }
   const Command& last_command() const noexcept { return command_; }
   const Vec3& target() const noexcept { return target_m_; }
+  // What the estimators regulate to: the shaped reference, or the target with shaping off.
+  const Vec3& reference() const noexcept { return shaping_ ? shaper_.reference_m() : target_m_; }
+  bool shaping() const noexcept { return shaping_; }
   const Gains& gains() const noexcept { return gains_; }
   EstimatorKind estimator() const noexcept { return estimator_; }
   MappingKind mapping() const noexcept { return mapping_; }
@@ -82,6 +91,9 @@ class Regulator {
   MappingKind mapping_ = MappingKind::kDecoupled;
   bool anti_windup_ = true;
   Vec3 target_m_ = Vec3::Zero();
+  bool shaping_ = false;
+  ReferenceShaper shaper_;
+  bool learnt_ = false;  // an update ran since reset(): the estimates hold more than the model
 
   std::array<IdaPbc, kMaxFmas> law_{};
   std::array<IntegralObserver, kMaxChannels> observer_{};

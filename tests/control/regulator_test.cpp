@@ -334,6 +334,7 @@ TEST(Regulator, PaperSimIntegratesThroughSaturationAndPastTheLimitsByDefault) {
 
 TEST(Regulator, FmaObserverFreezesWhileChambersSaturate) {
   Preset p = *find_preset("fma-1");
+  p.shaping = false;  // (12) on the target's error, as derived here
   p.limits.p_max_kpa = 5.0;
   Bench b(p, joints(0.0));
   const Vec3 far = tip_position(chain_model(p), joints(1.2, 0.0));
@@ -376,6 +377,7 @@ TEST(Regulator, EstimatesStayWithinTheLimitsForHugeErrors) {
   // made strong enough not to saturate, so only the limits stop the observers.
   Preset fma = *find_preset("fma-1");
   fma.limits.p_max_kpa = 1e6;
+  fma.shaping = false;  // (12) on the target's error, as derived here
   {
     // from 0.3 rad towards x* = -1 m: (12) pushes theta_hat down by 0.2 rad a tick, to 0
     Bench b(fma, joints(0.3, 0.0));
@@ -422,7 +424,8 @@ void expect_pressures_realise(const Command& cmd, const FmaEstimate& e, double p
 }
 
 TEST(Regulator, FmaPressuresRealiseTheCommand) {
-  const Preset p = *find_preset("fma-1");
+  Preset p = *find_preset("fma-1");
+  p.shaping = false;  // (12) on the target's error, as derived here
   const ChainModel chain = chain_model(p);
   {
     // held at (0.3, 0.4), target at (0.9, 0.4): theta_hat rises, u > 0 in plane phi_hat.
@@ -513,7 +516,8 @@ TEST(Regulator, RbfnnFollowsTheIntegralObserverUntilItsFirstFit) {
 // --- Jacobian mapping (fma-2) -----------------------------------------------------------------
 
 TEST(Regulator, JacobianMappingStartsFromTheModelJointsOfTheTarget) {
-  const Preset p = *find_preset("fma-2");
+  Preset p = *find_preset("fma-2");
+  p.shaping = false;  // the feed-forward at once (shaped: the next tests)
   ASSERT_EQ(p.mapping, MappingKind::kJacobian);
   const ChainModel chain = chain_model(p);
   const Vec3 target = tip_position(chain, joints(0.6, 0.4, 0.3));
@@ -545,6 +549,80 @@ TEST(Regulator, JacobianMappingStartsFromTheModelJointsOfTheTarget) {
   EXPECT_EQ(dec.est(0).phi_hat_rad, e0.phi_hat_rad);
   EXPECT_EQ(dec.est(0).theta_hat_rad, 0.0);
   EXPECT_EQ(dec.est(0).phi_hat_rad, 0.0);
+}
+
+// --- reference shaping -------------------------------------------------------------------------
+
+TEST(Regulator, ShapingIsOnForFma2Only) {
+  EXPECT_FALSE(find_preset("paper-sim")->shaping) << "the paper's equations as written";
+  EXPECT_FALSE(find_preset("fma-1")->shaping) << "measured: no gain on fma-1";
+  EXPECT_TRUE(find_preset("fma-2")->shaping);
+  // Off, the estimators regulate to the target itself, from the first tick.
+  Bench b(*find_preset("paper-sim"), joints(0.3));
+  EXPECT_FALSE(b.reg.shaping());
+  b.reg.set_target(Vec3(0.5, 0.0, 0.0));
+  b.tick();
+  EXPECT_EQ(b.reg.reference(), b.reg.target());
+}
+
+TEST(Regulator, ShapedReferenceStartsAtTheTipFreezesOnHoldAndJumpsWhenTurnedOff) {
+  Preset p = *find_preset("fma-1");
+  p.shaping = true;
+  Bench b(p, joints(0.6, 0.3));
+  const Vec3 tip = b.reg.reference();
+  const Vec3 measured = measure(p, b.q, 0.0).tip[0].position_m;
+  EXPECT_EQ(tip.x(), measured.x()) << "reset starts the reference at the measured tip";
+  EXPECT_EQ(tip.z(), measured.z());
+  const Vec3 target = tip + Vec3(0.004, 0.0, 0.002);
+  b.reg.set_target(target);
+  EXPECT_EQ(b.reg.target(), target) << "the target stays what was asked";
+  for (int i = 0; i < 100; ++i) b.tick();
+  const Vec3 moving = b.reg.reference();
+  EXPECT_GT((moving - tip).norm(), 1e-5);
+  // 100 ticks of the acceleration bound: a dt^2 (1 + 2 + ... + 100)
+  EXPECT_NEAR((moving - tip).norm(), p.shaping_limits.accel_m_s2 * kDt * kDt * 5050.0, 1e-12) << "accelerating from rest";
+  // A stale tracker holds everything: the reference too.
+  Measurement stale = measure(p, b.q, b.t_s + kDt);
+  stale.hold = true;
+  for (int i = 0; i < 50; ++i) b.reg.update(stale, b.cmd);
+  EXPECT_EQ(b.reg.reference(), moving);
+  b.reg.set_shaping(false);
+  EXPECT_EQ(b.reg.reference(), target) << "turned off, the reference is the target at once";
+  b.reg.set_shaping(true);
+  b.tick();
+  EXPECT_EQ(b.reg.reference(), target) << "turned on again, it starts at rest on the target";
+}
+
+// Shaped, the Jacobian variant takes no jump to the model's joints of a new target once it has
+// run (the integral action follows the moving reference); fresh from reset, with nothing learnt
+// to lose, it takes them and the reference goes to the target with them. Unshaped, it always
+// jumps.
+TEST(Regulator, ShapedJacobianVariantJumpsToTheModelOnlyFreshFromReset) {
+  const Preset p = *find_preset("fma-2");
+  const Vec3 target = tip_position(chain_model(p), joints(0.6, 0.4, 0.3));
+  const Reach r = reach(p, target);
+  ASSERT_TRUE(r.reachable);
+  Bench fresh(p, joints(0.0));
+  ASSERT_TRUE(fresh.reg.shaping());
+  fresh.reg.set_target(target, &r.joints);
+  EXPECT_EQ(fresh.est(0).theta_hat_rad, r.joints.theta_rad[0]);
+  EXPECT_EQ(fresh.reg.reference(), target);
+
+  Bench b(p, joints(0.0));
+  b.tick();
+  const FmaEstimate e0 = b.est(0);
+  const FmaEstimate e1 = b.est(1);
+  b.reg.set_target(target, &r.joints);
+  EXPECT_EQ(b.est(0).theta_hat_rad, e0.theta_hat_rad);
+  EXPECT_EQ(b.est(1).theta_hat_rad, e1.theta_hat_rad);
+  EXPECT_EQ(b.est(0).phi_hat_rad, e0.phi_hat_rad);
+  b.tick();
+  EXPECT_LT(std::abs(b.est(0).theta_hat_rad - e0.theta_hat_rad), 1e-4) << "small steps from where it was";
+  EXPECT_NE(b.reg.reference(), target);
+  b.reg.set_shaping(false);
+  b.reg.set_target(target, &r.joints);
+  EXPECT_EQ(b.est(0).theta_hat_rad, r.joints.theta_rad[0]);
+  EXPECT_EQ(b.est(1).theta_hat_rad, r.joints.theta_rad[1]);
 }
 
 }  // namespace
