@@ -201,8 +201,10 @@ App::App(const AppOptions& options) : options_(options) {
   if (options.plant == "hardware" && options.time_scale != 1.0)
     throw std::invalid_argument("--time-scale applies to the simulated plant only");
   preset_ = *preset;
+  if (options.shaping) preset_.shaping = *options.shaping;
   gains_ = preset_.gains;
   anti_windup_ = preset_.anti_windup;
+  shaping_ = preset_.shaping;
   {
     Json points = Json::array();
     for (const control::Vec3& p : control::workspace_samples(preset_))
@@ -679,6 +681,7 @@ Json App::state_json(const LoopState& state, const control::Preset& preset) {
            {"mode", control::to_string(s.mode)},
            {"estimator", control::to_string(s.estimator)},
            {"anti_windup", state.anti_windup},
+           {"shaping", state.shaping},
            {"tip_m", vec_json(s.tip_m)},
            {"target_m", vec_json(s.target_m)},
            {"segments", segments},
@@ -727,6 +730,7 @@ Json App::config() {
       {"gains", gains_to_json(gains_)},
       {"estimator", control::to_string(estimator_)},
       {"anti_windup", anti_windup_},
+      {"shaping", shaping_},
       {"rbfnn", Json{{"set", r.name}, {"neurons", r.neurons}, {"width", r.width}, {"first_batch", r.first_batch},
                      {"batch", r.batch}, {"window", r.window}, {"normalise", r.normalise}}},
       {"limits", Json{{"theta_min_rad", preset_.limits.theta_min_rad}, {"theta_max_rad", preset_.limits.theta_max_rad},
@@ -823,6 +827,7 @@ ApiResult App::put_estimator(const EstimatorRequest& request) {
   c.estimator = request.estimator;
   std::string set;
   bool anti_windup = true;
+  bool shaping = false;
   {
     const auto lock = lock_settings();
     set = request.rbfnn.value_or(rbfnn_set_);
@@ -830,14 +835,18 @@ ApiResult App::put_estimator(const EstimatorRequest& request) {
     if (set != rbfnn_set_) c.rbfnn_set = set == "paper" ? 1 : 0;
     anti_windup = request.anti_windup.value_or(anti_windup_);
     c.anti_windup = anti_windup ? 1 : 0;
+    shaping = request.shaping.value_or(shaping_);
+    c.shaping = shaping ? 1 : 0;
     if (!send(c)) return api_error(503, "loop_busy", "the control loop did not take the command");
     estimator_ = request.estimator;
     rbfnn_set_ = set;
     anti_windup_ = anti_windup;
+    shaping_ = shaping;
   }
-  Json body{{"estimator", control::to_string(request.estimator)}, {"rbfnn", set}, {"anti_windup", anti_windup}};
+  Json body{{"estimator", control::to_string(request.estimator)}, {"rbfnn", set}, {"anti_windup", anti_windup},
+            {"shaping", shaping}};
   emit(Json{{"type", "event"}, {"event", "estimator"}, {"estimator", body["estimator"]}, {"rbfnn", set},
-            {"anti_windup", anti_windup}});
+            {"anti_windup", anti_windup}, {"shaping", shaping}});
   // A switch in the middle of a trial goes into its event log: its config holds only the
   // settings it started with.
   std::int64_t trial = -1;
@@ -973,6 +982,7 @@ ApiResult App::post_trial(const TrialRequest& request) {
               {"estimator", control::to_string(estimator)},
               {"rbfnn", rbfnn_set_},
               {"anti_windup", anti_windup_},
+              {"shaping", shaping_},
               {"reset", request.reset},
               {"time_scale", options_.time_scale}};
   if (target) config["target_m"] = vec_json(target->target_m);
@@ -1051,7 +1061,7 @@ ApiResult App::post_trial(const TrialRequest& request) {
   emit(started);
   if (switched)  // a trial may switch the estimator: clients hear of it as of any other switch
     emit(Json{{"type", "event"}, {"event", "estimator"}, {"estimator", control::to_string(estimator_)}, {"rbfnn", rbfnn_set_},
-              {"anti_windup", anti_windup_}});
+              {"anti_windup", anti_windup_}, {"shaping", shaping_}});
   return ApiResult{201, Json{{"id", id}}};
 }
 

@@ -43,6 +43,7 @@ struct AppOptions {
   // its duration would take it below), and a running one ends as 'failed' when it falls below.
   std::uint64_t min_free_bytes = 64ull << 20;
   std::chrono::milliseconds storage_check_period{1000};  // how often free space is read
+  std::optional<bool> shaping;             // --shaping on|off; unset: the preset's
 };
 
 // Bytes a logged sample takes in the database, about (measured: ~304 for fma-2); what a trial's
@@ -193,6 +194,7 @@ class App final : public Api {
   control::EstimatorKind estimator_ = control::EstimatorKind::kIntegral;
   std::string rbfnn_set_ = "default";
   bool anti_windup_ = true;  // the preset's, then as PUT /api/estimator sets it
+  bool shaping_ = false;     // the preset's (or --shaping), then as PUT /api/estimator sets it
 
   // The latest plan trial: its steps as written and what each leaves in force. A leaf, taken
   // after settings_mutex_: the event thread notes the steps the loop applied, lock_settings()

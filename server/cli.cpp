@@ -306,6 +306,12 @@ std::vector<control::Waypoint> read_waypoints_csv(const std::string& file) {
   return points;
 }
 
+bool parse_on_off(const std::string& flag, const std::string& value) {
+  if (value == "on") return true;
+  if (value == "off") return false;
+  throw CliError(flag + " must be on or off, not '" + value + "'");
+}
+
 SimulateOptions parse_simulate(const std::vector<std::string>& args) {
   SimulateOptions o;
   const std::vector<OptionSpec> specs = {
@@ -386,6 +392,7 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args) {
          else if (v == "off") o.anti_windup = false;
          else throw CliError("--anti-windup must be on or off, not '" + v + "'");
        }},
+      {"--shaping", "on|off", [&](const std::string& v) { o.shaping = parse_on_off("--shaping", v); }},
       {"--mapping", "decoupled|jacobian",
        [&](const std::string& v) {
          if (v == "decoupled") o.mapping = control::MappingKind::kDecoupled;
@@ -477,6 +484,7 @@ ServeOptions parse_serve(const std::vector<std::string>& args) {
            from = comma + 1;
          }
        }},
+      {"--shaping", "on|off", [&](const std::string& v) { o.shaping = parse_on_off("--shaping", v); }},
       {"--min-free-mb", "MB",
        [&](const std::string& v) {
          const double mb = parse_number(v, "--min-free-mb");
@@ -594,6 +602,9 @@ std::string serve_usage() {
          "                        loopback names and the listen address always are (DNS rebinding)\n"
          "  --min-free-mb MB      free space the database's disk must keep: trials are refused\n"
          "                        below it and a running one ends as 'failed' (default: 64)\n"
+         "  --shaping on|off      reference shaping: a rate- and acceleration-limited reference\n"
+         "                        between the target and the estimators (default: the preset's,\n"
+         "                        off for paper-sim, on for fma-1 and fma-2)\n"
          "  -h, --help            this text\n";
 }
 
@@ -711,6 +722,10 @@ std::string simulate_usage() {
        "  --anti-windup on|off  on: the estimates are clamped to the joint limits and the\n"
        "                        integral observer freezes while the actuator saturates (ours);\n"
        "                        off: (12) and the RBFNN as the paper writes them\n"
+       "                        (default: off for paper-sim, on for fma-1 and fma-2)\n"
+       "  --shaping on|off      on: the estimators regulate to a rate- and acceleration-limited\n"
+       "                        reference that moves to the target (ours, so a step does not\n"
+       "                        whip the arm); off: to the target itself, as the paper\n"
        "                        (default: off for paper-sim, on for fma-1 and fma-2)\n"
        "  --quiet               no progress on stderr\n"
        "  -h, --help            this text\n"

@@ -69,8 +69,12 @@ struct SimulateOptions {
   std::optional<control::MappingKind> mapping;
   std::string plan;                              // trial plan (JSON) to run, empty = none
   std::optional<bool> anti_windup;               // --anti-windup on|off; unset: the preset's
+  std::optional<bool> shaping;                   // --shaping on|off; unset: the preset's
   bool help = false;                             // -h/--help: print simulate_usage(), exit 0
 };
+
+// --shaping on|off (simulate, serve; reference shaping, Preset::shaping).
+bool parse_on_off(const std::string& flag, const std::string& value);
 
 struct CheckGainsOptions {
   std::string preset = "paper-sim";
@@ -91,6 +95,7 @@ struct ServeOptions {
   std::string web_root;                          // empty = the repository's web/ next to the binary's source
   double min_free_mb = 64.0;                     // free space the database's disk must keep (MiB)
   std::vector<std::string> allow_hosts;          // more Host header names to accept (--allow-host a,b)
+  std::optional<bool> shaping;                   // --shaping on|off; unset: the preset's
   bool help = false;
 };
 

@@ -214,6 +214,7 @@ void ControlLoop::tick(double period_wall_s) noexcept {
   state.path = path_;
   state.path_t_s = path_t_s_;
   state.anti_windup = regulator_->anti_windup();
+  state.shaping = regulator_->shaping();
   state.realtime_priority = realtime_;
   state.safety = plant_->state();
   state.fault = plant_->fault();
@@ -283,6 +284,7 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
     case Kind::kEstimator:
       if (c.rbfnn_set >= 0) regulator_->select_rbfnn_set(c.rbfnn_set == 1);
       if (c.anti_windup >= 0) regulator_->set_anti_windup(c.anti_windup == 1);
+      if (c.shaping >= 0) regulator_->set_shaping(c.shaping == 1);
       regulator_->set_estimator(c.estimator);
       break;
     case Kind::kGains:

@@ -56,6 +56,7 @@ struct LoopCommand {
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
   std::int8_t rbfnn_set = -1;                 // estimator: -1 keep, 0 the preset's default, 1 paper
   std::int8_t anti_windup = -1;               // estimator: -1 keep, 0 off, 1 on
+  std::int8_t shaping = -1;                   // estimator: -1 keep, 0 off, 1 on (reference shaping)
   control::Gains gains{};
   double duration_s = 0.0;                    // force or trial duration; 0 = unlimited
   std::int64_t trial_id = -1;
@@ -106,6 +107,7 @@ struct LoopState {
   const control::Path* path = nullptr;        // the path the target follows, if any (not owned)
   double path_t_s = 0.0;                      // its time
   bool anti_windup = false;                   // the regulator's anti-windup switch
+  bool shaping = false;                       // the regulator's reference shaping switch
   bool realtime_priority = false;             // the loop thread runs SCHED_FIFO
   hardware::SafetyState safety = hardware::SafetyState::kOk;
   hardware::FaultCode fault = hardware::FaultCode::kNone;  // the latched fault, if any

@@ -80,6 +80,16 @@ Error read_bool(const Json& value, std::string_view key, bool& out) {
   return std::nullopt;
 }
 
+// An optional switch of the body: left out, `out` stays unset (the setting is kept).
+Error read_optional_bool(const Json& body, std::string_view key, std::optional<bool>& out) {
+  const Json* value = field(body, key);
+  if (!value) return std::nullopt;
+  bool on = false;
+  if (Error e = read_bool(*value, key, on)) return e;
+  out = on;
+  return std::nullopt;
+}
+
 Error read_vec3(const Json& value, std::string_view key, control::Vec3& out) {
   if (!value.is_array() || value.size() != 3)
     return bad_request(quote_name(key) + " must be an array of 3 numbers");
@@ -379,7 +389,7 @@ Parsed<GainsRequest> parse_gains_request(const Json& body) {
 }
 
 Parsed<EstimatorRequest> parse_estimator_request(const Json& body) {
-  if (Error e = check_fields(body, {"estimator", "rbfnn", "anti_windup"})) return *e;
+  if (Error e = check_fields(body, {"estimator", "rbfnn", "anti_windup", "shaping"})) return *e;
   EstimatorRequest request;
   const Json* estimator = field(body, "estimator");
   if (!estimator) return missing("estimator");
@@ -392,6 +402,7 @@ Parsed<EstimatorRequest> parse_estimator_request(const Json& body) {
     if (Error e = read_bool(*value, "anti_windup", on)) return *e;
     request.anti_windup = on;
   }
+  if (Error e = read_optional_bool(body, "shaping", request.shaping)) return *e;
   return request;
 }
 
@@ -588,7 +599,7 @@ Parsed<ClientMessage> parse_client_message(const Json& message) {
     }
   } else if (name == "estimator") {
     out.type = ClientMessageType::kEstimator;
-    if (Error e = check_fields(message, {"type", "id", "estimator", "rbfnn", "anti_windup"})) return *e;
+    if (Error e = check_fields(message, {"type", "id", "estimator", "rbfnn", "anti_windup", "shaping"})) return *e;
     const Json* estimator = field(message, "estimator");
     if (!estimator) return missing("estimator");
     if (Error e = read_estimator(*estimator, "estimator", out.estimator.estimator)) return *e;
@@ -600,6 +611,7 @@ Parsed<ClientMessage> parse_client_message(const Json& message) {
       if (Error e = read_bool(*value, "anti_windup", on)) return *e;
       out.estimator.anti_windup = on;
     }
+    if (Error e = read_optional_bool(message, "shaping", out.estimator.shaping)) return *e;
   } else if (name == "acquire" || name == "release" || name == "ping" || name == "estop") {
     out.type = name == "acquire"   ? ClientMessageType::kAcquire
                : name == "release" ? ClientMessageType::kRelease

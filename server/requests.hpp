@@ -67,7 +67,7 @@ Parsed<GainsRequest> parse_gains_request(const Json& body);
 // server uses (kI -> ki), or nullopt for any other key.
 std::optional<std::string> gain_name(std::string_view key);
 // PUT /api/estimator: {"estimator":"integral"|"rbfnn", "rbfnn"?:"paper"|"default",
-// "anti_windup"?: bool}.
+// "anti_windup"?: bool, "shaping"?: bool}.
 Parsed<EstimatorRequest> parse_estimator_request(const Json& body);
 // POST /api/target: {"target_m":[x,y,z]} or {"path":{...}} (parse_path; centred on the current
 // target unless it says "center_m").

@@ -37,6 +37,7 @@ int run_serve(const ServeOptions& options) {
   app_options.db_path = options.db;
   app_options.time_scale = options.time_scale;
   app_options.config_path = options.config;
+  app_options.shaping = options.shaping;
   app_options.min_free_bytes = static_cast<std::uint64_t>(options.min_free_mb * 1024.0 * 1024.0);
   App app(app_options);
   HttpServerOptions http;

@@ -282,6 +282,7 @@ int run_simulate(const SimulateOptions& options) {
   if (!preset) throw CliError("unknown preset '" + preset_name + "'");
   if (options.seed) preset->plant.tracker.seed = *options.seed;
   if (options.anti_windup) preset->anti_windup = *options.anti_windup;
+  if (options.shaping) preset->shaping = *options.shaping;
   preset->gains = apply_gains(preset->gains, options.gains);
 
   RunSpec spec;
@@ -386,6 +387,7 @@ int run_simulate(const SimulateOptions& options) {
                 {"estimator", control::to_string(spec.estimator)},
                 {"rbfnn", options.rbfnn},
                 {"anti_windup", preset->anti_windup},
+                {"shaping", preset->shaping},
                 {"duration_s", spec.duration_s},
                 {"source", "softarm simulate"}};
     if (spec.target_m) config["target_m"] = Json::array({spec.target_m->x(), spec.target_m->y(), spec.target_m->z()});

@@ -127,6 +127,18 @@ TEST(ParseServe, FreeSpaceMarginAndAllowedHosts) {
   EXPECT_THAT(serve_error({"--allow-host", "evil/host"}), HasSubstr("not 'evil/host'"));
 }
 
+TEST(ParseServe, ShapingOnOrOffAsSimulate) {
+  EXPECT_FALSE(parse_serve({}).shaping.has_value()) << "unset: the preset's";
+  EXPECT_EQ(parse_serve({"--shaping", "off"}).shaping, false);
+  EXPECT_EQ(parse_serve({"--shaping", "on"}).shaping, true);
+  EXPECT_EQ(parse_simulate({"--shaping", "off"}).shaping, false);
+  EXPECT_FALSE(parse_simulate({}).shaping.has_value());
+  EXPECT_THAT(serve_error({"--shaping", "yes"}), HasSubstr("--shaping must be on or off, not 'yes'"));
+  EXPECT_THAT(simulate_error({"--shaping", "1"}), HasSubstr("--shaping must be on or off"));
+  EXPECT_THAT(serve_usage(), HasSubstr("--shaping on|off"));
+  EXPECT_THAT(simulate_usage(), HasSubstr("--shaping on|off"));
+}
+
 TEST(ParseEmulate, SharesTheOptionRulesOfTheOtherCommands) {
   const EmulateOptions o = parse_emulate({"--preset=fma-1", "--tracker", "igtl", "--modbus-port", "1502", "--noise-mm", "0.2"});
   EXPECT_EQ(o.preset, "fma-1");

@@ -283,5 +283,72 @@ TEST(LabFlow, AntiWindupSwitchOverHttpAndTheStreamIsRecordedWithTheTrial) {
   EXPECT_TRUE(switch_logged) << "the switch in the middle of the trial is not in its events";
 }
 
+// Reference shaping over the API of a real `softarm serve`: `--shaping on` on fma-1 (whose
+// preset has it off), PUT /api/estimator's "shaping" (400 for anything but a bool) and the
+// WebSocket `estimator` message's, GET /api/config and /api/state showing it, a trial's config
+// recording the setting it started with, and a switch in the middle of a trial in its events.
+TEST(LabFlow, ShapingSwitchOverHttpAndTheStreamIsRecordedWithTheTrial) {
+  const testing::TempDir dir("softarm-shaping");
+  testing::ServeProcess server(dir.file("trials.db"), dir.file("serve.log"),
+                               {"--preset", "fma-1", "--shaping", "on", "--time-scale", std::to_string(kTimeScale)});
+  ASSERT_GT(server.port, 0) << server.log_text();
+  const auto config = [&] { return Json::parse(http(server.port, "GET", "/api/config").body); };
+  const auto state = [&] { return Json::parse(http(server.port, "GET", "/api/state").body); };
+  EXPECT_EQ(config()["shaping"], true) << "--shaping on overrides the preset's";
+  EXPECT_EQ(state()["shaping"], true);
+  for (const char* bad : {R"("on")", "1", "[true]"}) {
+    const auto refused = http(server.port, "PUT", "/api/estimator",
+                              std::string(R"({"estimator":"integral","shaping":)") + bad + "}");
+    EXPECT_EQ(refused.status, 400) << bad << ": " << refused.body;
+    EXPECT_NE(refused.body.find("shaping"), std::string::npos) << refused.body;
+  }
+  const auto on = http(server.port, "PUT", "/api/estimator", R"({"estimator":"integral","shaping":false})");
+  ASSERT_EQ(on.status, 200) << on.body;
+  EXPECT_EQ(Json::parse(on.body)["shaping"], false);
+  EXPECT_EQ(config()["shaping"], false);
+  bool applied = false;  // the loop takes the command at its next tick
+  for (int i = 0; i < 200 && !applied; ++i) {
+    applied = state()["shaping"] == false;
+    if (!applied) std::this_thread::sleep_for(10ms);
+  }
+  EXPECT_TRUE(applied) << "the loop's state never showed shaping off";
+  ASSERT_EQ(http(server.port, "PUT", "/api/estimator", R"({"estimator":"integral"})").status, 200);
+  EXPECT_EQ(config()["shaping"], false) << "left out, the setting stays";
+
+  const auto started = http(server.port, "POST", "/api/trials",
+                            R"({"name":"shaped","estimator":"integral","target_m":[0.009,0,0.004]})");
+  ASSERT_EQ(started.status, 201) << started.body;
+  const std::int64_t id = Json::parse(started.body)["id"];
+  testing::WsClient ws;
+  ASSERT_EQ(ws.connect(static_cast<std::uint16_t>(server.port), std::string("/ws?token=") + testing::kServeToken), 101u);
+  ASSERT_TRUE(ws.read_type("hello"));
+  ws.send(Json{{"type", "estimator"}, {"id", 1}, {"estimator", "integral"}, {"shaping", "off"}});
+  const std::optional<Json> error = ws.read_type("error");
+  ASSERT_TRUE(error);
+  EXPECT_NE(error->dump().find("shaping"), std::string::npos) << error->dump();
+  ws.send(Json{{"type", "estimator"}, {"id", 2}, {"estimator", "integral"}, {"shaping", true}});
+  const std::optional<Json> ack = ws.read_type("ack");
+  ASSERT_TRUE(ack);
+  EXPECT_EQ((*ack)["id"], 2);
+  EXPECT_EQ(config()["shaping"], true);
+  ASSERT_EQ(http(server.port, "POST", "/api/trials/" + std::to_string(id) + "/stop").status, 200);
+  const Json trial = wait_until_not_running(server.port, id);
+  ASSERT_FALSE(trial.is_null());
+  EXPECT_EQ(trial["config"]["shaping"], false) << "the setting the trial started with";
+  ws.close();
+  const int status = server.stop();
+  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << server.log_text();
+
+  db::DatabaseOptions options;
+  options.recover_running = false;
+  db::Database database(dir.file("trials.db"), options);
+  bool switch_logged = false;
+  for (const db::EventRecord& e : database.list_events(id)) {
+    if (e.kind != "estimator") continue;
+    switch_logged = switch_logged || Json::parse(e.payload_json)["shaping"] == true;
+  }
+  EXPECT_TRUE(switch_logged) << "the switch in the middle of the trial is not in its events";
+}
+
 }  // namespace
 }  // namespace softarm

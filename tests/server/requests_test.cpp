@@ -115,6 +115,31 @@ TEST(EstimatorRequest, KnownNamesOnly) {
   EXPECT_EQ(parse_estimator_request(body(R"({})")).error().status, 400);
 }
 
+// "shaping" (reference shaping, issue 11) beside "anti_windup": a bool or left out (kept), in the
+// HTTP body and the WebSocket message alike.
+TEST(EstimatorRequest, ShapingIsAnOptionalBool) {
+  const Parsed<EstimatorRequest> on = parse_estimator_request(body(R"({"estimator":"integral","shaping":true})"));
+  ASSERT_TRUE(on.ok());
+  EXPECT_EQ(on.value().shaping, true);
+  const Parsed<EstimatorRequest> off = parse_estimator_request(body(R"({"estimator":"rbfnn","shaping":false})"));
+  ASSERT_TRUE(off.ok());
+  EXPECT_EQ(off.value().shaping, false);
+  EXPECT_FALSE(parse_estimator_request(body(R"({"estimator":"integral"})")).value().shaping.has_value());
+  for (const char* bad : {R"("on")", "1", "[true]"}) {
+    const Parsed<EstimatorRequest> refused =
+        parse_estimator_request(body(std::string(R"({"estimator":"integral","shaping":)") + bad + "}"));
+    ASSERT_FALSE(refused.ok()) << bad;
+    EXPECT_EQ(refused.error().status, 400) << bad;
+    EXPECT_NE(refused.error().body.dump().find("shaping"), std::string::npos);
+  }
+  const Parsed<ClientMessage> ws =
+      parse_client_message(body(R"({"type":"estimator","id":3,"estimator":"integral","shaping":false})"));
+  ASSERT_TRUE(ws.ok());
+  EXPECT_EQ(ws.value().estimator.shaping, false);
+  EXPECT_EQ(parse_client_message(body(R"({"type":"estimator","estimator":"integral","shaping":"no"})")).error().status,
+            400);
+}
+
 TEST(TargetRequest, ThreeFiniteNumbers) {
   const Parsed<TargetRequest> ok = parse_target_request(body(R"({"target_m":[0.01,-0.02,0.03]})"));
   ASSERT_TRUE(ok.ok());

@@ -355,6 +355,48 @@ TEST_F(SimulateCli, AntiWindupFlagSwitchesTheClampAndIsRecorded) {
   EXPECT_THAT(run({"simulate", "--help"}).out, HasSubstr("--anti-windup on|off"));
 }
 
+// --shaping on|off: fma-1 has it off by default; the CSV's target columns stay the target that was
+// asked for either way (the shaped reference is the controller's), while the tip leaves more
+// gently with shaping on; the trial config records the setting.
+TEST_F(SimulateCli, ShapingFlagSwitchesTheReferenceAndIsRecorded) {
+  const std::string db_path = path("shaping.db");
+  // The tip's x 0.3 s into a step from rest, and whether every target row is the target.
+  const auto early_x = [&](const std::vector<std::string>& extra) {
+    std::vector<std::string> args = {"simulate", "--preset", "fma-1", "--target", "0.009,0,0.004", "--duration", "1",
+                                     "--out", path("shaping.csv"), "--db", db_path, "--quiet"};
+    args.insert(args.end(), extra.begin(), extra.end());
+    const Outcome o = run(args);
+    EXPECT_EQ(o.exit_code, 0) << o.err;
+    std::istringstream csv(slurp(path("shaping.csv")));
+    std::string line;
+    std::getline(csv, line);
+    const std::vector<std::string> header = split(line, ',');
+    const auto column = [&](const char* name) {
+      return static_cast<std::size_t>(std::find(header.begin(), header.end(), name) - header.begin());
+    };
+    double x = 0.0;
+    while (std::getline(csv, line)) {
+      const std::vector<std::string> row = split(line, ',');
+      EXPECT_EQ(std::stod(row.at(column("target_x_m"))), 0.009);
+      if (std::abs(std::stod(row.at(column("t_s"))) - 0.3) < 1e-9) x = std::stod(row.at(column("true_tip_x_m")));
+    }
+    return x;
+  };
+  const double unshaped = early_x({});
+  EXPECT_EQ(early_x({"--shaping", "off"}), unshaped) << "off is fma-1's default";
+  const double shaped = early_x({"--shaping", "on"});
+  EXPECT_LT(shaped, unshaped - 1e-3) << "shaped, the reference is still on its way at 0.3 s";
+  db::Database database(db_path);
+  const std::vector<db::TrialRecord> trials = database.list_trials();
+  ASSERT_EQ(trials.size(), 3u);
+  EXPECT_EQ(Json::parse(trials[0].config_json)["shaping"], false) << "fma-1's default";
+  EXPECT_EQ(Json::parse(trials[2].config_json)["shaping"], true);
+  ASSERT_EQ(run({"simulate", "--preset", "fma-2", "--duration", "0.1", "--db", db_path, "--quiet"}).exit_code, 0);
+  EXPECT_EQ(Json::parse(database.get_trial(4)->config_json)["shaping"], true) << "fma-2's default";
+  expect_refused(run({"simulate", "--shaping", "maybe", "--quiet"}), "--shaping must be on or off");
+  EXPECT_THAT(run({"simulate", "--help"}).out, HasSubstr("--shaping on|off"));
+}
+
 // `softarm figure`: three trials stored by simulate --db, named, drawn overlaid into one PNG of
 // the size asked for, each trial in its own colour (the plot's palette: blue, red, green).
 TEST_F(SimulateCli, FigureOverlaysThreeStoredTrials) {

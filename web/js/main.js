@@ -34,7 +34,7 @@ const app = {
   page: 'live',
   stability: null,
   forcedGains: false,
-  antiWindupPending: false,      // our anti-windup change is on its way to the loop
+  switchPending: new Set(),      // our anti-windup or shaping change on its way to the loop (the box's id)
 };
 
 const api = new Api(app.token);
@@ -367,9 +367,10 @@ function renderStatus(now) {
   const est = s.estimator;
   for (const b of document.querySelectorAll('[data-estimator]')) b.classList.toggle('active', b.dataset.estimator === est);
   const set = app.config?.rbfnn?.set;
-  $('estimator-now').textContent = est ? `active: ${est}${est === 'rbfnn' && set ? ` (“${set}” set)` : ''}${s.anti_windup === false ? ', no anti-windup' : ''}` : '';
-  // The loop's setting, except while a change of ours is on its way (no flicker back).
-  if (typeof s.anti_windup === 'boolean' && !app.antiWindupPending) $('anti-windup').checked = s.anti_windup;
+  $('estimator-now').textContent = est ? `active: ${est}${est === 'rbfnn' && set ? ` (“${set}” set)` : ''}${s.anti_windup === false ? ', no anti-windup' : ''}${s.shaping ? ', shaped reference' : ''}` : '';
+  // The loop's settings, except while a change of ours is on its way (no flicker back).
+  for (const [id, on] of [['anti-windup', s.anti_windup], ['shaping', s.shaping]])
+    if (typeof on === 'boolean' && !app.switchPending.has(id)) $(id).checked = on;
   fillTargetInputs(false);
 }
 
@@ -716,7 +717,7 @@ $('lease-btn').addEventListener('click', toggleLease);
 // same one keeps what it learnt), and a new set with the estimator in use.
 async function sendEstimator(estimator, what) {
   try {
-    await link.request({ type: 'estimator', estimator, rbfnn: $('rbfnn-set').value, anti_windup: $('anti-windup').checked });
+    await link.request({ type: 'estimator', estimator, rbfnn: $('rbfnn-set').value, anti_windup: $('anti-windup').checked, shaping: $('shaping').checked });
   } catch (e) {
     logEvent(`${what} refused: ${e.message}`, 'bad');
     renderEstimatorParams();  // the selector back on the set in force
@@ -728,14 +729,16 @@ for (const button of document.querySelectorAll('[data-estimator]')) {
 }
 $('rbfnn-set').addEventListener('change', () =>
   sendEstimator(app.state?.estimator || app.config?.estimator || 'integral', 'RBFNN set'));
-$('anti-windup').addEventListener('change', async () => {
-  app.antiWindupPending = true;
-  try {
-    await sendEstimator(app.state?.estimator || app.config?.estimator || 'integral', 'anti-windup');
-  } finally {
-    app.antiWindupPending = false;
-  }
-});
+for (const id of ['anti-windup', 'shaping']) {
+  $(id).addEventListener('change', async () => {
+    app.switchPending.add(id);
+    try {
+      await sendEstimator(app.state?.estimator || app.config?.estimator || 'integral', id);
+    } finally {
+      app.switchPending.delete(id);
+    }
+  });
+}
 
 // --- trials ---------------------------------------------------------------------------------------
 
@@ -964,7 +967,7 @@ function onServerEvent(e) {
       trials.refresh();
       break;
     case 'estimator':
-      logEvent(`estimator → ${e.estimator}${e.rbfnn ? `, RBFNN set “${e.rbfnn}”` : ''}${typeof e.anti_windup === 'boolean' ? `, anti-windup ${e.anti_windup ? 'on' : 'off'}` : ''}`);
+      logEvent(`estimator → ${e.estimator}${e.rbfnn ? `, RBFNN set “${e.rbfnn}”` : ''}${typeof e.anti_windup === 'boolean' ? `, anti-windup ${e.anti_windup ? 'on' : 'off'}` : ''}${typeof e.shaping === 'boolean' ? `, shaping ${e.shaping ? 'on' : 'off'}` : ''}`);
       if (e.rbfnn && e.rbfnn !== app.config?.rbfnn?.set) refreshConfig();  // the set's parameters
       break;
     case 'safety':
