@@ -39,7 +39,7 @@ struct EstimatorRequest {
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
   std::optional<std::string> rbfnn;     // "paper" | "default"
   std::optional<bool> anti_windup;      // unset: keep the current setting (Preset::anti_windup)
-  std::optional<bool> shaping;          // unset: keep the current setting (Preset::shaping)
+  std::optional<bool> shaping{};        // unset: keep the current setting (Preset::shaping)
 };
 
 // A moving setpoint as the API takes it (server/requests.hpp, parse_path): the centre may be

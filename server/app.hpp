@@ -43,7 +43,7 @@ struct AppOptions {
   // its duration would take it below), and a running one ends as 'failed' when it falls below.
   std::uint64_t min_free_bytes = 64ull << 20;
   std::chrono::milliseconds storage_check_period{1000};  // how often free space is read
-  std::optional<bool> shaping;             // --shaping on|off; unset: the preset's
+  std::optional<bool> shaping{};           // --shaping on|off; unset: the preset's
 };
 
 // Bytes a logged sample takes in the database, about (measured: ~304 for fma-2); what a trial's

@@ -561,6 +561,23 @@ describe('dashboard', { timeout: 150000 }, () => {
     await page.waitForFunction(() => !/no anti-windup/.test(document.getElementById('estimator-now').textContent), null, { timeout: 3000 });
   });
 
+  it('toggles reference shaping beside anti-windup', async () => {
+    // fma-2 shapes its reference by default; the box shows the loop's setting and sends its own
+    assert.equal((await api.get('/api/config')).shaping, true);
+    await page.waitForFunction(() => document.getElementById('shaping').checked === true, null, { timeout: 3000 });
+    const sent = pageLog.frames.length;
+    await page.click('#shaping');
+    await until('shaping off in the loop', async () => (await api.get('/api/state')).shaping === false, { timeoutMs: 5000 });
+    assert.equal((await api.get('/api/config')).shaping, false);
+    const frame = pageLog.frames.slice(sent).map((f) => JSON.parse(f)).find((m) => m.type === 'estimator');
+    assert.deepEqual([frame?.estimator, frame?.shaping, frame?.anti_windup], ['integral', false, true], 'the other settings ride along');
+    await page.waitForFunction(() => /shaping off/.test(document.getElementById('events').textContent), null, { timeout: 3000 });
+    assert.equal(await page.isChecked('#shaping'), false, 'the box stays as the loop has it');
+    await page.click('#shaping');
+    await until('shaping on again', async () => (await api.get('/api/state')).shaping === true, { timeoutMs: 5000 });
+    await page.waitForFunction(() => /shaped reference/.test(document.getElementById('estimator-now').textContent), null, { timeout: 3000 });
+  });
+
   it('pushes the simulated tip with a disturbance', async () => {
     // From the straight arm, 20 mN along (4, 0, -3) for 4 s simulated (1 s here) pushes the tip
     // ~17 mm along the force at first and ~6 mm until it ends (tip readout noise: < 0.5 mm).
