@@ -6,7 +6,9 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
 #include <fstream>
+#include <optional>
 #include <sstream>
 #include <string>
 
@@ -30,7 +32,9 @@ struct Scenario {
 };
 
 // As run_simulate does for --plan (estimator override, the preset's gains, the named RBFNN set).
-Scenario run_plan(const std::string& name, EstimatorKind estimator, const std::string& rbfnn_set = "default") {
+// shaping: unset = the preset's (reference shaping, on for fma-2).
+Scenario run_plan(const std::string& name, EstimatorKind estimator, const std::string& rbfnn_set = "default",
+                  std::optional<bool> shaping = std::nullopt) {
   std::ifstream in(std::string(SOFTARM_SOURCE_DIR) + "/docs/plans/" + name + ".json");
   std::ostringstream text;
   text << in.rdbuf();
@@ -39,7 +43,8 @@ Scenario run_plan(const std::string& name, EstimatorKind estimator, const std::s
   if (!json.ok()) return {};
   server::ParsedPlan parsed = server::parse_plan(json.value());
   EXPECT_TRUE(parsed.problems.empty()) << server::plan_problems_text(parsed.problems);
-  const control::Preset preset = *control::find_preset(parsed.plan.preset);
+  control::Preset preset = *control::find_preset(parsed.plan.preset);
+  if (shaping) preset.shaping = *shaping;
   server::RunSpec spec;
   spec.preset = preset;
   spec.estimator = server::apply_estimator_override(parsed.plan, estimator, EstimatorKind::kIntegral);
@@ -120,9 +125,10 @@ TEST(PaperScenarios, Fig5IntegralSettlesXyzWithinFourSeconds) {
 
 // Worse than the paper (which reports "a more oscillatory response, erratic on the z axis", but
 // regulation): with either set, no axis settles, errors of millimetres to centimetres at 30 s.
+// Without reference shaping (the README's fig5 table; shaped: the next test).
 TEST(PaperScenarios, Fig5RbfnnDoesNotRegulateEitherSet) {
-  const Scenario d = run_plan("paper-fig5", EstimatorKind::kRbfnn, "default");
-  const Scenario p = run_plan("paper-fig5", EstimatorKind::kRbfnn, "paper");
+  const Scenario d = run_plan("paper-fig5", EstimatorKind::kRbfnn, "default", false);
+  const Scenario p = run_plan("paper-fig5", EstimatorKind::kRbfnn, "paper", false);
   for (int axis : {kX, kY, kZ}) {
     EXPECT_TRUE(std::isnan(d.metrics.axis[axis].settling_time_s)) << "default, axis " << axis;
     EXPECT_TRUE(std::isnan(p.metrics.axis[axis].settling_time_s)) << "paper, axis " << axis;
@@ -132,6 +138,18 @@ TEST(PaperScenarios, Fig5RbfnnDoesNotRegulateEitherSet) {
   EXPECT_NEAR(d.metrics.axis[kZ].final_error_m, 4.4e-3, 2e-3);
   EXPECT_NEAR(p.metrics.axis[kZ].final_error_m, 35.6e-3, 8e-3);
   EXPECT_GT(d.metrics.axis[kY].overshoot_pct, 150.0);
+}
+
+// fma-2's default, shaping on: the default RBFNN set ends x 1.0 mm and y 0.8 mm off at 30 s,
+// where unshaped it is 7 and 20 mm off; z stays 4.5 mm off and no axis settles.
+TEST(PaperScenarios, Fig5RbfnnDefaultSetShapedEndsNearTheTarget) {
+  const Scenario d = run_plan("paper-fig5", EstimatorKind::kRbfnn, "default");
+  for (int axis : {kX, kY, kZ})
+    std::printf("fig5 rbfnn default, shaped: axis %d final error %.2f mm, overshoot %.1f %%, settling %.2f s\n", axis,
+                1e3 * d.metrics.axis[axis].final_error_m, d.metrics.axis[axis].overshoot_pct,
+                d.metrics.axis[axis].settling_time_s);
+  EXPECT_LT(d.metrics.axis[kX].final_error_m, 2.5e-3);
+  EXPECT_LT(d.metrics.axis[kY].final_error_m, 2.5e-3);
 }
 
 }  // namespace
