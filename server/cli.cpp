@@ -842,6 +842,8 @@ SweepOptions parse_sweep(const std::vector<std::string>& args) {
       {"--emit-slurm", "FILE", [&](const std::string& v) { o.emit_slurm = v; }},
       {"--shards", "N", [&](const std::string& v) { o.shards = parse_count(v, "--shards", 1, 100000); }},
       {"--mapping", "decoupled|jacobian", [&](const std::string& v) { o.mapping = parse_mapping(v); }},
+      {"--anti-windup", "on|off", [&](const std::string& v) { o.anti_windup = parse_on_off("--anti-windup", v); }},
+      {"--shaping", "on|off", [&](const std::string& v) { o.shaping = parse_on_off("--shaping", v); }},
       {"--seed", "N", [&](const std::string& v) { o.seed = parse_seed(v); }},
       {"--quiet", nullptr, [&](const std::string&) { o.quiet = true; }},
   };
@@ -999,6 +1001,8 @@ std::string sweep_usage() {
     << kDefaultSweepDuration_s
     << ")\n"
        "  --mapping M           decoupled | jacobian (default: the preset's)\n"
+       "  --anti-windup on|off  as simulate's (default: the preset's)\n"
+       "  --shaping on|off      reference shaping, as simulate's (default: the preset's)\n"
        "  --seed N              seed of the tracker noise (the same in every run)\n"
        "  --jobs N              worker threads (default: all cores)\n"
        "  --out FILE.csv        one row per run (README \"Sweeps\" lists the columns)\n"

@@ -181,6 +181,8 @@ struct SweepOptions {
   std::string emit_slurm;                        // write a Slurm script for --shards N and exit
   int shards = 0;                                // --shards N (with --emit-slurm)
   std::optional<control::MappingKind> mapping;
+  std::optional<bool> anti_windup;               // --anti-windup on|off (default: the preset's)
+  std::optional<bool> shaping;                   // --shaping on|off (default: the preset's)
   std::optional<unsigned> seed;
   bool quiet = false;
   bool help = false;

@@ -290,6 +290,8 @@ SweepPlan make_sweep_plan(const SweepOptions& options) {
   std::optional<control::Preset> preset = control::find_preset(options.preset);
   if (!preset) throw CliError("unknown preset '" + options.preset + "'");
   if (options.seed) preset->plant.tracker.seed = *options.seed;
+  if (options.anti_windup) preset->anti_windup = *options.anti_windup;
+  if (options.shaping) preset->shaping = *options.shaping;
   SweepPlan plan;
   plan.settings.preset = *preset;
   plan.settings.duration_s = options.duration_s > 0.0 ? options.duration_s : kDefaultSweepDuration_s;
@@ -490,6 +492,8 @@ int run_sweep_command(const SweepOptions& options) {
                {"shard", shard_text(options)},
                {"jobs", jobs},
                {"duration_s", plan.settings.duration_s},
+               {"anti_windup", plan.settings.preset.anti_windup},
+               {"shaping", plan.settings.preset.shaping},
                {"wall_time_s", wall_s},
                {"runs_per_s", number_or_null(static_cast<double>(runs.size()) / wall_s)},
                {"mean_run_wall_s", number_or_null(runs.empty() ? NAN : run_wall_s / static_cast<double>(runs.size()))},

@@ -282,6 +282,10 @@ TEST_F(SweepCli, UsageErrorsExit2WithAMessage) {
        "not both"},
       {{"sweep", "--preset", "fma-1", "--estimators", "integral", "--grid", grid, "--emit-slurm", path("x.sh")},
        "--shards N"},
+      {{"sweep", "--preset", "fma-1", "--estimators", "integral", "--grid", grid, "--shaping", "maybe"},
+       "--shaping must be on or off"},
+      {{"sweep", "--preset", "fma-1", "--estimators", "integral", "--grid", grid, "--anti-windup", "1"},
+       "--anti-windup must be on or off"},
       {{"sweep-merge", path("out.csv")}, "at least one shard CSV"},
   };
   for (const auto& [args, message] : cases) {
@@ -295,6 +299,29 @@ TEST_F(SweepCli, UsageErrorsExit2WithAMessage) {
   help = run({"sweep", "--help"});
   EXPECT_EQ(help.exit_code, 0);
   EXPECT_THAT(help.log, HasSubstr("--grid SPEC"));
+}
+
+// --shaping and --anti-windup set the preset's switches for every run, and the summary says which
+// ran: fma-2's whip (a step from its held rest pose) is what shaping removes (README, "Reference
+// shaping"); here a fresh start, where the two differ less but still differ.
+TEST_F(SweepCli, ShapingAndAntiWindupSwitchesReachEveryRun) {
+  const std::vector<std::string> base = {"sweep", "--preset", "fma-2", "--estimators", "integral", "--grid",
+                                         "theta1=0.5,theta2=0.8,phi1=0.5", "--duration", "6", "--quiet"};
+  auto with = [&](std::vector<std::string> extra, const char* out) {
+    std::vector<std::string> args = base;
+    args.insert(args.end(), extra.begin(), extra.end());
+    args.insert(args.end(), {"--out", path(out)});
+    return run(args);
+  };
+  const Outcome on = with({"--shaping", "on"}, "on.csv");
+  const Outcome off = with({"--shaping", "off", "--anti-windup", "off"}, "off.csv");
+  ASSERT_EQ(on.exit_code, 0) << on.log;
+  ASSERT_EQ(off.exit_code, 0) << off.log;
+  EXPECT_EQ(on.summary["shaping"], true);
+  EXPECT_EQ(on.summary["anti_windup"], true);  // fma-2's default
+  EXPECT_EQ(off.summary["shaping"], false);
+  EXPECT_EQ(off.summary["anti_windup"], false);
+  EXPECT_NE(slurp(path("on.csv")), slurp(path("off.csv")));
 }
 
 // The script of --emit-slurm, run as Slurm would run it: a stand-in sbatch on PATH runs each
