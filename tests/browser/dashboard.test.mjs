@@ -231,7 +231,9 @@ async function clickSetsTarget(view, point, keptAxis, shotName) {
   await shot(page, shotName);
 }
 
-describe('dashboard', { timeout: 150000 }, () => {
+// Under CTest's 300 s: the tune step runs its simulated copy at nice +19, so on a loaded 2-core
+// machine it alone can take two minutes (seen at load 10); 15–20 s when the machine is free.
+describe('dashboard', { timeout: 280000 }, () => {
   before(async () => {
     requireEnv();
     tmp = fs.mkdtempSync(path.join(os.tmpdir(), 'softarm-browser-'));
