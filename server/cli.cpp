@@ -412,12 +412,7 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args) {
       {"--name", "NAME", [&](const std::string& v) { o.name = v; }},
       {"--seed", "N", [&](const std::string& v) { o.seed = parse_seed(v); }},
       {"--quiet", nullptr, [&](const std::string&) { o.quiet = true; }},
-      {"--anti-windup", "on|off",
-       [&](const std::string& v) {
-         if (v == "on") o.anti_windup = true;
-         else if (v == "off") o.anti_windup = false;
-         else throw CliError("--anti-windup must be on or off, not '" + v + "'");
-       }},
+      {"--anti-windup", "on|off", [&](const std::string& v) { o.anti_windup = parse_on_off("--anti-windup", v); }},
       {"--shaping", "on|off", [&](const std::string& v) { o.shaping = parse_on_off("--shaping", v); }},
       {"--mapping", "decoupled|jacobian", [&](const std::string& v) { o.mapping = parse_mapping(v); }},
       {"--plan", "FILE", [&](const std::string& v) { o.plan = v; }},
@@ -588,8 +583,8 @@ TuneOptions parse_tune(const std::vector<std::string>& args) {
       {"--preset", "P", [&](const std::string& v) { check_preset(v); o.preset = v; }},
       {"--estimator", "E",
        [&](const std::string& v) {
-         const std::optional<control::EstimatorKind> kind = estimator_from_name(v);
-         if (!kind) throw CliError("unknown estimator '" + v + "'; estimators: integral, rbfnn");
+         const std::optional<control::EstimatorKind> kind = control::estimator_from_string(v);
+         if (!kind) throw CliError("unknown estimator '" + v + "'; estimators: " + control::estimator_names());
          o.estimator = *kind;
          o.estimator_given = true;
        }},

@@ -344,10 +344,6 @@ Parsed<PathRequest> parse_path(const Json& value, std::string_view prefix) {
   return out;
 }
 
-std::optional<control::EstimatorKind> estimator_from_name(std::string_view name) {
-  return control::estimator_from_string(name);
-}
-
 Parsed<Json> parse_json(std::string_view text) {
   if (nests_deeper_than(text, kMaxJsonDepth))
     return api_error(400, "bad_json", "JSON nested deeper than " + std::to_string(kMaxJsonDepth) + " levels");

@@ -57,10 +57,6 @@ inline constexpr std::size_t kMaxPathWaypoints = 10000;
 // Every bad field is named ("path.amplitude_m"), all in one answer (details "fields").
 Parsed<PathRequest> parse_path(const Json& value, std::string_view prefix = "path");
 
-// An estimator's name as the API spells it (control::estimator_from_string), or nullopt: what the
-// request bodies and the command line (`softarm tune --estimator`) take.
-std::optional<control::EstimatorKind> estimator_from_name(std::string_view name);
-
 // Any JSON text (a body or a WebSocket message).
 Parsed<Json> parse_json(std::string_view text);
 

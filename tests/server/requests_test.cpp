@@ -329,10 +329,12 @@ TEST(TuneRequest, EveryFieldOptionalAndChecked) {
 }
 
 TEST(EstimatorName, TheApiNamesOnly) {
-  EXPECT_EQ(estimator_from_name("integral"), control::EstimatorKind::kIntegral);
-  EXPECT_EQ(estimator_from_name("rbfnn"), control::EstimatorKind::kRbfnn);
-  EXPECT_FALSE(estimator_from_name("Integral"));
-  EXPECT_FALSE(estimator_from_name(""));
+  EXPECT_EQ(control::estimator_from_string("integral"), control::EstimatorKind::kIntegral);
+  EXPECT_EQ(control::estimator_from_string("rbfnn"), control::EstimatorKind::kRbfnn);
+  EXPECT_EQ(control::estimator_from_string("rbfnn-residual"), control::EstimatorKind::kRbfnnResidual);
+  EXPECT_EQ(control::estimator_from_string("rbfnn-joint"), control::EstimatorKind::kRbfnnJoint);
+  EXPECT_FALSE(control::estimator_from_string("Integral"));
+  EXPECT_FALSE(control::estimator_from_string(""));
 }
 
 TEST(ClientMessage, EachTypeWithItsId) {
