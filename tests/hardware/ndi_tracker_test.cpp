@@ -541,7 +541,9 @@ TEST_F(NdiStreaming, DeviceErrorWhileStreamingIsCounted) {
   NdiTracker& tracker = start();
   ASSERT_TRUE(more_frames(tracker, 2));
   emulator.reply_error(0x05, "TX");
-  ASSERT_TRUE(wait_until([&] { return tracker.counters().device_errors.load() == 1; }, 1s));
+  // The counter goes up as the reply is read, the message is set after it: wait for both.
+  ASSERT_TRUE(wait_until(
+      [&] { return tracker.counters().device_errors.load() == 1 && !tracker.last_error().empty(); }, 1s));
   EXPECT_EQ(tracker.last_error(), "NDI: TX:0001: replied ERROR05 (timeout)");
   ASSERT_TRUE(more_frames(tracker, 2));
   EXPECT_EQ(tracker.health(), DeviceHealth::kOk);
