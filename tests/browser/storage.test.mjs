@@ -33,10 +33,10 @@ describe('dashboard on a filling disk', { timeout: 120000 }, () => {
     tmp = fs.mkdtempSync(path.join(os.tmpdir(), 'softarm-browser-disk-'));
     disk = path.join(tmp, 'disk');
     fs.mkdirSync(disk);
-    mounted = process.getuid?.() === 0 && spawnSync('mount', ['-t', 'tmpfs', '-o', 'size=24m', 'tmpfs', disk]).status === 0;
+    mounted = process.getuid?.() === 0 && spawnSync('mount', ['-t', 'tmpfs', '-o', 'size=40m', 'tmpfs', disk]).status === 0;
     if (!mounted) return;
     const token = newToken();
-    server = await startServer({ token, db: path.join(disk, 'trials.db'), extra: ['--min-free-mb', '8'] });
+    server = await startServer({ token, db: path.join(disk, 'trials.db'), extra: ['--min-free-mb', '16'] });
     api = apiClient(server.base, token);
     browser = await chromium.launch({ executablePath: chromiumPath(), headless: true });
     const ctx = await browser.newContext({ viewport: { width: 1280, height: 800 } });
@@ -61,13 +61,14 @@ describe('dashboard on a filling disk', { timeout: 120000 }, () => {
     const id = started.json.id;
     await until('samples logged', async () => (await api.get(`/api/trials/${id}`)).samples > 500);
 
-    // another program leaves 4 MiB free: below the 8 MiB margin
-    fs.writeFileSync(path.join(disk, 'filler'), Buffer.alloc(freeBytes(disk) - (4 << 20)));
+    // another program leaves 10 MiB free: below the 16 MiB margin, with room enough that the log's
+    // own writes cannot run out of space before the server sees the margin crossed
+    fs.writeFileSync(path.join(disk, 'filler'), Buffer.alloc(freeBytes(disk) - (10 << 20)));
     await until('the trial failed', async () => (await api.get(`/api/trials/${id}`)).status === 'failed');
     await page.waitForFunction((i) => [...document.querySelectorAll('#events li')].some((li) => li.textContent.includes(`trial #${i} failed`) && /disk space low/.test(li.textContent)), id, { timeout: 15000 });
     await page.waitForFunction(() => !document.getElementById('storage-badge').hidden, null, { timeout: 15000 });
     assert.equal(await page.textContent('#storage-badge'), 'disk low');
-    assert.match(await page.getAttribute('#storage-badge', 'title'), /MiB free, below the 8.0 MiB margin/);
+    assert.match(await page.getAttribute('#storage-badge', 'title'), /MiB free, below the 16.0 MiB margin/);
 
     // the page's own start is refused, and says why
     await page.fill('#trial-name', 'refused');
