@@ -72,6 +72,29 @@ void tip_poses(const ChainModel& chain, const JointVars& q, std::array<Pose, kMa
   }
 }
 
+std::vector<std::vector<Vec3>> backbone_points(const ChainModel& chain, const JointVars& q) {
+  const int fmas = clamp_fmas(chain.fmas);
+  const int n = std::max(1, chain.n);
+  std::vector<std::vector<Vec3>> out(static_cast<std::size_t>(fmas));
+  Vec3 base_m = Vec3::Zero();
+  Mat3 base_rotation = Mat3::Identity();
+  for (int j = 0; j < fmas; ++j) {
+    const double phi = chain.planar ? 0.0 : q.phi_rad[j];
+    const double theta = q.theta_rad[j];
+    std::vector<Vec3>& points = out[static_cast<std::size_t>(j)];
+    points.reserve(static_cast<std::size_t>(n) + 1);
+    points.push_back(base_m);
+    // The first i links of the FMA are the tip of an FMA i/n as long with rotation i theta/n.
+    for (int i = 1; i <= n; ++i) {
+      const double part_m = chain.length_m[j] * i / n;
+      points.push_back(base_m + base_rotation * local_tip(part_m, i, theta * i / n, phi));
+    }
+    base_m = points.back();
+    base_rotation = base_rotation * bend_rotation(theta, phi);
+  }
+  return out;
+}
+
 Vec3 tip_position(const ChainModel& chain, const JointVars& q) noexcept {
   std::array<Pose, kMaxFmas> poses;
   tip_poses(chain, q, poses);

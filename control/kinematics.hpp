@@ -10,6 +10,7 @@
 #pragma once
 
 #include <array>
+#include <vector>
 
 #include "control/params.hpp"
 #include "control/types.hpp"
@@ -38,6 +39,11 @@ void tip_poses(const ChainModel& chain, const JointVars& q, std::array<Pose, kMa
 
 // Tip of the last FMA.
 Vec3 tip_position(const ChainModel& chain, const JointVars& q) noexcept;
+
+// Joint points of every FMA, base frame: [base, p1, ..., tip] per FMA (n + 1 points each), the
+// curve the dashboard draws (web/js/kinematics.js backbone()) and the scene's lines. Allocates:
+// not for the control loop.
+std::vector<std::vector<Vec3>> backbone_points(const ChainModel& chain, const JointVars& q);
 
 // (theta_j, phi_j) of each FMA from measured tip poses: the relative rotation of its tip with
 // respect to its base (FMA j's base = FMA j-1's tip pose). 3-D: theta = angle between the tip
