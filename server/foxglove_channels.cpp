@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <charconv>
 #include <cmath>
+#include <cstring>
 #include <string>
 
 #include <nlohmann/json.hpp>
@@ -100,15 +101,62 @@ void append_uint(std::uint64_t v, std::string& out) {
   out.append(buffer, result.ptr);
 }
 
-void append_vec(const control::Vec3& v, std::string& out) {
-  out += '[';
-  append_json_number(v.x(), out);
-  out += ',';
-  append_json_number(v.y(), out);
-  out += ',';
-  append_json_number(v.z(), out);
-  out += ']';
-}
+// The per-sample encoders (state, pose) write into room reserved up front: a memcpy per literal
+// and to_chars per number, no capacity check per piece (half their cost with std::string +=).
+class RawWriter {
+ public:
+  // Reserves `most` bytes at the end of out; done() trims to what was written.
+  RawWriter(std::string& out, std::size_t most) : out_(out), start_(out.size()) {
+    out_.resize(start_ + most);
+    p_ = out_.data() + start_;
+  }
+  RawWriter(const RawWriter&) = delete;
+  RawWriter& operator=(const RawWriter&) = delete;
+  ~RawWriter() { out_.resize(static_cast<std::size_t>(p_ - out_.data())); }
+
+  template <std::size_t N>
+  void lit(const char (&text)[N]) noexcept {
+    std::memcpy(p_, text, N - 1);
+    p_ += N - 1;
+  }
+  void text(std::string_view t) noexcept {
+    std::memcpy(p_, t.data(), t.size());
+    p_ += t.size();
+  }
+  void ch(char c) noexcept { *p_++ = c; }
+  void num(double v) noexcept {
+    if (!std::isfinite(v)) {
+      lit("null");
+      return;
+    }
+    p_ = std::to_chars(p_, p_ + kNumberBytes, v).ptr;
+  }
+  void integer(std::int64_t v) noexcept { p_ = std::to_chars(p_, p_ + kNumberBytes, v).ptr; }
+  void unsigned_integer(std::uint64_t v) noexcept { p_ = std::to_chars(p_, p_ + kNumberBytes, v).ptr; }
+  void vec(const control::Vec3& v) noexcept {
+    ch('[');
+    num(v.x());
+    ch(',');
+    num(v.y());
+    ch(',');
+    num(v.z());
+    ch(']');
+  }
+  void time(std::uint64_t stamp_ns) noexcept {
+    lit("{\"sec\":");
+    unsigned_integer(stamp_ns / 1000000000u);
+    lit(",\"nsec\":");
+    unsigned_integer(stamp_ns % 1000000000u);
+    ch('}');
+  }
+
+  static constexpr std::size_t kNumberBytes = 25;  // "-1.2345678901234567e-308", an int64
+
+ private:
+  std::string& out_;
+  std::size_t start_;
+  char* p_;
+};
 
 void append_xyz(double x, double y, double z, std::string& out) {
   out += "{\"x\":";
@@ -238,67 +286,72 @@ void append_json_time(std::uint64_t stamp_ns, std::string& out) {
 }
 
 void append_state(const control::Sample& s, std::int64_t trial_id, std::string& out) {
-  out += "{\"seq\":";
-  append_int(s.seq, out);
-  out += ",\"t_s\":";
-  append_json_number(s.t_s, out);
-  out += ",\"trial_id\":";
-  if (trial_id >= 0) {
-    append_int(trial_id, out);
-  } else {
-    out += "null";
-  }
-  out += ",\"mode\":\"";
-  out += control::to_string(s.mode);
-  out += "\",\"estimator\":\"";
-  out += control::to_string(s.estimator);
-  out += "\",\"tip_m\":";
-  append_vec(s.tip_m, out);
-  out += ",\"target_m\":";
-  append_vec(s.target_m, out);
-  out += ",\"segments\":[";
   const int fmas = std::clamp(s.fmas, 1, control::kMaxFmas);
+  // 10 numbers and 200 bytes of text outside the segments, 9 numbers and 120 bytes in each.
+  RawWriter w(out, 256 + 10 * RawWriter::kNumberBytes + fmas * (160 + 9 * RawWriter::kNumberBytes));
+  w.lit("{\"seq\":");
+  w.integer(s.seq);
+  w.lit(",\"t_s\":");
+  w.num(s.t_s);
+  w.lit(",\"trial_id\":");
+  if (trial_id >= 0) {
+    w.integer(trial_id);
+  } else {
+    w.lit("null");
+  }
+  w.lit(",\"mode\":\"");
+  w.text(control::to_string(s.mode));
+  w.lit("\",\"estimator\":\"");
+  w.text(control::to_string(s.estimator));
+  w.lit("\",\"tip_m\":");
+  w.vec(s.tip_m);
+  w.lit(",\"target_m\":");
+  w.vec(s.target_m);
+  w.lit(",\"segments\":[");
   for (int j = 0; j < fmas; ++j) {
     const control::FmaEstimate& e = s.fma[j];
     const control::FmaCommand& c = s.command[j];
-    if (j > 0) out += ',';
-    out += "{\"theta_rad\":";
-    append_json_number(e.theta_rad, out);
-    out += ",\"phi_rad\":";
-    append_json_number(e.phi_rad, out);
-    out += ",\"theta_hat_rad\":";
-    append_json_number(e.theta_hat_rad, out);
-    out += ",\"phi_hat_rad\":";
-    append_json_number(e.phi_hat_rad, out);
-    out += ",\"u\":";
-    append_json_number(c.u, out);
-    out += ",\"delta_hat\":";
-    append_json_number(e.delta_hat, out);
-    out += ",\"pressure_kpa\":[";
-    append_json_number(c.pressure_kpa[0], out);
-    out += ',';
-    append_json_number(c.pressure_kpa[1], out);
-    out += ',';
-    append_json_number(c.pressure_kpa[2], out);
-    out += "]}";
+    if (j > 0) w.ch(',');
+    w.lit("{\"theta_rad\":");
+    w.num(e.theta_rad);
+    w.lit(",\"phi_rad\":");
+    w.num(e.phi_rad);
+    w.lit(",\"theta_hat_rad\":");
+    w.num(e.theta_hat_rad);
+    w.lit(",\"phi_hat_rad\":");
+    w.num(e.phi_hat_rad);
+    w.lit(",\"u\":");
+    w.num(c.u);
+    w.lit(",\"delta_hat\":");
+    w.num(e.delta_hat);
+    w.lit(",\"pressure_kpa\":[");
+    w.num(c.pressure_kpa[0]);
+    w.ch(',');
+    w.num(c.pressure_kpa[1]);
+    w.ch(',');
+    w.num(c.pressure_kpa[2]);
+    w.lit("]}");
   }
-  out += "],\"true_tip_m\":";
+  w.lit("],\"true_tip_m\":");
   if (s.has_true_tip) {
-    append_vec(s.true_tip_m, out);
+    w.vec(s.true_tip_m);
   } else {
-    out += "null";
+    w.lit("null");
   }
-  out += '}';
+  w.ch('}');
 }
 
 void append_pose(const control::Vec3& p_m, std::uint64_t stamp_ns, std::string& out) {
-  out += "{\"timestamp\":";
-  append_json_time(stamp_ns, out);
-  out += ",\"frame_id\":";
-  append_json_string(kFrameId, out);
-  out += ",\"pose\":";
-  append_pose_at(p_m, out);
-  out += '}';
+  RawWriter w(out, 160 + 5 * RawWriter::kNumberBytes);
+  w.lit("{\"timestamp\":");
+  w.time(stamp_ns);
+  w.lit(",\"frame_id\":\"base\",\"pose\":{\"position\":{\"x\":");
+  w.num(p_m.x());
+  w.lit(",\"y\":");
+  w.num(p_m.y());
+  w.lit(",\"z\":");
+  w.num(p_m.z());
+  w.lit("},\"orientation\":{\"x\":0,\"y\":0,\"z\":0,\"w\":1}}}");
 }
 
 SceneStyle scene_style(const control::ChainModel& chain) {
