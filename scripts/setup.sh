@@ -18,6 +18,9 @@ packages=(
   libopencv-imgproc-dev
   libopencv-imgcodecs-dev
   libsqlite3-dev
+  # MCAP export: zstd-compressed chunks, zlib's CRC-32.
+  libzstd-dev
+  zlib1g-dev
   sqlite3
   libgtest-dev
   libgmock-dev

@@ -27,3 +27,8 @@ target_compile_definitions(softarm_server PRIVATE SOFTARM_SOURCE_DIR="${CMAKE_SO
 find_package(Boost 1.81 REQUIRED)
 find_package(Threads REQUIRED)
 target_link_libraries(softarm_server PUBLIC Boost::headers Threads::Threads)
+# MCAP export (server/mcap_writer.cpp): zstd chunks, zlib's CRC-32.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(ZSTD REQUIRED IMPORTED_TARGET GLOBAL libzstd)
+find_package(ZLIB REQUIRED)
+target_link_libraries(softarm_server PRIVATE PkgConfig::ZSTD ZLIB::ZLIB)

@@ -56,6 +56,14 @@ foreach(module ${test_modules})
   endforeach()
 endforeach()
 
+# The MCAP tests read files back with their own minimal parser (tests/server/mcap_reader.hpp).
+find_package(ZLIB REQUIRED)
+foreach(target server_mcap_writer_test server_mcap_export_test server_simulate_cli_test)
+  if(TARGET ${target})
+    target_link_libraries(${target} PRIVATE PkgConfig::ZSTD ZLIB::ZLIB)
+  endif()
+endforeach()
+
 if(NOT SOFTARM_SANITIZE)
   add_subdirectory(bench)
 endif()
