@@ -1027,6 +1027,21 @@ std::int64_t Database::for_each_sample(std::int64_t trial_id,
   return n;
 }
 
+std::int64_t Database::for_each_sample_block(std::int64_t trial_id,
+                                             const std::function<bool(std::span<const control::Sample>)>& visit) {
+  const std::optional<TrialRecord> trial = get_trial(trial_id);
+  if (!trial) return 0;
+  Use use(impl_->select_samples);
+  use.bind(1, trial_id);
+  std::int64_t n = 0;
+  SamplePipe pipe(use, trial->fmas, trial->true_tip);
+  for (std::span<const control::Sample> block = pipe.next(); !block.empty(); block = pipe.next()) {
+    n += static_cast<std::int64_t>(block.size());
+    if (!visit(block)) break;
+  }
+  return n;
+}
+
 bool Database::export_csv(std::int64_t trial_id, std::ostream& out) {
   const std::optional<TrialRecord> trial = get_trial(trial_id);
   if (!trial) return false;

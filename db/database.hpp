@@ -179,6 +179,10 @@ class Database {
   // The Sample is reused between calls. Sample::fmas and has_true_tip follow the trial.
   std::int64_t for_each_sample(std::int64_t trial_id,
                                const std::function<void(const control::Sample&)>& visit);
+  // As for_each_sample, a block at a time, read ahead on a helper thread as the exports do (the
+  // span is valid until visit returns); visit returns false to stop. Returns the samples visited.
+  std::int64_t for_each_sample_block(std::int64_t trial_id,
+                                     const std::function<bool(std::span<const control::Sample>)>& visit);
 
   // Exports stream row by row (never the whole trial in memory); false if no such trial. A
   // helper thread reads the rows (blocks of 512) while the calling thread formats and writes

@@ -135,7 +135,7 @@ class Api {
   virtual ApiResult post_estop_reset() = 0;
   virtual std::string metrics_text() = 0;     // Prometheus text format
 
-  // Streams every sample of a trial as "csv" or "json" in chunks to sink (which returns false
+  // Streams every sample of a trial as "csv", "json" or "mcap" (server/mcap_export.hpp) in chunks to sink (which returns false
   // to stop, e.g. the client went away). Returns 404 before the first chunk if there is no
   // such trial.
   virtual ApiResult export_samples(std::int64_t id, std::string_view format,

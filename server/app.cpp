@@ -20,6 +20,7 @@
 #include "control/workspace.hpp"
 #include "server/cli.hpp"
 #include "server/json_out.hpp"
+#include "server/mcap_export.hpp"
 #include "server/lab_config.hpp"
 #include "hardware/hardware_plant.hpp"
 #include "server/plot.hpp"
@@ -1268,12 +1269,18 @@ std::string App::metrics_text() {
 
 ApiResult App::export_samples(std::int64_t id, std::string_view format,
                               const std::function<bool(std::string_view chunk)>& sink) {
-  if (format != "csv" && format != "json") return api_error(404, "not_found", "samples come as .csv or .json");
+  if (format != "csv" && format != "json" && format != "mcap")
+    return api_error(404, "not_found", "samples come as .csv, .json or trial.mcap");
   // A connection of its own: a long download never holds up the API's database.
   db::DatabaseOptions options;
   options.recover_running = false;
   db::Database reader(options_.db_path, options);
   if (!reader.get_trial(id)) return api_error(404, "not_found", "no trial " + std::to_string(id));
+  // MCAP hands the sink whole compressed chunks itself; a DB error throws as for the others.
+  if (format == "mcap") {
+    if (!export_trial_mcap(reader, id, sink)) return api_error(404, "not_found", "no trial " + std::to_string(id));
+    return ApiResult{200, Json::object()};
+  }
   ChunkBuf buffer(sink);
   std::ostream out(&buffer);
   bool found = true;

@@ -408,6 +408,7 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args) {
       {"--force", "T0,FX,FY,FZ[,DURATION]", [&](const std::string& v) { o.force = parse_force_spec(v); }},
       {"--out", "FILE", [&](const std::string& v) { o.out = v; }},
       {"--db", "FILE", [&](const std::string& v) { o.db = v; }},
+      {"--mcap", "FILE", [&](const std::string& v) { o.mcap = v; }},
       {"--plot", "FILE", [&](const std::string& v) { o.plot = v; }},
       {"--name", "NAME", [&](const std::string& v) { o.name = v; }},
       {"--seed", "N", [&](const std::string& v) { o.seed = parse_seed(v); }},
@@ -562,6 +563,33 @@ FigureOptions parse_figure(const std::vector<std::string>& args) {
   if (o.db.empty()) throw CliError("figure needs --db FILE (the database the trials are in)");
   if (o.trials.empty()) throw CliError("figure needs --trials ID[,ID...] (see the trial ids of softarm simulate --db)");
   if (o.out.empty()) throw CliError("figure needs --out FILE.png");
+  return o;
+}
+
+ExportOptions parse_export(const std::vector<std::string>& args) {
+  ExportOptions o;
+  bool trial_given = false;
+  const std::vector<OptionSpec> specs = {
+      {"--db", "FILE", [&](const std::string& v) { o.db = v; }},
+      {"--trial", "ID",
+       [&](const std::string& v) {
+         const double id = parse_number(v, "--trial");
+         if (id != std::floor(id) || id < 1 || id > 9e15)
+           throw CliError("--trial takes a trial id (a whole number >= 1), not '" + v + "'");
+         o.trial = static_cast<std::int64_t>(id);
+         trial_given = true;
+       }},
+      {"--mcap", "OUT.mcap", [&](const std::string& v) { o.mcap = v; }},
+      {"--csv", "OUT.csv", [&](const std::string& v) { o.csv = v; }},
+      {"--json", "OUT.json", [&](const std::string& v) { o.json = v; }},
+      {"--quiet", nullptr, [&](const std::string&) { o.quiet = true; }},
+  };
+  parse_options("export", args, specs, o.help);
+  if (o.help) return o;
+  if (o.db.empty()) throw CliError("export needs --db FILE (the database the trial is in)");
+  if (!trial_given) throw CliError("export needs --trial ID (see the trial ids of softarm simulate --db)");
+  if (o.mcap.empty() && o.csv.empty() && o.json.empty())
+    throw CliError("export needs an output: --mcap OUT.mcap, --csv OUT.csv or --json OUT.json");
   return o;
 }
 
@@ -964,6 +992,25 @@ std::string figure_usage() {
   return s.str();
 }
 
+std::string export_usage() {
+  return "usage: softarm export --db FILE --trial ID (--mcap OUT.mcap | --csv OUT.csv | --json OUT.json)...\n"
+         "\n"
+         "Writes one stored trial (of softarm serve or simulate --db) to files: the same bytes as the\n"
+         "REST downloads GET /api/trials/ID/trial.mcap, samples.csv and samples.json (README\n"
+         "\"Foxglove and MCAP\"). The database may be in use by a running server.\n"
+         "\n"
+         "options:\n"
+         "  --db FILE             the database (must exist)\n"
+         "  --trial ID            the trial\n"
+         "  --mcap OUT.mcap       the trial as MCAP: zstd chunks, indexed, on the Foxglove channels\n"
+         "  --csv OUT.csv         its samples as CSV\n"
+         "  --json OUT.json       its record and samples as JSON\n"
+         "  --quiet               no progress on stderr (shown for exports over a second)\n"
+         "\n"
+         "example:\n"
+         "  softarm export --db softarm.db --trial 3 --mcap trial-3.mcap\n";
+}
+
 std::string sweep_usage() {
   std::ostringstream s;
   s << "usage: softarm sweep --preset P --estimators E1,E2,... (--targets FILE.csv | --grid SPEC)\n"
@@ -1094,6 +1141,7 @@ std::string usage() {
        "  serve         run the control loop and serve the dashboard and the HTTP API\n"
        "  emulate       the lab's tracker and pressure outputs, emulated on the simulated plant\n"
        "  figure        draw trials stored by simulate --db or serve, overlaid, as one PNG\n"
+       "  export        write a stored trial as MCAP (for Foxglove), CSV or JSON\n"
        "  sweep         many closed-loop runs (targets x estimators x gains) on all cores, one\n"
        "                CSV row each, heatmaps and a summary\n"
        "  sweep-merge   join the CSVs of sweep --shard runs, in run order\n"
@@ -1144,6 +1192,7 @@ std::string simulate_usage() {
        "                        (default: to the end), e.g. 75,0.01,0,0 for the paper's Fig. 3\n"
        "  --out FILE            write every sample as CSV (SPEC columns)\n"
        "  --db FILE             also store the run as a trial in this database (as serve does)\n"
+       "  --mcap FILE           also write the run as MCAP (README \"Foxglove and MCAP\"), as it runs\n"
        "  --name NAME           the --db trial's name, shown in its legend by softarm figure\n"
        "                        (default: \"simulate PRESET ESTIMATOR\")\n"
        "  --plot FILE           write a PNG figure of the run: tip vs target per regulated\n"

@@ -62,6 +62,7 @@ struct SimulateOptions {
   std::optional<PathSpec> path;                  // centred on target (or the rest pose)
   std::string out;                               // CSV file, empty = none
   std::string db;                                // also store the run as a trial here, empty = none
+  std::string mcap;                              // also write the run as MCAP here, empty = none
   std::string plot;                              // PNG figure of the run, empty = none
   std::string name;                              // the --db trial's name, empty = "simulate PRESET ESTIMATOR"
   std::optional<unsigned> seed;                  // tracker noise seed
@@ -141,6 +142,18 @@ struct FigureOptions {
   bool help = false;
 };
 
+// softarm export (server/export_command.hpp): one stored trial to files. At least one of mcap,
+// csv, json.
+struct ExportOptions {
+  std::string db;                                // required; must exist (never created)
+  std::int64_t trial = 0;                        // required
+  std::string mcap;                              // the trial as MCAP (as GET .../trial.mcap)
+  std::string csv;                               // as GET .../samples.csv
+  std::string json;                              // as GET .../samples.json
+  bool quiet = false;                            // no progress on stderr
+  bool help = false;
+};
+
 // softarm emulate (server/emulate.hpp).
 struct EmulateOptions {
   std::string preset = "fma-2";
@@ -204,6 +217,7 @@ CheckGainsOptions parse_check_gains(const std::vector<std::string>& args);
 ServeOptions parse_serve(const std::vector<std::string>& args);
 EmulateOptions parse_emulate(const std::vector<std::string>& args);
 FigureOptions parse_figure(const std::vector<std::string>& args);
+ExportOptions parse_export(const std::vector<std::string>& args);
 SweepOptions parse_sweep(const std::vector<std::string>& args);
 SweepMergeOptions parse_sweep_merge(const std::vector<std::string>& args);
 TuneOptions parse_tune(const std::vector<std::string>& args);
@@ -231,6 +245,7 @@ std::string simulate_usage();
 std::string check_gains_usage();
 std::string serve_usage();
 std::string figure_usage();
+std::string export_usage();
 std::string sweep_usage();
 std::string sweep_merge_usage();
 std::string tune_usage();

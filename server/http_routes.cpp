@@ -23,6 +23,7 @@ constexpr RouteSpec kRoutes[] = {
     {"/api/trials/{id}/stop", Route::kTrialStop, kPost, Access::kToken, kPost, kNone, Lane::kWork},
     {"/api/trials/{id}/samples.csv", Route::kSamplesCsv, kGet, Access::kToken, kNone, kNone, Lane::kExport},
     {"/api/trials/{id}/samples.json", Route::kSamplesJson, kGet, Access::kToken, kNone, kNone, Lane::kExport},
+    {"/api/trials/{id}/trial.mcap", Route::kTrialMcap, kGet, Access::kToken, kNone, kNone, Lane::kExport},
     {"/api/trials/{id}/plot.png", Route::kPlot, kGet, Access::kToken, kNone, kNone, Lane::kWork},
     {"/api/disturbance", Route::kDisturbance, kPost, Access::kToken, kPost, kPost, Lane::kWork},
     {"/api/estop", Route::kEstop, kPost, Access::kToken, kNone, kNone, Lane::kNetwork},

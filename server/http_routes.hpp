@@ -30,6 +30,7 @@ enum class Route {
   kTrialStop,
   kSamplesCsv,
   kSamplesJson,
+  kTrialMcap,
   kPlot,
   kDisturbance,
   kEstop,

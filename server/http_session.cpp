@@ -318,6 +318,7 @@ void HttpSession::handle_api(HttpRequest req, const std::string& path, const std
     case Route::kTrialStop: return run_job([hub, id] { return result_reply(hub->api().stop_trial(id)); });
     case Route::kSamplesCsv: return start_export(id, "csv");
     case Route::kSamplesJson: return start_export(id, "json");
+    case Route::kTrialMcap: return start_export(id, "mcap");
     case Route::kPlot:
       return run_job([hub, id, q = http_util::parse_query(query)] {
         std::string png;
@@ -475,11 +476,15 @@ void HttpSession::do_drain() {
 
 void HttpSession::start_export(std::int64_t id, const char* format) {
   if (!hub_.try_begin_download()) return send(error_reply(503, "busy", "too many downloads at once; try again"));
-  const bool csv = std::string_view(format) == "csv";
+  const std::string_view kind(format);
   chunked_ = version_ >= 11;
   export_response_.emplace(http::status::ok, version_);
   auto& res = *export_response_;
-  set_common_headers(res, csv ? "text/csv; charset=utf-8" : "application/json", false);
+  set_common_headers(res,
+                     kind == "csv"    ? "text/csv; charset=utf-8"
+                     : kind == "mcap" ? "application/octet-stream"
+                                      : "application/json",
+                     false);
   res.set(http::field::content_disposition, "attachment; filename=\"trial-" + std::to_string(id) + "." + format + "\"");
   res.set(http::field::cache_control, "no-store");
   res.keep_alive(chunked_ && keep_alive_);

@@ -10,6 +10,7 @@
 #include "control/stability.hpp"
 #include "server/cli.hpp"
 #include "server/emulate.hpp"
+#include "server/export_command.hpp"
 #include "server/json_out.hpp"
 #include "server/serve.hpp"
 #include "server/simulation.hpp"
@@ -20,7 +21,7 @@
 namespace softarm::server {
 namespace {
 
-constexpr const char* kCommands = "serve, simulate, check-gains, emulate, figure, sweep, sweep-merge, tune, help, --version";
+constexpr const char* kCommands = "serve, simulate, check-gains, emulate, figure, export, sweep, sweep-merge, tune, help, --version";
 
 int simulate(const std::vector<std::string>& args) {
   const SimulateOptions options = parse_simulate(args);
@@ -66,6 +67,8 @@ int help(const std::vector<std::string>& args) {
     std::cout << emulate_usage();
   } else if (args[0] == "figure") {
     std::cout << figure_usage();
+  } else if (args[0] == "export") {
+    std::cout << export_usage();
   } else if (args[0] == "sweep") {
     std::cout << sweep_usage();
   } else if (args[0] == "sweep-merge") {
@@ -102,6 +105,14 @@ int dispatch(const std::vector<std::string>& args) {
       return 0;
     }
     return run_figure(options);
+  }
+  if (command == "export") {
+    const ExportOptions options = parse_export(rest);
+    if (options.help) {
+      std::cout << export_usage();
+      return 0;
+    }
+    return run_export(options);
   }
   if (command == "sweep") {
     const SweepOptions options = parse_sweep(rest);

@@ -12,6 +12,8 @@
 #include "db/database.hpp"
 #include "db/sample_columns.hpp"
 #include "server/cli.hpp"
+#include "server/export_command.hpp"
+#include "server/mcap_export.hpp"
 #include "server/json_out.hpp"
 #include "server/plan.hpp"
 #include "server/plot.hpp"
@@ -408,12 +410,26 @@ int run_simulate(const SimulateOptions& options) {
     batch.reserve(10000);
   }
 
+  // --mcap: written as the samples come (README "Foxglove and MCAP"); not a stored trial, so
+  // the state's trial_id is null.
+  std::optional<FileSink> mcap_file;
+  std::optional<McapTrialWriter> mcap;
+  if (!options.mcap.empty()) {
+    mcap_file.emplace(options.mcap);
+    mcap.emplace(mcap_file->sink(), *preset, -1,
+                 std::map<std::string, std::string>{{"source", "softarm simulate"},
+                                                    {"preset", preset->name},
+                                                    {"estimator", control::to_string(spec.estimator)},
+                                                    {"fmas", std::to_string(preset->fmas)}});
+  }
+
   const auto wall_start = std::chrono::steady_clock::now();
   auto last_progress = wall_start;
   control::Sample sample;
   while (!run.done()) {
     run.step(sample);
     if (csv) csv->row(sample);
+    if (mcap && !mcap->add_sample(sample)) break;  // the file failed: reported below
     if (plot) plot->add(sample);
     if (database) {
       batch.push_back(sample);
@@ -435,6 +451,19 @@ int run_simulate(const SimulateOptions& options) {
   if (csv) {
     csv->flush();
     if (!csv_file) throw CliError("error writing '" + options.out + "'");
+  }
+  if (mcap) {
+    for (const AppliedStep& applied : run.applied_steps())
+      mcap->add_event("plan_step",
+                      Json{{"index", applied.step}, {"step", plan->steps[static_cast<std::size_t>(applied.step)].json}}.dump(),
+                      applied.t_s);
+    mcap->finish();
+    try {
+      mcap_file->close();
+    } catch (...) {
+      mcap_file->discard();
+      throw;
+    }
   }
   if (plot) plot->finish();
   const double wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall_start).count();

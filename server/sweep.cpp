@@ -190,8 +190,9 @@ std::vector<SweepResult> run_sweep(const SweepSettings& settings, const std::vec
   return results;
 }
 
-SweepProgressBar::SweepProgressBar(std::ostream& out, bool terminal, std::string label)
-    : out_(out), terminal_(terminal), label_(std::move(label)), start_(std::chrono::steady_clock::now()),
+SweepProgressBar::SweepProgressBar(std::ostream& out, bool terminal, std::string label, std::string unit)
+    : out_(out), terminal_(terminal), label_(std::move(label)), unit_(std::move(unit)),
+      start_(std::chrono::steady_clock::now()),
       last_line_(start_) {}
 
 void SweepProgressBar::update(std::size_t done, std::size_t total) {
@@ -213,7 +214,7 @@ void SweepProgressBar::update(std::size_t done, std::size_t total) {
     line << '[' << std::string(static_cast<std::size_t>(filled), '#') << std::string(static_cast<std::size_t>(kWidth - filled), '.')
          << "] ";
   }
-  line << done << "/" << total << " runs, " << rate << " runs/s, ";
+  line << done << "/" << total << ' ' << unit_ << ", " << rate << ' ' << unit_ << "/s, ";
   if (last) line << "done in " << elapsed_s << " s";
   else if (rate > 0.0) line << "ETA " << static_cast<double>(total - done) / rate << " s";
   else line << "ETA -";

@@ -91,7 +91,8 @@ std::vector<SweepResult> run_sweep(const SweepSettings& settings, const std::vec
 // writes a line each time another 5 % is done or 10 s have passed, and the last one.
 class SweepProgressBar {
  public:
-  SweepProgressBar(std::ostream& out, bool terminal, std::string label);
+  // unit: what is counted ("runs"; softarm export counts "samples").
+  SweepProgressBar(std::ostream& out, bool terminal, std::string label, std::string unit = "runs");
   // As SweepProgress (serialised calls).
   void update(std::size_t done, std::size_t total);
 
@@ -99,6 +100,7 @@ class SweepProgressBar {
   std::ostream& out_;
   bool terminal_;
   std::string label_;
+  std::string unit_;
   std::chrono::steady_clock::time_point start_;
   std::chrono::steady_clock::time_point last_line_;
   std::size_t last_step_ = 0;  // 5 % steps written (not on a terminal)

@@ -1,6 +1,7 @@
 # Browser tests (SPEC §7): the dashboard in Debian's headless Chromium, driven by playwright-core
 # from npm (tests/browser/package-lock.json; scripts/setup.sh installs both), against a real
-# `softarm serve` on the simulated plant. Node's own test runner runs them; no other packages.
+# `softarm serve` on the simulated plant. Node's own test runner runs them. mcap.test.mjs reads the
+# MCAP export with @mcap/core, fzstd, @foxglove/schemas and ajv (the same package.json).
 find_program(NODE_EXECUTABLE NAMES node nodejs)
 
 set(browser_env
@@ -18,6 +19,10 @@ if(NODE_EXECUTABLE)
   # The page when the trial log's disk runs short (a tmpfs it fills; root, else skipped).
   add_test(NAME browser_storage
            COMMAND ${NODE_EXECUTABLE} --test --test-reporter=spec ${CMAKE_CURRENT_SOURCE_DIR}/storage.test.mjs)
+  # The MCAP export read by @mcap/core, checked against the CSV and @foxglove/schemas (ajv).
+  add_test(NAME browser_mcap
+           COMMAND ${NODE_EXECUTABLE} --test --test-reporter=spec ${CMAKE_CURRENT_SOURCE_DIR}/mcap.test.mjs)
+  set_tests_properties(browser_mcap PROPERTIES LABELS browser TIMEOUT 240 ENVIRONMENT "${browser_env}")
   set_tests_properties(browser_storage PROPERTIES LABELS "browser;faults" TIMEOUT 180 ENVIRONMENT "${browser_env}")
   set_tests_properties(browser_kinematics PROPERTIES LABELS browser TIMEOUT 60)
   set_tests_properties(browser_dashboard PROPERTIES LABELS browser TIMEOUT 300 ENVIRONMENT "${browser_env}")

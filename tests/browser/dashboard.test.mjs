@@ -714,6 +714,14 @@ describe('dashboard', { timeout: 280000 }, () => {
     assert.deepEqual(exported.columns.slice(0, kSampleColumns.length), kSampleColumns);
     assert.equal(exported.samples.length, rows.length, 'the JSON export has the rows of the CSV');
 
+    const [mcapDownload] = await Promise.all([page.waitForEvent('download'), page.click('#dl-mcap')]);
+    assert.equal(mcapDownload.suggestedFilename(), `trial-${stoppedId}.mcap`);
+    const mcapFile = path.join(env.artefacts, `trial-${stoppedId}.mcap`);
+    await mcapDownload.saveAs(mcapFile);
+    const mcap = fs.readFileSync(mcapFile);
+    assert.deepEqual([...mcap.subarray(0, 8)], [...Buffer.from('\x89MCAP0\r\n', 'latin1')], 'starts with the MCAP magic');
+    assert.deepEqual([...mcap.subarray(-8)], [...Buffer.from('\x89MCAP0\r\n', 'latin1')], 'and ends with it');
+
     await page.waitForFunction(() => document.getElementById('figure').dataset.loaded === 'true', null, { timeout: 10000 });
     const figure = await page.evaluate(() => {
       const img = document.getElementById('figure');

@@ -23,6 +23,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "db/database.hpp"
+#include "tests/server/mcap_reader.hpp"
 
 extern char** environ;
 
@@ -605,6 +606,66 @@ TEST_F(SimulateCli, PaperDurationRunWithoutQuietKeepsStdoutClean) {
   }
   std::cout << "[          ] 150 s of paper-sim took " << wall_s << " s wall; stderr "
             << (o.err.empty() ? "empty" : "has progress") << '\n';
+}
+
+// simulate --mcap: the run as MCAP, every sample on /softarm/state (trial_id null, the CSV's
+// values), read back through its chunks; the same run's --db trial exported by `softarm export`
+// carries the same samples with the trial's id.
+TEST_F(SimulateCli, McapHasEverySampleAndExportWritesTheStoredTrial) {
+  const std::string csv = path("run.csv"), mcap = path("run.mcap"), db_path = path("run.db");
+  const Outcome o = run({"simulate", "--preset", "fma-2", "--duration", "2", "--out", csv, "--mcap", mcap, "--db",
+                         db_path, "--quiet"});
+  ASSERT_EQ(o.exit_code, 0) << o.err;
+  const std::vector<std::string> rows = lines_of(slurp(csv));
+  ASSERT_EQ(rows.size(), 2001u);
+
+  const auto states = [](const std::string& file) {
+    const std::string bytes = slurp(file);
+    const testing::mcap::Contents contents = testing::mcap::read_all(bytes);
+    std::vector<Json> out;
+    for (const testing::mcap::Message& m : contents.messages)
+      if (contents.topics.at(m.channel_id) == "/softarm/state") out.push_back(Json::parse(m.data));
+    return out;
+  };
+  const std::vector<Json> simulated = states(mcap);
+  ASSERT_EQ(simulated.size(), 2000u);
+  for (std::size_t i = 0; i < simulated.size(); ++i) {
+    const std::vector<std::string> cells = split(rows[i + 1], ',');
+    ASSERT_EQ(simulated[i]["seq"], std::stoll(cells[0]));
+    EXPECT_TRUE(simulated[i]["trial_id"].is_null());
+    EXPECT_EQ(simulated[i]["tip_m"][0].get<double>(), std::stod(cells[4])) << i;
+    EXPECT_EQ(simulated[i]["segments"][1]["pressure_kpa"][2].get<double>(), std::stod(cells[27])) << i;
+  }
+
+  const std::string exported = path("trial.mcap");
+  const Outcome e = run({"export", "--db", db_path, "--trial", "1", "--mcap", exported, "--quiet"});
+  ASSERT_EQ(e.exit_code, 0) << e.err;
+  const std::vector<Json> stored = states(exported);
+  ASSERT_EQ(stored.size(), simulated.size());
+  for (std::size_t i = 0; i < stored.size(); ++i) {
+    EXPECT_EQ(stored[i]["trial_id"], 1);
+    Json a = stored[i], b = simulated[i];
+    a.erase("trial_id");
+    b.erase("trial_id");
+    ASSERT_EQ(a, b) << i;
+  }
+}
+
+TEST_F(SimulateCli, ExportBadInputIsRefusedWithExitCode2) {
+  const std::string db_path = path("e.db");
+  ASSERT_EQ(run({"simulate", "--duration", "1", "--db", db_path, "--quiet"}).exit_code, 0);
+  const std::string out = path("e.mcap");
+  expect_refused(run({"export", "--trial", "1", "--mcap", out}), "--db");
+  expect_refused(run({"export", "--db", db_path, "--mcap", out}), "--trial");
+  expect_refused(run({"export", "--db", db_path, "--trial", "1"}), "--mcap");
+  expect_refused(run({"export", "--db", path("missing.db"), "--trial", "1", "--mcap", out}), "no database file");
+  expect_refused(run({"export", "--db", db_path, "--trial", "2", "--mcap", out}), "no trial 2");
+  expect_refused(run({"export", "--db", db_path, "--trial", "x", "--mcap", out}), "--trial");
+  expect_refused(run({"export", "--db", db_path, "--trial", "1", "--mcap", path("no/such/dir/e.mcap")}), "cannot write");
+  EXPECT_FALSE(fs::exists(out));
+  const Outcome help = run({"export", "--help"});
+  EXPECT_EQ(help.exit_code, 0);
+  EXPECT_THAT(help.out, HasSubstr("usage: softarm export"));
 }
 
 }  // namespace

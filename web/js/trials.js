@@ -173,13 +173,14 @@ export class TrialsPage {
   renderDetail(trial, keepCompare) {
     const csv = document.getElementById('dl-csv');
     const json = document.getElementById('dl-json');
+    const mcap = document.getElementById('dl-mcap');
     const del = document.getElementById('trial-delete');
     const title = document.getElementById('detail-title');
     const sub = document.getElementById('detail-sub');
     if (!trial) {
       title.textContent = 'Select a trial';
       sub.textContent = '';
-      for (const a of [csv, json]) { a.removeAttribute('href'); a.classList.add('disabled'); }
+      for (const a of [csv, json, mcap]) { a.removeAttribute('href'); a.classList.add('disabled'); }
       this.compare.disabled = true;
       del.disabled = true;
       document.getElementById('metrics').replaceChildren();
@@ -194,7 +195,10 @@ export class TrialsPage {
     csv.setAttribute('download', `trial-${trial.id}.csv`);
     json.href = `/api/trials/${trial.id}/samples.json`;
     json.setAttribute('download', `trial-${trial.id}.json`);
-    for (const a of [csv, json]) a.classList.remove('disabled');
+    // MCAP (README "Foxglove and MCAP"): opens in Foxglove.
+    mcap.href = `/api/trials/${trial.id}/trial.mcap`;
+    mcap.setAttribute('download', `trial-${trial.id}.mcap`);
+    for (const a of [csv, json, mcap]) a.classList.remove('disabled');
     del.disabled = trial.status === 'running' || !this.canControl();
 
     const previous = keepCompare ? this.compare.value : '';
