@@ -17,6 +17,7 @@
 #include "db/database.hpp"
 #include "server/mcap_export.hpp"
 #include "server/sweep.hpp"
+#include "server/trial_figure.hpp"
 
 namespace softarm::server {
 
@@ -101,20 +102,10 @@ class Progress {
 }  // namespace
 
 int run_export(const ExportOptions& options) {
-  std::error_code ec;
-  // Opening a missing file would create an empty database: a typo must not pass for "no trial".
-  if (!std::filesystem::is_regular_file(options.db, ec)) throw CliError("--db: no database file '" + options.db + "'");
-  std::optional<db::Database> reader;
-  try {
-    db::DatabaseOptions db_options;
-    db_options.recover_running = false;  // a server may be logging into it right now
-    reader.emplace(options.db, db_options);
-  } catch (const db::DbError& e) {
-    throw CliError("--db: cannot read '" + options.db + "' as a softarm database: " + e.what());
-  }
-  const std::optional<db::TrialRecord> trial = reader->get_trial(options.trial);
+  db::Database reader = open_stored_database(options.db);
+  const std::optional<db::TrialRecord> trial = reader.get_trial(options.trial);
   if (!trial) throw CliError("no trial " + std::to_string(options.trial) + " in '" + options.db + "'");
-  const std::int64_t total = trial->stored_samples ? *trial->stored_samples : reader->sample_count(options.trial);
+  const std::int64_t total = trial->stored_samples ? *trial->stored_samples : reader.sample_count(options.trial);
 
   // Every output is opened before any is written: a bad path fails at once.
   struct Output {
@@ -132,12 +123,12 @@ int run_export(const ExportOptions& options) {
       if (out.format == "mcap") {
         McapExportOptions mcap;
         mcap.progress = [&](std::int64_t done) { progress.update(done); };
-        export_trial_mcap(*reader, options.trial, out.sink->sink(), mcap);
+        export_trial_mcap(reader, options.trial, out.sink->sink(), mcap);
       } else {
         SinkBuf buffer(*out.sink);
         std::ostream stream(&buffer);
-        if (out.format == "csv") reader->export_csv(options.trial, stream);
-        else reader->export_json(options.trial, stream);
+        if (out.format == "csv") reader.export_csv(options.trial, stream);
+        else reader.export_json(options.trial, stream);
       }
       out.sink->close();
       progress.done(total);

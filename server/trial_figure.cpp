@@ -109,27 +109,27 @@ PlotFigure render_stored_trials(db::Database& reader, std::span<const std::int64
   return render_comparison(trials, heading, options);
 }
 
-int run_figure(const FigureOptions& options) {
+db::Database open_stored_database(const std::string& path) {
   std::error_code ec;
-  // Opening a missing file would create an empty database: a typo must not pass for "no trial".
-  if (!std::filesystem::is_regular_file(options.db, ec)) {
-    throw CliError("--db: no database file '" + options.db + "'");
+  if (!std::filesystem::is_regular_file(path, ec)) throw CliError("--db: no database file '" + path + "'");
+  try {
+    db::DatabaseOptions db_options;
+    db_options.recover_running = false;
+    return db::Database(path, db_options);
+  } catch (const db::DbError& e) {
+    throw CliError("--db: cannot read '" + path + "' as a softarm database: " + e.what());
   }
+}
+
+int run_figure(const FigureOptions& options) {
+  db::Database reader = open_stored_database(options.db);
   PlotOptions plot;
   if (options.width_px) plot.width_px = *options.width_px;
   if (options.height_px) plot.height_px = *options.height_px;
   if (!options.signals.empty()) plot.signals = parse_plot_signals(options.signals);
-  std::optional<db::Database> reader;
-  try {
-    db::DatabaseOptions db_options;
-    db_options.recover_running = false;  // a server may be logging into it right now
-    reader.emplace(options.db, db_options);
-  } catch (const db::DbError& e) {
-    throw CliError("--db: cannot read '" + options.db + "' as a softarm database: " + e.what());
-  }
   PlotFigure figure;
   try {
-    figure = render_stored_trials(*reader, options.trials, options.title, plot, *control::find_preset("paper-sim"));
+    figure = render_stored_trials(reader, options.trials, options.title, plot, *control::find_preset("paper-sim"));
   } catch (const StoredTrialError& e) {
     throw CliError(std::string(e.what()) + " in '" + options.db + "'");
   } catch (const std::invalid_argument& e) {

@@ -53,4 +53,8 @@ struct FigureOptions;
 // cannot be written. Returns the exit code.
 int run_figure(const FigureOptions& options);
 
+// The --db of figure and export: an existing file (never created: a typo must not pass for "no
+// trial"), opened without crash recovery (a server may be logging into it). CliError otherwise.
+db::Database open_stored_database(const std::string& path);
+
 }  // namespace softarm::server

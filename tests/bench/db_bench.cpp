@@ -17,13 +17,14 @@
 #include "db/database.hpp"
 #include "db/writer.hpp"
 #include "server/plot.hpp"
-#include "tests/bench/trial_rows.hpp"
+#include "tests/trial_rows.hpp"
 #include "tests/temp_dir.hpp"
 
 namespace softarm {
 namespace {
 
 using bench::make_sample;
+using bench::NullBuffer;
 using bench::info;
 using bench::stored_trial;
 namespace fs = std::filesystem;
@@ -40,22 +41,6 @@ server::TrialInfo plot_info() {
   info.estimator = "integral";
   return info;
 }
-
-// Counts the bytes of an export and throws them away.
-class NullBuffer : public std::streambuf {
- public:
-  std::int64_t bytes = 0;
-
- protected:
-  std::streamsize xsputn(const char*, std::streamsize n) override {
-    bytes += n;
-    return n;
-  }
-  int_type overflow(int_type c) override {
-    ++bytes;
-    return c;
-  }
-};
 
 void BM_BulkInsert(benchmark::State& state) {
   TempDir dir;

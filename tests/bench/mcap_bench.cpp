@@ -17,7 +17,7 @@
 #include "server/foxglove_channels.hpp"
 #include "server/mcap_export.hpp"
 #include "server/mcap_writer.hpp"
-#include "tests/bench/trial_rows.hpp"
+#include "tests/trial_rows.hpp"
 #include "tests/temp_dir.hpp"
 
 namespace softarm {
@@ -36,21 +36,6 @@ Trial& trial() {
   return t;
 }
 
-class CountingBuffer : public std::streambuf {
- public:
-  std::int64_t bytes = 0;
-
- protected:
-  std::streamsize xsputn(const char*, std::streamsize n) override {
-    bytes += n;
-    return n;
-  }
-  int_type overflow(int_type c) override {
-    ++bytes;
-    return c;
-  }
-};
-
 std::int64_t csv_bytes = 0;
 
 void report(benchmark::State& state, std::int64_t bytes) {
@@ -61,7 +46,7 @@ void report(benchmark::State& state, std::int64_t bytes) {
 
 void BM_CsvExport(benchmark::State& state) {
   Trial& t = trial();
-  CountingBuffer sink;
+  bench::NullBuffer sink;
   std::ostream out(&sink);
   for (auto _ : state) {
     sink.bytes = 0;

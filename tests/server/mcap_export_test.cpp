@@ -14,6 +14,7 @@
 #include "server/foxglove_channels.hpp"
 #include "tests/server/mcap_reader.hpp"
 #include "tests/temp_dir.hpp"
+#include "tests/trial_rows.hpp"
 
 namespace softarm::server {
 namespace {
@@ -21,24 +22,10 @@ namespace {
 namespace mcap = softarm::testing::mcap;
 using Json = nlohmann::json;
 
-// A 2-FMA sample at 1 kHz with a true tip; one NaN column (theta_hat2) to see null.
+// The benchmarks' fma-2 sample at 1 kHz with a true tip, one NaN column (theta_hat2) to see null.
 control::Sample make_sample(std::int64_t seq) {
-  control::Sample s;
-  const double t = 0.001 * static_cast<double>(seq);
-  s.seq = seq;
-  s.t_s = t;
-  s.mode = control::Mode::kRunning;
-  s.tip_m = {0.012 * std::sin(t), 0.0374 + 1e-4 * std::cos(t), 0.006 * std::sin(0.5 * t)};
-  s.target_m = {0.0120725, 0.0374442, 0.00601095};
-  s.fmas = 2;
-  for (std::size_t j = 0; j < 2; ++j) {
-    const double b = 0.1 * static_cast<double>(j + 1);
-    s.fma[j] = {b + 0.3 * std::sin(t), b + 0.7 * std::cos(t), j == 1 ? NAN : 0.01, b + 0.31, b + 0.69, 3.3 * std::sin(2.0 * t)};
-    s.command[j].u = 80.0 + 20.0 * std::sin(t + b);
-    s.command[j].pressure_kpa = {60.0 + std::sin(t), 40.0 + std::cos(t), 0.0};
-  }
-  s.has_true_tip = true;
-  s.true_tip_m = s.tip_m + control::Vec3(1e-5, -2e-5, 3e-5);
+  control::Sample s = bench::make_sample(seq);
+  s.fma[1].theta_hat_rad = NAN;
   return s;
 }
 

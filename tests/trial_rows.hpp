@@ -1,8 +1,10 @@
-// Trial rows for the benchmarks: a plausible fma-2 sample and a trial of them in a database.
+// Trial rows for benchmarks and tests: a plausible fma-2 sample, a trial of them in a database, and
+// a stream buffer that counts an export's bytes.
 #pragma once
 
 #include <cmath>
 #include <cstdint>
+#include <streambuf>
 #include <vector>
 
 #include "db/database.hpp"
@@ -52,5 +54,21 @@ inline std::int64_t stored_trial(db::Database& database, std::int64_t rows) {
   }
   return trial;
 }
+
+// Counts the bytes of an export and throws them away.
+class NullBuffer : public std::streambuf {
+ public:
+  std::int64_t bytes = 0;
+
+ protected:
+  std::streamsize xsputn(const char*, std::streamsize n) override {
+    bytes += n;
+    return n;
+  }
+  int_type overflow(int_type c) override {
+    ++bytes;
+    return c;
+  }
+};
 
 }  // namespace softarm::bench
