@@ -85,7 +85,7 @@ bool McapTrialWriter::add_sample(const control::Sample& s) {
   }
   if (d.chain) {
     // In whole nanoseconds, so a sample at 2.98 s starts its slot whatever 2.98 / 0.02 rounds to.
-    const auto slot = static_cast<std::int64_t>(t_ns / kMcapScenePeriod_ns);
+    const auto slot = static_cast<std::int64_t>(t_ns / kMcapViewPeriod_ns);
     if (d.samples == 0 || slot != d.scene_slot) {
       d.scene_slot = slot;
       foxglove::append_arm_scene(*d.chain, s, t_ns, w.begin_message(d.id(foxglove::kScene), d.scene_seq++, t_ns, t_ns));

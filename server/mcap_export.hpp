@@ -1,8 +1,9 @@
 // A run's samples and events as an MCAP file on the Foxglove channels (server/foxglove_channels.hpp),
-// the content README "Foxglove and MCAP" describes: per sample /softarm/state, /softarm/tip and
-// /softarm/target; on /softarm/scene the workspace once (at the first sample) and the arm at 50 Hz
-// (the first sample of each 20 ms of plant time, the live stream's rate); each event on
-// /softarm/events. Log and publish time: the sample's (or event's) plant time t_s in ns.
+// the content README "Foxglove and MCAP" describes: /softarm/state once per sample; /softarm/tip
+// and /softarm/target at 50 Hz, the live rate (the first sample of each 20 ms of plant time; the
+// state carries both at every sample); on /softarm/scene the workspace once (at the first sample)
+// and the arm at 50 Hz; each event on /softarm/events. Log and publish time: the sample's (or
+// event's) plant time t_s in ns.
 //
 // Used by GET /api/trials/{id}/trial.mcap and `softarm export --mcap` (export_trial_mcap, from
 // the database) and by `softarm simulate --mcap` (McapTrialWriter, as samples are produced).
@@ -26,21 +27,21 @@ class Database;
 
 namespace softarm::server {
 
+// The live stream's rate, 50 Hz: the arm scene, and tip and target by default.
+inline constexpr std::uint64_t kMcapViewPeriod_ns = 20'000'000;
+
 struct McapExportOptions {
   int zstd_level = 1;                     // README "MCAP export" says why
   std::size_t chunk_bytes = 1u << 20;     // uncompressed records per chunk
   bool threaded = true;                   // compress on a second thread
   bool chunk_crc = true;
   int workspace_points = 1500;            // the workspace entity's points (at most)
-  // /softarm/tip and /softarm/target: 0 every sample; else the first sample of each period (as
-  // the arm scene). README "MCAP export" has the measured cost of each.
-  std::uint64_t pose_period_ns = 0;
+  // /softarm/tip and /softarm/target: the first sample of each period (as the arm scene); 0: every
+  // sample. README "MCAP export" has the measured cost of each.
+  std::uint64_t pose_period_ns = kMcapViewPeriod_ns;
   // export_trial_mcap: called after each block of samples with the samples done so far.
   std::function<void(std::int64_t done)> progress;
 };
-
-// The arm scene's rate: one SceneUpdate per 20 ms of plant time, as live.
-inline constexpr std::uint64_t kMcapScenePeriod_ns = 20'000'000;
 
 class McapTrialWriter {
  public:

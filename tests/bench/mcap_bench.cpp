@@ -2,7 +2,7 @@
 // 1 s, against the CSV export of the same trial in the same run as the baseline. The file is
 // filled once (not timed); each export goes to a sink that counts bytes. Arguments of
 // BM_McapExport: zstd level, chunk KiB, compression thread (0/1), chunk CRC (0/1), tip and target
-// once per N ms (0: every sample, the export's content). README "Foxglove and MCAP" has the
+// once per N ms (0: every sample; the export's default is 20, the live 50 Hz). README "Foxglove and MCAP" has the
 // figures and what was chosen.
 #include <benchmark/benchmark.h>
 
@@ -78,14 +78,14 @@ void BM_McapExport(benchmark::State& state) {
 }
 BENCHMARK(BM_McapExport)
     ->ArgNames({"level", "chunk_kib", "thread", "crc", "pose_ms"})
-    ->Args({1, 1024, 1, 1, 0})   // the default
-    ->Args({1, 1024, 0, 1, 0})   // no compression thread
-    ->Args({1, 1024, 1, 0, 0})   // no chunk CRC
-    ->Args({-3, 1024, 1, 1, 0})  // zstd's fast levels
-    ->Args({3, 1024, 1, 1, 0})
-    ->Args({1, 256, 1, 1, 0})    // chunk size
-    ->Args({1, 4096, 1, 1, 0})
-    ->Args({1, 1024, 1, 1, 20})  // tip and target at 50 Hz
+    ->Args({1, 1024, 1, 1, 20})   // the default: tip and target at 50 Hz
+    ->Args({1, 1024, 1, 1, 0})    // tip and target every sample
+    ->Args({1, 1024, 0, 1, 20})   // no compression thread
+    ->Args({1, 1024, 1, 0, 20})   // no chunk CRC
+    ->Args({-3, 1024, 1, 1, 20})  // zstd's fast levels
+    ->Args({3, 1024, 1, 1, 20})
+    ->Args({1, 256, 1, 1, 20})    // chunk size
+    ->Args({1, 4096, 1, 1, 20})
     ->Iterations(1)
     ->UseRealTime()
     ->Unit(benchmark::kMillisecond);

@@ -114,7 +114,7 @@ describe('MCAP export', { timeout: 240000 }, () => {
     assert.ok(reader.done(), 'read to the end (both magics, footer)');
     for (const type of ['Header', 'Schema', 'Channel', 'Message', 'MessageIndex', 'DataEnd', 'Statistics', 'ChunkIndex', 'SummaryOffset', 'Footer', 'Metadata', 'MetadataIndex'])
       assert.ok(kinds.get(type) > 0, `${type} records: ${JSON.stringify([...kinds])}`);
-    assert.ok(messages > samples * 3, `${messages} messages`);
+    assert.ok(messages > samples, `${messages} messages`);
   });
 
   it('has a state message equal to the CSV row of each seq', async () => {
@@ -199,7 +199,8 @@ describe('MCAP export', { timeout: 240000 }, () => {
       if (schema.name === 'foxglove.SceneUpdate' && msg.entities[0].id === 'workspace') workspace += 1;
     }
     assert.equal(workspace, 1, 'the workspace once');
-    assert.equal(seen.get('foxglove.PoseInFrame'), 2 * samples);
+    const poses = seen.get('foxglove.PoseInFrame') / 2;
+    assert.ok(Math.abs(poses - samples / 20) <= 2, `${poses} tip and target poses for ${samples} samples at 1 kHz: 50 Hz`);
     assert.ok(seen.get('foxglove.Log') >= 1, 'the trial\'s events');
     const sceneUpdates = seen.get('foxglove.SceneUpdate') - 1;
     assert.ok(Math.abs(sceneUpdates - samples / 20) <= 2, `${sceneUpdates} arm scenes for ${samples} samples at 1 kHz: 50 Hz`);

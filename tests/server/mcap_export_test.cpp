@@ -103,11 +103,15 @@ TEST_F(McapExport, TipAndTargetPerSampleSceneAt50HzWorkspaceOnceEventsInTime) {
   const std::string file = exported();
   const mcap::Contents contents = mcap::read_all(file);
   const auto topics = by_topic(contents);
-  ASSERT_EQ(topics.at("/softarm/tip").size(), static_cast<std::size_t>(kSamples));
-  ASSERT_EQ(topics.at("/softarm/target").size(), static_cast<std::size_t>(kSamples));
+  // Tip and target at 50 Hz, as live: the first sample of each 20 ms.
+  ASSERT_EQ(topics.at("/softarm/tip").size(), 150u);
+  ASSERT_EQ(topics.at("/softarm/target").size(), 150u);
   const Json tip = Json::parse(topics.at("/softarm/tip")[7]->data);
-  EXPECT_EQ(tip["pose"]["position"]["x"], make_sample(7).tip_m.x());
+  EXPECT_EQ(topics.at("/softarm/tip")[7]->log_ns, 140'000'000u);
+  EXPECT_EQ(topics.at("/softarm/tip")[7]->sequence, 140u);
+  EXPECT_EQ(tip["pose"]["position"]["x"], make_sample(140).tip_m.x());
   EXPECT_EQ(tip["frame_id"], "base");
+  EXPECT_EQ(Json::parse(topics.at("/softarm/target")[7]->data)["pose"]["position"]["z"], make_sample(140).target_m.z());
 
   // The scene: the workspace first (once), then the arm at each 20 ms: 3 s -> 150 updates.
   const auto& scene = topics.at("/softarm/scene");
@@ -135,6 +139,15 @@ TEST_F(McapExport, TipAndTargetPerSampleSceneAt50HzWorkspaceOnceEventsInTime) {
   // Written in time order: the estop event sits among the samples of t = 1.5 s.
   for (std::size_t i = 1; i < contents.messages.size(); ++i)
     ASSERT_LE(contents.messages[i - 1].log_ns, contents.messages[i].log_ns) << i;
+}
+
+TEST_F(McapExport, TipAndTargetEverySampleWhenAsked) {
+  McapExportOptions options;
+  options.pose_period_ns = 0;
+  const auto topics = by_topic(mcap::read_all(exported(options)));
+  ASSERT_EQ(topics.at("/softarm/tip").size(), static_cast<std::size_t>(kSamples));
+  ASSERT_EQ(topics.at("/softarm/target").size(), static_cast<std::size_t>(kSamples));
+  EXPECT_EQ(Json::parse(topics.at("/softarm/tip")[7]->data)["pose"]["position"]["x"], make_sample(7).tip_m.x());
 }
 
 TEST_F(McapExport, SameBytesEveryTimeThreadedOrNot) {
