@@ -5,6 +5,7 @@
 // once per N ms (0: every sample; the export's default is 20, the live 50 Hz). README "Foxglove and MCAP" has the
 // figures and what was chosen.
 #include <benchmark/benchmark.h>
+#include <sys/resource.h>
 
 #include <cmath>
 #include <memory>
@@ -38,6 +39,23 @@ Trial& trial() {
 
 std::int64_t csv_bytes = 0;
 
+// CPU seconds of every thread of the process (reader, encoder, compressor): the work an export
+// costs, which a loaded machine's wall time hides. On an idle 2-core machine wall >= cpu / 2.
+double process_cpu_s() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  return static_cast<double>(u.ru_utime.tv_sec + u.ru_stime.tv_sec) +
+         1e-6 * static_cast<double>(u.ru_utime.tv_usec + u.ru_stime.tv_usec);
+}
+
+// Counts process CPU over the benchmark's loop.
+struct CpuClock {
+  double start_s = process_cpu_s();
+  void report(benchmark::State& state) const {
+    state.counters["cpu_s"] = (process_cpu_s() - start_s) / static_cast<double>(state.iterations());
+  }
+};
+
 void report(benchmark::State& state, std::int64_t bytes) {
   state.SetItemsProcessed(state.iterations() * kSamples);  // samples/s
   state.counters["MB"] = static_cast<double>(bytes) / 1e6;
@@ -48,11 +66,13 @@ void BM_CsvExport(benchmark::State& state) {
   Trial& t = trial();
   bench::NullBuffer sink;
   std::ostream out(&sink);
+  const CpuClock cpu;
   for (auto _ : state) {
     sink.bytes = 0;
     t.database.export_csv(t.id, out);
   }
   csv_bytes = sink.bytes;
+  cpu.report(state);
   report(state, sink.bytes);
 }
 BENCHMARK(BM_CsvExport)->Iterations(1)->UseRealTime()->Unit(benchmark::kMillisecond);
@@ -67,6 +87,7 @@ void BM_McapExport(benchmark::State& state) {
   options.chunk_crc = state.range(3) != 0;
   options.pose_period_ns = static_cast<std::uint64_t>(state.range(4)) * 1'000'000;
   std::int64_t bytes = 0;
+  const CpuClock cpu;
   for (auto _ : state) {
     bytes = 0;
     server::export_trial_mcap(t.database, t.id, [&](std::string_view b) {
@@ -74,6 +95,7 @@ void BM_McapExport(benchmark::State& state) {
       return true;
     }, options);
   }
+  cpu.report(state);
   report(state, bytes);
 }
 BENCHMARK(BM_McapExport)
@@ -82,7 +104,8 @@ BENCHMARK(BM_McapExport)
     ->Args({1, 1024, 1, 1, 0})    // tip and target every sample
     ->Args({1, 1024, 0, 1, 20})   // no compression thread
     ->Args({1, 1024, 1, 0, 20})   // no chunk CRC
-    ->Args({-3, 1024, 1, 1, 20})  // zstd's fast levels
+    ->Args({-1, 1024, 1, 1, 20})  // zstd's fast levels
+    ->Args({-3, 1024, 1, 1, 20})
     ->Args({3, 1024, 1, 1, 20})
     ->Args({1, 256, 1, 1, 20})    // chunk size
     ->Args({1, 4096, 1, 1, 20})
@@ -94,12 +117,14 @@ BENCHMARK(BM_McapExport)
 void BM_ReadOnly(benchmark::State& state) {
   Trial& t = trial();
   double sum = 0.0;
+  const CpuClock cpu;
   for (auto _ : state)
     t.database.for_each_sample_block(t.id, [&](std::span<const control::Sample> block) {
       for (const control::Sample& s : block) sum += s.t_s;
       return true;
     });
   benchmark::DoNotOptimize(sum);
+  cpu.report(state);
   report(state, 0);
 }
 BENCHMARK(BM_ReadOnly)->Iterations(1)->UseRealTime()->Unit(benchmark::kMillisecond);
@@ -108,6 +133,7 @@ void BM_ReadAndEncode(benchmark::State& state) {
   Trial& t = trial();
   std::string out;
   std::int64_t bytes = 0;
+  const CpuClock cpu;
   for (auto _ : state)
     t.database.for_each_sample_block(t.id, [&](std::span<const control::Sample> block) {
       for (const control::Sample& s : block) {
@@ -119,6 +145,7 @@ void BM_ReadAndEncode(benchmark::State& state) {
       }
       return true;
     });
+  cpu.report(state);
   report(state, bytes);
 }
 BENCHMARK(BM_ReadAndEncode)->Iterations(1)->UseRealTime()->Unit(benchmark::kMillisecond);
