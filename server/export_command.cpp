@@ -43,14 +43,16 @@ void FileSink::close() {
   file_ = nullptr;
   if (!ok_ || !flushed || !closed)
     throw std::runtime_error("error writing '" + path_ + "': " + std::strerror(ok_ && flushed ? errno : error));
+  complete_ = true;
 }
 
 void FileSink::discard() noexcept {
-  if (file_ == nullptr) return;
-  std::fclose(file_);
+  if (file_ != nullptr) std::fclose(file_);
   file_ = nullptr;
+  if (complete_) return;
+  // Only a file this export made: never a device or a pipe it was pointed at.
   std::error_code ec;
-  std::filesystem::remove(path_, ec);
+  if (std::filesystem::is_regular_file(path_, ec)) std::filesystem::remove(path_, ec);
 }
 
 namespace {

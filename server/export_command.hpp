@@ -25,7 +25,7 @@ class FileSink {
   bool write(std::string_view bytes) noexcept;
   // Flushes and closes; throws std::runtime_error naming the file if any write failed.
   void close();
-  // Closes and removes the file if it is still open (an export that did not finish).
+  // Closes and removes the file unless close() succeeded (an export that did not finish).
   void discard() noexcept;
   std::function<bool(std::string_view)> sink() {
     return [this](std::string_view bytes) { return write(bytes); };
@@ -35,6 +35,7 @@ class FileSink {
   std::string path_;
   std::FILE* file_ = nullptr;
   bool ok_ = true;
+  bool complete_ = false;  // closed with every byte written
 };
 
 }  // namespace softarm::server
