@@ -62,6 +62,8 @@ class McapExport : public ::testing::Test {
   std::int64_t trial_ = 0;
 };
 
+// The messages of `c` by topic (pointers into c: not for a temporary).
+std::map<std::string, std::vector<const mcap::Message*>> by_topic(const mcap::Contents&& c) = delete;
 std::map<std::string, std::vector<const mcap::Message*>> by_topic(const mcap::Contents& c) {
   std::map<std::string, std::vector<const mcap::Message*>> out;
   for (const mcap::Message& m : c.messages) out[c.topics.at(m.channel_id)].push_back(&m);
@@ -144,7 +146,8 @@ TEST_F(McapExport, TipAndTargetPerSampleSceneAt50HzWorkspaceOnceEventsInTime) {
 TEST_F(McapExport, TipAndTargetEverySampleWhenAsked) {
   McapExportOptions options;
   options.pose_period_ns = 0;
-  const auto topics = by_topic(mcap::read_all(exported(options)));
+  const mcap::Contents contents = mcap::read_all(exported(options));  // the messages point into it
+  const auto topics = by_topic(contents);
   ASSERT_EQ(topics.at("/softarm/tip").size(), static_cast<std::size_t>(kSamples));
   ASSERT_EQ(topics.at("/softarm/target").size(), static_cast<std::size_t>(kSamples));
   EXPECT_EQ(Json::parse(topics.at("/softarm/tip")[7]->data)["pose"]["position"]["x"], make_sample(7).tip_m.x());
