@@ -638,8 +638,11 @@ TEST_F(SimulateCli, McapHasEverySampleAndExportWritesTheStoredTrial) {
   }
 
   const std::string exported = path("trial.mcap");
-  const Outcome e = run({"export", "--db", db_path, "--trial", "1", "--mcap", exported, "--quiet"});
+  const Outcome e = run({"export", "--db", db_path, "--trial", "1", "--mcap", exported, "--csv", path("trial.csv"),
+                         "--json", path("trial.json"), "--quiet"});
   ASSERT_EQ(e.exit_code, 0) << e.err;
+  EXPECT_EQ(slurp(path("trial.csv")), slurp(csv)) << "the stored trial's CSV is the run's";
+  EXPECT_EQ(Json::parse(slurp(path("trial.json")))["samples"].size(), 2000u);
   const std::vector<Json> stored = states(exported);
   ASSERT_EQ(stored.size(), simulated.size());
   for (std::size_t i = 0; i < stored.size(); ++i) {
