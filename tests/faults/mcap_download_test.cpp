@@ -5,9 +5,6 @@
 // moments. The e-stop answers throughout.
 #include <gtest/gtest.h>
 
-#include <arpa/inet.h>
-#include <netinet/in.h>
-#include <sys/socket.h>
 #include <unistd.h>
 
 #include <chrono>
@@ -28,15 +25,8 @@ using Clock = std::chrono::steady_clock;
 // Sends the request and reads until `bytes` of the response arrived (or the connection ended);
 // the socket is returned open.
 int start_download(int port, const std::string& path, std::size_t bytes, std::string& got) {
-  const int fd = socket(AF_INET, SOCK_STREAM, 0);
-  sockaddr_in addr{};
-  addr.sin_family = AF_INET;
-  addr.sin_port = htons(static_cast<std::uint16_t>(port));
-  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  if (connect(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr) != 0) {
-    close(fd);
-    return -1;
-  }
+  const int fd = testing::connect_loopback(port);
+  if (fd < 0) return -1;
   const std::string request = "GET " + path + " HTTP/1.1\r\nHost: 127.0.0.1\r\nAuthorization: Bearer " +
                               std::string(testing::kServeToken) + "\r\n\r\n";
   (void)!write(fd, request.data(), request.size());

@@ -148,10 +148,8 @@ inline std::string dechunk(const std::string& raw) {
   return out;
 }
 
-// One HTTP/1.1 request with Connection: close and the test token (unless token is empty).
-inline HttpResponse http(int port, const std::string& method, const std::string& path,
-                         const std::string& body = "", const std::string& token = kServeToken) {
-  HttpResponse out;
+// A TCP connection to 127.0.0.1:port; -1 if it failed.
+inline int connect_loopback(int port) {
   const int fd = socket(AF_INET, SOCK_STREAM, 0);
   sockaddr_in addr{};
   addr.sin_family = AF_INET;
@@ -159,8 +157,17 @@ inline HttpResponse http(int port, const std::string& method, const std::string&
   addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
   if (connect(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr) != 0) {
     close(fd);
-    return out;
+    return -1;
   }
+  return fd;
+}
+
+// One HTTP/1.1 request with Connection: close and the test token (unless token is empty).
+inline HttpResponse http(int port, const std::string& method, const std::string& path,
+                         const std::string& body = "", const std::string& token = kServeToken) {
+  HttpResponse out;
+  const int fd = connect_loopback(port);
+  if (fd < 0) return out;
   std::string request = method + " " + path + " HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n";
   if (!token.empty()) request += "Authorization: Bearer " + token + "\r\n";
   if (!body.empty())
