@@ -8,6 +8,8 @@ foreach(src ${benches})
   add_test(NAME bench_smoke_${name} COMMAND ${name} --benchmark_min_time=0.01)
   set_tests_properties(bench_smoke_${name} PROPERTIES LABELS bench)
 endforeach()
+# The MCAP budget is for 1 M samples (filled and exported ~10 times: minutes); the smoke run uses 20k.
+set_tests_properties(bench_smoke_mcap_bench PROPERTIES ENVIRONMENT SOFTARM_MCAP_BENCH_SAMPLES=20000)
 # estop_bench drives a real `softarm serve`.
 target_compile_definitions(estop_bench PRIVATE SOFTARM_BIN="$<TARGET_FILE:softarm>")
 add_dependencies(estop_bench softarm)

@@ -8,6 +8,7 @@
 #include <sys/resource.h>
 
 #include <cmath>
+#include <cstdlib>
 #include <memory>
 #include <ostream>
 #include <streambuf>
@@ -24,7 +25,14 @@
 namespace softarm {
 namespace {
 
-constexpr std::int64_t kSamples = 1'000'000;
+// 1 M samples; the CTest smoke run (tests/bench/CMakeLists.txt) sets SOFTARM_MCAP_BENCH_SAMPLES
+// to a few thousand so it only proves the benchmark runs.
+std::int64_t sample_count() {
+  const char* given = std::getenv("SOFTARM_MCAP_BENCH_SAMPLES");
+  const long long n = given != nullptr ? std::atoll(given) : 0;
+  return n > 0 ? n : 1'000'000;
+}
+const std::int64_t kSamples = sample_count();
 
 // One filled database for every benchmark of the run.
 struct Trial {
