@@ -15,6 +15,7 @@
 #include <string_view>
 #include <vector>
 
+#include "control/kinematics.hpp"
 #include "control/path.hpp"
 #include "control/types.hpp"
 
@@ -154,6 +155,10 @@ class Api {
   // Events ({"type":"event","event":"trial"|"estimator"|"fault"|"estop",...}) as they happen,
   // called from a non-real-time thread of the implementation.
   virtual void on_event(std::function<void(const Json& event)> callback) = 0;
+
+  // The kinematic model the state's theta and phi bend (the Foxglove scene draws the arm with
+  // it); an Api without one has no arm scene.
+  virtual std::optional<control::ChainModel> chain_model() { return std::nullopt; }
 };
 
 }  // namespace softarm::server

@@ -81,6 +81,7 @@ class App final : public Api {
   ApiResult plot_png(std::int64_t id, const std::map<std::string, std::string>& query,
                      std::string& png) override;
   void on_event(std::function<void(const Json& event)> callback) override;
+  std::optional<control::ChainModel> chain_model() override { return control::chain_model(preset_); }
   // A tune on a simulated copy of the preset around the gains in force (TuneJob).
   ApiResult post_tune(const TuneRequest& request) override;
   ApiResult get_tune() override;

@@ -15,8 +15,11 @@
 #include <cctype>
 #include <cerrno>
 #include <iostream>
+#include <limits>
 #include <stdexcept>
 
+#include "server/foxglove_channels.hpp"
+#include "server/foxglove_session.hpp"
 #include "server/http_session.hpp"
 #include "server/http_util.hpp"
 #include "server/ws_session.hpp"
@@ -56,6 +59,12 @@ std::string peer_key(const net::ip::address& address) {
 
 // ---------------------------------------------------------------------------------------------
 // Lease
+
+ApiResult lease_held_error(const std::string& holder) {
+  Json details = Json::object();
+  details["holder"] = holder;
+  return api_error(409, "lease_held", "another operator (" + holder + ") holds the control lease", std::move(details));
+}
 
 Lease::Outcome Lease::acquire(std::uint64_t client, const std::string& name) {
   if (holder_ && *holder_ != client) return {false, name_, {}, false};
@@ -300,7 +309,7 @@ const HttpServerOptions& checked(const HttpServerOptions& o) {
 }  // namespace
 
 Hub::Hub(Api& api, HttpServerOptions options)
-    : api_(api), options_(checked(options)), limits_(limit_options(options_)) {
+    : api_(api), options_(checked(options)), limits_(limit_options(options_)), chain_(api.chain_model()) {
   relay_ = std::make_shared<EventRelay>(this);
   api_.on_event([relay = relay_](const Json& event) { relay->deliver(event); });
 }
@@ -384,6 +393,7 @@ void Hub::stop() {
   });
   net::post(state_timer_->get_executor(), [this] { state_timer_->cancel(); });
   for (const auto& session : ws_snapshot()) session->close();
+  for (const auto& session : foxglove_snapshot()) session->close();
 
   ioc_->stop();
   for (std::thread& thread : threads_) thread.join();
@@ -481,15 +491,105 @@ void Hub::schedule_state_tick() {
 void Hub::on_state_tick(beast::error_code ec) {
   if (ec || stopping()) return;
   const auto sessions = ws_snapshot();
-  if (!sessions.empty()) {
+  const auto foxglove = foxglove_snapshot();
+  if (!sessions.empty() || !foxglove.empty()) {
     try {
-      const auto message = std::make_shared<const std::string>(dump(api_.state()));
-      for (const auto& session : sessions) session->offer_state(message);
+      Json state = api_.state();
+      if (!sessions.empty()) {
+        const auto message = std::make_shared<const std::string>(dump(state));
+        for (const auto& session : sessions) session->offer_state(message);
+      }
+      if (!foxglove.empty()) offer_foxglove_tick(foxglove, std::move(state));
     } catch (const std::exception& e) {
       log(std::string("state: ") + e.what());
     }
   }
   schedule_state_tick();
+}
+
+namespace {
+
+double number_or_nan(const Json& value) {
+  return value.is_number() ? value.get<double>() : std::numeric_limits<double>::quiet_NaN();
+}
+
+control::Vec3 vec_or_nan(const Json& value) {
+  control::Vec3 out = control::Vec3::Constant(std::numeric_limits<double>::quiet_NaN());
+  if (value.is_array())
+    for (std::size_t i = 0; i < 3 && i < value.size(); ++i) out[static_cast<Eigen::Index>(i)] = number_or_nan(value[i]);
+  return out;
+}
+
+}  // namespace
+
+// The tick's Foxglove payloads, from the same state message as /ws's: once, for every client.
+void Hub::offer_foxglove_tick(const std::vector<std::shared_ptr<FoxgloveSession>>& sessions, Json state) {
+  auto tick = std::make_shared<FoxgloveTick>();
+  const auto t = state.find("t_s");
+  tick->stamp_ns = foxglove::to_ns(t != state.end() ? number_or_nan(*t) : 0.0);
+  foxglove_stamp_ns_.store(tick->stamp_ns, std::memory_order_relaxed);
+  control::Sample sample{};
+  sample.t_s = t != state.end() ? number_or_nan(*t) : 0.0;
+  sample.tip_m = vec_or_nan(state["tip_m"]);
+  sample.target_m = vec_or_nan(state["target_m"]);
+  std::string text;
+  foxglove::append_pose(sample.tip_m, tick->stamp_ns, text);
+  tick->payloads[foxglove::kTip] = std::make_shared<const std::string>(std::move(text));
+  text = {};
+  foxglove::append_pose(sample.target_m, tick->stamp_ns, text);
+  tick->payloads[foxglove::kTarget] = std::make_shared<const std::string>(std::move(text));
+  if (chain_) {
+    const Json& segments = state["segments"];
+    for (std::size_t j = 0; j < segments.size() && j < static_cast<std::size_t>(control::kMaxFmas); ++j) {
+      sample.fma[j].theta_rad = number_or_nan(segments[j]["theta_rad"]);
+      sample.fma[j].phi_rad = number_or_nan(segments[j]["phi_rad"]);
+    }
+    text = {};
+    foxglove::append_arm_scene(*chain_, sample, tick->stamp_ns, text);
+    tick->payloads[foxglove::kScene] = std::make_shared<const std::string>(std::move(text));
+  }
+  state.erase("type");  // the channel carries the state's fields
+  tick->payloads[foxglove::kState] = std::make_shared<const std::string>(dump(state));
+  const std::shared_ptr<const FoxgloveTick> shared = std::move(tick);
+  for (const auto& session : sessions) session->offer_tick(shared);
+}
+
+// Each event as a foxglove.Log on /softarm/events, and the parameters it changes.
+void Hub::offer_foxglove_event(const Json& event) {
+  const auto sessions = foxglove_snapshot();
+  if (sessions.empty()) return;
+  const auto kind = event.find("event");
+  const std::string name = kind != event.end() && kind->is_string() ? kind->get<std::string>() : std::string();
+  const std::uint64_t stamp_ns = foxglove_stamp_ns();
+  std::string text;
+  foxglove::append_event_log(name, event.dump(), stamp_ns, text);
+  const auto log_payload = std::make_shared<const std::string>(std::move(text));
+  std::shared_ptr<const FoxgloveParameterUpdate> update;
+  if (std::vector<Json> changed = foxglove_parameters_of_event(event); !changed.empty())
+    update = std::make_shared<const FoxgloveParameterUpdate>(FoxgloveParameterUpdate{std::move(changed)});
+  for (const auto& session : sessions) {
+    session->offer_event(log_payload, stamp_ns);
+    if (update) session->offer_parameters(update);
+  }
+}
+
+std::shared_ptr<const std::string> Hub::foxglove_workspace() {
+  std::lock_guard lock(workspace_mutex_);
+  // Api::workspace() is computed once when the App starts; it does not change while it runs.
+  if (!workspace_built_ && chain_) {
+    const Json workspace = api_.workspace();
+    std::vector<control::Vec3> points;
+    const auto found = workspace.find("points_m");
+    if (found != workspace.end() && found->is_array()) {
+      points.reserve(found->size());
+      for (const Json& p : *found) points.push_back(vec_or_nan(p));
+    }
+    std::string text;
+    foxglove::append_workspace_scene(*chain_, points, foxglove_stamp_ns(), text);
+    workspace_scene_ = std::make_shared<const std::string>(std::move(text));
+    workspace_built_ = true;
+  }
+  return workspace_scene_;
 }
 
 void Hub::log(std::string_view line) const {
@@ -586,6 +686,25 @@ void Hub::remove_ws(std::uint64_t id) {
   ws_sessions_.erase(id);
 }
 
+void Hub::add_foxglove(std::uint64_t id, std::weak_ptr<FoxgloveSession> session) {
+  std::lock_guard lock(hub_mutex_);
+  foxglove_sessions_[id] = std::move(session);
+}
+
+void Hub::remove_foxglove(std::uint64_t id) {
+  std::lock_guard lock(hub_mutex_);
+  foxglove_sessions_.erase(id);
+}
+
+std::vector<std::shared_ptr<FoxgloveSession>> Hub::foxglove_snapshot() const {
+  std::vector<std::shared_ptr<FoxgloveSession>> out;
+  std::lock_guard lock(hub_mutex_);
+  out.reserve(foxglove_sessions_.size());
+  for (const auto& [id, weak] : foxglove_sessions_)
+    if (auto session = weak.lock()) out.push_back(std::move(session));
+  return out;
+}
+
 std::vector<std::shared_ptr<WsSession>> Hub::ws_snapshot() const {
   std::vector<std::shared_ptr<WsSession>> out;
   std::lock_guard lock(hub_mutex_);
@@ -645,9 +764,16 @@ Json Hub::lease_holder_json() const {
 
 void Hub::broadcast_event(const Json& event) {
   const auto message = std::make_shared<const std::string>(dump(event));
-  std::vector<std::shared_ptr<WsSession>> keep;
-  std::lock_guard lock(hub_mutex_);
-  post_to_all_locked(message, std::nullopt, keep);
+  {
+    std::vector<std::shared_ptr<WsSession>> keep;
+    std::lock_guard lock(hub_mutex_);
+    post_to_all_locked(message, std::nullopt, keep);
+  }
+  try {
+    offer_foxglove_event(event);
+  } catch (const std::exception& e) {
+    log(std::string("foxglove event: ") + e.what());
+  }
 }
 
 HttpServerStats Hub::stats() const {
@@ -667,6 +793,10 @@ HttpServerStats Hub::stats() const {
   out.ws_dropped_stalled = dropped_stalled.load();
   out.ws_dropped_overflow = dropped_overflow.load();
   out.ws_read_pauses = ws_read_pauses.load();
+  out.foxglove_sent = foxglove_sent.load();
+  out.foxglove_replaced = foxglove_replaced.load();
+  out.foxglove_dropped_stalled = foxglove_dropped_stalled.load();
+  out.foxglove_dropped_overflow = foxglove_dropped_overflow.load();
   out.lease_held = lease_blocker(std::nullopt).has_value();
   return out;
 }
@@ -698,6 +828,15 @@ std::string Hub::metrics_text() const {
              line("softarm_ws_dropped_clients_total{reason=\"overflow\"}", s.ws_dropped_overflow));
   metric("softarm_ws_read_pauses_total", "counter", "Reads held back until a client's replies drained.",
          line("softarm_ws_read_pauses_total", s.ws_read_pauses));
+  metric("softarm_foxglove_messages_sent_total", "counter",
+         "Newest-wins messages (state, tip, target, scene, time) written to Foxglove clients.",
+         line("softarm_foxglove_messages_sent_total", s.foxglove_sent));
+  metric("softarm_foxglove_dropped_frames_total", "counter",
+         "Foxglove messages replaced by a newer one before a slow client took them.",
+         line("softarm_foxglove_dropped_frames_total", s.foxglove_replaced));
+  metric("softarm_foxglove_dropped_clients_total", "counter", "Foxglove clients dropped, by reason.",
+         line("softarm_foxglove_dropped_clients_total{reason=\"stalled\"}", s.foxglove_dropped_stalled) +
+             line("softarm_foxglove_dropped_clients_total{reason=\"overflow\"}", s.foxglove_dropped_overflow));
   metric("softarm_lease_held", "gauge", "1 while an operator holds the control lease.",
          line("softarm_lease_held", s.lease_held ? 1 : 0));
   return out;

@@ -40,6 +40,9 @@ using HttpRequest = boost::beast::http::request<boost::beast::http::string_body>
 // control requests are refused until it releases it (the WebSocket session ends it on disconnect
 // and on silence). The holder's HTTP requests carry its key (X-Softarm-Lease), compared in
 // constant time.
+// The 409 lease_held a control request gets while another operator holds the lease.
+ApiResult lease_held_error(const std::string& holder);
+
 class Lease {
  public:
   struct Outcome {
@@ -153,6 +156,7 @@ class WorkerPool {
 class Hub;
 class HttpSession;
 class WsSession;
+class FoxgloveSession;
 class EventRelay;
 
 // A connection's place in the Hub's limits, given back when destroyed. Moves from the HTTP
@@ -231,6 +235,14 @@ class Hub {
   std::uint64_t next_client_id() { return next_client_id_.fetch_add(1); }
   void add_ws(std::uint64_t id, std::weak_ptr<WsSession> session);
   void remove_ws(std::uint64_t id);
+  // Foxglove clients (/foxglove): the state tick's channels and the events.
+  void add_foxglove(std::uint64_t id, std::weak_ptr<FoxgloveSession> session);
+  void remove_foxglove(std::uint64_t id);
+  // The workspace scene (foxglove::append_workspace_scene of Api::workspace()), built once;
+  // null without a kinematic model. Takes the Api's time: call it on the client lane.
+  std::shared_ptr<const std::string> foxglove_workspace();
+  // The plant time of the newest tick, as the Foxglove channels stamp it.
+  std::uint64_t foxglove_stamp_ns() const { return foxglove_stamp_ns_.load(std::memory_order_relaxed); }
 
   // Lease, telling the other clients of each change.
   Lease::Outcome acquire_lease(std::uint64_t id, const std::string& name);
@@ -245,6 +257,11 @@ class Hub {
   std::atomic<std::uint64_t> dropped_stalled{0};
   std::atomic<std::uint64_t> dropped_overflow{0};
   std::atomic<std::uint64_t> ws_read_pauses{0};
+  // The same for Foxglove clients (latest = state, tip, target, scene and time messages).
+  std::atomic<std::uint64_t> foxglove_sent{0};
+  std::atomic<std::uint64_t> foxglove_replaced{0};
+  std::atomic<std::uint64_t> foxglove_dropped_stalled{0};
+  std::atomic<std::uint64_t> foxglove_dropped_overflow{0};
 
  private:
   void do_accept();
@@ -252,6 +269,9 @@ class Hub {
   void schedule_state_tick();
   void on_state_tick(boost::beast::error_code ec);
   std::vector<std::shared_ptr<WsSession>> ws_snapshot() const;
+  std::vector<std::shared_ptr<FoxgloveSession>> foxglove_snapshot() const;
+  void offer_foxglove_tick(const std::vector<std::shared_ptr<FoxgloveSession>>& sessions, Json state);
+  void offer_foxglove_event(const Json& event);
   // Posts msg to every client but except, in the order of calls (hub_mutex_ held by the caller);
   // the sessions are handed back so they are released after the lock.
   void post_to_all_locked(const std::shared_ptr<const std::string>& msg, std::optional<std::uint64_t> except,
@@ -288,7 +308,14 @@ class Hub {
 
   mutable std::mutex hub_mutex_;
   std::map<std::uint64_t, std::weak_ptr<WsSession>> ws_sessions_;
+  std::map<std::uint64_t, std::weak_ptr<FoxgloveSession>> foxglove_sessions_;
   Lease lease_;
+
+  const std::optional<control::ChainModel> chain_;  // Api::chain_model(), for the scene
+  std::atomic<std::uint64_t> foxglove_stamp_ns_{0};
+  std::mutex workspace_mutex_;
+  std::shared_ptr<const std::string> workspace_scene_;
+  bool workspace_built_ = false;
 
   std::atomic<std::uint64_t> next_client_id_{1};
   std::uint64_t next_connection_id_ = 1;  // acceptor strand only

@@ -106,6 +106,10 @@ struct HttpServerStats {
   std::uint64_t ws_dropped_stalled = 0;       // clients dropped for not reading
   std::uint64_t ws_dropped_overflow = 0;      // clients dropped for a full event queue
   std::uint64_t ws_read_pauses = 0;           // reads held back for a client's full reply queue
+  std::uint64_t foxglove_sent = 0;            // Foxglove newest-wins messages written
+  std::uint64_t foxglove_replaced = 0;        // of those, unsent ones a newer one replaced
+  std::uint64_t foxglove_dropped_stalled = 0; // Foxglove clients dropped for not reading
+  std::uint64_t foxglove_dropped_overflow = 0;  // ... for a full event queue
   bool lease_held = false;
 };
 

@@ -13,6 +13,7 @@
 
 #include "server/http_util.hpp"
 #include "server/requests.hpp"
+#include "server/foxglove_session.hpp"
 #include "server/ws_session.hpp"
 
 #ifndef SOFTARM_VERSION
@@ -74,10 +75,18 @@ Reply unauthorized() {
 
 Reply forbidden_origin() { return error_reply(403, "forbidden_origin", "requests from another origin are refused"); }
 
-ApiResult lease_held_error(const std::string& holder) {
-  Json details = Json::object();
-  details["holder"] = holder;
-  return api_error(409, "lease_held", "another operator (" + holder + ") holds the control lease", std::move(details));
+// Sec-WebSocket-Protocol lists the subprotocols a client offers, comma separated.
+bool offers_subprotocol(const HttpRequest& req, std::string_view wanted) {
+  const auto offers = req.equal_range(http::field::sec_websocket_protocol);
+  for (auto header = offers.first; header != offers.second; ++header) {
+    std::string_view list = header->value();
+    while (!list.empty()) {
+      const std::size_t comma = list.find(',');
+      if (http_util::trim(list.substr(0, comma)) == wanted) return true;
+      list = comma == std::string_view::npos ? std::string_view{} : list.substr(comma + 1);
+    }
+  }
+  return false;
 }
 
 bool changes_state(http::verb method) {
@@ -201,7 +210,7 @@ void HttpSession::handle(HttpRequest req) {
   const auto [path, query] = http_util::split_target(req.target());
   if (path.empty() || path.front() != '/')
     return send(error_reply(400, "bad_request", "the request target must be an absolute path"));
-  if (path == "/ws") return handle_ws(std::move(req), query);
+  if (path == "/ws" || path == "/foxglove") return handle_ws(std::move(req), path, query);
   if (path == "/metrics" || path == "/api" || path.starts_with("/api/")) return handle_api(std::move(req), path, query);
   return handle_static(req, path, query);
 }
@@ -214,18 +223,32 @@ Reply HttpSession::method_not_allowed(const HttpRequest& req, const std::string&
   return reply;
 }
 
-void HttpSession::handle_ws(HttpRequest req, const std::string& query) {
+// /ws (WsSession) and /foxglove (FoxgloveSession, with its subprotocol): the same token, Origin
+// rule and client limit.
+void HttpSession::handle_ws(HttpRequest req, const std::string& path, const std::string& query) {
   const auto query_map = http_util::parse_query(query);
   if (!hub_.authorized(req, &query_map)) return send(unauthorized());
   if (!websocket::is_upgrade(req)) {
-    if (req.method() != http::verb::get) return send(method_not_allowed(req, "/ws", "GET"));
-    Reply reply = error_reply(426, "upgrade_required", "/ws speaks WebSocket");
+    if (req.method() != http::verb::get) return send(method_not_allowed(req, path, "GET"));
+    Reply reply = error_reply(426, "upgrade_required", path + " speaks WebSocket");
     reply.headers.emplace_back("Upgrade", "websocket");
     return send(std::move(reply));
   }
   if (!hub_.origin_allowed(req)) return send(forbidden_origin());
+  const bool foxglove = path == "/foxglove";
+  if (foxglove && !offers_subprotocol(req, kFoxgloveSubprotocol))
+    return send(error_reply(400, "bad_request",
+                            "/foxglove speaks the WebSocket subprotocol " + std::string(kFoxgloveSubprotocol) +
+                                ": ask for it in Sec-WebSocket-Protocol"));
   if (!hub_.try_open_ws()) return send(error_reply(503, "too_many_clients", "too many WebSocket clients"));
   closed_ = true;  // the socket is the WebSocket's now
+  if (foxglove) {
+    const auto lease = query_map.find("lease");
+    std::make_shared<FoxgloveSession>(hub_, stream_.release_socket(), std::move(slot_),
+                                      lease != query_map.end() ? lease->second : std::string())
+        ->run(req);
+    return;
+  }
   std::make_shared<WsSession>(hub_, stream_.release_socket(), std::move(slot_))->run(req);
 }
 

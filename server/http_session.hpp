@@ -60,7 +60,7 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
   void on_header(boost::beast::error_code ec, std::size_t);
   void on_read(boost::beast::error_code ec, std::size_t);
   void handle(HttpRequest req);
-  void handle_ws(HttpRequest req, const std::string& query);
+  void handle_ws(HttpRequest req, const std::string& path, const std::string& query);
   void handle_api(HttpRequest req, const std::string& path, const std::string& query);
   void handle_static(const HttpRequest& req, const std::string& path, const std::string& query);
   Reply method_not_allowed(const HttpRequest& req, const std::string& path, const std::string& allow);

@@ -54,11 +54,14 @@ Json answer(const Json& id, const char* request, const ApiResult& result) {
   return result.status >= 400 ? error(id, request, result) : ack(id, request, result.body);
 }
 
-ApiResult lease_held_error(const std::string& holder) {
-  Json details = Json::object();
-  details["holder"] = holder;
-  return api_error(409, "lease_held", "another operator (" + holder + ") holds the control lease", std::move(details));
+WsOutbox::Message text_message(std::shared_ptr<const std::string> text, WsOutbox::Kind kind, bool urgent = false) {
+  WsOutbox::Message message;
+  message.payload = std::move(text);
+  message.kind = kind;
+  message.urgent = urgent;
+  return message;
 }
+
 
 }  // namespace
 
@@ -68,8 +71,13 @@ WsSession::WsSession(Hub& hub, tcp::socket&& socket, ConnectionSlot slot)
       slot_(std::move(slot)),
       id_(hub.next_client_id()),
       name_("client-" + std::to_string(id_)),
-      stall_timer_(ws_.get_executor()),
+      out_(hub, ws_, name_, {&hub.states_sent, &hub.states_replaced, &hub.dropped_stalled, &hub.dropped_overflow},
+           {[this](beast::error_code ec, const char* what) { finish(ec, what); },
+            [this] {
+              if (paused_) maybe_read();
+            }}),
       lease_timer_(ws_.get_executor()) {}
+
 
 WsSession::~WsSession() {
   hub_.remove_ws(id_);
@@ -77,6 +85,7 @@ WsSession::~WsSession() {
 }
 
 void WsSession::run(const HttpRequest& req) {
+  out_.set_owner(weak_from_this());
   beast::get_lowest_layer(ws_).expires_never();  // the websocket timeouts below take over
   if (hub_.options().ws_send_buffer_bytes > 0) {
     beast::error_code ignored;
@@ -96,13 +105,13 @@ void WsSession::run(const HttpRequest& req) {
 
 void WsSession::offer_state(std::shared_ptr<const std::string> message) {
   net::post(ws_.get_executor(), [self = shared_from_this(), message = std::move(message)]() mutable {
-    self->queue({std::move(message), Kind::kState, false});
+    self->out_.push(text_message(std::move(message), WsOutbox::Kind::kLatest));
   });
 }
 
 void WsSession::offer_event(std::shared_ptr<const std::string> message) {
   net::post(ws_.get_executor(), [self = shared_from_this(), message = std::move(message)]() mutable {
-    self->queue({std::move(message), Kind::kEvent, false});
+    self->out_.push(text_message(std::move(message), WsOutbox::Kind::kEvent));
   });
 }
 
@@ -116,7 +125,7 @@ void WsSession::close() {
 void WsSession::on_accept(beast::error_code ec) {
   if (ec) return finish(ec, "websocket accept");
   accepted_ = true;
-  const std::uint64_t seq = reserve_reply();
+  const std::uint64_t seq = out_.reserve_reply();
   hub_.run_client_work([self = shared_from_this(), seq] {
     Json config;
     Json state;
@@ -150,12 +159,12 @@ void WsSession::on_hello(std::uint64_t seq, Json config, Json state) {
   lease["holder"] = hub_.lease_holder_json();
   lease["timeout_s"] = std::chrono::duration<double>(hub_.options().lease_timeout).count();
   hello["lease"] = std::move(lease);
-  fill_reply(seq, std::make_shared<const std::string>(dump(hello)));
+  out_.fill_reply(seq, std::make_shared<const std::string>(dump(hello)));
 }
 
 void WsSession::maybe_read() {
   if (closed_ || !accepted_ || reading_) return;
-  if (outstanding_replies() >= hub_.options().ws_reply_limit) {
+  if (out_.outstanding_replies() >= hub_.options().ws_reply_limit) {
     if (!paused_) hub_.ws_read_pauses.fetch_add(1, std::memory_order_relaxed);
     paused_ = true;
     return;
@@ -232,11 +241,11 @@ void WsSession::handle_estop(const Json& id) {
     hub_.log(std::string("websocket estop: ") + e.what());
     result = api_error(500, "internal_error", e.what());
   }
-  queue({std::make_shared<const std::string>(dump(answer(id, "estop", result))), Kind::kReply, true});
+  out_.push(text_message(std::make_shared<const std::string>(dump(answer(id, "estop", result))), WsOutbox::Kind::kReply, true));
 }
 
 void WsSession::run_api(const ClientMessage& message) {
-  const std::uint64_t seq = reserve_reply();
+  const std::uint64_t seq = out_.reserve_reply();
   hub_.run_client_work([self = shared_from_this(), seq, message] {
     const char* request = to_string(message.type);
     ApiResult result;
@@ -249,100 +258,13 @@ void WsSession::run_api(const ClientMessage& message) {
     }
     auto text = std::make_shared<const std::string>(dump(answer(message.id, request, result)));
     net::post(self->ws_.get_executor(), [self, seq, text = std::move(text)]() mutable {
-      self->fill_reply(seq, std::move(text));
+      self->out_.fill_reply(seq, std::move(text));
     });
   });
 }
 
-std::uint64_t WsSession::reserve_reply() {
-  pending_.push_back(nullptr);
-  return pending_first_ + pending_.size() - 1;
-}
-
-void WsSession::fill_reply(std::uint64_t seq, std::shared_ptr<const std::string> text) {
-  if (closed_ || seq < pending_first_ || seq - pending_first_ >= pending_.size()) return;
-  pending_[seq - pending_first_] = std::move(text);
-  while (!pending_.empty() && pending_.front()) {
-    std::shared_ptr<const std::string> ready = std::move(pending_.front());
-    pending_.pop_front();
-    ++pending_first_;
-    queue({std::move(ready), Kind::kReply, false});
-    if (closed_) return;
-  }
-}
-
-void WsSession::reply(const Json& message) { fill_reply(reserve_reply(), std::make_shared<const std::string>(dump(message))); }
-
-std::size_t WsSession::outstanding_replies() const {
-  return pending_.size() + replies_queued_ + (writing_ && in_flight_.kind == Kind::kReply ? 1 : 0);
-}
-
-void WsSession::queue(Outgoing outgoing) {
-  if (closed_) return;
-  switch (outgoing.kind) {
-    case Kind::kState:
-      for (Outgoing& entry : queue_) {
-        if (entry.kind == Kind::kState) {
-          entry.message = std::move(outgoing.message);
-          hub_.states_replaced.fetch_add(1, std::memory_order_relaxed);
-          return;
-        }
-      }
-      queue_.push_back(std::move(outgoing));
-      break;
-    case Kind::kEvent:
-      if (events_queued_ >= hub_.options().ws_queue_limit) {
-        hub_.dropped_overflow.fetch_add(1, std::memory_order_relaxed);
-        hub_.log(name_ + " dropped: more than " + std::to_string(hub_.options().ws_queue_limit) + " events waiting");
-        return finish({}, nullptr);
-      }
-      queue_.push_back(std::move(outgoing));
-      ++events_queued_;
-      break;
-    case Kind::kReply:
-      ++replies_queued_;
-      if (outgoing.urgent) {
-        queue_.insert(queue_.begin() + static_cast<std::ptrdiff_t>(urgent_queued_), std::move(outgoing));
-        ++urgent_queued_;
-      } else {
-        queue_.push_back(std::move(outgoing));
-      }
-      break;
-  }
-  if (!writing_) do_write();
-}
-
-void WsSession::do_write() {
-  if (closed_ || queue_.empty()) return;
-  in_flight_ = std::move(queue_.front());
-  queue_.pop_front();
-  if (in_flight_.urgent) --urgent_queued_;
-  if (in_flight_.kind == Kind::kEvent) --events_queued_;
-  if (in_flight_.kind == Kind::kReply) --replies_queued_;
-  writing_ = true;
-  ++write_generation_;
-  stall_timer_.expires_after(hub_.options().ws_stall_timeout);
-  stall_timer_.async_wait(beast::bind_front_handler(&WsSession::on_stall, shared_from_this(), write_generation_));
-  ws_.text(true);
-  ws_.async_write(net::buffer(*in_flight_.message), beast::bind_front_handler(&WsSession::on_write, shared_from_this()));
-}
-
-void WsSession::on_write(beast::error_code ec, std::size_t) {
-  writing_ = false;
-  stall_timer_.cancel();
-  if (ec) return finish(ec, "websocket write");
-  if (in_flight_.kind == Kind::kState) hub_.states_sent.fetch_add(1, std::memory_order_relaxed);
-  const bool was_reply = in_flight_.kind == Kind::kReply;
-  in_flight_ = {};
-  do_write();
-  if (was_reply && paused_) maybe_read();
-}
-
-void WsSession::on_stall(std::uint64_t generation, beast::error_code ec) {
-  if (ec || closed_ || !writing_ || generation != write_generation_) return;
-  hub_.dropped_stalled.fetch_add(1, std::memory_order_relaxed);
-  hub_.log(name_ + " dropped: not reading for " + std::to_string(hub_.options().ws_stall_timeout.count()) + " ms");
-  finish({}, nullptr);
+void WsSession::reply(const Json& message) {
+  out_.fill_reply(out_.reserve_reply(), std::make_shared<const std::string>(dump(message)));
 }
 
 void WsSession::arm_lease_timer() {
@@ -360,10 +282,8 @@ void WsSession::finish(beast::error_code ec, const char* what) {
   if (ec && what) hub_.fail(ec, what);
   if (closed_) return;
   closed_ = true;
-  stall_timer_.cancel();
+  out_.close();
   lease_timer_.cancel();
-  queue_.clear();
-  pending_.clear();
   hub_.remove_ws(id_);
   if (holds_lease_) {
     holds_lease_ = false;

@@ -18,12 +18,12 @@
 #include <boost/beast/websocket/stream.hpp>
 
 #include <cstdint>
-#include <deque>
 #include <memory>
 #include <string>
 #include <string_view>
 
 #include "server/http_hub.hpp"
+#include "server/ws_outbox.hpp"
 
 namespace softarm::server {
 
@@ -45,13 +45,6 @@ class WsSession : public std::enable_shared_from_this<WsSession> {
   void close();
 
  private:
-  enum class Kind { kState, kEvent, kReply };
-  struct Outgoing {
-    std::shared_ptr<const std::string> message;
-    Kind kind = Kind::kState;
-    bool urgent = false;  // the e-stop's ack: ahead of the rest
-  };
-
   void on_accept(boost::beast::error_code ec);
   void on_hello(std::uint64_t seq, Json config, Json state);
   void maybe_read();
@@ -60,16 +53,7 @@ class WsSession : public std::enable_shared_from_this<WsSession> {
   void handle_estop(const Json& id);
   void run_api(const ClientMessage& message);
 
-  // Answers in request order: a reserved place, filled now or when the lane is done.
-  std::uint64_t reserve_reply();
-  void fill_reply(std::uint64_t seq, std::shared_ptr<const std::string> text);
-  void reply(const Json& message);  // reserve + fill
-  std::size_t outstanding_replies() const;
-
-  void queue(Outgoing outgoing);
-  void do_write();
-  void on_write(boost::beast::error_code ec, std::size_t);
-  void on_stall(std::uint64_t generation, boost::beast::error_code ec);
+  void reply(const Json& message);  // an answer in its place (WsOutbox::reserve_reply)
   void arm_lease_timer();
   void on_lease_timeout(std::uint64_t generation, boost::beast::error_code ec);
   // Once: leave the registry, give up the lease, close the socket (pending operations end
@@ -85,17 +69,8 @@ class WsSession : public std::enable_shared_from_this<WsSession> {
   bool accepted_ = false;
   bool reading_ = false;
   bool paused_ = false;                                     // not reading: too many replies out
-  std::deque<std::shared_ptr<const std::string>> pending_;  // reserved answers; null: not ready
-  std::uint64_t pending_first_ = 0;                         // seq of pending_.front()
-  std::deque<Outgoing> queue_;  // at most one state, ws_queue_limit events, ws_reply_limit replies
-  std::size_t events_queued_ = 0;
-  std::size_t replies_queued_ = 0;
-  std::size_t urgent_queued_ = 0;
-  Outgoing in_flight_;
-  bool writing_ = false;
+  WsOutbox out_;  // one state slot, ws_queue_limit events, ws_reply_limit replies
   bool closed_ = false;
-  std::uint64_t write_generation_ = 0;
-  boost::asio::steady_timer stall_timer_;
   bool holds_lease_ = false;
   std::uint64_t lease_generation_ = 0;
   boost::asio::steady_timer lease_timer_;
