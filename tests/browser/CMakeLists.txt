@@ -1,6 +1,7 @@
 # Browser tests (SPEC §7): the dashboard in Debian's headless Chromium, driven by playwright-core
 # from npm (tests/browser/package-lock.json; scripts/setup.sh installs both), against a real
-# `softarm serve` on the simulated plant. Node's own test runner runs them; no other packages.
+# `softarm serve` on the simulated plant. Node's own test runner runs them. foxglove.test.mjs uses
+# @foxglove/ws-protocol, ws, @foxglove/schemas and ajv from the same lock file.
 find_program(NODE_EXECUTABLE NAMES node nodejs)
 
 set(browser_env
@@ -18,6 +19,11 @@ if(NODE_EXECUTABLE)
   # The page when the trial log's disk runs short (a tmpfs it fills; root, else skipped).
   add_test(NAME browser_storage
            COMMAND ${NODE_EXECUTABLE} --test --test-reporter=spec ${CMAKE_CURRENT_SOURCE_DIR}/storage.test.mjs)
+  # /foxglove with @foxglove/ws-protocol's client (no browser): channels, schemas, parameters,
+  # a published target, the lease.
+  add_test(NAME browser_foxglove
+           COMMAND ${NODE_EXECUTABLE} --test --test-reporter=spec ${CMAKE_CURRENT_SOURCE_DIR}/foxglove.test.mjs)
+  set_tests_properties(browser_foxglove PROPERTIES LABELS browser TIMEOUT 180 ENVIRONMENT "${browser_env}")
   set_tests_properties(browser_storage PROPERTIES LABELS "browser;faults" TIMEOUT 180 ENVIRONMENT "${browser_env}")
   set_tests_properties(browser_kinematics PROPERTIES LABELS browser TIMEOUT 60)
   set_tests_properties(browser_dashboard PROPERTIES LABELS browser TIMEOUT 300 ENVIRONMENT "${browser_env}")

@@ -179,12 +179,17 @@ describe('Foxglove WebSocket (/foxglove) with @foxglove/ws-protocol', () => {
     assert.equal(r.status, 200, r.text);
     await until('the REST change as an update', () => seen.parameterValues.find((p) => !p.id && p.parameters.some((q) => q.name === 'gains.kp' && q.value === kp)));
 
-    // unstable: refused with the 422's code, the gain unchanged
-    client.setParameters([{ name: 'gains.kp', value: 1e-9 }], 'unstable');
+    // unstable (alpha far outside the interval of the conditions): refused with the 422's code
+    // and summary, the gain unchanged, and the answer says so
+    const alpha = config.gains.alpha;
+    assert.equal((await api.get('/api/stability?alpha=100')).ok, false);
+    client.setParameters([{ name: 'gains.alpha', value: 100 }], 'unstable');
     const refused = await until('a status error', () => seen.status.find((s) => s.id === 'unstable'));
     assert.equal(refused.level, 2);
-    assert.match(refused.message, /^unstable_gains: gains\.kp: /);
-    assert.equal((await api.get('/api/config')).gains.kp, kp);
+    assert.match(refused.message, /^unstable_gains: gains\.alpha: .*failing: /);
+    const kept = await until('the answer', () => seen.parameterValues.find((p) => p.id === 'unstable'));
+    assert.equal(kept.parameters[0].value, alpha);
+    assert.equal((await api.get('/api/config')).gains.alpha, alpha);
     client.close();
   });
 
@@ -193,15 +198,15 @@ describe('Foxglove WebSocket (/foxglove) with @foxglove/ws-protocol', () => {
     await until('advertise', () => seen.channels.length >= 5);
     const sub = client.subscribe(channel(seen, '/softarm/state').id);
     const state = await api.get('/api/state');
-    // a point of the reachable workspace, 5 to 20 mm from the tip
+    // a point of the reachable workspace, 5 to 8 mm from the tip (not at the joint limits' edge)
     const points = (await api.get('/api/workspace')).points_m;
-    const target = points.find((p) => dist(p, state.tip_m) > 0.005 && dist(p, state.tip_m) < 0.02);
+    const target = points.find((p) => dist(p, state.tip_m) > 0.005 && dist(p, state.tip_m) < 0.008);
     assert.ok(target, 'a workspace point near the tip');
     const cmd = client.advertise({ topic: '/softarm/cmd/target', encoding: 'json', schemaName: 'foxglove.Point3' });
     client.sendMessage(cmd, new TextEncoder().encode(JSON.stringify({ x: target[0], y: target[1], z: target[2] })));
-    const reached = await until('the tip within 1.5 mm of the published target', () => {
+    const reached = await until('the tip within 1 mm of the published target', () => {
       const last = messagesOf(seen, sub).at(-1);
-      return last && dist(last.json.target_m, target) < 1e-9 && dist(last.json.tip_m, target) < 0.0015 ? last : false;
+      return last && dist(last.json.target_m, target) < 1e-9 && dist(last.json.tip_m, target) < 0.001 ? last : false;
     }, { timeoutMs: 30000 });
     assert.ok(reached);
     assert.equal(seen.status.filter((s) => s.level === 2).length, 0, JSON.stringify(seen.status));
