@@ -16,6 +16,7 @@ struct WsClient::Impl {
   int receive_buffer_bytes;
   boost::asio::io_context ioc;
   beast::websocket::stream<beast::tcp_stream> ws{ioc};
+  beast::websocket::response_type response;
 };
 
 WsClient::WsClient(int receive_buffer_bytes) : impl_(std::make_unique<Impl>(receive_buffer_bytes)) {}
@@ -31,10 +32,37 @@ unsigned WsClient::connect(std::uint16_t port, const std::string& target, const 
   impl_->ws.set_option(beast::websocket::stream_base::decorator([headers](beast::websocket::request_type& req) {
     for (const auto& [name, value] : headers) req.set(name, value);
   }));
-  beast::websocket::response_type res;
   beast::error_code ec;
-  impl_->ws.handshake(res, "127.0.0.1:" + std::to_string(port), target, ec);
-  return res.result_int();
+  impl_->ws.handshake(impl_->response, "127.0.0.1:" + std::to_string(port), target, ec);
+  return impl_->response.result_int();
+}
+
+std::string WsClient::response_header(const std::string& name) const {
+  const auto found = impl_->response.find(name);
+  return found == impl_->response.end() ? std::string() : std::string(found->value());
+}
+
+const std::string& WsClient::response_body() const { return impl_->response.body(); }
+
+void WsClient::send_text(const std::string& text) {
+  impl_->ws.text(true);
+  impl_->ws.write(boost::asio::buffer(text));
+}
+
+void WsClient::send_binary(const std::string& data) {
+  impl_->ws.binary(true);
+  impl_->ws.write(boost::asio::buffer(data));
+}
+
+std::optional<WsClient::Frame> WsClient::read_frame(std::chrono::milliseconds timeout) {
+  beast::flat_buffer buffer;
+  std::optional<beast::error_code> result;
+  beast::get_lowest_layer(impl_->ws).expires_after(timeout);
+  impl_->ws.async_read(buffer, [&](beast::error_code ec, std::size_t) { result = ec; });
+  impl_->ioc.restart();
+  impl_->ioc.run();
+  if (!result || *result) return std::nullopt;
+  return Frame{impl_->ws.got_binary(), beast::buffers_to_string(buffer.data())};
 }
 
 void WsClient::send(const Json& message) {

@@ -28,7 +28,20 @@ class WsClient {
   // The status of the handshake's answer: 101 when the upgrade succeeded.
   unsigned connect(std::uint16_t port, const std::string& target, const Headers& headers = {});
 
+  // The handshake's answer: a header (empty if absent) and the body of a refusal.
+  std::string response_header(const std::string& name) const;
+  const std::string& response_body() const;
+
   void send(const Json& message);
+  void send_text(const std::string& text);
+  void send_binary(const std::string& data);
+
+  struct Frame {
+    bool binary = false;
+    std::string data;
+  };
+  // The next message as it came (text or binary), or nullopt as read() says.
+  std::optional<Frame> read_frame(std::chrono::milliseconds timeout = std::chrono::milliseconds(3000));
 
   // The next message, or nullopt if none within timeout (the connection is then closed) or the
   // server closed it.
