@@ -181,7 +181,8 @@ FoxgloveSession::FoxgloveSession(Hub& hub, tcp::socket&& socket, ConnectionSlot 
            {[this](beast::error_code ec, const char* what) { finish(ec, what); },
             [this] {
               if (paused_) maybe_read();
-            }}) {}
+            }}),
+      control_timer_(ws_.get_executor()) {}
 
 FoxgloveSession::~FoxgloveSession() {
   hub_.remove_foxglove(id_);
@@ -529,7 +530,6 @@ void FoxgloveSession::set_parameters(const Json& message) {
   }
   if (!unknown.empty()) return status(kError, unknown_parameters_text(unknown), id);
   if (names.empty()) return status(kError, "bad_request: setParameters names no parameter", id);
-  if (const auto refusal = lease_refusal()) return status(kError, *refusal + " (setParameters " + joined(names) + ")", id);
 
   std::vector<std::string> gain_names;
   for (const auto& [gain, value] : gains.items()) gain_names.push_back("gains." + gain);
@@ -537,52 +537,64 @@ void FoxgloveSession::set_parameters(const Json& message) {
   for (const auto& [field, value] : estimator.items()) estimator_names.push_back(field);
   const std::uint64_t status_seq = out_.reserve_reply();
   const std::uint64_t values_seq = out_.reserve_reply();
-  hub_.run_client_work([self = shared_from_this(), status_seq, values_seq, id, names, gains = std::move(gains),
-                        estimator = std::move(estimator), gain_names, estimator_names]() mutable {
-    Api& api = self->hub_.api();
-    std::vector<std::string> refusals;
-    Json values = Json::array();
-    try {
-      if (!gains.empty()) {
-        Parsed<GainsRequest> request = parse_gains_request(gains);
-        const ApiResult result = request ? api.put_gains(request.value()) : request.error();
-        if (result.status >= 400) refusals.push_back(error_text(result, joined(gain_names)));
-      }
-      if (!estimator.empty()) {
-        // PUT /api/estimator names the estimator; a set of rbfnn or a switch alone keeps it.
-        if (!estimator.contains("estimator")) estimator["estimator"] = api.config()["estimator"];
-        Parsed<EstimatorRequest> request = parse_estimator_request(estimator);
-        const ApiResult result = request ? api.put_estimator(request.value()) : request.error();
-        if (result.status >= 400) refusals.push_back(error_text(result, joined(estimator_names)));
-      }
-      if (!id.is_null()) values = foxglove_parameters(api.config(), names);
-    } catch (const std::exception& e) {
-      self->hub_.log(std::string("foxglove setParameters: ") + e.what());
-      refusals.push_back(std::string("internal_error: ") + e.what());
-    }
-    std::shared_ptr<const std::string> status_text;
-    if (!refusals.empty()) {
-      Json s = Json::object();
-      s["op"] = "status";
-      s["level"] = kError;
-      std::string text;
-      for (const std::string& r : refusals) text += (text.empty() ? "" : "; ") + r;
-      s["message"] = text;
+  enqueue_control([self = shared_from_this(), status_seq, values_seq, id, names, gains = std::move(gains),
+                   estimator = std::move(estimator), gain_names, estimator_names]() mutable {
+    // The lease as it is when the request's turn comes.
+    if (const auto refusal = self->lease_refusal()) {
+      Json s{{"op", "status"}, {"level", kError}, {"message", *refusal + " (setParameters " + joined(names) + ")"}};
       if (!id.is_null()) s["id"] = id;
-      status_text = std::make_shared<const std::string>(dump(s));
+      self->out_.fill_reply(status_seq, std::make_shared<const std::string>(dump(s)));
+      self->out_.fill_reply(values_seq, nullptr);
+      return self->control_done();
     }
-    std::shared_ptr<const std::string> values_text;
-    if (!id.is_null()) {
-      Json answer = Json::object();
-      answer["op"] = "parameterValues";
-      answer["parameters"] = std::move(values);
-      answer["id"] = id;
-      values_text = std::make_shared<const std::string>(dump(answer));
-    }
-    net::post(self->ws_.get_executor(), [self, status_seq, values_seq, status_text = std::move(status_text),
-                                         values_text = std::move(values_text)]() mutable {
-      self->out_.fill_reply(status_seq, std::move(status_text));
-      self->out_.fill_reply(values_seq, std::move(values_text));
+    self->hub_.run_client_work([self, status_seq, values_seq, id, names, gains = std::move(gains),
+                                estimator = std::move(estimator), gain_names, estimator_names]() mutable {
+      Api& api = self->hub_.api();
+      std::vector<std::string> refusals;
+      Json values = Json::array();
+      try {
+        if (!gains.empty()) {
+          Parsed<GainsRequest> request = parse_gains_request(gains);
+          const ApiResult result = request ? api.put_gains(request.value()) : request.error();
+          if (result.status >= 400) refusals.push_back(error_text(result, joined(gain_names)));
+        }
+        if (!estimator.empty()) {
+          // PUT /api/estimator names the estimator; a set of rbfnn or a switch alone keeps it.
+          if (!estimator.contains("estimator")) estimator["estimator"] = api.config()["estimator"];
+          Parsed<EstimatorRequest> request = parse_estimator_request(estimator);
+          const ApiResult result = request ? api.put_estimator(request.value()) : request.error();
+          if (result.status >= 400) refusals.push_back(error_text(result, joined(estimator_names)));
+        }
+        if (!id.is_null()) values = foxglove_parameters(api.config(), names);
+      } catch (const std::exception& e) {
+        self->hub_.log(std::string("foxglove setParameters: ") + e.what());
+        refusals.push_back(std::string("internal_error: ") + e.what());
+      }
+      std::shared_ptr<const std::string> status_text;
+      if (!refusals.empty()) {
+        Json s = Json::object();
+        s["op"] = "status";
+        s["level"] = kError;
+        std::string text;
+        for (const std::string& r : refusals) text += (text.empty() ? "" : "; ") + r;
+        s["message"] = text;
+        if (!id.is_null()) s["id"] = id;
+        status_text = std::make_shared<const std::string>(dump(s));
+      }
+      std::shared_ptr<const std::string> values_text;
+      if (!id.is_null()) {
+        Json answer = Json::object();
+        answer["op"] = "parameterValues";
+        answer["parameters"] = std::move(values);
+        answer["id"] = id;
+        values_text = std::make_shared<const std::string>(dump(answer));
+      }
+      net::post(self->ws_.get_executor(), [self, status_seq, values_seq, status_text = std::move(status_text),
+                                           values_text = std::move(values_text)]() mutable {
+        self->out_.fill_reply(status_seq, std::move(status_text));
+        self->out_.fill_reply(values_seq, std::move(values_text));
+        self->control_done();
+      });
     });
   });
 }
@@ -633,28 +645,68 @@ void FoxgloveSession::publish_target(std::string_view payload) {
   }
   Parsed<TargetRequest> target = parse_target_request(request);
   if (!target) return status(kError, error_text(target.error(), std::string(foxglove::kCmdTargetTopic)));
-  if (const auto refusal = lease_refusal()) return status(kError, *refusal + " (" + std::string(foxglove::kCmdTargetTopic) + ")");
   const std::uint64_t seq = out_.reserve_reply();
-  hub_.run_client_work([self = shared_from_this(), seq, request = std::move(target.value())] {
-    ApiResult result;
-    try {
-      result = self->hub_.api().post_target(request);
-    } catch (const std::exception& e) {
-      self->hub_.log(std::string("foxglove target: ") + e.what());
-      result = api_error(500, "internal_error", e.what());
+  enqueue_control([self = shared_from_this(), seq, request = std::move(target.value())] {
+    if (const auto refusal = self->lease_refusal()) {
+      const Json s{{"op", "status"},
+                   {"level", kError},
+                   {"message", *refusal + " (" + std::string(foxglove::kCmdTargetTopic) + ")"}};
+      self->out_.fill_reply(seq, std::make_shared<const std::string>(dump(s)));
+      return self->control_done();
     }
-    std::shared_ptr<const std::string> text;  // none when it is taken
-    if (result.status >= 400) {
-      Json s = Json::object();
-      s["op"] = "status";
-      s["level"] = kError;
-      s["message"] = error_text(result, std::string(foxglove::kCmdTargetTopic));
-      text = std::make_shared<const std::string>(dump(s));
-    }
-    net::post(self->ws_.get_executor(), [self, seq, text = std::move(text)]() mutable {
-      self->out_.fill_reply(seq, std::move(text));
+    self->hub_.run_client_work([self, seq, request] {
+      ApiResult result;
+      try {
+        result = self->hub_.api().post_target(request);
+      } catch (const std::exception& e) {
+        self->hub_.log(std::string("foxglove target: ") + e.what());
+        result = api_error(500, "internal_error", e.what());
+      }
+      std::shared_ptr<const std::string> text;  // none when it is taken
+      if (result.status >= 400) {
+        Json s = Json::object();
+        s["op"] = "status";
+        s["level"] = kError;
+        s["message"] = error_text(result, std::string(foxglove::kCmdTargetTopic));
+        text = std::make_shared<const std::string>(dump(s));
+      }
+      net::post(self->ws_.get_executor(), [self, seq, text = std::move(text)]() mutable {
+        self->out_.fill_reply(seq, std::move(text));
+        self->control_done();
+      });
     });
   });
+}
+
+void FoxgloveSession::enqueue_control(std::function<void()> job) {
+  control_waiting_.push_back(std::move(job));
+  pump_control();
+}
+
+void FoxgloveSession::pump_control() {
+  if (closed_ || control_busy_ || control_waiting_.empty()) return;
+  const auto now = std::chrono::steady_clock::now();
+  if (now < next_control_) {
+    if (control_timer_armed_) return;
+    control_timer_armed_ = true;
+    control_timer_.expires_at(next_control_);
+    control_timer_.async_wait([self = shared_from_this()](beast::error_code ec) {
+      self->control_timer_armed_ = false;
+      if (!ec) self->pump_control();
+    });
+    return;
+  }
+  control_busy_ = true;
+  next_control_ = now + std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                            std::chrono::duration<double>(1.0 / hub_.options().state_rate_hz));
+  std::function<void()> job = std::move(control_waiting_.front());
+  control_waiting_.pop_front();
+  job();
+}
+
+void FoxgloveSession::control_done() {
+  control_busy_ = false;
+  pump_control();
 }
 
 std::optional<std::string> FoxgloveSession::lease_refusal() const {
@@ -701,6 +753,8 @@ void FoxgloveSession::finish(beast::error_code ec, const char* what) {
   if (closed_) return;
   closed_ = true;
   out_.close();
+  control_timer_.cancel();
+  control_waiting_.clear();
   hub_.remove_foxglove(id_);
   beast::get_lowest_layer(ws_).close();
 }

@@ -13,15 +13,24 @@
 // requests, refused while someone else holds the lease unless the connection's ?lease= key is the
 // holder's. Every refusal is a status message (level error) whose text starts with the API's
 // error code ("lease_held: ...").
+//
+// Control requests of one client run one at a time, at most one per state period (50 Hz): a
+// slider dragged in Foxglove, or a client pipelining sets, cannot flood the client lane, the
+// loop's command ring or (each gains change is an event) the /ws clients' event queues. What
+// waits counts against ws_reply_limit, so a client that sends faster is slowed down by TCP.
 #pragma once
 
 #include <boost/asio/ip/tcp.hpp>
+#include <boost/asio/steady_timer.hpp>
 #include <boost/beast/core/flat_buffer.hpp>
 #include <boost/beast/core/tcp_stream.hpp>
 #include <boost/beast/websocket/stream.hpp>
 
 #include <array>
+#include <chrono>
 #include <cstdint>
+#include <deque>
+#include <functional>
 #include <map>
 #include <memory>
 #include <optional>
@@ -93,6 +102,11 @@ class FoxgloveSession : public std::enable_shared_from_this<FoxgloveSession> {
   void subscribe_parameters(const Json& message, bool subscribe);
   void publish_target(std::string_view payload);
   void send_workspace(std::uint32_t subscription);
+  // Control requests, paced: job runs (and posts its Api call to the lane) when its turn comes;
+  // the lane's answer, back on the strand, calls control_done().
+  void enqueue_control(std::function<void()> job);
+  void pump_control();
+  void control_done();
 
   // A status message (level 0 info, 1 warning, 2 error) as an answer in its place.
   void status(int level, const std::string& message, const Json& id = nullptr);
@@ -120,6 +134,11 @@ class FoxgloveSession : public std::enable_shared_from_this<FoxgloveSession> {
   std::map<std::uint32_t, int> subscriptions_;          // subscription id -> channel
   std::map<std::uint32_t, std::string> client_channels_;  // advertised by the client: id -> topic
   std::set<std::string> parameter_subscriptions_;
+  std::deque<std::function<void()>> control_waiting_;
+  bool control_busy_ = false;
+  bool control_timer_armed_ = false;
+  std::chrono::steady_clock::time_point next_control_{};
+  boost::asio::steady_timer control_timer_;
 };
 
 }  // namespace softarm::server
