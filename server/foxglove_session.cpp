@@ -13,9 +13,6 @@
 #include "server/http_util.hpp"
 #include "server/requests.hpp"
 
-#ifndef SOFTARM_VERSION
-#define SOFTARM_VERSION "dev"
-#endif
 
 namespace softarm::server {
 
@@ -29,9 +26,6 @@ using http_util::dump;
 
 namespace {
 
-constexpr const char* kServerName = "softarm/" SOFTARM_VERSION;
-constexpr auto kHandshakeTimeout = 10s;
-constexpr auto kIdleTimeout = 30s;  // pinged at half; no answer: closed
 constexpr int kWarning = 1;
 constexpr int kError = 2;
 constexpr unsigned char kMessageDataOp = 0x01;  // server: message data; client: client message data
@@ -191,22 +185,7 @@ FoxgloveSession::~FoxgloveSession() {
 
 void FoxgloveSession::run(const HttpRequest& req) {
   out_.set_owner(weak_from_this());
-  beast::get_lowest_layer(ws_).expires_never();  // the websocket timeouts below take over
-  if (hub_.options().ws_send_buffer_bytes > 0) {
-    beast::error_code ignored;
-    beast::get_lowest_layer(ws_).socket().set_option(net::socket_base::send_buffer_size(hub_.options().ws_send_buffer_bytes),
-                                                     ignored);
-  }
-  websocket::stream_base::timeout timeouts{};
-  timeouts.handshake_timeout = kHandshakeTimeout;
-  timeouts.idle_timeout = kIdleTimeout;
-  timeouts.keep_alive_pings = true;
-  ws_.set_option(timeouts);
-  ws_.set_option(websocket::stream_base::decorator([](websocket::response_type& res) {
-    res.set(http::field::server, kServerName);
-    res.set(http::field::sec_websocket_protocol, kFoxgloveSubprotocol);
-  }));
-  ws_.read_message_max(hub_.options().ws_message_limit);
+  WsOutbox::prepare(ws_, hub_, kFoxgloveSubprotocol);
   ws_.async_accept(req, beast::bind_front_handler(&FoxgloveSession::on_accept, shared_from_this()));
 }
 
@@ -293,7 +272,7 @@ void FoxgloveSession::on_accept(beast::error_code ec) {
     }
     Json info = Json::object();
     info["op"] = "serverInfo";
-    info["name"] = "softarm " + health.value("version", std::string(SOFTARM_VERSION)) + " (" +
+    info["name"] = "softarm " + health.value("version", std::string("dev")) + " (" +
                    health.value("preset", std::string()) + ")";
     info["capabilities"] = Json::array({"clientPublish", "parameters", "parametersSubscribe", "time"});
     info["supportedEncodings"] = Json::array({foxglove::kMessageEncoding});
@@ -309,13 +288,7 @@ void FoxgloveSession::on_accept(beast::error_code ec) {
 }
 
 void FoxgloveSession::maybe_read() {
-  if (closed_ || !accepted_ || reading_) return;
-  if (out_.outstanding_replies() >= hub_.options().ws_reply_limit) {
-    if (!paused_) hub_.ws_read_pauses.fetch_add(1, std::memory_order_relaxed);
-    paused_ = true;
-    return;
-  }
-  paused_ = false;
+  if (closed_ || !accepted_ || reading_ || !out_.may_read(paused_)) return;
   reading_ = true;
   ws_.async_read(buffer_, beast::bind_front_handler(&FoxgloveSession::on_read, shared_from_this()));
 }

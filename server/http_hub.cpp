@@ -48,6 +48,16 @@ bool is_expected_close(const beast::error_code& ec) {
          ec == net::error::broken_pipe || ec == net::error::not_connected || ec == net::error::bad_descriptor;
 }
 
+// The live sessions of a registry (its mutex held by the caller).
+template <class Session>
+std::vector<std::shared_ptr<Session>> live_sessions(const std::map<std::uint64_t, std::weak_ptr<Session>>& registry) {
+  std::vector<std::shared_ptr<Session>> out;
+  out.reserve(registry.size());
+  for (const auto& [id, weak] : registry)
+    if (auto session = weak.lock()) out.push_back(std::move(session));
+  return out;
+}
+
 // One key per address: an IPv4 peer reaching an IPv6 socket counts as its IPv4 address.
 std::string peer_key(const net::ip::address& address) {
   if (address.is_v6() && address.to_v6().is_v4_mapped())
@@ -697,21 +707,13 @@ void Hub::remove_foxglove(std::uint64_t id) {
 }
 
 std::vector<std::shared_ptr<FoxgloveSession>> Hub::foxglove_snapshot() const {
-  std::vector<std::shared_ptr<FoxgloveSession>> out;
   std::lock_guard lock(hub_mutex_);
-  out.reserve(foxglove_sessions_.size());
-  for (const auto& [id, weak] : foxglove_sessions_)
-    if (auto session = weak.lock()) out.push_back(std::move(session));
-  return out;
+  return live_sessions(foxglove_sessions_);
 }
 
 std::vector<std::shared_ptr<WsSession>> Hub::ws_snapshot() const {
-  std::vector<std::shared_ptr<WsSession>> out;
   std::lock_guard lock(hub_mutex_);
-  out.reserve(ws_sessions_.size());
-  for (const auto& [id, weak] : ws_sessions_)
-    if (auto session = weak.lock()) out.push_back(std::move(session));
-  return out;
+  return live_sessions(ws_sessions_);
 }
 
 void Hub::post_to_all_locked(const std::shared_ptr<const std::string>& msg, std::optional<std::uint64_t> except,

@@ -2,14 +2,61 @@
 
 #include <boost/asio/buffer.hpp>
 #include <boost/beast/core/bind_handler.hpp>
+#include <boost/beast/http/field.hpp>
 #include <boost/beast/websocket.hpp>
 
+#include <chrono>
+
 #include "server/http_hub.hpp"
+
+#ifndef SOFTARM_VERSION
+#define SOFTARM_VERSION "dev"
+#endif
 
 namespace softarm::server {
 
 namespace beast = boost::beast;
 namespace net = boost::asio;
+namespace http = beast::http;
+namespace websocket = beast::websocket;
+using namespace std::chrono_literals;
+
+namespace {
+
+constexpr const char* kServerName = "softarm/" SOFTARM_VERSION;
+constexpr auto kHandshakeTimeout = 10s;
+constexpr auto kIdleTimeout = 30s;  // pinged at half; no answer: closed
+
+}  // namespace
+
+void WsOutbox::prepare(Stream& ws, const Hub& hub, std::string_view subprotocol) {
+  beast::get_lowest_layer(ws).expires_never();  // the websocket timeouts below take over
+  if (hub.options().ws_send_buffer_bytes > 0) {
+    beast::error_code ignored;
+    beast::get_lowest_layer(ws).socket().set_option(net::socket_base::send_buffer_size(hub.options().ws_send_buffer_bytes),
+                                                    ignored);
+  }
+  websocket::stream_base::timeout timeouts{};
+  timeouts.handshake_timeout = kHandshakeTimeout;
+  timeouts.idle_timeout = kIdleTimeout;
+  timeouts.keep_alive_pings = true;
+  ws.set_option(timeouts);
+  ws.set_option(websocket::stream_base::decorator([protocol = std::string(subprotocol)](websocket::response_type& res) {
+    res.set(http::field::server, kServerName);
+    if (!protocol.empty()) res.set(http::field::sec_websocket_protocol, protocol);
+  }));
+  ws.read_message_max(hub.options().ws_message_limit);
+}
+
+bool WsOutbox::may_read(bool& paused) {
+  if (outstanding_replies() >= hub_.options().ws_reply_limit) {
+    if (!paused) hub_.ws_read_pauses.fetch_add(1, std::memory_order_relaxed);
+    paused = true;
+    return false;
+  }
+  paused = false;
+  return true;
+}
 
 WsOutbox::WsOutbox(Hub& hub, Stream& ws, const std::string& name, Counters counters, Hooks hooks)
     : hub_(hub), ws_(ws), name_(name), counters_(counters), hooks_(std::move(hooks)), stall_timer_(ws.get_executor()) {}

@@ -26,6 +26,7 @@
 #include <functional>
 #include <memory>
 #include <string>
+#include <string_view>
 
 namespace softarm::server {
 
@@ -63,6 +64,14 @@ class WsOutbox {
   };
 
   WsOutbox(Hub& hub, Stream& ws, const std::string& name, Counters counters, Hooks hooks);
+
+  // Sets a stream up for its accept: the WebSocket timeouts (idle pings) instead of the HTTP
+  // ones, the small send buffer, the message limit, the Server header and, when given, the
+  // subprotocol the answer names.
+  static void prepare(Stream& ws, const Hub& hub, std::string_view subprotocol = {});
+  // Whether the session may read its next message: not while ws_reply_limit answers are
+  // outstanding (then paused is set, and a new pause counted).
+  bool may_read(bool& paused);
 
   // The session, kept alive by the write and the timer in flight; set before the first push.
   void set_owner(std::weak_ptr<void> owner) { owner_ = std::move(owner); }

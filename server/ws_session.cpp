@@ -11,10 +11,6 @@
 #include "server/http_util.hpp"
 #include "server/requests.hpp"
 
-#ifndef SOFTARM_VERSION
-#define SOFTARM_VERSION "dev"
-#endif
-
 namespace softarm::server {
 
 namespace beast = boost::beast;
@@ -26,10 +22,6 @@ using namespace std::chrono_literals;
 using http_util::dump;
 
 namespace {
-
-constexpr const char* kServerName = "softarm/" SOFTARM_VERSION;
-constexpr auto kHandshakeTimeout = 10s;
-constexpr auto kIdleTimeout = 30s;  // pinged at half; no answer: closed
 
 Json ack(const Json& id, const char* request, const Json& result) {
   Json reply = Json::object();
@@ -86,20 +78,7 @@ WsSession::~WsSession() {
 
 void WsSession::run(const HttpRequest& req) {
   out_.set_owner(weak_from_this());
-  beast::get_lowest_layer(ws_).expires_never();  // the websocket timeouts below take over
-  if (hub_.options().ws_send_buffer_bytes > 0) {
-    beast::error_code ignored;
-    beast::get_lowest_layer(ws_).socket().set_option(net::socket_base::send_buffer_size(hub_.options().ws_send_buffer_bytes),
-                                                     ignored);
-  }
-  websocket::stream_base::timeout timeouts{};
-  timeouts.handshake_timeout = kHandshakeTimeout;
-  timeouts.idle_timeout = kIdleTimeout;
-  timeouts.keep_alive_pings = true;
-  ws_.set_option(timeouts);
-  ws_.set_option(websocket::stream_base::decorator(
-      [](websocket::response_type& res) { res.set(http::field::server, kServerName); }));
-  ws_.read_message_max(hub_.options().ws_message_limit);
+  WsOutbox::prepare(ws_, hub_);
   ws_.async_accept(req, beast::bind_front_handler(&WsSession::on_accept, shared_from_this()));
 }
 
@@ -163,13 +142,7 @@ void WsSession::on_hello(std::uint64_t seq, Json config, Json state) {
 }
 
 void WsSession::maybe_read() {
-  if (closed_ || !accepted_ || reading_) return;
-  if (out_.outstanding_replies() >= hub_.options().ws_reply_limit) {
-    if (!paused_) hub_.ws_read_pauses.fetch_add(1, std::memory_order_relaxed);
-    paused_ = true;
-    return;
-  }
-  paused_ = false;
+  if (closed_ || !accepted_ || reading_ || !out_.may_read(paused_)) return;
   reading_ = true;
   ws_.async_read(buffer_, beast::bind_front_handler(&WsSession::on_read, shared_from_this()));
 }

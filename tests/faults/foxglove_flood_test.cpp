@@ -119,8 +119,13 @@ TEST(FoxgloveFlood, EStopsGetThroughWhileFoxgloveClientsFloodAndStall) {
   // lane jobs or writes would take seconds (the stall timeout is 2 s).
   EXPECT_LT(ws_latency, 1000ms);
   EXPECT_LT(rest_latency, 1000ms);
-  const HttpResponse state = http(serve.port, "GET", "/api/state");
-  EXPECT_NE(state.body.find("\"mode\":\"estop\""), std::string::npos) << state.body.substr(0, 200);
+  // The loop acts on the e-stop at its next tick.
+  std::string state;
+  for (int i = 0; i < 100 && state.find("\"mode\":\"estop\"") == std::string::npos; ++i) {
+    if (i > 0) std::this_thread::sleep_for(10ms);
+    state = http(serve.port, "GET", "/api/state").body;
+  }
+  EXPECT_NE(state.find("\"mode\":\"estop\""), std::string::npos) << state.substr(0, 200);
 
   stop = true;
   for (std::thread& t : flooders) t.join();

@@ -71,14 +71,9 @@ void WsClient::send(const Json& message) {
 }
 
 std::optional<server::Json> WsClient::read(std::chrono::milliseconds timeout) {
-  beast::flat_buffer buffer;
-  std::optional<beast::error_code> result;
-  beast::get_lowest_layer(impl_->ws).expires_after(timeout);
-  impl_->ws.async_read(buffer, [&](beast::error_code ec, std::size_t) { result = ec; });
-  impl_->ioc.restart();
-  impl_->ioc.run();
-  if (!result || *result) return std::nullopt;
-  return Json::parse(beast::buffers_to_string(buffer.data()));
+  std::optional<Frame> frame = read_frame(timeout);
+  if (!frame) return std::nullopt;
+  return Json::parse(frame->data);
 }
 
 std::optional<server::Json> WsClient::read_type(const std::string& type, std::chrono::milliseconds timeout) {
