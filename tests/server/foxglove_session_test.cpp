@@ -221,6 +221,35 @@ TEST_F(FoxgloveTest, ServerInfoAdvertiseAndSubscribedFramesAtTheStateRate) {
   EXPECT_FALSE(next_data(fox, 7, 300ms).has_value() && next_data(fox, 7, 500ms).has_value());
 }
 
+TEST_F(FoxgloveTest, TheWorkspaceComesOnceWhenTheSceneIsSubscribedThenTheArm) {
+  start();
+  Fox fox;
+  open(fox);
+  subscribe(fox, 3, channel_id(fox, "/softarm/scene"));
+  const std::optional<Data> first = next_data(fox, 3);
+  ASSERT_TRUE(first);
+  int workspaces = 0;
+  int arms = 0;
+  std::optional<Data> scene = first;
+  const auto t0 = std::chrono::steady_clock::now();
+  while (scene && std::chrono::steady_clock::now() - t0 < 1s) {
+    const Json& entity = scene->payload["entities"][0];
+    if (entity["id"] == "workspace") {
+      ++workspaces;
+      EXPECT_GT(entity["spheres"].size(), 100u);
+      EXPECT_LE(entity["spheres"].size(), 1000u);  // decimated: one message a slow link takes in time
+    } else {
+      ASSERT_EQ(entity["id"], "arm");
+      ++arms;
+      EXPECT_EQ(entity["lines"].size(), 1u);    // fma-1: one backbone
+      EXPECT_EQ(entity["spheres"].size(), 2u);  // the tip and the target
+    }
+    scene = next_data(fox, 3);
+  }
+  EXPECT_EQ(workspaces, 1);
+  EXPECT_GE(arms, 20);
+}
+
 TEST_F(FoxgloveTest, BadRequestsGetAStatusAndTheConnectionStays) {
   start();
   Fox fox;
