@@ -1,7 +1,8 @@
 # Browser tests (SPEC §7): the dashboard in Debian's headless Chromium, driven by playwright-core
 # from npm (tests/browser/package-lock.json; scripts/setup.sh installs both), against a real
 # `softarm serve` on the simulated plant. Node's own test runner runs them. mcap.test.mjs reads the
-# MCAP export with @mcap/core, fzstd, @foxglove/schemas and ajv (the same package.json).
+# MCAP export with @mcap/core, fzstd, @foxglove/schemas and ajv; foxglove.test.mjs uses
+# @foxglove/ws-protocol, ws, @foxglove/schemas and ajv (the same lock file).
 find_program(NODE_EXECUTABLE NAMES node nodejs)
 
 set(browser_env
@@ -23,6 +24,11 @@ if(NODE_EXECUTABLE)
   add_test(NAME browser_mcap
            COMMAND ${NODE_EXECUTABLE} --test --test-reporter=spec ${CMAKE_CURRENT_SOURCE_DIR}/mcap.test.mjs)
   set_tests_properties(browser_mcap PROPERTIES LABELS browser TIMEOUT 240 ENVIRONMENT "${browser_env}")
+  # /foxglove with @foxglove/ws-protocol's client (no browser): channels, schemas, parameters,
+  # a published target, the lease.
+  add_test(NAME browser_foxglove
+           COMMAND ${NODE_EXECUTABLE} --test --test-reporter=spec ${CMAKE_CURRENT_SOURCE_DIR}/foxglove.test.mjs)
+  set_tests_properties(browser_foxglove PROPERTIES LABELS browser TIMEOUT 180 ENVIRONMENT "${browser_env}")
   set_tests_properties(browser_storage PROPERTIES LABELS "browser;faults" TIMEOUT 180 ENVIRONMENT "${browser_env}")
   set_tests_properties(browser_kinematics PROPERTIES LABELS browser TIMEOUT 60)
   set_tests_properties(browser_dashboard PROPERTIES LABELS browser TIMEOUT 300 ENVIRONMENT "${browser_env}")
