@@ -403,7 +403,8 @@ void append_workspace_scene(const control::ChainModel& chain, const std::vector<
   out += "{\"deletions\":[],\"entities\":[";
   append_entity_head("workspace", stamp_ns, out);
   out += ",\"spheres\":[";
-  for (std::size_t i = 0; i < points_m.size(); ++i) {
+  const std::size_t stride = std::max<std::size_t>(1, (points_m.size() + kWorkspaceScenePoints - 1) / kWorkspaceScenePoints);
+  for (std::size_t i = 0; i < points_m.size(); i += stride) {
     if (i > 0) out += ',';
     append_sphere(points_m[i], style.point_m, kWorkspaceColor, out);
   }

@@ -74,7 +74,11 @@ SceneStyle scene_style(const control::ChainModel& chain);
 // links at the sample's measured theta and phi), the measured tip and the target as spheres.
 void append_arm_scene(const control::ChainModel& chain, const control::Sample& s, std::uint64_t stamp_ns,
                       std::string& out);
-// foxglove.SceneUpdate with one entity "workspace": the reachable workspace as small spheres.
+// foxglove.SceneUpdate with one entity "workspace": the reachable workspace as small spheres,
+// every n-th of points_m so that at most kWorkspaceScenePoints are sent (fma-2's 5832 points of
+// control::workspace_samples as spheres are one 1.3 MB message, more than a slow link takes within
+// the stall timeout; 1000 are 0.2 MB). Live and MCAP pass the same samples and get the same scene.
+inline constexpr std::size_t kWorkspaceScenePoints = 1000;
 void append_workspace_scene(const control::ChainModel& chain, const std::vector<control::Vec3>& points_m,
                             std::uint64_t stamp_ns, std::string& out);
 

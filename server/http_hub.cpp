@@ -583,10 +583,6 @@ void Hub::offer_foxglove_event(const Json& event) {
   }
 }
 
-namespace {
-constexpr std::size_t kWorkspaceScenePoints = 1000;  // at most, in the live workspace scene
-}  // namespace
-
 std::shared_ptr<const std::string> Hub::foxglove_workspace() {
   std::lock_guard lock(workspace_mutex_);
   // Api::workspace() is computed once when the App starts; it does not change while it runs.
@@ -595,12 +591,8 @@ std::shared_ptr<const std::string> Hub::foxglove_workspace() {
     std::vector<control::Vec3> points;
     const auto found = workspace.find("points_m");
     if (found != workspace.end() && found->is_array()) {
-      // Every stride-th point: one message a client on a slow link can take within the stall
-      // timeout (fma-2's 5832 points as spheres are 1.3 MB; 1000 are 0.2 MB).
-      const std::size_t stride = (found->size() + kWorkspaceScenePoints - 1) / kWorkspaceScenePoints;
-      points.reserve(kWorkspaceScenePoints);
-      for (std::size_t i = 0; i < found->size(); i += std::max<std::size_t>(stride, 1))
-        points.push_back(vec_or_nan((*found)[i]));
+      points.reserve(found->size());
+      for (const Json& p : *found) points.push_back(vec_or_nan(p));  // the scene takes a cap of them
     }
     std::string text;
     foxglove::append_workspace_scene(*chain_, points, foxglove_stamp_ns(), text);

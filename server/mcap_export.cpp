@@ -40,7 +40,7 @@ struct McapTrialWriter::Impl {
       : writer(std::move(sink), writer_options(options)), trial_id(id), pose_period_ns(options.pose_period_ns) {
     if (preset) {
       chain = control::chain_model(*preset);
-      workspace_m = control::workspace_samples(*preset, options.workspace_points);
+      workspace_m = control::workspace_samples(*preset);  // as GET /api/workspace
     }
     // One schema per channel (tip and target share foxglove.PoseInFrame).
     std::map<std::string_view, std::uint16_t> schema_ids;

@@ -35,7 +35,6 @@ struct McapExportOptions {
   std::size_t chunk_bytes = 1u << 20;     // uncompressed records per chunk
   bool threaded = true;                   // compress on a second thread
   bool chunk_crc = true;
-  int workspace_points = 1500;            // the workspace entity's points (at most)
   // /softarm/tip and /softarm/target: the first sample of each period (as the arm scene); 0: every
   // sample. README "MCAP export" has the measured cost of each.
   std::uint64_t pose_period_ns = kMcapViewPeriod_ns;

@@ -125,14 +125,26 @@ TEST(FoxgloveChannels, ArmSceneBackboneEndsAtTheModelTip) {
   EXPECT_EQ(arm["spheres"][1]["pose"]["position"]["y"].get<double>(), 0.058);
 }
 
-TEST(FoxgloveChannels, WorkspaceSceneHasAPointPerSample) {
+TEST(FoxgloveChannels, WorkspaceSceneHasAPointPerSampleUpToItsCap) {
   const control::Preset preset = *control::find_preset("fma-1");
-  const std::vector<control::Vec3> points = control::workspace_samples(preset, 300);
+  const std::vector<control::Vec3> few = control::workspace_samples(preset, 300);
   std::string out;
-  append_workspace_scene(control::chain_model(preset), points, 0, out);
+  append_workspace_scene(control::chain_model(preset), few, 0, out);
   const json j = json::parse(out);
   EXPECT_EQ(j["entities"][0]["id"], "workspace");
-  EXPECT_EQ(j["entities"][0]["spheres"].size(), points.size());
+  EXPECT_EQ(j["entities"][0]["spheres"].size(), few.size());
+
+  // fma-2's workspace, as GET /api/workspace has it: every n-th, at most the cap, the first kept.
+  const control::Preset two = *control::find_preset("fma-2");
+  const std::vector<control::Vec3> many = control::workspace_samples(two);
+  ASSERT_GT(many.size(), kWorkspaceScenePoints);
+  out.clear();
+  append_workspace_scene(control::chain_model(two), many, 0, out);
+  const json k = json::parse(out);
+  const json& spheres = k["entities"][0]["spheres"];
+  EXPECT_LE(spheres.size(), kWorkspaceScenePoints);
+  EXPECT_GT(spheres.size(), kWorkspaceScenePoints / 2);
+  EXPECT_EQ(spheres[0]["pose"]["position"]["x"].get<double>(), many[0].x());
 }
 
 TEST(FoxgloveChannels, EventsBecomeLogsWithALevel) {
