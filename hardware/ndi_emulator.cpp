@@ -368,12 +368,9 @@ void NdiEmulator::serve(std::string_view line) {
     std::lock_guard lock(state_mutex_);
     baud_ = ndi::kResetBaud;
   }
-  send(std::move(payload));
-  if (new_baud != 0) {
-    // The OKAY went out at the old rate; from now on the device listens at the new one.
-    std::lock_guard lock(state_mutex_);
-    baud_ = new_baud;
-  }
+  // The OKAY goes out at the old rate; from then on the device listens at the new one. The
+  // switch is made before the reply's bytes are written, so whoever has read the OKAY sees it.
+  send(std::move(payload), new_baud);
 }
 
 std::string NdiEmulator::answer(const ndi::Command& cmd, unsigned& new_baud) {
@@ -508,7 +505,7 @@ std::string NdiEmulator::tx_payload() {
   return ndi::format_tx(reply);
 }
 
-void NdiEmulator::send(std::string payload) {
+void NdiEmulator::send(std::string payload, unsigned then_baud) {
   std::string wire;
   {
     std::lock_guard lock(state_mutex_);
@@ -528,6 +525,7 @@ void NdiEmulator::send(std::string payload) {
       ++stats_.garbled_replies;
     }
     ++stats_.replies;
+    if (then_baud != 0) baud_ = then_baud;
   }
   // The slave's input queue is bounded; a driver that stopped reading loses the reply, as it
   // would on a real line.

@@ -124,7 +124,8 @@ class NdiEmulator {
   // The reply payload for a well-formed command (state_mutex_ held).
   std::string answer(const ndi::Command& cmd, unsigned& new_baud);
   std::string tx_payload();
-  void send(std::string payload);
+  // then_baud != 0: switch the line speed to it once the reply is framed at the old one.
+  void send(std::string payload, unsigned then_baud = 0);
   unsigned line_baud() const noexcept;
   double now_s() const noexcept;
   Port* find_port(std::string_view hex);
