@@ -5,6 +5,7 @@
 
 #include <array>
 #include <string>
+#include <string_view>
 #include <utility>
 
 namespace softarm::control {
@@ -33,6 +34,23 @@ struct Gains {
   double alpha = 1.0;  // disturbance estimator rate (11)
   double ki = 5.0;     // integral observer gain (12), per second per normalised length (see Regulator)
 };
+
+// The gains by name: the one list the CLI (--gains), the API (PUT /api/gains, /api/config's
+// "gain_names"), Foxglove's parameters and the dashboard (through /api/config) all read.
+struct GainField {
+  std::string_view name;
+  double Gains::*member;
+};
+inline constexpr std::array<GainField, 5> kGainFields{{
+    {"kp", &Gains::kp}, {"km", &Gains::km}, {"kv", &Gains::kv}, {"alpha", &Gains::alpha}, {"ki", &Gains::ki}}};
+
+// The field of a canonical gain name ("kp", ..., "ki"), or nullptr.
+constexpr const GainField* find_gain(std::string_view name) noexcept {
+  for (const GainField& field : kGainFields) {
+    if (field.name == name) return &field;
+  }
+  return nullptr;
+}
 
 // RBFNN estimator of the inverse map coordinate -> joint variable (one per regulated coordinate).
 struct RbfnnParams {

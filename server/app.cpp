@@ -734,6 +734,7 @@ Json App::config() {
       {"regulated", regulated},
       {"mapping", preset_.mapping == control::MappingKind::kJacobian ? "jacobian" : "decoupled"},
       {"gains", gains_to_json(gains_)},
+      {"gain_names", gain_names_json()},
       {"estimator", control::to_string(estimator_)},
       {"anti_windup", anti_windup_},
       {"shaping", shaping_},

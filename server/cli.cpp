@@ -19,8 +19,6 @@
 namespace softarm::server {
 namespace {
 
-constexpr std::string_view kGainNames[] = {"kp", "km", "kv", "alpha", "ki"};
-
 std::string join(const std::vector<std::string>& items, std::string_view sep = ", ") {
   std::string out;
   for (const std::string& item : items) {
@@ -167,16 +165,13 @@ void check_preset(const std::string& name) {
 }
 
 std::string canonical_gain(std::string_view name) {
-  const std::string n = lower(trim(name));
-  for (std::string_view g : kGainNames) {
-    if (n == g) return n;
-  }
-  return {};
+  std::string n = lower(trim(name));
+  return control::find_gain(n) ? n : std::string();
 }
 
 std::string gain_list() {
   std::vector<std::string> names;
-  for (std::string_view g : kGainNames) names.emplace_back(g == "ki" ? "ki (or kI)" : g);
+  for (const control::GainField& g : control::kGainFields) names.emplace_back(g.name == "ki" ? "ki (or kI)" : g.name);
   return join(names);
 }
 
@@ -212,13 +207,9 @@ std::map<std::string, double> parse_gains(const std::string& text) {
 
 control::Gains apply_gains(control::Gains base, const std::map<std::string, double>& gains) {
   for (const auto& [raw_name, value] : gains) {
-    const std::string name = canonical_gain(raw_name);
-    if (name == "kp") base.kp = value;
-    else if (name == "km") base.km = value;
-    else if (name == "kv") base.kv = value;
-    else if (name == "alpha") base.alpha = value;
-    else if (name == "ki") base.ki = value;
-    else throw CliError("unknown gain '" + raw_name + "'; gains: " + gain_list());
+    const control::GainField* field = control::find_gain(canonical_gain(raw_name));
+    if (!field) throw CliError("unknown gain '" + raw_name + "'; gains: " + gain_list());
+    base.*field->member = value;
   }
   return base;
 }

@@ -31,7 +31,6 @@ constexpr int kError = 2;
 constexpr unsigned char kMessageDataOp = 0x01;  // server: message data; client: client message data
 constexpr unsigned char kTimeOp = 0x02;
 
-const char* const kGainNames[] = {"kp", "km", "kv", "alpha", "ki"};
 
 // The channel ids this server advertises: the channel's index + 1.
 std::uint32_t channel_id(int index) { return static_cast<std::uint32_t>(index) + 1; }
@@ -114,7 +113,7 @@ const std::string& session_id() {
 const std::vector<std::string>& foxglove_parameter_names() {
   static const std::vector<std::string> names = [] {
     std::vector<std::string> out;
-    for (const char* gain : kGainNames) out.push_back(std::string("gains.") + gain);
+    for (const control::GainField& gain : control::kGainFields) out.push_back("gains." + std::string(gain.name));
     out.insert(out.end(), {"estimator", "rbfnn", "anti_windup", "shaping"});
     return out;
   }();

@@ -21,13 +21,15 @@ std::string short_number(double v) {
 
 Json number_or_null(double v) { return std::isfinite(v) ? Json(v) : Json(nullptr); }
 
+Json gain_names_json() {
+  Json names = Json::array();
+  for (const control::GainField& field : control::kGainFields) names.push_back(std::string(field.name));
+  return names;
+}
+
 Json gains_to_json(const control::Gains& gains) {
   Json j = Json::object();
-  j["kp"] = number_or_null(gains.kp);
-  j["km"] = number_or_null(gains.km);
-  j["kv"] = number_or_null(gains.kv);
-  j["alpha"] = number_or_null(gains.alpha);
-  j["ki"] = number_or_null(gains.ki);
+  for (const control::GainField& field : control::kGainFields) j[std::string(field.name)] = number_or_null(gains.*field.member);
   return j;
 }
 

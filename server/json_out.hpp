@@ -19,6 +19,8 @@ using Json = nlohmann::ordered_json;
 // v if finite, else null.
 Json number_or_null(double v);
 
+// ["kp","km","kv","alpha","ki"]: control::kGainFields' names, in their order (GET /api/config).
+Json gain_names_json();
 // {"kp":..,"km":..,"kv":..,"alpha":..,"ki":..}
 Json gains_to_json(const control::Gains& gains);
 

@@ -1,10 +1,12 @@
 #include "server/requests.hpp"
 
+#include <algorithm>
+#include <array>
 #include <cerrno>
 #include <cmath>
-#include <algorithm>
 #include <cstdlib>
 #include <initializer_list>
+#include <span>
 #include <string>
 #include <vector>
 
@@ -28,7 +30,7 @@ ApiResult invalid_value(std::string_view field, const std::string& message) {
 }
 
 // The body must be an object whose keys are all in allowed; every other key is named.
-Error check_fields(const Json& body, std::initializer_list<std::string_view> allowed) {
+Error check_fields(const Json& body, std::span<const std::string_view> allowed) {
   if (!body.is_object()) return bad_request("the body must be a JSON object");
   std::vector<std::string> unknown;
   for (const auto& item : body.items()) {
@@ -49,6 +51,10 @@ Error check_fields(const Json& body, std::initializer_list<std::string_view> all
   Json details = Json::object();
   details["fields"] = unknown;
   return bad_request(std::move(message), std::move(details));
+}
+
+Error check_fields(const Json& body, std::initializer_list<std::string_view> allowed) {
+  return check_fields(body, std::span<const std::string_view>(allowed.begin(), allowed.size()));
 }
 
 // Present and not null.
@@ -357,15 +363,28 @@ Parsed<Json> parse_json(std::string_view text) {
   }
 }
 
+// "kp, km, kv, alpha, ki", for messages.
+std::string gain_names_text() {
+  std::string text;
+  for (const control::GainField& g : control::kGainFields) text += (text.empty() ? "" : ", ") + std::string(g.name);
+  return text;
+}
+
 std::optional<std::string> gain_name(std::string_view key) {
   if (key == "kI") return "ki";  // SPEC's spelling
-  for (std::string_view name : {"kp", "km", "kv", "alpha", "ki"})
-    if (key == name) return std::string(name);
+  if (control::find_gain(key)) return std::string(key);
   return std::nullopt;
 }
 
 Parsed<GainsRequest> parse_gains_request(const Json& body) {
-  if (Error e = check_fields(body, {"kp", "km", "kv", "alpha", "ki", "kI", "force"})) return *e;
+  static constexpr auto allowed = [] {
+    std::array<std::string_view, control::kGainFields.size() + 2> names{};
+    for (std::size_t i = 0; i < control::kGainFields.size(); ++i) names[i] = control::kGainFields[i].name;
+    names[control::kGainFields.size()] = "kI";  // SPEC's spelling of ki
+    names[control::kGainFields.size() + 1] = "force";
+    return names;
+  }();
+  if (Error e = check_fields(body, allowed)) return *e;
   GainsRequest request;
   for (const auto& [key, value] : body.items()) {
     const std::optional<std::string> name = gain_name(key);
@@ -376,7 +395,7 @@ Parsed<GainsRequest> parse_gains_request(const Json& body) {
     if (!(gain > 0.0)) return invalid_value(key, "must be > 0");
     request.gains[*name] = gain;
   }
-  if (request.gains.empty()) return bad_request("give at least one of kp, km, kv, alpha, ki");
+  if (request.gains.empty()) return bad_request("give at least one of " + gain_names_text());
   if (const Json* value = field(body, "force")) {
     if (Error e = read_bool(*value, "force", request.force)) return *e;
   }
@@ -540,7 +559,7 @@ Parsed<GainsRequest> parse_stability_query(const std::map<std::string, std::stri
   for (const auto& [key, value] : query) {
     if (key == "token") continue;
     const std::optional<std::string> name = gain_name(key);
-    if (!name) return bad_request("unknown query parameter " + quote_name(key) + " (gains: kp, km, kv, alpha, ki or kI)");
+    if (!name) return bad_request("unknown query parameter " + quote_name(key) + " (gains: " + gain_names_text() + " or kI)");
     if (proposed.gains.count(*name)) return bad_request("ki and kI are the same gain: give one");
     const std::optional<double> number = parse_decimal(value);
     if (!number) return invalid_value(key, "must be a decimal number such as 0.2 or 2e-3, not " + quote_name(value));

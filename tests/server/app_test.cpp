@@ -180,6 +180,17 @@ TEST(App, ConcurrentGainChangesAreAllKept) {
     EXPECT_DOUBLE_EQ(gains[names[g]].get<double>(), 1.0 + 0.001 * kRounds + static_cast<double>(g)) << names[g] << " in " << gains.dump();
 }
 
+// /api/config names the gains in the order the dashboard lists them, and names exactly the
+// gains it reports.
+TEST(App, ConfigNamesEveryGainItReports) {
+  TempDir dir;
+  App app(AppOptions{"paper-sim", "sim", dir.path / "t.db", 4.0, 50, {}});
+  const Json config = app.config();
+  EXPECT_EQ(config["gain_names"], (Json{"kp", "km", "kv", "alpha", "ki"}));
+  ASSERT_EQ(config["gains"].size(), config["gain_names"].size());
+  for (const Json& name : config["gain_names"]) EXPECT_TRUE(config["gains"].contains(name.get<std::string>())) << name;
+}
+
 TEST(App, MetricsGiveTheLoopPeriodHistogramWithItsSum) {
   TempDir dir;
   App app(AppOptions{"paper-sim", "sim", dir.path / "t.db", 4.0, 50, {}});
