@@ -32,6 +32,7 @@ export class Store {
 
   // Sets the fields of patch; the subscribers of the fields whose value changed are told, in the
   // order the updates were made (an update made by a subscriber is told after the one it reacts to).
+  // The values are frozen in place, not copied: a state message is handed over, not shared.
   update(patch) {
     const previous = this.#state;
     const changed = Object.keys(patch).filter((key) => !Object.is(previous[key], patch[key]));
