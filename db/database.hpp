@@ -110,6 +110,14 @@ struct DatabaseOptions {
   // of the log (the server) does this; a second connection to a live log must not.
   bool recover_running = true;
   int busy_timeout_ms = 5000;  // how long a statement waits for another connection's lock
+
+  // A second connection to a log that a server may be writing right now (downloads, figures,
+  // `softarm export`, `simulate --db`): it leaves that server's running trials alone.
+  static DatabaseOptions second_connection() {
+    DatabaseOptions options;
+    options.recover_running = false;
+    return options;
+  }
 };
 
 class Database {

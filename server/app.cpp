@@ -24,6 +24,7 @@
 #include "server/lab_config.hpp"
 #include "hardware/hardware_plant.hpp"
 #include "server/plot.hpp"
+#include "server/prometheus.hpp"
 #include "server/simulation.hpp"
 #include "server/trial_figure.hpp"
 #include "server/tune.hpp"
@@ -108,6 +109,23 @@ class ChunkBuf final : public std::streambuf {
   std::vector<char> buffer_;
   bool ok_ = true;
 };
+
+// checked_target with its refusals as the API gives them: 422 unreachable (with nearest_m) or
+// 422 invalid_value. `prefix` starts the message and `details` goes into the error (tune's
+// targets_m[i]).
+std::optional<ApiResult> check_api_target(const control::Preset& preset, const control::Vec3& target_m,
+                                          CheckedTarget& out, const std::string& prefix = {},
+                                          Json details = Json::object()) {
+  try {
+    out = checked_target(preset, {target_m.x(), target_m.y(), target_m.z()});
+    return std::nullopt;
+  } catch (const UnreachableTarget& e) {
+    details["nearest_m"] = vec_json(e.nearest_m);
+    return api_error(422, "unreachable", prefix + e.what(), std::move(details));
+  } catch (const std::invalid_argument& e) {
+    return api_error(422, "invalid_value", prefix + e.what(), std::move(details));
+  }
+}
 
 }  // namespace
 
@@ -913,13 +931,7 @@ ApiResult App::post_target(const TargetRequest& request) {
     return ApiResult{200, Json{{"path", path_json(*path)}, {"target_m", vec_json(path->at(0.0))}}};
   }
   CheckedTarget target;
-  try {
-    target = checked_target(preset_, {request.target_m.x(), request.target_m.y(), request.target_m.z()});
-  } catch (const UnreachableTarget& e) {
-    return api_error(422, "unreachable", e.what(), Json{{"nearest_m", vec_json(e.nearest_m)}});
-  } catch (const std::invalid_argument& e) {
-    return api_error(422, "invalid_value", e.what());
-  }
+  if (std::optional<ApiResult> refused = check_api_target(preset_, request.target_m, target)) return *refused;
   LoopCommand c;
   c.vec = target.target_m;
   c.joints = target.joints;
@@ -938,13 +950,7 @@ ApiResult App::post_target(const TargetRequest& request) {
 ApiResult App::post_trial(const TrialRequest& request) {
   std::optional<CheckedTarget> target;
   if (request.target_m) {
-    try {
-      target = checked_target(preset_, {request.target_m->x(), request.target_m->y(), request.target_m->z()});
-    } catch (const UnreachableTarget& e) {
-      return api_error(422, "unreachable", e.what(), Json{{"nearest_m", vec_json(e.nearest_m)}});
-    } catch (const std::invalid_argument& e) {
-      return api_error(422, "invalid_value", e.what());
-    }
+    if (std::optional<ApiResult> refused = check_api_target(preset_, *request.target_m, target.emplace())) return *refused;
   }
   std::optional<Plan> plan;
   std::vector<PlanProblem> shape_problems;  // reported with the complete check's, all at once
@@ -1196,76 +1202,70 @@ ApiResult App::post_estop_reset() {
 std::string App::metrics_text() {
   const LoopState s = loop_->state();
   const db::TrialWriterStats w = writer_->stats();
-  std::ostringstream out;
-  out << "# HELP softarm_loop_period_seconds Measured control loop period (sim time).\n"
-      << "# TYPE softarm_loop_period_seconds histogram\n";
+  PrometheusText out;
+  out.family("softarm_loop_period_seconds", "histogram", "Measured control loop period (sim time).");
   std::int64_t cumulative = 0;
   for (int b = 0; b < kPeriodBuckets - 1; ++b) {
     cumulative += s.period_histogram[b];
-    out << "softarm_loop_period_seconds_bucket{le=\"" << kPeriodBucketEdges_s[b] << "\"} " << cumulative << "\n";
+    out.sample("softarm_loop_period_seconds_bucket", cumulative,
+               "le=\"" + PrometheusText::number(kPeriodBucketEdges_s[static_cast<std::size_t>(b)]) + "\"");
   }
   cumulative += s.period_histogram[kPeriodBuckets - 1];
-  out << "softarm_loop_period_seconds_bucket{le=\"+Inf\"} " << cumulative << "\n"
-      << "softarm_loop_period_seconds_sum " << s.period_sum_s << "\n"
-      << "softarm_loop_period_seconds_count " << cumulative << "\n"
-      << "# HELP softarm_loop_overruns_total Control cycles missed and skipped.\n"
-      << "# TYPE softarm_loop_overruns_total counter\n"
-      << "softarm_loop_overruns_total " << s.overruns << "\n"
-      << "# HELP softarm_loop_ticks_total Control cycles run.\n# TYPE softarm_loop_ticks_total counter\n"
-      << "softarm_loop_ticks_total " << s.ticks << "\n"
-      << "# HELP softarm_loop_events_dropped_total Loop events the full event ring could not take.\n"
-      << "# TYPE softarm_loop_events_dropped_total counter\n"
-      << "softarm_loop_events_dropped_total " << s.events_dropped << "\n"
-      << "# HELP softarm_db_queue_depth Samples waiting for the DB writer.\n# TYPE softarm_db_queue_depth gauge\n"
-      << "softarm_db_queue_depth " << w.queue_depth << "\n"
-      << "# HELP softarm_db_samples_written_total Samples committed.\n# TYPE softarm_db_samples_written_total counter\n"
-      << "softarm_db_samples_written_total " << w.written << "\n"
-      << "# HELP softarm_db_samples_dropped_total Samples the writer could not keep.\n"
-      << "# TYPE softarm_db_samples_dropped_total counter\n"
-      << "softarm_db_samples_dropped_total " << w.dropped << "\n"
-      << "# HELP softarm_safety_state Safety layer: 0 ok, 1 hold (stale tracker), 2 fault.\n"
-      << "# TYPE softarm_safety_state gauge\n"
-      << "softarm_safety_state " << static_cast<int>(s.safety) << "\n"
-      << "# HELP softarm_db_write_failing Failed writer transactions since its last commit (0: healthy).\n"
-      << "# TYPE softarm_db_write_failing gauge\n"
-      << "softarm_db_write_failing " << w.failing << "\n"
-      << "# HELP softarm_db_free_bytes Free space of the database's file system.\n"
-      << "# TYPE softarm_db_free_bytes gauge\n"
-      << "softarm_db_free_bytes " << free_bytes_.load() << "\n"
-      << "# HELP softarm_storage_state Trial log storage: 0 ok, 1 low on space, 2 failing.\n"
-      << "# TYPE softarm_storage_state gauge\n"
-      << "softarm_storage_state " << static_cast<int>(storage_state_.load()) << "\n"
-      << "# HELP softarm_log_records_dropped_total Events that could not be stored in the trial log.\n"
-      << "# TYPE softarm_log_records_dropped_total counter\n"
-      << "softarm_log_records_dropped_total " << records_dropped_.load() << "\n"
-      << "# HELP softarm_log_record_failures_total Failed attempts to store a trial log record (retried).\n"
-      << "# TYPE softarm_log_record_failures_total counter\n"
-      << "softarm_log_record_failures_total " << records_failures_.load() << "\n";
+  out.sample("softarm_loop_period_seconds_bucket", cumulative, "le=\"+Inf\"")
+      .sample("softarm_loop_period_seconds_sum", s.period_sum_s)
+      .sample("softarm_loop_period_seconds_count", cumulative);
+  out.metric("softarm_loop_overruns_total", "counter", "Control cycles missed and skipped.", s.overruns)
+      .metric("softarm_loop_ticks_total", "counter", "Control cycles run.", s.ticks)
+      .metric("softarm_loop_events_dropped_total", "counter", "Loop events the full event ring could not take.",
+              s.events_dropped)
+      .metric("softarm_db_queue_depth", "gauge", "Samples waiting for the DB writer.", w.queue_depth)
+      .metric("softarm_db_samples_written_total", "counter", "Samples committed.", w.written)
+      .metric("softarm_db_samples_dropped_total", "counter", "Samples the writer could not keep.", w.dropped)
+      .metric("softarm_safety_state", "gauge", "Safety layer: 0 ok, 1 hold (stale tracker), 2 fault.",
+              static_cast<int>(s.safety))
+      .metric("softarm_db_write_failing", "gauge", "Failed writer transactions since its last commit (0: healthy).",
+              w.failing)
+      .metric("softarm_db_free_bytes", "gauge", "Free space of the database's file system.", free_bytes_.load())
+      .metric("softarm_storage_state", "gauge", "Trial log storage: 0 ok, 1 low on space, 2 failing.",
+              static_cast<int>(storage_state_.load()))
+      .metric("softarm_log_records_dropped_total", "counter", "Events that could not be stored in the trial log.",
+              records_dropped_.load())
+      .metric("softarm_log_record_failures_total", "counter",
+              "Failed attempts to store a trial log record (retried).", records_failures_.load());
   if (hardware_ != nullptr) {
     // The drivers' own counters (all monotonic) and health, by device.
     struct Device {
-      const char* name;
+      const char* label;
       const hardware::DeviceCounters& c;
       hardware::DeviceHealth health;
     };
-    const Device devices[] = {{"tracker", hardware_->tracker().counters(), hardware_->tracker().health()},
-                              {"pressure", hardware_->output().counters(), hardware_->output().health()}};
-    const std::pair<const char*, std::atomic<std::uint64_t> hardware::DeviceCounters::*> counters[] = {
-        {"frames", &hardware::DeviceCounters::frames},           {"crc_errors", &hardware::DeviceCounters::crc_errors},
-        {"timeouts", &hardware::DeviceCounters::timeouts},       {"retries", &hardware::DeviceCounters::retries},
-        {"device_errors", &hardware::DeviceCounters::device_errors}, {"reconnects", &hardware::DeviceCounters::reconnects},
-        {"skipped", &hardware::DeviceCounters::skipped}};
-    for (const auto& [counter, member] : counters) {
-      out << "# TYPE softarm_device_" << counter << "_total counter\n";
-      for (const Device& d : devices)
-        out << "softarm_device_" << counter << "_total{device=\"" << d.name << "\"} " << (d.c.*member).load() << "\n";
+    const Device devices[] = {{"device=\"tracker\"", hardware_->tracker().counters(), hardware_->tracker().health()},
+                              {"device=\"pressure\"", hardware_->output().counters(), hardware_->output().health()}};
+    struct Counter {
+      const char* name;
+      const char* help;
+      std::atomic<std::uint64_t> hardware::DeviceCounters::*member;
+    };
+    using C = hardware::DeviceCounters;
+    const Counter counters[] = {
+        {"softarm_device_frames_total", "Frames or replies the device delivered.", &C::frames},
+        {"softarm_device_crc_errors_total", "Replies with a bad CRC.", &C::crc_errors},
+        {"softarm_device_timeouts_total", "Requests the device did not answer in time.", &C::timeouts},
+        {"softarm_device_retries_total", "Requests sent again.", &C::retries},
+        {"softarm_device_device_errors_total", "Errors the device reported.", &C::device_errors},
+        {"softarm_device_reconnects_total", "Links opened again after a loss.", &C::reconnects},
+        {"softarm_device_skipped_total", "Commands replaced by a newer one before they were sent.", &C::skipped}};
+    for (const Counter& counter : counters) {
+      out.family(counter.name, "counter", counter.help);
+      for (const Device& d : devices) out.sample(counter.name, (d.c.*counter.member).load(), d.label);
     }
-    out << "# HELP softarm_device_ok 1 while the device driver reports ok.\n# TYPE softarm_device_ok gauge\n";
-    for (const Device& d : devices)
-      out << "softarm_device_ok{device=\"" << d.name << "\",health=\"" << hardware::to_string(d.health) << "\"} "
-          << (d.health == hardware::DeviceHealth::kOk ? 1 : 0) << "\n";
+    out.family("softarm_device_ok", "gauge", "1 while the device driver reports ok.");
+    for (const Device& d : devices) {
+      out.sample("softarm_device_ok", d.health == hardware::DeviceHealth::kOk ? 1 : 0,
+                 std::string(d.label) + ",health=\"" + hardware::to_string(d.health) + "\"");
+    }
   }
-  return out.str();
+  return out.take();
 }
 
 ApiResult App::export_samples(std::int64_t id, std::string_view format,
@@ -1273,9 +1273,7 @@ ApiResult App::export_samples(std::int64_t id, std::string_view format,
   if (format != "csv" && format != "json" && format != "mcap")
     return api_error(404, "not_found", "samples come as .csv, .json or trial.mcap");
   // A connection of its own: a long download never holds up the API's database.
-  db::DatabaseOptions options;
-  options.recover_running = false;
-  db::Database reader(options_.db_path, options);
+  db::Database reader(options_.db_path, db::DatabaseOptions::second_connection());
   if (!reader.get_trial(id)) return api_error(404, "not_found", "no trial " + std::to_string(id));
   // MCAP hands the sink whole compressed chunks itself; a DB error throws as for the others.
   if (format == "mcap") {
@@ -1321,9 +1319,7 @@ ApiResult App::plot_png(std::int64_t id, const std::map<std::string, std::string
   } catch (const std::exception& e) {
     return api_error(422, "invalid_value", std::string("plot: ") + e.what());
   }
-  db::DatabaseOptions db_options;
-  db_options.recover_running = false;
-  db::Database reader(options_.db_path, db_options);
+  db::Database reader(options_.db_path, db::DatabaseOptions::second_connection());
   try {
     const PlotFigure figure = render_stored_trials(reader, ids, {}, options, preset_);
     png.assign(figure.png.begin(), figure.png.end());
@@ -1362,14 +1358,12 @@ ApiResult App::post_tune(const TuneRequest& request) {
   } else {
     std::vector<control::Vec3> targets = request.targets_m.empty() ? default_tune_targets(preset) : request.targets_m;
     for (std::size_t i = 0; i < targets.size(); ++i) {
-      try {
-        targets[i] = checked_target(preset, {targets[i].x(), targets[i].y(), targets[i].z()}).target_m;
-      } catch (const UnreachableTarget& e) {
-        return api_error(422, "unreachable", "targets_m[" + std::to_string(i) + "]: " + e.what(),
-                         Json{{"field", "targets_m"}, {"index", i}, {"nearest_m", vec_json(e.nearest_m)}});
-      } catch (const std::invalid_argument& e) {
-        return api_error(422, "invalid_value", "targets_m[" + std::to_string(i) + "]: " + e.what());
-      }
+      CheckedTarget checked;
+      if (std::optional<ApiResult> refused = check_api_target(preset, targets[i], checked,
+                                                              "targets_m[" + std::to_string(i) + "]: ",
+                                                              Json{{"field", "targets_m"}, {"index", i}}))
+        return *refused;
+      targets[i] = checked.target_m;
     }
     settings.targets = std::move(targets);
     settings.sweep.duration_s = request.duration_s.value_or(default_tune_duration_s(preset));

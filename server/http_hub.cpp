@@ -22,6 +22,7 @@
 #include "server/foxglove_session.hpp"
 #include "server/http_session.hpp"
 #include "server/http_util.hpp"
+#include "server/prometheus.hpp"
 #include "server/ws_session.hpp"
 
 namespace softarm::server {
@@ -805,43 +806,32 @@ HttpServerStats Hub::stats() const {
 
 std::string Hub::metrics_text() const {
   const HttpServerStats s = stats();
-  std::string out;
-  auto metric = [&out](const char* name, const char* type, const char* help, const std::string& samples) {
-    out += std::string("# HELP ") + name + " " + help + "\n# TYPE " + name + " " + type + "\n" + samples;
-  };
-  auto line = [](const char* name, auto value) { return std::string(name) + " " + std::to_string(value) + "\n"; };
-  metric("softarm_http_connections", "gauge", "Open HTTP and WebSocket connections.",
-         line("softarm_http_connections", s.connections));
-  metric("softarm_http_idle_connections", "gauge", "Connections waiting for a request head.",
-         line("softarm_http_idle_connections", s.idle_connections));
-  metric("softarm_http_connections_closed_total", "counter", "Connections the server closed early, by reason.",
-         line("softarm_http_connections_closed_total{reason=\"evicted\"}", s.connections_evicted) +
-             line("softarm_http_connections_closed_total{reason=\"refused\"}", s.connections_refused) +
-             line("softarm_http_connections_closed_total{reason=\"head_timeout\"}", s.head_timeouts));
-  metric("softarm_http_requests_total", "counter", "HTTP requests read.", line("softarm_http_requests_total", s.http_requests));
-  metric("softarm_ws_clients", "gauge", "WebSocket clients connected.", line("softarm_ws_clients", s.ws_clients));
-  metric("softarm_ws_states_sent_total", "counter", "State messages written to WebSocket clients.",
-         line("softarm_ws_states_sent_total", s.ws_states_sent));
-  metric("softarm_ws_dropped_frames_total", "counter",
-         "State messages replaced by a newer one before a slow client took them.",
-         line("softarm_ws_dropped_frames_total", s.ws_states_replaced));
-  metric("softarm_ws_dropped_clients_total", "counter", "WebSocket clients dropped, by reason.",
-         line("softarm_ws_dropped_clients_total{reason=\"stalled\"}", s.ws_dropped_stalled) +
-             line("softarm_ws_dropped_clients_total{reason=\"overflow\"}", s.ws_dropped_overflow));
-  metric("softarm_ws_read_pauses_total", "counter", "Reads held back until a client's replies drained.",
-         line("softarm_ws_read_pauses_total", s.ws_read_pauses));
-  metric("softarm_foxglove_messages_sent_total", "counter",
-         "Newest-wins messages (state, tip, target, scene, time) written to Foxglove clients.",
-         line("softarm_foxglove_messages_sent_total", s.foxglove_sent));
-  metric("softarm_foxglove_dropped_frames_total", "counter",
-         "Foxglove messages replaced by a newer one before a slow client took them.",
-         line("softarm_foxglove_dropped_frames_total", s.foxglove_replaced));
-  metric("softarm_foxglove_dropped_clients_total", "counter", "Foxglove clients dropped, by reason.",
-         line("softarm_foxglove_dropped_clients_total{reason=\"stalled\"}", s.foxglove_dropped_stalled) +
-             line("softarm_foxglove_dropped_clients_total{reason=\"overflow\"}", s.foxglove_dropped_overflow));
-  metric("softarm_lease_held", "gauge", "1 while an operator holds the control lease.",
-         line("softarm_lease_held", s.lease_held ? 1 : 0));
-  return out;
+  PrometheusText out;
+  out.metric("softarm_http_connections", "gauge", "Open HTTP and WebSocket connections.", s.connections)
+      .metric("softarm_http_idle_connections", "gauge", "Connections waiting for a request head.", s.idle_connections);
+  out.family("softarm_http_connections_closed_total", "counter", "Connections the server closed early, by reason.")
+      .sample("softarm_http_connections_closed_total", s.connections_evicted, "reason=\"evicted\"")
+      .sample("softarm_http_connections_closed_total", s.connections_refused, "reason=\"refused\"")
+      .sample("softarm_http_connections_closed_total", s.head_timeouts, "reason=\"head_timeout\"");
+  out.metric("softarm_http_requests_total", "counter", "HTTP requests read.", s.http_requests)
+      .metric("softarm_ws_clients", "gauge", "WebSocket clients connected.", s.ws_clients)
+      .metric("softarm_ws_states_sent_total", "counter", "State messages written to WebSocket clients.", s.ws_states_sent)
+      .metric("softarm_ws_dropped_frames_total", "counter",
+              "State messages replaced by a newer one before a slow client took them.", s.ws_states_replaced);
+  out.family("softarm_ws_dropped_clients_total", "counter", "WebSocket clients dropped, by reason.")
+      .sample("softarm_ws_dropped_clients_total", s.ws_dropped_stalled, "reason=\"stalled\"")
+      .sample("softarm_ws_dropped_clients_total", s.ws_dropped_overflow, "reason=\"overflow\"");
+  out.metric("softarm_ws_read_pauses_total", "counter", "Reads held back until a client's replies drained.",
+             s.ws_read_pauses)
+      .metric("softarm_foxglove_messages_sent_total", "counter",
+              "Newest-wins messages (state, tip, target, scene, time) written to Foxglove clients.", s.foxglove_sent)
+      .metric("softarm_foxglove_dropped_frames_total", "counter",
+              "Foxglove messages replaced by a newer one before a slow client took them.", s.foxglove_replaced);
+  out.family("softarm_foxglove_dropped_clients_total", "counter", "Foxglove clients dropped, by reason.")
+      .sample("softarm_foxglove_dropped_clients_total", s.foxglove_dropped_stalled, "reason=\"stalled\"")
+      .sample("softarm_foxglove_dropped_clients_total", s.foxglove_dropped_overflow, "reason=\"overflow\"");
+  out.metric("softarm_lease_held", "gauge", "1 while an operator holds the control lease.", s.lease_held ? 1 : 0);
+  return out.take();
 }
 
 std::string Hub::dashboard_url() const {

@@ -377,10 +377,7 @@ int run_simulate(const SimulateOptions& options) {
   std::int64_t trial_id = 0;
   std::vector<control::Sample> batch;
   if (!options.db.empty()) {
-    // Recovery off: a server using the same file may be running a trial right now.
-    db::DatabaseOptions db_options;
-    db_options.recover_running = false;
-    database.emplace(options.db, db_options);
+    database.emplace(options.db, db::DatabaseOptions::second_connection());
     db::TrialInfo info;
     info.name = "simulate " + preset->name + " " + control::to_string(spec.estimator);
     if (plan) info.name = "plan " + std::filesystem::path(options.plan).stem().string() + " " + control::to_string(spec.estimator);

@@ -18,30 +18,22 @@
 namespace softarm::server {
 
 TrialInfo stored_trial_info(const db::TrialRecord& trial, const control::Preset& fallback) {
-  TrialInfo info;
-  info.name = trial.name.empty() ? "trial " + std::to_string(trial.id) : trial.name;
-  info.preset = trial.preset;
-  info.estimator = control::to_string(trial.estimator);
-  const control::Preset preset = control::find_preset(trial.preset).value_or(fallback);
-  info.axes = control::regulated_axes(preset);
-  info.u_unit = preset.plant.regulator.enabled ? "kPa" : "model units";
   // What the config recorded (`softarm simulate --db`): the RBFNN set, the force's markers as
   // `simulate --plot` draws them. A config without them (or not an object) just has none.
   const Json config = Json::parse(trial.config_json, nullptr, false);
-  if (!config.is_object()) return info;
-  if (control::is_rbfnn(trial.estimator) && config.contains("rbfnn") && config["rbfnn"].is_string())
-    info.estimator += " (" + config["rbfnn"].get<std::string>() + ")";
-  const Json force = config.value("force", Json());
+  const Json set = config.is_object() ? config.value("rbfnn", Json()) : Json();
+  TrialInfo info = run_trial_info(trial.name.empty() ? "trial " + std::to_string(trial.id) : trial.name,
+                                  control::find_preset(trial.preset).value_or(fallback), trial.estimator,
+                                  set.is_string() ? set.get<std::string>() : std::string());
+  info.preset = trial.preset;  // as stored, also when this build does not know it
+  const Json force = config.is_object() ? config.value("force", Json()) : Json();
   if (force.is_object() && force.value("t0_s", Json()).is_number() && force.value("force_n", Json()).is_array()) {
     double norm2 = 0.0;
     for (const Json& f : force["force_n"])
       if (f.is_number()) norm2 += f.get<double>() * f.get<double>();
-    char label[64];
-    std::snprintf(label, sizeof label, "force on (%g N)", std::sqrt(norm2));
-    const double t0_s = force["t0_s"].get<double>();
-    info.events.push_back({t0_s, label});
-    if (force.value("duration_s", Json()).is_number())
-      info.events.push_back({t0_s + force["duration_s"].get<double>(), "force off"});
+    const Json duration = force.value("duration_s", Json());
+    add_force_events(info, force["t0_s"].get<double>(), std::sqrt(norm2),
+                     duration.is_number() ? std::optional<double>(duration.get<double>()) : std::nullopt);
   }
   return info;
 }
@@ -113,9 +105,7 @@ db::Database open_stored_database(const std::string& path) {
   std::error_code ec;
   if (!std::filesystem::is_regular_file(path, ec)) throw CliError("--db: no database file '" + path + "'");
   try {
-    db::DatabaseOptions db_options;
-    db_options.recover_running = false;
-    return db::Database(path, db_options);
+    return db::Database(path, db::DatabaseOptions::second_connection());
   } catch (const db::DbError& e) {
     throw CliError("--db: cannot read '" + path + "' as a softarm database: " + e.what());
   }

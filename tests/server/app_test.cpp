@@ -14,6 +14,7 @@
 #include <thread>
 
 #include "control/presets.hpp"
+#include "tests/server/prometheus_check.hpp"
 #include "tests/closed_loop/reach_support.hpp"
 #include "tests/temp_dir.hpp"
 
@@ -210,6 +211,7 @@ TEST(App, MetricsGiveTheLoopPeriodHistogramWithItsSum) {
   EXPECT_GT(sum / count, 0.9e-3);
   EXPECT_LT(sum / count, 3e-3);
   EXPECT_EQ(value_of("softarm_loop_events_dropped_total"), 0.0);
+  EXPECT_EQ(prometheus_problems(text), "") << text;
 }
 
 TEST(App, RefusesBadTargetsAndUnstableGainsUnlessForced) {

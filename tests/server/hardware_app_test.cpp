@@ -17,6 +17,7 @@
 #include "hardware/emulated_lab.hpp"
 #include "server/app.hpp"
 #include "server/lab_config.hpp"
+#include "tests/server/prometheus_check.hpp"
 #include "tests/closed_loop/reach_support.hpp"
 #include "tests/hardware/driver_support.hpp"
 #include "tests/temp_dir.hpp"
@@ -117,6 +118,7 @@ TEST(HardwareInTheLoop, Fma1ThroughNdiReachesTheTargetThenAStalledTrackerHoldsFa
   EXPECT_NE(metrics.find("softarm_device_ok{device=\"tracker\",health=\"ok\"} 1"), std::string::npos) << metrics;
   EXPECT_NE(metrics.find("softarm_device_frames_total{device=\"tracker\"}"), std::string::npos);
   EXPECT_NE(metrics.find("softarm_safety_state 0"), std::string::npos);
+  EXPECT_EQ(prometheus_problems(metrics), "") << metrics;
 
   // The tracker stops answering: hold (pressures kept) after 100 ms, fault and vent after 500 ms.
   rig.lab.ndi()->stall(1500ms);

@@ -15,6 +15,7 @@
 #include "control/presets.hpp"
 #include "db/database.hpp"
 #include "server/api.hpp"
+#include "tests/server/prometheus_check.hpp"
 #include "tests/closed_loop/reach_support.hpp"
 #include "tests/server/serve_support.hpp"
 #include "tests/server/ws_client.hpp"
@@ -202,6 +203,7 @@ TEST(LabFlow, TrialsWithBothEstimatorsOverHttpAndTheStream) {
   const auto metrics = http(server.port, "GET", "/metrics");
   EXPECT_NE(metrics.body.find("softarm_db_samples_dropped_total 0"), std::string::npos);
   EXPECT_NE(metrics.body.find("softarm_ws_clients 1"), std::string::npos);
+  EXPECT_EQ(server::prometheus_problems(metrics.body), "") << metrics.body;  // App's and the transport's, one text
 
   ASSERT_EQ(http(server.port, "DELETE", "/api/trials/" + std::to_string(ids[0])).status / 100, 2);
   EXPECT_EQ(http(server.port, "GET", "/api/trials/" + std::to_string(ids[0])).status, 404);
