@@ -1125,22 +1125,29 @@ void PlotFile::finish() {
   if (!file_) throw std::runtime_error("error writing '" + path_ + "'");
 }
 
-TrialInfo simulate_trial_info(const SimulateOptions& options, const control::Preset& preset) {
+TrialInfo run_trial_info(std::string name, const control::Preset& preset, control::EstimatorKind estimator,
+                         std::string_view rbfnn_set) {
   TrialInfo info;
-  info.name = std::filesystem::path(options.plot).stem().string();
-  if (info.name.empty()) info.name = "simulate";
+  info.name = std::move(name);
   info.preset = preset.name;
-  info.estimator = control::to_string(options.estimator);
-  if (control::is_rbfnn(options.estimator)) info.estimator += " (" + options.rbfnn + ")";
+  info.estimator = control::to_string(estimator);
+  if (control::is_rbfnn(estimator) && !rbfnn_set.empty()) info.estimator += " (" + std::string(rbfnn_set) + ")";
   info.axes = control::regulated_axes(preset);
-  // SPEC §2: u is in model units, kPa for the FMA presets; paper-sim's u is an ideal moment.
   info.u_unit = preset.plant.regulator.enabled ? "kPa" : "model units";
-  if (options.force) {
-    char label[64];
-    std::snprintf(label, sizeof label, "force on (%g N)", options.force->force_n.norm());
-    info.events.push_back({options.force->t0_s, label});
-    if (options.force->duration_s) info.events.push_back({options.force->t0_s + *options.force->duration_s, "force off"});
-  }
+  return info;
+}
+
+void add_force_events(TrialInfo& info, double t0_s, double force_n, std::optional<double> duration_s) {
+  char label[64];
+  std::snprintf(label, sizeof label, "force on (%g N)", force_n);
+  info.events.push_back({t0_s, label});
+  if (duration_s) info.events.push_back({t0_s + *duration_s, "force off"});
+}
+
+TrialInfo simulate_trial_info(const SimulateOptions& options, const control::Preset& preset) {
+  std::string name = std::filesystem::path(options.plot).stem().string();
+  TrialInfo info = run_trial_info(name.empty() ? "simulate" : std::move(name), preset, options.estimator, options.rbfnn);
+  if (options.force) add_force_events(info, options.force->t0_s, options.force->force_n.norm(), options.force->duration_s);
   return info;
 }
 

@@ -261,6 +261,16 @@ inline constexpr int kDefaultHeatmapHeight_px = 700;
 std::vector<std::uint8_t> render_heatmap(const Heatmap& map, int width_px = kDefaultHeatmapWidth_px,
                                          int height_px = kDefaultHeatmapHeight_px);
 
+// The part of a figure's TrialInfo that every figure of a run shares (simulate, stored trials,
+// tune): its name, the preset, the estimator ("rbfnn (default)" when an RBFNN estimator's set is
+// known), the preset's regulated coordinates as panels and the unit of u (SPEC §2: kPa for the
+// FMA presets, model units for paper-sim, whose u is an ideal moment).
+TrialInfo run_trial_info(std::string name, const control::Preset& preset, control::EstimatorKind estimator,
+                         std::string_view rbfnn_set = {});
+// The force's on/off markers, as every figure draws them: "force on (|F| N)" at t0_s and
+// "force off" after duration_s, if it ends.
+void add_force_events(TrialInfo& info, double t0_s, double force_n, std::optional<double> duration_s);
+
 // Title, legend and panels for a `softarm simulate` run: named after the plot file's stem
 // ("paper-fig3.png" -> "paper-fig3"), the preset's regulated coordinates, the estimator with its
 // RBFNN parameter set, force on/off markers.
