@@ -9,6 +9,7 @@
 #include <Eigen/Core>
 #include <Eigen/Geometry>
 #include <array>
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <condition_variable>
@@ -125,6 +126,27 @@ class StopSignal {
   std::atomic<bool> flag_{false};
   std::mutex mutex_;
   std::condition_variable wake_;
+};
+
+// How every driver paces its reconnects: the first wait is `min`, each failure doubles it up to
+// `max`, and a link that works starts again from `min`.
+class Backoff {
+ public:
+  using Duration = std::chrono::milliseconds;
+  // What each driver's configuration check asks of its backoff_min and backoff_max.
+  static bool valid(Duration min, Duration max) noexcept { return min > Duration(0) && max >= min; }
+  // Precondition: valid(min, max) (the drivers check it in their constructors).
+  Backoff(Duration min, Duration max) noexcept : min_(min), max_(max), current_(min) {}
+  // The wait before the next attempt; the one after it is twice as long (at most max).
+  Duration next() noexcept {
+    const Duration wait = current_;
+    current_ = std::min(current_ * 2, max_);
+    return wait;
+  }
+  void reset() noexcept { current_ = min_; }
+
+ private:
+  Duration min_, max_, current_;
 };
 
 class Tracker : public Device {

@@ -131,9 +131,9 @@ class IgtlTracker::Link {
   Link& operator=(const Link&) = delete;
 
   std::string connect(const IgtlConfig& config, const std::atomic<bool>& stop) {
-    std::string error =
+    std::string failure =
         socket_->connect_within(config.host, config.port, config.connect_timeout, config.poll, stop);
-    if (!error.empty()) return error;
+    if (!failure.empty()) return failure;
     socket_->SetReceiveTimeout(static_cast<int>(config.poll.count()));
     last_byte = SteadyClock::now();
     return {};
@@ -164,7 +164,7 @@ IgtlTracker::IgtlTracker(IgtlConfig config) : config_(std::move(config)) {
   using std::chrono::milliseconds;
   if (config_.staleness <= milliseconds(0) || config_.connect_timeout <= milliseconds(0) ||
       config_.idle_timeout <= milliseconds(0) || config_.poll <= milliseconds(0) ||
-      config_.backoff_min <= milliseconds(0) || config_.backoff_max < config_.backoff_min) {
+      !Backoff::valid(config_.backoff_min, config_.backoff_max)) {
     fail("timeouts must be > 0 and backoff_max >= backoff_min");
   }
   if (config_.max_body_bytes < IGTL_TRANSFORM_SIZE) fail("max_body_bytes must hold a TRANSFORM");
@@ -209,19 +209,18 @@ bool IgtlTracker::latest(TrackerFrame& out) noexcept {
 }
 
 void IgtlTracker::run(std::unique_ptr<Link> link) {
-  auto backoff = config_.backoff_min;
+  Backoff backoff(config_.backoff_min, config_.backoff_max);
   while (!stop_.requested()) {
     if (!link) {
-      if (!stop_.sleep_for(backoff)) break;
+      if (!stop_.sleep_for(backoff.next())) break;
       auto next = std::make_unique<Link>();
       const std::string error = next->connect(config_, stop_.flag());
       if (!error.empty()) {
         set_error("igtl " + endpoint() + ": reconnect failed: " + error);
-        backoff = std::min(backoff * 2, config_.backoff_max);
         continue;
       }
       link = std::move(next);
-      backoff = config_.backoff_min;
+      backoff.reset();
       counters_.reconnects.fetch_add(1, std::memory_order_relaxed);
       set_health(DeviceHealth::kOk);
       continue;

@@ -88,8 +88,7 @@ ModbusOutput::ModbusOutput(ModbusConfig config) : config_(std::move(config)) {
   }
   using std::chrono::milliseconds;
   if (config_.write_period <= milliseconds(0) || config_.response_timeout <= milliseconds(0) ||
-      config_.watchdog <= milliseconds(0) || config_.backoff_min <= milliseconds(0) ||
-      config_.backoff_max < config_.backoff_min) {
+      config_.watchdog <= milliseconds(0) || !Backoff::valid(config_.backoff_min, config_.backoff_max)) {
     fail("periods and timeouts must be > 0 and backoff_max >= backoff_min");
   }
   if (!(config_.fault_after > config_.response_timeout) || !(config_.fault_after > config_.write_period)) {
@@ -346,7 +345,7 @@ bool ModbusOutput::write_cycle() {
 }
 
 void ModbusOutput::run() {
-  auto backoff = config_.backoff_min;
+  Backoff backoff(config_.backoff_min, config_.backoff_max);
   auto next = SteadyClock::now();
   while (!stop_.requested()) {
     if (!connected_) {
@@ -354,10 +353,9 @@ void ModbusOutput::run() {
       // a backoff on top); one that fails again waits, longer each time.
       if (link_worked_) {
         link_worked_ = false;
-        backoff = config_.backoff_min;
-      } else {
-        if (!stop_.sleep_for(backoff)) break;
-        backoff = std::min(backoff * 2, config_.backoff_max);
+        backoff.reset();
+      } else if (!stop_.sleep_for(backoff.next())) {
+        break;
       }
       if (!connect()) continue;
       counters_.reconnects.fetch_add(1, std::memory_order_relaxed);

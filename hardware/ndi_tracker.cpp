@@ -65,8 +65,7 @@ NdiTracker::NdiTracker(NdiConfig config) : config_(std::move(config)) {
     throw DeviceError("NDI: timeouts must be positive");
   }
   if (config_.max_consecutive_failures < 1) throw DeviceError("NDI: max_consecutive_failures must be >= 1");
-  if (config_.recover_after.count() <= 0 || config_.backoff_min.count() <= 0 ||
-      config_.backoff_max < config_.backoff_min) {
+  if (config_.recover_after.count() <= 0 || !Backoff::valid(config_.backoff_min, config_.backoff_max)) {
     throw DeviceError("NDI: recover_after and backoffs must be > 0 and backoff_max >= backoff_min");
   }
 }
@@ -435,8 +434,9 @@ void NdiTracker::stop() noexcept {
 }
 
 bool NdiTracker::recover() {
-  auto backoff = config_.backoff_min;
+  Backoff backoff(config_.backoff_min, config_.backoff_max);
   for (;;) {
+    const auto wait = backoff.next();
     try {
       bring_up();
       counters_.reconnects.fetch_add(1, std::memory_order_relaxed);
@@ -444,10 +444,9 @@ bool NdiTracker::recover() {
     } catch (const DeviceError& e) {
       if (stop_.requested()) return false;
       set_error(std::string(e.what()) + " (re-initialising the device; next try in " +
-                std::to_string(backoff.count()) + " ms)");
+                std::to_string(wait.count()) + " ms)");
     }
-    if (!stop_.sleep_for(backoff)) return false;
-    backoff = std::min(backoff * 2, config_.backoff_max);
+    if (!stop_.sleep_for(wait)) return false;
   }
 }
 
