@@ -28,11 +28,9 @@ namespace {
 
 constexpr int kUnknownBodyBytes = 5003;  // more than the tracker's 4096-byte skip buffer
 constexpr int kTxByte = 9 * 4;           // TX, the 10th big-endian float of the TRANSFORM body
-constexpr int kWaitSlice_ms = 10;        // longest wait before the thread looks at its flags
+constexpr int kWaitSlice_ms = EmulatorLink::kWaitSlice_ms;
 
-std::int64_t to_ns(SteadyClock::time_point t) noexcept {
-  return std::chrono::duration_cast<std::chrono::nanoseconds>(t.time_since_epoch()).count();
-}
+std::int64_t to_ns(SteadyClock::time_point t) noexcept { return EmulatorLink::ns(t); }
 
 void put_big_endian(unsigned char* out, std::uint64_t value, int count) noexcept {
   for (int i = count - 1; i >= 0; --i) {
@@ -89,21 +87,17 @@ void IgtlEmulator::start() {
     throw std::runtime_error("igtl emulator: listen on 127.0.0.1: " + std::system_category().message(error));
   }
   port_ = ntohs(address.sin_port);
-  stop_.store(false);
+  link_.clear_stop();
   start_time_ = SteadyClock::now();
   thread_ = std::thread([this] { run(); });
 }
 
 void IgtlEmulator::stop() noexcept {
-  stop_.store(true);
+  link_.request_stop();
   if (thread_.joinable()) thread_.join();
   close_client();
   if (listen_fd_ >= 0) ::close(listen_fd_);
   listen_fd_ = -1;
-}
-
-void IgtlEmulator::stall_for(std::chrono::milliseconds duration) noexcept {
-  stall_until_ns_.store(to_ns(SteadyClock::now() + duration));
 }
 
 void IgtlEmulator::set_tool_missing(int tool, bool missing) noexcept {
@@ -118,35 +112,31 @@ SteadyClock::time_point IgtlEmulator::last_sent(int tool) const noexcept {
 void IgtlEmulator::close_client() noexcept {
   if (client_fd_ >= 0) ::close(client_fd_);
   client_fd_ = -1;
-  client_open_.store(false);
+  link_.client_closed();
 }
 
 void IgtlEmulator::run() {
   const auto period = std::chrono::duration_cast<SteadyClock::duration>(
       std::chrono::duration<double>(1.0 / config_.rate_hz));
   auto next_tick = SteadyClock::now();
-  while (!stop_.load()) {
+  while (!link_.stopping()) {
     if (client_fd_ < 0) {
-      pollfd entry{listen_fd_, POLLIN, 0};
-      if (::poll(&entry, 1, kWaitSlice_ms) <= 0) continue;
       // Non-blocking, so a client that stops reading cannot block stop() in send().
-      const int fd = ::accept4(listen_fd_, nullptr, nullptr, SOCK_NONBLOCK | SOCK_CLOEXEC);
+      const int fd = link_.accept_client(
+          listen_fd_, [this] { return ::accept4(listen_fd_, nullptr, nullptr, SOCK_NONBLOCK | SOCK_CLOEXEC); });
       if (fd < 0) continue;
       const int on = 1;
       ::setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &on, sizeof(on));
       client_fd_ = fd;
-      client_open_.store(true);
-      drop_.store(false);
-      connections_.fetch_add(1);
       next_tick = last_message_ = SteadyClock::now();
       continue;
     }
-    if (drop_.exchange(false)) {
+    if (link_.take_drop()) {
       close_client();
       continue;
     }
     // Wait for the tick watching the client: a tracker never sends, so readable means it left.
-    const bool stalled = to_ns(SteadyClock::now()) < stall_until_ns_.load();
+    const bool stalled = link_.stalled();
     const auto wait = stalled ? std::chrono::milliseconds(kWaitSlice_ms)
                               : std::chrono::ceil<std::chrono::milliseconds>(next_tick - SteadyClock::now());
     pollfd entry{client_fd_, POLLIN, 0};
@@ -159,7 +149,7 @@ void IgtlEmulator::run() {
       }
     }
     const auto now = SteadyClock::now();
-    if (to_ns(now) < stall_until_ns_.load()) {
+    if (link_.stalled(now)) {
       next_tick = last_message_ = now;
       continue;
     }
@@ -178,7 +168,7 @@ void IgtlEmulator::run() {
 bool IgtlEmulator::send_all(const void* data, std::size_t size) {
   const auto* bytes = static_cast<const unsigned char*>(data);
   while (size > 0) {
-    if (stop_.load()) return false;
+    if (link_.stopping()) return false;
     const ssize_t n = ::send(client_fd_, bytes, size, MSG_NOSIGNAL);
     if (n > 0) {
       bytes += n;

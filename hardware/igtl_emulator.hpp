@@ -19,6 +19,7 @@
 #include <vector>
 
 #include "hardware/drivers.hpp"
+#include "hardware/emulator_link.hpp"
 
 namespace softarm::hardware {
 
@@ -56,19 +57,19 @@ class IgtlEmulator {
   // CRC64 no longer matches the body.
   void corrupt_next(int count) noexcept { corrupt_.fetch_add(count); }
   // Send nothing at all (not even STATUS) for `duration`; the connection stays open.
-  void stall_for(std::chrono::milliseconds duration) noexcept;
+  void stall_for(std::chrono::milliseconds duration) noexcept { link_.stall_for(duration); }
   // Close the current client's connection; the next client is accepted.
-  void drop_connection() noexcept { drop_.store(true); }
+  void drop_connection() noexcept { link_.drop_connection(); }
   // Send nothing for `tool` while set, as PLUS does for a tool it cannot see.
   void set_tool_missing(int tool, bool missing) noexcept;
 
   // Counters, monotonic.
-  std::uint64_t connections() const noexcept { return connections_.load(); }
+  std::uint64_t connections() const noexcept { return link_.connections(); }
   std::uint64_t transforms_sent() const noexcept { return transforms_.load(); }  // intact, of `tools`
   std::uint64_t corrupted_sent() const noexcept { return corrupted_.load(); }
   std::uint64_t unknown_sent() const noexcept { return unknown_sent_.load(); }
   std::uint64_t status_sent() const noexcept { return status_.load(); }
-  bool connected() const noexcept { return client_open_.load(); }
+  bool connected() const noexcept { return link_.connected(); }
   // When the last intact TRANSFORM of `tool` went out (the epoch if none).
   SteadyClock::time_point last_sent(int tool) const noexcept;
 
@@ -90,11 +91,9 @@ class IgtlEmulator {
   SteadyClock::time_point last_message_{};  // emulator thread only
 
   std::thread thread_;
-  std::atomic<bool> stop_{false};
+  EmulatorLink link_;
   std::atomic<bool> unknown_{false};
   std::atomic<int> corrupt_{0};
-  std::atomic<std::int64_t> stall_until_ns_{0};
-  std::atomic<bool> drop_{false};
   std::array<std::atomic<bool>, kMaxTools> missing_{};           // [kMaxTools]
   std::array<std::atomic<std::int64_t>, kMaxTools> last_sent_ns_{};  // [kMaxTools]
 
@@ -103,7 +102,6 @@ class IgtlEmulator {
   std::atomic<std::uint64_t> corrupted_{0};
   std::atomic<std::uint64_t> unknown_sent_{0};
   std::atomic<std::uint64_t> status_{0};
-  std::atomic<bool> client_open_{false};
 };
 
 }  // namespace softarm::hardware

@@ -17,11 +17,7 @@
 namespace softarm::hardware {
 namespace {
 
-constexpr int kWaitSlice_ms = 10;  // longest wait before the thread looks at its flags
-
-std::int64_t to_ns(SteadyClock::time_point t) noexcept {
-  return std::chrono::duration_cast<std::chrono::nanoseconds>(t.time_since_epoch()).count();
-}
+constexpr int kWaitSlice_ms = EmulatorLink::kWaitSlice_ms;
 
 int big_endian16(const std::uint8_t* bytes) noexcept { return (bytes[0] << 8) | bytes[1]; }
 
@@ -101,12 +97,12 @@ void ModbusEmulator::start() {
     throw std::runtime_error("modbus emulator: cannot allocate the register mapping");
   }
   lag_time_ = SteadyClock::now();
-  stop_.store(false);
+  link_.clear_stop();
   thread_ = std::thread([this] { run(); });
 }
 
 void ModbusEmulator::stop() noexcept {
-  stop_.store(true);
+  link_.request_stop();
   if (thread_.joinable()) thread_.join();
   close_client();
   if (listen_fd_ >= 0) ::close(listen_fd_);
@@ -137,10 +133,6 @@ std::uint16_t ModbusEmulator::holding_register(int address) const {
   std::lock_guard lock(mutex_);
   if (mapping_ == nullptr || !in_mapping(MODBUS_FC_READ_HOLDING_REGISTERS, address, 1)) return 0;
   return mapping_->tab_registers[address - holding_start_];
-}
-
-void ModbusEmulator::stall_for(std::chrono::milliseconds duration) noexcept {
-  stall_until_ns_.store(to_ns(SteadyClock::now() + duration));
 }
 
 void ModbusEmulator::set_exception(int code, int count) noexcept {
@@ -203,34 +195,28 @@ void ModbusEmulator::check_watchdog(SteadyClock::time_point now) {
 bool ModbusEmulator::pause(std::chrono::milliseconds duration) const {
   const auto until = SteadyClock::now() + duration;
   while (SteadyClock::now() < until) {
-    if (stop_.load()) return false;
+    if (link_.stopping()) return false;
     const auto left = std::chrono::ceil<std::chrono::milliseconds>(until - SteadyClock::now());
     std::this_thread::sleep_for(std::min(left, std::chrono::milliseconds(kWaitSlice_ms)));
   }
-  return !stop_.load();
+  return !link_.stopping();
 }
 
 void ModbusEmulator::close_client() noexcept {
   if (client_fd_ >= 0 && ctx_ != nullptr) modbus_close(ctx_);  // ctx_'s socket is the client's
   client_fd_ = -1;
-  client_open_.store(false);
+  link_.client_closed();
 }
 
 void ModbusEmulator::run() {
   std::vector<std::uint8_t> query(MODBUS_TCP_MAX_ADU_LENGTH);
-  while (!stop_.load()) {
+  while (!link_.stopping()) {
     check_watchdog(SteadyClock::now());  // within a wait slice of its time, client or none
     if (client_fd_ < 0) {
-      pollfd entry{listen_fd_, POLLIN, 0};
-      if (::poll(&entry, 1, kWaitSlice_ms) <= 0) continue;
-      client_fd_ = modbus_tcp_accept(ctx_, &listen_fd_);
-      if (client_fd_ < 0) continue;
-      client_open_.store(true);
-      drop_.store(false);
-      connections_.fetch_add(1);
+      client_fd_ = link_.accept_client(listen_fd_, [this] { return modbus_tcp_accept(ctx_, &listen_fd_); });
       continue;
     }
-    if (drop_.exchange(false)) {
+    if (link_.take_drop()) {
       close_client();
       continue;
     }
@@ -254,7 +240,7 @@ void ModbusEmulator::serve(const std::uint8_t* query, int length) {
   const int header = modbus_get_header_length(ctx_);  // MBAP: 7 bytes, the unit id last
   if (length < header + 1) return;
   last_unit_.store(query[header - 1]);
-  if (to_ns(SteadyClock::now()) < stall_until_ns_.load()) {
+  if (link_.stalled()) {
     ignored_.fetch_add(1);
     return;
   }

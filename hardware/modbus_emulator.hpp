@@ -26,6 +26,7 @@
 #include <vector>
 
 #include "hardware/drivers.hpp"
+#include "hardware/emulator_link.hpp"
 #include "hardware/modbus_output.hpp"
 
 struct _modbus_mapping_t;  // libmodbus's modbus_mapping_t
@@ -68,9 +69,9 @@ class ModbusEmulator {
   std::uint16_t holding_register(int address) const;  // any holding register; 0 outside them
 
   // Fault injection.
-  void drop_connection() noexcept { drop_.store(true); }
+  void drop_connection() noexcept { link_.drop_connection(); }
   // Read requests for `duration` and answer none (the client's requests time out).
-  void stall_for(std::chrono::milliseconds duration) noexcept;
+  void stall_for(std::chrono::milliseconds duration) noexcept { link_.stall_for(duration); }
   // Wait this long before every reply.
   void set_reply_delay(std::chrono::milliseconds delay) noexcept { reply_delay_ms_.store(delay.count()); }
   // Answer the next `count` requests (count < 0: every one until cleared) with the exception
@@ -79,7 +80,7 @@ class ModbusEmulator {
   void clear_exception() noexcept { exception_count_.store(0); }
 
   // Counters, monotonic (last_* excepted).
-  std::uint64_t connections() const noexcept { return connections_.load(); }
+  std::uint64_t connections() const noexcept { return link_.connections(); }
   std::uint64_t write_requests() const noexcept { return write_requests_.load(); }  // applied writes
   std::uint64_t values_written() const noexcept { return values_written_.load(); }  // registers in them
   int last_write_first() const noexcept { return last_write_first_.load(); }
@@ -88,7 +89,7 @@ class ModbusEmulator {
   std::uint64_t exceptions_sent() const noexcept { return exceptions_.load(); }  // injected or not
   std::uint64_t ignored_requests() const noexcept { return ignored_.load(); }    // during a stall
   int last_unit_id() const noexcept { return last_unit_.load(); }
-  bool connected() const noexcept { return client_open_.load(); }
+  bool connected() const noexcept { return link_.connected(); }
   // The module watchdog: its timeout as armed (0: not armed), and how often it set the safe values.
   std::chrono::milliseconds watchdog_timeout() const noexcept { return std::chrono::milliseconds(watchdog_ms_.load()); }
   std::uint64_t watchdog_trips() const noexcept { return watchdog_trips_.load(); }
@@ -127,14 +128,11 @@ class ModbusEmulator {
   bool watchdog_tripped_ = false;              // safe values applied, no write since
 
   std::thread thread_;
-  std::atomic<bool> stop_{false};
-  std::atomic<bool> drop_{false};
-  std::atomic<std::int64_t> stall_until_ns_{0};
+  EmulatorLink link_;
   std::atomic<std::int64_t> reply_delay_ms_{0};
   std::atomic<int> exception_code_{0};
   std::atomic<int> exception_count_{0};
 
-  std::atomic<std::uint64_t> connections_{0};
   std::atomic<std::uint64_t> write_requests_{0};
   std::atomic<std::uint64_t> values_written_{0};
   std::atomic<int> last_write_first_{-1};
@@ -143,7 +141,6 @@ class ModbusEmulator {
   std::atomic<std::uint64_t> exceptions_{0};
   std::atomic<std::uint64_t> ignored_{0};
   std::atomic<int> last_unit_{-1};
-  std::atomic<bool> client_open_{false};
   std::atomic<std::int64_t> watchdog_ms_{0};
   std::atomic<std::uint64_t> watchdog_trips_{0};
 };
