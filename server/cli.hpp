@@ -13,14 +13,11 @@
 #include "control/params.hpp"
 #include "control/path.hpp"
 #include "control/types.hpp"
+#include "server/version.hpp"
 
-#ifndef SOFTARM_VERSION
-#define SOFTARM_VERSION "0.1.0"  // keep in step with project() in CMakeLists.txt
-#endif
 
 namespace softarm::server {
 
-inline constexpr const char* kVersion = SOFTARM_VERSION;
 // What `simulate` runs when --duration is not given (SimulateOptions::duration_s == 0).
 inline constexpr double kDefaultSimulateDuration_s = 30.0;
 inline constexpr double kMaxSimulateDuration_s = 1e6;

@@ -14,11 +14,9 @@
 #include "server/http_util.hpp"
 #include "server/requests.hpp"
 #include "server/foxglove_session.hpp"
+#include "server/version.hpp"
 #include "server/ws_session.hpp"
 
-#ifndef SOFTARM_VERSION
-#define SOFTARM_VERSION "dev"
-#endif
 
 namespace softarm::server {
 
@@ -33,7 +31,6 @@ using http_util::dump;
 
 namespace {
 
-constexpr const char* kServerName = "softarm/" SOFTARM_VERSION;
 constexpr std::string_view kTokenCookie = "softarm_token";
 constexpr std::size_t kHeaderLimit = 16 * 1024;
 constexpr std::size_t kExportChunkBytes = 64 * 1024;  // gathered before one chunk is written

@@ -7,8 +7,8 @@
 #include "server/app.hpp"
 #include "server/http_server.hpp"
 
-#ifndef SOFTARM_SOURCE_DIR
-#define SOFTARM_SOURCE_DIR "."
+#ifndef SOFTARM_SOURCE_DIR  // the default --web-root: web/ of this source tree (server/CMakeLists.txt)
+#error "SOFTARM_SOURCE_DIR comes from the build (server/CMakeLists.txt); build with CMake"
 #endif
 
 namespace softarm::server {

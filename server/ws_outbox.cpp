@@ -8,10 +8,8 @@
 #include <chrono>
 
 #include "server/http_hub.hpp"
+#include "server/version.hpp"
 
-#ifndef SOFTARM_VERSION
-#define SOFTARM_VERSION "dev"
-#endif
 
 namespace softarm::server {
 
@@ -23,7 +21,6 @@ using namespace std::chrono_literals;
 
 namespace {
 
-constexpr const char* kServerName = "softarm/" SOFTARM_VERSION;
 constexpr auto kHandshakeTimeout = 10s;
 constexpr auto kIdleTimeout = 30s;  // pinged at half; no answer: closed
 
