@@ -173,7 +173,8 @@ std::vector<SweepResult> run_sweep(const SweepSettings& settings, const std::vec
       if (progress) progress(done, runs.size());
     }
   };
-  const int threads = std::min<int>(sweep_jobs(jobs), std::max<std::size_t>(1, runs.size()));
+  const int threads = static_cast<int>(
+      std::min(static_cast<std::size_t>(sweep_jobs(jobs)), std::max<std::size_t>(1, runs.size())));
   std::vector<std::thread> pool;
   pool.reserve(static_cast<std::size_t>(threads - 1));
   for (int t = 1; t < threads; ++t) pool.emplace_back(worker);

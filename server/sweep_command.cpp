@@ -176,9 +176,9 @@ void write_heatmaps(const SweepPlan& plan, const std::vector<SweepRun>& runs, co
       std::vector<std::uint8_t> png;
       try {
         png = render_heatmap(map);
-      } catch (const std::invalid_argument& e) {
+      } catch (const std::invalid_argument& failure) {
         // Thousands of targets leave no pixel per cell: the CSV and summary still stand.
-        std::cerr << "sweep: --plot: no " << name << ": " << e.what() << "\n";
+        std::cerr << "sweep: --plot: no " << name << ": " << failure.what() << "\n";
         continue;
       }
       std::ofstream file(dir / name, std::ios::binary | std::ios::trunc);

@@ -20,8 +20,8 @@ constexpr auto kRun = std::chrono::seconds(2);
 using bench::Jitter;
 
 void report(benchmark::State& state, const Jitter& j) {
-  state.counters["mean_us"] = j.n ? 1e6 * j.sum / j.n : 0.0;
-  state.counters["rms_us"] = j.n ? 1e6 * std::sqrt(j.square / j.n) : 0.0;
+  state.counters["mean_us"] = j.n ? 1e6 * j.sum / static_cast<double>(j.n) : 0.0;
+  state.counters["rms_us"] = j.n ? 1e6 * std::sqrt(j.square / static_cast<double>(j.n)) : 0.0;
   state.counters["max_us"] = 1e6 * j.max;
   state.counters["periods"] = static_cast<double>(j.n);
 }

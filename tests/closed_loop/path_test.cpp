@@ -91,7 +91,7 @@ Tracked run(const std::string& preset_name, const Vec3& center, const server::Pa
       sum[k] += e * e;
     }
   }
-  for (int k = 0; k < 3; ++k) out.rms_m[k] = n ? std::sqrt(sum[k] / n) : NAN;
+  for (int k = 0; k < 3; ++k) out.rms_m[k] = n ? std::sqrt(sum[k] / static_cast<double>(n)) : NAN;
   return out;
 }
 

@@ -21,7 +21,7 @@ void feed(MetricsAccumulator& m, double t0, double t1, double dt, double target_
           const std::function<double(double)>& x) {
   const long steps = std::lround((t1 - t0) / dt);
   for (long k = 1; k <= steps; ++k) {
-    const double t = t0 + k * dt;
+    const double t = t0 + static_cast<double>(k) * dt;
     m.add(t, dt, Vec3(x(t), 0.2, std::sin(t)), Vec3(target_x, 0.2, 0.0), 2.0);
   }
 }
@@ -82,7 +82,7 @@ TEST(Metrics, UnderdampedSecondOrderOvershoot) {
   MetricsAccumulator m({true, true, true});
   m.start(0.0, Vec3(0.0, 0.2, 0.0), Vec3(kA, 0.2, 0.0));
   for (long k = 1; k <= 100000; ++k) {  // 10 s at 0.1 ms
-    const double t = k * 1e-4;
+    const double t = static_cast<double>(k) * 1e-4;
     m.add(t, 1e-4, Vec3(kA * second_order(t, kZeta, wn), 0.2, 0.0), Vec3(kA, 0.2, 0.0), 0.0);
   }
   const AxisMetrics x = m.result().axis[0];
@@ -104,7 +104,7 @@ TEST(Metrics, DownwardStepOvershootsBelow) {
   MetricsAccumulator m({true, false, false});
   m.start(0.0, Vec3(kA, 0.0, 0.0), Vec3(0.0, 0.0, 0.0));
   for (long k = 1; k <= 50000; ++k) {
-    const double t = k * 1e-4;
+    const double t = static_cast<double>(k) * 1e-4;
     m.add(t, 1e-4, Vec3(kA * (1.0 - second_order(t, kZeta, wn)), 0.0, 0.0), Vec3::Zero(), 0.0);
   }
   EXPECT_NEAR(m.result().axis[0].overshoot_pct, 100.0 * std::exp(-kZeta * kPi / std::sqrt(1.0 - kZeta * kZeta)),

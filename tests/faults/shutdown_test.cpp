@@ -79,7 +79,7 @@ TEST(Signals, HangupAndBrokenPipeDoNotEndTheServer) {
 }
 
 INSTANTIATE_TEST_SUITE_P(Signals, Shutdown, ::testing::Values(SIGTERM, SIGINT),
-                         [](const ::testing::TestParamInfo<int>& info) { return info.param == SIGTERM ? "Sigterm" : "Sigint"; });
+                         [](const ::testing::TestParamInfo<int>& signal) { return signal.param == SIGTERM ? "Sigterm" : "Sigint"; });
 
 }  // namespace
 }  // namespace softarm

@@ -24,8 +24,8 @@ using nlohmann::json;
 using testing::http;
 
 struct Server : testing::ServeProcess {
-  Server(const std::filesystem::path& db, const std::filesystem::path& log)
-      : ServeProcess(db, log, {"--preset", "fma-1", "--time-scale", "4"}) {}
+  Server(const std::filesystem::path& db, const std::filesystem::path& log_path)
+      : ServeProcess(db, log_path, {"--preset", "fma-1", "--time-scale", "4"}) {}
 };
 
 TEST(PathHttp, UnreachablePathIsRefusedWithItsFirstUnreachablePoint) {

@@ -20,8 +20,8 @@ using namespace std::chrono_literals;
 using testing::http;
 
 struct Server : testing::ServeProcess {
-  Server(const std::filesystem::path& db, const std::filesystem::path& log)
-      : ServeProcess(db, log, {"--preset", "fma-1", "--time-scale", "2"}) {}
+  Server(const std::filesystem::path& db, const std::filesystem::path& log_path)
+      : ServeProcess(db, log_path, {"--preset", "fma-1", "--time-scale", "2"}) {}
 };
 
 // The trial's stored sample count as GET /api/trials/{id} reports it (-1 if the request fails).
