@@ -12,7 +12,8 @@
 // at `worker_nice` above the process's priority, so CPU-bound plot renders cannot starve the
 // network threads), WebSocket client messages and hellos on `ws_worker_threads` threads of their
 // own; the reply is posted back to the connection's strand. Api::state() is called on the network
-// threads (the state stream) and must be lock-free.
+// threads (the state stream) and must not wait on the loop: it takes only the readers' own mutex
+// around the loop's triple buffer (which has one consumer), a lock the loop never takes.
 //
 // State streaming: one timer serialises Api::state() once per tick (state_rate_hz) into a shared
 // string offered to every client. Each client has a bounded queue: at most one unsent state (a
