@@ -4,6 +4,7 @@
 #pragma once
 
 #include <array>
+#include <cstdint>
 #include <string>
 #include <utility>
 
@@ -34,9 +35,16 @@ struct Gains {
   double ki = 5.0;     // integral observer gain (12), per second per normalised length (see Regulator)
 };
 
+// A preset's RBFNN sets, by what the API calls them ("default", "paper": control/types.hpp
+// to_string). An index into Preset's sets and the Regulator's table of them: the loop thread
+// selects a set by this value, never by its name.
+enum class RbfnnSet : std::uint8_t { kDefault = 0, kPaper = 1 };
+inline constexpr int kRbfnnSets = 2;
+
 // RBFNN estimator of the inverse map coordinate -> joint variable (one per regulated coordinate).
+// Plain numbers (trivially copyable): copying a set allocates nothing.
 struct RbfnnParams {
-  std::string name = "default";  // "paper" or "default" (or "custom")
+  RbfnnSet set = RbfnnSet::kDefault;  // which of the preset's sets these values are
   int neurons = 7;               // m: Gaussian neurons in the hidden layer (<= kMaxNeurons)
   double centre_lo = 0.0;        // first centre c_1 (input units, see normalise)
   double centre_hi = 0.0;        // last centre c_m; centres are spread evenly in between
@@ -168,6 +176,11 @@ struct Preset {
   ShapingLimits shaping_limits{};
   PlantParams plant{};
 };
+
+// The preset's set `set` (its rbfnn_default or rbfnn_paper).
+inline const RbfnnParams& rbfnn_params(const Preset& preset, RbfnnSet set) noexcept {
+  return set == RbfnnSet::kPaper ? preset.rbfnn_paper : preset.rbfnn_default;
+}
 
 // theta range of FMA j. An FMA whose bending plane no observer turns (fma-2's distal one)
 // bends both ways in its fixed plane: negative theta is the opposite chambers' bend.

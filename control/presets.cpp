@@ -20,11 +20,11 @@ Preset paper_sim() {
   // Paper: kp = 0.2, km = 10, kv = 10, alpha = 1, kI = 5.
   p.gains = Gains{.kp = 0.2, .km = 10.0, .kv = 10.0, .alpha = 1.0, .ki = 5.0};
   // Paper: c = 0, rho = 1, b = 100, b0 = 5000, m = 2, on x in metres.
-  p.rbfnn_paper = RbfnnParams{.name = "paper", .neurons = 2, .centre_lo = 0.0, .centre_hi = 0.0,
+  p.rbfnn_paper = RbfnnParams{.set = RbfnnSet::kPaper, .neurons = 2, .centre_lo = 0.0, .centre_hi = 0.0,
                               .width = 1.0, .first_batch = 5000, .batch = 100, .window = 5000,
                               .normalise = false, .ridge = 1e-9, .affine = false, .interpolate_only = false};
   // Ours: 7 centres spread over the normalised reachable range of x, width = spacing.
-  p.rbfnn_default = RbfnnParams{.name = "default", .neurons = 7, .centre_lo = 0.0, .centre_hi = 1.0,
+  p.rbfnn_default = RbfnnParams{.set = RbfnnSet::kDefault, .neurons = 7, .centre_lo = 0.0, .centre_hi = 1.0,
                                 .width = 1.0 / 6.0, .first_batch = 2000, .batch = 100, .window = 4000,
                                 .normalise = true, .ridge = 1e-6, .affine = true, .interpolate_only = true,
                                 .model_prior = true};
@@ -105,11 +105,11 @@ Preset fma_common() {
   // Paper Sect. 4.2: kp = 0.2, km = 20, kv = 1, alpha = 1, kI = 10, n = 3.
   p.gains = Gains{.kp = 0.2, .km = 20.0, .kv = 1.0, .alpha = 1.0, .ki = 10.0};
   // Paper Sect. 4.2: c = 0, rho = 1, b0 = 75, b = 75, m = 2 (inputs in metres).
-  p.rbfnn_paper = RbfnnParams{.name = "paper", .neurons = 2, .centre_lo = 0.0, .centre_hi = 0.0,
+  p.rbfnn_paper = RbfnnParams{.set = RbfnnSet::kPaper, .neurons = 2, .centre_lo = 0.0, .centre_hi = 0.0,
                               .width = 1.0, .first_batch = 75, .batch = 75, .window = 75,
                               .normalise = false, .ridge = 1e-9, .affine = false, .interpolate_only = false};
   // Ours: tracker frames arrive at 40 Hz, so batches count frames: first fit after 2 s.
-  p.rbfnn_default = RbfnnParams{.name = "default", .neurons = 7, .centre_lo = 0.0, .centre_hi = 1.0,
+  p.rbfnn_default = RbfnnParams{.set = RbfnnSet::kDefault, .neurons = 7, .centre_lo = 0.0, .centre_hi = 1.0,
                                 .width = 1.0 / 6.0, .first_batch = 80, .batch = 20, .window = 400,
                                 .normalise = true, .ridge = 1e-6, .affine = true, .interpolate_only = true,
                                 .model_prior = true};

@@ -20,11 +20,19 @@ void check_set(const RbfnnParams& params, const std::string& what) {
 
 }  // namespace
 
-void Rbfnn::configure(const RbfnnParams& params, double input_lo, double input_hi) {
+void Rbfnn::check(const RbfnnParams& params) {
   const int max_neurons = params.affine ? kMaxNeurons - 2 : kMaxNeurons;
   if (params.neurons < 1 || params.neurons > max_neurons)
     throw std::invalid_argument("rbfnn: neurons must be in [1, " + std::to_string(max_neurons) + "]");
   check_set(params, "rbfnn");
+}
+
+void Rbfnn::configure(const RbfnnParams& params, double input_lo, double input_hi) {
+  check(params);
+  apply(params, input_lo, input_hi);
+}
+
+void Rbfnn::apply(const RbfnnParams& params, double input_lo, double input_hi) noexcept {
   params_ = params;
   input_lo_ = params.normalise ? input_lo : 0.0;
   const double span = input_hi - input_lo;
@@ -134,11 +142,19 @@ JointLayout joint_layout(const RbfnnParams& params, int inputs) noexcept {
   return layout;
 }
 
-void JointRbfnn::configure(const RbfnnParams& params, int inputs, int outputs, const Input& lo, const Input& hi) {
+void JointRbfnn::check(const RbfnnParams& params, int inputs, int outputs) {
   if (inputs < 1 || inputs > kMaxJointInputs) throw std::invalid_argument("rbfnn-joint: 1 to 3 inputs");
   if (outputs < 1 || outputs > kMaxJointOutputs) throw std::invalid_argument("rbfnn-joint: 1 to 3 outputs");
   if (params.neurons < 1) throw std::invalid_argument("rbfnn-joint: neurons must be >= 1");
   check_set(params, "rbfnn-joint");
+}
+
+void JointRbfnn::configure(const RbfnnParams& params, int inputs, int outputs, const Input& lo, const Input& hi) {
+  check(params, inputs, outputs);
+  apply(params, inputs, outputs, lo, hi);
+}
+
+void JointRbfnn::apply(const RbfnnParams& params, int inputs, int outputs, const Input& lo, const Input& hi) noexcept {
   params_ = params;
   inputs_ = inputs;
   outputs_ = outputs;

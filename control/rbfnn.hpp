@@ -21,8 +21,12 @@ class Rbfnn {
   using Matrix = Eigen::Matrix<double, kMaxNeurons, kMaxNeurons>;
 
   // Not real-time. input_lo/hi: the coordinate's reachable range, used when params.normalise.
-  // Throws std::invalid_argument for parameters out of range.
+  // Throws std::invalid_argument for parameters out of range: check(), then apply().
   void configure(const RbfnnParams& params, double input_lo, double input_hi);
+  // Not real-time: throws std::invalid_argument for parameters configure() refuses.
+  static void check(const RbfnnParams& params);
+  // Real-time (no allocation, no throw): configure() for parameters that passed check().
+  void apply(const RbfnnParams& params, double input_lo, double input_hi) noexcept;
 
   // Forget every pair and the fit.
   void clear() noexcept;
@@ -92,6 +96,10 @@ class JointRbfnn {
   // normalised set's width is scaled with the grid's spacing. lo/hi: each input's reachable
   // range. Throws std::invalid_argument for parameters out of range.
   void configure(const RbfnnParams& params, int inputs, int outputs, const Input& lo, const Input& hi);
+  // Not real-time: throws std::invalid_argument for what configure() refuses.
+  static void check(const RbfnnParams& params, int inputs, int outputs);
+  // Real-time (no allocation, no throw): configure() for what passed check().
+  void apply(const RbfnnParams& params, int inputs, int outputs, const Input& lo, const Input& hi) noexcept;
 
   void clear() noexcept;
   // One measured pair; returns true if it triggered a (re)fit.

@@ -45,8 +45,10 @@ Regulator::Regulator(const Preset& preset)
   if (preset.rbfnn_default.model_prior) fit_joint_prior(preset.rbfnn_default);
   else if (preset.rbfnn_paper.model_prior) fit_joint_prior(preset.rbfnn_paper);
   // Both preset sets are checked here, so select_rbfnn_set() cannot fail later.
-  set_rbfnn(preset.rbfnn_paper);
-  set_rbfnn(preset.rbfnn_default);
+  for (const RbfnnSet set : {RbfnnSet::kPaper, RbfnnSet::kDefault}) {
+    rbfnn_sets_[static_cast<std::size_t>(set)] = control::rbfnn_params(preset, set);
+    set_rbfnn(control::rbfnn_params(preset, set));
+  }
   command_.fmas = preset.fmas;
   target_m_ = rest_tip(preset);
   tip_m_ = target_m_;
@@ -67,13 +69,13 @@ void Regulator::set_anti_windup(bool on) noexcept {
   for (IntegralObserver& residual : residual_) residual.set_anti_windup(on);
 }
 
-void Regulator::configure_joint(const RbfnnParams& params) {
+void Regulator::configure_joint(const RbfnnParams& params) noexcept {
   joint_has_prior_ = params.model_prior && joint_prior_.fitted();
   RbfnnParams correction = params;
   // Without a bias and a linear term the correction decays to 0 away from its data: there the
   // prior alone speaks.
   if (joint_has_prior_) correction.affine = false;
-  joint_.configure(correction, preset_.channel_count, preset_.channel_count, joint_lo_, joint_hi_);
+  joint_.apply(correction, preset_.channel_count, preset_.channel_count, joint_lo_, joint_hi_);
   joint_prediction_valid_ = false;
 }
 
@@ -135,21 +137,26 @@ void Regulator::set_shaping(bool on) noexcept {
 }
 
 void Regulator::set_rbfnn(const RbfnnParams& params) {
-  for (int c = 0; c < preset_.channel_count; ++c)
-    rbfnn_[c].configure(params, rbfnn_input_range_[c].first, rbfnn_input_range_[c].second);
-  configure_joint(params);
-  rbfnn_params_ = params;
+  // Everything is checked before anything changes: a refused set leaves the current one.
+  // (configure_joint's correction differs only in `affine`, which check() does not limit.)
+  Rbfnn::check(params);
+  JointRbfnn::check(params, preset_.channel_count, preset_.channel_count);
+  apply_rbfnn(params);
   // A fresh network hands over from the current estimate, as set_estimator() does.
-  clear_learning();
-  for (int c = 0; c < preset_.channel_count; ++c) observer_[c].reset(variable(preset_.channels[c]));
+  restart_learning();
 }
 
-void Regulator::select_rbfnn_set(bool paper) noexcept {
-  try {
-    set_rbfnn(paper ? preset_.rbfnn_paper : preset_.rbfnn_default);
-  } catch (...) {
-    // Unreachable: the constructor configured both sets. Keep the current set.
-  }
+void Regulator::apply_rbfnn(const RbfnnParams& params) noexcept {
+  for (int c = 0; c < preset_.channel_count; ++c)
+    rbfnn_[c].apply(params, rbfnn_input_range_[c].first, rbfnn_input_range_[c].second);
+  configure_joint(params);
+  rbfnn_params_ = params;
+}
+
+void Regulator::restart_learning() noexcept {
+  clear_learning();
+  for (int c = 0; c < preset_.channel_count; ++c) observer_[c].reset(variable(preset_.channels[c]));
+  ++learning_restarts_;
 }
 
 void Regulator::set_target(const Vec3& target_m, const JointVars* model_joints) noexcept {
@@ -202,13 +209,13 @@ int Regulator::saturation_for(const ObserverChannel& c) const noexcept {
   return is_theta(c) ? command_.fma[c.fma].saturated : 0;
 }
 
-void Regulator::set_estimator(EstimatorKind kind) noexcept {
-  if (kind == estimator_) return;
+void Regulator::set_estimator(EstimatorKind kind, std::optional<RbfnnSet> set) noexcept {
+  if (kind == estimator_ && !set) return;
   estimator_ = kind;
+  if (set) apply_rbfnn(rbfnn_sets_[static_cast<std::size_t>(*set)]);
   // A fresh RBFNN runs the integral observer from the current estimate until its first fit,
   // so the switch itself never jumps.
-  clear_learning();
-  for (int c = 0; c < preset_.channel_count; ++c) observer_[c].reset(variable(preset_.channels[c]));
+  restart_learning();
 }
 
 void Regulator::reset(const Measurement& m) noexcept {
@@ -238,9 +245,8 @@ void Regulator::reset(const Measurement& m) noexcept {
       const auto [lo, hi] = theta_range(preset_, ch.fma);
       variable(ch) = std::clamp(theta_plane_rad_[ch.fma], lo, hi);
     }
-    observer_[c].reset(variable(ch));
   }
-  clear_learning();
+  restart_learning();
   // Start (11) at its equilibrium for the resting arm (u = 0, theta' = 0): whatever bends it
   // now (gravity) is the disturbance, so the first command does not fight it.
   for (int j = 0; j < preset_.fmas; ++j) {

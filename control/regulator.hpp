@@ -7,6 +7,7 @@
 #pragma once
 
 #include <array>
+#include <optional>
 #include <utility>
 
 #include "control/controller.hpp"
@@ -28,8 +29,11 @@ class Regulator {
   // model_joints: the model's inverse kinematics of the target (control/workspace.hpp). The
   // Jacobian variant starts its estimates there; the paper's estimators ignore it.
   void set_target(const Vec3& target_m, const JointVars* model_joints = nullptr) noexcept;
-  // Bumpless: the new estimator starts from the current estimates.
-  void set_estimator(EstimatorKind kind) noexcept;
+  // Bumpless: the new estimator starts from the current estimates. With `set`, the preset's
+  // RBFNN set `set` too (as select_rbfnn_set), in the same hand-over: the networks and residuals
+  // forget and the observers restart from the current estimates once (learning_restarts()).
+  // The same estimator and no set: nothing changes.
+  void set_estimator(EstimatorKind kind, std::optional<RbfnnSet> set = std::nullopt) noexcept;
   void set_mapping(MappingKind kind) noexcept { mapping_ = kind; }
   // Preset::anti_windup at run time. Turned on, an observer beyond its limits is clamped into
   // them, and the estimate follows at the next update.
@@ -42,9 +46,9 @@ class Regulator {
   // Clears the RBFNN data (the integral observer acts until the next first fit, so the change
   // never jumps). Throws std::invalid_argument for invalid parameters: not real-time.
   void set_rbfnn(const RbfnnParams& params);
-  // Real-time safe: the preset's "paper" (true) or "default" RBFNN set, both checked at
-  // construction; same effect as set_rbfnn().
-  void select_rbfnn_set(bool paper) noexcept;
+  // Real-time safe (no allocation, no throw): the preset's RBFNN set `set` from the table the
+  // constructor built and checked; the same effect as set_rbfnn() with that set.
+  void select_rbfnn_set(RbfnnSet set) noexcept { set_estimator(estimator_, set); }
 
   // Start from the measured state: estimates = measured joint variables, delta_hat = 0; the
   // shaped reference at rest at the measured tip.
@@ -74,6 +78,9 @@ class Regulator {
   // the integral observer acts).
   bool rbfnn_fitted() const noexcept;
   const JointRbfnn& joint_rbfnn() const noexcept { return joint_; }
+  // How often the networks and observers have restarted (an estimator or set change, reset()):
+  // one per change, however many things changed together.
+  long learning_restarts() const noexcept { return learning_restarts_; }
 
  private:
   double& variable(const ObserverChannel& c) noexcept;  // the estimate a channel drives
@@ -86,7 +93,11 @@ class Regulator {
   void update_integral(const Vec3& error_m, double period_s) noexcept;
   // rbfnn-residual and rbfnn-joint: theta_hat = feedforward + residual integral (12).
   void update_residual(const Measurement& m, const Vec3& tip_m, const Vec3& error_m, double period_s) noexcept;
-  void configure_joint(const RbfnnParams& params);
+  // Every network configured for params (checked before): real-time.
+  void apply_rbfnn(const RbfnnParams& params) noexcept;
+  // The networks and residuals forget, the observers restart from the current estimates.
+  void restart_learning() noexcept;
+  void configure_joint(const RbfnnParams& params) noexcept;
   void fit_joint_prior(const RbfnnParams& params);  // not real-time
   // The learned feedforward at `target`: per channel whether the network may be used there and
   // what it predicts. Real-time (the joint network's 64 Gaussians: call it once per target).
@@ -102,6 +113,9 @@ class Regulator {
   ChainModel chain_;
   Gains gains_;
   RbfnnParams rbfnn_params_;
+  // The preset's sets by RbfnnSet, checked at construction: what select_rbfnn_set() applies.
+  std::array<RbfnnParams, kRbfnnSets> rbfnn_sets_{};
+  long learning_restarts_ = 0;
   std::array<std::pair<double, double>, kMaxChannels> rbfnn_input_range_{};  // per channel
   double length_scale_m_ = 1.0;       // total model length: errors of (12) are normalised by it
   EstimatorKind estimator_ = EstimatorKind::kIntegral;

@@ -30,4 +30,12 @@ std::optional<EstimatorKind> estimator_from_string(std::string_view name) noexce
 
 const char* estimator_names() noexcept { return "integral, rbfnn, rbfnn-residual, rbfnn-joint"; }
 
+const char* to_string(RbfnnSet set) noexcept { return set == RbfnnSet::kPaper ? "paper" : "default"; }
+
+std::optional<RbfnnSet> rbfnn_set_from_string(std::string_view name) noexcept {
+  for (const RbfnnSet set : {RbfnnSet::kDefault, RbfnnSet::kPaper})
+    if (name == to_string(set)) return set;
+  return std::nullopt;
+}
+
 }  // namespace softarm::control

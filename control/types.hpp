@@ -74,6 +74,10 @@ const char* to_string(EstimatorKind kind) noexcept;
 std::optional<EstimatorKind> estimator_from_string(std::string_view name) noexcept;
 // "integral, rbfnn, rbfnn-residual, rbfnn-joint": for messages that list the names.
 const char* estimator_names() noexcept;
+// "default", "paper": the API's names of the RBFNN sets.
+const char* to_string(RbfnnSet set) noexcept;
+// The set named `name` (as to_string spells it), or nullopt.
+std::optional<RbfnnSet> rbfnn_set_from_string(std::string_view name) noexcept;
 // The estimators that learn an RBFNN (and take the preset's paper/default set).
 constexpr bool is_rbfnn(EstimatorKind kind) noexcept { return kind != EstimatorKind::kIntegral; }
 

@@ -737,7 +737,7 @@ Json App::config() {
       {"estimator", control::to_string(estimator_)},
       {"anti_windup", anti_windup_},
       {"shaping", shaping_},
-      {"rbfnn", Json{{"set", r.name}, {"neurons", r.neurons}, {"width", r.width}, {"first_batch", r.first_batch},
+      {"rbfnn", Json{{"set", control::to_string(r.set)}, {"neurons", r.neurons}, {"width", r.width}, {"first_batch", r.first_batch},
                      {"batch", r.batch}, {"window", r.window}, {"normalise", r.normalise}}},
       {"rbfnn_joint", Json{{"grid", joint.grid}, {"neurons", joint.neurons}, {"width", joint.width}}},
       {"limits", Json{{"theta_min_rad", preset_.limits.theta_min_rad}, {"theta_max_rad", preset_.limits.theta_max_rad},
@@ -839,7 +839,7 @@ ApiResult App::put_estimator(const EstimatorRequest& request) {
     const auto lock = lock_settings();
     set = request.rbfnn.value_or(rbfnn_set_);
     // A new set starts a fresh network (its data is cleared); the same set keeps what it learnt.
-    if (set != rbfnn_set_) c.rbfnn_set = set == "paper" ? 1 : 0;
+    if (set != rbfnn_set_) c.rbfnn_set = control::rbfnn_set_from_string(set);
     anti_windup = request.anti_windup.value_or(anti_windup_);
     c.anti_windup = anti_windup ? 1 : 0;
     shaping = request.shaping.value_or(shaping_);

@@ -54,7 +54,7 @@ struct LoopCommand {
   // end it too (the target stays where the path was).
   const control::Path* path = nullptr;
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
-  std::int8_t rbfnn_set = -1;                 // estimator: -1 keep, 0 the preset's default, 1 paper
+  std::optional<control::RbfnnSet> rbfnn_set; // estimator: the preset's set to select; none: keep
   std::int8_t anti_windup = -1;               // estimator: -1 keep, 0 off, 1 on
   std::int8_t shaping = -1;                   // estimator: -1 keep, 0 off, 1 on (reference shaping)
   control::Gains gains{};

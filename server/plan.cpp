@@ -271,7 +271,7 @@ CompiledPlan compile_plan(const Plan& plan, const PlanContext& context) {
       LoopCommand c = base;
       c.kind = LoopCommand::Kind::kEstimator;
       c.estimator = estimator;
-      c.rbfnn_set = step.rbfnn ? (*step.rbfnn == "paper" ? 1 : 0) : -1;
+      if (step.rbfnn) c.rbfnn_set = control::rbfnn_set_from_string(*step.rbfnn);
       out.schedule.push_back(c);
       out.settings[i].estimator = estimator;
       out.settings[i].rbfnn = step.rbfnn;

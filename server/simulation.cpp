@@ -157,8 +157,7 @@ void SimulatedRun::apply_plan(double t_s) noexcept {
         regulator_->set_target(c.vec, c.has_joints ? &c.joints : nullptr);
         break;
       case LoopCommand::Kind::kEstimator:
-        if (c.rbfnn_set >= 0) regulator_->select_rbfnn_set(c.rbfnn_set == 1);
-        regulator_->set_estimator(c.estimator);
+        regulator_->set_estimator(c.estimator, c.rbfnn_set);
         break;
       case LoopCommand::Kind::kGains:
         regulator_->set_gains(c.gains);

@@ -12,7 +12,7 @@ namespace softarm::control {
 namespace {
 
 RbfnnParams default_params() {
-  return RbfnnParams{.name = "default", .neurons = 7, .centre_lo = 0.0, .centre_hi = 1.0,
+  return RbfnnParams{.set = RbfnnSet::kDefault, .neurons = 7, .centre_lo = 0.0, .centre_hi = 1.0,
                      .width = 1.0 / 6.0, .first_batch = 200, .batch = 50, .window = 400,
                      .normalise = true, .ridge = 1e-8, .affine = true};
 }
@@ -49,7 +49,7 @@ TEST(Rbfnn, PaperParameterSetHasOneEffectiveParameter) {
   // c = 0, rho = 1, m = 2 on x in metres: both neurons are exp(-x^2/2), so the fitted map is
   // w * exp(-x^2/2): it can match one operating point, not the slope of the inverse map.
   Rbfnn net;
-  net.configure(RbfnnParams{.name = "paper", .neurons = 2, .centre_lo = 0.0, .centre_hi = 0.0,
+  net.configure(RbfnnParams{.set = RbfnnSet::kPaper, .neurons = 2, .centre_lo = 0.0, .centre_hi = 0.0,
                             .width = 1.0, .first_batch = 100, .batch = 100, .window = 100,
                             .normalise = false, .ridge = 1e-9, .affine = false},
                 0.0, 1.0);

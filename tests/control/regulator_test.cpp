@@ -261,16 +261,48 @@ TEST(Regulator, SelectingAnotherRbfnnSetStartsAFreshNetworkFromTheCurrentEstimat
   fit_rbfnn_then_hold(b);
   const Preset& p = b.preset;
   const double fitted = b.est().theta_hat_rad;
-  b.reg.select_rbfnn_set(true);
-  EXPECT_EQ(b.reg.rbfnn_params().name, "paper");
+  b.reg.select_rbfnn_set(RbfnnSet::kPaper);
+  EXPECT_EQ(b.reg.rbfnn_params().set, RbfnnSet::kPaper);
+  EXPECT_STREQ(to_string(b.reg.rbfnn_params().set), "paper");
   EXPECT_EQ(b.reg.rbfnn_params().neurons, p.rbfnn_paper.neurons);
   EXPECT_FALSE(b.reg.rbfnn_fitted());
   EXPECT_EQ(b.reg.estimator(), EstimatorKind::kRbfnn);
   EXPECT_EQ(b.est().theta_hat_rad, fitted);
   b.tick();
   EXPECT_NEAR(b.est().theta_hat_rad, fitted + p.gains.ki * (0.5 - paper_x(0.3)) * kDt, 1e-12);
-  b.reg.select_rbfnn_set(false);
-  EXPECT_EQ(b.reg.rbfnn_params().name, "default");
+  b.reg.select_rbfnn_set(RbfnnSet::kDefault);
+  EXPECT_EQ(b.reg.rbfnn_params().set, RbfnnSet::kDefault);
+}
+
+TEST(Regulator, AnEstimatorAndSetChangeRestartsTheObserversOnce) {
+  // The loop's estimator command with a new set is one hand-over: the networks forget and the
+  // observers restart from the current estimates once, not once per setter.
+  Bench b(fitting_preset(), joints(0.2));
+  fit_rbfnn_then_hold(b);
+  const long before = b.reg.learning_restarts();
+  b.reg.set_estimator(EstimatorKind::kRbfnnResidual, RbfnnSet::kPaper);
+  EXPECT_EQ(b.reg.learning_restarts(), before + 1);
+  EXPECT_EQ(b.reg.estimator(), EstimatorKind::kRbfnnResidual);
+  EXPECT_EQ(b.reg.rbfnn_params().set, RbfnnSet::kPaper);
+  EXPECT_FALSE(b.reg.rbfnn_fitted());
+  b.reg.set_estimator(EstimatorKind::kRbfnnResidual);  // nothing changes
+  EXPECT_EQ(b.reg.learning_restarts(), before + 1);
+  b.reg.select_rbfnn_set(RbfnnSet::kDefault);  // a set alone: once
+  EXPECT_EQ(b.reg.learning_restarts(), before + 2);
+  b.reg.set_estimator(EstimatorKind::kIntegral);  // an estimator alone: once
+  EXPECT_EQ(b.reg.learning_restarts(), before + 3);
+}
+
+TEST(Regulator, SelectingAnRbfnnSetDoesNotAllocate) {
+  for (const std::string& name : preset_names()) {
+    Bench b(*find_preset(name), joints(0.2, 0.1, 0.2));
+    const long before = testing::t_allocations;
+    for (int i = 0; i < 4; ++i) {
+      b.reg.select_rbfnn_set(i % 2 == 0 ? RbfnnSet::kPaper : RbfnnSet::kDefault);
+      b.reg.set_estimator(kEstimatorKinds[i % 4], i % 2 == 0 ? RbfnnSet::kDefault : RbfnnSet::kPaper);
+    }
+    EXPECT_EQ(testing::t_allocations, before) << name;
+  }
 }
 
 // --- anti-windup -------------------------------------------------------------------------------
@@ -671,25 +703,34 @@ TEST(Regulator, JointNetworkLearnsTheMeasuredInverseMapOfFma1) {
   EXPECT_NEAR(got[1], 0.3, 0.01);
 }
 
-TEST(Regulator, LearnedEstimatorsUpdateWithoutAllocatingThroughFitsAndRefits) {
-  for (const char* name : {"fma-1", "fma-2", "paper-sim"}) {
-    for (const EstimatorKind kind : {EstimatorKind::kRbfnnResidual, EstimatorKind::kRbfnnJoint}) {
-      Preset p = *find_preset(name);
-      p.rbfnn_default.first_batch = 100;
-      p.rbfnn_default.batch = 20;
-      p.rbfnn_default.window = 150;
-      auto b = std::make_unique<Bench>(p, joints(0.3, 0.2, 0.3));
-      b->reg.set_estimator(kind);
-      b->reg.set_target(tip_position(chain_model(p), joints(0.6, 0.2, 0.3)));
-      std::vector<Measurement> frames;
-      for (int i = 0; i < 400; ++i) {
-        const double s = 0.3 + 0.4 * (i % 40) / 39.0;
-        frames.push_back(measure(p, joints(s, 0.2 + 0.3 * s, 0.9 - s), (i + 1) * kDt));
+TEST(Regulator, EveryEstimatorUpdatesWithoutAllocatingThroughFitsAndRefits) {
+  // Every estimator of kEstimatorKinds (integral, rbfnn, rbfnn-residual, rbfnn-joint), with either
+  // mapping, on every preset; the learned ones through their first fit and refits, and a few
+  // held (stale) frames among them.
+  for (const std::string& name : preset_names()) {
+    for (const EstimatorKind kind : kEstimatorKinds) {
+      for (const MappingKind mapping : {MappingKind::kDecoupled, MappingKind::kJacobian}) {
+        Preset p = *find_preset(name);
+        p.rbfnn_default.first_batch = 100;
+        p.rbfnn_default.batch = 20;
+        p.rbfnn_default.window = 150;
+        auto b = std::make_unique<Bench>(p, joints(0.3, 0.2, 0.3));
+        b->reg.set_mapping(mapping);
+        b->reg.set_estimator(kind);
+        b->reg.set_target(tip_position(chain_model(p), joints(0.6, 0.2, 0.3)));
+        std::vector<Measurement> frames;
+        for (int i = 0; i < 400; ++i) {
+          const double s = 0.3 + 0.4 * (i % 40) / 39.0;
+          frames.push_back(measure(p, joints(s, 0.2 + 0.3 * s, 0.9 - s), (i + 1) * kDt));
+          frames.back().hold = i % 97 == 96;
+        }
+        const long before = testing::t_allocations;
+        for (const Measurement& m : frames) b->reg.update(m, b->cmd);
+        EXPECT_EQ(testing::t_allocations, before) << name << " " << to_string(kind);
+        if (is_rbfnn(kind)) {
+          EXPECT_TRUE(b->reg.rbfnn_fitted()) << name << " " << to_string(kind);
+        }
       }
-      const long before = testing::t_allocations;
-      for (const Measurement& m : frames) b->reg.update(m, b->cmd);
-      EXPECT_EQ(testing::t_allocations, before) << name << " " << to_string(kind);
-      EXPECT_TRUE(b->reg.rbfnn_fitted()) << name << " " << to_string(kind);
     }
   }
 }

@@ -54,7 +54,7 @@ TEST(Plan, TheIssuesExampleParsesAndCompilesToItsTicks) {
   EXPECT_EQ(compiled.schedule[1].at_tick, 0);
   EXPECT_TRUE(compiled.schedule[1].has_joints);
   EXPECT_EQ(compiled.schedule[2].kind, LoopCommand::Kind::kEstimator);
-  EXPECT_EQ(compiled.schedule[2].rbfnn_set, 0);
+  EXPECT_EQ(compiled.schedule[2].rbfnn_set, control::RbfnnSet::kDefault);
   EXPECT_EQ(compiled.schedule[2].at_tick, 10000);
   EXPECT_EQ(compiled.schedule[3].kind, LoopCommand::Kind::kForce);
   EXPECT_DOUBLE_EQ(compiled.schedule[3].duration_s, 2.0);
