@@ -3,6 +3,7 @@
 #include <Eigen/Geometry>
 #include <algorithm>
 #include <cmath>
+#include <atomic>
 #include <cstdio>
 #include <limits>
 #include <mutex>
@@ -12,9 +13,28 @@
 namespace softarm::hardware {
 namespace {
 
-// MuJoCo prints its warnings (a diverging simulation) on stdout, which carries the JSON line of
-// `softarm simulate`; send them to stderr.
-void warning_to_stderr(const char* message) { std::fprintf(stderr, "mujoco: %s\n", message); }
+// MuJoCo's warnings (a diverging simulation) arrive inside mj_step, on the control loop's thread
+// in `softarm serve`: the hook records them and a thread that may print reports them
+// (report_mujoco_warnings). Any thread can warn (a sweep runs plants on several): the count is
+// atomic, and the newest message is copied by whichever warning holds writing_ (one that finds
+// it taken is counted only). Nobody waits for it.
+struct WarningRecord {
+  std::atomic<std::uint64_t> count{0};
+  std::atomic<std::uint64_t> reported{0};
+  std::atomic_flag writing = ATOMIC_FLAG_INIT;
+  std::array<char, kMujocoWarningChars> message{};
+};
+WarningRecord g_warnings;
+
+void record_warning(const char* message) noexcept {
+  g_warnings.count.fetch_add(1, std::memory_order_relaxed);
+  if (g_warnings.writing.test_and_set(std::memory_order_acquire)) return;
+  std::size_t n = 0;
+  for (; n + 1 < g_warnings.message.size() && message != nullptr && message[n] != '\0'; ++n)
+    g_warnings.message[n] = message[n];
+  g_warnings.message[n] = '\0';
+  g_warnings.writing.clear(std::memory_order_release);
+}
 
 // Sim time is a sum of steps: compare schedule times with a margin far below one step.
 constexpr double kTimeEpsilon_s = 1e-9;
@@ -39,11 +59,30 @@ bool finite(double value) noexcept { return std::isfinite(value); }
 
 }  // namespace
 
+std::uint64_t mujoco_warnings() noexcept { return g_warnings.count.load(std::memory_order_relaxed); }
+
+std::uint64_t report_mujoco_warnings(std::FILE* out) {
+  const std::uint64_t count = g_warnings.count.load(std::memory_order_relaxed);
+  const std::uint64_t reported = g_warnings.reported.exchange(count, std::memory_order_relaxed);
+  if (count <= reported) return 0;
+  std::array<char, kMujocoWarningChars> message{};
+  // A warning copying its message right now: report the count alone (the flag never waits).
+  if (!g_warnings.writing.test_and_set(std::memory_order_acquire)) {
+    message = g_warnings.message;
+    g_warnings.writing.clear(std::memory_order_release);
+  }
+  const std::uint64_t n = count - reported;
+  if (n == 1) std::fprintf(out, "mujoco: %s\n", message.data());
+  else std::fprintf(out, "mujoco: %llu warnings, the last: %s\n", static_cast<unsigned long long>(n), message.data());
+  std::fflush(out);
+  return n;
+}
+
 SimPlant::SimPlant(const control::PlantParams& params, Seconds control_period)
     : params_(params), control_period_s_(control_period.count()), rng_(params.tracker.seed) {
   // Process-wide hook: set once, so plants built on several threads (a sweep) do not race on it.
   static std::once_flag warning_hook;
-  std::call_once(warning_hook, [] { mju_user_warning = warning_to_stderr; });
+  std::call_once(warning_hook, [] { mju_user_warning = record_warning; });
   const double h = params_.timestep_s;
   if (!(control_period_s_ > 0.0) || !finite(control_period_s_)) {
     throw std::invalid_argument("sim plant: control period must be > 0");

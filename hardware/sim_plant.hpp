@@ -36,6 +36,7 @@
 
 #include <array>
 #include <cstdint>
+#include <cstdio>
 #include <random>
 #include <vector>
 
@@ -46,6 +47,18 @@
 #include "hardware/plant.hpp"
 
 namespace softarm::hardware {
+
+// MuJoCo's warnings go through one process-wide hook (mju_user_warning), which the first SimPlant
+// sets. It runs inside mj_step, on the control loop's thread in `softarm serve`, so it prints
+// nothing: it counts the warning and keeps its message (the newest, at most
+// kMujocoWarningChars - 1 characters), lock-free and allocation-free.
+inline constexpr std::size_t kMujocoWarningChars = 160;
+// Any thread: the warnings recorded since the process started.
+std::uint64_t mujoco_warnings() noexcept;
+// Not real-time (prints): one line "mujoco: ..." on `out` for the warnings recorded since the
+// last report, if any; returns how many it covered. A caller that may print calls it: serve's
+// event thread, simulate and sweep after their runs.
+std::uint64_t report_mujoco_warnings(std::FILE* out);
 
 class SimPlant final : public Plant {
  public:

@@ -23,6 +23,7 @@
 #include "server/mcap_export.hpp"
 #include "server/lab_config.hpp"
 #include "hardware/hardware_plant.hpp"
+#include "hardware/sim_plant.hpp"
 #include "server/plot.hpp"
 #include "server/simulation.hpp"
 #include "server/trial_figure.hpp"
@@ -408,6 +409,8 @@ void App::event_thread() {
   };
   while (!stopping_) {
     const bool any = drain();
+    // The loop thread's MuJoCo warnings (the hook only records them), printed here.
+    hardware::report_mujoco_warnings(stderr);
     try {
       check_storage(std::chrono::steady_clock::now());
     } catch (const std::exception& ex) {

@@ -14,6 +14,7 @@
 
 #include "control/kinematics.hpp"
 #include "control/presets.hpp"
+#include "hardware/sim_plant.hpp"
 #include "server/plot.hpp"
 
 namespace softarm::server {
@@ -504,6 +505,7 @@ int run_sweep_command(const SweepOptions& options) {
     file << summary.dump(2) << '\n';
     if (!file) throw std::runtime_error("cannot write " + (fs::path(options.plot) / "summary.json").string());
   }
+  hardware::report_mujoco_warnings(stderr);  // the runs' MuJoCo warnings, recorded by the hook
   std::cout << summary.dump() << std::endl;
   return 0;
 }

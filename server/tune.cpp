@@ -21,6 +21,7 @@
 #include "server/cli.hpp"
 #include "server/plan.hpp"
 #include "server/plot.hpp"
+#include "hardware/sim_plant.hpp"
 #include "server/simulation.hpp"
 
 namespace softarm::server {
@@ -493,6 +494,7 @@ int run_tune_command(const TuneOptions& options) {
   const TuneResult result = run_tune(settings, bar);
   if (!options.quiet) std::cerr << "\n";
 
+  hardware::report_mujoco_warnings(stderr);  // the runs' MuJoCo warnings, recorded by the hook
   std::cout << tune_result_table(settings, result);
   std::cout << "stability report of the tuned gains (softarm check-gains):\n"
             << check_gains_to_json(*preset, result.best_gains, result.best_report).dump() << "\n";

@@ -616,6 +616,43 @@ TEST(SimPlant, DivergenceIsLatchedAsFault) {
   EXPECT_EQ(plant.write(Seconds(0.0), Seconds(0.01), command(p.plant, 0.0, 0.0)), PlantStatus::kOk);
 }
 
+// MuJoCo's process-wide warning hook runs on the thread that steps (the loop's, in serve): it
+// must only record. The warning of a diverging model is counted, its message kept, nothing is
+// printed by the stepping thread, and the caller's report prints it once.
+TEST(SimPlant, MujocoWarningsAreRecordedNotPrintedAndReportedByTheCaller) {
+  control::Preset p = preset("fma-2");
+  for (control::FmaPhysics& fma : p.plant.fma) fma.joint_damping_nms = 0.0;  // diverges (above)
+  p.plant.timestep_s = 0.01;
+  SimPlant plant(p.plant, Seconds(0.01));
+  const control::Command cmd = command(p.plant, 100.0, 0.5);
+  std::FILE* earlier = std::tmpfile();  // whatever earlier tests left is reported there
+  ASSERT_NE(earlier, nullptr);
+  report_mujoco_warnings(earlier);
+  std::fclose(earlier);
+  const std::uint64_t before = mujoco_warnings();
+  ::testing::internal::CaptureStderr();
+  ::testing::internal::CaptureStdout();
+  PlantStatus status = PlantStatus::kOk;
+  for (int k = 0; k < 2000 && status == PlantStatus::kOk; ++k) status = plant.write(Seconds(plant.time_s()), Seconds(0.01), cmd);
+  const std::string printed_out = ::testing::internal::GetCapturedStdout();
+  const std::string printed_err = ::testing::internal::GetCapturedStderr();
+  ASSERT_EQ(status, PlantStatus::kFault);
+  EXPECT_EQ(printed_err, "") << "the hook printed on the stepping thread";
+  EXPECT_EQ(printed_out, "");
+  EXPECT_GE(mujoco_warnings(), before + 1);
+  std::FILE* out = std::tmpfile();
+  ASSERT_NE(out, nullptr);
+  EXPECT_GE(report_mujoco_warnings(out), 1u);
+  EXPECT_EQ(report_mujoco_warnings(out), 0u) << "each warning is reported once";
+  std::rewind(out);
+  char line[512] = {};
+  ASSERT_NE(std::fgets(line, sizeof line, out), nullptr);
+  std::fclose(out);
+  const std::string report(line);
+  EXPECT_EQ(report.rfind("mujoco: ", 0), 0u) << report;
+  EXPECT_GT(report.size(), std::string("mujoco: \n").size()) << "the message is kept: " << report;
+}
+
 // --- stability of the explicit stiffness integration --------------------------------------
 
 // Random chamber pressures (new set points every 20-200 ms) for `duration_s`; true if the chain
