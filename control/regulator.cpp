@@ -524,6 +524,28 @@ void Regulator::update_residual(const Measurement& m, const Vec3& tip_m, const V
   }
 }
 
+void fill_sample(Sample& out, std::int64_t seq, double t_s, Mode mode, const Regulator& regulator,
+                 const Measurement& m, const Command& command) noexcept {
+  const int fmas = regulator.preset().fmas;
+  out.seq = seq;
+  out.t_s = t_s;
+  out.mode = mode;
+  out.estimator = regulator.estimator();
+  out.tip_m = m.tip[fmas - 1].position_m;
+  out.target_m = regulator.target();
+  out.fmas = fmas;
+  out.fma = regulator.estimates();
+  out.command = command.fma;
+  out.has_true_tip = m.has_true_tip;
+  out.true_tip_m = m.true_tip_m;
+}
+
+double sample_effort(const Sample& s) noexcept {
+  double effort = 0.0;
+  for (int j = 0; j < s.fmas; ++j) effort += s.command[j].u * s.command[j].u;
+  return effort;
+}
+
 void Regulator::update(const Measurement& m, Command& out) noexcept {
   if (m.hold) {
     // The safety layer holds the pressures while the tracker is stale: nothing is integrated

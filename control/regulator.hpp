@@ -160,4 +160,13 @@ class Regulator {
   std::array<double, kMaxFmas> theta_plane_dot_{};
 };
 
+// One tick's logged sample (SPEC §6 columns), for the server's loop and a headless run alike:
+// seq, t_s and mode are the caller's; the estimator, estimates, target and FMAs come from the
+// regulator, the tips from the measurement, the command is the controller's (before the safety
+// layer). Real-time.
+void fill_sample(Sample& out, std::int64_t seq, double t_s, Mode mode, const Regulator& regulator,
+                 const Measurement& m, const Command& command) noexcept;
+// The effort term of the run metrics: sum over the FMAs of u^2.
+double sample_effort(const Sample& s) noexcept;
+
 }  // namespace softarm::control

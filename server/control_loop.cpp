@@ -159,10 +159,14 @@ void ControlLoop::tick(double period_wall_s) noexcept {
     force_active_ = false;
   }
   if (path_ != nullptr) regulator_->set_target(path_->at(path_t_s_));
+  // The safety layer owns the safety state; the loop acts on its changes over this tick (read's
+  // stale or lost tracker, write's actuator or non-finite fault) in one check after the write.
+  const hardware::SafetyState safety_before = plant_->state();
   plant_->read(now, period, measurement_);
   measurement_.period_s = period_s;
-  check_safety();
-  if (mode_ == control::Mode::kEstop || mode_ == control::Mode::kFault) {
+  // A fault latched by this read vents at once (SafePlant::write would vent anyway).
+  if (mode_ == control::Mode::kEstop || mode_ == control::Mode::kFault ||
+      plant_->state() == hardware::SafetyState::kFault) {
     command_ = control::Command{};  // vent: every chamber at 0
     command_.fmas = preset_.fmas;
     regulator_->observe(measurement_);  // the state keeps showing the measured bending
@@ -170,27 +174,15 @@ void ControlLoop::tick(double period_wall_s) noexcept {
     regulator_->update(measurement_, command_);
   }
   plant_->write(now, period, command_);
-  check_safety();  // an actuator error shows in write()
+  check_safety(safety_before);
 
   LoopState& state = state_.back();
   control::Sample& s = state.sample;
-  s.seq = trial_id_ >= 0 ? trial_seq_ : ticks_;
-  s.t_s = t_s_;
-  s.mode = mode_;
-  s.estimator = regulator_->estimator();
-  s.tip_m = measurement_.tip[preset_.fmas - 1].position_m;
-  s.target_m = regulator_->target();
-  s.fmas = preset_.fmas;
-  s.fma = regulator_->estimates();
-  s.command = command_.fma;
-  s.has_true_tip = measurement_.has_true_tip;
-  s.true_tip_m = measurement_.true_tip_m;
+  control::fill_sample(s, trial_id_ >= 0 ? trial_seq_ : ticks_, t_s_, mode_, *regulator_, measurement_, command_);
   if (trial_id_ >= 0) {
     if (sink_ != nullptr && !sink_->push(trial_id_, s)) ++dropped_;
     if (trial_seq_ == 0) metrics_.start(s.t_s, s.tip_m, s.target_m);
-    double effort = 0.0;
-    for (int j = 0; j < s.fmas; ++j) effort += s.command[j].u * s.command[j].u;
-    metrics_.add(s.t_s, period_s, s.tip_m, s.target_m, effort);
+    metrics_.add(s.t_s, period_s, s.tip_m, s.target_m, control::sample_effort(s));
     if (tracking_->running()) {
       tracking_->add(tracking_t_s_, s.tip_m, s.target_m);
       tracking_t_s_ += period_s;
@@ -247,11 +239,9 @@ void ControlLoop::end_path() noexcept {
   tracking_->stop();
 }
 
-void ControlLoop::check_safety() noexcept {
+void ControlLoop::check_safety(hardware::SafetyState was) noexcept {
   const hardware::SafetyState now = plant_->state();
-  if (now == safety_) return;
-  const hardware::SafetyState was = safety_;
-  safety_ = now;
+  if (now == was) return;
   if (now == hardware::SafetyState::kFault) {
     if (mode_ != control::Mode::kFault) {
       mode_ = control::Mode::kFault;
@@ -302,10 +292,9 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
       if (mode_ == control::Mode::kEstop || mode_ == control::Mode::kFault) {
         // Start again from the measured state, holding the current target.
         if (sim_ != nullptr && mode_ == control::Mode::kFault) sim_->reset();
+        // A fault that lasts latches again at the next read: check_safety sees that as a
+        // change from the state the tick starts with (ok), not as the fault it already knew.
         plant_->reset_fault();
-        // What the layer says now: a fault that lasts latches again at the next read, and
-        // check_safety must see that as a change, not as the fault it already knew.
-        safety_ = plant_->state();
         mode_ = control::Mode::kIdle;
         const control::Vec3 target = regulator_->target();
         regulator_->reset(measurement_);

@@ -158,7 +158,8 @@ class ControlLoop {
   void run() noexcept;
   void tick(double period_wall_s) noexcept;
   void apply(const LoopCommand& command) noexcept;
-  void check_safety() noexcept;  // mode and events from the safety layer's state
+  // Mode and events from a change of the safety layer's state (SafePlant owns it) since `was`.
+  void check_safety(hardware::SafetyState was) noexcept;
   void end_trial(TrialEnd how) noexcept;
   // A plan's command: staged for its trial (which has not started yet), else dropped.
   void stage(const LoopCommand& command) noexcept;
@@ -219,7 +220,6 @@ class ControlLoop {
   bool force_active_ = false;
   std::int64_t ticks_ = 0;
   std::int64_t overruns_ = 0;
-  hardware::SafetyState safety_ = hardware::SafetyState::kOk;
   std::int64_t dropped_ = 0;
   std::int64_t events_dropped_ = 0;
   std::uint64_t commands_applied_ = 0;

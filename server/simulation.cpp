@@ -105,7 +105,9 @@ SimulatedRun::SimulatedRun(const RunSpec& spec)
     : spec_(spec), metrics_(control::regulated_axes(spec.preset)), period_s_(spec.preset.control_period_s) {
   if (!(spec.duration_s > 0.0) || !std::isfinite(spec.duration_s))
     throw std::invalid_argument("duration must be a positive number of seconds");
-  plant_ = std::make_unique<hardware::SimPlant>(spec.preset.plant, hardware::Seconds(period_s_));
+  auto plant = std::make_unique<hardware::SimPlant>(spec.preset.plant, hardware::Seconds(period_s_));
+  plant_ = plant.get();
+  safe_ = std::make_unique<hardware::SafePlant>(std::move(plant), hardware::default_safety(spec.preset));
   regulator_ = std::make_unique<control::Regulator>(spec.preset);
   if (spec.rbfnn) regulator_->set_rbfnn(*spec.rbfnn);
   if (spec.mapping) regulator_->set_mapping(*spec.mapping);
@@ -121,7 +123,8 @@ SimulatedRun::SimulatedRun(const RunSpec& spec)
     target_m_ = own_path_->at(0.0);
   }
   ticks_ = static_cast<std::int64_t>(std::llround(spec.duration_s / period_s_));
-  plant_->activate();
+  safe_->activate();
+  // The first measurement from the plant itself, as ControlLoop::start takes it.
   plant_->read(hardware::Seconds(0.0), hardware::Seconds(period_s_), measurement_);
   regulator_->reset(measurement_);
   regulator_->set_estimator(spec.estimator);
@@ -220,26 +223,23 @@ void SimulatedRun::step(control::Sample& out) noexcept {
     target_m_ = path_->at(path_t_s_);
     regulator_->set_target(target_m_);
   }
-  plant_->read(now, period, measurement_);
+  safe_->read(now, period, measurement_);
   measurement_.period_s = period_s_;
-  regulator_->update(measurement_, command_);
-  plant_->write(now, period, command_);
+  // As the loop: after a fault the safety layer latched, the command is the vent and the
+  // regulator only observes (there is no reset in a headless run: it stays vented).
+  if (safe_->state() == hardware::SafetyState::kFault) {
+    command_ = control::Command{};
+    command_.fmas = spec_.preset.fmas;
+    regulator_->observe(measurement_);
+  } else {
+    regulator_->update(measurement_, command_);
+  }
+  safe_->write(now, period, command_);
 
-  const int fmas = spec_.preset.fmas;
-  out.seq = seq_;
-  out.t_s = t_s;
-  out.mode = control::Mode::kRunning;
-  out.estimator = regulator_->estimator();
-  out.tip_m = measurement_.tip[fmas - 1].position_m;
-  out.target_m = target_m_;
-  out.fmas = fmas;
-  out.fma = regulator_->estimates();
-  out.command = command_.fma;
-  out.has_true_tip = measurement_.has_true_tip;
-  out.true_tip_m = measurement_.true_tip_m;
-  double effort = 0.0;
-  for (int j = 0; j < fmas; ++j) effort += command_.fma[j].u * command_.fma[j].u;
-  metrics_.add(t_s, period_s_, out.tip_m, target_m_, effort);
+  const control::Mode mode =
+      safe_->state() == hardware::SafetyState::kFault ? control::Mode::kFault : control::Mode::kRunning;
+  control::fill_sample(out, seq_, t_s, mode, *regulator_, measurement_, command_);
+  metrics_.add(t_s, period_s_, out.tip_m, out.target_m, control::sample_effort(out));
   if (path_ != nullptr) {
     if (tracking_->running()) {
       tracking_->add(tracking_t_s_, out.tip_m, target_m_);
@@ -465,6 +465,11 @@ int run_simulate(const SimulateOptions& options) {
     }
   }
   if (plot) plot->finish();
+  hardware::report_mujoco_warnings(stderr);  // the run's MuJoCo warnings, recorded by the hook
+  // The safety layer latched a fault (as it would have in serve): the rest of the run was vented.
+  const hardware::FaultCode fault = run.safety().fault();
+  if (fault != hardware::FaultCode::kNone)
+    std::cerr << "simulate: fault (" << hardware::to_string(fault) << "): " << hardware::describe(fault) << "\n";
   const double wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - wall_start).count();
   if (!options.quiet && last_progress != wall_start) std::cerr << "\rsimulate: 100 %                 \n";
   const double sim_s = static_cast<double>(run.ticks()) * run.period_s();
@@ -476,7 +481,8 @@ int run_simulate(const SimulateOptions& options) {
       database->add_event(trial_id, "plan_step",
                           Json{{"index", applied.step}, {"step", plan->steps[static_cast<std::size_t>(applied.step)].json}}.dump(),
                           applied.t_s);
-    database->finish_trial(trial_id, db::TrialStatus::kCompleted, metrics, 0);
+    database->finish_trial(trial_id, fault != hardware::FaultCode::kNone ? db::TrialStatus::kFault : db::TrialStatus::kCompleted,
+                           metrics, 0);
     if (!options.quiet) std::cerr << "simulate: stored as trial " << trial_id << " in " << options.db << "\n";
   }
   std::cout << metrics << std::endl;

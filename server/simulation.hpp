@@ -1,6 +1,9 @@
 // A closed-loop run on the simulated plant, as fast as the CPU allows: plant read, controller
 // update, plant write (which advances the physics by one control period), one logged sample per
 // tick. `softarm simulate`, the closed-loop tests and the benchmarks all drive this one loop.
+// As in `softarm serve`, the plant runs behind the safety layer (hardware::SafePlant with the
+// preset's limits, hardware::default_safety), and the sample is filled by the loop's code
+// (control::fill_sample). A run that hits no limit is what the plant and controller alone give.
 #pragma once
 
 #include <functional>
@@ -14,6 +17,7 @@
 #include "control/regulator.hpp"
 #include "control/types.hpp"
 #include "control/workspace.hpp"
+#include "hardware/safety.hpp"
 #include "hardware/sim_plant.hpp"
 #include "server/control_loop.hpp"
 
@@ -98,6 +102,8 @@ class SimulatedRun {
   const control::Regulator& regulator() const noexcept { return *regulator_; }
   control::Regulator& regulator() noexcept { return *regulator_; }
   hardware::SimPlant& plant() noexcept { return *plant_; }
+  // The safety layer the plant runs behind: its state, a latched fault, the applied pressures.
+  const hardware::SafePlant& safety() const noexcept { return *safe_; }
   const control::Vec3& target() const noexcept { return target_m_; }
   double period_s() const noexcept { return period_s_; }
   const std::vector<AppliedStep>& applied_steps() const noexcept { return applied_; }
@@ -107,7 +113,8 @@ class SimulatedRun {
   void start_path(const control::Path* path) noexcept;
 
   RunSpec spec_;
-  std::unique_ptr<hardware::SimPlant> plant_;
+  std::unique_ptr<hardware::SafePlant> safe_;  // owns the plant
+  hardware::SimPlant* plant_ = nullptr;
   std::unique_ptr<control::Regulator> regulator_;
   control::MetricsAccumulator metrics_;
   std::unique_ptr<control::TrackingAccumulator> tracking_;  // with a path
