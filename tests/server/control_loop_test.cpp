@@ -13,6 +13,7 @@
 
 #include "control/presets.hpp"
 #include "control/workspace.hpp"
+#include "tests/allocation_counter.hpp"
 #include "tests/closed_loop/reach_support.hpp"
 
 namespace softarm::server {
@@ -210,6 +211,97 @@ TEST(ControlLoop, AResetDuringALastingFaultFaultsAgainAndAResetAfterItClears) {
     return s.sample.mode == control::Mode::kIdle && s.safety == hardware::SafetyState::kOk;
   }, 2s)) << "mode " << control::to_string(loop.state().sample.mode);
   loop.stop();
+}
+
+// After warm-up a tick allocates nothing, whatever it does: the simulated plant inside the
+// SafePlant every loop has (with limits tight enough to clamp and slew-limit), a trial's samples
+// to the sink, every kind of command (an estimator and RBFNN set switch, gains, targets, a force,
+// trial start and stop, e-stop and reset) and a plant fault with its reset. The operator new of
+// tests/allocation_counter.hpp counts every thread's allocations; this thread only waits.
+TEST(ControlLoop, TicksDoNotAllocateAfterWarmUp) {
+  for (const char* name : {"fma-1", "fma-2", "paper-sim"}) {
+    const control::Preset preset = *control::find_preset(name);
+    auto sim_owned = std::make_unique<hardware::SimPlant>(preset.plant, hardware::Seconds(preset.control_period_s));
+    hardware::SimPlant* sim = sim_owned.get();
+    auto failing = std::make_unique<FailingPlant>(std::move(sim_owned));
+    FailingPlant* plant = failing.get();
+    hardware::SafetyLimits limits = hardware::default_safety(preset);
+    for (auto& fma : limits.p_max_kpa) fma.fill(0.5 * fma[0]);
+    limits.slew_kpa_per_s = 500.0;
+    RecordingSink sink;
+    sink.trial_ids.reserve(1 << 20);
+    sink.seqs.reserve(1 << 20);
+    ControlLoop loop(preset, std::move(failing), sim, &sink, LoopOptions{5.0, true, limits});
+    loop.start();
+    const auto ticks_past = [&loop](std::int64_t n) {
+      const std::int64_t until = loop.state().ticks + n;
+      return wait_for(loop, [until](const LoopState& s) { return s.ticks >= until; }, 20s);
+    };
+    const control::Vec3 target = testing::model_tip(preset, 0.8, 0.3);
+    LoopCommand point;
+    point.kind = LoopCommand::Kind::kTarget;
+    point.vec = target;
+    point.joints = control::reach(preset, target).joints;
+    point.has_joints = true;
+    LoopCommand start;
+    start.kind = LoopCommand::Kind::kTrialStart;
+    start.trial_id = 1;
+    start.estimator = control::EstimatorKind::kRbfnn;
+    // Warm-up: every path once (the first trial, the first switch), then the counted window.
+    for (int round = 0; round < 2; ++round) {
+      const long before = softarm::testing::g_allocations.load();
+      ASSERT_TRUE(loop.send_and_wait(point, 5s));
+      ASSERT_TRUE(loop.send_and_wait(start, 5s));
+      ASSERT_TRUE(ticks_past(300));
+      LoopCommand estimator;
+      estimator.kind = LoopCommand::Kind::kEstimator;
+      estimator.estimator = control::EstimatorKind::kRbfnnResidual;
+      estimator.rbfnn_set = round == 0 ? control::RbfnnSet::kPaper : control::RbfnnSet::kDefault;
+      estimator.anti_windup = 1;
+      estimator.shaping = 1;
+      ASSERT_TRUE(loop.send_and_wait(estimator, 5s));
+      LoopCommand gains;
+      gains.kind = LoopCommand::Kind::kGains;
+      gains.gains = preset.gains;
+      gains.gains.kp *= 1.1;
+      ASSERT_TRUE(loop.send_and_wait(gains, 5s));
+      LoopCommand force;
+      force.kind = LoopCommand::Kind::kForce;
+      force.vec = control::Vec3(1e-3, 0.0, 0.0);
+      force.duration_s = 0.05;
+      ASSERT_TRUE(loop.send_and_wait(force, 5s));
+      estimator.estimator = control::EstimatorKind::kRbfnnJoint;
+      ASSERT_TRUE(loop.send_and_wait(estimator, 5s));
+      ASSERT_TRUE(ticks_past(300));
+      LoopCommand stop;
+      stop.kind = LoopCommand::Kind::kTrialStop;
+      ASSERT_TRUE(loop.send_and_wait(stop, 5s));
+      LoopCommand estop;
+      estop.kind = LoopCommand::Kind::kEstop;
+      ASSERT_TRUE(loop.send_and_wait(estop, 5s));
+      LoopCommand reset;
+      reset.kind = LoopCommand::Kind::kEstopReset;
+      ASSERT_TRUE(loop.send_and_wait(reset, 5s));
+      plant->failing = true;
+      ASSERT_TRUE(wait_for(loop, [](const LoopState& s) { return s.sample.mode == control::Mode::kFault; }, 5s));
+      plant->failing = false;
+      ASSERT_TRUE(loop.send_and_wait(reset, 5s));
+      estimator.estimator = control::EstimatorKind::kIntegral;
+      estimator.rbfnn_set.reset();
+      ASSERT_TRUE(loop.send_and_wait(estimator, 5s));
+      ASSERT_TRUE(ticks_past(300));
+      const long allocations = softarm::testing::g_allocations.load() - before;
+      if (round == 1) {
+        EXPECT_EQ(allocations, 0) << name;
+      }
+    }
+    const LoopState s = loop.state();
+    EXPECT_EQ(s.sample.mode, control::Mode::kIdle) << name;
+    loop.stop();
+    LoopEvent event;
+    while (loop.next_event(event)) {
+    }
+  }
 }
 
 }  // namespace
