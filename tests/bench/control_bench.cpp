@@ -98,6 +98,51 @@ void BM_SimPlantStep(benchmark::State& state) {
 }
 BENCHMARK(BM_SimPlantStep)->DenseRange(0, 2);
 
+// write() alone (the MuJoCo substeps of one control period) and read() alone, per preset (was the
+// print-only test SimPlantTiming.MicrosecondsPerWrite). CPU time is the figure on a shared
+// machine: google benchmark reports it next to wall time.
+control::Command sim_command(const control::Preset& preset) {
+  control::Command command;
+  command.fmas = preset.fmas;
+  const bool chambers = preset.plant.regulator.enabled;
+  for (int j = 0; j < preset.fmas; ++j) {
+    command.fma[j].u = chambers ? 60.0 : 0.5;
+    command.fma[j].phi_rad = 0.3;
+    command.fma[j].pressure_kpa = chambers ? std::array<double, control::kChambers>{60.0, 20.0, 0.0}
+                                           : std::array<double, control::kChambers>{};
+  }
+  return command;
+}
+
+void BM_SimPlantWrite(benchmark::State& state) {
+  const char* name = kPresets[state.range(0)];
+  const control::Preset preset = *control::find_preset(name);
+  hardware::SimPlant plant(preset.plant, hardware::Seconds(preset.control_period_s));
+  plant.activate();
+  const control::Command command = sim_command(preset);
+  const hardware::Seconds period(preset.control_period_s);
+  for (auto _ : state) benchmark::DoNotOptimize(plant.write(hardware::Seconds(plant.time_s()), period, command));
+  state.SetLabel(std::string(name) + " " + std::to_string(plant.substeps(period)) + " MuJoCo steps, nv " +
+                 std::to_string(plant.model()->nv));
+}
+BENCHMARK(BM_SimPlantWrite)->DenseRange(0, 2);
+
+void BM_SimPlantRead(benchmark::State& state) {
+  const char* name = kPresets[state.range(0)];
+  const control::Preset preset = *control::find_preset(name);
+  hardware::SimPlant plant(preset.plant, hardware::Seconds(preset.control_period_s));
+  plant.activate();
+  const hardware::Seconds period(preset.control_period_s);
+  for (int k = 0; k < 100; ++k) plant.write(hardware::Seconds(plant.time_s()), period, sim_command(preset));
+  control::Measurement m;
+  for (auto _ : state) {
+    benchmark::DoNotOptimize(plant.read(hardware::Seconds(plant.time_s()), period, m));
+    benchmark::DoNotOptimize(m);
+  }
+  state.SetLabel(name);
+}
+BENCHMARK(BM_SimPlantRead)->DenseRange(0, 2);
+
 }  // namespace
 }  // namespace softarm
 

@@ -776,37 +776,5 @@ TEST(SimPlantStability, StepSizeReport) {
   }
 }
 
-// --- timing (printed, not asserted) --------------------------------------------------------
-
-// CPU time of this thread: wall time overstates the cost on a shared, loaded machine.
-double thread_cpu_s() {
-  timespec ts{};
-  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-  return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
-}
-
-TEST(SimPlantTiming, MicrosecondsPerWrite) {
-  for (const std::string& name : control::preset_names()) {
-    const control::Preset p = preset(name.c_str());
-    SimPlant plant(p.plant, period_of(p));
-    const control::Command cmd = command(p.plant, p.plant.regulator.enabled ? 60.0 : 0.5, 0.3);
-    control::Measurement meas;
-    constexpr int kCalls = 10000;
-    const double cpu_start = thread_cpu_s();
-    const auto start = std::chrono::steady_clock::now();
-    for (int k = 0; k < kCalls; ++k) plant.write(Seconds(plant.time_s()), period_of(p), cmd);
-    const auto write_end = std::chrono::steady_clock::now();
-    const double write_cpu_us = (thread_cpu_s() - cpu_start) * 1e6 / kCalls;
-    for (int k = 0; k < kCalls; ++k) plant.read(Seconds(plant.time_s()), period_of(p), meas);
-    const auto read_end = std::chrono::steady_clock::now();
-    const double write_us = std::chrono::duration<double, std::micro>(write_end - start).count() / kCalls;
-    const double read_us = std::chrono::duration<double, std::micro>(read_end - write_end).count() / kCalls;
-    std::printf("[ info ] %-9s write %.2f us wall, %.2f us thread CPU (%d MuJoCo steps of %.4f s, "
-                "nv %d); read %.3f us\n",
-                name.c_str(), write_us, write_cpu_us, plant.substeps(period_of(p)), p.plant.timestep_s,
-                plant.model()->nv, read_us);
-  }
-}
-
 }  // namespace
 }  // namespace softarm::hardware
