@@ -272,10 +272,11 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
       regulator_->set_target(c.vec, c.has_joints ? &c.joints : nullptr);
       break;
     case Kind::kEstimator:
+      // The estimator and the set in one hand-over: the observers restart once. Then the
+      // switches, so that anti-windup turned on clamps the restarted observers (set_anti_windup).
+      regulator_->set_estimator(c.estimator, c.rbfnn_set);
       if (c.anti_windup >= 0) regulator_->set_anti_windup(c.anti_windup == 1);
       if (c.shaping >= 0) regulator_->set_shaping(c.shaping == 1);
-      // The estimator and the set in one hand-over: the observers restart once.
-      regulator_->set_estimator(c.estimator, c.rbfnn_set);
       break;
     case Kind::kGains:
       regulator_->set_gains(c.gains);
