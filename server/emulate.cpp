@@ -5,6 +5,7 @@
 
 #include "control/presets.hpp"
 #include "hardware/emulated_lab.hpp"
+#include "hardware/sim_plant.hpp"
 #include "server/lab_config.hpp"
 #include "server/serve.hpp"
 
@@ -60,6 +61,7 @@ int run_emulate(const EmulateOptions& options) {
   stop_signals.wait();
   std::cout << "softarm emulate: stopping" << std::endl;
   lab.stop();
+  hardware::report_mujoco_warnings(stderr);  // the physics thread's MuJoCo warnings, recorded by the hook
   return 0;
 }
 
