@@ -54,7 +54,7 @@ struct LoopCommand {
   // end it too (the target stays where the path was).
   const control::Path* path = nullptr;
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
-  std::int8_t rbfnn_set = -1;                 // estimator: -1 keep, 0 the preset's default, 1 paper
+  std::optional<control::RbfnnSet> rbfnn_set; // estimator: the preset's set to select; none: keep
   std::int8_t anti_windup = -1;               // estimator: -1 keep, 0 off, 1 on
   std::int8_t shaping = -1;                   // estimator: -1 keep, 0 off, 1 on (reference shaping)
   control::Gains gains{};
@@ -158,7 +158,8 @@ class ControlLoop {
   void run() noexcept;
   void tick(double period_wall_s) noexcept;
   void apply(const LoopCommand& command) noexcept;
-  void check_safety() noexcept;  // mode and events from the safety layer's state
+  // Mode and events from a change of the safety layer's state (SafePlant owns it) since `was`.
+  void check_safety(hardware::SafetyState was) noexcept;
   void end_trial(TrialEnd how) noexcept;
   // A plan's command: staged for its trial (which has not started yet), else dropped.
   void stage(const LoopCommand& command) noexcept;
@@ -219,7 +220,6 @@ class ControlLoop {
   bool force_active_ = false;
   std::int64_t ticks_ = 0;
   std::int64_t overruns_ = 0;
-  hardware::SafetyState safety_ = hardware::SafetyState::kOk;
   std::int64_t dropped_ = 0;
   std::int64_t events_dropped_ = 0;
   std::uint64_t commands_applied_ = 0;

@@ -616,6 +616,43 @@ TEST(SimPlant, DivergenceIsLatchedAsFault) {
   EXPECT_EQ(plant.write(Seconds(0.0), Seconds(0.01), command(p.plant, 0.0, 0.0)), PlantStatus::kOk);
 }
 
+// MuJoCo's process-wide warning hook runs on the thread that steps (the loop's, in serve): it
+// must only record. The warning of a diverging model is counted, its message kept, nothing is
+// printed by the stepping thread, and the caller's report prints it once.
+TEST(SimPlant, MujocoWarningsAreRecordedNotPrintedAndReportedByTheCaller) {
+  control::Preset p = preset("fma-2");
+  for (control::FmaPhysics& fma : p.plant.fma) fma.joint_damping_nms = 0.0;  // diverges (above)
+  p.plant.timestep_s = 0.01;
+  SimPlant plant(p.plant, Seconds(0.01));
+  const control::Command cmd = command(p.plant, 100.0, 0.5);
+  std::FILE* earlier = std::tmpfile();  // whatever earlier tests left is reported there
+  ASSERT_NE(earlier, nullptr);
+  report_mujoco_warnings(earlier);
+  std::fclose(earlier);
+  const std::uint64_t before = mujoco_warnings();
+  ::testing::internal::CaptureStderr();
+  ::testing::internal::CaptureStdout();
+  PlantStatus status = PlantStatus::kOk;
+  for (int k = 0; k < 2000 && status == PlantStatus::kOk; ++k) status = plant.write(Seconds(plant.time_s()), Seconds(0.01), cmd);
+  const std::string printed_out = ::testing::internal::GetCapturedStdout();
+  const std::string printed_err = ::testing::internal::GetCapturedStderr();
+  ASSERT_EQ(status, PlantStatus::kFault);
+  EXPECT_EQ(printed_err, "") << "the hook printed on the stepping thread";
+  EXPECT_EQ(printed_out, "");
+  EXPECT_GE(mujoco_warnings(), before + 1);
+  std::FILE* out = std::tmpfile();
+  ASSERT_NE(out, nullptr);
+  EXPECT_GE(report_mujoco_warnings(out), 1u);
+  EXPECT_EQ(report_mujoco_warnings(out), 0u) << "each warning is reported once";
+  std::rewind(out);
+  char line[512] = {};
+  ASSERT_NE(std::fgets(line, sizeof line, out), nullptr);
+  std::fclose(out);
+  const std::string report(line);
+  EXPECT_EQ(report.rfind("mujoco: ", 0), 0u) << report;
+  EXPECT_GT(report.size(), std::string("mujoco: \n").size()) << "the message is kept: " << report;
+}
+
 // --- stability of the explicit stiffness integration --------------------------------------
 
 // Random chamber pressures (new set points every 20-200 ms) for `duration_s`; true if the chain
@@ -736,38 +773,6 @@ TEST(SimPlantStability, StepSizeReport) {
       largest = h;
     }
     EXPECT_GE(largest, p.plant.timestep_s) << name;
-  }
-}
-
-// --- timing (printed, not asserted) --------------------------------------------------------
-
-// CPU time of this thread: wall time overstates the cost on a shared, loaded machine.
-double thread_cpu_s() {
-  timespec ts{};
-  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
-  return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
-}
-
-TEST(SimPlantTiming, MicrosecondsPerWrite) {
-  for (const std::string& name : control::preset_names()) {
-    const control::Preset p = preset(name.c_str());
-    SimPlant plant(p.plant, period_of(p));
-    const control::Command cmd = command(p.plant, p.plant.regulator.enabled ? 60.0 : 0.5, 0.3);
-    control::Measurement meas;
-    constexpr int kCalls = 10000;
-    const double cpu_start = thread_cpu_s();
-    const auto start = std::chrono::steady_clock::now();
-    for (int k = 0; k < kCalls; ++k) plant.write(Seconds(plant.time_s()), period_of(p), cmd);
-    const auto write_end = std::chrono::steady_clock::now();
-    const double write_cpu_us = (thread_cpu_s() - cpu_start) * 1e6 / kCalls;
-    for (int k = 0; k < kCalls; ++k) plant.read(Seconds(plant.time_s()), period_of(p), meas);
-    const auto read_end = std::chrono::steady_clock::now();
-    const double write_us = std::chrono::duration<double, std::micro>(write_end - start).count() / kCalls;
-    const double read_us = std::chrono::duration<double, std::micro>(read_end - write_end).count() / kCalls;
-    std::printf("[ info ] %-9s write %.2f us wall, %.2f us thread CPU (%d MuJoCo steps of %.4f s, "
-                "nv %d); read %.3f us\n",
-                name.c_str(), write_us, write_cpu_us, plant.substeps(period_of(p)), p.plant.timestep_s,
-                plant.model()->nv, read_us);
   }
 }
 
