@@ -64,8 +64,11 @@ target_include_directories(softarm_mujoco SYSTEM INTERFACE ${MUJOCO_INCLUDE_DIR}
 target_link_libraries(softarm_mujoco INTERFACE ${MUJOCO_LIBRARY})
 find_package(nlohmann_json 3.10 REQUIRED)
 
-include_directories(${CMAKE_SOURCE_DIR})
-
+# No global include path: each library names its own (the repository root, as includes are written
+# "control/x.hpp") and links what it may use, so the layering below is in the targets:
+#   softarm_control_types (control/types.*: Eigen) <- softarm_control (Eigen only)
+#   softarm_control_types <- softarm_db;  softarm_control <- softarm_hardware <- softarm_server
+# scripts/check_includes.py (CTest test include_rules) fails on an #include across another edge.
 add_subdirectory(control)
 add_subdirectory(hardware)
 add_subdirectory(db)

@@ -1,6 +1,7 @@
 file(GLOB SOFTARM_SERVER_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
 list(REMOVE_ITEM SOFTARM_SERVER_SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/main.cpp)
 add_library(softarm_server STATIC ${SOFTARM_SERVER_SOURCES})
+target_include_directories(softarm_server PUBLIC ${CMAKE_SOURCE_DIR})
 # OpenCV's CMake package comes with Debian's libopencv-dev, which pulls in every module; the three
 # module packages we need ship only headers and libraries, so find those when the package is absent.
 find_package(OpenCV QUIET COMPONENTS core imgproc imgcodecs)
@@ -18,8 +19,9 @@ else()
   target_link_libraries(softarm_opencv INTERFACE ${OPENCV_IMGCODECS_LIBRARY} ${OPENCV_IMGPROC_LIBRARY}
                         ${OPENCV_CORE_LIBRARY})
 endif()
-target_link_libraries(softarm_server PUBLIC softarm_hardware softarm_db nlohmann_json::nlohmann_json softarm_opencv
-                      PRIVATE softarm_warnings)
+# OpenCV is private: only server/plot.cpp includes it (tests that decode figures link it).
+target_link_libraries(softarm_server PUBLIC softarm_hardware softarm_db nlohmann_json::nlohmann_json
+                      PRIVATE softarm_opencv softarm_warnings)
 add_executable(softarm main.cpp)
 target_link_libraries(softarm PRIVATE softarm_server softarm_warnings)
 target_compile_definitions(softarm_server PUBLIC SOFTARM_VERSION="${PROJECT_VERSION}")

@@ -56,6 +56,17 @@ foreach(module ${test_modules})
   endforeach()
 endforeach()
 
+# Tests that look inside what a private dependency of the libraries makes: figures decoded with
+# OpenCV, the drivers' protocols spoken with libmodbus / OpenIGTLink.
+foreach(target server_app_test server_lab_flow_test server_plot_test server_simulate_cli_test
+               server_sweep_cli_test server_tune_cli_test)
+  target_link_libraries(${target} PRIVATE softarm_opencv)
+endforeach()
+foreach(target hardware_igtl_tracker_test hardware_emulated_lab_test hardware_modbus_output_test
+               server_lab_config_test faults_hw_modbus_watchdog_test)
+  target_link_libraries(${target} PRIVATE PkgConfig::LIBMODBUS softarm_openigtlink)
+endforeach()
+
 # The MCAP tests read files back with their own minimal parser (tests/server/mcap_reader.hpp).
 find_package(ZLIB REQUIRED)
 foreach(target server_mcap_writer_test server_mcap_export_test server_simulate_cli_test)
@@ -95,3 +106,4 @@ foreach(target server_tune_cli_test server_tune_http_test)
   target_compile_definitions(${target} PRIVATE SOFTARM_BIN="$<TARGET_FILE:softarm>")
   add_dependencies(${target} softarm)
 endforeach()
+

@@ -20,6 +20,9 @@ foreach(name ${fuzz_targets})
   target_link_libraries(${target} PRIVATE ${fuzz_lib_${name}} softarm_warnings)
   target_compile_options(${target} PRIVATE -fsanitize=fuzzer)
   target_link_options(${target} PRIVATE -fsanitize=fuzzer)
+  if(name STREQUAL "modbus_response" OR name STREQUAL "igtl")
+    target_link_libraries(${target} PRIVATE PkgConfig::LIBMODBUS softarm_openigtlink)
+  endif()
   # New inputs go to a scratch corpus that each run starts empty (the seeds stay as committed);
   # a crash lands in artifacts/ with the target's name, and its log names the file.
   set(scratch ${CMAKE_CURRENT_BINARY_DIR}/ctest-corpus/${name})
