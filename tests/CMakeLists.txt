@@ -107,3 +107,17 @@ foreach(target server_tune_cli_test server_tune_http_test)
   add_dependencies(${target} softarm)
 endforeach()
 
+# The module rules (scripts/check_includes.py, ARCHITECTURE.md "Modules"): the tree has no
+# forbidden include; and, pointed at tests/include_rules/fixture, the check flags exactly the
+# lines marked forbidden there (include_rules_fixture) and so fails (include_rules_fixture_fails).
+find_package(Python3 REQUIRED COMPONENTS Interpreter)
+add_test(NAME include_rules COMMAND Python3::Interpreter ${CMAKE_SOURCE_DIR}/scripts/check_includes.py
+                                    ${CMAKE_SOURCE_DIR})
+add_test(NAME include_rules_fixture
+         COMMAND Python3::Interpreter ${CMAKE_SOURCE_DIR}/scripts/check_includes.py --expect-marked
+                 ${CMAKE_CURRENT_SOURCE_DIR}/include_rules/fixture)
+add_test(NAME include_rules_fixture_fails
+         COMMAND Python3::Interpreter ${CMAKE_SOURCE_DIR}/scripts/check_includes.py
+                 ${CMAKE_CURRENT_SOURCE_DIR}/include_rules/fixture)
+set_tests_properties(include_rules_fixture_fails PROPERTIES WILL_FAIL TRUE)
+set_tests_properties(include_rules include_rules_fixture include_rules_fixture_fails PROPERTIES LABELS include_rules)
