@@ -68,7 +68,9 @@ find_package(nlohmann_json 3.10 REQUIRED)
 # "control/x.hpp") and links what it may use, so the layering below is in the targets:
 #   softarm_control_types (control/types.*: Eigen) <- softarm_control (Eigen only)
 #   softarm_control_types <- softarm_db;  softarm_control <- softarm_hardware <- softarm_server
+#   softarm_rt (rt/handoff.hpp, header-only) <- softarm_hardware, softarm_db
 # scripts/check_includes.py (CTest test include_rules) fails on an #include across another edge.
+add_subdirectory(rt)
 add_subdirectory(control)
 add_subdirectory(hardware)
 add_subdirectory(db)

@@ -51,11 +51,10 @@ DatabaseOptions writer_db_options(const TrialWriterOptions& options) {
 TrialWriter::TrialWriter(const std::filesystem::path& db_path, const TrialWriterOptions& options)
     : options_(options),
       capacity_(checked_capacity(options)),
-      slots_(std::bit_ceil(capacity_ + kMarkerSlots)),
-      mask_(slots_ - 1),
+      ring_(std::bit_ceil(capacity_ + kMarkerSlots)),
       // Value-initialised: every page is touched here, not on the loop's first push.
-      samples_(std::make_unique<control::Sample[]>(slots_)),
-      tags_(std::make_unique<Tag[]>(slots_)),
+      samples_(std::make_unique<control::Sample[]>(ring_.slots())),
+      tags_(std::make_unique<Tag[]>(ring_.slots())),
       db_(db_path, writer_db_options(options)) {
   thread_ = std::thread([this] { run(); });
 }
@@ -74,18 +73,16 @@ bool TrialWriter::push(const control::Sample& sample) noexcept {
     bump(ignored_);
     return false;
   }
-  const std::uint64_t head = head_.load(std::memory_order_relaxed);
-  if (stopping_.load(std::memory_order_relaxed) ||
-      (head - tail_cache_ >= capacity_ &&
-       head - (tail_cache_ = tail_.load(std::memory_order_acquire)) >= capacity_)) {
+  // Samples fill at most capacity_ slots: the rest of the ring is kept for end markers.
+  if (stopping_.load(std::memory_order_relaxed) || !ring_.reserve(capacity_)) {
     ++trial_dropped_;
     bump(dropped_);
     return false;
   }
-  const std::uint64_t slot = head & mask_;
+  const std::size_t slot = ring_.slot(ring_.next());
   samples_[slot] = sample;
   tags_[slot] = Tag{Kind::kSample, trial_id_, 0};
-  head_.store(head + 1, std::memory_order_release);
+  ring_.publish();
   ++trial_pushed_;
   bump(pushed_);
   return true;
@@ -97,11 +94,9 @@ TrialEnd TrialWriter::end_trial() noexcept {
   end.trial_id = trial_id_;
   end.pushed = trial_pushed_;
   end.dropped = trial_dropped_;
-  const std::uint64_t head = head_.load(std::memory_order_relaxed);
-  if (head - tail_cache_ >= slots_) tail_cache_ = tail_.load(std::memory_order_acquire);
-  if (head - tail_cache_ < slots_) {
-    tags_[head & mask_] = Tag{Kind::kEndTrial, trial_id_, trial_dropped_, trial_pushed_};
-    head_.store(head + 1, std::memory_order_release);
+  if (ring_.reserve(ring_.slots())) {
+    tags_[ring_.slot(ring_.next())] = Tag{Kind::kEndTrial, trial_id_, trial_dropped_, trial_pushed_};
+    ring_.publish();
     end.marker_queued = true;
   }
   trial_id_ = 0;
@@ -111,8 +106,8 @@ TrialEnd TrialWriter::end_trial() noexcept {
 }
 
 bool TrialWriter::flush(std::chrono::milliseconds timeout) {
-  const std::uint64_t target = head_.load(std::memory_order_acquire);
-  const auto done = [&] { return tail_.load(std::memory_order_acquire) >= target; };
+  const std::uint64_t target = ring_.published();
+  const auto done = [&] { return ring_.released() >= target; };
   if (done()) return true;
   {
     std::lock_guard lock(mutex_);  // the writer checks flush_target_ under it before sleeping
@@ -132,13 +127,13 @@ void TrialWriter::stop() {
   wake_.notify_one();
   if (thread_.joinable()) thread_.join();
   // A push that raced with the shutdown is stranded: count it, never lose it silently.
-  const std::uint64_t head = head_.load(std::memory_order_acquire);
-  const std::uint64_t tail = tail_.load(std::memory_order_relaxed);
+  const std::uint64_t head = ring_.published();
+  const std::uint64_t tail = ring_.released();
   if (head != tail) {
     std::int64_t stranded = 0;
-    for (std::uint64_t i = tail; i != head; ++i) stranded += tags_[i & mask_].kind == Kind::kSample ? 1 : 0;
+    for (std::uint64_t i = tail; i != head; ++i) stranded += tags_[ring_.slot(i)].kind == Kind::kSample ? 1 : 0;
     lost_.fetch_add(stranded, std::memory_order_relaxed);
-    tail_.store(head, std::memory_order_release);
+    ring_.release(head);
   }
   {
     std::lock_guard lock(mutex_);
@@ -155,9 +150,7 @@ TrialWriterStats TrialWriter::stats() const noexcept {
   s.written = written_.load(std::memory_order_relaxed);
   s.rejected = rejected_.load(std::memory_order_relaxed);
   s.lost = lost_.load(std::memory_order_relaxed);
-  const std::uint64_t tail = tail_.load(std::memory_order_relaxed);
-  const std::uint64_t head = head_.load(std::memory_order_relaxed);
-  s.queue_depth = head > tail ? static_cast<std::int64_t>(head - tail) : 0;
+  s.queue_depth = static_cast<std::int64_t>(ring_.size());
   s.commits = commits_.load(std::memory_order_relaxed);
   s.write_errors = write_errors_.load(std::memory_order_relaxed);
   s.failing = failing_.load(std::memory_order_relaxed);
@@ -185,12 +178,12 @@ void TrialWriter::sleep_until_woken(Clock::time_point deadline) {
   std::unique_lock lock(mutex_);
   wake_.wait_until(lock, deadline, [this] {
     return stopping_.load(std::memory_order_relaxed) ||
-           flush_target_.load(std::memory_order_acquire) > tail_.load(std::memory_order_relaxed);
+           flush_target_.load(std::memory_order_acquire) > ring_.released();
   });
 }
 
 void TrialWriter::publish_tail(std::uint64_t tail) {
-  tail_.store(tail, std::memory_order_release);
+  ring_.release(tail);
   {
     std::lock_guard lock(mutex_);  // a flush() between its check and its wait sees the new tail
   }
@@ -203,8 +196,8 @@ void TrialWriter::run() {
   auto backoff = std::chrono::milliseconds(5);
   for (;;) {
     const bool stopping = stopping_.load(std::memory_order_relaxed);
-    const std::uint64_t tail = tail_.load(std::memory_order_relaxed);
-    const std::uint64_t head = head_.load(std::memory_order_acquire);
+    const std::uint64_t tail = ring_.released();
+    const std::uint64_t head = ring_.published();
     const Clock::time_point now = Clock::now();
     if (stopping && !give_up_at) give_up_at = now + options_.stop_timeout;
     if (head == tail) {
@@ -250,9 +243,9 @@ void TrialWriter::run() {
     } else {
       failing_.fetch_add(1, std::memory_order_relaxed);
       if (stopping && Clock::now() >= *give_up_at) {
-        const std::uint64_t from = tail_.load(std::memory_order_relaxed);
+        const std::uint64_t from = ring_.released();
         std::int64_t left = 0;
-        for (std::uint64_t i = from; i != head; ++i) left += tags_[i & mask_].kind == Kind::kSample ? 1 : 0;
+        for (std::uint64_t i = from; i != head; ++i) left += tags_[ring_.slot(i)].kind == Kind::kSample ? 1 : 0;
         lost_.fetch_add(left, std::memory_order_relaxed);
         publish_tail(head);
         return;
@@ -285,7 +278,7 @@ std::int64_t TrialWriter::commit_batch(std::uint64_t tail, std::uint64_t n) {
   Database::Transaction txn(db_);
   const std::uint64_t end = tail + n;
   for (std::uint64_t i = tail; i != end;) {
-    const Tag& tag = tags_[i & mask_];
+    const Tag& tag = tags_[ring_.slot(i)];
     if (tag.kind == Kind::kEndTrial) {
       const auto it = rejected_by_trial_.find(tag.trial_id);
       const std::int64_t rejected = it == rejected_by_trial_.end() ? 0 : it->second;
@@ -295,10 +288,10 @@ std::int64_t TrialWriter::commit_batch(std::uint64_t tail, std::uint64_t n) {
       continue;
     }
     // A run of samples of one trial, contiguous in memory (it stops at the ring's wrap).
-    const std::uint64_t limit = std::min(end, (i | mask_) + 1);
+    const std::uint64_t limit = std::min<std::uint64_t>(end, i + (ring_.slots() - ring_.slot(i)));
     std::uint64_t j = i + 1;
-    while (j != limit && tags_[j & mask_].kind == Kind::kSample && tags_[j & mask_].trial_id == tag.trial_id) ++j;
-    db_.insert_samples(tag.trial_id, std::span<const control::Sample>(&samples_[i & mask_], static_cast<std::size_t>(j - i)));
+    while (j != limit && tags_[ring_.slot(j)].kind == Kind::kSample && tags_[ring_.slot(j)].trial_id == tag.trial_id) ++j;
+    db_.insert_samples(tag.trial_id, std::span<const control::Sample>(&samples_[ring_.slot(i)], static_cast<std::size_t>(j - i)));
     written += static_cast<std::int64_t>(j - i);
     i = j;
   }
@@ -310,18 +303,18 @@ std::int64_t TrialWriter::commit_batch(std::uint64_t tail, std::uint64_t n) {
 void TrialWriter::observe(std::uint64_t tail, std::uint64_t n) noexcept {
   if (options_.observer == nullptr) return;
   for (std::uint64_t i = tail; i != tail + n; ++i) {
-    const Tag& tag = tags_[i & mask_];
+    const Tag& tag = tags_[ring_.slot(i)];
     if (tag.kind == Kind::kEndTrial) {
       options_.observer->trial_closed(tag.trial_id);
     } else {
-      options_.observer->committed(tag.trial_id, samples_[i & mask_]);
+      options_.observer->committed(tag.trial_id, samples_[ring_.slot(i)]);
     }
   }
 }
 
 void TrialWriter::commit_one_by_one(std::uint64_t tail, std::uint64_t n, Clock::time_point oldest) {
   for (std::uint64_t i = tail; i != tail + n; ++i) {
-    const Tag& tag = tags_[i & mask_];
+    const Tag& tag = tags_[ring_.slot(i)];
     const Clock::time_point begin = Clock::now();
     if (tag.kind == Kind::kEndTrial) {
       const auto it = rejected_by_trial_.find(tag.trial_id);
@@ -331,7 +324,7 @@ void TrialWriter::commit_one_by_one(std::uint64_t tail, std::uint64_t n, Clock::
       observe(i, 1);
     } else {
       try {
-        db_.insert_samples(tag.trial_id, std::span<const control::Sample>(&samples_[i & mask_], 1));
+        db_.insert_samples(tag.trial_id, std::span<const control::Sample>(&samples_[ring_.slot(i)], 1));
         note_commit(1, begin, oldest);
         observe(i, 1);
       } catch (const DbError& e) {

@@ -1,6 +1,7 @@
 // The trial writer (SPEC §5, §6): the control loop hands every sample to one writer thread
-// through a bounded lock-free single-producer single-consumer ring; the thread commits them to
-// SQLite in batched transactions. The loop thread never touches SQLite.
+// through a bounded lock-free single-producer single-consumer ring (rt::SpscIndex over the
+// writer's own arrays); the thread commits them to SQLite in batched transactions. The loop
+// thread never touches SQLite.
 //
 // Producer side (the control-loop thread, one thread only): begin_trial, push, end_trial. They
 // are real-time safe: noexcept, no allocation, no lock, no system call, never block. A full ring
@@ -33,6 +34,7 @@
 
 #include "control/types.hpp"
 #include "db/database.hpp"
+#include "rt/handoff.hpp"
 
 namespace softarm::db {
 
@@ -152,15 +154,14 @@ class TrialWriter {
 
   const TrialWriterOptions options_;
   const std::size_t capacity_;  // samples
-  const std::size_t slots_;     // ring size, a power of two >= capacity_ + kMarkerSlots
-  const std::uint64_t mask_;
+  // The ring (rt/handoff.hpp): a power of two >= capacity_ + kMarkerSlots slots, held in two
+  // parallel arrays so that a run of samples goes to SQLite as one contiguous span.
+  rt::SpscIndex ring_;
   std::unique_ptr<control::Sample[]> samples_;
   std::unique_ptr<Tag[]> tags_;
 
   // Producer-owned.
-  alignas(64) std::atomic<std::uint64_t> head_{0};
-  std::uint64_t tail_cache_ = 0;
-  std::int64_t trial_id_ = 0;
+  alignas(64) std::int64_t trial_id_ = 0;
   std::int64_t trial_pushed_ = 0;
   std::int64_t trial_dropped_ = 0;
   std::atomic<std::int64_t> pushed_{0};
@@ -168,8 +169,7 @@ class TrialWriter {
   std::atomic<std::int64_t> ignored_{0};
 
   // Consumer-owned.
-  alignas(64) std::atomic<std::uint64_t> tail_{0};
-  std::atomic<std::int64_t> written_{0};
+  alignas(64) std::atomic<std::int64_t> written_{0};
   std::atomic<std::int64_t> rejected_{0};
   std::atomic<std::int64_t> lost_{0};
   std::atomic<std::int64_t> commits_{0};

@@ -17,5 +17,5 @@ target_link_libraries(softarm_openigtlink INTERFACE ${OPENIGTLINK_LIBRARY})
 # MuJoCo is public: hardware/mjcf.hpp and hardware/sim_plant.hpp hold its types. libmodbus and
 # OpenIGTLink appear only in hardware's .cpp files (tests that speak the protocols link them).
 target_link_libraries(softarm_hardware
-  PUBLIC softarm_control softarm_mujoco Boost::headers Threads::Threads
+  PUBLIC softarm_control softarm_rt softarm_mujoco Boost::headers Threads::Threads
   PRIVATE PkgConfig::LIBMODBUS softarm_openigtlink softarm_warnings)

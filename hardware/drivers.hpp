@@ -1,7 +1,7 @@
 // The two device boundaries behind the hardware plant (SPEC §8): a tracker that streams tool
 // poses, and pressure outputs that drive the chamber regulators. Each driver runs its own I/O
 // thread; the control loop only ever touches the real-time calls below (noexcept, no allocation,
-// no blocking), which hand data across through lock-free slots (hardware/handoff.hpp).
+// no blocking), which hand data across through lock-free slots (rt/handoff.hpp).
 //
 // Not copyable, like every hardware object (Device). start() and stop() are not real-time.
 #pragma once

@@ -25,7 +25,7 @@
 #include <vector>
 
 #include "hardware/drivers.hpp"
-#include "hardware/handoff.hpp"
+#include "rt/handoff.hpp"
 
 namespace softarm::hardware {
 
@@ -80,7 +80,7 @@ class IgtlTracker final : public Tracker {
 
   IgtlConfig config_;
   int tools_ = 0;
-  TripleBuffer<Slot> frames_;
+  rt::TripleBuffer<Slot> frames_;
 
   // I/O thread only.
   std::array<ToolPose, kMaxTools> pose_{};                  // [kMaxTools] newest pose per tool

@@ -40,7 +40,7 @@
 #include <vector>
 
 #include "hardware/drivers.hpp"
-#include "hardware/handoff.hpp"
+#include "rt/handoff.hpp"
 
 struct _modbus;  // libmodbus's modbus_t
 
@@ -165,7 +165,7 @@ class ModbusOutput final : public PressureOutput {
   std::atomic<std::uint64_t> watchdog_trips_{0};
 
   // Control side -> I/O thread.
-  TripleBuffer<Command> commands_;
+  rt::TripleBuffer<Command> commands_;
   std::uint64_t set_sequence_ = 0;                  // set()'s caller only
   std::atomic<std::uint64_t> sets_{0};              // sequence of the newest set()
   std::atomic<std::uint64_t> vented_through_{0};    // commands up to this sequence are void
@@ -173,7 +173,7 @@ class ModbusOutput final : public PressureOutput {
   // I/O thread -> any thread.
   std::atomic<std::int64_t> last_write_ns_{0};      // steady clock, the last successful write
   // I/O thread -> control side.
-  TripleBuffer<Readback> readbacks_;
+  rt::TripleBuffer<Readback> readbacks_;
 
   // I/O thread (and start()/stop() around it).
   _modbus* ctx_ = nullptr;

@@ -43,7 +43,7 @@
 #include <vector>
 
 #include "hardware/drivers.hpp"
-#include "hardware/handoff.hpp"
+#include "rt/handoff.hpp"
 #include "hardware/ndi_protocol.hpp"
 #include "hardware/serial_port.hpp"
 
@@ -145,7 +145,7 @@ class NdiTracker final : public Tracker {
   std::thread thread_;
   StopSignal stop_;
 
-  TripleBuffer<TrackerFrame> frames_;
+  rt::TripleBuffer<TrackerFrame> frames_;
   std::uint64_t sequence_ = 0;   // I/O thread only; counts from construction, across restarts
   std::uint16_t last_system_status_ = 0;
   ndi::TxReply tx_{};            // the I/O thread's parse target (large: kept off the stack)

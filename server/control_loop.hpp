@@ -20,7 +20,7 @@
 #include "control/types.hpp"
 #include "hardware/plant.hpp"
 #include "hardware/sim_plant.hpp"
-#include "hardware/handoff.hpp"
+#include "rt/handoff.hpp"
 #include "hardware/safety.hpp"
 
 namespace softarm::server {
@@ -181,7 +181,7 @@ class ControlLoop {
   std::atomic<bool> realtime_{false};
   std::mutex send_mutex_;
   std::mutex read_mutex_;
-  hardware::SpscRing<LoopCommand, 256> commands_;
+  rt::SpscRing<LoopCommand, 256> commands_;
   std::uint64_t sent_ = 0;                    // commands pushed, under send_mutex_
   std::atomic<std::uint64_t> estop_requests_{0};  // request_estop() calls
   std::uint64_t estop_requests_seen_ = 0;     // loop thread: the count acted on
@@ -189,8 +189,8 @@ class ControlLoop {
   // Hold events may not take the last of these: a flapping tracker cannot crowd out the trial
   // end, e-stop or fault events (a handful at most, each needs an operator or a trial).
   static constexpr std::size_t kReservedEventSlots = 32;
-  hardware::SpscRing<LoopEvent, kEventSlots> events_;
-  hardware::TripleBuffer<LoopState> state_;
+  rt::SpscRing<LoopEvent, kEventSlots> events_;
+  rt::TripleBuffer<LoopState> state_;
 
   // loop-thread state
   control::Measurement measurement_{};

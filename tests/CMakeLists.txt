@@ -13,6 +13,7 @@ add_library(softarm_test_support STATIC server/ws_client.cpp)
 target_link_libraries(softarm_test_support PUBLIC softarm_server PRIVATE softarm_warnings)
 
 # One executable per test file; tests/<module>/<unit>_test.cpp.
+set(lib_rt softarm_rt)
 set(lib_control softarm_control)
 set(lib_hardware softarm_hardware)
 set(lib_db softarm_db)
@@ -23,7 +24,7 @@ set(lib_faults softarm_server)
 set(serial_tests hardware_emulated_lab_test server_hardware_app_test server_emulate_cli_test
                  faults_hw_ndi_recovery_test faults_hw_ndi_restart_test faults_hw_modbus_watchdog_test
                  faults_hw_modbus_timeouts_test)
-set(test_modules control hardware db server closed_loop faults)
+set(test_modules rt control hardware db server closed_loop faults)
 # A sanitizer build (SOFTARM_SANITIZE) builds and registers only the tests it runs: the modules
 # below but closed_loop, and the fuzz targets (README, "Sanitizers and fuzzing", says why the
 # closed-loop, benchmark and browser tests are left out).
