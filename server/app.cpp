@@ -23,6 +23,7 @@
 #include "server/mcap_export.hpp"
 #include "server/lab_config.hpp"
 #include "hardware/hardware_plant.hpp"
+#include "hardware/sim_plant.hpp"
 #include "server/plot.hpp"
 #include "server/simulation.hpp"
 #include "server/trial_figure.hpp"

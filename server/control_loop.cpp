@@ -8,6 +8,7 @@
 #include <stdexcept>
 
 #include "control/workspace.hpp"
+#include "hardware/sim_plant.hpp"
 
 namespace softarm::server {
 namespace {

@@ -19,9 +19,14 @@
 #include "control/regulator.hpp"
 #include "control/types.hpp"
 #include "hardware/plant.hpp"
-#include "hardware/sim_plant.hpp"
 #include "rt/handoff.hpp"
 #include "hardware/safety.hpp"
+
+// Only pointed to here: its header brings MuJoCo, which the files that include this one (the
+// App, the plan, the HTTP side) have no use for. control_loop.cpp includes it.
+namespace softarm::hardware {
+class SimPlant;
+}  // namespace softarm::hardware
 
 namespace softarm::server {
 

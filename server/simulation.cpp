@@ -11,6 +11,7 @@
 #include "control/presets.hpp"
 #include "db/database.hpp"
 #include "db/sample_columns.hpp"
+#include "hardware/sim_plant.hpp"
 #include "server/cli.hpp"
 #include "server/export_command.hpp"
 #include "server/mcap_export.hpp"
@@ -100,6 +101,8 @@ control::Path checked_path(const control::Preset& preset, const control::Path& p
   }
   return out;
 }
+
+SimulatedRun::~SimulatedRun() = default;
 
 SimulatedRun::SimulatedRun(const RunSpec& spec)
     : spec_(spec), metrics_(control::regulated_axes(spec.preset)), period_s_(spec.preset.control_period_s) {

@@ -14,8 +14,14 @@
 #include "control/regulator.hpp"
 #include "control/types.hpp"
 #include "control/workspace.hpp"
-#include "hardware/sim_plant.hpp"
+#include "hardware/plant.hpp"
 #include "server/control_loop.hpp"
+
+// Owned through a pointer, so that MuJoCo's header (in sim_plant.hpp) stays with the files that
+// build or drive the plant; the sweep, tune, plan and App headers include this one.
+namespace softarm::hardware {
+class SimPlant;
+}  // namespace softarm::hardware
 
 namespace softarm::server {
 
@@ -78,6 +84,9 @@ class SimulatedRun {
   // Not real-time: builds the plant and the controller, checks the target (throws
   // std::invalid_argument for a non-finite target, UnreachableTarget outside the workspace).
   explicit SimulatedRun(const RunSpec& spec);
+  SimulatedRun(const SimulatedRun&) = delete;
+  SimulatedRun& operator=(const SimulatedRun&) = delete;
+  ~SimulatedRun();  // in simulation.cpp, where SimPlant is complete
 
   bool done() const noexcept { return seq_ >= ticks_; }
   std::int64_t ticks() const noexcept { return ticks_; }

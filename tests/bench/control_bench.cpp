@@ -5,6 +5,7 @@
 #include "control/controller.hpp"
 #include "control/presets.hpp"
 #include "control/regulator.hpp"
+#include "hardware/sim_plant.hpp"
 #include "server/simulation.hpp"
 
 namespace softarm {
