@@ -42,6 +42,7 @@ OURS = {
 THIRD_PARTY = [
     (r"Eigen/", r"(control|db|hardware|server)/", "Eigen"),
     (r"mujoco/", r"hardware/(mjcf|sim_plant)\.(hpp|cpp)$", "MuJoCo (hardware/mjcf.*, hardware/sim_plant.*)"),
+    (r"opencv2/imgcodecs", r"$^", "OpenCV imgcodecs (not linked into softarm: server/png.* encodes)"),
     (r"opencv2/", r"server/plot\.(hpp|cpp)$", "OpenCV (server/plot.*)"),
     (r"sqlite3\.h$", r"db/", "SQLite (db/)"),
     (r"modbus", r"hardware/", "libmodbus (hardware/)"),

@@ -4,20 +4,24 @@ add_library(softarm_server STATIC ${SOFTARM_SERVER_SOURCES})
 target_include_directories(softarm_server PUBLIC ${CMAKE_SOURCE_DIR})
 # OpenCV's CMake package comes with Debian's libopencv-dev, which pulls in every module; the three
 # module packages we need ship only headers and libraries, so find those when the package is absent.
+# The server draws with core + imgproc (softarm_opencv) and encodes PNGs itself (server/png.*):
+# imgcodecs maps ~140 shared libraries (GDAL, ...) at startup, so only the tests that decode
+# figures with it link softarm_opencv_imgcodecs.
 find_package(OpenCV QUIET COMPONENTS core imgproc imgcodecs)
+add_library(softarm_opencv INTERFACE)
+add_library(softarm_opencv_imgcodecs INTERFACE)
 if(OpenCV_FOUND)
-  add_library(softarm_opencv INTERFACE)
   target_include_directories(softarm_opencv SYSTEM INTERFACE ${OpenCV_INCLUDE_DIRS})
-  target_link_libraries(softarm_opencv INTERFACE opencv_core opencv_imgproc opencv_imgcodecs)
+  target_link_libraries(softarm_opencv INTERFACE opencv_core opencv_imgproc)
+  target_link_libraries(softarm_opencv_imgcodecs INTERFACE softarm_opencv opencv_imgcodecs)
 else()
   find_path(OPENCV_INCLUDE_DIR opencv2/core.hpp PATH_SUFFIXES opencv4 REQUIRED)
   find_library(OPENCV_CORE_LIBRARY opencv_core REQUIRED)
   find_library(OPENCV_IMGPROC_LIBRARY opencv_imgproc REQUIRED)
   find_library(OPENCV_IMGCODECS_LIBRARY opencv_imgcodecs REQUIRED)
-  add_library(softarm_opencv INTERFACE)
   target_include_directories(softarm_opencv SYSTEM INTERFACE ${OPENCV_INCLUDE_DIR})
-  target_link_libraries(softarm_opencv INTERFACE ${OPENCV_IMGCODECS_LIBRARY} ${OPENCV_IMGPROC_LIBRARY}
-                        ${OPENCV_CORE_LIBRARY})
+  target_link_libraries(softarm_opencv INTERFACE ${OPENCV_IMGPROC_LIBRARY} ${OPENCV_CORE_LIBRARY})
+  target_link_libraries(softarm_opencv_imgcodecs INTERFACE softarm_opencv ${OPENCV_IMGCODECS_LIBRARY})
 endif()
 # OpenCV is private: only server/plot.cpp includes it (tests that decode figures link it).
 target_link_libraries(softarm_server PUBLIC softarm_hardware softarm_db nlohmann_json::nlohmann_json

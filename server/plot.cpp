@@ -7,18 +7,23 @@
 #include <filesystem>
 #include <limits>
 #include <opencv2/core.hpp>
-#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <stdexcept>
 
 #include "control/metrics.hpp"
 #include "server/cli.hpp"
+#include "server/png.hpp"
 
 namespace softarm::server {
 namespace {
 
 using Rgb = std::array<std::uint8_t, 3>;
 using Bin = PlotAccumulator::Bin;
+
+// The bytes of a whole 8-bit, 3-channel image (rows `step` apart) for encode_png.
+std::span<const std::uint8_t> mat_bytes(const cv::Mat& img) {
+  return {img.data, img.step * static_cast<std::size_t>(img.rows)};
+}
 
 // Tableau 10, the palette most plotting libraries default to.
 constexpr Rgb kBlue{31, 119, 180};
@@ -708,11 +713,9 @@ PlotFigure render(std::span<const PlotTrial> trials, const std::string& title, c
   }
 
   PlotFigure figure;
-  // No parameters: OpenCV then picks its fastest setting (SUB filter only, zlib level 1, RLE),
-  // 2-3x faster than any explicit level, for files ~30 % larger than level 6.
-  if (!cv::imencode(".png", img, figure.png)) {
-    throw std::runtime_error("plot: PNG encoding failed");
-  }
+  // The encoder's defaults are what OpenCV's imencode did here (Sub filter, zlib level 1, RLE):
+  // 2-3x faster than level 6, for files ~30 % larger.
+  figure.png = encode_png(mat_bytes(img), img.cols, img.rows, img.step, PixelOrder::kBgr);
   for (const PanelLayout& p : layout.panels) figure.panels.push_back(p.panel);
   return figure;
 }
@@ -1095,9 +1098,7 @@ std::vector<std::uint8_t> render_heatmap(const Heatmap& map, int width_px, int h
   }
   put_vertical_text(img, map.value_title, {width_px - st.pad - st.text_h / 2 - 1, title_h + plot_h / 2}, st.font,
                     st.text_thickness);
-  std::vector<std::uint8_t> png;
-  if (!cv::imencode(".png", img, png)) throw std::runtime_error("heatmap: PNG encoding failed");
-  return png;
+  return encode_png(mat_bytes(img), img.cols, img.rows, img.step, PixelOrder::kBgr);
 }
 
 namespace {

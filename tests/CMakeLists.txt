@@ -58,10 +58,11 @@ foreach(module ${test_modules})
 endforeach()
 
 # Tests that look inside what a private dependency of the libraries makes: figures decoded with
-# OpenCV, the drivers' protocols spoken with libmodbus / OpenIGTLink.
-foreach(target server_app_test server_lab_flow_test server_plot_test server_simulate_cli_test
-               server_sweep_cli_test server_tune_cli_test)
-  target_link_libraries(${target} PRIVATE softarm_opencv)
+# OpenCV's imgcodecs (an independent PNG decoder), the drivers' protocols spoken with libmodbus /
+# OpenIGTLink.
+foreach(target server_app_test server_lab_flow_test server_plot_test server_png_test
+               server_simulate_cli_test server_sweep_cli_test server_tune_cli_test)
+  target_link_libraries(${target} PRIVATE softarm_opencv_imgcodecs)
 endforeach()
 foreach(target hardware_igtl_tracker_test hardware_emulated_lab_test hardware_modbus_output_test
                server_lab_config_test faults_hw_modbus_watchdog_test)

@@ -14,3 +14,6 @@ set_tests_properties(bench_smoke_mcap_bench PROPERTIES ENVIRONMENT SOFTARM_MCAP_
 target_compile_definitions(estop_bench PRIVATE SOFTARM_BIN="$<TARGET_FILE:softarm>")
 add_dependencies(estop_bench softarm)
 target_link_libraries(estop_bench PRIVATE softarm_test_support)
+# startup_bench runs `softarm --help`.
+target_compile_definitions(startup_bench PRIVATE SOFTARM_BIN="$<TARGET_FILE:softarm>")
+add_dependencies(startup_bench softarm)
