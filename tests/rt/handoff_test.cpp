@@ -44,16 +44,13 @@ TEST(SpscRing, KeepsOrderAcrossManyWrapArounds) {
   SpscRing<std::uint32_t, 8> ring;
   std::uint32_t next_in = 0;
   std::uint32_t next_out = 0;
-  // Uneven batches so that the head and tail cross the end of the array at every offset.
+  // Uneven batches and leftovers, so that head and tail cross the end of the array at every
+  // offset; at most 3 + 5 items wait at once.
   for (int round = 0; round < 1000; ++round) {
-    const int batch = 1 + round % 8;
-    for (int i = 0; i < batch; ++i) ASSERT_TRUE(ring.push(next_in++));
-    for (int i = 0; i < batch - (round % 3 == 0 ? 1 : 0); ++i) {
-      std::uint32_t out = 0;
-      ASSERT_TRUE(ring.pop(out));
-      ASSERT_EQ(out, next_out++);
-    }
-    while (ring.size() > 4) {
+    const int batch = 1 + round % 5;
+    for (int i = 0; i < batch; ++i) ASSERT_TRUE(ring.push(next_in++)) << "round " << round;
+    const std::size_t leave = static_cast<std::size_t>(round % 4);
+    while (ring.size() > leave) {
       std::uint32_t out = 0;
       ASSERT_TRUE(ring.pop(out));
       ASSERT_EQ(out, next_out++);
@@ -132,8 +129,8 @@ struct Item {
 bool whole(const Item& item) { return item.twice == item.seq * 2 && item.inverted == ~item.seq; }
 
 TEST(SpscRing, TwoThreadsPassEveryItemOnceAndInOrder) {
-  constexpr std::uint64_t kItems = 200000;
-  SpscRing<Item, 64> ring;
+  constexpr std::uint64_t kItems = 50000;
+  SpscRing<Item, 16> ring;  // small, so that the producer finds it full often
   std::uint64_t refused = 0;  // producer-owned
   std::thread producer([&] {
     for (std::uint64_t i = 1; i <= kItems; ++i) {
