@@ -2,35 +2,30 @@
 # Installs missing dependencies, then configures and builds everything (Ninja); arguments go to
 # `cmake --build` (e.g. `--target fuzz_requests` builds just that).
 # BUILD_DIR (a relative path is relative to the repository root) selects the build tree.
-# SANITIZE selects the kind of build:
-#   (unset)   Release with GCC, into build/;
-#   address   clang, AddressSanitizer + UndefinedBehaviorSanitizer and the libFuzzer targets of
-#             tests/fuzz, into build-asan/;
-#   thread    clang, ThreadSanitizer, into build-tsan/.
+# SANITIZE selects the kind of build, a configure preset of CMakePresets.json:
+#   (unset)   preset release: Release with GCC, into build/;
+#   address   preset asan: clang, AddressSanitizer + UndefinedBehaviorSanitizer and the libFuzzer
+#             targets of tests/fuzz, into build-asan/;
+#   thread    preset tsan: clang, ThreadSanitizer, into build-tsan/.
+# (`cmake --preset debug` gives a GCC Debug build in build-debug/; not used by the scripts.)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 bash scripts/setup.sh
 
 sanitize="${SANITIZE:-}"
+# The preset and its binaryDir (CMakePresets.json).
 case "$sanitize" in
-  "")
-    build_dir="${BUILD_DIR:-build}"
-    options=(-DCMAKE_BUILD_TYPE=Release)
-    ;;
-  address)
-    build_dir="${BUILD_DIR:-build-asan}"
-    options=(-DCMAKE_BUILD_TYPE=Debug -DCMAKE_CXX_COMPILER=clang++ -DSOFTARM_SANITIZE=address -DSOFTARM_FUZZ=ON)
-    ;;
-  thread)
-    build_dir="${BUILD_DIR:-build-tsan}"
-    options=(-DCMAKE_BUILD_TYPE=Debug -DCMAKE_CXX_COMPILER=clang++ -DSOFTARM_SANITIZE=thread)
-    ;;
+  "") preset=release folder=build ;;
+  address) preset=asan folder=build-asan ;;
+  thread) preset=tsan folder=build-tsan ;;
   *)
     echo "build: SANITIZE must be address or thread (or unset), not '$sanitize'" >&2
     exit 2
     ;;
 esac
+# BUILD_DIR, if set, replaces the preset's folder.
+build_dir="${BUILD_DIR:-$folder}"
 # Configure's status chatter (it names local paths) is dropped; warnings and errors go to stderr.
-cmake -S . -B "$build_dir" -G Ninja "${options[@]}" >/dev/null
+cmake --preset "$preset" -B "$build_dir" >/dev/null
 cmake --build "$build_dir" -j"$(nproc)" "$@"

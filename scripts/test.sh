@@ -9,6 +9,9 @@
 #                                           tests below
 #   CI=true bash scripts/test.sh            (.ci/run) the full run, then SANITIZE=address
 #
+# Each kind of build is configured by scripts/build.sh from its preset of CMakePresets.json
+# (release, asan, tsan), so CI builds exactly what `cmake --preset <name>` does.
+#
 # A sanitizer build registers only the tests it runs (tests/CMakeLists.txt): the labels control,
 # db, hardware, server (the control loop's tests are among them) and faults; closed_loop, bench
 # and browser are left out (README, "Sanitizers and fuzzing", says why). Every finding is fatal
