@@ -37,7 +37,7 @@ double kpa_from_raw(const ModbusChannel& channel, std::uint16_t raw) noexcept {
 
 void check_channels(const std::vector<ModbusChannel>& channels, int fmas) {
   const auto fail = [](const std::string& what) { throw DeviceError("modbus: " + what); };
-  if (channels.empty() || channels.size() > static_cast<std::size_t>(fmas * control::kChambers)) {
+  if (channels.empty() || channels.size() > static_cast<std::size_t>(fmas) * control::kChambers) {
     fail("configure 1 to " + std::to_string(fmas * control::kChambers) + " channels");
   }
   std::set<int> addresses;

@@ -42,7 +42,7 @@
 #include "hardware/drivers.hpp"
 #include "rt/handoff.hpp"
 
-struct _modbus;  // libmodbus's modbus_t
+struct _modbus;  // libmodbus's modbus_t  NOLINT(bugprone-reserved-identifier): its name, not ours
 
 namespace softarm::hardware {
 

@@ -24,7 +24,7 @@ void put_u32(std::uint8_t* at, std::uint32_t v) {
 // buffer sized up front (GCC 12 at -O3 misreports small vector appends as overflows).
 void put_chunk(std::vector<std::uint8_t>& out, const char (&type)[5], std::span<const std::uint8_t> data) {
   const std::size_t at = out.size();
-  out.resize(at + 12 + data.size());
+  out.resize(at + 12 + data.size());  // length, type, data, CRC
   std::uint8_t* p = out.data() + at;
   put_u32(p, static_cast<std::uint32_t>(data.size()));
   for (int k = 0; k < 4; ++k) p[4 + k] = static_cast<std::uint8_t>(type[k]);
@@ -80,7 +80,8 @@ std::vector<std::uint8_t> encode_png(std::span<const std::uint8_t> pixels, int w
   if (rc != Z_STREAM_END) throw std::runtime_error("png: deflate failed (" + std::to_string(rc) + ")");
 
   std::vector<std::uint8_t> out;
-  out.reserve(kSignature.size() + 3 * 12 + 13 + idat.size());
+  constexpr std::size_t kChunkBytes = 12;  // length, type, CRC
+  out.reserve(kSignature.size() + 3 * kChunkBytes + 13 + idat.size());
   out.resize(kSignature.size());
   for (std::size_t k = 0; k < kSignature.size(); ++k) out[k] = kSignature[k];
   std::array<std::uint8_t, 13> header{};
