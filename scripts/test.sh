@@ -12,9 +12,10 @@
 # Each kind of build is configured by scripts/build.sh from its preset of CMakePresets.json
 # (release, asan, tsan), so CI builds exactly what `cmake --preset <name>` does.
 #
-# A sanitizer build registers only the tests it runs (tests/CMakeLists.txt): the labels control,
-# db, hardware, server (the control loop's tests are among them) and faults; closed_loop, bench
-# and browser are left out (README, "Sanitizers and fuzzing", says why). Every finding is fatal
+# A sanitizer build registers only the tests it runs (tests/CMakeLists.txt): the labels rt,
+# control, db, hardware, server (the control loop's tests are among them), faults and
+# include_rules; closed_loop, bench and browser are left out (README, "Sanitizers and fuzzing",
+# says why). Every finding is fatal
 # (tests/sanitizers/options.cpp), so it fails its test.
 #
 # The last line printed is CTest's summary ("100% tests passed, 0 tests failed out of N", or
