@@ -4,8 +4,10 @@
 The module rules (ARCHITECTURE.md, "Modules"), for the files under control/, rt/, db/, hardware/
 and server/ of ROOT:
 
-  control/   control/ only; of the rest, the C++ standard library and Eigen
-  rt/        rt/ only; the C++ standard library only (header-only, real-time primitives)
+  control/   control/ only; of the rest, the C++ standard library and Eigen, but no threads,
+             locks or I/O (<thread>, <mutex>, <fstream>, ...)
+  rt/        rt/ only; the C++ standard library only, and of it no threads, locks or I/O
+             (header-only, wait-free real-time primitives)
   db/        db/, control/types.hpp and rt/
   hardware/  hardware/, control/ and rt/
   server/    anything of ours
@@ -52,6 +54,12 @@ THIRD_PARTY = [
     (r"(zlib|zstd)\.h$", r"server/", "zlib/zstd (server/)"),
 ]
 
+# Standard headers that control/ (pure maths: no threads, no I/O, STYLE.md) and rt/ (wait-free:
+# no lock, no I/O) may not include.
+NO_THREADS_OR_IO = {"thread", "mutex", "shared_mutex", "condition_variable", "future", "semaphore",
+                    "fstream", "iostream", "cstdio", "filesystem"}
+STD_FORBIDDEN = {"control": NO_THREADS_OR_IO, "rt": NO_THREADS_OR_IO}
+
 INCLUDE = re.compile(r'^\s*#\s*include\s*([<"])([^>"]+)[>"]')
 MARK = re.compile(r"//\s*forbidden\s*$")
 
@@ -72,6 +80,8 @@ def verdict(rel, module, kind, name):
             if re.match(where, rel):
                 return None
             return f"{what} may not be included here"
+    if name in STD_FORBIDDEN.get(module, ()):
+        return f"{module}/ has no threads, locks or I/O (<{name}>)"
     if module in ("control", "rt") and not standard_header(name):
         return f"{module}/ includes only the standard library{' and Eigen' if module == 'control' else ''}"
     return None
