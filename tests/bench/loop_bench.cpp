@@ -8,6 +8,7 @@
 #include <thread>
 
 #include "control/presets.hpp"
+#include "hardware/sim_plant.hpp"
 #include "server/control_loop.hpp"
 #include "tests/bench/bare_loop.hpp"
 

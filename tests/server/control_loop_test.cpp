@@ -13,6 +13,7 @@
 
 #include "control/presets.hpp"
 #include "control/workspace.hpp"
+#include "hardware/sim_plant.hpp"
 #include "tests/closed_loop/reach_support.hpp"
 
 namespace softarm::server {
