@@ -13,6 +13,7 @@ add_library(softarm_test_support STATIC server/ws_client.cpp)
 target_link_libraries(softarm_test_support PUBLIC softarm_server PRIVATE softarm_warnings)
 
 # One executable per test file; tests/<module>/<unit>_test.cpp.
+set(lib_rt softarm_rt)
 set(lib_control softarm_control)
 set(lib_hardware softarm_hardware)
 set(lib_db softarm_db)
@@ -23,7 +24,7 @@ set(lib_faults softarm_server)
 set(serial_tests hardware_emulated_lab_test server_hardware_app_test server_emulate_cli_test
                  faults_hw_ndi_recovery_test faults_hw_ndi_restart_test faults_hw_modbus_watchdog_test
                  faults_hw_modbus_timeouts_test)
-set(test_modules control hardware db server closed_loop faults)
+set(test_modules rt control hardware db server closed_loop faults)
 # A sanitizer build (SOFTARM_SANITIZE) builds and registers only the tests it runs: the modules
 # below but closed_loop, and the fuzz targets (README, "Sanitizers and fuzzing", says why the
 # closed-loop, benchmark and browser tests are left out).
@@ -54,6 +55,18 @@ foreach(module ${test_modules})
     gtest_discover_tests(${target} DISCOVERY_TIMEOUT 60 PROPERTIES LABELS ${module} ${extra}
                          WORKING_DIRECTORY ${CMAKE_BINARY_DIR})
   endforeach()
+endforeach()
+
+# Tests that look inside what a private dependency of the libraries makes: figures decoded with
+# OpenCV's imgcodecs (an independent PNG decoder), the drivers' protocols spoken with libmodbus /
+# OpenIGTLink.
+foreach(target server_app_test server_lab_flow_test server_plot_test server_png_test
+               server_simulate_cli_test server_sweep_cli_test server_tune_cli_test)
+  target_link_libraries(${target} PRIVATE softarm_opencv_imgcodecs)
+endforeach()
+foreach(target hardware_igtl_tracker_test hardware_emulated_lab_test hardware_modbus_output_test
+               server_lab_config_test faults_hw_modbus_watchdog_test)
+  target_link_libraries(${target} PRIVATE PkgConfig::LIBMODBUS softarm_openigtlink)
 endforeach()
 
 # The MCAP tests read files back with their own minimal parser (tests/server/mcap_reader.hpp).
@@ -95,3 +108,18 @@ foreach(target server_tune_cli_test server_tune_http_test)
   target_compile_definitions(${target} PRIVATE SOFTARM_BIN="$<TARGET_FILE:softarm>")
   add_dependencies(${target} softarm)
 endforeach()
+
+# The module rules (scripts/check_includes.py, ARCHITECTURE.md "Modules"): the tree has no
+# forbidden include; and, pointed at tests/include_rules/fixture, the check flags exactly the
+# lines marked forbidden there (include_rules_fixture) and so fails (include_rules_fixture_fails).
+find_package(Python3 REQUIRED COMPONENTS Interpreter)
+add_test(NAME include_rules COMMAND Python3::Interpreter ${CMAKE_SOURCE_DIR}/scripts/check_includes.py
+                                    ${CMAKE_SOURCE_DIR})
+add_test(NAME include_rules_fixture
+         COMMAND Python3::Interpreter ${CMAKE_SOURCE_DIR}/scripts/check_includes.py --expect-marked
+                 ${CMAKE_CURRENT_SOURCE_DIR}/include_rules/fixture)
+add_test(NAME include_rules_fixture_fails
+         COMMAND Python3::Interpreter ${CMAKE_SOURCE_DIR}/scripts/check_includes.py
+                 ${CMAKE_CURRENT_SOURCE_DIR}/include_rules/fixture)
+set_tests_properties(include_rules_fixture_fails PROPERTIES WILL_FAIL TRUE)
+set_tests_properties(include_rules include_rules_fixture include_rules_fixture_fails PROPERTIES LABELS include_rules)
