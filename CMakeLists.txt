@@ -11,11 +11,17 @@ endif()
 
 # Our code builds with warnings as errors; third-party headers come in as SYSTEM.
 add_library(softarm_warnings INTERFACE)
-target_compile_options(softarm_warnings INTERFACE -Wall -Wextra -Wpedantic -Werror)
+target_compile_options(softarm_warnings INTERFACE -Wall -Wextra -Wpedantic -Wshadow -Wconversion -Wold-style-cast
+                                                  -Wnon-virtual-dtor -Werror)
 # GCC 12 reports maybe-uninitialized inside nlohmann::json's inlined iterators (a known false
 # positive of that release); the warning stays on, only its promotion to an error is lifted.
 if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
   target_compile_options(softarm_warnings INTERFACE -Wno-error=maybe-uninitialized)
+endif()
+# clang's -Wconversion also turns on -Wsign-conversion, which GCC's leaves out for C++; both
+# compilers check the same conversions (narrowing, float <-> int), not signedness.
+if(CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+  target_compile_options(softarm_warnings INTERFACE -Wno-sign-conversion)
 endif()
 
 # Sanitizer builds (scripts/test.sh SANITIZE=address|thread, each in its own build folder):

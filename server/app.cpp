@@ -39,12 +39,12 @@ using namespace std::chrono_literals;
 Json vec_json(const Vec3& v) { return Json::array({v.x(), v.y(), v.z()}); }
 
 db::TrialStatus db_status_of(int code) {
-  switch (static_cast<TrialEnd>(code)) {
-    case TrialEnd::kCompleted: return db::TrialStatus::kCompleted;
-    case TrialEnd::kStopped: return db::TrialStatus::kStopped;
-    case TrialEnd::kEstop: return db::TrialStatus::kEstop;
-    case TrialEnd::kFault: return db::TrialStatus::kFault;
-    case TrialEnd::kFailed: return db::TrialStatus::kFailed;
+  switch (static_cast<TrialOutcome>(code)) {
+    case TrialOutcome::kCompleted: return db::TrialStatus::kCompleted;
+    case TrialOutcome::kStopped: return db::TrialStatus::kStopped;
+    case TrialOutcome::kEstop: return db::TrialStatus::kEstop;
+    case TrialOutcome::kFault: return db::TrialStatus::kFault;
+    case TrialOutcome::kFailed: return db::TrialStatus::kFailed;
   }
   return db::TrialStatus::kStopped;
 }
@@ -507,9 +507,9 @@ App::TrialEndRecord App::prepare_trial_end(const LoopEvent& e) {
     }
   }
   if (end.reason.empty()) {
-    switch (static_cast<TrialEnd>(e.code)) {
-      case TrialEnd::kEstop: end.reason = "e-stop"; break;
-      case TrialEnd::kFault: end.reason = hardware::describe(loop_->state().fault); break;
+    switch (static_cast<TrialOutcome>(e.code)) {
+      case TrialOutcome::kEstop: end.reason = "e-stop"; break;
+      case TrialOutcome::kFault: end.reason = hardware::describe(loop_->state().fault); break;
       default: break;
     }
   }
@@ -639,7 +639,7 @@ void App::end_running_trial_failed(const std::string& reason) {
   LoopCommand c;
   c.kind = LoopCommand::Kind::kTrialStop;
   c.trial_id = id;
-  c.end = static_cast<std::uint8_t>(TrialEnd::kFailed);
+  c.end = static_cast<std::uint8_t>(TrialOutcome::kFailed);
   if (!loop_->send(c)) {
     std::lock_guard lock(reasons_mutex_);
     end_reasons_.erase(id);  // tried again at the next check

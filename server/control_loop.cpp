@@ -191,7 +191,7 @@ void ControlLoop::tick(double period_wall_s) noexcept {
     trial_sim_s_ += period_s;
     ++trial_seq_;
     trial_wall_s_ += period_wall_s;
-    if (trial_ticks_ > 0 && trial_seq_ >= trial_ticks_) end_trial(TrialEnd::kCompleted);
+    if (trial_ticks_ > 0 && trial_seq_ >= trial_ticks_) end_trial(TrialOutcome::kCompleted);
   }
   state.trial_id = trial_id_;
   state.trial_seq = trial_seq_;
@@ -248,7 +248,7 @@ void ControlLoop::check_safety(hardware::SafetyState was) noexcept {
       mode_ = control::Mode::kFault;
       end_path();
       push_event(LoopEvent{LoopEvent::Kind::kFault, trial_id_, t_s_, static_cast<int>(plant_->fault())});
-      if (trial_id_ >= 0) end_trial(TrialEnd::kFault);
+      if (trial_id_ >= 0) end_trial(TrialOutcome::kFault);
     }
   } else if (now == hardware::SafetyState::kHold) {
     push_event(LoopEvent{LoopEvent::Kind::kHold, trial_id_, t_s_, 0});
@@ -287,7 +287,7 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
         mode_ = control::Mode::kEstop;
         end_path();
         push_event(LoopEvent{LoopEvent::Kind::kEstop, trial_id_, t_s_, 0});
-        if (trial_id_ >= 0) end_trial(TrialEnd::kEstop);
+        if (trial_id_ >= 0) end_trial(TrialOutcome::kEstop);
       }
       break;
     case Kind::kEstopReset:
@@ -317,11 +317,11 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
       if (mode_ == control::Mode::kEstop || mode_ == control::Mode::kFault) {
         // Stopped after the API looked: the trial ends before its first sample, so its record
         // is closed like any other.
-        const TrialEnd how = mode_ == control::Mode::kEstop ? TrialEnd::kEstop : TrialEnd::kFault;
+        const TrialOutcome how = mode_ == control::Mode::kEstop ? TrialOutcome::kEstop : TrialOutcome::kFault;
         push_event(LoopEvent{LoopEvent::Kind::kTrialEnded, c.trial_id, t_s_, static_cast<int>(how)});
         break;
       }
-      if (trial_id_ >= 0) end_trial(TrialEnd::kStopped);  // one trial at a time
+      if (trial_id_ >= 0) end_trial(TrialOutcome::kStopped);  // one trial at a time
       if (c.reset && sim_ != nullptr) {
         sim_->reset();
         force_active_ = false;
@@ -357,7 +357,7 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
       break;
     case Kind::kTrialStop:
       if (trial_id_ >= 0 && (c.trial_id < 0 || c.trial_id == trial_id_))
-        end_trial(c.end == static_cast<std::uint8_t>(TrialEnd::kFailed) ? TrialEnd::kFailed : TrialEnd::kStopped);
+        end_trial(c.end == static_cast<std::uint8_t>(TrialOutcome::kFailed) ? TrialOutcome::kFailed : TrialOutcome::kStopped);
       break;
   }
 }
@@ -384,7 +384,7 @@ void ControlLoop::apply_due_plan_commands() noexcept {
   }
 }
 
-void ControlLoop::end_trial(TrialEnd how) noexcept {
+void ControlLoop::end_trial(TrialOutcome how) noexcept {
   if (sink_ != nullptr) sink_->trial_ended(trial_id_);
   plan_running_ = false;
   plan_size_ = 0;

@@ -66,7 +66,7 @@ struct LoopCommand {
   double duration_s = 0.0;                    // force or trial duration; 0 = unlimited
   std::int64_t trial_id = -1;
   bool reset = false;                         // trial start: sim plant back to rest first
-  std::uint8_t end = 1;                       // trial stop: the TrialEnd it ends with (kStopped)
+  std::uint8_t end = 1;                       // trial stop: the TrialOutcome it ends with (kStopped)
   // A trial plan's command (server/plan.hpp): kept until trial `trial_id` starts, then applied
   // when the trial has run at_tick samples (before that tick's update). -1: apply now.
   std::int64_t at_tick = -1;
@@ -89,7 +89,7 @@ struct LoopEvent {
 
 // Trial end statuses carried by LoopEvent::code. kFailed: the server ended it because it could
 // not keep logging it (disk full or failing); LoopCommand::end of a kTrialStop.
-enum class TrialEnd : int { kCompleted = 0, kStopped = 1, kEstop = 2, kFault = 3, kFailed = 4 };
+enum class TrialOutcome : int { kCompleted = 0, kStopped = 1, kEstop = 2, kFault = 3, kFailed = 4 };
 
 inline constexpr int kPeriodBuckets = 12;     // loop period histogram, see kPeriodBucketEdges_s
 inline constexpr std::array<double, kPeriodBuckets - 1> kPeriodBucketEdges_s{
@@ -165,7 +165,7 @@ class ControlLoop {
   void apply(const LoopCommand& command) noexcept;
   // Mode and events from a change of the safety layer's state (SafePlant owns it) since `was`.
   void check_safety(hardware::SafetyState was) noexcept;
-  void end_trial(TrialEnd how) noexcept;
+  void end_trial(TrialOutcome how) noexcept;
   // A plan's command: staged for its trial (which has not started yet), else dropped.
   void stage(const LoopCommand& command) noexcept;
   void apply_due_plan_commands() noexcept;

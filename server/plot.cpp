@@ -123,7 +123,7 @@ struct PanelSpec {
   std::vector<Trace> traces;
 };
 
-std::string with_name(const std::string& label, const TrialInfo& info, bool comparison) {
+std::string with_name(const std::string& label, const FigureInfo& info, bool comparison) {
   return comparison && !info.name.empty() ? label + " " + info.name : label;
 }
 
@@ -208,7 +208,7 @@ void fma_panel(std::span<const PlotTrial> trials, bool comparison, PlotSignal si
   const int fmas = max_fmas(trials);
   for (std::size_t i = 0; i < trials.size(); ++i) {
     const PlotAccumulator& d = *trials[i].data;
-    const TrialInfo& info = trials[i].info;
+    const FigureInfo& info = trials[i].info;
     const Rgb trial_colour = kTrialColours[i];
     for (int j = 0; j < fmas; ++j) {
       const std::string n = std::to_string(j + 1);
@@ -666,7 +666,7 @@ void draw_title(cv::Mat& img, const Style& st, const Layout& layout, const std::
 }
 
 // "paper-fig3: preset paper-sim, estimator integral"
-std::string trial_title(const TrialInfo& info) {
+std::string trial_title(const FigureInfo& info) {
   std::string details = info.preset.empty() ? "" : "preset " + info.preset;
   if (!info.estimator.empty()) details += (details.empty() ? "" : ", ") + ("estimator " + info.estimator);
   std::string title = info.name.empty() ? "trial" : info.name;
@@ -963,7 +963,7 @@ void PlotAccumulator::add(const control::Sample& s) noexcept {
   ++samples_;
 }
 
-PlotFigure render_plot(const PlotAccumulator& trial, const TrialInfo& info, const PlotOptions& options) {
+PlotFigure render_plot(const PlotAccumulator& trial, const FigureInfo& info, const PlotOptions& options) {
   const PlotTrial one{&trial, info};
   // Thousands separated; appended, not inserted (GCC 12 -O3 warns falsely on insert, -Wrestrict).
   const std::string digits = std::to_string(trial.samples());
@@ -1110,7 +1110,7 @@ int validated_width(const PlotOptions& options) {
 
 }  // namespace
 
-PlotFile::PlotFile(const std::string& path, TrialInfo info, double t0_s, double t1_s, PlotOptions options)
+PlotFile::PlotFile(const std::string& path, FigureInfo info, double t0_s, double t1_s, PlotOptions options)
     : path_(path),
       info_(std::move(info)),
       options_(std::move(options)),
@@ -1126,9 +1126,9 @@ void PlotFile::finish() {
   if (!file_) throw std::runtime_error("error writing '" + path_ + "'");
 }
 
-TrialInfo run_trial_info(std::string name, const control::Preset& preset, control::EstimatorKind estimator,
+FigureInfo run_trial_info(std::string name, const control::Preset& preset, control::EstimatorKind estimator,
                          std::string_view rbfnn_set) {
-  TrialInfo info;
+  FigureInfo info;
   info.name = std::move(name);
   info.preset = preset.name;
   info.estimator = control::to_string(estimator);
@@ -1138,16 +1138,16 @@ TrialInfo run_trial_info(std::string name, const control::Preset& preset, contro
   return info;
 }
 
-void add_force_events(TrialInfo& info, double t0_s, double force_n, std::optional<double> duration_s) {
+void add_force_events(FigureInfo& info, double t0_s, double force_n, std::optional<double> duration_s) {
   char label[64];
   std::snprintf(label, sizeof label, "force on (%g N)", force_n);
   info.events.push_back({t0_s, label});
   if (duration_s) info.events.push_back({t0_s + *duration_s, "force off"});
 }
 
-TrialInfo simulate_trial_info(const SimulateOptions& options, const control::Preset& preset) {
+FigureInfo simulate_trial_info(const SimulateOptions& options, const control::Preset& preset) {
   std::string name = std::filesystem::path(options.plot).stem().string();
-  TrialInfo info = run_trial_info(name.empty() ? "simulate" : std::move(name), preset, options.estimator, options.rbfnn);
+  FigureInfo info = run_trial_info(name.empty() ? "simulate" : std::move(name), preset, options.estimator, options.rbfnn);
   if (options.force) add_force_events(info, options.force->t0_s, options.force->force_n.norm(), options.force->duration_s);
   return info;
 }

@@ -68,7 +68,7 @@ struct PlotEvent {
 };
 
 // What a figure says about a trial besides its samples.
-struct TrialInfo {
+struct FigureInfo {
   std::string name;       // the title; in a comparison, the trial's name in every legend entry
   std::string preset;     // shown in the title unless empty
   std::string estimator;  // e.g. "integral", "rbfnn (default)"; shown in the title unless empty
@@ -165,7 +165,7 @@ class PlotAccumulator {
 // One trial of a comparison figure.
 struct PlotTrial {
   const PlotAccumulator* data = nullptr;
-  TrialInfo info;
+  FigureInfo info;
 };
 
 // An entry of a panel's legend; the colour is exactly the line's (before anti-aliasing).
@@ -206,10 +206,10 @@ struct PlotFigure {
 
 // One trial. Throws std::invalid_argument for bad options (validate), a trial without samples or
 // without a signal asked for (PlotAccumulator::keeps), or a height too small for the panels.
-PlotFigure render_plot(const PlotAccumulator& trial, const TrialInfo& info, const PlotOptions& options = {});
+PlotFigure render_plot(const PlotAccumulator& trial, const FigureInfo& info, const PlotOptions& options = {});
 
 // 2 .. kMaxComparedTrials trials on the same axes (time axis: the union of their ranges), one
-// colour per trial, every legend entry naming its trial (TrialInfo::name). Targets equal in every
+// colour per trial, every legend entry naming its trial (FigureInfo::name). Targets equal in every
 // trial are drawn once. Tip panels: the union of the trials' axes; u_unit and events from the
 // first trial. Throws std::invalid_argument as render_plot, and for a trial count out of range.
 PlotFigure render_comparison(std::span<const PlotTrial> trials, const std::string& title,
@@ -219,7 +219,7 @@ PlotFigure render_comparison(std::span<const PlotTrial> trials, const std::strin
 // front so that a bad path fails before the run, not after it.
 class PlotFile {
  public:
-  PlotFile(const std::string& path, TrialInfo info, double t0_s, double t1_s, PlotOptions options = {});
+  PlotFile(const std::string& path, FigureInfo info, double t0_s, double t1_s, PlotOptions options = {});
   bool is_open() const noexcept;
   void add(const control::Sample& sample) noexcept { data_.add(sample); }
   // Renders and writes the PNG; throws std::runtime_error if writing fails, std::invalid_argument
@@ -228,7 +228,7 @@ class PlotFile {
 
  private:
   std::string path_;
-  TrialInfo info_;
+  FigureInfo info_;
   PlotOptions options_;
   PlotAccumulator data_;
   std::ofstream file_;
@@ -261,19 +261,19 @@ inline constexpr int kDefaultHeatmapHeight_px = 700;
 std::vector<std::uint8_t> render_heatmap(const Heatmap& map, int width_px = kDefaultHeatmapWidth_px,
                                          int height_px = kDefaultHeatmapHeight_px);
 
-// The part of a figure's TrialInfo that every figure of a run shares (simulate, stored trials,
+// The part of a figure's FigureInfo that every figure of a run shares (simulate, stored trials,
 // tune): its name, the preset, the estimator ("rbfnn (default)" when an RBFNN estimator's set is
 // known), the preset's regulated coordinates as panels and the unit of u (SPEC §2: kPa for the
 // FMA presets, model units for paper-sim, whose u is an ideal moment).
-TrialInfo run_trial_info(std::string name, const control::Preset& preset, control::EstimatorKind estimator,
+FigureInfo run_trial_info(std::string name, const control::Preset& preset, control::EstimatorKind estimator,
                          std::string_view rbfnn_set = {});
 // The force's on/off markers, as every figure draws them: "force on (|F| N)" at t0_s and
 // "force off" after duration_s, if it ends.
-void add_force_events(TrialInfo& info, double t0_s, double force_n, std::optional<double> duration_s);
+void add_force_events(FigureInfo& info, double t0_s, double force_n, std::optional<double> duration_s);
 
 // Title, legend and panels for a `softarm simulate` run: named after the plot file's stem
 // ("paper-fig3.png" -> "paper-fig3"), the preset's regulated coordinates, the estimator with its
 // RBFNN parameter set, force on/off markers.
-TrialInfo simulate_trial_info(const SimulateOptions& options, const control::Preset& preset);
+FigureInfo simulate_trial_info(const SimulateOptions& options, const control::Preset& preset);
 
 }  // namespace softarm::server

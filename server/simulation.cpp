@@ -362,7 +362,7 @@ int run_simulate(const SimulateOptions& options) {
   }
   std::optional<PlotFile> plot;
   if (!options.plot.empty()) {
-    TrialInfo info = simulate_trial_info(options, *preset);
+    FigureInfo info = simulate_trial_info(options, *preset);
     if (plan) {
       info.estimator = control::to_string(spec.estimator);
       // The steps as vertical lines, as the server's figure of a plan's trial shows them.

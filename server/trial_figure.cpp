@@ -17,12 +17,12 @@
 
 namespace softarm::server {
 
-TrialInfo stored_trial_info(const db::TrialRecord& trial, const control::Preset& fallback) {
+FigureInfo stored_trial_info(const db::TrialRecord& trial, const control::Preset& fallback) {
   // What the config recorded (`softarm simulate --db`): the RBFNN set, the force's markers as
   // `simulate --plot` draws them. A config without them (or not an object) just has none.
   const Json config = Json::parse(trial.config_json, nullptr, false);
   const Json set = config.is_object() ? config.value("rbfnn", Json()) : Json();
-  TrialInfo info = run_trial_info(trial.name.empty() ? "trial " + std::to_string(trial.id) : trial.name,
+  FigureInfo info = run_trial_info(trial.name.empty() ? "trial " + std::to_string(trial.id) : trial.name,
                                   control::find_preset(trial.preset).value_or(fallback), trial.estimator,
                                   set.is_string() ? set.get<std::string>() : std::string());
   info.preset = trial.preset;  // as stored, also when this build does not know it
@@ -39,7 +39,7 @@ TrialInfo stored_trial_info(const db::TrialRecord& trial, const control::Preset&
 }
 
 // A plan's steps, as the trial's plan_step events logged them: vertical lines "step i".
-TrialInfo with_plan_steps(db::Database& reader, std::int64_t trial_id, TrialInfo info) {
+FigureInfo with_plan_steps(db::Database& reader, std::int64_t trial_id, FigureInfo info) {
   for (const db::EventRecord& e : reader.list_events(trial_id)) {
     if (e.kind != "plan_step" || !e.t_s) continue;
     const Json payload = Json::parse(e.payload_json, nullptr, false);

@@ -32,7 +32,7 @@ class StoredTrialError : public std::runtime_error {
 // Title, legend name and panels of a stored trial: its name ("trial N" when it has none), preset
 // and estimator; the panels of its own preset's regulated coordinates (`softarm simulate --db`
 // may have stored a preset other than the server's), `fallback` for a preset name unknown here.
-TrialInfo stored_trial_info(const db::TrialRecord& trial, const control::Preset& fallback);
+FigureInfo stored_trial_info(const db::TrialRecord& trial, const control::Preset& fallback);
 
 // The figure of the trial ids[0] alone, or of all of them overlaid (render_comparison: one
 // colour per trial, every legend entry naming its trial). `title`: the figure's title (empty: the
@@ -44,7 +44,7 @@ PlotFigure render_stored_trials(db::Database& reader, std::span<const std::int64
 
 // info with the trial's plan steps added as markers "step i" at their times (its plan_step
 // events): what every stored figure of a plan's trial shows, plot.png and `softarm figure`.
-TrialInfo with_plan_steps(db::Database& reader, std::int64_t trial_id, TrialInfo info);
+FigureInfo with_plan_steps(db::Database& reader, std::int64_t trial_id, FigureInfo info);
 
 struct FigureOptions;
 

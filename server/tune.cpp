@@ -435,7 +435,7 @@ std::vector<std::uint8_t> tune_figure_png(const TuneSettings& settings, const Tu
   other.join();
   std::array<PlotTrial, 2> trials;
   for (std::size_t k = 0; k < 2; ++k) {
-    TrialInfo info = run_trial_info(k == 0 ? "preset gains" : "tuned gains", preset, settings.estimator);
+    FigureInfo info = run_trial_info(k == 0 ? "preset gains" : "tuned gains", preset, settings.estimator);
     info.estimator = settings.estimator_label;
     for (std::size_t t = 1; t < per; ++t) info.events.push_back({duration_s * static_cast<double>(t), "target " + std::to_string(t + 1)});
     trials[k] = PlotTrial{&data[k], info};

@@ -34,8 +34,8 @@ struct TempDir : testing::TempDir {
   TempDir() : testing::TempDir("softarm-bench") {}
 };
 
-server::TrialInfo plot_info() {
-  server::TrialInfo info;
+server::FigureInfo plot_info() {
+  server::FigureInfo info;
   info.name = "bench";
   info.preset = "fma-2";
   info.estimator = "integral";

@@ -70,7 +70,7 @@ void BM_PlotPng1M(benchmark::State& state) {
     options.height_px = 1400;
     options.signals = server::parse_plot_signals("tip,u,pressure,theta,delta");
   }
-  server::TrialInfo info;
+  server::FigureInfo info;
   info.name = "bench";
   info.preset = "fma-2";
   info.estimator = "integral";

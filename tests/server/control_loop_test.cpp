@@ -99,7 +99,7 @@ TEST(ControlLoop, TrialReachesTargetAndEverySampleReachesTheSink) {
   const LoopState state = loop->state();
   loop->stop();
   ASSERT_TRUE(ended);
-  EXPECT_EQ(event.code, static_cast<int>(TrialEnd::kCompleted));
+  EXPECT_EQ(event.code, static_cast<int>(TrialOutcome::kCompleted));
   // The wall-clock time of its ticks: 6 sim seconds at 5x take 1.2 s, a loaded machine more.
   EXPECT_GT(event.wall_s, 1.15);
   EXPECT_LT(event.wall_s, 6.0);
@@ -157,10 +157,10 @@ TEST(ControlLoop, EstopVentsAndStopsTheTrialUntilReset) {
   using K = LoopEvent::Kind;
   ASSERT_EQ(kinds, (std::vector<K>{K::kEstop, K::kTrialEnded, K::kTrialEnded, K::kEstopReset}));
   EXPECT_EQ(events[1].trial_id, 1);
-  EXPECT_EQ(events[1].code, static_cast<int>(TrialEnd::kEstop));
+  EXPECT_EQ(events[1].code, static_cast<int>(TrialOutcome::kEstop));
   EXPECT_GT(events[1].wall_s, 0.0);
   EXPECT_EQ(events[2].trial_id, 2);
-  EXPECT_EQ(events[2].code, static_cast<int>(TrialEnd::kEstop));
+  EXPECT_EQ(events[2].code, static_cast<int>(TrialOutcome::kEstop));
   EXPECT_EQ(events[2].wall_s, 0.0);
 }
 

@@ -53,8 +53,8 @@ PlotAccumulator step_trial(double duration_s, double tau_s = kTau_s, int columns
   return acc;
 }
 
-TrialInfo x_only(const std::string& name) {
-  TrialInfo info;
+FigureInfo x_only(const std::string& name) {
+  FigureInfo info;
   info.name = name;
   info.preset = "paper-sim";
   info.estimator = "integral";
@@ -304,7 +304,7 @@ TEST(RenderPlot, SmallSpansInMillimetres) {
     s.target_m = control::Vec3(0.01, 0.02, -0.005);
     acc.add(s);
   }
-  TrialInfo info;
+  FigureInfo info;
   info.axes = {true, false, true};
   const PlotFigure figure = render_plot(acc, info, PlotOptions{.width_px = 800, .height_px = 600, .signals = {PlotSignal::kTip}});
   ASSERT_EQ(figure.panels.size(), 2u);
@@ -366,7 +366,7 @@ TEST(RenderPlot, EverySignalWithTwoFmas) {
     }
     acc.add(s);
   }
-  TrialInfo info;
+  FigureInfo info;
   info.name = "two";
   const PlotOptions options{.width_px = 1600, .height_px = 1400,
                             .signals = parse_plot_signals("tip,u,pressure,theta,delta")};
@@ -403,7 +403,7 @@ TEST(RenderPlot, IdenticalTrueTipIsNotDrawnTwice) {
 
 TEST(RenderPlot, BadOptionsThrow) {
   const PlotAccumulator acc = step_trial(1.0);
-  const TrialInfo info = x_only("bad");
+  const FigureInfo info = x_only("bad");
   auto message = [&](const PlotOptions& o) -> std::string {
     try {
       render_plot(acc, info, o);
@@ -417,12 +417,12 @@ TEST(RenderPlot, BadOptionsThrow) {
   EXPECT_THAT(message({.height_px = 100}), HasSubstr("height must be 320..4000 px, got 100"));
   EXPECT_THAT(message({.signals = {}}), HasSubstr("signals"));
   try {
-    render_plot(acc, TrialInfo{}, {.width_px = 400, .height_px = 320, .signals = parse_plot_signals("tip,u,pressure,theta,delta")});
+    render_plot(acc, FigureInfo{}, {.width_px = 400, .height_px = 320, .signals = parse_plot_signals("tip,u,pressure,theta,delta")});
     FAIL() << "no exception";
   } catch (const std::invalid_argument& e) {
     EXPECT_THAT(e.what(), HasSubstr("height 320 px is too small for 7 panels"));
   }
-  TrialInfo no_axes = info;
+  FigureInfo no_axes = info;
   no_axes.axes = {false, false, false};
   EXPECT_THROW(render_plot(acc, no_axes, PlotOptions{.signals = {PlotSignal::kTip}}), std::invalid_argument);
 
@@ -500,7 +500,7 @@ TEST(RenderComparison, DifferentTargetsAndDurations) {
 TEST(RenderComparison, PaperFig3BothEstimators) {
   const control::Preset preset = *control::find_preset("paper-sim");
   std::vector<PlotAccumulator> data;
-  std::vector<TrialInfo> infos;
+  std::vector<FigureInfo> infos;
   data.reserve(2);
   for (const char* estimator : {"integral", "rbfnn"}) {
     const SimulateOptions o = parse_simulate({"--preset", "paper-sim", "--estimator", estimator, "--target", "0.5",
@@ -519,7 +519,7 @@ TEST(RenderComparison, PaperFig3BothEstimators) {
       run.step(sample);
       acc.add(sample);
     }
-    TrialInfo info = simulate_trial_info(o, preset);
+    FigureInfo info = simulate_trial_info(o, preset);
     info.name = info.estimator;  // the legend names the estimator
     infos.push_back(info);
   }
@@ -583,7 +583,7 @@ TEST(SimulatePlot, WritesThePngOfTheRun) {
   EXPECT_EQ(img.rows, kDefaultPlotHeight_px);
 
   const control::Preset preset = *control::find_preset("paper-sim");
-  const TrialInfo info = simulate_trial_info(o, preset);
+  const FigureInfo info = simulate_trial_info(o, preset);
   EXPECT_EQ(info.name, path.stem().string());
   EXPECT_EQ(info.estimator, "integral");
   EXPECT_EQ(info.axes, (std::array<bool, 3>{true, false, false}));

@@ -86,7 +86,7 @@ TEST_F(TrialFigure, ConfigGivesTheRbfnnSetAndTheForceMarkers) {
       database_, "", 0.5, R"({"rbfnn":"paper","force":{"t0_s":1.0,"force_n":[0.03,0,0.04],"duration_s":0.5}})");
   db::TrialRecord trial = *database_.get_trial(id);
   trial.estimator = control::EstimatorKind::kRbfnn;
-  const TrialInfo info = stored_trial_info(trial, fallback_);
+  const FigureInfo info = stored_trial_info(trial, fallback_);
   EXPECT_EQ(info.name, "trial " + std::to_string(id));
   EXPECT_EQ(info.estimator, "rbfnn (paper)");
   ASSERT_EQ(info.events.size(), 2u);
@@ -106,7 +106,7 @@ TEST_F(TrialFigure, PlanStepsAreMarkedAtTheirTimes) {
   database_.add_event(id, "plan_step", R"({"index":0,"step":{"t_s":0,"target_m":[0.5,0,0]}})", 0.0);
   database_.add_event(id, "estop", "{}", 1.0);
   database_.add_event(id, "plan_step", R"({"index":1,"step":{"t_s":1.5,"estimator":"rbfnn"}})", 1.5);
-  const TrialInfo info = with_plan_steps(database_, id, stored_trial_info(*database_.get_trial(id), fallback_));
+  const FigureInfo info = with_plan_steps(database_, id, stored_trial_info(*database_.get_trial(id), fallback_));
   ASSERT_EQ(info.events.size(), 2u);
   EXPECT_EQ(info.events[0].t_s, 0.0);
   EXPECT_EQ(info.events[0].label, "step 0");
