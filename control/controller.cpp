@@ -4,12 +4,11 @@
 
 namespace softarm::control {
 
-void IdaPbc::update_estimate(double theta_rad, double theta_dot_rad_s, double u_applied,
-                             double period_s) noexcept {
+void IdaPbc::update_estimate(double theta_rad, double theta_dot_rad_s, double u_applied, double period_s) noexcept {
   const double n = static_cast<double>(model_.n);
   // eq. (11): disturbance estimate from the tip rotation only
-  const double rate = -gains_.alpha * (model_.k * theta_rad / n + model_.r * theta_dot_rad_s / n -
-                                       u_applied + delta_hat_);
+  const double rate =
+      -gains_.alpha * (model_.k * theta_rad / n + model_.r * theta_dot_rad_s / n - u_applied + delta_hat_);
   delta_hat_ += rate * period_s;
 }
 
@@ -17,8 +16,8 @@ double IdaPbc::input(double theta_rad, double theta_dot_rad_s, double theta_hat_
   const double n = static_cast<double>(model_.n);
   // eq. (15): stiffness compensation, proportional action towards theta_hat, damping injection,
   // disturbance compensation
-  return model_.k * theta_rad / n - gains_.kp * (theta_rad - theta_hat_rad) -
-         gains_.kv / gains_.km * theta_dot_rad_s + delta_hat_;
+  return model_.k * theta_rad / n - gains_.kp * (theta_rad - theta_hat_rad) - gains_.kv / gains_.km * theta_dot_rad_s +
+         delta_hat_;
 }
 
 void IntegralObserver::set_anti_windup(bool on) noexcept {

@@ -18,8 +18,7 @@ class IdaPbc {
   // eq. (11): G^dagger delta_hat' = -alpha (k theta/n + R theta'/n - u + G^dagger delta_hat),
   // with u the input that actually acted over the last period (after saturation), which keeps
   // the estimate honest while the actuator saturates. Explicit Euler over period_s.
-  void update_estimate(double theta_rad, double theta_dot_rad_s, double u_applied,
-                       double period_s) noexcept;
+  void update_estimate(double theta_rad, double theta_dot_rad_s, double u_applied, double period_s) noexcept;
 
   // eq. (15): u = k/n theta - kp (theta - theta_hat) - kv/km theta' + G^dagger delta_hat.
   double input(double theta_rad, double theta_dot_rad_s, double theta_hat_rad) const noexcept;
@@ -38,7 +37,10 @@ class IdaPbc {
 class IntegralObserver {
  public:
   void reset(double value) noexcept { value_ = value; }
-  void set_limits(double lo, double hi) noexcept { lo_ = lo; hi_ = hi; }
+  void set_limits(double lo, double hi) noexcept {
+    lo_ = lo;
+    hi_ = hi;
+  }
   // Turned on, a state beyond the limits is clamped into them at once.
   void set_anti_windup(bool on) noexcept;
   bool anti_windup() const noexcept { return anti_windup_; }

@@ -7,8 +7,8 @@
 namespace softarm::control {
 namespace {
 
-constexpr double kJacobianStep = 1e-6;      // rad: central differences, error ~ step^2 * |tip|
-constexpr double kPhiUndefinedRad = 1e-6;   // below this theta the bending plane is noise
+constexpr double kJacobianStep = 1e-6;     // rad: central differences, error ~ step^2 * |tip|
+constexpr double kPhiUndefinedRad = 1e-6;  // below this theta the bending plane is noise
 
 int clamp_fmas(int fmas) noexcept { return std::clamp(fmas, 1, kMaxFmas); }
 
@@ -24,8 +24,7 @@ Vec3 local_tip(double length_m, int n, double theta_rad, double phi_rad) noexcep
     along_y += std::cos(q);
     along_d += std::sin(q);
   }
-  return Vec3(link_m * along_d * std::cos(phi_rad), link_m * along_y,
-              link_m * along_d * std::sin(phi_rad));
+  return Vec3(link_m * along_d * std::cos(phi_rad), link_m * along_y, link_m * along_d * std::sin(phi_rad));
 }
 
 }  // namespace
@@ -47,9 +46,7 @@ Mat3 bend_rotation(double theta_rad, double phi_rad) noexcept {
   const double az = -std::cos(phi_rad);
   const double v = 1.0 - c;
   Mat3 r;
-  r << c + v * ax * ax, -s * az, v * ax * az,
-       s * az, c, -s * ax,
-       v * ax * az, s * ax, c + v * az * az;
+  r << c + v * ax * ax, -s * az, v * ax * az, s * az, c, -s * ax, v * ax * az, s * ax, c + v * az * az;
   return r;
 }
 
@@ -111,8 +108,8 @@ void bending_from_poses(const std::array<Pose, kMaxFmas>& tips, int fmas, bool p
       continue;
     }
     // Tip axis of FMA j in its base frame (the previous FMA's measured tip frame).
-    const Vec3 axis = j == 0 ? Vec3(tips[0].rotation.col(1))
-                             : Vec3(tips[j - 1].rotation.transpose() * tips[j].rotation.col(1));
+    const Vec3 axis =
+        j == 0 ? Vec3(tips[0].rotation.col(1)) : Vec3(tips[j - 1].rotation.transpose() * tips[j].rotation.col(1));
     if (planar) {
       out.theta_rad[j] = std::atan2(axis.x(), axis.y());
       out.phi_rad[j] = 0.0;
@@ -127,8 +124,8 @@ void bending_from_poses(const std::array<Pose, kMaxFmas>& tips, int fmas, bool p
 }
 
 Eigen::Matrix<double, 3, kMaxChannels> channel_jacobian(const ChainModel& chain, const JointVars& q,
-                                                         const std::array<ObserverChannel, kMaxChannels>& channels,
-                                                         int channel_count) noexcept {
+                                                        const std::array<ObserverChannel, kMaxChannels>& channels,
+                                                        int channel_count) noexcept {
   Eigen::Matrix<double, 3, kMaxChannels> jacobian = Eigen::Matrix<double, 3, kMaxChannels>::Zero();
   const int fmas = clamp_fmas(chain.fmas);
   const int count = std::clamp(channel_count, 0, kMaxChannels);
@@ -137,10 +134,10 @@ Eigen::Matrix<double, 3, kMaxChannels> channel_jacobian(const ChainModel& chain,
     if (channel.fma < 0 || channel.fma >= fmas) continue;
     JointVars plus = q;
     JointVars minus = q;
-    auto& plus_var = channel.variable == ObserverChannel::Variable::kTheta ? plus.theta_rad[channel.fma]
-                                                                          : plus.phi_rad[channel.fma];
+    auto& plus_var =
+        channel.variable == ObserverChannel::Variable::kTheta ? plus.theta_rad[channel.fma] : plus.phi_rad[channel.fma];
     auto& minus_var = channel.variable == ObserverChannel::Variable::kTheta ? minus.theta_rad[channel.fma]
-                                                                           : minus.phi_rad[channel.fma];
+                                                                            : minus.phi_rad[channel.fma];
     plus_var += kJacobianStep;
     minus_var -= kJacobianStep;
     jacobian.col(c) = (tip_position(chain, plus) - tip_position(chain, minus)) / (2.0 * kJacobianStep);

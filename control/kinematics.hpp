@@ -20,15 +20,15 @@ namespace softarm::control {
 struct ChainModel {
   int fmas = 1;
   bool planar = true;
-  int n = 3;                                  // links per FMA
-  std::array<double, kMaxFmas> length_m{};    // per FMA
+  int n = 3;                                // links per FMA
+  std::array<double, kMaxFmas> length_m{};  // per FMA
 };
 
 ChainModel chain_model(const Preset& preset);
 
 struct JointVars {
-  std::array<double, kMaxFmas> theta_rad{};   // tip rotation of FMA j relative to its base
-  std::array<double, kMaxFmas> phi_rad{};     // bending plane of FMA j in its base frame
+  std::array<double, kMaxFmas> theta_rad{};  // tip rotation of FMA j relative to its base
+  std::array<double, kMaxFmas> phi_rad{};    // bending plane of FMA j in its base frame
 };
 
 // Rotation by angle (rad) about a(phi): the bend of an FMA in its base frame.
@@ -54,7 +54,7 @@ void bending_from_poses(const std::array<Pose, kMaxFmas>& tips, int fmas, bool p
 
 // d tip / d (variables of the channels), 3 x channel_count, by central differences.
 Eigen::Matrix<double, 3, kMaxChannels> channel_jacobian(const ChainModel& chain, const JointVars& q,
-                                                         const std::array<ObserverChannel, kMaxChannels>& channels,
-                                                         int channel_count) noexcept;
+                                                        const std::array<ObserverChannel, kMaxChannels>& channels,
+                                                        int channel_count) noexcept;
 
 }  // namespace softarm::control

@@ -35,9 +35,9 @@ struct AxisMetrics {
 // period (Path::tracking_start_s). NaN (null) for a coordinate the preset does not regulate; lag
 // also for one the path does not move.
 struct TrackingAxis {
-  double rms_m = kMetricNull;   // RMS of tip(t) - target(t)
-  double max_m = kMetricNull;   // largest |tip(t) - target(t)|
-  double lag_s = kMetricNull;   // the delay d in [0, max lag] that minimises RMS(tip(t) - target(t - d))
+  double rms_m = kMetricNull;  // RMS of tip(t) - target(t)
+  double max_m = kMetricNull;  // largest |tip(t) - target(t)|
+  double lag_s = kMetricNull;  // the delay d in [0, max lag] that minimises RMS(tip(t) - target(t - d))
 };
 
 struct TrackingMetrics {
@@ -86,8 +86,8 @@ class MetricsAccumulator {
     double band_m = 0.0;
     double prev_t_s = 0.0;
     double prev_value_m = 0.0;
-    double max_beyond_m = 0.0;   // largest (tip - target) * sign(step)
-    double t10_s = 0.0;          // NaN until reached
+    double max_beyond_m = 0.0;  // largest (tip - target) * sign(step)
+    double t10_s = 0.0;         // NaN until reached
     double t90_s = 0.0;
     double settled_since_s = 0.0;  // NaN while outside the band
     // run
@@ -122,23 +122,23 @@ class TrackingAccumulator {
   // the window begins (Path::tracking_start_s); period_s: the path's period (bounds the lag).
   void start(std::array<bool, 3> regulated, std::array<bool, 3> moving, double tick_s, double start_s,
              double period_s) noexcept;
-  void stop() noexcept { running_ = false; }   // the path ended: later add() calls are ignored
-  void clear() noexcept;                       // no path: result() is inactive
+  void stop() noexcept { running_ = false; }  // the path ended: later add() calls are ignored
+  void clear() noexcept;                      // no path: result() is inactive
   // One tick at path time path_t_s (from 0 by tick_s).
   void add(double path_t_s, const Vec3& tip_m, const Vec3& target_m) noexcept;
   TrackingMetrics result() const noexcept;
   bool running() const noexcept { return running_; }
 
  private:
-  std::vector<Vec3> history_;                          // kHistory targets, a ring
-  std::vector<std::array<double, kLags>> sum_sq_;      // per axis, per candidate lag
+  std::vector<Vec3> history_;                      // kHistory targets, a ring
+  std::vector<std::array<double, kLags>> sum_sq_;  // per axis, per candidate lag
   std::array<double, 3> max_m_{};
   std::array<bool, 3> regulated_{};
   std::array<bool, 3> moving_{};
-  long ticks_ = 0;                                      // add() calls since start()
-  long samples_ = 0;                                    // in the window
+  long ticks_ = 0;    // add() calls since start()
+  long samples_ = 0;  // in the window
   int lag_step_ticks_ = 1;
-  int lags_ = 1;                                        // candidates in use
+  int lags_ = 1;  // candidates in use
   double tick_s_ = 0.001;
   double start_s_ = 0.0;
   bool running_ = false;

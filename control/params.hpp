@@ -16,15 +16,15 @@ inline constexpr int kChambers = 3;
 
 // Controller model of one FMA: the rigid-link model (2) with n virtual joints, G = 1_n.
 struct ModelParams {
-  int n = 3;                   // virtual joints of the controller's rigid-link model
-  double k = 5.0;              // joint stiffness in model units: statics theta = n*u/k
-  double r = 0.1;              // joint damping R in model units (u per rad/s)
+  int n = 3;       // virtual joints of the controller's rigid-link model
+  double k = 5.0;  // joint stiffness in model units: statics theta = n*u/k
+  double r = 0.1;  // joint damping R in model units (u per rad/s)
   // kPa per model unit of u. The law runs in the paper's units (bar for the FMA presets, so
   // that its gains and stability conditions keep their meaning); u and delta_hat cross the
   // module boundary in kPa. 1 for paper-sim, whose u is an ideal moment.
   double u_unit_kpa = 1.0;
-  double length_m = 1.0;       // FMA length used by the model's kinematics
-  double mass_kg = 1.5;        // m_T, for the stability report (20)
+  double length_m = 1.0;  // FMA length used by the model's kinematics
+  double mass_kg = 1.5;   // m_T, for the stability report (20)
 };
 
 // Gains of (15)/(24), (11) and (12).
@@ -42,8 +42,8 @@ struct GainField {
   std::string_view name;
   double Gains::*member;
 };
-inline constexpr std::array<GainField, 5> kGainFields{{
-    {"kp", &Gains::kp}, {"km", &Gains::km}, {"kv", &Gains::kv}, {"alpha", &Gains::alpha}, {"ki", &Gains::ki}}};
+inline constexpr std::array<GainField, 5> kGainFields{
+    {{"kp", &Gains::kp}, {"km", &Gains::km}, {"kv", &Gains::kv}, {"alpha", &Gains::alpha}, {"ki", &Gains::ki}}};
 
 // The field of a canonical gain name ("kp", ..., "ki"), or nullptr.
 constexpr const GainField* find_gain(std::string_view name) noexcept {
@@ -63,17 +63,17 @@ inline constexpr int kRbfnnSets = 2;
 // Plain numbers (trivially copyable): copying a set allocates nothing.
 struct RbfnnParams {
   RbfnnSet set = RbfnnSet::kDefault;  // which of the preset's sets these values are
-  int neurons = 7;               // m: Gaussian neurons in the hidden layer (<= kMaxNeurons)
-  double centre_lo = 0.0;        // first centre c_1 (input units, see normalise)
-  double centre_hi = 0.0;        // last centre c_m; centres are spread evenly in between
-  double width = 1.0;            // rho: Gaussian width (input units)
-  int first_batch = 5000;        // b0: pairs before the first fit
-  int batch = 100;               // b: pairs between refits
-  int window = 5000;             // pairs kept for each least-squares fit (sliding window)
-  bool normalise = true;         // inputs are mapped to [0, 1] over the coordinate's reachable range
-  double ridge = 1e-6;           // Tikhonov regularisation of the least-squares fit
-  bool affine = true;            // add a bias and a linear term to the Gaussian layer
-  bool interpolate_only = true;  // use the fit only for targets inside its data's input range
+  int neurons = 7;                    // m: Gaussian neurons in the hidden layer (<= kMaxNeurons)
+  double centre_lo = 0.0;             // first centre c_1 (input units, see normalise)
+  double centre_hi = 0.0;             // last centre c_m; centres are spread evenly in between
+  double width = 1.0;                 // rho: Gaussian width (input units)
+  int first_batch = 5000;             // b0: pairs before the first fit
+  int batch = 100;                    // b: pairs between refits
+  int window = 5000;                  // pairs kept for each least-squares fit (sliding window)
+  bool normalise = true;              // inputs are mapped to [0, 1] over the coordinate's reachable range
+  double ridge = 1e-6;                // Tikhonov regularisation of the least-squares fit
+  bool affine = true;                 // add a bias and a linear term to the Gaussian layer
+  bool interpolate_only = true;       // use the fit only for targets inside its data's input range
   // rbfnn-joint only (ours): the network starts from a fit of the model's inverse kinematics over
   // the joint box, and the run-time pairs fit a Gaussian correction to it (README "Estimators").
   bool model_prior = false;
@@ -89,18 +89,18 @@ inline constexpr int kMaxRbfnnWindow = 8192;
 
 // Bounds of the reference prefilter (control/shaping.hpp); both > 0.
 struct ShapingLimits {
-  double speed_m_s = 0.01;    // |r'| relative to the target's own motion
-  double accel_m_s2 = 0.02;   // |r''|
+  double speed_m_s = 0.01;   // |r'| relative to the target's own motion
+  double accel_m_s2 = 0.02;  // |r''|
 };
 
 // Limits the controller keeps to (anti-windup and allocation).
 struct Limits {
-  double theta_min_rad = 0.0;      // planar presets allow negative (signed) bending
-  double theta_max_rad = 1.45;     // |theta| < pi/2: the prototypes leak beyond it
-  double phi_min_rad = -1.3;       // bending-plane range of the regulated phi (z <- phi1)
+  double theta_min_rad = 0.0;   // planar presets allow negative (signed) bending
+  double theta_max_rad = 1.45;  // |theta| < pi/2: the prototypes leak beyond it
+  double phi_min_rad = -1.3;    // bending-plane range of the regulated phi (z <- phi1)
   double phi_max_rad = 1.3;
-  double p_max_kpa = 100.0;        // chamber pressure range [0, p_max]
-  double u_max = 1e9;              // |u| bound for plants without chambers (paper-sim)
+  double p_max_kpa = 100.0;  // chamber pressure range [0, p_max]
+  double u_max = 1e9;        // |u| bound for plants without chambers (paper-sim)
 };
 
 // Which coordinate (0 = x, 1 = y, 2 = z) drives which joint variable, with which sign
@@ -108,9 +108,9 @@ struct Limits {
 struct ObserverChannel {
   enum class Variable { kTheta, kPhi };
   Variable variable = Variable::kTheta;
-  int fma = 0;          // 0-based FMA index
-  int coordinate = 0;   // 0 = x, 1 = y, 2 = z
-  double sign = 1.0;    // +1 if the coordinate grows with the variable
+  int fma = 0;         // 0-based FMA index
+  int coordinate = 0;  // 0 = x, 1 = y, 2 = z
+  double sign = 1.0;   // +1 if the coordinate grows with the variable
 };
 inline constexpr int kMaxChannels = 3;
 
@@ -122,39 +122,39 @@ enum class MappingKind {
 // Physical values of one simulated FMA (SI units).
 struct FmaPhysics {
   double length_m = 1.0;
-  double radius_m = 0.05;             // outer radius: rotational inertia of the links
+  double radius_m = 0.05;  // outer radius: rotational inertia of the links
   double mass_kg = 1.5;
-  int links = 3;                      // rigid links of the MuJoCo plant (>= model n)
-  double bending_stiffness_nm2 = 0.0; // EI; joint stiffness = links*EI/length
-  double joint_damping_nms = 0.1;     // damping of each plant joint (N m s/rad)
-  double moment_per_u_nm = 1.0;       // bending moment per unit u (N m per kPa for FMAs)
-  double tip_mass_kg = 0.0;           // tracker coil + cable at the tip
+  int links = 3;                       // rigid links of the MuJoCo plant (>= model n)
+  double bending_stiffness_nm2 = 0.0;  // EI; joint stiffness = links*EI/length
+  double joint_damping_nms = 0.1;      // damping of each plant joint (N m s/rad)
+  double moment_per_u_nm = 1.0;        // bending moment per unit u (N m per kPa for FMAs)
+  double tip_mass_kg = 0.0;            // tracker coil + cable at the tip
 };
 
 struct RegulatorModel {
-  bool enabled = false;               // paper-sim applies u as an ideal moment
-  double time_constant_s = 0.02;      // first-order lag per chamber
+  bool enabled = false;           // paper-sim applies u as an ideal moment
+  double time_constant_s = 0.02;  // first-order lag per chamber
   double slew_kpa_per_s = 3000.0;
   double p_max_kpa = 100.0;
 };
 
 struct TrackerModel {
-  bool ideal = true;                  // every tick, no noise, no latency
+  bool ideal = true;  // every tick, no noise, no latency
   double rate_hz = 40.0;
   double latency_s = 0.015;
-  double position_noise_m = 1e-4;     // standard deviation per axis
-  double angle_noise_rad = 1.7e-3;    // standard deviation of the orientation error
+  double position_noise_m = 1e-4;   // standard deviation per axis
+  double angle_noise_rad = 1.7e-3;  // standard deviation of the orientation error
   unsigned seed = 1;
 };
 
 struct PlantParams {
   int fmas = 1;
-  bool planar = true;                 // paper-sim: bending in the x-y plane only
+  bool planar = true;  // paper-sim: bending in the x-y plane only
   bool gravity = false;
   std::array<FmaPhysics, kMaxFmas> fma{};
   RegulatorModel regulator{};
   TrackerModel tracker{};
-  double timestep_s = 0.001;          // MuJoCo step; the control period is a multiple of it
+  double timestep_s = 0.001;  // MuJoCo step; the control period is a multiple of it
 };
 
 struct Preset {
@@ -162,7 +162,7 @@ struct Preset {
   std::string description;
   int fmas = 1;
   bool planar = true;
-  ModelParams model{};                 // per FMA, identical for all FMAs of a preset
+  ModelParams model{};  // per FMA, identical for all FMAs of a preset
   Gains gains{};
   RbfnnParams rbfnn_default{};
   RbfnnParams rbfnn_paper{};
@@ -174,15 +174,15 @@ struct Preset {
   // frame (fma-2: FMA 2 bends in FMA 1's plane).
   std::array<double, kMaxFmas> fixed_phi_rad{};
   double control_period_s = 0.001;
-  double theta_dot_cutoff_hz = 0.0;    // low-pass on the differentiated theta; 0 = none
-  double actuation_lead_s = 0.0;       // lag from command to moment (regulators), predicted over
+  double theta_dot_cutoff_hz = 0.0;  // low-pass on the differentiated theta; 0 = none
+  double actuation_lead_s = 0.0;     // lag from command to moment (regulators), predicted over
   // Length unit of the errors in (12) and of sigma in (23b): the paper's simulation regulates a
   // unit-length arm in metres; 0 = the model's total length (errors as fractions of the arm).
   double observer_length_m = 0.0;
   // A phi observer integrates only while its FMA bends more than this (in its commanded plane).
   double phi_gate_rad = 0.0;
-  double sigma_min = 0.3;              // lower bound of sigma in (20)/(23), as the paper states
-  double sigma_dot_max = 0.1;          // bound on |d sigma/dt| assumed by the report (1/s)
+  double sigma_min = 0.3;      // lower bound of sigma in (20)/(23), as the paper states
+  double sigma_dot_max = 0.1;  // bound on |d sigma/dt| assumed by the report (1/s)
   // Anti-windup of the estimates (ours; the paper leaves it to future work): the integral
   // observers' clamp to the joint limits and freeze under saturation, and the clamp of RBFNN
   // predictions to the same limits. Off: (12) and the RBFNN as the paper writes them.

@@ -72,8 +72,7 @@ Path Path::sine(int axis, double amplitude_m, double period_s, double phase_rad,
   return p;
 }
 
-Path Path::circle(int axis_a, int axis_b, double radius_m, double period_s, double phase_rad,
-                  const Vec3& center_m) {
+Path Path::circle(int axis_a, int axis_b, double radius_m, double period_s, double phase_rad, const Vec3& center_m) {
   if (axis_a < 0 || axis_b > 2 || axis_a >= axis_b) throw std::invalid_argument("plane must be xy, xz or yz");
   require_finite(radius_m, "radius_m");
   if (radius_m < 0.0) throw std::invalid_argument("radius_m must be >= 0");
@@ -129,8 +128,8 @@ Vec3 Path::at(double t_s) const noexcept {
       if (!(t_s > points_.front().t_s)) return points_.front().position_m;
       if (t_s >= points_.back().t_s) return points_.back().position_m;
       // First waypoint later than t_s: the segment ends there.
-      const auto next = std::upper_bound(points_.begin(), points_.end(), t_s,
-                                         [](double t, const Waypoint& w) { return t < w.t_s; });
+      const auto next =
+          std::upper_bound(points_.begin(), points_.end(), t_s, [](double t, const Waypoint& w) { return t < w.t_s; });
       const auto prev = next - 1;
       const double s = (t_s - prev->t_s) / (next->t_s - prev->t_s);
       return prev->position_m + blend(interpolation_, s) * (next->position_m - prev->position_m);
@@ -149,12 +148,8 @@ double Path::tracking_start_s() const noexcept {
 std::array<bool, 3> Path::moving_axes() const noexcept {
   std::array<bool, 3> moving{};
   switch (kind_) {
-    case PathKind::kSine:
-      moving[axis_a_] = amplitude_m_ > 0.0;
-      break;
-    case PathKind::kCircle:
-      moving[axis_a_] = moving[axis_b_] = amplitude_m_ > 0.0;
-      break;
+    case PathKind::kSine: moving[axis_a_] = amplitude_m_ > 0.0; break;
+    case PathKind::kCircle: moving[axis_a_] = moving[axis_b_] = amplitude_m_ > 0.0; break;
     case PathKind::kWaypoints:
       for (const Waypoint& w : points_)
         for (int k = 0; k < 3; ++k) moving[k] = moving[k] || w.position_m[k] != points_.front().position_m[k];

@@ -40,8 +40,7 @@ class Path {
   // Not real-time; throw std::invalid_argument naming the bad parameter (amplitude and radius
   // >= 0, period > 0, everything finite).
   static Path sine(int axis, double amplitude_m, double period_s, double phase_rad, const Vec3& center_m);
-  static Path circle(int axis_a, int axis_b, double radius_m, double period_s, double phase_rad,
-                     const Vec3& center_m);
+  static Path circle(int axis_a, int axis_b, double radius_m, double period_s, double phase_rad, const Vec3& center_m);
   // waypoints: at least one, t_s >= 0 and strictly increasing, finite. Before the first
   // waypoint's time the target is the first point, after the last one the last point. Between
   // two, linear or minimum-jerk (10 s^3 - 15 s^4 + 6 s^5 of the segment's fraction of time s:
@@ -70,9 +69,9 @@ class Path {
   static constexpr int kMaxPathSamples = 20000;
 
   // Parameters, for serialising the path back (trial config, state).
-  int axis() const noexcept { return axis_a_; }            // sine
-  int axis_a() const noexcept { return axis_a_; }          // circle
-  int axis_b() const noexcept { return axis_b_; }          // circle
+  int axis() const noexcept { return axis_a_; }                 // sine
+  int axis_a() const noexcept { return axis_a_; }               // circle
+  int axis_b() const noexcept { return axis_b_; }               // circle
   double amplitude_m() const noexcept { return amplitude_m_; }  // sine amplitude, circle radius
   double phase_rad() const noexcept { return phase_rad_; }
   const Vec3& center_m() const noexcept { return center_m_; }
@@ -102,11 +101,11 @@ inline constexpr double kPathCheckSpacing_m = 1e-4;
 // The first point of a path outside the reachable workspace (beyond kTargetTolerance_m).
 struct PathReach {
   bool reachable = true;
-  double t_s = 0.0;                 // time of the first unreachable point (when !reachable)
-  Vec3 position_m = Vec3::Zero();   // that point
-  Vec3 nearest_m = Vec3::Zero();    // the reachable point nearest to it
-  double distance_m = 0.0;          // |position - nearest| over the regulated coordinates
-  int samples = 0;                  // points checked
+  double t_s = 0.0;                // time of the first unreachable point (when !reachable)
+  Vec3 position_m = Vec3::Zero();  // that point
+  Vec3 nearest_m = Vec3::Zero();   // the reachable point nearest to it
+  double distance_m = 0.0;         // |position - nearest| over the regulated coordinates
+  int samples = 0;                 // points checked
 };
 
 // Every point of path.samples(kPathCheckSpacing_m) through reach(), in time order, up to the

@@ -20,24 +20,46 @@ Preset paper_sim() {
   // Paper: kp = 0.2, km = 10, kv = 10, alpha = 1, kI = 5.
   p.gains = Gains{.kp = 0.2, .km = 10.0, .kv = 10.0, .alpha = 1.0, .ki = 5.0};
   // Paper: c = 0, rho = 1, b = 100, b0 = 5000, m = 2, on x in metres.
-  p.rbfnn_paper = RbfnnParams{.set = RbfnnSet::kPaper, .neurons = 2, .centre_lo = 0.0, .centre_hi = 0.0,
-                              .width = 1.0, .first_batch = 5000, .batch = 100, .window = 5000,
-                              .normalise = false, .ridge = 1e-9, .affine = false, .interpolate_only = false};
+  p.rbfnn_paper = RbfnnParams{.set = RbfnnSet::kPaper,
+                              .neurons = 2,
+                              .centre_lo = 0.0,
+                              .centre_hi = 0.0,
+                              .width = 1.0,
+                              .first_batch = 5000,
+                              .batch = 100,
+                              .window = 5000,
+                              .normalise = false,
+                              .ridge = 1e-9,
+                              .affine = false,
+                              .interpolate_only = false};
   // Ours: 7 centres spread over the normalised reachable range of x, width = spacing.
-  p.rbfnn_default = RbfnnParams{.set = RbfnnSet::kDefault, .neurons = 7, .centre_lo = 0.0, .centre_hi = 1.0,
-                                .width = 1.0 / 6.0, .first_batch = 2000, .batch = 100, .window = 4000,
-                                .normalise = true, .ridge = 1e-6, .affine = true, .interpolate_only = true,
+  p.rbfnn_default = RbfnnParams{.set = RbfnnSet::kDefault,
+                                .neurons = 7,
+                                .centre_lo = 0.0,
+                                .centre_hi = 1.0,
+                                .width = 1.0 / 6.0,
+                                .first_batch = 2000,
+                                .batch = 100,
+                                .window = 4000,
+                                .normalise = true,
+                                .ridge = 1e-6,
+                                .affine = true,
+                                .interpolate_only = true,
                                 .model_prior = true};
   // Planar: signed theta. |theta| < pi/2 as the paper's prototypes; no chambers, so u is an
   // ideal moment bounded only for safety.
-  p.limits = Limits{.theta_min_rad = -1.45, .theta_max_rad = 1.45, .phi_min_rad = 0.0,
-                    .phi_max_rad = 0.0, .p_max_kpa = 0.0, .u_max = 100.0};
+  p.limits = Limits{.theta_min_rad = -1.45,
+                    .theta_max_rad = 1.45,
+                    .phi_min_rad = 0.0,
+                    .phi_max_rad = 0.0,
+                    .p_max_kpa = 0.0,
+                    .u_max = 100.0};
   p.channels[0] = ObserverChannel{ObserverChannel::Variable::kTheta, 0, 0, 1.0};
   p.channel_count = 1;
-  p.control_period_s = 0.001;      // paper-sim row of SPEC §3
-  p.theta_dot_cutoff_hz = 0.0;     // ideal sensing: plain difference
-  p.sigma_min = 0.3;               // paper: "verify inequalities (23) for all sigma > 0.3"
-  p.sigma_dot_max = 0.1;           // ours: the paper gives no bound on d sigma/dt
+  p.control_period_s = 0.001;   // paper-sim row of SPEC §3
+  p.theta_dot_cutoff_hz = 0.0;  // ideal sensing: plain difference
+  p.sigma_min = 0.3;            // paper: "verify inequalities (23) for all sigma > 0.3"
+  p.sigma_dot_max = 0.1;        // ours: the paper gives no bound on d sigma/dt
   // The paper's (12) has no clamp and no freeze (anti-windup is its future work): as written.
   p.anti_windup = false;
   // Reference shaping is ours: off, so the preset runs the paper's equations as written. The
@@ -52,9 +74,14 @@ Preset paper_sim() {
   plant.gravity = false;
   // Plant = the model: 3 uniform links, L = 1, m_T = 1.5, joint stiffness k = 5 (so EI = k L/3),
   // joint damping R = 0.1, u applied as a moment of 1 per unit u on every joint (G = 1_n).
-  plant.fma[0] = FmaPhysics{.length_m = 1.0, .radius_m = 0.02, .mass_kg = 1.5, .links = 3,
-                            .bending_stiffness_nm2 = 5.0 * 1.0 / 3.0, .joint_damping_nms = 0.1,
-                            .moment_per_u_nm = 1.0, .tip_mass_kg = 0.0};
+  plant.fma[0] = FmaPhysics{.length_m = 1.0,
+                            .radius_m = 0.02,
+                            .mass_kg = 1.5,
+                            .links = 3,
+                            .bending_stiffness_nm2 = 5.0 * 1.0 / 3.0,
+                            .joint_damping_nms = 0.1,
+                            .moment_per_u_nm = 1.0,
+                            .tip_mass_kg = 0.0};
   plant.regulator.enabled = false;
   plant.tracker.ideal = true;
   plant.timestep_s = 0.001;
@@ -82,16 +109,16 @@ Preset paper_sim() {
 // or the proximal FMA drifts faster than (11) can follow (seen with a 30 mm, 9.4e-6 N m/kPa FMA).
 constexpr double kFmaLength_m = 0.020;
 constexpr double kFmaRadius_m = 0.005;
-constexpr double kFmaMass_kg = 1.5e-3;             // paper
-constexpr double kMomentPerU_nm = 1.5e-5;          // N m per kPa of u, see above
-constexpr double kUnitKpa = 100.0;                 // model unit of u: bar
+constexpr double kFmaMass_kg = 1.5e-3;                // paper
+constexpr double kMomentPerU_nm = 1.5e-5;             // N m per kPa of u, see above
+constexpr double kUnitKpa = 100.0;                    // model unit of u: bar
 constexpr double kModelStiffness = 3.0 * 2.0 / 1.45;  // bar/rad, model units (= 4.138)
-constexpr double kModelDamping = 0.03;             // paper: R = diag{0.03}, bar s/rad
+constexpr double kModelDamping = 0.03;                // paper: R = diag{0.03}, bar s/rad
 // EI from the model's statics theta = n u / k and theta = M L / EI with M = c u.
 constexpr double kBendingStiffness_nm2 = kMomentPerU_nm * kUnitKpa * kFmaLength_m * kModelStiffness / 3.0;
 // Aurora Mini 6DOF sensor (1.8 mm x 9 mm) with the first centimetres of its cable: ~0.2 g.
 constexpr double kCoilMass_kg = 0.2e-3;
-constexpr int kPlantLinks = 5;                     // plant has more links than the model (n = 3)
+constexpr int kPlantLinks = 5;  // plant has more links than the model (n = 3)
 // The plant's damping is the paper's R: a model joint (q = theta/n) dissipates R c q'^2 per unit,
 // i.e. R c theta'^2 / n for the FMA; a plant joint (q = theta/links) with damping d dissipates
 // d theta'^2 / links: d = links / n * R * c.
@@ -100,30 +127,56 @@ double plant_joint_damping() { return kPlantLinks / 3.0 * kModelDamping * kUnitK
 Preset fma_common() {
   Preset p;
   p.planar = false;
-  p.model = ModelParams{.n = 3, .k = kModelStiffness, .r = kModelDamping, .u_unit_kpa = kUnitKpa,
-                        .length_m = kFmaLength_m, .mass_kg = kFmaMass_kg};
+  p.model = ModelParams{.n = 3,
+                        .k = kModelStiffness,
+                        .r = kModelDamping,
+                        .u_unit_kpa = kUnitKpa,
+                        .length_m = kFmaLength_m,
+                        .mass_kg = kFmaMass_kg};
   // Paper Sect. 4.2: kp = 0.2, km = 20, kv = 1, alpha = 1, kI = 10, n = 3.
   p.gains = Gains{.kp = 0.2, .km = 20.0, .kv = 1.0, .alpha = 1.0, .ki = 10.0};
   // Paper Sect. 4.2: c = 0, rho = 1, b0 = 75, b = 75, m = 2 (inputs in metres).
-  p.rbfnn_paper = RbfnnParams{.set = RbfnnSet::kPaper, .neurons = 2, .centre_lo = 0.0, .centre_hi = 0.0,
-                              .width = 1.0, .first_batch = 75, .batch = 75, .window = 75,
-                              .normalise = false, .ridge = 1e-9, .affine = false, .interpolate_only = false};
+  p.rbfnn_paper = RbfnnParams{.set = RbfnnSet::kPaper,
+                              .neurons = 2,
+                              .centre_lo = 0.0,
+                              .centre_hi = 0.0,
+                              .width = 1.0,
+                              .first_batch = 75,
+                              .batch = 75,
+                              .window = 75,
+                              .normalise = false,
+                              .ridge = 1e-9,
+                              .affine = false,
+                              .interpolate_only = false};
   // Ours: tracker frames arrive at 40 Hz, so batches count frames: first fit after 2 s.
-  p.rbfnn_default = RbfnnParams{.set = RbfnnSet::kDefault, .neurons = 7, .centre_lo = 0.0, .centre_hi = 1.0,
-                                .width = 1.0 / 6.0, .first_batch = 80, .batch = 20, .window = 400,
-                                .normalise = true, .ridge = 1e-6, .affine = true, .interpolate_only = true,
+  p.rbfnn_default = RbfnnParams{.set = RbfnnSet::kDefault,
+                                .neurons = 7,
+                                .centre_lo = 0.0,
+                                .centre_hi = 1.0,
+                                .width = 1.0 / 6.0,
+                                .first_batch = 80,
+                                .batch = 20,
+                                .window = 400,
+                                .normalise = true,
+                                .ridge = 1e-6,
+                                .affine = true,
+                                .interpolate_only = true,
                                 .model_prior = true};
   // Ours, from the small grids of tests/closed_loop/estimators_test: the residual integrates
   // errors up to 2 mm (4 % of the 5 cm observer length) at (12)'s full rate.
   p.rbfnn_default.residual_band = 0.04;
-  p.limits = Limits{.theta_min_rad = 0.0, .theta_max_rad = 1.45, .phi_min_rad = -1.3,
-                    .phi_max_rad = 1.3, .p_max_kpa = 250.0, .u_max = 1e9};
+  p.limits = Limits{.theta_min_rad = 0.0,
+                    .theta_max_rad = 1.45,
+                    .phi_min_rad = -1.3,
+                    .phi_max_rad = 1.3,
+                    .p_max_kpa = 250.0,
+                    .u_max = 1e9};
   p.control_period_s = 0.001;
-  p.theta_dot_cutoff_hz = 15.0;    // filtered difference of 40 Hz tracker frames
-  p.actuation_lead_s = 0.02;       // the regulators' time constant
-  p.observer_length_m = 0.05;     // ours, from the workspace sweep: errors in units of 5 cm
-  p.phi_gate_rad = 0.1;            // ours: below 0.1 rad, z barely depends on phi
-  p.sigma_min = 0.2;               // paper: "verify inequalities (23) for all sigma > 0.2"
+  p.theta_dot_cutoff_hz = 15.0;  // filtered difference of 40 Hz tracker frames
+  p.actuation_lead_s = 0.02;     // the regulators' time constant
+  p.observer_length_m = 0.05;    // ours, from the workspace sweep: errors in units of 5 cm
+  p.phi_gate_rad = 0.1;          // ours: below 0.1 rad, z barely depends on phi
+  p.sigma_min = 0.2;             // paper: "verify inequalities (23) for all sigma > 0.2"
   p.sigma_dot_max = 0.1;
   // Reference shaping (ours, issue 11): 10 mm/s and 50 mm/s^2, chosen among candidates on the
   // issue's fma-2 step (README, "Reference shaping"): a 10 mm step takes ~1.2 s, about the
@@ -134,19 +187,27 @@ Preset fma_common() {
   PlantParams& plant = p.plant;
   plant.planar = false;
   plant.gravity = true;
-  const FmaPhysics fma{.length_m = kFmaLength_m, .radius_m = kFmaRadius_m, .mass_kg = kFmaMass_kg,
-                       .links = kPlantLinks, .bending_stiffness_nm2 = kBendingStiffness_nm2,
+  const FmaPhysics fma{.length_m = kFmaLength_m,
+                       .radius_m = kFmaRadius_m,
+                       .mass_kg = kFmaMass_kg,
+                       .links = kPlantLinks,
+                       .bending_stiffness_nm2 = kBendingStiffness_nm2,
                        .joint_damping_nms = plant_joint_damping(),
-                       .moment_per_u_nm = kMomentPerU_nm, .tip_mass_kg = kCoilMass_kg};
+                       .moment_per_u_nm = kMomentPerU_nm,
+                       .tip_mass_kg = kCoilMass_kg};
   plant.fma = {fma, fma};
   // Proportional regulators (Hoerbiger Tecno Basic class): ~20 ms lag, 3 bar/s slew (ours).
-  plant.regulator = RegulatorModel{.enabled = true, .time_constant_s = 0.02,
-                                   .slew_kpa_per_s = 3000.0, .p_max_kpa = 250.0};
+  plant.regulator =
+      RegulatorModel{.enabled = true, .time_constant_s = 0.02, .slew_kpa_per_s = 3000.0, .p_max_kpa = 250.0};
   // NDI Aurora: 40 Hz (HARDWARE.md); jitter 0.1 mm / 0.1 deg per axis and ~15 ms latency (ours,
   // below NDI's 0.48 mm RMS static accuracy, which is mostly a fixed bias).
-  plant.tracker = TrackerModel{.ideal = false, .rate_hz = 40.0, .latency_s = 0.015,
-                               .position_noise_m = 1e-4, .angle_noise_rad = 1.7e-3, .seed = 1};
-  plant.timestep_s = 0.0002;       // 5 substeps per control tick: the 5-link chain is stiff
+  plant.tracker = TrackerModel{.ideal = false,
+                               .rate_hz = 40.0,
+                               .latency_s = 0.015,
+                               .position_noise_m = 1e-4,
+                               .angle_noise_rad = 1.7e-3,
+                               .seed = 1};
+  plant.timestep_s = 0.0002;  // 5 substeps per control tick: the 5-link chain is stiff
   return p;
 }
 
@@ -174,7 +235,7 @@ Preset fma_2() {
   p.channels[1] = ObserverChannel{ObserverChannel::Variable::kTheta, 1, 1, -1.0};
   p.channels[2] = ObserverChannel{ObserverChannel::Variable::kPhi, 0, 2, 1.0};
   p.channel_count = 3;
-  p.fixed_phi_rad = {0.0, 0.0};    // FMA 2 bends (both ways) in FMA 1's plane
+  p.fixed_phi_rad = {0.0, 0.0};  // FMA 2 bends (both ways) in FMA 1's plane
   // The paper's decoupled observers fail on most of this plant's workspace (README, "fma-2
   // workspace map"); the multivariable variant is the default, the paper's stays selectable.
   p.mapping = MappingKind::kJacobian;

@@ -14,8 +14,8 @@ namespace {
 
 constexpr double kSqrt2 = std::numbers::sqrt2;
 constexpr double kSqrt3 = std::numbers::sqrt3;
-constexpr std::array<double, kChambers> kChamberAngleRad = {std::numbers::pi / 3.0,
-                                                            -std::numbers::pi / 3.0, std::numbers::pi};
+constexpr std::array<double, kChambers> kChamberAngleRad = {std::numbers::pi / 3.0, -std::numbers::pi / 3.0,
+                                                            std::numbers::pi};
 
 // cos(phi - phi_i) for the three chambers: the share of the bending direction each chamber takes.
 std::array<double, kChambers> chamber_cosines(double phi_rad) noexcept {

@@ -22,8 +22,8 @@ double max_input(double phi_rad, double p_max_kpa) noexcept;
 
 struct Allocation {
   std::array<double, kChambers> pressure_kpa{};
-  double u = 0.0;        // the u the pressures realise (== requested inside the limits)
-  int saturated = 0;     // +1: u was reduced to max_input, -1: u < 0 was raised to 0
+  double u = 0.0;     // the u the pressures realise (== requested inside the limits)
+  int saturated = 0;  // +1: u was reduced to max_input, -1: u < 0 was raised to 0
 };
 
 // Inverse of eq. (1) with the least common-mode pressure (min chamber = 0): exact inside the

@@ -56,11 +56,11 @@ class Rbfnn {
   int stored_ = 0;
   long seen_ = 0;
   long since_fit_ = 0;
-  Matrix gram_ = Matrix::Zero();   // sum Phi Phi^T over the window
-  Vector moment_ = Vector::Zero(); // sum Phi theta over the window
+  Matrix gram_ = Matrix::Zero();    // sum Phi Phi^T over the window
+  Vector moment_ = Vector::Zero();  // sum Phi theta over the window
   Vector weights_ = Vector::Zero();
   bool fitted_ = false;
-  double fit_lo_ = 0.0;            // input range of the pairs of the last fit
+  double fit_lo_ = 0.0;  // input range of the pairs of the last fit
   double fit_hi_ = 0.0;
 };
 
@@ -114,9 +114,9 @@ class JointRbfnn {
 
   int inputs() const noexcept { return inputs_; }
   int outputs() const noexcept { return outputs_; }
-  int neurons() const noexcept { return neurons_; }   // m, bias and linear terms included
-  int grid() const noexcept { return grid_; }         // centres per input
-  double width() const noexcept { return width_; }    // rho, normalised units when normalising
+  int neurons() const noexcept { return neurons_; }  // m, bias and linear terms included
+  int grid() const noexcept { return grid_; }        // centres per input
+  double width() const noexcept { return width_; }   // rho, normalised units when normalising
 
  private:
   Vector features(const Input& input) const noexcept;
@@ -144,7 +144,7 @@ class JointRbfnn {
   Moments moment_ = Moments::Zero();  // sum Phi theta^T over the window
   Moments weights_ = Moments::Zero();
   bool fitted_ = false;
-  Input fit_lo_ = Input::Zero();      // input box of the pairs of the last fit
+  Input fit_lo_ = Input::Zero();  // input box of the pairs of the last fit
   Input fit_hi_ = Input::Zero();
 };
 

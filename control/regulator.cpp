@@ -33,8 +33,10 @@ Regulator::Regulator(const Preset& preset)
   for (int j = 0; j < preset.fmas; ++j) law_[j] = IdaPbc(preset.model, gains_);
   for (int c = 0; c < preset.channel_count; ++c) {
     const ObserverChannel& ch = preset.channels[c];
-    if (is_theta(ch)) observer_[c].set_limits(theta_range(preset, ch.fma).first, theta_range(preset, ch.fma).second);
-    else observer_[c].set_limits(preset.limits.phi_min_rad, preset.limits.phi_max_rad);
+    if (is_theta(ch))
+      observer_[c].set_limits(theta_range(preset, ch.fma).first, theta_range(preset, ch.fma).second);
+    else
+      observer_[c].set_limits(preset.limits.phi_min_rad, preset.limits.phi_max_rad);
   }
   rbfnn_input_range_ = coordinate_ranges(preset);
   for (int c = 0; c < preset.channel_count; ++c) {
@@ -42,8 +44,10 @@ Regulator::Regulator(const Preset& preset)
     joint_hi_[c] = rbfnn_input_range_[c].second;
   }
   // The prior is fitted once, here: selecting a set at run time must stay real-time.
-  if (preset.rbfnn_default.model_prior) fit_joint_prior(preset.rbfnn_default);
-  else if (preset.rbfnn_paper.model_prior) fit_joint_prior(preset.rbfnn_paper);
+  if (preset.rbfnn_default.model_prior)
+    fit_joint_prior(preset.rbfnn_default);
+  else if (preset.rbfnn_paper.model_prior)
+    fit_joint_prior(preset.rbfnn_paper);
   // Both preset sets are checked here, so select_rbfnn_set() cannot fail later.
   for (const RbfnnSet set : {RbfnnSet::kPaper, RbfnnSet::kDefault}) {
     rbfnn_sets_[static_cast<std::size_t>(set)] = control::rbfnn_params(preset, set);
@@ -102,8 +106,9 @@ void Regulator::fit_joint_prior(const RbfnnParams& params) {
       const ObserverChannel& ch = preset_.channels[c];
       const double s = static_cast<double>(rest % per) / (per - 1);
       rest /= per;
-      const auto [lo, hi] = is_theta(ch) ? theta_range(preset_, ch.fma)
-                                         : std::pair<double, double>{preset_.limits.phi_min_rad, preset_.limits.phi_max_rad};
+      const auto [lo, hi] = is_theta(ch)
+                                ? theta_range(preset_, ch.fma)
+                                : std::pair<double, double>{preset_.limits.phi_min_rad, preset_.limits.phi_max_rad};
       out[c] = lo + s * (hi - lo);
       (is_theta(ch) ? q.theta_rad[ch.fma] : q.phi_rad[ch.fma]) = out[c];
     }
@@ -232,8 +237,9 @@ void Regulator::reset(const Measurement& m) noexcept {
     const ObserverChannel& ch = preset_.channels[c];
     if (is_theta(ch)) continue;
     // The bending plane of a straight FMA is undefined: start from the middle of its range.
-    const double measured = estimate_[ch.fma].theta_rad > 0.05 ? estimate_[ch.fma].phi_rad
-                                                               : 0.5 * (preset_.limits.phi_min_rad + preset_.limits.phi_max_rad);
+    const double measured = estimate_[ch.fma].theta_rad > 0.05
+                                ? estimate_[ch.fma].phi_rad
+                                : 0.5 * (preset_.limits.phi_min_rad + preset_.limits.phi_max_rad);
     variable(ch) = std::clamp(measured, preset_.limits.phi_min_rad, preset_.limits.phi_max_rad);
   }
   have_prev_frame_ = false;
@@ -358,14 +364,15 @@ bool Regulator::phi_frozen(const ObserverChannel& c) const noexcept {
   return decoupled && !is_theta(c) && std::abs(theta_plane_rad_[c.fma]) < preset_.phi_gate_rad;
 }
 
-void Regulator::update_rbfnn(const Measurement& m, const Vec3& tip_m, const Vec3& error_m,
-                             double period_s) noexcept {
+void Regulator::update_rbfnn(const Measurement& m, const Vec3& tip_m, const Vec3& error_m, double period_s) noexcept {
   for (int c = 0; c < preset_.channel_count; ++c) {
     const ObserverChannel& ch = preset_.channels[c];
     if (m.fresh) {
       // Pairs (coordinate, joint variable) as measured; a straight FMA has no bending plane.
-      if (is_theta(ch)) rbfnn_[c].add(tip_m[ch.coordinate], theta_plane_rad_[ch.fma]);
-      else if (estimate_[ch.fma].theta_rad > 0.05) rbfnn_[c].add(tip_m[ch.coordinate], estimate_[ch.fma].phi_rad);
+      if (is_theta(ch))
+        rbfnn_[c].add(tip_m[ch.coordinate], theta_plane_rad_[ch.fma]);
+      else if (estimate_[ch.fma].theta_rad > 0.05)
+        rbfnn_[c].add(tip_m[ch.coordinate], estimate_[ch.fma].phi_rad);
     }
     const double wanted = reference()[ch.coordinate];
     const bool usable = rbfnn_params_.interpolate_only ? rbfnn_[c].covers(wanted) : rbfnn_[c].fitted();
@@ -463,14 +470,19 @@ void Regulator::update_residual(const Measurement& m, const Vec3& tip_m, const V
       // The joint network learns the bend and its plane together: the measured bend where a
       // channel regulates the plane (its projection on a plane the arm has not reached yet would
       // bias the pair), the in-plane (signed) bend where the plane is fixed.
-      if (is_theta(ch) && joint && plane_regulated(ch.fma)) variables[c] = estimate_[ch.fma].theta_rad;
-      else if (is_theta(ch)) variables[c] = theta_plane_rad_[ch.fma];
-      else if (estimate_[ch.fma].theta_rad > 0.05) variables[c] = estimate_[ch.fma].phi_rad;
-      else has_plane = false;
+      if (is_theta(ch) && joint && plane_regulated(ch.fma))
+        variables[c] = estimate_[ch.fma].theta_rad;
+      else if (is_theta(ch))
+        variables[c] = theta_plane_rad_[ch.fma];
+      else if (estimate_[ch.fma].theta_rad > 0.05)
+        variables[c] = estimate_[ch.fma].phi_rad;
+      else
+        has_plane = false;
       if (!joint && (is_theta(ch) || estimate_[ch.fma].theta_rad > 0.05)) rbfnn_[c].add(in[c], variables[c]);
     }
     // With the prior, the network learns what the measured arm adds to the model's inverse.
-    if (joint && has_plane) joint_.add(in, joint_has_prior_ ? JointRbfnn::Output(variables - joint_prior_.predict(in)) : variables);
+    if (joint && has_plane)
+      joint_.add(in, joint_has_prior_ ? JointRbfnn::Output(variables - joint_prior_.predict(in)) : variables);
   }
   std::array<double, kMaxChannels> feedforward{};
   std::array<bool, kMaxChannels> usable{};
@@ -524,8 +536,8 @@ void Regulator::update_residual(const Measurement& m, const Vec3& tip_m, const V
   }
 }
 
-void fill_sample(Sample& out, std::int64_t seq, double t_s, Mode mode, const Regulator& regulator,
-                 const Measurement& m, const Command& command) noexcept {
+void fill_sample(Sample& out, std::int64_t seq, double t_s, Mode mode, const Regulator& regulator, const Measurement& m,
+                 const Command& command) noexcept {
   const int fmas = regulator.preset().fmas;
   out.seq = seq;
   out.t_s = t_s;
@@ -560,9 +572,12 @@ void Regulator::update(const Measurement& m, Command& out) noexcept {
   if (tip_m.allFinite()) tip_m_ = tip_m;
   Vec3 error_m = reference() - tip_m;
   if (!error_m.allFinite()) error_m.setZero();
-  if (estimator_ == EstimatorKind::kIntegral) update_integral(error_m, period_s);
-  else if (estimator_ == EstimatorKind::kRbfnn) update_rbfnn(m, tip_m, error_m, period_s);
-  else update_residual(m, tip_m, error_m, period_s);
+  if (estimator_ == EstimatorKind::kIntegral)
+    update_integral(error_m, period_s);
+  else if (estimator_ == EstimatorKind::kRbfnn)
+    update_rbfnn(m, tip_m, error_m, period_s);
+  else
+    update_residual(m, tip_m, error_m, period_s);
   learnt_ = true;
 
   const bool chambers = preset_.limits.p_max_kpa > 0.0;

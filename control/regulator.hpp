@@ -105,9 +105,10 @@ class Regulator {
                            std::array<bool, kMaxChannels>& usable) const noexcept;
   void clear_learning() noexcept;
   // Channels whose network has become usable start their residual (see regulator.cpp).
-  void hand_over(const std::array<double, kMaxChannels>& feedforward, const std::array<bool, kMaxChannels>& usable) noexcept;  // every network and residual forgets (bumpless hand-over)
-  void update_rbfnn(const Measurement& m, const Vec3& tip_m, const Vec3& error_m,
-                    double period_s) noexcept;
+  void hand_over(const std::array<double, kMaxChannels>& feedforward,
+                 const std::array<bool, kMaxChannels>&
+                     usable) noexcept;  // every network and residual forgets (bumpless hand-over)
+  void update_rbfnn(const Measurement& m, const Vec3& tip_m, const Vec3& error_m, double period_s) noexcept;
 
   Preset preset_;
   ChainModel chain_;
@@ -117,7 +118,7 @@ class Regulator {
   std::array<RbfnnParams, kRbfnnSets> rbfnn_sets_{};
   long learning_restarts_ = 0;
   std::array<std::pair<double, double>, kMaxChannels> rbfnn_input_range_{};  // per channel
-  double length_scale_m_ = 1.0;       // total model length: errors of (12) are normalised by it
+  double length_scale_m_ = 1.0;  // total model length: errors of (12) are normalised by it
   EstimatorKind estimator_ = EstimatorKind::kIntegral;
   MappingKind mapping_ = MappingKind::kDecoupled;
   bool anti_windup_ = true;
@@ -132,9 +133,9 @@ class Regulator {
   // Residual integral action of rbfnn-residual / rbfnn-joint: r' = (12)'s rate, theta_hat =
   // feedforward + r; its limits follow the feedforward so that the clamp acts on theta_hat.
   std::array<IntegralObserver, kMaxChannels> residual_{};
-  std::array<bool, kMaxChannels> residual_active_{};  // the channel's feedforward is in use
-  std::array<double, kMaxChannels> handover_offset_{}; // decays to 0 after a hand-over
-  Vec3 tip_m_ = Vec3::Zero();                          // last measured tip (hand-over at a target change)
+  std::array<bool, kMaxChannels> residual_active_{};    // the channel's feedforward is in use
+  std::array<double, kMaxChannels> handover_offset_{};  // decays to 0 after a hand-over
+  Vec3 tip_m_ = Vec3::Zero();                           // last measured tip (hand-over at a target change)
   JointRbfnn joint_;        // rbfnn-joint's network (with a model prior: the correction to it)
   JointRbfnn joint_prior_;  // fit of the model's inverse kinematics, at construction
   bool joint_has_prior_ = false;
@@ -164,8 +165,8 @@ class Regulator {
 // seq, t_s and mode are the caller's; the estimator, estimates, target and FMAs come from the
 // regulator, the tips from the measurement, the command is the controller's (before the safety
 // layer). Real-time.
-void fill_sample(Sample& out, std::int64_t seq, double t_s, Mode mode, const Regulator& regulator,
-                 const Measurement& m, const Command& command) noexcept;
+void fill_sample(Sample& out, std::int64_t seq, double t_s, Mode mode, const Regulator& regulator, const Measurement& m,
+                 const Command& command) noexcept;
 // The effort term of the run metrics: sum over the FMAs of u^2.
 double sample_effort(const Sample& s) noexcept;
 

@@ -37,8 +37,8 @@ std::string number(double v) {
 
 }  // namespace
 
-StabilityReport stability_report(const Gains& gains, const ModelParams& model, double sigma_min,
-                                 double sigma_dot_max, double c1) {
+StabilityReport stability_report(const Gains& gains, const ModelParams& model, double sigma_min, double sigma_dot_max,
+                                 double c1) {
   StabilityReport report;
   const double kp = gains.kp;
   const double km = gains.km;
@@ -64,8 +64,8 @@ StabilityReport stability_report(const Gains& gains, const ModelParams& model, d
     }
     const bool all_ok = bad.empty();
     const double margin = all_ok ? smallest : (std::isnan(smallest) ? kNaN : std::min(smallest, 0.0));
-    Inequality q = make("positive", "kp, km, kv, alpha, kI, R, sigma_min > 0 and finite", smallest, 0.0, margin,
-                        true, all_ok ? "lhs is the smallest of them" : "not positive and finite: " + bad);
+    Inequality q = make("positive", "kp, km, kv, alpha, kI, R, sigma_min > 0 and finite", smallest, 0.0, margin, true,
+                        all_ok ? "lhs is the smallest of them" : "not positive and finite: " + bad);
     q.holds = all_ok;
     report.inequalities.push_back(std::move(q));
   }
@@ -96,10 +96,9 @@ StabilityReport stability_report(const Gains& gains, const ModelParams& model, d
   // eq. (23b): kI > kp^2/(2 kv sigma^3) + |sigma_dot|/sigma^2, at the worst case sigma = sigma_min.
   {
     const double rhs = kp * kp / (2.0 * kv * sigma * sigma * sigma) + sigma_dot / (sigma * sigma);
-    report.inequalities.push_back(make("23b", "kI > kp^2/(2 kv sigma^3) + |sigma_dot|/sigma^2", ki, rhs, ki - rhs,
-                                       true,
-                                       "at sigma = sigma_min = " + number(sigma) + ", |sigma_dot| <= " +
-                                           number(sigma_dot) + " 1/s; kI must exceed rhs"));
+    report.inequalities.push_back(make("23b", "kI > kp^2/(2 kv sigma^3) + |sigma_dot|/sigma^2", ki, rhs, ki - rhs, true,
+                                       "at sigma = sigma_min = " + number(sigma) +
+                                           ", |sigma_dot| <= " + number(sigma_dot) + " 1/s; kI must exceed rhs"));
   }
 
   // eq. (20a), full form: (R - alpha c1 m_T)(4 alpha - 1 - alpha^2) > km (alpha^2 c1 m_T - 1/km)^2.
@@ -108,10 +107,9 @@ StabilityReport stability_report(const Gains& gains, const ModelParams& model, d
     const double inner = alpha * alpha * c1 * m_t - 1.0 / km;
     const double rhs = km * inner * inner;
     report.inequalities.push_back(make(
-        "20a", "(R - alpha c1 m_T)(4 alpha - 1 - alpha^2) > km (alpha^2 c1 m_T - 1/km)^2", lhs, rhs, lhs - rhs,
-        false,
-        "full form before dropping m_T; needs the unknown constant c1 (here " + number(c1) +
-            ", m_T = " + number(m_t) + "), so it is not used for acceptance"));
+        "20a", "(R - alpha c1 m_T)(4 alpha - 1 - alpha^2) > km (alpha^2 c1 m_T - 1/km)^2", lhs, rhs, lhs - rhs, false,
+        "full form before dropping m_T; needs the unknown constant c1 (here " + number(c1) + ", m_T = " + number(m_t) +
+            "), so it is not used for acceptance"));
   }
 
   // eq. (23c): kv theta_dot^2 > 2 km^2 |delta_dot|^2 (Lambda term neglected) bounds the disturbance

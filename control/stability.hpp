@@ -16,10 +16,10 @@ struct Inequality {
   std::string expression;  // the inequality as written, e.g. "alpha^2 - 4 alpha + 1 + 1/(km R) < 0"
   double lhs = 0.0;        // its two sides evaluated (see each entry's note)
   double rhs = 0.0;
-  double margin = 0.0;     // oriented so that positive = holds (lhs - rhs or rhs - lhs)
-  bool holds = false;      // margin > 0 (false for NaN)
-  bool gating = false;     // counts for StabilityReport::ok
-  std::string note;        // what the numbers mean, or what to change when it fails
+  double margin = 0.0;  // oriented so that positive = holds (lhs - rhs or rhs - lhs)
+  bool holds = false;   // margin > 0 (false for NaN)
+  bool gating = false;  // counts for StabilityReport::ok
+  std::string note;     // what the numbers mean, or what to change when it fails
 };
 
 struct StabilityReport {
@@ -34,7 +34,7 @@ struct StabilityReport {
 // |d sigma / dt| (1/s); c1: the constant of |p| <= c1 m_T |q_dot| used only by the full (20a).
 // Gating: all gains, R and sigma_min positive and finite; (23a); (23b) at sigma = sigma_min
 // (its right-hand side decreases with sigma, so sigma_min is the worst case).
-StabilityReport stability_report(const Gains& gains, const ModelParams& model, double sigma_min,
-                                 double sigma_dot_max, double c1 = 1.0);
+StabilityReport stability_report(const Gains& gains, const ModelParams& model, double sigma_min, double sigma_dot_max,
+                                 double c1 = 1.0);
 
 }  // namespace softarm::control

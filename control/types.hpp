@@ -22,24 +22,24 @@ struct Pose {
 };
 
 struct Measurement {
-  double t_s = 0.0;                  // time of the measurement (plant clock)
-  double period_s = 0.0;             // measured control period that led to it
-  bool fresh = false;                // a new tracker frame arrived since the last read
-  double frame_age_s = 0.0;          // age of the newest tracker frame
+  double t_s = 0.0;          // time of the measurement (plant clock)
+  double period_s = 0.0;     // measured control period that led to it
+  bool fresh = false;        // a new tracker frame arrived since the last read
+  double frame_age_s = 0.0;  // age of the newest tracker frame
   int fmas = 1;
-  std::array<Pose, kMaxFmas> tip{};  // per FMA tip pose, as measured (noise included)
+  std::array<Pose, kMaxFmas> tip{};                                    // per FMA tip pose, as measured (noise included)
   std::array<std::array<double, kChambers>, kMaxFmas> pressure_kpa{};  // chamber read-back
-  bool has_true_tip = false;         // simulated plants add the noise-free tip
+  bool has_true_tip = false;                                           // simulated plants add the noise-free tip
   Vec3 true_tip_m = Vec3::Zero();
-  bool hold = false;                 // safety: the tracker is stale; hold, estimators frozen
+  bool hold = false;  // safety: the tracker is stale; hold, estimators frozen
 };
 
 // Output of the controller for one FMA and for the whole manipulator.
 struct FmaCommand {
-  double u = 0.0;                    // control input (model units), after saturation
-  double phi_rad = 0.0;              // commanded bending plane
+  double u = 0.0;        // control input (model units), after saturation
+  double phi_rad = 0.0;  // commanded bending plane
   std::array<double, kChambers> pressure_kpa{};
-  int saturated = 0;                 // +1 clamped at the top, -1 at the bottom, 0 inside
+  int saturated = 0;  // +1 clamped at the top, -1 at the bottom, 0 inside
 };
 
 struct Command {
@@ -49,12 +49,12 @@ struct Command {
 
 // What the controller and estimators hold for one FMA at a tick.
 struct FmaEstimate {
-  double theta_rad = 0.0;            // measured tip rotation relative to the FMA's base
-  double phi_rad = 0.0;              // measured bending plane
-  double theta_dot_rad_s = 0.0;      // filtered derivative
-  double theta_hat_rad = 0.0;        // observer / RBFNN output (target rotation)
-  double phi_hat_rad = 0.0;          // target bending plane
-  double delta_hat = 0.0;            // G^dagger delta_hat of (11), model units
+  double theta_rad = 0.0;        // measured tip rotation relative to the FMA's base
+  double phi_rad = 0.0;          // measured bending plane
+  double theta_dot_rad_s = 0.0;  // filtered derivative
+  double theta_hat_rad = 0.0;    // observer / RBFNN output (target rotation)
+  double phi_hat_rad = 0.0;      // target bending plane
+  double delta_hat = 0.0;        // G^dagger delta_hat of (11), model units
 };
 
 enum class Mode : std::uint8_t { kIdle, kRunning, kEstop, kFault };

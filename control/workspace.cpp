@@ -13,10 +13,10 @@
 namespace softarm::control {
 namespace {
 
-constexpr int kGridPoints = 7;           // per variable, endpoints included: 7^3 = 343 starts at most
-constexpr int kRefinedStarts = 6;        // best grid points handed to the local solver
+constexpr int kGridPoints = 7;     // per variable, endpoints included: 7^3 = 343 starts at most
+constexpr int kRefinedStarts = 6;  // best grid points handed to the local solver
 constexpr int kMaxIterations = 60;
-constexpr double kDifferenceStep = 1e-7; // rad, central differences of the residual
+constexpr double kDifferenceStep = 1e-7;  // rad, central differences of the residual
 
 using VecN = Eigen::Matrix<double, kMaxChannels, 1>;
 using MatN = Eigen::Matrix<double, kMaxChannels, kMaxChannels>;
@@ -32,7 +32,7 @@ struct Variable {
 // the same variable or coordinate count once).
 struct Problem {
   ChainModel chain{};
-  JointVars base{};                       // values of the variables no channel drives
+  JointVars base{};  // values of the variables no channel drives
   std::array<Variable, kMaxChannels> vars{};
   int var_count = 0;
   std::array<int, kMaxChannels> coords{};
@@ -52,9 +52,8 @@ Problem make_problem(const Preset& preset) {
   for (int c = 0; c < count; ++c) {
     const ObserverChannel& ch = preset.channels[c];
     if (ch.fma < 0 || ch.fma >= p.chain.fmas || ch.coordinate < 0 || ch.coordinate > 2) continue;
-    const bool var_seen = std::any_of(p.vars.begin(), p.vars.begin() + p.var_count, [&](const Variable& v) {
-      return v.kind == ch.variable && v.fma == ch.fma;
-    });
+    const bool var_seen = std::any_of(p.vars.begin(), p.vars.begin() + p.var_count,
+                                      [&](const Variable& v) { return v.kind == ch.variable && v.fma == ch.fma; });
     if (!var_seen) {
       Variable v;
       v.kind = ch.variable;
@@ -77,8 +76,8 @@ Problem make_problem(const Preset& preset) {
 JointVars joints_of(const Problem& p, const VecN& x) {
   JointVars q = p.base;
   for (int i = 0; i < p.var_count; ++i) {
-    double& slot = p.vars[i].kind == ObserverChannel::Variable::kTheta ? q.theta_rad[p.vars[i].fma]
-                                                                       : q.phi_rad[p.vars[i].fma];
+    double& slot =
+        p.vars[i].kind == ObserverChannel::Variable::kTheta ? q.theta_rad[p.vars[i].fma] : q.phi_rad[p.vars[i].fma];
     slot = x[i];
   }
   return q;
@@ -196,9 +195,8 @@ Reach reach(const Preset& preset, const Vec3& target_m) {
   // Coarse grid: cost of every grid point, then the best few as starts.
   std::vector<std::pair<double, VecN>> starts;
   starts.reserve(343);
-  for_each_grid_point(p, kGridPoints, [&](const VecN& x) {
-    starts.emplace_back(residual(p, x, target_m).squaredNorm(), x);
-  });
+  for_each_grid_point(p, kGridPoints,
+                      [&](const VecN& x) { starts.emplace_back(residual(p, x, target_m).squaredNorm(), x); });
   const auto refined = std::min<std::size_t>(kRefinedStarts, starts.size());
   std::partial_sort(starts.begin(), starts.begin() + static_cast<std::ptrdiff_t>(refined), starts.end(),
                     [](const auto& a, const auto& b) { return a.first < b.first; });

@@ -15,12 +15,12 @@
 namespace softarm::control {
 
 struct Reach {
-  bool reachable = false;   // the regulated coordinates of the target are attainable
+  bool reachable = false;         // the regulated coordinates of the target are attainable
   Vec3 nearest_m = Vec3::Zero();  // model tip closest to the target in the regulated coordinates
                                   // (the target itself when reachable, up to the tolerance);
                                   // unregulated coordinates take the model's value there
-  JointVars joints{};       // joint variables that give nearest_m (unregulated phi = fixed_phi_rad)
-  double distance_m = 0.0;  // distance from the target to nearest_m over the regulated coordinates
+  JointVars joints{};             // joint variables that give nearest_m (unregulated phi = fixed_phi_rad)
+  double distance_m = 0.0;        // distance from the target to nearest_m over the regulated coordinates
 };
 
 // Box-constrained least squares over the channel variables: theta_j in [theta_min, theta_max],

@@ -83,7 +83,8 @@ CREATE TABLE trial_blobs (
     // 3: status 'failed' (the server could not keep logging the trial: disk full or failing),
     // end_reason, why a trial ended as it did (NULL when it says nothing more than its status),
     // and stored_samples, the count the writer committed, set at the trial's end (NULL before:
-    // count the rows), so asking for a finished trial costs no scan of its samples. SQLite cannot change a CHECK in place: the table is rebuilt (foreign keys off
+    // count the rows), so asking for a finished trial costs no scan of its samples. SQLite cannot change a CHECK in
+    // place: the table is rebuilt (foreign keys off
     // around it, see Impl::migrate, so the cascades of events and trial_blobs do not fire).
     R"sql(
 CREATE TABLE trials_v3 (
@@ -150,7 +151,7 @@ static_assert(std::size(kMigrations) == Database::kSchemaVersion);
 
 // Sample columns as stored, after trial_id (db::sample_columns(2, true), in order).
 constexpr int kSampleColumns = 10 + 9 * control::kMaxFmas + 3;
-constexpr int kFmaColumn0 = 10;                                   // theta1_rad
+constexpr int kFmaColumn0 = 10;                                       // theta1_rad
 constexpr int kTrueTipColumn0 = kFmaColumn0 + 9 * control::kMaxFmas;  // true_tip_x_m
 
 constexpr const char* kSampleSelect =
@@ -234,8 +235,9 @@ class Statement {
  public:
   Statement() = default;
   Statement(sqlite3* db, const std::string& sql) : db_(db) {
-    check(db, sqlite3_prepare_v3(db, sql.c_str(), static_cast<int>(sql.size() + 1),
-                                 SQLITE_PREPARE_PERSISTENT, &stmt_, nullptr),
+    check(db,
+          sqlite3_prepare_v3(db, sql.c_str(), static_cast<int>(sql.size() + 1), SQLITE_PREPARE_PERSISTENT, &stmt_,
+                             nullptr),
           "prepare " + sql.substr(0, 60));
   }
   Statement(Statement&& other) noexcept
@@ -345,8 +347,8 @@ int user_version(sqlite3* db) {
 
 void check_fmas(int fmas) {
   if (fmas < 1 || fmas > control::kMaxFmas) {
-    throw std::invalid_argument("trial: fmas must be 1.." + std::to_string(control::kMaxFmas) +
-                                ", got " + std::to_string(fmas));
+    throw std::invalid_argument("trial: fmas must be 1.." + std::to_string(control::kMaxFmas) + ", got " +
+                                std::to_string(fmas));
   }
 }
 
@@ -391,7 +393,8 @@ void read_sample(const Use& row, int fmas, bool true_tip, control::Sample& s) {
     e.phi_hat_rad = row.real_or_nan(c + 3);
     u.u = row.real_or_nan(c + 4);
     e.delta_hat = row.real_or_nan(c + 5);
-    for (int k = 0; k < control::kChambers; ++k) u.pressure_kpa[static_cast<std::size_t>(k)] = row.real_or_nan(c + 6 + k);
+    for (int k = 0; k < control::kChambers; ++k)
+      u.pressure_kpa[static_cast<std::size_t>(k)] = row.real_or_nan(c + 6 + k);
   }
   s.has_true_tip = false;
   if (true_tip) {
@@ -573,8 +576,7 @@ const char* to_string(TrialStatus status) noexcept {
 
 std::optional<TrialStatus> parse_trial_status(std::string_view text) noexcept {
   for (const TrialStatus s : {TrialStatus::kRunning, TrialStatus::kCompleted, TrialStatus::kStopped,
-                              TrialStatus::kAborted, TrialStatus::kEstop, TrialStatus::kFault,
-                              TrialStatus::kFailed}) {
+                              TrialStatus::kAborted, TrialStatus::kEstop, TrialStatus::kFault, TrialStatus::kFailed}) {
     if (text == to_string(s)) return s;
   }
   return std::nullopt;
@@ -585,8 +587,8 @@ std::optional<control::EstimatorKind> parse_estimator(std::string_view text) noe
 }
 
 std::optional<control::Mode> parse_mode(std::string_view text) noexcept {
-  for (const control::Mode m : {control::Mode::kRunning, control::Mode::kIdle, control::Mode::kEstop,
-                                control::Mode::kFault}) {
+  for (const control::Mode m :
+       {control::Mode::kRunning, control::Mode::kIdle, control::Mode::kEstop, control::Mode::kFault}) {
     if (text == control::to_string(m)) return m;
   }
   return std::nullopt;
@@ -631,7 +633,8 @@ struct Database::Impl {
 
   // Prepared once, used for the life of the connection (finalised before it closes).
   Statement begin, commit, rollback;
-  Statement insert_trial, finish_trial, set_dropped, set_end_counts, get_trial, list_trials, list_trials_page, count_trials;
+  Statement insert_trial, finish_trial, set_dropped, set_end_counts, get_trial, list_trials, list_trials_page,
+      count_trials;
   Statement delete_samples, delete_events, delete_trial;
   Statement insert_event, list_events, list_trial_events;
   Statement insert_sample, insert_samples, count_samples, select_samples, trial_exists, time_range;
@@ -653,8 +656,8 @@ struct Database::Impl {
 void Database::Impl::migrate() {
   const int found = user_version(db);
   if (found > kSchemaVersion) {
-    throw DbError("sqlite: the database has schema version " + std::to_string(found) +
-                      ", newer than this softarm's " + std::to_string(kSchemaVersion),
+    throw DbError("sqlite: the database has schema version " + std::to_string(found) + ", newer than this softarm's " +
+                      std::to_string(kSchemaVersion),
                   0);
   }
   for (int version = found; version < kSchemaVersion; ++version) {
@@ -692,8 +695,7 @@ void Database::Impl::recover() {
       Use use(running);
       while (use.step()) ids.push_back(use.int64(0));
     }
-    Statement abort(db, std::string("UPDATE trials SET status = 'aborted', ended_at = ") + kNow +
-                            " WHERE id = ?1");
+    Statement abort(db, std::string("UPDATE trials SET status = 'aborted', ended_at = ") + kNow + " WHERE id = ?1");
     for (const std::int64_t id : ids) {
       Use(abort).bind(1, id).run();
       std::int64_t samples = 0;
@@ -702,10 +704,10 @@ void Database::Impl::recover() {
         count.bind(1, id);
         if (count.step()) samples = count.int64(0);
       }
-      const std::string payload = nlohmann::json{{"reason", "left running by a previous process"},
-                                                 {"status", "aborted"},
-                                                 {"samples", samples}}
-                                      .dump();
+      const std::string payload = nlohmann::json{
+          {"reason", "left running by a previous process"},
+          {"status", "aborted"},
+          {"samples", samples}}.dump();
       Use(insert_event).bind(1, id).bind_null(2).bind(3, std::string_view("trial_aborted")).bind(4, payload).run();
     }
     commit_now();
@@ -762,8 +764,8 @@ void Database::Impl::prepare() {
 Database::Database(const std::filesystem::path& path, const DatabaseOptions& options)
     : impl_(std::make_unique<Impl>()) {
   sqlite3*& db = impl_->db;
-  const int rc = sqlite3_open_v2(path.c_str(), &db,
-                                 SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_NOMUTEX, nullptr);
+  const int rc =
+      sqlite3_open_v2(path.c_str(), &db, SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_NOMUTEX, nullptr);
   if (rc != SQLITE_OK) {
     const std::string message = db != nullptr ? sqlite3_errmsg(db) : sqlite3_errstr(rc);
     throw DbError("sqlite: cannot open " + path.string() + ": " + message, rc);
@@ -838,7 +840,8 @@ std::int64_t Database::create_trial(const TrialInfo& info) {
 
 bool Database::finish_trial(std::int64_t id, TrialStatus status, std::string_view metrics_json,
                             std::int64_t dropped_samples, std::string_view end_reason) {
-  if (status == TrialStatus::kRunning) throw std::invalid_argument("finish_trial: the final status cannot be 'running'");
+  if (status == TrialStatus::kRunning)
+    throw std::invalid_argument("finish_trial: the final status cannot be 'running'");
   Use use(impl_->finish_trial);
   use.bind(1, id).bind_static(2, to_string(status)).bind(4, dropped_samples);
   if (metrics_json.empty()) {

@@ -63,12 +63,12 @@ std::optional<control::Mode> parse_mode(std::string_view text) noexcept;
 // What the server knows when a trial starts.
 struct TrialInfo {
   std::string name;
-  std::string preset;                 // e.g. "fma-1"
-  std::string plant = "sim";          // "sim" | "hardware"
+  std::string preset;                                                    // e.g. "fma-1"
+  std::string plant = "sim";                                             // "sim" | "hardware"
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;  // at the start
-  int fmas = 1;                       // 1..control::kMaxFmas: the FMA columns of the exports
-  bool true_tip = false;              // the plant logs its true tip (true_tip_* columns)
-  std::string config_json = "{}";     // gains, estimator parameters, target...; valid JSON
+  int fmas = 1;                    // 1..control::kMaxFmas: the FMA columns of the exports
+  bool true_tip = false;           // the plant logs its true tip (true_tip_* columns)
+  std::string config_json = "{}";  // gains, estimator parameters, target...; valid JSON
 };
 
 struct TrialRecord {
@@ -147,8 +147,8 @@ class Database {
   // (not kRunning: std::invalid_argument) and returns false if no running trial has that id;
   // dropped_samples never lowers the count the writer stored (it may have counted refusals too).
   std::int64_t create_trial(const TrialInfo& info);
-  bool finish_trial(std::int64_t id, TrialStatus status, std::string_view metrics_json,
-                    std::int64_t dropped_samples, std::string_view end_reason = {});
+  bool finish_trial(std::int64_t id, TrialStatus status, std::string_view metrics_json, std::int64_t dropped_samples,
+                    std::string_view end_reason = {});
   // Stores the dropped-sample count of a trial (the writer does at end of trial); false if no
   // such trial.
   bool set_dropped_samples(std::int64_t id, std::int64_t dropped_samples);
@@ -185,8 +185,7 @@ class Database {
   std::optional<std::pair<double, double>> time_range(std::int64_t trial_id);
   // Calls visit for every sample of the trial in seq order, one row at a time; returns how many.
   // The Sample is reused between calls. Sample::fmas and has_true_tip follow the trial.
-  std::int64_t for_each_sample(std::int64_t trial_id,
-                               const std::function<void(const control::Sample&)>& visit);
+  std::int64_t for_each_sample(std::int64_t trial_id, const std::function<void(const control::Sample&)>& visit);
   // As for_each_sample, a block at a time, read ahead on a helper thread as the exports do (the
   // span is valid until visit returns); visit returns false to stop. Returns the samples visited.
   std::int64_t for_each_sample_block(std::int64_t trial_id,

@@ -22,8 +22,7 @@ pid_t read_pid(int fd) {
 
 }  // namespace
 
-DatabaseLock::DatabaseLock(const std::filesystem::path& database_path)
-    : path_(database_path.string() + ".lock") {
+DatabaseLock::DatabaseLock(const std::filesystem::path& database_path) : path_(database_path.string() + ".lock") {
   fd_ = ::open(path_.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
   if (fd_ < 0) {
     problem_ = "cannot create " + path_.string() + ": " + std::strerror(errno);
@@ -39,8 +38,8 @@ DatabaseLock::DatabaseLock(const std::filesystem::path& database_path)
       return;
     }
     throw DatabaseInUse(database_path.string() + " is in use by another softarm serve" +
-                            (holder > 0 ? " (pid " + std::to_string(holder) + ")" : std::string()) +
-                            ", which holds " + path_.string() + "; stop it, or give this one another --db",
+                            (holder > 0 ? " (pid " + std::to_string(holder) + ")" : std::string()) + ", which holds " +
+                            path_.string() + "; stop it, or give this one another --db",
                         holder);
   }
   const std::string pid = std::to_string(::getpid()) + "\n";

@@ -18,8 +18,7 @@ constexpr std::size_t kMaxRowBytes = kFieldBytes * (10 + 9 * control::kMaxFmas +
 
 void check_fmas(int fmas) {
   if (fmas < 1 || fmas > control::kMaxFmas) {
-    throw std::invalid_argument("sample columns: fmas must be 1.." +
-                                std::to_string(control::kMaxFmas) + ", got " +
+    throw std::invalid_argument("sample columns: fmas must be 1.." + std::to_string(control::kMaxFmas) + ", got " +
                                 std::to_string(fmas));
   }
 }
@@ -28,9 +27,8 @@ void check_fmas(int fmas) {
 
 std::vector<std::string> sample_columns(int fmas, bool true_tip) {
   check_fmas(fmas);
-  std::vector<std::string> columns = {"seq",        "t_s",        "mode",       "estimator",
-                                      "tip_x_m",    "tip_y_m",    "tip_z_m",    "target_x_m",
-                                      "target_y_m", "target_z_m"};
+  std::vector<std::string> columns = {"seq",     "t_s",     "mode",       "estimator",  "tip_x_m",
+                                      "tip_y_m", "tip_z_m", "target_x_m", "target_y_m", "target_z_m"};
   for (int j = 1; j <= fmas; ++j) {
     const std::string n = std::to_string(j);
     columns.push_back("theta" + n + "_rad");
@@ -49,8 +47,7 @@ std::vector<std::string> sample_columns(int fmas, bool true_tip) {
   return columns;
 }
 
-CsvWriter::CsvWriter(std::ostream& out, int fmas, bool true_tip)
-    : out_(out), fmas_(fmas), true_tip_(true_tip) {
+CsvWriter::CsvWriter(std::ostream& out, int fmas, bool true_tip) : out_(out), fmas_(fmas), true_tip_(true_tip) {
   check_fmas(fmas);
   buffer_ = std::make_unique_for_overwrite<char[]>(kBufferBytes);
 }

@@ -290,8 +290,10 @@ std::int64_t TrialWriter::commit_batch(std::uint64_t tail, std::uint64_t n) {
     // A run of samples of one trial, contiguous in memory (it stops at the ring's wrap).
     const std::uint64_t limit = std::min<std::uint64_t>(end, i + (ring_.slots() - ring_.slot(i)));
     std::uint64_t j = i + 1;
-    while (j != limit && tags_[ring_.slot(j)].kind == Kind::kSample && tags_[ring_.slot(j)].trial_id == tag.trial_id) ++j;
-    db_.insert_samples(tag.trial_id, std::span<const control::Sample>(&samples_[ring_.slot(i)], static_cast<std::size_t>(j - i)));
+    while (j != limit && tags_[ring_.slot(j)].kind == Kind::kSample && tags_[ring_.slot(j)].trial_id == tag.trial_id)
+      ++j;
+    db_.insert_samples(tag.trial_id,
+                       std::span<const control::Sample>(&samples_[ring_.slot(i)], static_cast<std::size_t>(j - i)));
     written += static_cast<std::int64_t>(j - i);
     i = j;
   }

@@ -11,7 +11,8 @@
 // Every ring entry carries its trial id, so a trial switch needs no marker; end_trial puts an
 // end marker in the ring (a few slots are kept for markers so a full ring still takes it) and
 // the writer, after committing the trial's last sample, stores the trial's dropped count in
-// trials.dropped_samples and the count it committed in trials.stored_samples (its status and metrics are the server's: Database::finish_trial).
+// trials.dropped_samples and the count it committed in trials.stored_samples (its status and metrics are the server's:
+// Database::finish_trial).
 //
 // Write failures: a transient SQLite error (busy, I/O, disk full) rolls back and retries the
 // same samples (they stay in the ring; new ones drop when it fills, counted). Samples SQLite
@@ -65,17 +66,17 @@ struct TrialWriterOptions {
 
 // Counters for /metrics; each is read atomically on its own (they are not one snapshot).
 struct TrialWriterStats {
-  std::int64_t pushed = 0;          // push() calls that were accepted into the ring
-  std::int64_t dropped = 0;         // push() calls of a trial refused: ring full or stopped
-  std::int64_t ignored = 0;         // push() calls with no trial open (nothing to log them to)
-  std::int64_t written = 0;         // samples committed to the database
-  std::int64_t rejected = 0;        // samples SQLite refused (counted in their trial's drops)
-  std::int64_t lost = 0;            // samples still queued when stop() gave up
-  std::int64_t queue_depth = 0;     // ring entries waiting
-  std::int64_t commits = 0;         // transactions committed
-  std::int64_t write_errors = 0;    // failed transactions (retried)
-  std::int64_t failing = 0;         // failed transactions since the last that committed
-  int last_error_code = 0;          // SQLite's extended code of the last failure (0: none)
+  std::int64_t pushed = 0;        // push() calls that were accepted into the ring
+  std::int64_t dropped = 0;       // push() calls of a trial refused: ring full or stopped
+  std::int64_t ignored = 0;       // push() calls with no trial open (nothing to log them to)
+  std::int64_t written = 0;       // samples committed to the database
+  std::int64_t rejected = 0;      // samples SQLite refused (counted in their trial's drops)
+  std::int64_t lost = 0;          // samples still queued when stop() gave up
+  std::int64_t queue_depth = 0;   // ring entries waiting
+  std::int64_t commits = 0;       // transactions committed
+  std::int64_t write_errors = 0;  // failed transactions (retried)
+  std::int64_t failing = 0;       // failed transactions since the last that committed
+  int last_error_code = 0;        // SQLite's extended code of the last failure (0: none)
   std::int64_t last_batch_samples = 0;
   double last_batch_latency_s = 0.0;  // BEGIN .. COMMIT of the last batch
   double max_batch_latency_s = 0.0;
@@ -86,10 +87,10 @@ struct TrialWriterStats {
 
 // What end_trial reports.
 struct TrialEnd {
-  std::int64_t trial_id = 0;  // 0: no trial was open
-  std::int64_t pushed = 0;    // samples of the trial accepted into the ring
-  std::int64_t dropped = 0;   // samples of the trial refused (ring full)
-  bool marker_queued = false; // false only if even the kept marker slots were full
+  std::int64_t trial_id = 0;   // 0: no trial was open
+  std::int64_t pushed = 0;     // samples of the trial accepted into the ring
+  std::int64_t dropped = 0;    // samples of the trial refused (ring full)
+  bool marker_queued = false;  // false only if even the kept marker slots were full
 };
 
 class TrialWriter {

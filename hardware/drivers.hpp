@@ -8,8 +8,8 @@
 
 #include <Eigen/Core>
 #include <Eigen/Geometry>
-#include <array>
 #include <algorithm>
+#include <array>
 #include <atomic>
 #include <chrono>
 #include <condition_variable>
@@ -37,10 +37,10 @@ class DeviceError : public std::runtime_error {
 inline constexpr int kMaxTools = 4;
 
 enum class ToolStatus : std::uint8_t {
-  kOk,            // a valid pose
-  kMissing,       // tool not seen this frame (NDI MISSING; OpenIGTLink: no fresh transform)
-  kOutOfVolume,   // NDI port status 0x40: pose reported but outside the measurement volume
-  kDisabled,      // NDI DISABLED / UNOCCUPIED, or not configured
+  kOk,           // a valid pose
+  kMissing,      // tool not seen this frame (NDI MISSING; OpenIGTLink: no fresh transform)
+  kOutOfVolume,  // NDI port status 0x40: pose reported but outside the measurement volume
+  kDisabled,     // NDI DISABLED / UNOCCUPIED, or not configured
 };
 
 const char* to_string(ToolStatus status) noexcept;
@@ -50,36 +50,36 @@ struct ToolPose {
   ToolStatus status = ToolStatus::kMissing;
   Eigen::Vector3d position_mm = Eigen::Vector3d::Zero();
   Eigen::Quaterniond rotation = Eigen::Quaterniond::Identity();  // tool frame in tracker frame
-  double rms_mm = 0.0;               // NDI fit error; 0 where the protocol has none
+  double rms_mm = 0.0;                                           // NDI fit error; 0 where the protocol has none
 };
 
 // One frame: every configured tool, in configuration order (tool i drives FMA i).
 struct TrackerFrame {
-  std::uint64_t sequence = 0;        // counts frames published by the driver, from 1
+  std::uint64_t sequence = 0;          // counts frames published by the driver, from 1
   SteadyClock::time_point received{};  // when the driver got the reply / message
-  std::uint32_t device_frame = 0;    // the device's own frame number (0 if it has none)
+  std::uint32_t device_frame = 0;      // the device's own frame number (0 if it has none)
   int tools = 0;
   std::array<ToolPose, kMaxTools> tool{};
 };
 
 enum class DeviceHealth : std::uint8_t {
-  kStopped,       // before start() / after stop()
-  kOk,            // streaming / writing
-  kRecovering,    // a transient error; the driver is retrying or reconnecting
-  kFailed,        // gave up (e.g. reconnect disabled); needs stop() + start()
+  kStopped,     // before start() / after stop()
+  kOk,          // streaming / writing
+  kRecovering,  // a transient error; the driver is retrying or reconnecting
+  kFailed,      // gave up (e.g. reconnect disabled); needs stop() + start()
 };
 
 const char* to_string(DeviceHealth health) noexcept;
 
 // Counters a driver keeps for /metrics and tests; every field is monotonic.
 struct DeviceCounters {
-  std::atomic<std::uint64_t> frames{0};        // frames published / writes completed
-  std::atomic<std::uint64_t> crc_errors{0};    // replies with a bad CRC (NDI)
-  std::atomic<std::uint64_t> timeouts{0};      // replies that did not arrive in time
-  std::atomic<std::uint64_t> retries{0};       // commands re-sent after a CRC error or timeout
-  std::atomic<std::uint64_t> device_errors{0}; // ERRORxx replies, Modbus exceptions
-  std::atomic<std::uint64_t> reconnects{0};    // connections re-established
-  std::atomic<std::uint64_t> skipped{0};       // messages skipped (unknown type, garbage bytes)
+  std::atomic<std::uint64_t> frames{0};         // frames published / writes completed
+  std::atomic<std::uint64_t> crc_errors{0};     // replies with a bad CRC (NDI)
+  std::atomic<std::uint64_t> timeouts{0};       // replies that did not arrive in time
+  std::atomic<std::uint64_t> retries{0};        // commands re-sent after a CRC error or timeout
+  std::atomic<std::uint64_t> device_errors{0};  // ERRORxx replies, Modbus exceptions
+  std::atomic<std::uint64_t> reconnects{0};     // connections re-established
+  std::atomic<std::uint64_t> skipped{0};        // messages skipped (unknown type, garbage bytes)
 };
 
 // What every driver reports, for /metrics, the safety layer and tests: its health, its
@@ -151,7 +151,6 @@ class Backoff {
 
 class Tracker : public Device {
  public:
-
   // Not real-time: connect, run the start-up sequence, start the I/O thread. Throws DeviceError.
   virtual void start() = 0;
   // Not real-time: stop streaming (NDI: TSTOP:), join the thread, disconnect. Never throws.
@@ -169,7 +168,6 @@ using ChamberPressures = std::array<std::array<double, control::kChambers>, cont
 
 class PressureOutput : public Device {
  public:
-
   // Not real-time: connect, zero every output, start the I/O thread. Throws DeviceError.
   virtual void start() = 0;
   // Not real-time: zero every output, join the thread, disconnect. Never throws.

@@ -28,8 +28,12 @@ std::vector<ModbusChannel> default_channels(const control::Preset& preset) {
   std::vector<ModbusChannel> channels;
   for (int j = 0; j < preset.fmas; ++j) {
     for (int k = 0; k < control::kChambers; ++k) {
-      channels.push_back(ModbusChannel{.fma = j, .chamber = k, .address = control::kChambers * j + k,
-                                       .raw_min = 0, .raw_max = 4095, .p_min_kpa = 0.0,
+      channels.push_back(ModbusChannel{.fma = j,
+                                       .chamber = k,
+                                       .address = control::kChambers * j + k,
+                                       .raw_min = 0,
+                                       .raw_max = 4095,
+                                       .p_min_kpa = 0.0,
                                        .p_max_kpa = preset.limits.p_max_kpa});
     }
   }
@@ -70,9 +74,11 @@ EmulatedLab::EmulatedLab(EmulatedLabOptions options)
   const auto by_address = [](const ModbusChannel& a, const ModbusChannel& b) { return a.address < b.address; };
   const auto [lo, hi] = std::minmax_element(channels_.begin(), channels_.end(), by_address);
   first_register_ = lo->address;
-  ModbusEmulatorConfig modbus{.port = options_.modbus_port, .first_register = first_register_,
+  ModbusEmulatorConfig modbus{.port = options_.modbus_port,
+                              .first_register = first_register_,
                               .registers = hi->address - lo->address + 1,
-                              .watchdog_register = kWatchdogRegister, .watchdog_unit_ms = kWatchdogUnitMs,
+                              .watchdog_register = kWatchdogRegister,
+                              .watchdog_unit_ms = kWatchdogUnitMs,
                               .safe_values_register = kSafeValuesRegister};
   modbus_ = std::make_unique<ModbusEmulator>(
       modbus, [this](int first, std::span<const std::uint16_t> values) { on_write(first, values); });
@@ -214,8 +220,8 @@ ToolPose EmulatedLab::tracker_pose(int tool) {
   out.status = ToolStatus::kOk;
   out.position_mm = 1000.0 * (tracker_from_base_ * (tip.position_m - cal.translation_m));
   for (int k = 0; k < 3; ++k) out.position_mm[k] += options_.position_noise_mm * normal_(rng_);
-  out.rotation = Eigen::Quaterniond(tracker_from_base_ * tip.rotation) *
-                 cal.tool_to_tip[static_cast<std::size_t>(tool)].inverse();
+  out.rotation =
+      Eigen::Quaterniond(tracker_from_base_ * tip.rotation) * cal.tool_to_tip[static_cast<std::size_t>(tool)].inverse();
   out.rotation.normalize();
   return out;
 }

@@ -48,25 +48,25 @@
 namespace softarm::hardware {
 
 struct EmulatedLabOptions {
-  std::string preset = "fma-1";              // control::find_preset name (its plant is simulated)
-  TrackerKind tracker = TrackerKind::kNdi;   // which emulator stands in for the tracker
+  std::string preset = "fma-1";             // control::find_preset name (its plant is simulated)
+  TrackerKind tracker = TrackerKind::kNdi;  // which emulator stands in for the tracker
   // Pressure outputs; empty: FMA j chamber k at register 3 j + k, raw 0..4095 = 0..p_max_kpa of
   // the preset (ADAM-6224-like, HARDWARE.md).
   std::vector<ModbusChannel> channels{};
-  int modbus_port = 0;                       // 127.0.0.1 port of the Modbus emulator; 0: any free
-  Calibration calibration{};                 // tracker frame the emulator reports in
+  int modbus_port = 0;        // 127.0.0.1 port of the Modbus emulator; 0: any free
+  Calibration calibration{};  // tracker frame the emulator reports in
   // OpenIGTLink transform names, FMA order (at least one per FMA; names beyond the FMAs are
   // configured but never sent, as PLUS does for a tool it cannot see). Empty: "Tip1ToTracker",
   // "Tip2ToTracker", ... one per FMA.
   std::vector<std::string> igtl_tools{};
-  double position_noise_mm = 0.0;            // Gaussian, per axis, on every reported position
-  unsigned seed = 1;                         // of that noise
+  double position_noise_mm = 0.0;  // Gaussian, per axis, on every reported position
+  unsigned seed = 1;               // of that noise
 };
 
 class EmulatedLab {
  public:
   static constexpr std::chrono::milliseconds kPeriod{1};  // physics step
-  static constexpr int kMaxCatchUp = 50;     // periods one late step may advance at most
+  static constexpr int kMaxCatchUp = 50;                  // periods one late step may advance at most
   // The emulated module's own watchdog (GUESS, like a fieldbus coupler's): the timeout register
   // counts in 100 ms, the safe values follow the outputs' layout; lab_config() arms it for 200 ms.
   static constexpr int kWatchdogRegister = 0x1000;
@@ -115,7 +115,7 @@ class EmulatedLab {
   // Constant force on the last FMA's tip (base frame, N) from the next step on; zero removes it.
   void set_tip_force(const control::Vec3& force_n);
 
-  double sim_time_s() const;                 // the plant's clock (0 at start())
+  double sim_time_s() const;  // the plant's clock (0 at start())
   std::uint64_t steps() const noexcept { return steps_.load(std::memory_order_relaxed); }
   std::uint64_t late_steps() const noexcept { return late_steps_.load(std::memory_order_relaxed); }
 
@@ -126,9 +126,9 @@ class EmulatedLab {
   // What the physics thread publishes each step (mutex_).
   struct State {
     double t_s = 0.0;
-    std::array<control::Pose, control::kMaxFmas> pose{};        // [kMaxFmas] true tip poses
-    ChamberPressures applied_kpa{};                             // set points from the registers
-    ChamberPressures chamber_kpa{};                             // regulator model outputs
+    std::array<control::Pose, control::kMaxFmas> pose{};  // [kMaxFmas] true tip poses
+    ChamberPressures applied_kpa{};                       // set points from the registers
+    ChamberPressures chamber_kpa{};                       // regulator model outputs
   };
 
   void run() noexcept;
@@ -144,11 +144,11 @@ class EmulatedLab {
   std::vector<std::string> igtl_names_;
   Eigen::Matrix3d tracker_from_base_ = Eigen::Matrix3d::Identity();  // R^T of the calibration
 
-  std::unique_ptr<SimPlant> plant_;          // physics thread only once started
+  std::unique_ptr<SimPlant> plant_;  // physics thread only once started
   // [channels_.size()] newest register value per channel, written by the Modbus emulator
   std::array<std::atomic<std::uint16_t>, control::kMaxFmas * control::kChambers> raw_{};
 
-  mutable std::mutex mutex_;                 // state_, force_, rng_
+  mutable std::mutex mutex_;  // state_, force_, rng_
   State state_;
   control::Vec3 force_n_ = control::Vec3::Zero();
   std::atomic<bool> force_changed_{false};

@@ -25,8 +25,12 @@ class EmulatorLink {
 
   // Fault injection: close the current client (the next one is accepted), or stay silent.
   void drop_connection() noexcept { drop_.store(true); }
-  void stall_for(std::chrono::milliseconds duration) noexcept { stall_until_ns_.store(ns(SteadyClock::now() + duration)); }
-  bool stalled(SteadyClock::time_point now = SteadyClock::now()) const noexcept { return ns(now) < stall_until_ns_.load(); }
+  void stall_for(std::chrono::milliseconds duration) noexcept {
+    stall_until_ns_.store(ns(SteadyClock::now() + duration));
+  }
+  bool stalled(SteadyClock::time_point now = SteadyClock::now()) const noexcept {
+    return ns(now) < stall_until_ns_.load();
+  }
 
   std::uint64_t connections() const noexcept { return connections_.load(); }  // monotonic
   bool connected() const noexcept { return client_open_.load(); }

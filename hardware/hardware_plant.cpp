@@ -60,8 +60,9 @@ PlantStatus HardwarePlant::read(Seconds now, Seconds period, control::Measuremen
       out.fresh = true;
     }
   }
-  out.frame_age_s = std::chrono::duration<double>(SteadyClock::now() - (have_frame_ ? frame_received_ : activated_)).count() +
-                    (have_frame_ ? tracker_latency_s_ : 0.0);
+  out.frame_age_s =
+      std::chrono::duration<double>(SteadyClock::now() - (have_frame_ ? frame_received_ : activated_)).count() +
+      (have_frame_ ? tracker_latency_s_ : 0.0);
   out.tip = tip_;
   ChamberPressures back{};
   if (output_->readback(back)) out.pressure_kpa = back;
@@ -84,8 +85,10 @@ PlantStatus HardwarePlant::write(Seconds, Seconds, const control::Command& cmd) 
 
 std::unique_ptr<HardwarePlant> make_hardware_plant(const LabConfig& config, int fmas) {
   std::unique_ptr<Tracker> tracker;
-  if (config.tracker == TrackerKind::kNdi) tracker = std::make_unique<NdiTracker>(config.ndi);
-  else tracker = std::make_unique<IgtlTracker>(config.igtl);
+  if (config.tracker == TrackerKind::kNdi)
+    tracker = std::make_unique<NdiTracker>(config.ndi);
+  else
+    tracker = std::make_unique<IgtlTracker>(config.igtl);
   return std::make_unique<HardwarePlant>(fmas, config.calibration, std::move(tracker),
                                          std::make_unique<ModbusOutput>(config.modbus), config.tracker_latency_s);
 }

@@ -41,7 +41,7 @@ class HardwarePlant final : public Plant {
   double tracker_latency_s_ = 0.0;
   std::unique_ptr<Tracker> tracker_;
   std::unique_ptr<PressureOutput> output_;
-  TrackerFrame frame_{};                 // scratch for latest()
+  TrackerFrame frame_{};                                // scratch for latest()
   std::array<control::Pose, control::kMaxFmas> tip_{};  // newest complete frame, base frame
   bool have_frame_ = false;
   std::uint64_t last_sequence_ = 0;

@@ -78,8 +78,7 @@ void IgtlEmulator::start() {
   address.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
   address.sin_port = 0;
   socklen_t length = sizeof(address);
-  if (::bind(listen_fd_, reinterpret_cast<sockaddr*>(&address), sizeof(address)) != 0 ||
-      ::listen(listen_fd_, 4) != 0 ||
+  if (::bind(listen_fd_, reinterpret_cast<sockaddr*>(&address), sizeof(address)) != 0 || ::listen(listen_fd_, 4) != 0 ||
       ::getsockname(listen_fd_, reinterpret_cast<sockaddr*>(&address), &length) != 0) {
     const int error = errno;
     ::close(listen_fd_);
@@ -116,8 +115,8 @@ void IgtlEmulator::close_client() noexcept {
 }
 
 void IgtlEmulator::run() {
-  const auto period = std::chrono::duration_cast<SteadyClock::duration>(
-      std::chrono::duration<double>(1.0 / config_.rate_hz));
+  const auto period =
+      std::chrono::duration_cast<SteadyClock::duration>(std::chrono::duration<double>(1.0 / config_.rate_hz));
   auto next_tick = SteadyClock::now();
   while (!link_.stopping()) {
     if (client_fd_ < 0) {

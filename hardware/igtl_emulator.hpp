@@ -28,9 +28,9 @@ namespace softarm::hardware {
 using IgtlPoseSource = std::function<std::optional<ToolPose>(int tool, double t_s)>;
 
 struct IgtlEmulatorConfig {
-  std::vector<std::string> tools;                 // TRANSFORM device names, sent in this order
-  double rate_hz = 40.0;                          // TRANSFORM rate per tool (PLUS: 20-50 Hz)
-  std::chrono::milliseconds keepalive{250};       // STATUS after this long without a message
+  std::vector<std::string> tools;                   // TRANSFORM device names, sent in this order
+  double rate_hz = 40.0;                            // TRANSFORM rate per tool (PLUS: 20-50 Hz)
+  std::chrono::milliseconds keepalive{250};         // STATUS after this long without a message
   std::string unknown_name = "ReferenceToTracker";  // TRANSFORM name the unknown-message fault uses
 };
 
@@ -94,7 +94,7 @@ class IgtlEmulator {
   EmulatorLink link_;
   std::atomic<bool> unknown_{false};
   std::atomic<int> corrupt_{0};
-  std::array<std::atomic<bool>, kMaxTools> missing_{};           // [kMaxTools]
+  std::array<std::atomic<bool>, kMaxTools> missing_{};               // [kMaxTools]
   std::array<std::atomic<std::int64_t>, kMaxTools> last_sent_ns_{};  // [kMaxTools]
 
   std::atomic<std::uint64_t> connections_{0};

@@ -45,13 +45,12 @@ class TimedClientSocket : public igtl::ClientSocket {
   typedef igtl::ClientSocket Superclass;
   typedef igtl::SmartPointer<Self> Pointer;
   typedef igtl::SmartPointer<const Self> ConstPointer;
-  igtlTypeMacro(TimedClientSocket, igtl::ClientSocket)
-  igtlNewMacro(TimedClientSocket)
+  igtlTypeMacro(TimedClientSocket, igtl::ClientSocket) igtlNewMacro(TimedClientSocket)
 
-  // "" once connected, else why not. Gives up after `timeout`, or when `stop` turns true
-  // (looked at every `slice`).
-  std::string connect_within(const std::string& host, int port, std::chrono::milliseconds timeout,
-                             std::chrono::milliseconds slice, const std::atomic<bool>& stop) {
+      // "" once connected, else why not. Gives up after `timeout`, or when `stop` turns true
+      // (looked at every `slice`).
+      std::string connect_within(const std::string& host, int port, std::chrono::milliseconds timeout,
+                                 std::chrono::milliseconds slice, const std::atomic<bool>& stop) {
     const auto deadline = SteadyClock::now() + timeout;
     addrinfo hints{};
     hints.ai_family = AF_UNSPEC;
@@ -63,8 +62,7 @@ class TimedClientSocket : public igtl::ClientSocket {
     }
     std::string error = "no address";
     for (const addrinfo* ai = found; ai != nullptr; ai = ai->ai_next) {
-      const int fd = ::socket(ai->ai_family, ai->ai_socktype | SOCK_NONBLOCK | SOCK_CLOEXEC,
-                              ai->ai_protocol);
+      const int fd = ::socket(ai->ai_family, ai->ai_socktype | SOCK_NONBLOCK | SOCK_CLOEXEC, ai->ai_protocol);
       if (fd < 0) {
         error = errno_text(errno);
         continue;
@@ -102,8 +100,8 @@ class TimedClientSocket : public igtl::ClientSocket {
   ~TimedClientSocket() override { close_socket(); }
 
  private:
-  static int wait_connected(int fd, SteadyClock::time_point deadline,
-                            std::chrono::milliseconds slice, const std::atomic<bool>& stop) {
+  static int wait_connected(int fd, SteadyClock::time_point deadline, std::chrono::milliseconds slice,
+                            const std::atomic<bool>& stop) {
     for (;;) {
       if (stop.load(std::memory_order_acquire)) return ECANCELED;
       const auto left = std::chrono::ceil<std::chrono::milliseconds>(deadline - SteadyClock::now());
@@ -131,8 +129,7 @@ class IgtlTracker::Link {
   Link& operator=(const Link&) = delete;
 
   std::string connect(const IgtlConfig& config, const std::atomic<bool>& stop) {
-    std::string failure =
-        socket_->connect_within(config.host, config.port, config.connect_timeout, config.poll, stop);
+    std::string failure = socket_->connect_within(config.host, config.port, config.connect_timeout, config.poll, stop);
     if (!failure.empty()) return failure;
     socket_->SetReceiveTimeout(static_cast<int>(config.poll.count()));
     last_byte = SteadyClock::now();
@@ -140,9 +137,9 @@ class IgtlTracker::Link {
   }
   igtl::Socket& socket() noexcept { return *socket_; }
 
-  SteadyClock::time_point last_byte{};     // for idle_timeout
+  SteadyClock::time_point last_byte{};        // for idle_timeout
   std::array<unsigned char, 4096> scratch{};  // bodies being skipped land here
-  std::string error;                       // why the link ended
+  std::string error;                          // why the link ended
 
  private:
   TimedClientSocket::Pointer socket_;
@@ -294,8 +291,7 @@ IgtlTracker::Outcome IgtlTracker::read_message(Link& link) {
   const std::uint64_t body = big_endian(raw + kBodySizeOffset, 8);
   if ((version != 1 && version != 2) || body > config_.max_body_bytes) {
     counters_.skipped.fetch_add(1, std::memory_order_relaxed);
-    link.error = "garbled header (version " + std::to_string(version) + ", body " +
-                 std::to_string(body) + " bytes)";
+    link.error = "garbled header (version " + std::to_string(version) + ", body " + std::to_string(body) + " bytes)";
     return Outcome::kGarbage;
   }
   header->Unpack();
@@ -344,8 +340,8 @@ IgtlTracker::Outcome IgtlTracker::read_message(Link& link) {
       return Outcome::kOk;
     }
     if (tool >= 0) {
-      set_error("igtl " + endpoint() + ": TRANSFORM " + std::string(device) + " has a " +
-                std::to_string(body) + "-byte body, not 48: skipped");
+      set_error("igtl " + endpoint() + ": TRANSFORM " + std::string(device) + " has a " + std::to_string(body) +
+                "-byte body, not 48: skipped");
     }
   }
   // STATUS is PLUS's keep-alive: expected, read past without counting.

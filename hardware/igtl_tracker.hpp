@@ -30,7 +30,7 @@
 namespace softarm::hardware {
 
 struct IgtlConfig {
-  std::string host = "127.0.0.1";                  // PLUS / Slicer host (name or address)
+  std::string host = "127.0.0.1";                   // PLUS / Slicer host (name or address)
   int port = 18944;                                 // OpenIGTLink's registered port (PLUS default)
   std::vector<std::string> tools;                   // [1..kMaxTools] transform names, FMA order
   std::chrono::milliseconds staleness{100};         // no fresh transform this long -> kMissing
@@ -39,7 +39,7 @@ struct IgtlConfig {
   std::chrono::milliseconds poll{20};               // receive timeout: how soon stop() is seen
   std::chrono::milliseconds backoff_min{50};        // wait before a reconnect, doubled per failure
   std::chrono::milliseconds backoff_max{2000};
-  std::uint64_t max_body_bytes = 64u << 20;         // a larger body means a garbled header
+  std::uint64_t max_body_bytes = 64u << 20;  // a larger body means a garbled header
 };
 
 class IgtlTracker final : public Tracker {
@@ -59,7 +59,6 @@ class IgtlTracker final : public Tracker {
   // One caller at a time (the control loop): the triple buffer has a single reader.
   bool latest(TrackerFrame& out) noexcept override;
   std::string name() const override { return "igtl"; }
-
 
  private:
   class Link;  // one connection (igtl socket, scratch buffer); defined in the .cpp
@@ -83,8 +82,8 @@ class IgtlTracker final : public Tracker {
   rt::TripleBuffer<Slot> frames_;
 
   // I/O thread only.
-  std::array<ToolPose, kMaxTools> pose_{};                  // [kMaxTools] newest pose per tool
-  std::array<SteadyClock::time_point, kMaxTools> seen_{};   // [kMaxTools] when it arrived
+  std::array<ToolPose, kMaxTools> pose_{};                 // [kMaxTools] newest pose per tool
+  std::array<SteadyClock::time_point, kMaxTools> seen_{};  // [kMaxTools] when it arrived
   std::uint64_t sequence_ = 0;
 
   std::thread thread_;

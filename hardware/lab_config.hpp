@@ -30,15 +30,15 @@ struct Calibration {
 
 struct LabConfig {
   TrackerKind tracker = TrackerKind::kNdi;
-  NdiConfig ndi;                         // tracker == kNdi
-  IgtlConfig igtl;                       // tracker == kIgtl
+  NdiConfig ndi;    // tracker == kNdi
+  IgtlConfig igtl;  // tracker == kIgtl
   ModbusConfig modbus;
   Calibration calibration;
   // Capture to receipt: how much older a frame is than when the driver got it (a real Aurora:
   // up to a 25 ms frame plus the serial transfer). Added to frame_age_s, which the regulator
   // uses to carry theta forward.
   double tracker_latency_s = 0.0;
-  std::optional<SafetyLimits> safety;    // unset: the preset's pressure range, SPEC §8's times
+  std::optional<SafetyLimits> safety;  // unset: the preset's pressure range, SPEC §8's times
 };
 
 }  // namespace softarm::hardware

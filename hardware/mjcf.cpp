@@ -5,9 +5,9 @@
 #include <cmath>
 #include <cstring>
 #include <mutex>
-#include <vector>
 #include <stdexcept>
 #include <string_view>
+#include <vector>
 
 namespace softarm::hardware {
 namespace {
@@ -42,8 +42,7 @@ void validate(const control::PlantParams& params) {
     require(positive(fma.bending_stiffness_nm2), which + "bending_stiffness_nm2 must be > 0");
     require(std::isfinite(fma.joint_damping_nms) && fma.joint_damping_nms >= 0.0,
             which + "joint_damping_nms must be >= 0");
-    require(std::isfinite(fma.tip_mass_kg) && fma.tip_mass_kg >= 0.0,
-            which + "tip_mass_kg must be >= 0");
+    require(std::isfinite(fma.tip_mass_kg) && fma.tip_mass_kg >= 0.0, which + "tip_mass_kg must be >= 0");
     require(std::isfinite(fma.moment_per_u_nm), which + "moment_per_u_nm must be finite");
   }
 }
@@ -52,13 +51,9 @@ void indent(std::string& xml, int depth) { xml.append(static_cast<std::size_t>(2
 
 }  // namespace
 
-std::string link_body_name(int fma, int link) {
-  return "fma" + std::to_string(fma) + "_link" + std::to_string(link);
-}
+std::string link_body_name(int fma, int link) { return "fma" + std::to_string(fma) + "_link" + std::to_string(link); }
 
-std::string joint_name(int fma, int link, char axis) {
-  return link_body_name(fma, link) + "_" + axis;
-}
+std::string joint_name(int fma, int link, char axis) { return link_body_name(fma, link) + "_" + axis; }
 
 std::string tip_site_name(int fma) { return "fma" + std::to_string(fma) + "_tip"; }
 
@@ -96,42 +91,38 @@ std::string make_mjcf(const control::PlantParams& params) {
     const double transverse = link_mass * (link_length * link_length / 12.0 + r * r / 4.0);
     // Joints in series: links*EI/L each makes the chain's end rotation M L / EI.
     const double stiffness = fma.links * fma.bending_stiffness_nm2 / fma.length_m;
-    const std::string joint_attrs = "stiffness=\"" + num(stiffness) + "\" damping=\"" +
-                                    num(fma.joint_damping_nms) + "\"";
+    const std::string joint_attrs =
+        "stiffness=\"" + num(stiffness) + "\" damping=\"" + num(fma.joint_damping_nms) + "\"";
 
     for (int i = 1; i <= fma.links; ++i) {
       // Every link starts at the end of its parent (FMA 2's first link at FMA 1's tip).
       indent(xml, depth);
-      xml += "<body name=\"" + link_body_name(j + 1, i) + "\" pos=\"" +
-             vec3(0.0, parent_length, 0.0) + "\">\n";
+      xml += "<body name=\"" + link_body_name(j + 1, i) + "\" pos=\"" + vec3(0.0, parent_length, 0.0) + "\">\n";
       parent_length = link_length;
       ++open_bodies;
       ++depth;
       indent(xml, depth);
-      xml += "<inertial pos=\"" + vec3(0.0, link_length / 2.0, 0.0) + "\" mass=\"" +
-             num(link_mass) + "\" diaginertia=\"" + vec3(transverse, axial, transverse) + "\"/>\n";
+      xml += "<inertial pos=\"" + vec3(0.0, link_length / 2.0, 0.0) + "\" mass=\"" + num(link_mass) +
+             "\" diaginertia=\"" + vec3(transverse, axial, transverse) + "\"/>\n";
       if (!params.planar) {
         indent(xml, depth);
-        xml += "<joint name=\"" + joint_name(j + 1, i, 'x') + "\" axis=\"1 0 0\" " + joint_attrs +
-               "/>\n";
+        xml += "<joint name=\"" + joint_name(j + 1, i, 'x') + "\" axis=\"1 0 0\" " + joint_attrs + "/>\n";
       }
       indent(xml, depth);
-      xml += "<joint name=\"" + joint_name(j + 1, i, 'z') + "\" axis=\"0 0 -1\" " + joint_attrs +
-             "/>\n";
+      xml += "<joint name=\"" + joint_name(j + 1, i, 'z') + "\" axis=\"0 0 -1\" " + joint_attrs + "/>\n";
       indent(xml, depth);
-      xml += "<geom type=\"cylinder\" fromto=\"" + vec3(0.0, 0.0, 0.0) + " " +
-             vec3(0.0, link_length, 0.0) + "\" size=\"" + num(r) + "\"/>\n";
+      xml += "<geom type=\"cylinder\" fromto=\"" + vec3(0.0, 0.0, 0.0) + " " + vec3(0.0, link_length, 0.0) +
+             "\" size=\"" + num(r) + "\"/>\n";
     }
     // Inside FMA j's last link: the tip frame, and the coil as a point-ish mass of its own
     // (folding it into the link's inertial would make that link non-uniform).
     indent(xml, depth);
-    xml += "<site name=\"" + tip_site_name(j + 1) + "\" pos=\"" + vec3(0.0, link_length, 0.0) +
-           "\" size=\"" + num(fma.radius_m / 4.0) + "\"/>\n";
+    xml += "<site name=\"" + tip_site_name(j + 1) + "\" pos=\"" + vec3(0.0, link_length, 0.0) + "\" size=\"" +
+           num(fma.radius_m / 4.0) + "\"/>\n";
     if (fma.tip_mass_kg > 0.0) {
       const double coil_inertia = 0.4 * fma.tip_mass_kg * kCoilRadius_m * kCoilRadius_m;
       indent(xml, depth);
-      xml += "<body name=\"" + coil_body_name(j + 1) + "\" pos=\"" + vec3(0.0, link_length, 0.0) +
-             "\">\n";
+      xml += "<body name=\"" + coil_body_name(j + 1) + "\" pos=\"" + vec3(0.0, link_length, 0.0) + "\">\n";
       indent(xml, depth + 1);
       xml += "<inertial pos=\"0 0 0\" mass=\"" + num(fma.tip_mass_kg) + "\" diaginertia=\"" +
              vec3(coil_inertia, coil_inertia, coil_inertia) + "\"/>\n";

@@ -32,7 +32,8 @@ ModbusEmulator::ModbusEmulator(ModbusEmulatorConfig config, WriteCallback on_wri
   if (config_.port < 0 || config_.port > 0xFFFF) throw std::invalid_argument("modbus emulator: port must be 0..65535");
   holding_blocks_.push_back({config_.first_register, n});
   const auto add_block = [&](int first, int count, const char* what) {
-    if (first < 0 || first + count > 0x10000) throw std::invalid_argument(std::string("modbus emulator: ") + what + " must lie in 0..65535");
+    if (first < 0 || first + count > 0x10000)
+      throw std::invalid_argument(std::string("modbus emulator: ") + what + " must lie in 0..65535");
     for (const Block& b : holding_blocks_)
       if (first < b.first + b.count && b.first < first + count)
         throw std::invalid_argument(std::string("modbus emulator: ") + what + " overlaps other registers");
@@ -90,8 +91,7 @@ void ModbusEmulator::start() {
   port_ = ntohs(address.sin_port);
   mapping_ = modbus_mapping_new_start_address(0, 0, 0, 0, static_cast<unsigned>(holding_start_),
                                               static_cast<unsigned>(holding_count_),
-                                              static_cast<unsigned>(input_start_),
-                                              static_cast<unsigned>(input_count_));
+                                              static_cast<unsigned>(input_start_), static_cast<unsigned>(input_count_));
   if (mapping_ == nullptr) {
     stop();
     throw std::runtime_error("modbus emulator: cannot allocate the register mapping");
@@ -178,7 +178,8 @@ void ModbusEmulator::check_watchdog(SteadyClock::time_point now) {
   std::vector<std::uint16_t> safe;
   {
     std::lock_guard lock(mutex_);
-    if (watchdog_tripped_ || mapping_ == nullptr || now - last_output_write_ < std::chrono::milliseconds(timeout_ms)) return;
+    if (watchdog_tripped_ || mapping_ == nullptr || now - last_output_write_ < std::chrono::milliseconds(timeout_ms))
+      return;
     std::uint16_t* out = mapping_->tab_registers + (config_.first_register - holding_start_);
     for (int i = 0; i < config_.registers; ++i) {
       out[i] = config_.safe_values_register >= 0

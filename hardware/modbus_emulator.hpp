@@ -34,15 +34,15 @@ struct _modbus_mapping_t;  // libmodbus's modbus_mapping_t
 namespace softarm::hardware {
 
 struct ModbusEmulatorConfig {
-  int port = 0;                                    // TCP port on 127.0.0.1; 0: any free port
-  int first_register = 0;                          // outputs: holding [first, first + registers)
+  int port = 0;            // TCP port on 127.0.0.1; 0: any free port
+  int first_register = 0;  // outputs: holding [first, first + registers)
   int registers = 8;
   ReadbackRegisters readback = ReadbackRegisters::kNone;
-  int readback_base = 0x200;                       // readback_base + i mirrors first_register + i
-  double readback_time_constant_s = 0.0;           // lag of the mirror; 0: the value written
-  int watchdog_register = -1;                      // holding register arming the watchdog; -1: none
-  int watchdog_unit_ms = 1;                        // one count of it
-  int safe_values_register = -1;                   // [registers] safe values; -1: 0 on a trip
+  int readback_base = 0x200;              // readback_base + i mirrors first_register + i
+  double readback_time_constant_s = 0.0;  // lag of the mirror; 0: the value written
+  int watchdog_register = -1;             // holding register arming the watchdog; -1: none
+  int watchdog_unit_ms = 1;               // one count of it
+  int safe_values_register = -1;          // [registers] safe values; -1: 0 on a trip
 };
 
 class ModbusEmulator {
@@ -65,7 +65,7 @@ class ModbusEmulator {
 
   // The output registers now, [registers] from first_register.
   std::vector<std::uint16_t> outputs() const;
-  std::uint16_t output(int address) const;  // 0 outside the outputs
+  std::uint16_t output(int address) const;            // 0 outside the outputs
   std::uint16_t holding_register(int address) const;  // any holding register; 0 outside them
 
   // Fault injection.
@@ -105,9 +105,9 @@ class ModbusEmulator {
 
   ModbusEmulatorConfig config_;
   WriteCallback on_write_;
-  int holding_start_ = 0;   // the mapping's holding block
+  int holding_start_ = 0;  // the mapping's holding block
   int holding_count_ = 0;
-  int input_start_ = 0;     // and its input block
+  int input_start_ = 0;  // and its input block
   int input_count_ = 0;
   struct Block {
     int first = 0;
@@ -118,14 +118,14 @@ class ModbusEmulator {
   _modbus* ctx_ = nullptr;
   _modbus_mapping_t* mapping_ = nullptr;  // guarded by mutex_ while running
   int listen_fd_ = -1;
-  int client_fd_ = -1;      // emulator thread only
+  int client_fd_ = -1;  // emulator thread only
   int port_ = 0;
 
   mutable std::mutex mutex_;
-  std::vector<double> lagged_;                 // [registers] read-back state
+  std::vector<double> lagged_;  // [registers] read-back state
   SteadyClock::time_point lag_time_{};
   SteadyClock::time_point last_output_write_{};  // feeds the watchdog
-  bool watchdog_tripped_ = false;              // safe values applied, no write since
+  bool watchdog_tripped_ = false;                // safe values applied, no write since
 
   std::thread thread_;
   EmulatorLink link_;

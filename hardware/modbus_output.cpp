@@ -69,9 +69,8 @@ ModbusOutput::ModbusOutput(ModbusConfig config) : config_(std::move(config)) {
   const auto fail = [](const std::string& what) { throw DeviceError("modbus: " + what); };
   const auto& channels = config_.channels;
   check_channels(channels, control::kMaxFmas);
-  const auto [lowest, highest] = std::minmax_element(channels.begin(), channels.end(), [](const auto& a, const auto& b) {
-    return a.address < b.address;
-  });
+  const auto [lowest, highest] = std::minmax_element(
+      channels.begin(), channels.end(), [](const auto& a, const auto& b) { return a.address < b.address; });
   first_ = lowest->address;
   span_ = highest->address - first_ + 1;
   if (span_ > MODBUS_MAX_WRITE_REGISTERS) {
@@ -100,7 +99,8 @@ ModbusOutput::ModbusOutput(ModbusConfig config) : config_(std::move(config)) {
       fail("module watchdog: timeout_register must be in 0..65535, outside the outputs " + range_text(first_, span_));
     }
     if (w->timeout_unit_ms < 1) fail("module watchdog: timeout_unit_ms must be >= 1");
-    if (!(w->timeout > 2 * config_.write_period)) fail("module watchdog: timeout must be longer than twice write_period");
+    if (!(w->timeout > 2 * config_.write_period))
+      fail("module watchdog: timeout must be longer than twice write_period");
     if (watchdog_count(*w) > 0xFFFF) fail("module watchdog: the timeout does not fit its register in these units");
     if (w->safe_values_register >= 0 &&
         (w->safe_values_register + span_ - 1 > 0xFFFF || overlaps(w->safe_values_register, span_) ||
@@ -220,8 +220,9 @@ bool ModbusOutput::connect() {
   }
   const int error = errno;
   // libmodbus leaves EINPROGRESS in errno when its connect() select() runs out of time.
-  const std::string why = error == EINPROGRESS ? "timed out after " + std::to_string(config_.response_timeout.count()) + " ms"
-                                               : modbus_strerror(error);
+  const std::string why = error == EINPROGRESS
+                              ? "timed out after " + std::to_string(config_.response_timeout.count()) + " ms"
+                              : modbus_strerror(error);
   set_error("modbus " + endpoint() + ": connect: " + why);
   return false;
 }
@@ -258,14 +259,12 @@ void ModbusOutput::fill_registers(SteadyClock::time_point now) noexcept {
       continue;
     }
     const ModbusChannel& channel = config_.channels[static_cast<std::size_t>(index)];
-    raw_[i] = raw_from_kpa(channel, command.kpa[static_cast<std::size_t>(channel.fma)]
-                                               [static_cast<std::size_t>(channel.chamber)]);
+    raw_[i] = raw_from_kpa(
+        channel, command.kpa[static_cast<std::size_t>(channel.fma)][static_cast<std::size_t>(channel.chamber)]);
   }
 }
 
-int ModbusOutput::write_registers() noexcept {
-  return modbus_write_registers(ctx_, first_, span_, raw_.data());
-}
+int ModbusOutput::write_registers() noexcept { return modbus_write_registers(ctx_, first_, span_, raw_.data()); }
 
 int ModbusOutput::read_back() noexcept {
   // Without read-back the values just written stand for what the outputs do.

@@ -53,11 +53,11 @@ enum class ReadbackRegisters : std::uint8_t {
 };
 
 struct ModbusChannel {
-  int fma = 0;               // 0-based FMA
-  int chamber = 0;           // 0-based chamber of that FMA
-  int address = 0;           // holding register, protocol address (0-based)
-  int raw_min = 0;           // register value at p_min_kpa (ADAM-6224: GUESS 12-bit 0..4095)
-  int raw_max = 4095;        // register value at p_max_kpa; below raw_min for an inverted signal
+  int fma = 0;         // 0-based FMA
+  int chamber = 0;     // 0-based chamber of that FMA
+  int address = 0;     // holding register, protocol address (0-based)
+  int raw_min = 0;     // register value at p_min_kpa (ADAM-6224: GUESS 12-bit 0..4095)
+  int raw_max = 4095;  // register value at p_max_kpa; below raw_min for an inverted signal
   double p_min_kpa = 0.0;
   double p_max_kpa = 100.0;
 };
@@ -65,27 +65,27 @@ struct ModbusChannel {
 // The output module's own communication watchdog (register addresses are the module's, from its
 // manual; the ones softarm emulate uses are in the README).
 struct ModbusModuleWatchdog {
-  int timeout_register = 0;                  // holding register that takes the timeout
-  std::chrono::milliseconds timeout{200};    // no write this long: the module sets its safe values
-  int timeout_unit_ms = 1;                   // what one count of that register is (e.g. 100 ms)
-  int safe_values_register = -1;             // first of span() registers for the safe values; -1: none
-                                             // (the module's own fault values, usually 0)
+  int timeout_register = 0;                // holding register that takes the timeout
+  std::chrono::milliseconds timeout{200};  // no write this long: the module sets its safe values
+  int timeout_unit_ms = 1;                 // what one count of that register is (e.g. 100 ms)
+  int safe_values_register = -1;           // first of span() registers for the safe values; -1: none
+                                           // (the module's own fault values, usually 0)
 };
 
 struct ModbusConfig {
-  std::string host = "127.0.0.1";                    // name or address
+  std::string host = "127.0.0.1";  // name or address
   int port = 502;
-  int unit_id = 1;                                   // Modbus unit identifier, 0..247 or 255
-  std::vector<ModbusChannel> channels;               // [1..kMaxFmas*kChambers], distinct addresses
-  std::uint16_t gap_value = 0;                       // span registers no channel uses
+  int unit_id = 1;                      // Modbus unit identifier, 0..247 or 255
+  std::vector<ModbusChannel> channels;  // [1..kMaxFmas*kChambers], distinct addresses
+  std::uint16_t gap_value = 0;          // span registers no channel uses
   std::chrono::milliseconds write_period{10};
-  std::chrono::milliseconds response_timeout{50};    // per request; libmodbus bounds connect() by it too
+  std::chrono::milliseconds response_timeout{50};  // per request; libmodbus bounds connect() by it too
   ReadbackRegisters readback = ReadbackRegisters::kNone;
-  int readback_base = 0x200;                         // read-back of register first + i (WAGO: GUESS)
-  std::chrono::milliseconds watchdog{200};           // no set() this long -> zeros
-  std::chrono::milliseconds backoff_min{50};         // wait before a reconnect, doubled per failure
+  int readback_base = 0x200;                  // read-back of register first + i (WAGO: GUESS)
+  std::chrono::milliseconds watchdog{200};    // no set() this long -> zeros
+  std::chrono::milliseconds backoff_min{50};  // wait before a reconnect, doubled per failure
   std::chrono::milliseconds backoff_max{2000};
-  std::chrono::milliseconds fault_after{250};        // no successful write this long: failed()
+  std::chrono::milliseconds fault_after{250};  // no successful write this long: failed()
   std::optional<ModbusModuleWatchdog> module_watchdog;
 };
 
@@ -146,7 +146,7 @@ class ModbusOutput final : public PressureOutput {
   void run();
   void fill_registers(SteadyClock::time_point now) noexcept;  // raw_ from the newest command
   void fill_zeros() noexcept;
-  bool write_cycle();  // false: the link was closed
+  bool write_cycle();              // false: the link was closed
   int write_registers() noexcept;  // libmodbus rc; errno set on -1
   int read_back() noexcept;        // read back (or take the written values) and publish; -1 + errno
   void handle_error(int error, const std::string& what);
@@ -158,20 +158,20 @@ class ModbusOutput final : public PressureOutput {
   std::string endpoint() const;
 
   ModbusConfig config_;
-  int first_ = 0;   // lowest configured address
-  int span_ = 0;    // registers from first_ to the highest configured address
+  int first_ = 0;  // lowest configured address
+  int span_ = 0;   // registers from first_ to the highest configured address
   std::chrono::nanoseconds watchdog_{};
 
   std::atomic<std::uint64_t> watchdog_trips_{0};
 
   // Control side -> I/O thread.
   rt::TripleBuffer<Command> commands_;
-  std::uint64_t set_sequence_ = 0;                  // set()'s caller only
-  std::atomic<std::uint64_t> sets_{0};              // sequence of the newest set()
-  std::atomic<std::uint64_t> vented_through_{0};    // commands up to this sequence are void
-  std::atomic<std::int64_t> last_set_ns_{0};        // steady clock, for the watchdog
+  std::uint64_t set_sequence_ = 0;                // set()'s caller only
+  std::atomic<std::uint64_t> sets_{0};            // sequence of the newest set()
+  std::atomic<std::uint64_t> vented_through_{0};  // commands up to this sequence are void
+  std::atomic<std::int64_t> last_set_ns_{0};      // steady clock, for the watchdog
   // I/O thread -> any thread.
-  std::atomic<std::int64_t> last_write_ns_{0};      // steady clock, the last successful write
+  std::atomic<std::int64_t> last_write_ns_{0};  // steady clock, the last successful write
   // I/O thread -> control side.
   rt::TripleBuffer<Readback> readbacks_;
 
@@ -179,13 +179,13 @@ class ModbusOutput final : public PressureOutput {
   _modbus* ctx_ = nullptr;
   bool connected_ = false;
   bool watchdog_active_ = false;
-  bool retry_ = false;                 // the previous attempt failed
-  bool link_worked_ = false;           // this connection carried a write
-  bool configure_pending_ = false;     // the module watchdog, after the next write
-  std::vector<std::uint16_t> safe_;    // [span_] each register's vent value (fill_zeros)
-  std::vector<std::uint16_t> raw_;     // [span_] the registers to write
-  std::vector<std::uint16_t> read_;    // [span_] read-back
-  std::vector<int> slot_of_;           // [span_] channel index per register, -1 for a gap
+  bool retry_ = false;               // the previous attempt failed
+  bool link_worked_ = false;         // this connection carried a write
+  bool configure_pending_ = false;   // the module watchdog, after the next write
+  std::vector<std::uint16_t> safe_;  // [span_] each register's vent value (fill_zeros)
+  std::vector<std::uint16_t> raw_;   // [span_] the registers to write
+  std::vector<std::uint16_t> read_;  // [span_] read-back
+  std::vector<int> slot_of_;         // [span_] channel index per register, -1 for a gap
 
   std::thread thread_;
   StopSignal stop_;

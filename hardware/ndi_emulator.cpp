@@ -62,9 +62,8 @@ ToolPose default_pose(int tool) {
 
 NdiEmulator::NdiEmulator(NdiEmulatorConfig config, NdiPoseSource poses)
     : config_(config), poses_(std::move(poses)), epoch_(Clock::now()) {
-  if (config_.tools < 0 || config_.stale_handles < 0 ||
-      config_.tools + config_.stale_handles > ndi::kMaxHandles || config_.first_handle < 1 ||
-      config_.first_handle + config_.tools + config_.stale_handles > 0x100 ||
+  if (config_.tools < 0 || config_.stale_handles < 0 || config_.tools + config_.stale_handles > ndi::kMaxHandles ||
+      config_.first_handle < 1 || config_.first_handle + config_.tools + config_.stale_handles > 0x100 ||
       !(config_.frame_rate_hz > 0.0) || speed_of(config_.initial_baud) == B0 || config_.reset_time.count() < 0) {
     throw std::invalid_argument("NDI emulator: bad configuration");
   }
@@ -74,8 +73,7 @@ NdiEmulator::NdiEmulator(NdiEmulatorConfig config, NdiPoseSource poses)
   master_fd_ = ::posix_openpt(O_RDWR | O_NOCTTY);
   if (master_fd_ < 0) throw_errno("posix_openpt");
   char name[128];
-  if (::grantpt(master_fd_) != 0 || ::unlockpt(master_fd_) != 0 ||
-      ::ptsname_r(master_fd_, name, sizeof name) != 0) {
+  if (::grantpt(master_fd_) != 0 || ::unlockpt(master_fd_) != 0 || ::ptsname_r(master_fd_, name, sizeof name) != 0) {
     const int err = errno;
     ::close(master_fd_);
     errno = err;
@@ -201,8 +199,7 @@ std::vector<NdiEmulatorCommand> NdiEmulator::commands() const {
   return log_;
 }
 
-bool NdiEmulator::wait_for_command(std::string_view text, std::chrono::milliseconds timeout,
-                                   std::size_t from) const {
+bool NdiEmulator::wait_for_command(std::string_view text, std::chrono::milliseconds timeout, std::size_t from) const {
   std::unique_lock lock(log_mutex_);
   return log_cv_.wait_for(lock, timeout, [&] {
     for (std::size_t i = from; i < log_.size(); ++i) {
@@ -231,9 +228,7 @@ unsigned NdiEmulator::baud() const {
   return baud_;
 }
 
-double NdiEmulator::now_s() const noexcept {
-  return std::chrono::duration<double>(Clock::now() - epoch_).count();
-}
+double NdiEmulator::now_s() const noexcept { return std::chrono::duration<double>(Clock::now() - epoch_).count(); }
 
 std::uint32_t NdiEmulator::frame() const noexcept {
   return static_cast<std::uint32_t>(std::floor(now_s() * config_.frame_rate_hz));
@@ -400,8 +395,8 @@ std::string NdiEmulator::answer(const ndi::Command& cmd, unsigned& new_baud) {
   if (name == "BEEP") return "1";
   if (name == "VER") return "softarm NDI emulator";
 
-  const bool known = name == "PHSR" || name == "PHF" || name == "PINIT" || name == "PENA" ||
-                     name == "TSTART" || name == "TSTOP" || name == "TX";
+  const bool known = name == "PHSR" || name == "PHF" || name == "PINIT" || name == "PENA" || name == "TSTART" ||
+                     name == "TSTOP" || name == "TX";
   if (!known) return error_reply(ErrorCode::kInvalidCommand);
   if (!initialised_) return error_reply(ErrorCode::kSystemNotInitialised);
 
@@ -413,8 +408,7 @@ std::string NdiEmulator::answer(const ndi::Command& cmd, unsigned& new_baud) {
     ndi::PortHandleList list;
     for (const Port& port : ports_) {
       const bool stale = port.tool < 0;
-      const bool listed = which == '0' || (which == '1' && stale) ||
-                          (which == '2' && !stale && !port.initialised) ||
+      const bool listed = which == '0' || (which == '1' && stale) || (which == '2' && !stale && !port.initialised) ||
                           (which == '3' && !stale && port.initialised && !port.enabled) ||
                           (which == '4' && port.enabled);
       if (!listed) continue;

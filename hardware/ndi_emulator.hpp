@@ -38,12 +38,12 @@
 namespace softarm::hardware {
 
 struct NdiEmulatorConfig {
-  int tools = 2;                  // ports with a tool; tool i on port handle first_handle + i
+  int tools = 2;  // ports with a tool; tool i on port handle first_handle + i
   int first_handle = 0x0A;
-  int stale_handles = 0;          // handles a previous session left for PHSR:01 + PHF (after INIT)
-  double frame_rate_hz = 40.0;    // the Aurora's update rate
-  bool start_tracking = false;    // as if a previous session ended without TSTOP: (INIT: -> ERROR0C)
-  unsigned initial_baud = 9600;   // the rate it listens at first (115200: left there by a session's COMM)
+  int stale_handles = 0;         // handles a previous session left for PHSR:01 + PHF (after INIT)
+  double frame_rate_hz = 40.0;   // the Aurora's update rate
+  bool start_tracking = false;   // as if a previous session ended without TSTOP: (INIT: -> ERROR0C)
+  unsigned initial_baud = 9600;  // the rate it listens at first (115200: left there by a session's COMM)
   // From RESET to its answer (a real Aurora: seconds); longer than the driver's baud switch delay.
   std::chrono::milliseconds reset_time{200};
 };
@@ -58,11 +58,11 @@ struct NdiEmulatorCommand {
 };
 
 struct NdiEmulatorStats {
-  std::uint64_t replies = 0;          // replies written
-  std::uint64_t unanswered = 0;       // commands dropped by a stall
-  std::uint64_t bad_command_crcs = 0; // ERROR04 replies
-  std::uint64_t framing_errors = 0;   // bytes received at a rate other than the device's (dropped)
-  std::uint64_t garbled_replies = 0;  // replies sent while the driver's side was at another rate
+  std::uint64_t replies = 0;           // replies written
+  std::uint64_t unanswered = 0;        // commands dropped by a stall
+  std::uint64_t bad_command_crcs = 0;  // ERROR04 replies
+  std::uint64_t framing_errors = 0;    // bytes received at a rate other than the device's (dropped)
+  std::uint64_t garbled_replies = 0;   // replies sent while the driver's side was at another rate
   int crc_faults_left = 0;
   int garbage_left = 0;
   int errors_left = 0;
@@ -86,15 +86,15 @@ class NdiEmulator {
   const std::string& device_path() const noexcept { return slave_path_; }
 
   // Faults.
-  void corrupt_crc(int replies);                        // the next N replies carry a wrong CRC
-  void stall(std::chrono::milliseconds duration);       // commands arriving meanwhile get no reply
+  void corrupt_crc(int replies);                   // the next N replies carry a wrong CRC
+  void stall(std::chrono::milliseconds duration);  // commands arriving meanwhile get no reply
   void garbage(int replies, std::string bytes = std::string(kDefaultGarbage));  // sent before each
   // ERRORxx instead of the next `times` replies to `command` (a name such as "PENA"; empty: any).
   void reply_error(std::uint8_t code, std::string command = {}, int times = 1);
   void set_missing(int tool, bool missing);
   void set_out_of_volume(int tool, bool out);
-  void set_reply_delay(std::chrono::milliseconds delay); // every reply this much later
-  void clear_faults();                                   // all of the above off
+  void set_reply_delay(std::chrono::milliseconds delay);  // every reply this much later
+  void clear_faults();                                    // all of the above off
   // Power off and on: not initialised, not tracking, no ports, listening at 9600 (what the driver
   // meets after a power glitch or a device that reset itself).
   void power_cycle();
@@ -104,17 +104,16 @@ class NdiEmulator {
   // Observation.
   std::vector<NdiEmulatorCommand> commands() const;
   // Waits until a command whose text is `text` arrived at index >= from; false at the timeout.
-  bool wait_for_command(std::string_view text, std::chrono::milliseconds timeout,
-                        std::size_t from = 0) const;
+  bool wait_for_command(std::string_view text, std::chrono::milliseconds timeout, std::size_t from = 0) const;
   NdiEmulatorStats stats() const;
   bool tracking() const;
-  unsigned baud() const;                  // the rate the emulated device listens at
-  std::uint32_t frame() const noexcept;   // the frame counter now
+  unsigned baud() const;                 // the rate the emulated device listens at
+  std::uint32_t frame() const noexcept;  // the frame counter now
 
  private:
   struct Port {
     int handle = 0;
-    int tool = -1;           // -1: a stale handle to be freed
+    int tool = -1;  // -1: a stale handle to be freed
     bool initialised = false;
     bool enabled = false;
   };

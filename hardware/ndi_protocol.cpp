@@ -243,8 +243,7 @@ ParseError parse_command(std::string_view line, Command& out) noexcept {
     } else {
       out.params = rest.substr(0, rest.size() - 4);
       std::uint32_t crc = 0;
-      out.crc_ok = parse_hex(rest.substr(rest.size() - 4), crc) &&
-                   crc16(line.substr(0, line.size() - 4)) == crc;
+      out.crc_ok = parse_hex(rest.substr(rest.size() - 4), crc) && crc16(line.substr(0, line.size() - 4)) == crc;
     }
   } else if (space != std::string_view::npos) {
     out.name = line.substr(0, space);

@@ -75,10 +75,10 @@ const char* to_string(ParseError error) noexcept;
 // Replies
 
 struct Reply {
-  std::string_view payload;      // between any skipped garbage and the CRC; a view into `raw`
-  std::size_t skipped_bytes = 0; // bytes before the payload that no CRC covered (line noise)
-  bool is_error = false;         // payload is ERRORxx
-  ErrorCode error{};             // when is_error
+  std::string_view payload;       // between any skipped garbage and the CRC; a view into `raw`
+  std::size_t skipped_bytes = 0;  // bytes before the payload that no CRC covered (line noise)
+  bool is_error = false;          // payload is ERRORxx
+  ErrorCode error{};              // when is_error
 };
 
 // Checks one reply line as read (one trailing '\r' is stripped if present). The payload is the
@@ -94,10 +94,10 @@ bool has_unprintable(std::string_view line) noexcept;
 // Commands (the emulator's side)
 
 struct Command {
-  std::string_view name;     // e.g. "TX"
-  std::string_view params;   // e.g. "0001" (without the CRC)
-  bool has_crc = false;      // "NAME:params" + CRC form
-  bool crc_ok = true;        // CRC form only: the CRC matched
+  std::string_view name;    // e.g. "TX"
+  std::string_view params;  // e.g. "0001" (without the CRC)
+  bool has_crc = false;     // "NAME:params" + CRC form
+  bool crc_ok = true;       // CRC form only: the CRC matched
 };
 
 // Parses "NAME:paramsCRC" or "NAME params" or a bare "NAME" (one trailing '\r' is stripped).

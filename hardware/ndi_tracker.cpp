@@ -11,7 +11,7 @@ namespace {
 
 using std::chrono::milliseconds;
 
-constexpr int kMaxPinitRounds = 4;     // PHSR:02 + PINIT rounds before giving up
+constexpr int kMaxPinitRounds = 4;  // PHSR:02 + PINIT rounds before giving up
 
 std::string hex2(int value) { return ndi::hex(static_cast<std::uint32_t>(value) & 0xFFu, 2); }
 
@@ -91,8 +91,8 @@ NdiTracker::Exchange NdiTracker::read_reply(SteadyClock::time_point deadline, bo
   Exchange ex;
   for (;;) {
     const auto left = std::chrono::ceil<milliseconds>(deadline - SteadyClock::now());
-    const auto ec = left.count() > 0 ? port_.read_line(line_, left)
-                                     : boost::system::error_code(boost::asio::error::timed_out);
+    const auto ec =
+        left.count() > 0 ? port_.read_line(line_, left) : boost::system::error_code(boost::asio::error::timed_out);
     if (ec == boost::asio::error::timed_out) {
       if (count_timeout) counters_.timeouts.fetch_add(1, std::memory_order_relaxed);
       ex.outcome = Outcome::kTimeout;
@@ -206,9 +206,8 @@ void NdiTracker::expect_okay(std::string_view command, milliseconds timeout) {
 }
 
 NdiTracker::Exchange NdiTracker::init() {
-  return request("INIT:", config_.slow_reply_timeout, [](std::string_view p) {
-    return p == "OKAY" ? ndi::ParseError::kNone : ndi::ParseError::kBadRecord;
-  });
+  return request("INIT:", config_.slow_reply_timeout,
+                 [](std::string_view p) { return p == "OKAY" ? ndi::ParseError::kNone : ndi::ParseError::kBadRecord; });
 }
 
 NdiTracker::Exchange NdiTracker::break_and_wait() {
@@ -286,7 +285,7 @@ void NdiTracker::find_device() {
         return;
       }
       tried += "; serial break: " + (reset.outcome == Outcome::kOk ? "replied " + quoted(reset.payload)
-                                                                    : describe(reset, config_.slow_reply_timeout));
+                                                                   : describe(reset, config_.slow_reply_timeout));
     }
     if (const auto ec = port_.set_baud(rate)) {
       throw DeviceError("NDI: setting the line to " + std::to_string(rate) + ": " + ec.message());
@@ -298,8 +297,8 @@ void NdiTracker::find_device() {
       return;
     }
     if (answer.outcome == Outcome::kIoError) fail_step(kProbeCommand, answer, config_.reply_timeout);
-    tried += (tried.empty() ? "" : "; ") + std::string("at ") + std::to_string(rate) + " baud: " +
-             describe(answer, config_.reply_timeout);
+    tried += (tried.empty() ? "" : "; ") + std::string("at ") + std::to_string(rate) +
+             " baud: " + describe(answer, config_.reply_timeout);
   }
   throw DeviceError("NDI: " + std::string(kProbeCommand) + ": no answer at any rate (" + tried + ")");
 }
@@ -307,8 +306,8 @@ void NdiTracker::find_device() {
 ndi::PortHandleList NdiTracker::phsr(int which) {
   ndi::PortHandleList list;
   const std::string command = "PHSR:0" + std::to_string(which);
-  const Exchange ex = request(command, config_.reply_timeout,
-                              [&list](std::string_view p) { return ndi::parse_phsr(p, list); });
+  const Exchange ex =
+      request(command, config_.reply_timeout, [&list](std::string_view p) { return ndi::parse_phsr(p, list); });
   if (ex.outcome != Outcome::kOk) fail_step(command, ex, config_.reply_timeout);
   return list;
 }
@@ -339,8 +338,8 @@ void NdiTracker::bring_up() {
     if (round == kMaxPinitRounds) {
       std::vector<int> left;
       for (int i = 0; i < pending.count; ++i) left.push_back(pending.entries[i].handle);
-      throw DeviceError("NDI: PHSR:02 still lists " + handle_list(left) + " after " +
-                        std::to_string(kMaxPinitRounds) + " rounds of PINIT");
+      throw DeviceError("NDI: PHSR:02 still lists " + handle_list(left) + " after " + std::to_string(kMaxPinitRounds) +
+                        " rounds of PINIT");
     }
     for (int i = 0; i < pending.count; ++i) {
       expect_okay("PINIT:" + hex2(pending.entries[i].handle), config_.slow_reply_timeout);
@@ -364,18 +363,17 @@ void NdiTracker::bring_up() {
   if (!bound.empty()) {
     for (const int h : bound) {
       if (std::find(enabled.begin(), enabled.end(), h) == enabled.end()) {
-        throw DeviceError("NDI: port handle " + hex2(h) + " is not among the enabled handles (" +
-                          handle_list(enabled) + ")");
+        throw DeviceError("NDI: port handle " + hex2(h) + " is not among the enabled handles (" + handle_list(enabled) +
+                          ")");
       }
     }
   } else {
-    const std::size_t want = config_.tools > 0
-                                 ? static_cast<std::size_t>(config_.tools)
-                                 : std::min(enabled.size(), static_cast<std::size_t>(kMaxTools));
+    const std::size_t want = config_.tools > 0 ? static_cast<std::size_t>(config_.tools)
+                                               : std::min(enabled.size(), static_cast<std::size_t>(kMaxTools));
     if (want == 0) throw DeviceError("NDI: PHSR:04 lists no enabled port handles: no tools to track");
     if (enabled.size() < want) {
-      throw DeviceError("NDI: " + std::to_string(want) + " tools configured, " +
-                        std::to_string(enabled.size()) + " enabled (" + handle_list(enabled) + ")");
+      throw DeviceError("NDI: " + std::to_string(want) + " tools configured, " + std::to_string(enabled.size()) +
+                        " enabled (" + handle_list(enabled) + ")");
     }
     bound.assign(enabled.begin(), enabled.begin() + static_cast<std::ptrdiff_t>(want));
   }
@@ -443,16 +441,16 @@ bool NdiTracker::recover() {
       return true;
     } catch (const DeviceError& e) {
       if (stop_.requested()) return false;
-      set_error(std::string(e.what()) + " (re-initialising the device; next try in " +
-                std::to_string(wait.count()) + " ms)");
+      set_error(std::string(e.what()) + " (re-initialising the device; next try in " + std::to_string(wait.count()) +
+                " ms)");
     }
     if (!stop_.sleep_for(wait)) return false;
   }
 }
 
 void NdiTracker::run() noexcept {
-  const auto period = std::chrono::duration_cast<SteadyClock::duration>(
-      std::chrono::duration<double>(1.0 / config_.poll_rate_hz));
+  const auto period =
+      std::chrono::duration_cast<SteadyClock::duration>(std::chrono::duration<double>(1.0 / config_.poll_rate_hz));
   auto next = SteadyClock::now();
   auto last_good = next;
   int failures = 0;
@@ -487,8 +485,8 @@ void NdiTracker::run() noexcept {
 }
 
 bool NdiTracker::poll_once() {
-  const Exchange ex = request("TX:0001", config_.reply_timeout,
-                              [this](std::string_view p) { return ndi::parse_tx(p, tx_); });
+  const Exchange ex =
+      request("TX:0001", config_.reply_timeout, [this](std::string_view p) { return ndi::parse_tx(p, tx_); });
   if (ex.outcome != Outcome::kOk) {
     set_error("NDI: TX:0001: " + describe(ex, config_.reply_timeout));
     return false;
@@ -496,8 +494,8 @@ bool NdiTracker::poll_once() {
   publish(tx_, ex.received);
   if (tx_.system_status != last_system_status_) {
     last_system_status_ = tx_.system_status;
-    const std::uint16_t bad = tx_.system_status & (ndi::kSystemSyncError | ndi::kSystemCrcError |
-                                                   ndi::kSystemHardwareFailure);
+    const std::uint16_t bad =
+        tx_.system_status & (ndi::kSystemSyncError | ndi::kSystemCrcError | ndi::kSystemHardwareFailure);
     if (bad != 0) {
       std::string what;
       if (bad & ndi::kSystemSyncError) what += " sync error";
@@ -538,12 +536,9 @@ void NdiTracker::publish(const ndi::TxReply& reply, SteadyClock::time_point rece
       case ndi::HandleState::kUnoccupied: tool.status = ToolStatus::kDisabled; break;
       case ndi::HandleState::kValid: {
         // Partly in volume (0x80) still gives a usable pose; only 0x40 marks it outside.
-        tool.status = (record->port_status & ndi::kPortOutOfVolume) ? ToolStatus::kOutOfVolume
-                                                                     : ToolStatus::kOk;
-        tool.position_mm = Eigen::Vector3d(record->position_mm[0], record->position_mm[1],
-                                           record->position_mm[2]);
-        tool.rotation = Eigen::Quaterniond(record->q[0], record->q[1], record->q[2], record->q[3])
-                            .normalized();
+        tool.status = (record->port_status & ndi::kPortOutOfVolume) ? ToolStatus::kOutOfVolume : ToolStatus::kOk;
+        tool.position_mm = Eigen::Vector3d(record->position_mm[0], record->position_mm[1], record->position_mm[2]);
+        tool.rotation = Eigen::Quaterniond(record->q[0], record->q[1], record->q[2], record->q[3]).normalized();
         tool.rms_mm = record->rms_mm;
         break;
       }

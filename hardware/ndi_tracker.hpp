@@ -43,23 +43,23 @@
 #include <vector>
 
 #include "hardware/drivers.hpp"
-#include "rt/handoff.hpp"
 #include "hardware/ndi_protocol.hpp"
 #include "hardware/serial_port.hpp"
+#include "rt/handoff.hpp"
 
 namespace softarm::hardware {
 
 struct NdiConfig {
-  std::string device;                 // serial device, e.g. "/dev/ttyUSB0"
-  unsigned baud = 115200;             // streaming rate after COMM: 115200 (COMM:50000) or 921600 (COMM:60000)
+  std::string device;      // serial device, e.g. "/dev/ttyUSB0"
+  unsigned baud = 115200;  // streaming rate after COMM: 115200 (COMM:50000) or 921600 (COMM:60000)
   // Tool i (FMA i) is the tool on port handle port_handles[i]. Empty: the enabled handles in the
   // order PHSR:04 lists them, the first `tools` of them.
   std::vector<int> port_handles;
-  int tools = 0;                      // with empty port_handles: how many (0: all, at most kMaxTools)
+  int tools = 0;                                       // with empty port_handles: how many (0: all, at most kMaxTools)
   std::chrono::milliseconds reply_timeout{500};        // every command but the slow ones
   std::chrono::milliseconds slow_reply_timeout{3000};  // INIT:, RESET, TSTART: (GUESS: seconds on a real device)
   std::chrono::milliseconds baud_switch_delay{100};    // after COMM's OKAY or a soft RESET, before the switch (GUESS)
-  double poll_rate_hz = 40.0;         // the Aurora's update rate
+  double poll_rate_hz = 40.0;                          // the Aurora's update rate
   // If INIT: fails: true sends a soft "RESET " at 9600 (works on a pseudo-terminal and on a device
   // that listens at 9600); false sends a serial break (the hardware reset; a no-op on a pty).
   bool soft_reset = false;
@@ -95,11 +95,11 @@ class NdiTracker final : public Tracker {
 
   struct Exchange {
     Outcome outcome = Outcome::kTimeout;
-    std::string payload;               // kOk / kMalformed: the payload; kCrcError: the whole line
-    std::size_t skipped_bytes = 0;     // garbage in front of the payload
-    ndi::ErrorCode error{};            // kDeviceError
-    ndi::ParseError parse_error{};     // kMalformed
-    std::string detail;                // kIoError: the system's message
+    std::string payload;            // kOk / kMalformed: the payload; kCrcError: the whole line
+    std::size_t skipped_bytes = 0;  // garbage in front of the payload
+    ndi::ErrorCode error{};         // kDeviceError
+    ndi::ParseError parse_error{};  // kMalformed
+    std::string detail;             // kIoError: the system's message
     SteadyClock::time_point received{};
   };
 
@@ -117,8 +117,8 @@ class NdiTracker final : public Tracker {
   // Start-up steps (start() and every re-initialisation); each throws DeviceError naming the
   // step and the device's answer.
   void bring_up();
-  void find_device();        // ends with the device initialised, the line at the rate it answered
-  void initialise_here();    // INIT: at the line's rate, with a reset if it fails
+  void find_device();      // ends with the device initialised, the line at the rate it answered
+  void initialise_here();  // INIT: at the line's rate, with a reset if it fails
   void expect_okay(std::string_view command, std::chrono::milliseconds timeout);
   Exchange init();
   Exchange break_and_wait();  // serial break, then the RESET reply at 9600
@@ -126,8 +126,7 @@ class NdiTracker final : public Tracker {
   ndi::PortHandleList phsr(int which);
   // The device's answer in words, e.g. "replied ERROR0C (invalid in current mode)".
   static std::string describe(const Exchange& ex, std::chrono::milliseconds timeout);
-  [[noreturn]] static void fail_step(std::string_view command, const Exchange& ex,
-                                     std::chrono::milliseconds timeout);
+  [[noreturn]] static void fail_step(std::string_view command, const Exchange& ex, std::chrono::milliseconds timeout);
 
   void run() noexcept;
   bool recover();  // bring_up() with backoff until it works; false if stop() came first
@@ -146,10 +145,10 @@ class NdiTracker final : public Tracker {
   StopSignal stop_;
 
   rt::TripleBuffer<TrackerFrame> frames_;
-  std::uint64_t sequence_ = 0;   // I/O thread only; counts from construction, across restarts
+  std::uint64_t sequence_ = 0;  // I/O thread only; counts from construction, across restarts
   std::uint16_t last_system_status_ = 0;
-  ndi::TxReply tx_{};            // the I/O thread's parse target (large: kept off the stack)
-  std::string line_;             // the I/O thread's read buffer, reused
+  ndi::TxReply tx_{};  // the I/O thread's parse target (large: kept off the stack)
+  std::string line_;   // the I/O thread's read buffer, reused
 };
 
 }  // namespace softarm::hardware

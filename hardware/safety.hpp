@@ -27,9 +27,9 @@ struct SafetyLimits {
   // Per FMA and chamber; the default is no tighter than any preset's regulator range.
   std::array<std::array<double, control::kChambers>, control::kMaxFmas> p_max_kpa{
       {{250.0, 250.0, 250.0}, {250.0, 250.0, 250.0}}};
-  double slew_kpa_per_s = 5000.0;   // rises only; above the regulators' own 3000 kPa/s
-  double hold_after_s = 0.1;        // stale tracker: hold pressures, freeze integrators
-  double fault_after_s = 0.5;       // lost tracker: vent and fault
+  double slew_kpa_per_s = 5000.0;  // rises only; above the regulators' own 3000 kPa/s
+  double hold_after_s = 0.1;       // stale tracker: hold pressures, freeze integrators
+  double fault_after_s = 0.5;      // lost tracker: vent and fault
 };
 
 // The limits a preset implies: every chamber at most the preset's p_max_kpa. What the loop uses
@@ -40,10 +40,10 @@ enum class SafetyState : std::uint8_t { kOk, kHold, kFault };
 
 enum class FaultCode : std::uint8_t {
   kNone = 0,
-  kPlant = 1,         // the plant's read failed (tracker driver failed, sim divergence)
-  kTrackerLost = 2,   // no fresh frame for fault_after_s
-  kActuator = 3,      // the pressure outputs reported an error
-  kNonFinite = 4,     // a non-finite pressure came from the controller
+  kPlant = 1,        // the plant's read failed (tracker driver failed, sim divergence)
+  kTrackerLost = 2,  // no fresh frame for fault_after_s
+  kActuator = 3,     // the pressure outputs reported an error
+  kNonFinite = 4,    // a non-finite pressure came from the controller
 };
 
 const char* to_string(SafetyState state) noexcept;

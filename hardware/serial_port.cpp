@@ -82,7 +82,7 @@ error_code SerialPort::wait(short events, Clock::time_point deadline) {
       if (errno == EINTR) continue;
       return errno_code();
     }
-    if (n == 0) continue;  // the loop re-checks the deadline
+    if (n == 0) continue;                   // the loop re-checks the deadline
     if (fds[1].revents & POLLIN) continue;  // the flag above says why
     const pollfd& fd = fds[0];
     if (fd.revents & POLLNVAL) return boost::asio::error::bad_descriptor;

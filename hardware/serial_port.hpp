@@ -37,13 +37,11 @@ class SerialPort {
   unsigned baud() const noexcept { return baud_; }
 
   // Writes every byte or fails (timed_out if the line does not take them within `timeout`).
-  [[nodiscard]] boost::system::error_code write_all(std::string_view data,
-                                                    std::chrono::milliseconds timeout);
+  [[nodiscard]] boost::system::error_code write_all(std::string_view data, std::chrono::milliseconds timeout);
   // The next line up to '\r' (the '\r' not included) into `line`. timed_out if no '\r' arrives
   // within `timeout` (the partial line stays buffered for the next call); eof / an I/O error if
   // the device hung up.
-  [[nodiscard]] boost::system::error_code read_line(std::string& line,
-                                                    std::chrono::milliseconds timeout);
+  [[nodiscard]] boost::system::error_code read_line(std::string& line, std::chrono::milliseconds timeout);
   // Drops everything received but not yet read (the kernel's queue and this object's buffer).
   void flush_input() noexcept;
   // A serial break (the NDI hardware reset). A pseudo-terminal cannot carry one: there this is a

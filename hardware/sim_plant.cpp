@@ -2,8 +2,8 @@
 
 #include <Eigen/Geometry>
 #include <algorithm>
-#include <cmath>
 #include <atomic>
+#include <cmath>
 #include <cstdio>
 #include <limits>
 #include <mutex>
@@ -72,8 +72,10 @@ std::uint64_t report_mujoco_warnings(std::FILE* out) {
     g_warnings.writing.clear(std::memory_order_release);
   }
   const std::uint64_t n = count - reported;
-  if (n == 1) std::fprintf(out, "mujoco: %s\n", message.data());
-  else std::fprintf(out, "mujoco: %llu warnings, the last: %s\n", static_cast<unsigned long long>(n), message.data());
+  if (n == 1)
+    std::fprintf(out, "mujoco: %s\n", message.data());
+  else
+    std::fprintf(out, "mujoco: %llu warnings, the last: %s\n", static_cast<unsigned long long>(n), message.data());
   std::fflush(out);
   return n;
 }
@@ -95,8 +97,7 @@ SimPlant::SimPlant(const control::PlantParams& params, Seconds control_period)
   const control::TrackerModel& tracker = params_.tracker;
   if (!tracker.ideal) {
     if (!(tracker.rate_hz > 0.0) || !finite(tracker.rate_hz) || !(tracker.latency_s >= 0.0) ||
-        !finite(tracker.latency_s) || !(tracker.position_noise_m >= 0.0) ||
-        !(tracker.angle_noise_rad >= 0.0)) {
+        !finite(tracker.latency_s) || !(tracker.position_noise_m >= 0.0) || !(tracker.angle_noise_rad >= 0.0)) {
       throw std::invalid_argument("sim plant: tracker rate must be > 0, latency and noise >= 0");
     }
     // Frames in flight plus the one being read.
@@ -106,8 +107,7 @@ SimPlant::SimPlant(const control::PlantParams& params, Seconds control_period)
   }
   const control::RegulatorModel& regulator = params_.regulator;
   if (regulator.enabled &&
-      (!(regulator.p_max_kpa > 0.0) || !(regulator.slew_kpa_per_s > 0.0) ||
-       !(regulator.time_constant_s >= 0.0))) {
+      (!(regulator.p_max_kpa > 0.0) || !(regulator.slew_kpa_per_s > 0.0) || !(regulator.time_constant_s >= 0.0))) {
     throw std::invalid_argument("sim plant: regulator p_max and slew must be > 0, lag >= 0");
   }
   lag_gain_ = regulator.time_constant_s > 0.0 ? -std::expm1(-h / regulator.time_constant_s) : 1.0;
@@ -227,8 +227,7 @@ void SimPlant::apply_forces() noexcept {
   // The force acts at the tip point; xfrc_applied acts at the body's centre of mass, so add
   // the moment of the offset.
   const control::Vec3 tip = true_tip();
-  const control::Vec3 com(d->xipos[3 * force_body_], d->xipos[3 * force_body_ + 1],
-                          d->xipos[3 * force_body_ + 2]);
+  const control::Vec3 com(d->xipos[3 * force_body_], d->xipos[3 * force_body_ + 1], d->xipos[3 * force_body_ + 2]);
   const control::Vec3 torque = (tip - com).cross(tip_force_n_);
   mjtNum* wrench = d->xfrc_applied + 6 * force_body_;
   for (int k = 0; k < 3; ++k) {
@@ -251,9 +250,8 @@ void SimPlant::capture_frame(std::int64_t seq, double capture_s) noexcept {
     control::Vec3 error_rad;
     for (int k = 0; k < 3; ++k) error_rad[k] = tracker.angle_noise_rad * normal_(rng_);
     const double angle = error_rad.norm();
-    const control::Mat3 error = angle > 0.0
-                                    ? Eigen::AngleAxisd(angle, error_rad / angle).toRotationMatrix()
-                                    : control::Mat3::Identity();
+    const control::Mat3 error =
+        angle > 0.0 ? Eigen::AngleAxisd(angle, error_rad / angle).toRotationMatrix() : control::Mat3::Identity();
     // Products of rotations drift from orthonormal by rounding: re-orthonormalise.
     measured.rotation = Eigen::Quaterniond(error * truth.rotation).normalized().toRotationMatrix();
   }
@@ -306,12 +304,10 @@ PlantStatus SimPlant::write(Seconds /*now*/, Seconds period, const control::Comm
       mj_forward(m, d);
       return PlantStatus::kFault;
     }
-    if (!params_.tracker.ideal &&
-        d->time + kTimeEpsilon_s >= static_cast<double>(next_seq_) / rate) {
+    if (!params_.tracker.ideal && d->time + kTimeEpsilon_s >= static_cast<double>(next_seq_) / rate) {
       capture_frame(next_seq_, d->time);
       // A tracker faster than the step gets one frame per step.
-      next_seq_ = std::max(next_seq_ + 1,
-                           static_cast<std::int64_t>(std::floor(d->time * rate + kTimeEpsilon_s)) + 1);
+      next_seq_ = std::max(next_seq_ + 1, static_cast<std::int64_t>(std::floor(d->time * rate + kTimeEpsilon_s)) + 1);
     }
   }
   return bad_command ? PlantStatus::kFault : PlantStatus::kOk;

@@ -105,9 +105,7 @@ class SimPlant final : public Plant {
     return pressure_kpa_[static_cast<std::size_t>(fma)];
   }
   // The (u, phi) acting on FMA `fma` (0-based) in the last step.
-  control::PolarInput applied_input(int fma) const noexcept {
-    return applied_[static_cast<std::size_t>(fma)];
-  }
+  control::PolarInput applied_input(int fma) const noexcept { return applied_[static_cast<std::size_t>(fma)]; }
   // MuJoCo steps one write() makes for this period.
   int substeps(Seconds period) const noexcept;
 
@@ -120,8 +118,8 @@ class SimPlant final : public Plant {
 
  private:
   struct Frame {
-    std::int64_t seq = 0;                              // frame number k, captured at k / rate_hz
-    double capture_s = 0.0;                            // sim time of the capture
+    std::int64_t seq = 0;                                // frame number k, captured at k / rate_hz
+    double capture_s = 0.0;                              // sim time of the capture
     std::array<control::Pose, control::kMaxFmas> tip{};  // [kMaxFmas] measured, noise included
   };
 
@@ -144,17 +142,17 @@ class SimPlant final : public Plant {
   // Regulators: [kMaxFmas][kChambers] actual pressures and slew-limited set points.
   std::array<std::array<double, control::kChambers>, control::kMaxFmas> pressure_kpa_{};
   std::array<std::array<double, control::kChambers>, control::kMaxFmas> reference_kpa_{};
-  double lag_gain_ = 1.0;                              // 1 - exp(-timestep / time_constant)
-  double slew_step_kpa_ = 0.0;                         // slew_kpa_per_s * timestep
+  double lag_gain_ = 1.0;                                         // 1 - exp(-timestep / time_constant)
+  double slew_step_kpa_ = 0.0;                                    // slew_kpa_per_s * timestep
   std::array<control::PolarInput, control::kMaxFmas> applied_{};  // [kMaxFmas] (u, phi) acting
 
   control::Vec3 tip_force_n_ = control::Vec3::Zero();
 
   // Tracker.
-  std::array<Frame, kFrameRing> ring_{};               // [kFrameRing] circular, oldest overwritten
-  int ring_size_ = 0;                                  // frames held (newest at ring_head_ - 1)
+  std::array<Frame, kFrameRing> ring_{};  // [kFrameRing] circular, oldest overwritten
+  int ring_size_ = 0;                     // frames held (newest at ring_head_ - 1)
   int ring_head_ = 0;
-  std::int64_t next_seq_ = 0;                          // next frame to capture
+  std::int64_t next_seq_ = 0;  // next frame to capture
   // Newest frame read() has returned; reset() sets the lowest int64 (rest frames before t = 0
   // have negative numbers).
   std::int64_t last_read_seq_ = 0;

@@ -36,8 +36,7 @@ control::Path make_path(const PathRequest& request, const control::Vec3& default
     case control::PathKind::kCircle:
       return control::Path::circle(request.axis, request.axis_b, request.amplitude_m, request.period_s,
                                    request.phase_rad, center);
-    case control::PathKind::kWaypoints:
-      return control::Path::waypoints(request.points, request.interpolation);
+    case control::PathKind::kWaypoints: return control::Path::waypoints(request.points, request.interpolation);
   }
   throw std::invalid_argument("kind must be sine, circle or waypoints");
 }

@@ -38,9 +38,9 @@ struct GainsRequest {
 
 struct EstimatorRequest {
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
-  std::optional<std::string> rbfnn;     // "paper" | "default"
-  std::optional<bool> anti_windup;      // unset: keep the current setting (Preset::anti_windup)
-  std::optional<bool> shaping{};        // unset: keep the current setting (Preset::shaping)
+  std::optional<std::string> rbfnn;  // "paper" | "default"
+  std::optional<bool> anti_windup;   // unset: keep the current setting (Preset::anti_windup)
+  std::optional<bool> shaping{};     // unset: keep the current setting (Preset::shaping)
 };
 
 // A moving setpoint as the API takes it (server/requests.hpp, parse_path): the centre may be
@@ -48,13 +48,13 @@ struct EstimatorRequest {
 // control::Path by make_path once that is known.
 struct PathRequest {
   control::PathKind kind = control::PathKind::kSine;
-  int axis = 0;                             // sine: 0 x, 1 y, 2 z; circle: first axis of the plane
-  int axis_b = 1;                           // circle: second axis of the plane
-  double amplitude_m = 0.0;                 // sine amplitude or circle radius
+  int axis = 0;              // sine: 0 x, 1 y, 2 z; circle: first axis of the plane
+  int axis_b = 1;            // circle: second axis of the plane
+  double amplitude_m = 0.0;  // sine amplitude or circle radius
   double period_s = 1.0;
   double phase_rad = 0.0;
-  std::optional<control::Vec3> center_m;    // sine, circle
-  std::vector<control::Waypoint> points;    // waypoints
+  std::optional<control::Vec3> center_m;  // sine, circle
+  std::vector<control::Waypoint> points;  // waypoints
   control::Interpolation interpolation = control::Interpolation::kLinear;
 };
 
@@ -65,18 +65,18 @@ Json path_json(const control::Path& path);
 
 struct TargetRequest {
   control::Vec3 target_m = control::Vec3::Zero();
-  std::optional<PathRequest> path;          // when set, target_m is unused
+  std::optional<PathRequest> path;  // when set, target_m is unused
 };
 
 struct TrialRequest {
   std::string name;
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
-  bool estimator_given = true;          // false: a plan's trial without "estimator"
+  bool estimator_given = true;  // false: a plan's trial without "estimator"
   std::optional<control::Vec3> target_m;
-  std::optional<PathRequest> path;          // a sine's or circle's centre defaults to target_m
+  std::optional<PathRequest> path;  // a sine's or circle's centre defaults to target_m
   std::optional<double> duration_s;
-  bool reset = true;                    // sim: back to rest first
-  std::optional<Json> plan;             // a trial plan (server/plan.hpp), checked by the Api
+  bool reset = true;         // sim: back to rest first
+  std::optional<Json> plan;  // a trial plan (server/plan.hpp), checked by the Api
 };
 
 // GET /api/trials?limit=N&before=ID: the newest `limit` trials with an id below `before` (all
@@ -84,8 +84,8 @@ struct TrialRequest {
 struct TrialPage {
   static constexpr int kDefaultLimit = 200;
   static constexpr int kMaxLimit = 1000;
-  int limit = kDefaultLimit;                // 1..kMaxLimit
-  std::optional<std::int64_t> before;       // > 0
+  int limit = kDefaultLimit;           // 1..kMaxLimit
+  std::optional<std::int64_t> before;  // > 0
 };
 
 struct DisturbanceRequest {
@@ -96,18 +96,18 @@ struct DisturbanceRequest {
 // POST /api/tune (README "Tune"): a background tune on a simulated copy of the server's preset,
 // around the gains in force; every field may be left to the server.
 struct TuneRequest {
-  std::optional<control::EstimatorKind> estimator;   // default: the estimator in force
-  std::vector<control::Vec3> targets_m;              // default: the preset's small set
-  std::optional<Json> plan;                          // a trial plan as the scenario instead
-  std::optional<int> budget_runs;                    // default: kDefaultTuneBudgetRuns
-  std::optional<double> duration_s;                  // per run (targets only)
+  std::optional<control::EstimatorKind> estimator;  // default: the estimator in force
+  std::vector<control::Vec3> targets_m;             // default: the preset's small set
+  std::optional<Json> plan;                         // a trial plan as the scenario instead
+  std::optional<int> budget_runs;                   // default: kDefaultTuneBudgetRuns
+  std::optional<double> duration_s;                 // per run (targets only)
 };
 
 class Api {
  public:
   virtual ~Api() = default;
 
-  virtual Json health() = 0;                  // {"status":"ok","version","preset","plant"}
+  virtual Json health() = 0;  // {"status":"ok","version","preset","plant"}
   // The latest state message (SPEC §5). Lock-free or nearly (no lock held across other work, no
   // database): the transport calls it on its network threads for the 50 Hz stream.
   virtual Json state() = 0;
@@ -119,10 +119,10 @@ class Api {
   // {"fmas":N,"points_m":[[x,y,z],...]}: model tips sampled over the joint limits (the reachable
   // workspace targets are checked against), for drawing it.
   virtual Json workspace() = 0;
-  virtual ApiResult put_gains(const GainsRequest& request) = 0;       // 422 + report if unstable
+  virtual ApiResult put_gains(const GainsRequest& request) = 0;  // 422 + report if unstable
   virtual ApiResult put_estimator(const EstimatorRequest& request) = 0;
-  virtual ApiResult post_target(const TargetRequest& request) = 0;    // 422 + nearest if unreachable
-  virtual ApiResult post_trial(const TrialRequest& request) = 0;      // 201 {"id"}; 409 if running
+  virtual ApiResult post_target(const TargetRequest& request) = 0;  // 422 + nearest if unreachable
+  virtual ApiResult post_trial(const TrialRequest& request) = 0;    // 201 {"id"}; 409 if running
   virtual ApiResult stop_trial(std::int64_t id) = 0;
   // {"trials":[...],"total":N,"next_before":ID|null}: next_before pages on to older trials.
   virtual ApiResult list_trials(const TrialPage& page) = 0;
@@ -134,16 +134,14 @@ class Api {
   // never waits behind other work. The loop acts on it at its next tick.
   virtual ApiResult post_estop() = 0;
   virtual ApiResult post_estop_reset() = 0;
-  virtual std::string metrics_text() = 0;     // Prometheus text format
+  virtual std::string metrics_text() = 0;  // Prometheus text format
 
-  // Streams every sample of a trial as "csv", "json" or "mcap" (server/mcap_export.hpp) in chunks to sink (which returns false
-  // to stop, e.g. the client went away). Returns 404 before the first chunk if there is no
-  // such trial.
+  // Streams every sample of a trial as "csv", "json" or "mcap" (server/mcap_export.hpp) in chunks to sink (which
+  // returns false to stop, e.g. the client went away). Returns 404 before the first chunk if there is no such trial.
   virtual ApiResult export_samples(std::int64_t id, std::string_view format,
                                    const std::function<bool(std::string_view chunk)>& sink) = 0;
   // PNG figure of a trial; query: signals, width, height, compare (another trial id).
-  virtual ApiResult plot_png(std::int64_t id, const std::map<std::string, std::string>& query,
-                             std::string& png) = 0;
+  virtual ApiResult plot_png(std::int64_t id, const std::map<std::string, std::string>& query, std::string& png) = 0;
 
   // POST /api/tune: 202 and the job's status (one at a time: 409 tune_running); GET /api/tune:
   // its status, progress and, when done, the result; DELETE /api/tune: cancels it. An Api without

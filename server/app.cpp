@@ -14,16 +14,16 @@
 #include <streambuf>
 
 #include "control/metrics.hpp"
-#include "control/rbfnn.hpp"
 #include "control/presets.hpp"
+#include "control/rbfnn.hpp"
 #include "control/stability.hpp"
 #include "control/workspace.hpp"
-#include "server/cli.hpp"
-#include "server/json_out.hpp"
-#include "server/mcap_export.hpp"
-#include "server/lab_config.hpp"
 #include "hardware/hardware_plant.hpp"
 #include "hardware/sim_plant.hpp"
+#include "server/cli.hpp"
+#include "server/json_out.hpp"
+#include "server/lab_config.hpp"
+#include "server/mcap_export.hpp"
 #include "server/plot.hpp"
 #include "server/prometheus.hpp"
 #include "server/simulation.hpp"
@@ -249,14 +249,16 @@ App::App(const AppOptions& options) : options_(options) {
   writer_ = std::make_unique<db::TrialWriter>(options.db_path, writer_options);
   sink_ = std::make_unique<Sink>(*writer_);
   if (options.plant == "hardware") {
-    const hardware::LabConfig lab = read_lab_config(options.config_path, preset_.fmas, hardware::default_safety(preset_));
+    const hardware::LabConfig lab =
+        read_lab_config(options.config_path, preset_.fmas, hardware::default_safety(preset_));
     if (!lab.modbus.module_watchdog) {
       std::cerr << "softarm: warning: " << options.config_path.string()
                 << " sets no pressure.module_watchdog: if this process dies, the chambers keep their last pressures\n";
     }
     std::unique_ptr<hardware::HardwarePlant> plant = hardware::make_hardware_plant(lab, preset_.fmas);
     hardware_ = plant.get();
-    loop_ = std::make_unique<ControlLoop>(preset_, std::move(plant), nullptr, sink_.get(), LoopOptions{1.0, false, lab.safety});
+    loop_ = std::make_unique<ControlLoop>(preset_, std::move(plant), nullptr, sink_.get(),
+                                          LoopOptions{1.0, false, lab.safety});
   } else {
     auto plant = std::make_unique<hardware::SimPlant>(preset_.plant, hardware::Seconds(preset_.control_period_s));
     hardware::SimPlant* sim = plant.get();
@@ -387,7 +389,8 @@ void App::event_thread() {
           }
           case LoopEvent::Kind::kHold:
             event["event"] = "safety";
-            payload = Json{{"state", "hold"}, {"message", "tracker frames are stale: pressures held, estimators frozen"}};
+            payload =
+                Json{{"state", "hold"}, {"message", "tracker frames are stale: pressures held, estimators frozen"}};
             break;
           case LoopEvent::Kind::kHoldEnded:
             event["event"] = "safety";
@@ -398,7 +401,8 @@ void App::event_thread() {
             Json step = nullptr;
             {
               std::lock_guard lock(plan_mutex_);
-              if (plan_run_.trial_id == e.trial_id && e.code >= 0 && static_cast<std::size_t>(e.code) < plan_run_.steps.size()) {
+              if (plan_run_.trial_id == e.trial_id && e.code >= 0 &&
+                  static_cast<std::size_t>(e.code) < plan_run_.steps.size()) {
                 step = plan_run_.steps[static_cast<std::size_t>(e.code)];
                 plan_run_.applied = std::max(plan_run_.applied, e.code);
                 // The state shows the path the loop now follows.
@@ -517,12 +521,14 @@ App::TrialEndRecord App::prepare_trial_end(const LoopEvent& e) {
   // to commit); the figure's copy is ready after its end marker. A failing or overloaded
   // database does not hold the trial's end up for longer than this.
   writer_->flush(500ms);
-  if (std::optional<std::vector<std::uint8_t>> summary = summaries_->take(e.trial_id)) end.plot_summary = std::move(*summary);
+  if (std::optional<std::vector<std::uint8_t>> summary = summaries_->take(e.trial_id))
+    end.plot_summary = std::move(*summary);
   return end;
 }
 
 void App::announce_trial_end(std::int64_t id, const TrialEndRecord& end, std::int64_t samples) {
-  Json event{{"type", "event"}, {"event", "trial"}, {"trial_id", id}, {"status", db::to_string(end.status)},
+  Json event{{"type", "event"},    {"event", "trial"},
+             {"trial_id", id},     {"status", db::to_string(end.status)},
              {"samples", samples}, {"dropped_samples", end.dropped}};
   if (!end.reason.empty()) event["reason"] = end.reason;
   emit(event);
@@ -618,7 +624,9 @@ void App::check_storage(std::chrono::steady_clock::time_point now) {
   if (state != StorageState::kOk) end_running_trial_failed(message);
   if (state == was) return;
   const char* name = state == StorageState::kOk ? "ok" : state == StorageState::kLow ? "low" : "error";
-  Json payload{{"state", name}, {"free_bytes", free}, {"message", state == StorageState::kOk ? "the trial log is writable again" : message}};
+  Json payload{{"state", name},
+               {"free_bytes", free},
+               {"message", state == StorageState::kOk ? "the trial log is writable again" : message}};
   Json event{{"type", "event"}, {"event", "storage"}};
   for (const auto& [key, value] : payload.items()) event[key] = value;
   emit(event);
@@ -648,7 +656,9 @@ void App::end_running_trial_failed(const std::string& reason) {
 
 Json App::storage_json() const {
   const StorageState state = storage_state_.load();
-  Json out{{"state", state == StorageState::kOk ? "ok" : state == StorageState::kLow ? "low" : "error"},
+  Json out{{"state", state == StorageState::kOk    ? "ok"
+                     : state == StorageState::kLow ? "low"
+                                                   : "error"},
            {"free_bytes", free_bytes_.load()},
            {"min_free_bytes", options_.min_free_bytes},
            {"read_only", read_only_}};
@@ -661,7 +671,8 @@ Json App::storage_json() const {
 
 std::optional<ApiResult> App::refuse_for_storage(std::optional<double> duration_s) const {
   if (read_only_)
-    return api_error(503, "read_only", "the database " + options_.db_path.string() + " is read-only: no trial can be logged");
+    return api_error(503, "read_only",
+                     "the database " + options_.db_path.string() + " is read-only: no trial can be logged");
   const StorageState state = storage_state_.load();
   if (state == StorageState::kError) {
     std::lock_guard lock(storage_mutex_);
@@ -676,9 +687,9 @@ std::optional<ApiResult> App::refuse_for_storage(std::optional<double> duration_
     const double bytes = *duration_s / preset_.control_period_s * static_cast<double>(kSampleBytesEstimate);
     if (bytes > static_cast<double>(free - options_.min_free_bytes)) {
       return api_error(507, "insufficient_storage",
-                       "a " + json_number(*duration_s) + " s trial needs about " + mib(static_cast<std::uint64_t>(bytes)) +
-                           "; " + mib(free - options_.min_free_bytes) + " are free above the " +
-                           mib(options_.min_free_bytes) + " margin",
+                       "a " + json_number(*duration_s) + " s trial needs about " +
+                           mib(static_cast<std::uint64_t>(bytes)) + "; " + mib(free - options_.min_free_bytes) +
+                           " are free above the " + mib(options_.min_free_bytes) + " margin",
                        Json{{"free_bytes", free}, {"needed_bytes", static_cast<std::uint64_t>(bytes)}});
     }
   }
@@ -686,7 +697,10 @@ std::optional<ApiResult> App::refuse_for_storage(std::optional<double> duration_
 }
 
 Json App::health() {
-  return Json{{"status", "ok"}, {"version", kVersion}, {"preset", preset_.name}, {"plant", options_.plant},
+  return Json{{"status", "ok"},
+              {"version", kVersion},
+              {"preset", preset_.name},
+              {"plant", options_.plant},
               {"storage", storage_json()}};
 }
 
@@ -696,8 +710,12 @@ Json App::state_json(const LoopState& state, const control::Preset& preset) {
   for (int j = 0; j < preset.fmas; ++j) {
     const control::FmaEstimate& e = s.fma[j];
     const control::FmaCommand& c = s.command[j];
-    segments.push_back(Json{{"theta_rad", e.theta_rad}, {"phi_rad", e.phi_rad}, {"theta_hat_rad", e.theta_hat_rad},
-                            {"phi_hat_rad", e.phi_hat_rad}, {"u", c.u}, {"delta_hat", e.delta_hat},
+    segments.push_back(Json{{"theta_rad", e.theta_rad},
+                            {"phi_rad", e.phi_rad},
+                            {"theta_hat_rad", e.theta_hat_rad},
+                            {"phi_hat_rad", e.phi_hat_rad},
+                            {"u", c.u},
+                            {"delta_hat", e.delta_hat},
                             {"pressure_kpa", Json::array({c.pressure_kpa[0], c.pressure_kpa[1], c.pressure_kpa[2]})}});
   }
   Json out{{"type", "state"},
@@ -711,7 +729,9 @@ Json App::state_json(const LoopState& state, const control::Preset& preset) {
            {"tip_m", vec_json(s.tip_m)},
            {"target_m", vec_json(s.target_m)},
            {"segments", segments},
-           {"loop", Json{{"rate_hz", state.rate_hz}, {"overruns", state.overruns}, {"stamp_s", state.stamp_s},
+           {"loop", Json{{"rate_hz", state.rate_hz},
+                         {"overruns", state.overruns},
+                         {"stamp_s", state.stamp_s},
                          {"realtime_priority", state.realtime_priority}}}};
   out["true_tip_m"] = s.has_true_tip ? vec_json(s.true_tip_m) : Json(nullptr);
   out["tracker_frame_age_s"] = state.frame_age_s;
@@ -759,14 +779,24 @@ Json App::config() {
       {"estimator", control::to_string(estimator_)},
       {"anti_windup", anti_windup_},
       {"shaping", shaping_},
-      {"rbfnn", Json{{"set", control::to_string(r.set)}, {"neurons", r.neurons}, {"width", r.width}, {"first_batch", r.first_batch},
-                     {"batch", r.batch}, {"window", r.window}, {"normalise", r.normalise}}},
+      {"rbfnn", Json{{"set", control::to_string(r.set)},
+                     {"neurons", r.neurons},
+                     {"width", r.width},
+                     {"first_batch", r.first_batch},
+                     {"batch", r.batch},
+                     {"window", r.window},
+                     {"normalise", r.normalise}}},
       {"rbfnn_joint", Json{{"grid", joint.grid}, {"neurons", joint.neurons}, {"width", joint.width}}},
-      {"limits", Json{{"theta_min_rad", preset_.limits.theta_min_rad}, {"theta_max_rad", preset_.limits.theta_max_rad},
-                      {"phi_min_rad", preset_.limits.phi_min_rad}, {"phi_max_rad", preset_.limits.phi_max_rad},
+      {"limits", Json{{"theta_min_rad", preset_.limits.theta_min_rad},
+                      {"theta_max_rad", preset_.limits.theta_max_rad},
+                      {"phi_min_rad", preset_.limits.phi_min_rad},
+                      {"phi_max_rad", preset_.limits.phi_max_rad},
                       {"p_max_kpa", preset_.limits.p_max_kpa}}},
-      {"model", Json{{"n", preset_.model.n}, {"k", preset_.model.k}, {"r", preset_.model.r},
-                     {"u_unit_kpa", preset_.model.u_unit_kpa}, {"length_m", preset_.model.length_m}}},
+      {"model", Json{{"n", preset_.model.n},
+                     {"k", preset_.model.k},
+                     {"r", preset_.model.r},
+                     {"u_unit_kpa", preset_.model.u_unit_kpa},
+                     {"length_m", preset_.model.length_m}}},
       {"rest_tip_m", vec_json(control::rest_tip(preset_))},
       {"control_period_s", preset_.control_period_s},
       {"state_rate_hz", options_.state_rate_hz},
@@ -788,7 +818,8 @@ std::unique_lock<std::mutex> App::lock_settings() {
 
 ApiResult App::plan_refused(const std::vector<PlanProblem>& problems) {
   return api_error(422, "invalid_plan",
-                   "the plan has " + std::to_string(problems.size()) + (problems.size() == 1 ? " problem: " : " problems; the first: ") +
+                   "the plan has " + std::to_string(problems.size()) +
+                       (problems.size() == 1 ? " problem: " : " problems; the first: ") +
                        plan_problems_text({problems.front()}),
                    Json{{"problems", plan_problems_json(problems)}});
 }
@@ -800,7 +831,8 @@ control::StabilityReport App::report_for(const control::Gains& gains) const {
 std::optional<ApiResult> App::merge_gains_locked(const GainsRequest& request, control::Gains& out) {
   for (const auto& [name, value] : request.gains) {
     // As PUT /api/gains checks them, for the dry run too.
-    if (!std::isfinite(value) || !(value > 0.0)) return api_error(422, "invalid_value", name + " must be a finite number > 0");
+    if (!std::isfinite(value) || !(value > 0.0))
+      return api_error(422, "invalid_value", name + " must be a finite number > 0");
   }
   try {
     out = apply_gains(gains_, request.gains);
@@ -847,7 +879,9 @@ ApiResult App::put_gains(const GainsRequest& request) {
     gains_ = gains;
   }
   emit(Json{{"type", "event"}, {"event", "gains"}, {"gains", gains_to_json(gains)}, {"forced", !report.ok}});
-  return ApiResult{200, Json{{"gains", gains_to_json(gains)}, {"forced", !report.ok}, {"stability", stability_report_to_json(report)}}};
+  return ApiResult{
+      200,
+      Json{{"gains", gains_to_json(gains)}, {"forced", !report.ok}, {"stability", stability_report_to_json(report)}}};
 }
 
 ApiResult App::put_estimator(const EstimatorRequest& request) {
@@ -872,10 +906,16 @@ ApiResult App::put_estimator(const EstimatorRequest& request) {
     anti_windup_ = anti_windup;
     shaping_ = shaping;
   }
-  Json body{{"estimator", control::to_string(request.estimator)}, {"rbfnn", set}, {"anti_windup", anti_windup},
+  Json body{{"estimator", control::to_string(request.estimator)},
+            {"rbfnn", set},
+            {"anti_windup", anti_windup},
             {"shaping", shaping}};
-  emit(Json{{"type", "event"}, {"event", "estimator"}, {"estimator", body["estimator"]}, {"rbfnn", set},
-            {"anti_windup", anti_windup}, {"shaping", shaping}});
+  emit(Json{{"type", "event"},
+            {"event", "estimator"},
+            {"estimator", body["estimator"]},
+            {"rbfnn", set},
+            {"anti_windup", anti_windup},
+            {"shaping", shaping}});
   // A switch in the middle of a trial goes into its event log: its config holds only the
   // settings it started with.
   std::int64_t trial = -1;
@@ -899,8 +939,9 @@ std::optional<ApiResult> App::build_path(const PathRequest& request, const contr
   try {
     out = std::make_shared<const control::Path>(checked_path(preset_, make_path(request, default_center_m)));
   } catch (const UnreachablePath& e) {
-    return api_error(422, "unreachable", e.what(),
-                     Json{{"t_s", e.t_s}, {"position_m", vec_json(e.position_m)}, {"nearest_m", vec_json(e.nearest_m)}});
+    return api_error(
+        422, "unreachable", e.what(),
+        Json{{"t_s", e.t_s}, {"position_m", vec_json(e.position_m)}, {"nearest_m", vec_json(e.nearest_m)}});
   } catch (const std::invalid_argument& e) {
     return api_error(422, "invalid_value", std::string("path: ") + e.what(), Json{{"field", "path"}});
   }
@@ -930,7 +971,8 @@ ApiResult App::post_target(const TargetRequest& request) {
       return api_error(409, "estop", "the robot is stopped (e-stop or fault): reset it before starting a path");
     std::shared_ptr<const control::Path> path;
     if (std::optional<ApiResult> refused = build_path(*request.path, now.sample.target_m, path)) return *refused;
-    if (!send_target(LoopCommand{}, path)) return api_error(503, "loop_busy", "the control loop did not take the command");
+    if (!send_target(LoopCommand{}, path))
+      return api_error(503, "loop_busy", "the control loop did not take the command");
     return ApiResult{200, Json{{"path", path_json(*path)}, {"target_m", vec_json(path->at(0.0))}}};
   }
   CheckedTarget target;
@@ -953,7 +995,8 @@ ApiResult App::post_target(const TargetRequest& request) {
 ApiResult App::post_trial(const TrialRequest& request) {
   std::optional<CheckedTarget> target;
   if (request.target_m) {
-    if (std::optional<ApiResult> refused = check_api_target(preset_, *request.target_m, target.emplace())) return *refused;
+    if (std::optional<ApiResult> refused = check_api_target(preset_, *request.target_m, target.emplace()))
+      return *refused;
   }
   std::optional<Plan> plan;
   std::vector<PlanProblem> shape_problems;  // reported with the complete check's, all at once
@@ -970,7 +1013,7 @@ ApiResult App::post_trial(const TrialRequest& request) {
       return api_error(400, "bad_request", "a waypoints path gives its own points: leave out \"target_m\"");
     // Centred on target_m, else on the rest pose if the trial starts from rest, else on the
     // current target.
-    const control::Vec3 center = target                      ? target->target_m
+    const control::Vec3 center = target                                     ? target->target_m
                                  : request.reset && options_.plant == "sim" ? control::rest_tip(preset_)
                                                                             : loop_->state().sample.target_m;
     if (std::optional<ApiResult> refused = build_path(*request.path, center, path)) return *refused;
@@ -990,7 +1033,8 @@ ApiResult App::post_trial(const TrialRequest& request) {
   CompiledPlan compiled;
   if (plan) {
     estimator = apply_estimator_override(
-        *plan, request.estimator_given ? std::optional<control::EstimatorKind>(request.estimator) : std::nullopt, estimator_);
+        *plan, request.estimator_given ? std::optional<control::EstimatorKind>(request.estimator) : std::nullopt,
+        estimator_);
     compiled = compile_plan(*plan, PlanContext{&preset_, gains_, estimator, options_.plant == "sim"});
     const std::vector<PlanProblem> problems = merge_problems(std::move(shape_problems), compiled.problems);
     if (!problems.empty()) return plan_refused(problems);
@@ -1077,8 +1121,12 @@ ApiResult App::post_trial(const TrialRequest& request) {
   if (plan) started["plan"] = plan->json;
   emit(started);
   if (switched)  // a trial may switch the estimator: clients hear of it as of any other switch
-    emit(Json{{"type", "event"}, {"event", "estimator"}, {"estimator", control::to_string(estimator_)}, {"rbfnn", rbfnn_set_},
-              {"anti_windup", anti_windup_}, {"shaping", shaping_}});
+    emit(Json{{"type", "event"},
+              {"event", "estimator"},
+              {"estimator", control::to_string(estimator_)},
+              {"rbfnn", rbfnn_set_},
+              {"anti_windup", anti_windup_},
+              {"shaping", shaping_}});
   return ApiResult{201, Json{{"id", id}}};
 }
 
@@ -1138,7 +1186,8 @@ ApiResult App::list_trials(const TrialPage& page) {
     out.push_back(std::move(trial));
   }
   // Older trials exist below the oldest of this page when the page is full.
-  Json next = trials.size() == static_cast<std::size_t>(page.limit) && trials.front().id > 1 ? Json(trials.front().id) : Json(nullptr);
+  Json next = trials.size() == static_cast<std::size_t>(page.limit) && trials.front().id > 1 ? Json(trials.front().id)
+                                                                                             : Json(nullptr);
   if (!next.is_null()) {
     std::lock_guard lock(db_mutex_);
     if (db_->list_trials(1, trials.front().id).empty()) next = nullptr;
@@ -1173,7 +1222,8 @@ ApiResult App::get_trial(std::int64_t id) {
 ApiResult App::delete_trial(std::int64_t id) {
   std::lock_guard lock(trials_mutex_);
   if (running_trial_ == id) return api_error(409, "trial_running", "stop trial " + std::to_string(id) + " first");
-  if (unsaved_.count(id)) return api_error(409, "not_stored", "trial " + std::to_string(id) + "'s end is not stored yet");
+  if (unsaved_.count(id))
+    return api_error(409, "not_stored", "trial " + std::to_string(id) + "'s end is not stored yet");
   std::lock_guard db_lock(db_mutex_);
   if (!db_->delete_trial(id)) return api_error(404, "not_found", "no trial " + std::to_string(id));
   return ApiResult{200, Json{{"deleted", id}}};
@@ -1233,8 +1283,8 @@ std::string App::metrics_text() {
               static_cast<int>(storage_state_.load()))
       .metric("softarm_log_records_dropped_total", "counter", "Events that could not be stored in the trial log.",
               records_dropped_.load())
-      .metric("softarm_log_record_failures_total", "counter",
-              "Failed attempts to store a trial log record (retried).", records_failures_.load());
+      .metric("softarm_log_record_failures_total", "counter", "Failed attempts to store a trial log record (retried).",
+              records_failures_.load());
   if (hardware_ != nullptr) {
     // The drivers' own counters (all monotonic) and health, by device.
     struct Device {
@@ -1314,9 +1364,12 @@ ApiResult App::plot_png(std::int64_t id, const std::map<std::string, std::string
       const std::optional<long long> number = strict_integer(value);
       if (!number || *number > std::numeric_limits<int>::max())
         return api_error(422, "invalid_value", "plot: " + key + " must be a whole number, not '" + value + "'");
-      if (key == "width") options.width_px = static_cast<int>(*number);
-      else if (key == "height") options.height_px = static_cast<int>(*number);
-      else ids.push_back(*number);
+      if (key == "width")
+        options.width_px = static_cast<int>(*number);
+      else if (key == "height")
+        options.height_px = static_cast<int>(*number);
+      else
+        ids.push_back(*number);
     }
     validate(options);
   } catch (const std::exception& e) {
@@ -1362,9 +1415,9 @@ ApiResult App::post_tune(const TuneRequest& request) {
     std::vector<control::Vec3> targets = request.targets_m.empty() ? default_tune_targets(preset) : request.targets_m;
     for (std::size_t i = 0; i < targets.size(); ++i) {
       CheckedTarget checked;
-      if (std::optional<ApiResult> refused = check_api_target(preset, targets[i], checked,
-                                                              "targets_m[" + std::to_string(i) + "]: ",
-                                                              Json{{"field", "targets_m"}, {"index", i}}))
+      if (std::optional<ApiResult> refused =
+              check_api_target(preset, targets[i], checked,
+                               "targets_m[" + std::to_string(i) + "]: ", Json{{"field", "targets_m"}, {"index", i}}))
         return *refused;
       targets[i] = checked.target_m;
     }

@@ -20,8 +20,8 @@
 #include "db/database.hpp"
 #include "db/lock_file.hpp"
 #include "db/writer.hpp"
-#include "server/api.hpp"
 #include "hardware/hardware_plant.hpp"
+#include "server/api.hpp"
 #include "server/control_loop.hpp"
 #include "server/plan.hpp"
 #include "server/plot.hpp"
@@ -32,11 +32,11 @@ namespace softarm::server {
 
 struct AppOptions {
   std::string preset = "fma-2";
-  std::string plant = "sim";               // "sim" | "hardware"
+  std::string plant = "sim";  // "sim" | "hardware"
   std::filesystem::path db_path = "softarm.db";
   double time_scale = 1.0;
   int state_rate_hz = 50;
-  std::filesystem::path config_path;       // lab.json (plant "hardware")
+  std::filesystem::path config_path;  // lab.json (plant "hardware")
   // Trials at least this long keep a decimated copy for plot.png (kPlotSummaryColumns bins or
   // more), made as the writer commits their samples, so their figure needs no read of them.
   std::int64_t plot_summary_min_samples = 100000;
@@ -44,7 +44,7 @@ struct AppOptions {
   // its duration would take it below), and a running one ends as 'failed' when it falls below.
   std::uint64_t min_free_bytes = 64ull << 20;
   std::chrono::milliseconds storage_check_period{1000};  // how often free space is read
-  std::optional<bool> shaping{};           // --shaping on|off; unset: the preset's
+  std::optional<bool> shaping{};                         // --shaping on|off; unset: the preset's
 };
 
 // Bytes a logged sample takes in the database, about (measured: ~304 for fma-2); what a trial's
@@ -78,8 +78,7 @@ class App final : public Api {
   std::string metrics_text() override;
   ApiResult export_samples(std::int64_t id, std::string_view format,
                            const std::function<bool(std::string_view chunk)>& sink) override;
-  ApiResult plot_png(std::int64_t id, const std::map<std::string, std::string>& query,
-                     std::string& png) override;
+  ApiResult plot_png(std::int64_t id, const std::map<std::string, std::string>& query, std::string& png) override;
   void on_event(std::function<void(const Json& event)> callback) override;
   std::optional<control::ChainModel> chain_model() override { return control::chain_model(preset_); }
   // A tune on a simulated copy of the preset around the gains in force (TuneJob).
@@ -93,8 +92,7 @@ class App final : public Api {
   static Json state_json(const LoopState& state, const control::Preset& preset);
   // (The transport appends its own /metrics lines: connections, clients, dropped frames, lease.)
 
-
- // Ends a running trial as 'stopped' (metrics, dropped count) and waits until it is stored,
+  // Ends a running trial as 'stopped' (metrics, dropped count) and waits until it is stored,
   // then writes what is still queued for the log; what a clean exit (SIGTERM, SIGINT) does before
   // the transport and the loop stop. At most `timeout` in all; idempotent. The destructor calls it.
   void shutdown(std::chrono::milliseconds timeout = std::chrono::seconds(10));
@@ -107,10 +105,10 @@ class App final : public Api {
     db::TrialStatus status = db::TrialStatus::kStopped;
     std::string metrics_json;
     std::int64_t dropped = 0;
-    std::string reason;                    // empty: nothing more than the status
-    std::string ended_at;                  // ISO-8601 UTC, when the loop ended it
+    std::string reason;    // empty: nothing more than the status
+    std::string ended_at;  // ISO-8601 UTC, when the loop ended it
     std::vector<std::uint8_t> plot_summary;
-    bool announced = false;                // the trial event went out
+    bool announced = false;  // the trial event went out
   };
   // A write for the trial log, done in order by the records thread and retried while the
   // database fails.
@@ -121,7 +119,7 @@ class App final : public Api {
     std::string event_kind;
     std::string payload_json = "{}";
     double t_s = 0.0;
-    LoopEvent end{};                       // kTrialEnd: the loop's trial-ended event
+    LoopEvent end{};                         // kTrialEnd: the loop's trial-ended event
     std::optional<TrialEndRecord> prepared;  // kTrialEnd: made once, then stored (retried)
   };
   enum class StorageState : std::uint8_t { kOk, kLow, kError };
@@ -167,7 +165,7 @@ class App final : public Api {
   // thread takes none but the leaves: events never wait for trial bookkeeping or the database.
   AppOptions options_;
   control::Preset preset_;
-  Json workspace_;                       // constant: computed once at start
+  Json workspace_;  // constant: computed once at start
   // Paths the loop may be following (LoopCommand::path points into them): kept until the loop
   // has applied a later kTarget command, which replaces whatever path it had. paths_mutex_ also
   // serialises the sends that carry or replace a path; taken after settings_mutex_.
@@ -181,7 +179,7 @@ class App final : public Api {
   };
   std::atomic<std::shared_ptr<const ActivePath>> active_path_;
   std::unique_ptr<db::DatabaseLock> lock_;  // before the database opens: one server per file
-  std::unique_ptr<db::Database> db_;     // API reads and trial records; guarded by db_mutex_
+  std::unique_ptr<db::Database> db_;        // API reads and trial records; guarded by db_mutex_
   std::mutex db_mutex_;
   bool read_only_ = false;
   std::unique_ptr<Summaries> summaries_;  // the writer's observer
@@ -190,12 +188,12 @@ class App final : public Api {
   std::unique_ptr<ControlLoop> loop_;
   hardware::HardwarePlant* hardware_ = nullptr;  // the loop's plant on --plant hardware (metrics)
 
-  mutable std::mutex trials_mutex_;      // trial bookkeeping below
+  mutable std::mutex trials_mutex_;  // trial bookkeeping below
   std::condition_variable trial_done_;
   std::int64_t running_trial_ = -1;
   std::map<std::int64_t, TrialEndRecord> unsaved_;  // ended trials the database has not taken
 
-  mutable std::mutex settings_mutex_;    // what the loop was last told
+  mutable std::mutex settings_mutex_;  // what the loop was last told
   control::Gains gains_;
   control::EstimatorKind estimator_ = control::EstimatorKind::kIntegral;
   std::string rbfnn_set_ = "default";
@@ -210,13 +208,13 @@ class App final : public Api {
     std::vector<Json> steps;
     std::vector<PlanSettings> settings;
     std::vector<std::shared_ptr<const control::Path>> paths;  // the schedule points into them
-    int applied = -1;                    // the last step the loop applied
-    int synced = -1;                     // the last step the settings above include
+    int applied = -1;                                         // the last step the loop applied
+    int synced = -1;                                          // the last step the settings above include
   };
   std::mutex plan_mutex_;
   PlanRun plan_run_;
 
-  std::mutex listeners_mutex_;           // listeners_ only
+  std::mutex listeners_mutex_;  // listeners_ only
   std::vector<std::function<void(const Json&)>> listeners_;
 
   std::mutex records_mutex_;
@@ -224,17 +222,17 @@ class App final : public Api {
   std::deque<Record> records_;
   bool records_stop_ = false;
   std::chrono::steady_clock::time_point records_deadline_{};
-  std::atomic<std::int64_t> records_dropped_{0};    // events not logged (queue full or given up)
-  std::atomic<std::int64_t> records_failures_{0};   // failed attempts to write a record
+  std::atomic<std::int64_t> records_dropped_{0};   // events not logged (queue full or given up)
+  std::atomic<std::int64_t> records_failures_{0};  // failed attempts to write a record
 
-  mutable std::mutex storage_mutex_;     // storage_message_
+  mutable std::mutex storage_mutex_;  // storage_message_
   std::atomic<StorageState> storage_state_{StorageState::kOk};
   std::atomic<std::uint64_t> free_bytes_{0};
   std::string storage_message_;
   std::chrono::steady_clock::time_point next_space_check_{};
   std::optional<std::chrono::steady_clock::time_point> writer_failing_since_;
 
-  std::mutex reasons_mutex_;             // end_reasons_ only
+  std::mutex reasons_mutex_;                         // end_reasons_ only
   std::map<std::int64_t, std::string> end_reasons_;  // why the server asked a trial to end
 
   std::mutex shutdown_mutex_;

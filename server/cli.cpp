@@ -62,8 +62,7 @@ double parse_number(std::string_view text, const std::string& what) {
   if (!digits.empty() && digits.front() == '+') digits.remove_prefix(1);
   double value = 0.0;
   const auto result = std::from_chars(digits.data(), digits.data() + digits.size(), value);
-  if (digits.empty() || result.ec == std::errc::invalid_argument ||
-      result.ptr != digits.data() + digits.size()) {
+  if (digits.empty() || result.ec == std::errc::invalid_argument || result.ptr != digits.data() + digits.size()) {
     throw CliError(what + ": '" + std::string(t) + "' is not a number");
   }
   if (result.ec == std::errc::result_out_of_range || !std::isfinite(value)) {
@@ -103,8 +102,7 @@ struct OptionSpec {
 void parse_options(const std::string& command, const std::vector<std::string>& args,
                    const std::vector<OptionSpec>& specs, bool& help) {
   // Help wins over anything else on the line, even a bad option, as users expect.
-  if (std::any_of(args.begin(), args.end(),
-                  [](const std::string& a) { return a == "-h" || a == "--help"; })) {
+  if (std::any_of(args.begin(), args.end(), [](const std::string& a) { return a == "-h" || a == "--help"; })) {
     help = true;
     return;
   }
@@ -112,13 +110,12 @@ void parse_options(const std::string& command, const std::vector<std::string>& a
   for (std::size_t i = 0; i < args.size(); ++i) {
     const std::string& arg = args[i];
     if (arg.size() < 2 || arg[0] != '-') {
-      throw CliError("unexpected argument '" + arg + "' for " + command +
-                     " (options start with --; see softarm " + command + " --help)");
+      throw CliError("unexpected argument '" + arg + "' for " + command + " (options start with --; see softarm " +
+                     command + " --help)");
     }
     const std::size_t eq = arg.find('=');
     const std::string name = arg.substr(0, eq);
-    const auto spec = std::find_if(specs.begin(), specs.end(),
-                                   [&](const OptionSpec& s) { return s.name == name; });
+    const auto spec = std::find_if(specs.begin(), specs.end(), [&](const OptionSpec& s) { return s.name == name; });
     if (spec == specs.end()) {
       std::vector<std::string> valid;
       std::string suggestion;
@@ -237,7 +234,8 @@ PathSpec parse_path_spec(const std::string& text) {
     p.kind = control::PathKind::kWaypoints;
     p.file = parts[1];
     if (parts.size() == 3) {
-      if (parts[2] == "min-jerk") p.interpolation = control::Interpolation::kMinJerk;
+      if (parts[2] == "min-jerk")
+        p.interpolation = control::Interpolation::kMinJerk;
       else if (parts[2] != "linear")
         throw CliError("--path waypoints: interpolation must be linear or min-jerk, got '" + parts[2] + "'");
     }
@@ -302,14 +300,17 @@ void for_each_csv_row(const std::string& file, const std::string& what, const st
 
 std::vector<control::Waypoint> read_waypoints_csv(const std::string& file) {
   std::vector<control::Waypoint> points;
-  for_each_csv_row(file, "--path waypoints", "t_s,x_m,y_m,z_m", [&](const std::string& where, const std::vector<double>& v) {
-    if (v.size() != 4) throw CliError(where + ": 4 columns t_s,x_m,y_m,z_m, got " + std::to_string(v.size()));
-    if (v[0] < 0.0) throw CliError(where + ": t_s must be >= 0");
-    if (!points.empty() && !(v[0] > points.back().t_s))
-      throw CliError(where + ": t_s must be later than the line before");
-    points.push_back({v[0], control::Vec3(v[1], v[2], v[3])});
-  });
-  if (points.empty()) throw CliError("--path waypoints: " + file + " has no waypoints (a header row, then t_s,x_m,y_m,z_m)");
+  for_each_csv_row(file, "--path waypoints", "t_s,x_m,y_m,z_m",
+                   [&](const std::string& where, const std::vector<double>& v) {
+                     if (v.size() != 4)
+                       throw CliError(where + ": 4 columns t_s,x_m,y_m,z_m, got " + std::to_string(v.size()));
+                     if (v[0] < 0.0) throw CliError(where + ": t_s must be >= 0");
+                     if (!points.empty() && !(v[0] > points.back().t_s))
+                       throw CliError(where + ": t_s must be later than the line before");
+                     points.push_back({v[0], control::Vec3(v[1], v[2], v[3])});
+                   });
+  if (points.empty())
+    throw CliError("--path waypoints: " + file + " has no waypoints (a header row, then t_s,x_m,y_m,z_m)");
   return points;
 }
 
@@ -367,7 +368,11 @@ bool parse_on_off(const std::string& flag, const std::string& value) {
 SimulateOptions parse_simulate(const std::vector<std::string>& args) {
   SimulateOptions o;
   const std::vector<OptionSpec> specs = {
-      {"--preset", "P", [&](const std::string& v) { check_preset(v); o.preset = v; }},
+      {"--preset", "P",
+       [&](const std::string& v) {
+         check_preset(v);
+         o.preset = v;
+       }},
       {"--estimator", "integral|rbfnn|rbfnn-residual|rbfnn-joint",
        [&](const std::string& v) {
          const auto kind = control::estimator_from_string(v);
@@ -386,13 +391,11 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args) {
        [&](const std::string& v) {
          std::vector<double> t = parse_numbers(v, "--target");
          if (t.size() != 1 && t.size() != 3) {
-           throw CliError("--target takes 1 value (x) or 3 (x,y,z) in metres, got " +
-                          std::to_string(t.size()));
+           throw CliError("--target takes 1 value (x) or 3 (x,y,z) in metres, got " + std::to_string(t.size()));
          }
          o.target = std::move(t);
        }},
-      {"--gains", "kp=..,km=..,kv=..,alpha=..,ki=..",
-       [&](const std::string& v) { o.gains = parse_gains(v); }},
+      {"--gains", "kp=..,km=..,kv=..,alpha=..,ki=..", [&](const std::string& v) { o.gains = parse_gains(v); }},
       {"--path", "sine,AXIS,AMPLITUDE_M,PERIOD_S|circle,PLANE,RADIUS_M,PERIOD_S|waypoints,FILE.csv",
        [&](const std::string& v) { o.path = parse_path_spec(v); }},
       {"--duration", "S", [&](const std::string& v) { o.duration_s = parse_duration(v); }},
@@ -415,8 +418,7 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args) {
     std::vector<std::string> clashing;
     for (const std::string& arg : args) {
       const std::string name = arg.substr(0, arg.find('='));
-      if (name == "--preset" || name == "--target" || name == "--duration" || name == "--force" ||
-          name == "--path")
+      if (name == "--preset" || name == "--target" || name == "--duration" || name == "--force" || name == "--path")
         clashing.push_back(name);
     }
     if (!clashing.empty())
@@ -429,9 +431,12 @@ SimulateOptions parse_simulate(const std::vector<std::string>& args) {
 CheckGainsOptions parse_check_gains(const std::vector<std::string>& args) {
   CheckGainsOptions o;
   const std::vector<OptionSpec> specs = {
-      {"--preset", "P", [&](const std::string& v) { check_preset(v); o.preset = v; }},
-      {"--gains", "kp=..,km=..,kv=..,alpha=..,ki=..",
-       [&](const std::string& v) { o.gains = parse_gains(v); }},
+      {"--preset", "P",
+       [&](const std::string& v) {
+         check_preset(v);
+         o.preset = v;
+       }},
+      {"--gains", "kp=..,km=..,kv=..,alpha=..,ki=..", [&](const std::string& v) { o.gains = parse_gains(v); }},
   };
   parse_options("check-gains", args, specs, o.help);
   return o;
@@ -440,7 +445,11 @@ CheckGainsOptions parse_check_gains(const std::vector<std::string>& args) {
 ServeOptions parse_serve(const std::vector<std::string>& args) {
   ServeOptions o;
   const std::vector<OptionSpec> specs = {
-      {"--preset", "P", [&](const std::string& v) { check_preset(v); o.preset = v; }},
+      {"--preset", "P",
+       [&](const std::string& v) {
+         check_preset(v);
+         o.preset = v;
+       }},
       {"--plant", "sim|hardware",
        [&](const std::string& v) {
          if (v != "sim" && v != "hardware") throw CliError("--plant must be sim or hardware, not '" + v + "'");
@@ -483,9 +492,11 @@ ServeOptions parse_serve(const std::vector<std::string>& args) {
          for (;;) {
            const std::size_t comma = v.find(',', from);
            const std::string name = v.substr(from, comma == std::string::npos ? std::string::npos : comma - from);
-           if (name.empty() || name.size() > 253) throw CliError("--allow-host needs host names, e.g. lab-pc,lab-pc.example");
+           if (name.empty() || name.size() > 253)
+             throw CliError("--allow-host needs host names, e.g. lab-pc,lab-pc.example");
            for (const char c : name)
-             if (!std::isalnum(static_cast<unsigned char>(c)) && c != '-' && c != '.' && c != ':' && c != '[' && c != ']')
+             if (!std::isalnum(static_cast<unsigned char>(c)) && c != '-' && c != '.' && c != ':' && c != '[' &&
+                 c != ']')
                throw CliError("--allow-host takes host names or addresses, not '" + name + "'");
            o.allow_hosts.push_back(name);
            if (comma == std::string::npos) break;
@@ -599,7 +610,11 @@ TuneOptions parse_tune(const std::vector<std::string>& args) {
     return x;
   };
   const std::vector<OptionSpec> specs = {
-      {"--preset", "P", [&](const std::string& v) { check_preset(v); o.preset = v; }},
+      {"--preset", "P",
+       [&](const std::string& v) {
+         check_preset(v);
+         o.preset = v;
+       }},
       {"--estimator", "E",
        [&](const std::string& v) {
          const std::optional<control::EstimatorKind> kind = control::estimator_from_string(v);
@@ -620,8 +635,10 @@ TuneOptions parse_tune(const std::vector<std::string>& args) {
       {"--budget", "RUNS",
        [&](const std::string& v) { o.budget = static_cast<int>(whole(v, "--budget", 1, kMaxTuneBudgetRuns)); }},
       {"--out", "DIR", [&](const std::string& v) { o.out = v; }},
-      {"--seed", "N", [&](const std::string& v) { o.seed = static_cast<unsigned>(whole(v, "--seed", 0, 4294967295.0)); }},
-      {"--miss-penalty", "S", [&](const std::string& v) { o.weights.miss_penalty_s = non_negative(v, "--miss-penalty"); }},
+      {"--seed", "N",
+       [&](const std::string& v) { o.seed = static_cast<unsigned>(whole(v, "--seed", 0, 4294967295.0)); }},
+      {"--miss-penalty", "S",
+       [&](const std::string& v) { o.weights.miss_penalty_s = non_negative(v, "--miss-penalty"); }},
       {"--overshoot-weight", "S_PER_PCT",
        [&](const std::string& v) { o.weights.overshoot_s_per_pct = non_negative(v, "--overshoot-weight"); }},
       {"--effort-weight", "S", [&](const std::string& v) { o.weights.effort_s = non_negative(v, "--effort-weight"); }},
@@ -629,9 +646,11 @@ TuneOptions parse_tune(const std::vector<std::string>& args) {
   };
   parse_options("tune", args, specs, o.help);
   if (o.help) return o;
-  if (!o.plan.empty() && !o.targets.empty()) throw CliError("--plan and --targets exclude each other (the plan sets the targets)");
+  if (!o.plan.empty() && !o.targets.empty())
+    throw CliError("--plan and --targets exclude each other (the plan sets the targets)");
   if (!o.plan.empty() && o.duration_s > 0.0) throw CliError("--plan sets the duration; --duration is for targets");
-  if (o.plan.empty() && o.preset.empty()) throw CliError("tune needs --preset P; presets: " + join(control::preset_names()));
+  if (o.plan.empty() && o.preset.empty())
+    throw CliError("tune needs --preset P; presets: " + join(control::preset_names()));
   return o;
 }
 
@@ -683,7 +702,8 @@ std::vector<control::Vec3> read_targets_csv(const std::string& file) {
     std::size_t begin = 0;
     for (;;) {
       const std::size_t comma = text.find(',', begin);
-      parts.emplace_back(trim(std::string_view(text).substr(begin, comma == std::string::npos ? std::string::npos : comma - begin)));
+      parts.emplace_back(
+          trim(std::string_view(text).substr(begin, comma == std::string::npos ? std::string::npos : comma - begin)));
       if (comma == std::string::npos) return parts;
       begin = comma + 1;
     }
@@ -708,12 +728,14 @@ std::vector<control::Vec3> read_targets_csv(const std::string& file) {
     }
     const std::string where = "--targets: " + file + " line " + std::to_string(number);
     if (cells.size() != columns)
-      throw CliError(where + ": " + std::to_string(cells.size()) + " columns, the header has " + std::to_string(columns));
+      throw CliError(where + ": " + std::to_string(cells.size()) + " columns, the header has " +
+                     std::to_string(columns));
     control::Vec3 t;
     for (int k = 0; k < 3; ++k) t[k] = parse_number(cells[static_cast<std::size_t>(column[k])], where);
     targets.push_back(t);
   }
-  if (!header) throw CliError("--targets: " + file + " is empty (a header row naming x_m,y_m,z_m, then one target per line)");
+  if (!header)
+    throw CliError("--targets: " + file + " is empty (a header row naming x_m,y_m,z_m, then one target per line)");
   if (targets.empty()) throw CliError("--targets: " + file + " has no targets after its header");
   return targets;
 }
@@ -723,7 +745,8 @@ std::vector<std::map<std::string, double>> parse_gain_sets(const std::string& te
   std::size_t begin = 0;
   for (;;) {
     const std::size_t semicolon = text.find(';', begin);
-    sets.push_back(parse_gains(text.substr(begin, semicolon == std::string::npos ? std::string::npos : semicolon - begin)));
+    sets.push_back(
+        parse_gains(text.substr(begin, semicolon == std::string::npos ? std::string::npos : semicolon - begin)));
     if (semicolon == std::string::npos) return sets;
     begin = semicolon + 1;
   }
@@ -759,7 +782,8 @@ std::vector<GridAxis> parse_grid(const std::string& text) {
   std::size_t begin = 0;
   for (;;) {
     const std::size_t comma = text.find(',', begin);
-    std::string_view item = trim(std::string_view(text).substr(begin, comma == std::string::npos ? std::string::npos : comma - begin));
+    std::string_view item =
+        trim(std::string_view(text).substr(begin, comma == std::string::npos ? std::string::npos : comma - begin));
     const std::size_t eq = item.find('=');
     if (eq != std::string_view::npos) {
       const std::string name = canonical_grid_axis(item.substr(0, eq));
@@ -815,13 +839,18 @@ SweepOptions parse_sweep(const std::vector<std::string>& args) {
   bool shard_given = false;
   std::string grid_text;
   const std::vector<OptionSpec> specs = {
-      {"--preset", "P", [&](const std::string& v) { check_preset(v); o.preset = v; }},
+      {"--preset", "P",
+       [&](const std::string& v) {
+         check_preset(v);
+         o.preset = v;
+       }},
       {"--estimators", "E1,E2,...",
        [&](const std::string& v) {
          std::size_t begin = 0;
          for (;;) {
            const std::size_t comma = v.find(',', begin);
-           const std::string item(trim(std::string_view(v).substr(begin, comma == std::string::npos ? std::string::npos : comma - begin)));
+           const std::string item(
+               trim(std::string_view(v).substr(begin, comma == std::string::npos ? std::string::npos : comma - begin)));
            if (item.empty()) throw CliError("--estimators: empty name in '" + v + "'");
            for (const SweepEstimator& e : o.estimators)
              if (e.label == item) throw CliError("--estimators: " + item + " given twice");
@@ -850,7 +879,8 @@ SweepOptions parse_sweep(const std::vector<std::string>& args) {
          o.shard_index = parse_count(v.substr(0, slash), "--shard: I", 0, 100000);
          if (o.shard_index >= o.shard_count)
            throw CliError("--shard: I is 0-based and below N (0/" + std::to_string(o.shard_count) + " .. " +
-                          std::to_string(o.shard_count - 1) + "/" + std::to_string(o.shard_count) + "), not '" + v + "'");
+                          std::to_string(o.shard_count - 1) + "/" + std::to_string(o.shard_count) + "), not '" + v +
+                          "'");
          shard_given = true;
        }},
       {"--emit-slurm", "FILE", [&](const std::string& v) { o.emit_slurm = v; }},
@@ -880,13 +910,15 @@ SweepOptions parse_sweep(const std::vector<std::string>& args) {
         throw CliError("--grid: " + o.preset + " does not regulate " + a.name + "; its axes: " + join(wanted));
     std::vector<std::string> missing;
     for (const std::string& w : wanted)
-      if (std::none_of(o.grid.begin(), o.grid.end(), [&](const GridAxis& a) { return a.name == w; })) missing.push_back(w);
+      if (std::none_of(o.grid.begin(), o.grid.end(), [&](const GridAxis& a) { return a.name == w; }))
+        missing.push_back(w);
     if (!missing.empty())
-      throw CliError("--grid: " + o.preset + " needs a value list for " + join(missing) + " too (one value fixes it, e.g. " +
-                     missing[0] + "=0.5)");
+      throw CliError("--grid: " + o.preset + " needs a value list for " + join(missing) +
+                     " too (one value fixes it, e.g. " + missing[0] + "=0.5)");
   }
   if (!o.emit_slurm.empty() && o.shards == 0) throw CliError("--emit-slurm FILE needs --shards N (the array's size)");
-  if (o.shards != 0 && o.emit_slurm.empty()) throw CliError("--shards N goes with --emit-slurm FILE (one shard: --shard I/N)");
+  if (o.shards != 0 && o.emit_slurm.empty())
+    throw CliError("--shards N goes with --emit-slurm FILE (one shard: --shard I/N)");
   if (!o.emit_slurm.empty() && shard_given) throw CliError("--emit-slurm writes every shard's command; drop --shard");
   if (!o.emit_slurm.empty() && o.out.empty()) throw CliError("--emit-slurm needs --out FILE.csv (the merged result)");
   return o;
@@ -907,11 +939,13 @@ SweepMergeOptions parse_sweep_merge(const std::vector<std::string>& args) {
     }
   }
   const std::vector<OptionSpec> specs = {
-      {"--runs", "N", [&](const std::string& v) { o.runs = static_cast<std::size_t>(parse_count(v, "--runs", 1, 1000000000)); }},
+      {"--runs", "N",
+       [&](const std::string& v) { o.runs = static_cast<std::size_t>(parse_count(v, "--runs", 1, 1000000000)); }},
   };
   parse_options("sweep-merge", options, specs, o.help);
   if (o.help) return o;
-  if (files.size() < 2) throw CliError("sweep-merge needs OUT.csv and at least one shard CSV (sweep-merge OUT.csv IN1.csv IN2.csv ...)");
+  if (files.size() < 2)
+    throw CliError("sweep-merge needs OUT.csv and at least one shard CSV (sweep-merge OUT.csv IN1.csv IN2.csv ...)");
   o.out = files[0];
   o.inputs.assign(files.begin() + 1, files.end());
   for (const std::string& in : o.inputs)

@@ -15,7 +15,6 @@
 #include "control/types.hpp"
 #include "server/version.hpp"
 
-
 namespace softarm::server {
 
 // What `simulate` runs when --duration is not given (SimulateOptions::duration_s == 0).
@@ -39,36 +38,36 @@ struct ForceSpec {
 // waypoints,FILE.csv[,linear|min-jerk]: a moving target (README "Moving setpoints").
 struct PathSpec {
   control::PathKind kind = control::PathKind::kSine;
-  int axis = 0;                 // sine: the axis; circle: the plane's first axis
-  int axis_b = 2;               // circle: the plane's second axis
-  double amplitude_m = 0.0;     // sine amplitude or circle radius
+  int axis = 0;              // sine: the axis; circle: the plane's first axis
+  int axis_b = 2;            // circle: the plane's second axis
+  double amplitude_m = 0.0;  // sine amplitude or circle radius
   double period_s = 1.0;
-  std::string file;             // waypoints: CSV with header, columns t_s,x_m,y_m,z_m
+  std::string file;  // waypoints: CSV with header, columns t_s,x_m,y_m,z_m
   control::Interpolation interpolation = control::Interpolation::kLinear;
 };
 
 struct SimulateOptions {
   std::string preset = "paper-sim";
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
-  bool estimator_given = false;                  // --estimator on the line (overrides a plan's at 0 s)
-  std::string rbfnn = "default";                 // "paper" or "default"
-  std::optional<std::vector<double>> target;     // 1 value (x) or 3 (x, y, z), all finite
-  std::map<std::string, double> gains;           // canonical names: kp, km, kv, alpha, ki
-  double duration_s = 0.0;                       // 0 = the preset's default (caller decides)
+  bool estimator_given = false;               // --estimator on the line (overrides a plan's at 0 s)
+  std::string rbfnn = "default";              // "paper" or "default"
+  std::optional<std::vector<double>> target;  // 1 value (x) or 3 (x, y, z), all finite
+  std::map<std::string, double> gains;        // canonical names: kp, km, kv, alpha, ki
+  double duration_s = 0.0;                    // 0 = the preset's default (caller decides)
   std::optional<ForceSpec> force;
-  std::optional<PathSpec> path;                  // centred on target (or the rest pose)
-  std::string out;                               // CSV file, empty = none
-  std::string db;                                // also store the run as a trial here, empty = none
-  std::string mcap;                              // also write the run as MCAP here, empty = none
-  std::string plot;                              // PNG figure of the run, empty = none
-  std::string name;                              // the --db trial's name, empty = "simulate PRESET ESTIMATOR"
-  std::optional<unsigned> seed;                  // tracker noise seed
-  bool quiet = false;                            // no progress on stderr
+  std::optional<PathSpec> path;  // centred on target (or the rest pose)
+  std::string out;               // CSV file, empty = none
+  std::string db;                // also store the run as a trial here, empty = none
+  std::string mcap;              // also write the run as MCAP here, empty = none
+  std::string plot;              // PNG figure of the run, empty = none
+  std::string name;              // the --db trial's name, empty = "simulate PRESET ESTIMATOR"
+  std::optional<unsigned> seed;  // tracker noise seed
+  bool quiet = false;            // no progress on stderr
   std::optional<control::MappingKind> mapping;
-  std::string plan;                              // trial plan (JSON) to run, empty = none
-  std::optional<bool> anti_windup;               // --anti-windup on|off; unset: the preset's
-  std::optional<bool> shaping;                   // --shaping on|off; unset: the preset's
-  bool help = false;                             // -h/--help: print simulate_usage(), exit 0
+  std::string plan;                 // trial plan (JSON) to run, empty = none
+  std::optional<bool> anti_windup;  // --anti-windup on|off; unset: the preset's
+  std::optional<bool> shaping;      // --shaping on|off; unset: the preset's
+  bool help = false;                // -h/--help: print simulate_usage(), exit 0
 };
 
 // --shaping on|off (simulate, serve; reference shaping, Preset::shaping).
@@ -89,22 +88,22 @@ inline constexpr int kMaxTuneBudgetRuns = 100000;
 // cost is the mean over the scenario's runs; a faulting run makes it infinite.
 struct TuneWeights {
   double miss_penalty_s = 10.0;
-  double overshoot_s_per_pct = 0.05;   // 10 % overshoot costs 0.5 s
-  double effort_s = 0.5;               // twice the preset's effort costs 0.5 s more than it
+  double overshoot_s_per_pct = 0.05;  // 10 % overshoot costs 0.5 s
+  double effort_s = 0.5;              // twice the preset's effort costs 0.5 s more than it
 };
 
 // softarm tune (server/tune.hpp, README "Tune").
 struct TuneOptions {
-  std::string preset;                            // required unless --plan names it
+  std::string preset;  // required unless --plan names it
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
-  bool estimator_given = false;                  // overrides a plan's estimator at 0 s
-  std::string targets;                           // CSV x_m,y_m,z_m; empty: the preset's default set
-  std::string plan;                              // trial plan JSON; not with --targets or --duration
-  double duration_s = 0.0;                       // per run; 0: the preset's default
-  int jobs = 0;                                  // 0: all cores
-  int budget = kDefaultTuneBudgetRuns;           // closed-loop runs in all
-  std::string out;                               // DIR for tune.json and tune.png, empty = none
-  unsigned seed = 1;                             // of the search's sample
+  bool estimator_given = false;         // overrides a plan's estimator at 0 s
+  std::string targets;                  // CSV x_m,y_m,z_m; empty: the preset's default set
+  std::string plan;                     // trial plan JSON; not with --targets or --duration
+  double duration_s = 0.0;              // per run; 0: the preset's default
+  int jobs = 0;                         // 0: all cores
+  int budget = kDefaultTuneBudgetRuns;  // closed-loop runs in all
+  std::string out;                      // DIR for tune.json and tune.png, empty = none
+  unsigned seed = 1;                    // of the search's sample
   TuneWeights weights;
   bool quiet = false;
   bool help = false;
@@ -113,49 +112,49 @@ struct TuneOptions {
 // softarm serve (SPEC §5).
 struct ServeOptions {
   std::string preset = "fma-2";
-  std::string plant = "sim";                     // "sim" | "hardware"
-  std::string config;                            // hardware configuration (lab.json)
+  std::string plant = "sim";  // "sim" | "hardware"
+  std::string config;         // hardware configuration (lab.json)
   std::string listen_host = "127.0.0.1";
-  unsigned short listen_port = 8080;             // 0 = any free port (printed)
+  unsigned short listen_port = 8080;  // 0 = any free port (printed)
   std::string db = "softarm.db";
-  std::string token;                             // empty = generate one and print it
-  double time_scale = 1.0;                       // sim only
-  std::string web_root;                          // empty = the repository's web/ next to the binary's source
-  double min_free_mb = 64.0;                     // free space the database's disk must keep (MiB)
-  std::vector<std::string> allow_hosts;          // more Host header names to accept (--allow-host a,b)
-  std::optional<bool> shaping;                   // --shaping on|off; unset: the preset's
+  std::string token;                     // empty = generate one and print it
+  double time_scale = 1.0;               // sim only
+  std::string web_root;                  // empty = the repository's web/ next to the binary's source
+  double min_free_mb = 64.0;             // free space the database's disk must keep (MiB)
+  std::vector<std::string> allow_hosts;  // more Host header names to accept (--allow-host a,b)
+  std::optional<bool> shaping;           // --shaping on|off; unset: the preset's
   bool help = false;
 };
 
 // softarm figure (server/trial_figure.hpp): trials stored by `simulate --db` or `serve`, overlaid.
 struct FigureOptions {
-  std::string db;                                // required; must exist (never created)
-  std::vector<std::int64_t> trials;              // required, 1 .. kMaxComparedTrials ids, no repeats
-  std::string out;                               // required: the PNG written
-  std::string title;                             // empty: "trials A, B and C" (one trial: its name)
-  std::optional<int> width_px;                   // default kDefaultPlotWidth_px
-  std::optional<int> height_px;                  // default kDefaultPlotHeight_px
-  std::string signals;                           // empty: tip,u (PlotOptions' default)
+  std::string db;                    // required; must exist (never created)
+  std::vector<std::int64_t> trials;  // required, 1 .. kMaxComparedTrials ids, no repeats
+  std::string out;                   // required: the PNG written
+  std::string title;                 // empty: "trials A, B and C" (one trial: its name)
+  std::optional<int> width_px;       // default kDefaultPlotWidth_px
+  std::optional<int> height_px;      // default kDefaultPlotHeight_px
+  std::string signals;               // empty: tip,u (PlotOptions' default)
   bool help = false;
 };
 
 // softarm export (server/export_command.hpp): one stored trial to files. At least one of mcap,
 // csv, json.
 struct ExportOptions {
-  std::string db;                                // required; must exist (never created)
-  std::int64_t trial = 0;                        // required
-  std::string mcap;                              // the trial as MCAP (as GET .../trial.mcap)
-  std::string csv;                               // as GET .../samples.csv
-  std::string json;                              // as GET .../samples.json
-  bool quiet = false;                            // no progress on stderr
+  std::string db;          // required; must exist (never created)
+  std::int64_t trial = 0;  // required
+  std::string mcap;        // the trial as MCAP (as GET .../trial.mcap)
+  std::string csv;         // as GET .../samples.csv
+  std::string json;        // as GET .../samples.json
+  bool quiet = false;      // no progress on stderr
   bool help = false;
 };
 
 // softarm emulate (server/emulate.hpp).
 struct EmulateOptions {
   std::string preset = "fma-2";
-  std::string tracker = "ndi";                       // "ndi" | "igtl"
-  int modbus_port = 0;                               // 0: any free port
+  std::string tracker = "ndi";  // "ndi" | "igtl"
+  int modbus_port = 0;          // 0: any free port
   std::string config_out = "lab-emulated.json";
   double noise_mm = 0.0;
   bool help = false;
@@ -163,40 +162,40 @@ struct EmulateOptions {
 
 // softarm sweep (server/sweep_command.hpp): many closed-loop runs, README "Sweeps".
 struct SweepEstimator {
-  std::string label;                             // as written: "integral", "rbfnn:paper", ...
+  std::string label;  // as written: "integral", "rbfnn:paper", ...
   control::EstimatorKind kind = control::EstimatorKind::kIntegral;
-  std::optional<std::string> rbfnn_set;          // "paper" | "default"; unset: the preset's default
+  std::optional<std::string> rbfnn_set;  // "paper" | "default"; unset: the preset's default
 };
 
 // --grid: one axis per joint variable the preset regulates (theta1, phi1, theta2; theta and phi
 // name theta1 and phi1), each a list of values or A:B:N (N evenly spaced from A to B).
 struct GridAxis {
-  std::string name;                              // canonical: theta1, phi1, theta2
+  std::string name;  // canonical: theta1, phi1, theta2
   std::vector<double> values_rad;
 };
 
 struct SweepOptions {
-  std::string preset;                            // required
-  std::vector<SweepEstimator> estimators;        // required, no repeats
-  std::string targets;                           // CSV with columns x_m,y_m,z_m (or --grid)
-  std::vector<GridAxis> grid;                    // in the order given: the first is the outermost
+  std::string preset;                                // required
+  std::vector<SweepEstimator> estimators;            // required, no repeats
+  std::string targets;                               // CSV with columns x_m,y_m,z_m (or --grid)
+  std::vector<GridAxis> grid;                        // in the order given: the first is the outermost
   std::vector<std::map<std::string, double>> gains;  // gain sets (';'-separated); empty: the preset's
   std::optional<ForceSpec> force;
-  double duration_s = 0.0;                       // 0: kDefaultSweepDuration_s
-  int jobs = 0;                                  // 0: all cores
-  std::string out;                               // CSV file, empty = none
-  std::string plot;                              // directory for the heatmaps and summary.json
-  int shard_index = 0;                           // --shard I/N, 0-based
+  double duration_s = 0.0;  // 0: kDefaultSweepDuration_s
+  int jobs = 0;             // 0: all cores
+  std::string out;          // CSV file, empty = none
+  std::string plot;         // directory for the heatmaps and summary.json
+  int shard_index = 0;      // --shard I/N, 0-based
   int shard_count = 1;
-  std::string emit_slurm;                        // write a Slurm script for --shards N and exit
-  int shards = 0;                                // --shards N (with --emit-slurm)
+  std::string emit_slurm;  // write a Slurm script for --shards N and exit
+  int shards = 0;          // --shards N (with --emit-slurm)
   std::optional<control::MappingKind> mapping;
-  std::optional<bool> anti_windup;               // --anti-windup on|off (default: the preset's)
-  std::optional<bool> shaping;                   // --shaping on|off (default: the preset's)
+  std::optional<bool> anti_windup;  // --anti-windup on|off (default: the preset's)
+  std::optional<bool> shaping;      // --shaping on|off (default: the preset's)
   std::optional<unsigned> seed;
   bool quiet = false;
   bool help = false;
-  std::vector<std::string> args;                 // the command line as given (for --emit-slurm)
+  std::vector<std::string> args;  // the command line as given (for --emit-slurm)
 };
 inline constexpr double kDefaultSweepDuration_s = 12.0;
 
@@ -204,7 +203,7 @@ inline constexpr double kDefaultSweepDuration_s = 12.0;
 struct SweepMergeOptions {
   std::string out;
   std::vector<std::string> inputs;
-  std::optional<std::size_t> runs;               // --runs N: the full sweep's run count
+  std::optional<std::size_t> runs;  // --runs N: the full sweep's run count
   bool help = false;
 };
 
@@ -237,7 +236,7 @@ std::map<std::string, double> parse_gains(const std::string& text);
 // base with the named gains replaced; throws CliError for a name that is not a gain.
 control::Gains apply_gains(control::Gains base, const std::map<std::string, double>& gains);
 
-std::string usage();              // the overview: subcommands
+std::string usage();  // the overview: subcommands
 std::string simulate_usage();
 std::string check_gains_usage();
 std::string serve_usage();

@@ -27,7 +27,8 @@ ControlLoop::ControlLoop(const control::Preset& preset, std::unique_ptr<hardware
                          hardware::SimPlant* sim_plant, SampleSink* sink, LoopOptions options)
     : preset_(preset), sim_(sim_plant), sink_(sink), options_(options), metrics_(control::regulated_axes(preset)) {
   if (!plant) throw std::invalid_argument("control loop: no plant");
-  plant_ = std::make_unique<hardware::SafePlant>(std::move(plant), options_.safety.value_or(hardware::default_safety(preset_)));
+  plant_ = std::make_unique<hardware::SafePlant>(std::move(plant),
+                                                 options_.safety.value_or(hardware::default_safety(preset_)));
   if (!(options_.time_scale > 0.0) || !std::isfinite(options_.time_scale))
     throw std::invalid_argument("control loop: time scale must be a positive number");
   regulator_ = std::make_unique<control::Regulator>(preset_);
@@ -51,7 +52,8 @@ void ControlLoop::start() {
   // (Asked of the plant itself: the safety layer would call the wait a lost tracker.)
   const hardware::Seconds first_period(preset_.control_period_s);
   hardware::PlantStatus first = hardware::PlantStatus::kStale;
-  while ((first = plant_->inner().read(hardware::Seconds(0.0), first_period, measurement_)) != hardware::PlantStatus::kOk) {
+  while ((first = plant_->inner().read(hardware::Seconds(0.0), first_period, measurement_)) !=
+         hardware::PlantStatus::kOk) {
     if (first == hardware::PlantStatus::kFault || Clock::now() > first_frame_deadline) {
       plant_->deactivate();
       running_ = false;
@@ -137,11 +139,14 @@ void ControlLoop::tick(double period_wall_s) noexcept {
   ++ticks_;
   LoopCommand command;
   while (commands_.pop(command)) {
-    if (command.at_tick >= 0) stage(command);
-    else apply(command);
+    if (command.at_tick >= 0)
+      stage(command);
+    else
+      apply(command);
     ++commands_applied_;
   }
-  if (const std::uint64_t requests = estop_requests_.load(std::memory_order_acquire); requests != estop_requests_seen_) {
+  if (const std::uint64_t requests = estop_requests_.load(std::memory_order_acquire);
+      requests != estop_requests_seen_) {
     estop_requests_seen_ = requests;
     LoopCommand estop;
     estop.kind = LoopCommand::Kind::kEstop;
@@ -279,9 +284,7 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
       if (c.anti_windup >= 0) regulator_->set_anti_windup(c.anti_windup == 1);
       if (c.shaping >= 0) regulator_->set_shaping(c.shaping == 1);
       break;
-    case Kind::kGains:
-      regulator_->set_gains(c.gains);
-      break;
+    case Kind::kGains: regulator_->set_gains(c.gains); break;
     case Kind::kEstop:
       if (mode_ != control::Mode::kEstop) {
         mode_ = control::Mode::kEstop;
@@ -310,7 +313,9 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
         force_active_ = c.vec.squaredNorm() > 0.0;
         // Counted in ticks, not summed plant time: a plan's force ends at the same sample as
         // in a headless run of the plan.
-        force_end_tick_ = c.duration_s > 0.0 ? ticks_ + std::max<std::int64_t>(1, std::llround(c.duration_s / preset_.control_period_s)) : 0;
+        force_end_tick_ = c.duration_s > 0.0 ? ticks_ + std::max<std::int64_t>(
+                                                            1, std::llround(c.duration_s / preset_.control_period_s))
+                                             : 0;
       }
       break;
     case Kind::kTrialStart:
@@ -347,7 +352,8 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
       dropped_ = 0;
       // At least one tick: a duration shorter than half a period must not round to 0 (= until
       // stopped).
-      trial_ticks_ = c.duration_s > 0.0 ? std::max<std::int64_t>(1, std::llround(c.duration_s / preset_.control_period_s)) : 0;
+      trial_ticks_ =
+          c.duration_s > 0.0 ? std::max<std::int64_t>(1, std::llround(c.duration_s / preset_.control_period_s)) : 0;
       mode_ = control::Mode::kRunning;
       // Its plan, if one was staged for it; a plan staged for another trial is dropped.
       if (plan_trial_ != c.trial_id) plan_size_ = 0;
@@ -357,7 +363,8 @@ void ControlLoop::apply(const LoopCommand& c) noexcept {
       break;
     case Kind::kTrialStop:
       if (trial_id_ >= 0 && (c.trial_id < 0 || c.trial_id == trial_id_))
-        end_trial(c.end == static_cast<std::uint8_t>(TrialOutcome::kFailed) ? TrialOutcome::kFailed : TrialOutcome::kStopped);
+        end_trial(c.end == static_cast<std::uint8_t>(TrialOutcome::kFailed) ? TrialOutcome::kFailed
+                                                                            : TrialOutcome::kStopped);
       break;
   }
 }
@@ -391,8 +398,8 @@ void ControlLoop::end_trial(TrialOutcome how) noexcept {
   control::RunMetrics metrics = metrics_.result();
   metrics.tracking = tracking_->result();
   tracking_->clear();
-  push_event(LoopEvent{LoopEvent::Kind::kTrialEnded, trial_id_, t_s_, static_cast<int>(how), trial_wall_s_,
-                       metrics, trial_sim_s_});
+  push_event(LoopEvent{LoopEvent::Kind::kTrialEnded, trial_id_, t_s_, static_cast<int>(how), trial_wall_s_, metrics,
+                       trial_sim_s_});
   trial_id_ = -1;
   trial_ticks_ = 0;
   if (mode_ == control::Mode::kRunning) mode_ = control::Mode::kIdle;

@@ -48,9 +48,9 @@ int run_emulate(const EmulateOptions& options) {
   }
   std::cout << "softarm emulate: " << preset.name << " on the simulated plant, in real time\n"
             << "  tracker: "
-            << (config.tracker == hardware::TrackerKind::kNdi ? "NDI Combined API on " + config.ndi.device
-                                                               : "OpenIGTLink on " + config.igtl.host + ":" +
-                                                                     std::to_string(config.igtl.port))
+            << (config.tracker == hardware::TrackerKind::kNdi
+                    ? "NDI Combined API on " + config.ndi.device
+                    : "OpenIGTLink on " + config.igtl.host + ":" + std::to_string(config.igtl.port))
             << "\n  pressure outputs: Modbus TCP on " << config.modbus.host << ":" << config.modbus.port
             << ", its own watchdog at register " << hardware::EmulatedLab::kWatchdogRegister << " ("
             << hardware::EmulatedLab::kWatchdogUnitMs << " ms counts), safe values from register "

@@ -117,7 +117,8 @@ int run_export(const ExportOptions& options) {
   };
   std::vector<Output> outputs;
   try {
-    for (const auto& [path, format] : {std::pair{&options.mcap, "mcap"}, {&options.csv, "csv"}, {&options.json, "json"}})
+    for (const auto& [path, format] :
+         {std::pair{&options.mcap, "mcap"}, {&options.csv, "csv"}, {&options.json, "json"}})
       if (!path->empty()) outputs.push_back({path, format, std::make_unique<FileSink>(*path)});
     for (Output& out : outputs) {
       Progress progress(options.quiet, "export trial " + std::to_string(options.trial) + " " + std::string(out.format),
@@ -129,8 +130,10 @@ int run_export(const ExportOptions& options) {
       } else {
         SinkBuf buffer(*out.sink);
         std::ostream stream(&buffer);
-        if (out.format == "csv") reader.export_csv(options.trial, stream);
-        else reader.export_json(options.trial, stream);
+        if (out.format == "csv")
+          reader.export_csv(options.trial, stream);
+        else
+          reader.export_json(options.trial, stream);
       }
       out.sink->close();
       progress.done(total);

@@ -12,9 +12,8 @@ namespace softarm::server::foxglove {
 namespace {
 
 // Pieces of Foxglove's schemas (@foxglove/schemas, jsonschema), shared by the three that use them.
-const std::string kTime =
-    R"({"type":"object","title":"time","properties":{"sec":{"type":"integer","minimum":0},)"
-    R"("nsec":{"type":"integer","minimum":0,"maximum":999999999}}})";
+const std::string kTime = R"({"type":"object","title":"time","properties":{"sec":{"type":"integer","minimum":0},)"
+                          R"("nsec":{"type":"integer","minimum":0,"maximum":999999999}}})";
 const std::string kVector3 =
     R"({"title":"foxglove.Vector3","type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},)"
     R"("z":{"type":"number"}},"required":["x","y","z"]})";
@@ -35,43 +34,54 @@ const std::string kVec3Array = R"({"type":"array","items":{"type":["number","nul
 
 const std::string kStateSchema =
     R"({"title":"softarm.State","description":"softarm's state message (SPEC section 5) at one control tick",)"
-    R"("type":"object","properties":{"seq":{"type":"integer"},"t_s":)" + kNumberOrNull +
+    R"("type":"object","properties":{"seq":{"type":"integer"},"t_s":)" +
+    kNumberOrNull +
     R"(,"trial_id":{"type":["integer","null"]},"mode":{"type":"string","enum":["idle","running","estop","fault"]},)"
-    R"("estimator":{"type":"string"},"tip_m":)" + kVec3Array + R"(,"target_m":)" + kVec3Array +
+    R"("estimator":{"type":"string"},"tip_m":)" +
+    kVec3Array + R"(,"target_m":)" + kVec3Array +
     R"(,"true_tip_m":{"type":["array","null"],"items":{"type":["number","null"]}},)"
-    R"("segments":{"type":"array","items":{"type":"object","properties":{"theta_rad":)" + kNumberOrNull +
-    R"(,"phi_rad":)" + kNumberOrNull + R"(,"theta_hat_rad":)" + kNumberOrNull + R"(,"phi_hat_rad":)" +
-    kNumberOrNull + R"(,"u":)" + kNumberOrNull + R"(,"delta_hat":)" + kNumberOrNull +
-    R"(,"pressure_kpa":)" + kVec3Array +
+    R"("segments":{"type":"array","items":{"type":"object","properties":{"theta_rad":)" +
+    kNumberOrNull + R"(,"phi_rad":)" + kNumberOrNull + R"(,"theta_hat_rad":)" + kNumberOrNull + R"(,"phi_hat_rad":)" +
+    kNumberOrNull + R"(,"u":)" + kNumberOrNull + R"(,"delta_hat":)" + kNumberOrNull + R"(,"pressure_kpa":)" +
+    kVec3Array +
     R"(},"required":["theta_rad","phi_rad","theta_hat_rad","phi_hat_rad","u","delta_hat","pressure_kpa"]}},)"
     R"("anti_windup":{"type":"boolean"},"shaping":{"type":"boolean"},"loop":{"type":"object"},)"
-    R"("tracker_frame_age_s":)" + kNumberOrNull + R"(,"force_active":{"type":"boolean"},"safety":{"type":"string"},)"
+    R"("tracker_frame_age_s":)" +
+    kNumberOrNull +
+    R"(,"force_active":{"type":"boolean"},"safety":{"type":"string"},)"
     R"("fault":{"type":["string","null"]},"path":{"type":["object","null"]},"storage":{"type":"object"}},)"
     R"("required":["seq","t_s","trial_id","mode","estimator","tip_m","target_m","segments"]})";
 
 const std::string kPoseInFrameSchema =
     R"({"title":"foxglove.PoseInFrame","description":"A timestamped pose for an object or reference frame in 3D space",)"
-    R"("type":"object","properties":{"timestamp":)" + kTime + R"(,"frame_id":{"type":"string"},"pose":)" + kPose +
-    R"(},"required":["timestamp","frame_id","pose"]})";
+    R"("type":"object","properties":{"timestamp":)" +
+    kTime + R"(,"frame_id":{"type":"string"},"pose":)" + kPose + R"(},"required":["timestamp","frame_id","pose"]})";
 
 const std::string kLineSchema =
     R"({"title":"foxglove.LinePrimitive","type":"object","properties":{"type":{"title":"foxglove.LineType",)"
     R"("oneOf":[{"title":"LINE_STRIP","const":0},{"title":"LINE_LOOP","const":1},{"title":"LINE_LIST","const":2}]},)"
-    R"("pose":)" + kPose + R"(,"thickness":{"type":"number"},"scale_invariant":{"type":"boolean"},)"
-    R"("points":{"type":"array","items":)" + kPoint3 + R"(},"color":)" + kColor +
-    R"(,"colors":{"type":"array","items":)" + kColor + R"(},"indices":{"type":"array","items":{"type":"integer","minimum":0}}},)"
+    R"("pose":)" +
+    kPose +
+    R"(,"thickness":{"type":"number"},"scale_invariant":{"type":"boolean"},)"
+    R"("points":{"type":"array","items":)" +
+    kPoint3 + R"(},"color":)" + kColor + R"(,"colors":{"type":"array","items":)" + kColor +
+    R"(},"indices":{"type":"array","items":{"type":"integer","minimum":0}}},)"
     R"("required":["type","pose","thickness","scale_invariant","points","color","colors","indices"]})";
-const std::string kSphereSchema =
-    R"({"title":"foxglove.SpherePrimitive","type":"object","properties":{"pose":)" + kPose + R"(,"size":)" + kVector3 +
-    R"(,"color":)" + kColor + R"(},"required":["pose","size","color"]})";
+const std::string kSphereSchema = R"({"title":"foxglove.SpherePrimitive","type":"object","properties":{"pose":)" +
+                                  kPose + R"(,"size":)" + kVector3 + R"(,"color":)" + kColor +
+                                  R"(},"required":["pose","size","color"]})";
 // softarm sends no arrows, cubes, cylinders, triangles, texts or models: those stay empty arrays.
 const std::string kSceneUpdateSchema =
     R"({"title":"foxglove.SceneUpdate","description":"An update to the entities displayed in a 3D scene","type":"object",)"
     R"("properties":{"deletions":{"type":"array","items":{"title":"foxglove.SceneEntityDeletion","type":"object",)"
-    R"("properties":{"timestamp":)" + kTime + R"(,"type":{"title":"foxglove.SceneEntityDeletionType",)"
+    R"("properties":{"timestamp":)" +
+    kTime +
+    R"(,"type":{"title":"foxglove.SceneEntityDeletionType",)"
     R"("oneOf":[{"title":"MATCHING_ID","const":0},{"title":"ALL","const":1}]},"id":{"type":"string"}},)"
     R"("required":["timestamp","type","id"]}},"entities":{"type":"array","items":{"title":"foxglove.SceneEntity",)"
-    R"("type":"object","properties":{"timestamp":)" + kTime + R"(,"frame_id":{"type":"string"},"id":{"type":"string"},)"
+    R"("type":"object","properties":{"timestamp":)" +
+    kTime +
+    R"(,"frame_id":{"type":"string"},"id":{"type":"string"},)"
     R"("lifetime":{"type":"object","title":"duration","properties":{"sec":{"type":"integer"},)"
     R"("nsec":{"type":"integer","minimum":0,"maximum":999999999}}},"frame_locked":{"type":"boolean"},)"
     R"("metadata":{"type":"array","items":{"title":"foxglove.KeyValuePair","type":"object",)"
@@ -214,8 +224,9 @@ void append_entity_head(std::string_view id, std::uint64_t stamp_ns, std::string
   append_json_string(kFrameId, out);
   out += ",\"id\":";
   append_json_string(id, out);
-  out += ",\"lifetime\":{\"sec\":0,\"nsec\":0},\"frame_locked\":false,\"metadata\":[],\"arrows\":[],\"cubes\":[],"
-         "\"cylinders\":[],\"triangles\":[],\"texts\":[],\"models\":[]";
+  out +=
+      ",\"lifetime\":{\"sec\":0,\"nsec\":0},\"frame_locked\":false,\"metadata\":[],\"arrows\":[],\"cubes\":[],"
+      "\"cylinders\":[],\"triangles\":[],\"texts\":[],\"models\":[]";
 }
 
 double total_length_m(const control::ChainModel& chain) {
@@ -403,7 +414,8 @@ void append_workspace_scene(const control::ChainModel& chain, const std::vector<
   out += "{\"deletions\":[],\"entities\":[";
   append_entity_head("workspace", stamp_ns, out);
   out += ",\"spheres\":[";
-  const std::size_t stride = std::max<std::size_t>(1, (points_m.size() + kWorkspaceScenePoints - 1) / kWorkspaceScenePoints);
+  const std::size_t stride =
+      std::max<std::size_t>(1, (points_m.size() + kWorkspaceScenePoints - 1) / kWorkspaceScenePoints);
   for (std::size_t i = 0; i < points_m.size(); i += stride) {
     if (i > 0) out += ',';
     append_sphere(points_m[i], style.point_m, kWorkspaceColor, out);
@@ -414,7 +426,8 @@ void append_workspace_scene(const control::ChainModel& chain, const std::vector<
 LogLevel event_level(std::string_view event, std::string_view status) {
   if (event == "fault") return LogLevel::kError;
   if (event == "estop") return LogLevel::kWarning;
-  if (event == "storage") return status == "ok" ? LogLevel::kInfo : status == "low" ? LogLevel::kWarning : LogLevel::kError;
+  if (event == "storage")
+    return status == "ok" ? LogLevel::kInfo : status == "low" ? LogLevel::kWarning : LogLevel::kError;
   if (event == "trial" || event == "tune") {
     if (status == "failed" || status == "fault" || status == "aborted") return LogLevel::kError;
     if (status == "estop") return LogLevel::kWarning;

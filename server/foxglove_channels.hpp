@@ -64,9 +64,9 @@ void append_pose(const control::Vec3& p_m, std::uint64_t stamp_ns, std::string& 
 
 // What the scene draws, sized to the arm (markers scale with its length).
 struct SceneStyle {
-  double marker_m = 0.01;     // diameter of the tip and target spheres
-  double line_m = 0.004;      // backbone thickness
-  double point_m = 0.003;     // diameter of a workspace point
+  double marker_m = 0.01;  // diameter of the tip and target spheres
+  double line_m = 0.004;   // backbone thickness
+  double point_m = 0.003;  // diameter of a workspace point
 };
 SceneStyle scene_style(const control::ChainModel& chain);
 
@@ -98,8 +98,8 @@ void append_log(LogLevel level, std::string_view message, std::uint64_t stamp_ns
 void append_event_log(std::string_view kind, std::string_view payload_json, std::uint64_t stamp_ns, std::string& out);
 
 // JSON text helpers the encoders use (exposed for the session and the tests).
-void append_json_number(double v, std::string& out);    // shortest round-trip form; null if not finite
-void append_json_string(std::string_view s, std::string& out);  // quoted, escaped
+void append_json_number(double v, std::string& out);              // shortest round-trip form; null if not finite
+void append_json_string(std::string_view s, std::string& out);    // quoted, escaped
 void append_json_time(std::uint64_t stamp_ns, std::string& out);  // {"sec":..,"nsec":..}
 
 }  // namespace softarm::server::foxglove

@@ -13,7 +13,6 @@
 #include "server/http_util.hpp"
 #include "server/requests.hpp"
 
-
 namespace softarm::server {
 
 namespace beast = boost::beast;
@@ -30,7 +29,6 @@ constexpr int kWarning = 1;
 constexpr int kError = 2;
 constexpr unsigned char kMessageDataOp = 0x01;  // server: message data; client: client message data
 constexpr unsigned char kTimeOp = 0x02;
-
 
 // The channel ids this server advertises: the channel's index + 1.
 std::uint32_t channel_id(int index) { return static_cast<std::uint32_t>(index) + 1; }
@@ -271,11 +269,12 @@ void FoxgloveSession::on_accept(beast::error_code ec) {
     }
     Json info = Json::object();
     info["op"] = "serverInfo";
-    info["name"] = "softarm " + health.value("version", std::string("dev")) + " (" +
-                   health.value("preset", std::string()) + ")";
+    info["name"] =
+        "softarm " + health.value("version", std::string("dev")) + " (" + health.value("preset", std::string()) + ")";
     info["capabilities"] = Json::array({"clientPublish", "parameters", "parametersSubscribe", "time"});
     info["supportedEncodings"] = Json::array({foxglove::kMessageEncoding});
-    info["metadata"] = Json{{"preset", health.value("preset", std::string())}, {"plant", health.value("plant", std::string())}};
+    info["metadata"] =
+        Json{{"preset", health.value("preset", std::string())}, {"plant", health.value("plant", std::string())}};
     info["sessionId"] = session_id();
     auto text = std::make_shared<const std::string>(dump(info));
     net::post(self->ws_.get_executor(), [self, seq, text = std::move(text)]() mutable {
@@ -324,14 +323,16 @@ void FoxgloveSession::handle_text(std::string_view text) {
   if (op == "setParameters") return set_parameters(message);
   if (op == "subscribeParameterUpdates") return subscribe_parameters(message, true);
   if (op == "unsubscribeParameterUpdates") return subscribe_parameters(message, false);
-  status(kError, "bad_request: unknown op \"" + op +
-                     "\" (this server has the capabilities clientPublish, parameters, parametersSubscribe, time)",
+  status(kError,
+         "bad_request: unknown op \"" + op +
+             "\" (this server has the capabilities clientPublish, parameters, parametersSubscribe, time)",
          request_id(message));
 }
 
 void FoxgloveSession::subscribe(const Json& message) {
   const auto list = message.find("subscriptions");
-  if (list == message.end() || !list->is_array()) return status(kError, "bad_request: subscribe needs \"subscriptions\"");
+  if (list == message.end() || !list->is_array())
+    return status(kError, "bad_request: subscribe needs \"subscriptions\"");
   for (const Json& entry : *list) {
     std::uint32_t id = 0;
     std::uint32_t channel = 0;
@@ -340,8 +341,8 @@ void FoxgloveSession::subscribe(const Json& message) {
       continue;
     }
     if (channel < 1 || channel > static_cast<std::uint32_t>(foxglove::kChannelCount)) {
-      status(kError, "unknown_channel: no channel " + std::to_string(channel) + " (subscription " +
-                         std::to_string(id) + ")");
+      status(kError,
+             "unknown_channel: no channel " + std::to_string(channel) + " (subscription " + std::to_string(id) + ")");
       continue;
     }
     const int index = static_cast<int>(channel) - 1;
@@ -412,10 +413,12 @@ void FoxgloveSession::client_advertise(const Json& message) {
 
 void FoxgloveSession::client_unadvertise(const Json& message) {
   const auto list = message.find("channelIds");
-  if (list == message.end() || !list->is_array()) return status(kError, "bad_request: unadvertise needs \"channelIds\"");
+  if (list == message.end() || !list->is_array())
+    return status(kError, "bad_request: unadvertise needs \"channelIds\"");
   for (const Json& entry : *list) {
     std::uint32_t id = 0;
-    if (!as_u32(entry, id) || client_channels_.erase(id) == 0) status(kWarning, "bad_request: no client channel " + entry.dump());
+    if (!as_u32(entry, id) || client_channels_.erase(id) == 0)
+      status(kWarning, "bad_request: no client channel " + entry.dump());
   }
 }
 
@@ -468,9 +471,8 @@ void FoxgloveSession::get_parameters(const Json& message) {
     }
     if (!id.is_null()) answer["id"] = id;
     auto text = std::make_shared<const std::string>(dump(answer));
-    net::post(self->ws_.get_executor(), [self, seq, text = std::move(text)]() mutable {
-      self->out_.fill_reply(seq, std::move(text));
-    });
+    net::post(self->ws_.get_executor(),
+              [self, seq, text = std::move(text)]() mutable { self->out_.fill_reply(seq, std::move(text)); });
   });
 }
 

@@ -130,8 +130,8 @@ class FoxgloveSession : public std::enable_shared_from_this<FoxgloveSession> {
   bool reading_ = false;
   bool paused_ = false;
   bool closed_ = false;
-  bool informed_ = false;  // serverInfo is queued: time messages may follow
-  std::map<std::uint32_t, int> subscriptions_;          // subscription id -> channel
+  bool informed_ = false;                                 // serverInfo is queued: time messages may follow
+  std::map<std::uint32_t, int> subscriptions_;            // subscription id -> channel
   std::map<std::uint32_t, std::string> client_channels_;  // advertised by the client: id -> topic
   std::set<std::string> parameter_subscriptions_;
   std::deque<std::function<void()>> control_waiting_;

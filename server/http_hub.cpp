@@ -43,10 +43,10 @@ constexpr auto kAcceptRetry = std::chrono::milliseconds(100);  // after an accep
 
 // Expected ends of a connection, not worth a log line.
 bool is_expected_close(const beast::error_code& ec) {
-  return ec == net::error::operation_aborted || ec == websocket::error::closed ||
-         ec == http::error::end_of_stream || ec == http::error::partial_message ||
-         ec == beast::error::timeout || ec == net::error::eof || ec == net::error::connection_reset ||
-         ec == net::error::broken_pipe || ec == net::error::not_connected || ec == net::error::bad_descriptor;
+  return ec == net::error::operation_aborted || ec == websocket::error::closed || ec == http::error::end_of_stream ||
+         ec == http::error::partial_message || ec == beast::error::timeout || ec == net::error::eof ||
+         ec == net::error::connection_reset || ec == net::error::broken_pipe || ec == net::error::not_connected ||
+         ec == net::error::bad_descriptor;
 }
 
 // The live sessions of a registry (its mutex held by the caller).
@@ -304,7 +304,8 @@ const HttpServerOptions& checked(const HttpServerOptions& o) {
     throw std::invalid_argument("HttpServer: state_rate_hz must be in (0, 1000]");
   if (o.threads < 1 || o.worker_threads < 1 || o.ws_worker_threads < 1)
     throw std::invalid_argument("HttpServer: threads, worker_threads and ws_worker_threads must be >= 1");
-  if (o.worker_nice < 0 || o.worker_nice > 19) throw std::invalid_argument("HttpServer: worker_nice must be in [0, 19]");
+  if (o.worker_nice < 0 || o.worker_nice > 19)
+    throw std::invalid_argument("HttpServer: worker_nice must be in [0, 19]");
   if (o.max_downloads < 1 || o.ws_queue_limit < 1 || o.ws_reply_limit < 1 || o.max_ws_clients < 1 ||
       o.max_connections < 1 || o.max_connections_per_peer < 1 || o.max_idle_connections < 1 ||
       o.max_idle_per_peer < 1 || o.body_limit < 1 || o.ws_message_limit < 1)
@@ -815,7 +816,8 @@ std::string Hub::metrics_text() const {
       .sample("softarm_http_connections_closed_total", s.head_timeouts, "reason=\"head_timeout\"");
   out.metric("softarm_http_requests_total", "counter", "HTTP requests read.", s.http_requests)
       .metric("softarm_ws_clients", "gauge", "WebSocket clients connected.", s.ws_clients)
-      .metric("softarm_ws_states_sent_total", "counter", "State messages written to WebSocket clients.", s.ws_states_sent)
+      .metric("softarm_ws_states_sent_total", "counter", "State messages written to WebSocket clients.",
+              s.ws_states_sent)
       .metric("softarm_ws_dropped_frames_total", "counter",
               "State messages replaced by a newer one before a slow client took them.", s.ws_states_replaced);
   out.family("softarm_ws_dropped_clients_total", "counter", "WebSocket clients dropped, by reason.")

@@ -16,8 +16,8 @@
 
 #include <atomic>
 #include <chrono>
-#include <functional>
 #include <cstdint>
+#include <functional>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -47,9 +47,9 @@ class Lease {
  public:
   struct Outcome {
     bool granted = false;
-    std::string holder;   // the holder's name (the requester's own when granted)
-    std::string key;      // granted: the key for the holder's HTTP requests
-    bool changed = false; // granted now (it was free): the others must be told
+    std::string holder;    // the holder's name (the requester's own when granted)
+    std::string key;       // granted: the key for the holder's HTTP requests
+    bool changed = false;  // granted now (it was free): the others must be told
   };
 
   // Grants the lease to client unless someone else holds it; a holder asking again keeps its key.
@@ -67,10 +67,10 @@ class Lease {
 };
 
 struct ConnectionLimitOptions {
-  std::size_t max_connections = 256;      // open sockets
-  std::size_t max_per_peer = 128;         // open sockets from one peer address
-  std::size_t max_idle = 192;             // sockets waiting for a request head
-  std::size_t max_idle_per_peer = 32;     // the same, from one peer address
+  std::size_t max_connections = 256;   // open sockets
+  std::size_t max_per_peer = 128;      // open sockets from one peer address
+  std::size_t max_idle = 192;          // sockets waiting for a request head
+  std::size_t max_idle_per_peer = 32;  // the same, from one peer address
 };
 
 // Which connections may stay open. A connection is idle from its accept until it has sent a
@@ -134,8 +134,7 @@ class ConnectionLimits {
 // jobs (plot renders, exports) cannot starve the network threads that answer e-stops.
 class WorkerPool {
  public:
-  WorkerPool(std::size_t threads, int nice_increment, std::string name,
-             std::function<void(std::string_view)> log);
+  WorkerPool(std::size_t threads, int nice_increment, std::string name, std::function<void(std::string_view)> log);
   ~WorkerPool();
   WorkerPool(const WorkerPool&) = delete;
   WorkerPool& operator=(const WorkerPool&) = delete;
@@ -299,7 +298,7 @@ class Hub {
   std::chrono::steady_clock::time_point next_tick_{};
   std::vector<std::thread> threads_;
   boost::asio::ip::tcp::endpoint bound_;
-  std::vector<std::string> own_origins_;  // lower case
+  std::vector<std::string> own_origins_;    // lower case
   std::vector<std::string> allowed_hosts_;  // lower case host names (not literals)
 
   mutable std::mutex limits_mutex_;

@@ -60,18 +60,18 @@ enum class Lane {
 };
 
 struct RouteSpec {
-  std::string_view path;   // "{id}" stands for a trial id: 1 to 18 digits
+  std::string_view path;  // "{id}" stands for a trial id: 1 to 18 digits
   Route route;
-  unsigned methods;        // allowed; others: 405
+  unsigned methods;  // allowed; others: 405
   Access access;
-  unsigned control;        // methods only the lease holder may use (409 lease_held for others)
-  unsigned body;           // methods whose request carries a JSON body
+  unsigned control;  // methods only the lease holder may use (409 lease_held for others)
+  unsigned body;     // methods whose request carries a JSON body
   Lane lane;
 };
 
 struct RouteMatch {
   const RouteSpec* spec = nullptr;
-  std::int64_t id = 0;     // for paths with {id}
+  std::int64_t id = 0;  // for paths with {id}
 };
 
 // The row for path, or nullopt (404).

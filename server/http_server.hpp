@@ -63,53 +63,53 @@ namespace softarm::server {
 class Hub;
 
 struct HttpServerOptions {
-  std::string address = "127.0.0.1";          // IP literal to listen on
-  std::uint16_t port = 8080;                  // 0: any free port (start() returns it)
-  std::string token;                          // required; generate_token() makes one
-  std::filesystem::path web_root;             // static files (the dashboard); empty: none
-  double state_rate_hz = 50.0;                // WebSocket state messages per second, (0, 1000]
-  std::size_t body_limit = 64 * 1024;         // bytes of a request body; larger: 413
-  std::size_t ws_queue_limit = 8;             // events waiting per client; more: dropped
-  std::size_t ws_reply_limit = 16;            // replies outstanding per client; more: not read
-  std::chrono::milliseconds ws_stall_timeout{2000};  // a write in flight this long: dropped
-  std::chrono::milliseconds lease_timeout{5000};     // holder silent this long: lease ends
-  int threads = 2;                            // network threads: one answers while one is busy
-  int worker_threads = 2;                     // threads running the Api calls of HTTP requests
-  int ws_worker_threads = 1;                  // threads running WebSocket client messages
-  int worker_nice = 10;                       // nice increment of the worker and export threads
-  std::size_t max_downloads = 4;              // concurrent sample exports; more: 503
-  std::size_t max_connections = 256;          // open sockets (HTTP + WebSocket); then evict/close
-  std::size_t max_connections_per_peer = 128; // open sockets from one address; then evict/close
-  std::size_t max_idle_connections = 192;     // sockets waiting for a request head; more: evict
-  std::size_t max_idle_per_peer = 32;         // the same from one address; more: evict
-  std::size_t max_ws_clients = 64;            // WebSocket clients; more: 503
-  std::size_t ws_message_limit = 16 * 1024;   // bytes of one client message
-  int ws_send_buffer_bytes = 64 * 1024;       // SO_SNDBUF of WebSocket sockets (0: system's);
-                                              // small, so a client that stops reading stalls
-                                              // our write soon instead of filling megabytes
-  std::chrono::milliseconds http_timeout{30000};  // slow body, slow write
+  std::string address = "127.0.0.1";                  // IP literal to listen on
+  std::uint16_t port = 8080;                          // 0: any free port (start() returns it)
+  std::string token;                                  // required; generate_token() makes one
+  std::filesystem::path web_root;                     // static files (the dashboard); empty: none
+  double state_rate_hz = 50.0;                        // WebSocket state messages per second, (0, 1000]
+  std::size_t body_limit = 64 * 1024;                 // bytes of a request body; larger: 413
+  std::size_t ws_queue_limit = 8;                     // events waiting per client; more: dropped
+  std::size_t ws_reply_limit = 16;                    // replies outstanding per client; more: not read
+  std::chrono::milliseconds ws_stall_timeout{2000};   // a write in flight this long: dropped
+  std::chrono::milliseconds lease_timeout{5000};      // holder silent this long: lease ends
+  int threads = 2;                                    // network threads: one answers while one is busy
+  int worker_threads = 2;                             // threads running the Api calls of HTTP requests
+  int ws_worker_threads = 1;                          // threads running WebSocket client messages
+  int worker_nice = 10;                               // nice increment of the worker and export threads
+  std::size_t max_downloads = 4;                      // concurrent sample exports; more: 503
+  std::size_t max_connections = 256;                  // open sockets (HTTP + WebSocket); then evict/close
+  std::size_t max_connections_per_peer = 128;         // open sockets from one address; then evict/close
+  std::size_t max_idle_connections = 192;             // sockets waiting for a request head; more: evict
+  std::size_t max_idle_per_peer = 32;                 // the same from one address; more: evict
+  std::size_t max_ws_clients = 64;                    // WebSocket clients; more: 503
+  std::size_t ws_message_limit = 16 * 1024;           // bytes of one client message
+  int ws_send_buffer_bytes = 64 * 1024;               // SO_SNDBUF of WebSocket sockets (0: system's);
+                                                      // small, so a client that stops reading stalls
+                                                      // our write soon instead of filling megabytes
+  std::chrono::milliseconds http_timeout{30000};      // slow body, slow write
   std::chrono::milliseconds http_head_timeout{5000};  // connect (or last answer) to a whole head
-  std::vector<std::string> extra_origins;     // more Origins to accept ("http://host:port")
-  std::vector<std::string> allowed_hosts;     // more Host names to accept ("lab-pc", "lab-pc.example")
-  std::function<void(std::string_view line)> log;  // one line per notable error; null: stderr
+  std::vector<std::string> extra_origins;             // more Origins to accept ("http://host:port")
+  std::vector<std::string> allowed_hosts;             // more Host names to accept ("lab-pc", "lab-pc.example")
+  std::function<void(std::string_view line)> log;     // one line per notable error; null: stderr
 };
 
 struct HttpServerStats {
-  std::size_t connections = 0;                // open sockets
-  std::size_t idle_connections = 0;           // of which waiting for a request head
-  std::uint64_t connections_evicted = 0;      // idle sockets closed to make room
-  std::uint64_t connections_refused = 0;      // closed at accept: every slot busy
-  std::uint64_t head_timeouts = 0;            // closed for no complete head in time
+  std::size_t connections = 0;            // open sockets
+  std::size_t idle_connections = 0;       // of which waiting for a request head
+  std::uint64_t connections_evicted = 0;  // idle sockets closed to make room
+  std::uint64_t connections_refused = 0;  // closed at accept: every slot busy
+  std::uint64_t head_timeouts = 0;        // closed for no complete head in time
   std::size_t ws_clients = 0;
   std::uint64_t http_requests = 0;
-  std::uint64_t ws_states_sent = 0;           // state messages written, over all clients
-  std::uint64_t ws_states_replaced = 0;       // unsent states a newer one replaced
-  std::uint64_t ws_dropped_stalled = 0;       // clients dropped for not reading
-  std::uint64_t ws_dropped_overflow = 0;      // clients dropped for a full event queue
-  std::uint64_t ws_read_pauses = 0;           // reads held back for a client's full reply queue
-  std::uint64_t foxglove_sent = 0;            // Foxglove newest-wins messages written
-  std::uint64_t foxglove_replaced = 0;        // of those, unsent ones a newer one replaced
-  std::uint64_t foxglove_dropped_stalled = 0; // Foxglove clients dropped for not reading
+  std::uint64_t ws_states_sent = 0;             // state messages written, over all clients
+  std::uint64_t ws_states_replaced = 0;         // unsent states a newer one replaced
+  std::uint64_t ws_dropped_stalled = 0;         // clients dropped for not reading
+  std::uint64_t ws_dropped_overflow = 0;        // clients dropped for a full event queue
+  std::uint64_t ws_read_pauses = 0;             // reads held back for a client's full reply queue
+  std::uint64_t foxglove_sent = 0;              // Foxglove newest-wins messages written
+  std::uint64_t foxglove_replaced = 0;          // of those, unsent ones a newer one replaced
+  std::uint64_t foxglove_dropped_stalled = 0;   // Foxglove clients dropped for not reading
   std::uint64_t foxglove_dropped_overflow = 0;  // ... for a full event queue
   bool lease_held = false;
 };

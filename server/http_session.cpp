@@ -11,12 +11,11 @@
 #include <exception>
 #include <filesystem>
 
+#include "server/foxglove_session.hpp"
 #include "server/http_util.hpp"
 #include "server/requests.hpp"
-#include "server/foxglove_session.hpp"
 #include "server/version.hpp"
 #include "server/ws_session.hpp"
-
 
 namespace softarm::server {
 
@@ -64,8 +63,9 @@ Reply error_reply(unsigned status, std::string code, std::string message, Json d
 }
 
 Reply unauthorized() {
-  Reply reply = error_reply(401, "unauthorized", "a valid token is needed (Authorization: Bearer, cookie " +
-                                                     std::string(kTokenCookie) + ", or ?token= on /ws)");
+  Reply reply = error_reply(
+      401, "unauthorized",
+      "a valid token is needed (Authorization: Bearer, cookie " + std::string(kTokenCookie) + ", or ?token= on /ws)");
   reply.headers.emplace_back("WWW-Authenticate", "Bearer realm=\"softarm\"");
   return reply;
 }
@@ -127,7 +127,8 @@ void HttpSession::do_read() {
   // The whole head within http_head_timeout of the connect (or of the last answer): a socket
   // that sends nothing, or a head byte by byte, does not keep its slot.
   stream_.expires_after(hub_.options().http_head_timeout);
-  http::async_read_header(stream_, buffer_, *parser_, beast::bind_front_handler(&HttpSession::on_header, shared_from_this()));
+  http::async_read_header(stream_, buffer_, *parser_,
+                          beast::bind_front_handler(&HttpSession::on_header, shared_from_this()));
 }
 
 void HttpSession::on_header(beast::error_code ec, std::size_t) {
@@ -213,9 +214,9 @@ void HttpSession::handle(HttpRequest req) {
 }
 
 Reply HttpSession::method_not_allowed(const HttpRequest& req, const std::string& path, const std::string& allow) {
-  Reply reply = error_reply(405, "method_not_allowed",
-                            "method " + std::string(req.method_string()) + " is not allowed on " + path +
-                                " (allowed: " + allow + ")");
+  Reply reply = error_reply(
+      405, "method_not_allowed",
+      "method " + std::string(req.method_string()) + " is not allowed on " + path + " (allowed: " + allow + ")");
   reply.headers.emplace_back("Allow", allow);
   return reply;
 }
@@ -271,7 +272,8 @@ void HttpSession::handle_api(HttpRequest req, const std::string& path, const std
     const auto key = req.find("X-Softarm-Lease");
     const std::string_view lease_key =
         key == req.end() ? std::string_view() : std::string_view(key->value().data(), key->value().size());
-    if (const auto holder = hub_.lease_blocker(std::nullopt, lease_key)) return send(result_reply(lease_held_error(*holder)));
+    if (const auto holder = hub_.lease_blocker(std::nullopt, lease_key))
+      return send(result_reply(lease_held_error(*holder)));
   }
 
   Json body;
@@ -385,8 +387,8 @@ void HttpSession::handle_static(const HttpRequest& req, const std::string& path,
       if (!hub_.token_matches(token->second)) {
         status = http::status::unauthorized;
       } else {
-        headers.emplace_back("Set-Cookie", std::string(kTokenCookie) + "=" + token->second +
-                                               "; Path=/; HttpOnly; SameSite=Strict");
+        headers.emplace_back("Set-Cookie",
+                             std::string(kTokenCookie) + "=" + token->second + "; Path=/; HttpOnly; SameSite=Strict");
       }
       headers.emplace_back("Cache-Control", "no-store");
     }
@@ -418,8 +420,8 @@ void HttpSession::handle_static(const HttpRequest& req, const std::string& path,
     decorate(*res);
     return write(std::move(res));
   }
-  auto res = std::make_shared<http::response<http::file_body>>(std::piecewise_construct, std::make_tuple(std::move(body)),
-                                                               std::make_tuple(status, version_));
+  auto res = std::make_shared<http::response<http::file_body>>(
+      std::piecewise_construct, std::make_tuple(std::move(body)), std::make_tuple(status, version_));
   decorate(*res);
   write(std::move(res));
 }
@@ -433,7 +435,8 @@ void HttpSession::run_job(std::function<Reply()> job) {
       self->hub_.log(std::string("api: ") + e.what());
       reply = error_reply(500, "internal_error", e.what());
     }
-    net::post(self->stream_.get_executor(), [self, reply = std::move(reply)]() mutable { self->send(std::move(reply)); });
+    net::post(self->stream_.get_executor(),
+              [self, reply = std::move(reply)]() mutable { self->send(std::move(reply)); });
   });
 }
 
@@ -583,8 +586,9 @@ beast::error_code HttpSession::wait(std::future<beast::error_code>& future) {
 std::future<beast::error_code> HttpSession::post_stream_part(StreamPart part) {
   part.done = std::make_shared<std::promise<beast::error_code>>();
   auto future = part.done->get_future();
-  net::post(stream_.get_executor(),
-            [self = shared_from_this(), part = std::move(part)]() mutable { self->write_stream_part(std::move(part)); });
+  net::post(stream_.get_executor(), [self = shared_from_this(), part = std::move(part)]() mutable {
+    self->write_stream_part(std::move(part));
+  });
   return future;
 }
 

@@ -50,9 +50,9 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
 
  private:
   struct StreamPart {
-    bool header = false;                  // the response header comes first
-    std::shared_ptr<std::string> data;    // one chunk
-    bool last = false;                    // then the last chunk
+    bool header = false;                // the response header comes first
+    std::shared_ptr<std::string> data;  // one chunk
+    bool last = false;                  // then the last chunk
     std::shared_ptr<std::promise<boost::beast::error_code>> done;
   };
 

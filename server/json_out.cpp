@@ -29,7 +29,8 @@ Json gain_names_json() {
 
 Json gains_to_json(const control::Gains& gains) {
   Json j = Json::object();
-  for (const control::GainField& field : control::kGainFields) j[std::string(field.name)] = number_or_null(gains.*field.member);
+  for (const control::GainField& field : control::kGainFields)
+    j[std::string(field.name)] = number_or_null(gains.*field.member);
   return j;
 }
 
@@ -81,19 +82,25 @@ std::string stability_report_table(const control::StabilityReport& report) {
   std::size_t id_width = 2;
   for (const control::Inequality& q : report.inequalities) id_width = std::max(id_width, q.id.size());
   std::ostringstream s;
-  s << std::left << std::setw(static_cast<int>(id_width)) << "id" << "  holds  gating  "
-    << std::setw(10) << "lhs" << "  " << std::setw(10) << "rhs" << "  " << std::setw(10) << "margin"
+  s << std::left << std::setw(static_cast<int>(id_width)) << "id"
+    << "  holds  gating  " << std::setw(10) << "lhs"
+    << "  " << std::setw(10) << "rhs"
+    << "  " << std::setw(10) << "margin"
     << "  expression\n";
   for (const control::Inequality& q : report.inequalities) {
-    s << std::setw(static_cast<int>(id_width)) << q.id << "  " << std::setw(5) << (q.holds ? "yes" : q.gating ? "NO" : "no")
-      << "  " << std::setw(6) << (q.gating ? "yes" : "no") << "  " << std::setw(10) << short_number(q.lhs)
-      << "  " << std::setw(10) << short_number(q.rhs) << "  " << std::setw(10) << short_number(q.margin)
-      << "  " << q.expression << '\n';
-    if (!q.note.empty()) s << std::setw(static_cast<int>(id_width)) << "" << "  " << q.note << '\n';
+    s << std::setw(static_cast<int>(id_width)) << q.id << "  " << std::setw(5)
+      << (q.holds    ? "yes"
+          : q.gating ? "NO"
+                     : "no")
+      << "  " << std::setw(6) << (q.gating ? "yes" : "no") << "  " << std::setw(10) << short_number(q.lhs) << "  "
+      << std::setw(10) << short_number(q.rhs) << "  " << std::setw(10) << short_number(q.margin) << "  " << q.expression
+      << '\n';
+    if (!q.note.empty())
+      s << std::setw(static_cast<int>(id_width)) << ""
+        << "  " << q.note << '\n';
   }
   if (report.alpha_interval_exists) {
-    s << "admissible alpha: (" << short_number(report.alpha_min) << ", " << short_number(report.alpha_max)
-      << ")\n";
+    s << "admissible alpha: (" << short_number(report.alpha_min) << ", " << short_number(report.alpha_max) << ")\n";
   } else {
     s << "admissible alpha: none (km R <= 1/3)\n";
   }
@@ -124,8 +131,8 @@ Json tracking_to_json(const control::TrackingMetrics& tracking) {
   Json j = Json::object();
   for (std::size_t i = 0; i < 3; ++i) {
     const control::TrackingAxis& a = tracking.axis[i];
-    j[kAxisNames[i]] = Json{{"rms_m", number_or_null(a.rms_m)}, {"max_m", number_or_null(a.max_m)},
-                            {"lag_s", number_or_null(a.lag_s)}};
+    j[kAxisNames[i]] = Json{
+        {"rms_m", number_or_null(a.rms_m)}, {"max_m", number_or_null(a.max_m)}, {"lag_s", number_or_null(a.lag_s)}};
   }
   j["start_s"] = tracking.start_s;
   j["max_lag_s"] = tracking.max_lag_s;

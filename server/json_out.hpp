@@ -41,7 +41,8 @@ Json axis_metrics_to_json(const control::AxisMetrics& axis);
 Json tracking_to_json(const control::TrackingMetrics& tracking);
 // SPEC §6: {"x":{..},"y":{..},"z":{..},"samples":N,"dropped_samples":N,"sim_time_s":..,
 // "wall_time_s":..,"realtime_factor":..}, then our extra "effort_u2_s" (SPEC §4's control
-// effort) and, when a path ran, "tracking" (tracking_to_json). realtime_factor = sim / wall, null when wall_time_s is not positive.
+// effort) and, when a path ran, "tracking" (tracking_to_json). realtime_factor = sim / wall, null when wall_time_s is
+// not positive.
 Json metrics_to_json(const control::RunMetrics& metrics, std::int64_t dropped_samples, double sim_time_s,
                      double wall_time_s);
 // The same on one line, without a trailing newline.

@@ -22,7 +22,8 @@ class LabConfigError : public std::runtime_error {
 // section starts from (hardware::default_safety of the preset), so the fields it leaves out keep
 // the preset's limits.
 hardware::LabConfig parse_lab_config(const Json& json, int fmas, const hardware::SafetyLimits& safety = {});
-hardware::LabConfig read_lab_config(const std::filesystem::path& path, int fmas, const hardware::SafetyLimits& safety = {});
+hardware::LabConfig read_lab_config(const std::filesystem::path& path, int fmas,
+                                    const hardware::SafetyLimits& safety = {});
 // The JSON form of a config (what `softarm emulate --write-config` writes); parse_lab_config of
 // it gives the config back.
 Json lab_config_json(const hardware::LabConfig& config);

@@ -21,7 +21,8 @@
 namespace softarm::server {
 namespace {
 
-constexpr const char* kCommands = "serve, simulate, check-gains, emulate, figure, export, sweep, sweep-merge, tune, help, --version";
+constexpr const char* kCommands =
+    "serve, simulate, check-gains, emulate, figure, export, sweep, sweep-merge, tune, help, --version";
 
 int simulate(const std::vector<std::string>& args) {
   const SimulateOptions options = parse_simulate(args);
@@ -47,9 +48,8 @@ int check_gains(const std::vector<std::string>& args) {
   const Json out = check_gains_to_json(*preset, gains, report);
   std::cout << out.dump() << std::endl;
 
-  std::cerr << "stability report (20)/(23), preset " << preset->name << ": kp=" << gains.kp
-            << " km=" << gains.km << " kv=" << gains.kv << " alpha=" << gains.alpha << " ki=" << gains.ki
-            << "\n"
+  std::cerr << "stability report (20)/(23), preset " << preset->name << ": kp=" << gains.kp << " km=" << gains.km
+            << " kv=" << gains.kv << " alpha=" << gains.alpha << " ki=" << gains.ki << "\n"
             << stability_report_table(report);
   return report.ok ? 0 : 1;
 }

@@ -31,9 +31,9 @@ namespace softarm::server {
 inline constexpr std::uint64_t kMcapViewPeriod_ns = 20'000'000;
 
 struct McapExportOptions {
-  int zstd_level = 1;                     // README "MCAP export" says why
-  std::size_t chunk_bytes = 1u << 20;     // uncompressed records per chunk
-  bool threaded = true;                   // compress on a second thread
+  int zstd_level = 1;                  // README "MCAP export" says why
+  std::size_t chunk_bytes = 1u << 20;  // uncompressed records per chunk
+  bool threaded = true;                // compress on a second thread
   bool chunk_crc = true;
   // /softarm/tip and /softarm/target: the first sample of each period (as the arm scene); 0: every
   // sample. README "MCAP export" has the measured cost of each.

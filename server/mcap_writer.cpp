@@ -406,7 +406,8 @@ std::uint16_t McapWriter::add_schema(std::string_view name, std::string_view enc
   return static_cast<std::uint16_t>(impl_->schemas.size());
 }
 
-std::uint16_t McapWriter::add_channel(std::uint16_t schema_id, std::string_view topic, std::string_view message_encoding,
+std::uint16_t McapWriter::add_channel(std::uint16_t schema_id, std::string_view topic,
+                                      std::string_view message_encoding,
                                       const std::map<std::string, std::string>& metadata) {
   if (schema_id > impl_->schemas.size()) throw std::invalid_argument("MCAP: unknown schema id");
   impl_->channels.push_back({schema_id, std::string(topic), std::string(message_encoding), metadata});

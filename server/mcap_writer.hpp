@@ -25,12 +25,12 @@
 namespace softarm::server {
 
 struct McapWriterOptions {
-  std::string library;                  // the Header's library field
-  std::string profile;                  // the Header's profile ("" for none)
-  int zstd_level = 1;                   // ZSTD_c_compressionLevel (negative: zstd's fast levels)
-  std::size_t chunk_bytes = 1u << 20;   // a chunk is closed once its records reach this size
-  bool threaded = true;                 // compress on a helper thread
-  bool chunk_crc = true;                // the chunks' uncompressed_crc (0 means "not checked")
+  std::string library;                 // the Header's library field
+  std::string profile;                 // the Header's profile ("" for none)
+  int zstd_level = 1;                  // ZSTD_c_compressionLevel (negative: zstd's fast levels)
+  std::size_t chunk_bytes = 1u << 20;  // a chunk is closed once its records reach this size
+  bool threaded = true;                // compress on a helper thread
+  bool chunk_crc = true;               // the chunks' uncompressed_crc (0 means "not checked")
 };
 
 // CRC-32 (ISO-HDLC, zlib's) continued from `crc` over `data`.
@@ -68,7 +68,7 @@ class McapWriter {
   // Throws what the helper thread threw (e.g. a zstd error). Nothing may be written after.
   bool finish();
 
-  bool ok() const noexcept;                     // the sink has taken everything so far
+  bool ok() const noexcept;  // the sink has taken everything so far
   std::uint64_t message_count() const noexcept;
   std::uint64_t bytes_written() const noexcept;  // handed to the sink (after finish: the file size)
 

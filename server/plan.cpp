@@ -17,8 +17,8 @@ namespace softarm::server {
 namespace {
 
 constexpr std::string_view kPlanFields[] = {"preset", "duration_s", "steps", "description"};
-constexpr std::string_view kStepFields[] = {"t_s",     "target_m", "estimator",        "rbfnn", "path",
-                                            "force_n", "force_duration_s", "gains", "force"};
+constexpr std::string_view kStepFields[] = {"t_s",     "target_m",         "estimator", "rbfnn", "path",
+                                            "force_n", "force_duration_s", "gains",     "force"};
 
 template <std::size_t N>
 std::string allowed_list(const std::string_view (&names)[N]) {
@@ -81,8 +81,10 @@ bool parse_step(const Json& json, int index, PlanStep& step, Problems& problems)
   if (present("target_m")) {
     acts = true;
     const Parsed<TargetRequest> target = parse_target_request(Json{{"target_m", json["target_m"]}});
-    if (target) step.target_m = target.value().target_m;
-    else problems.add(index, "target_m", message_of(target.error()));
+    if (target)
+      step.target_m = target.value().target_m;
+    else
+      problems.add(index, "target_m", message_of(target.error()));
   }
   if (present("estimator") || present("rbfnn")) {
     acts = true;
@@ -95,7 +97,8 @@ bool parse_step(const Json& json, int index, PlanStep& step, Problems& problems)
       step.rbfnn = estimator.value().rbfnn;
     } else {
       const Json& error = estimator.error().body["error"];
-      problems.add(index, error.value("field", present("estimator") ? "estimator" : "rbfnn"), message_of(estimator.error()));
+      problems.add(index, error.value("field", present("estimator") ? "estimator" : "rbfnn"),
+                   message_of(estimator.error()));
     }
   }
   if (present("path")) {
@@ -111,9 +114,12 @@ bool parse_step(const Json& json, int index, PlanStep& step, Problems& problems)
   }
   if (present("force_n")) {
     acts = true;
-    const Parsed<DisturbanceRequest> force = parse_disturbance_request(Json{{"force_n", json["force_n"]}, {"duration_s", 1.0}});
-    if (force) step.force_n = force.value().force_n;
-    else problems.add(index, "force_n", message_of(force.error()));
+    const Parsed<DisturbanceRequest> force =
+        parse_disturbance_request(Json{{"force_n", json["force_n"]}, {"duration_s", 1.0}});
+    if (force)
+      step.force_n = force.value().force_n;
+    else
+      problems.add(index, "force_n", message_of(force.error()));
   }
   if (present("force_duration_s")) {
     if (!present("force_n")) {
@@ -132,17 +138,20 @@ bool parse_step(const Json& json, int index, PlanStep& step, Problems& problems)
       problems.add(index, "gains.force", "\"force\" belongs to the step, beside \"gains\"");
     } else {
       const Parsed<GainsRequest> request = parse_gains_request(gains);
-      if (request) step.gains = request.value().gains;
-      else problems.add(index, "gains", message_of(request.error()));
+      if (request)
+        step.gains = request.value().gains;
+      else
+        problems.add(index, "gains", message_of(request.error()));
     }
   }
   if (present("force")) {
-    if (!json["force"].is_boolean()) problems.add(index, "force", "must be true or false");
-    else step.force = json["force"].get<bool>();
+    if (!json["force"].is_boolean())
+      problems.add(index, "force", "must be true or false");
+    else
+      step.force = json["force"].get<bool>();
     if (!present("gains")) problems.add(index, "force", "applies to the step's gains: give \"gains\" with it");
   }
-  if (!acts)
-    problems.add(index, "", "the step does nothing: give target_m, estimator, rbfnn, path, force_n or gains");
+  if (!acts) problems.add(index, "", "the step does nothing: give target_m, estimator, rbfnn, path, force_n or gains");
   return time_ok;
 }
 
@@ -161,12 +170,12 @@ ParsedPlan parse_plan(const Json& json) {
       problems.add(-1, item.key(), "unknown field (allowed: " + allowed_list(kPlanFields) + ")");
   }
   if (!json.contains("preset") || !json["preset"].is_string()) {
-    problems.add(-1, "preset", "missing or not a string: name the preset the plan is for (" +
-                                   [] {
-                                     std::string names;
-                                     for (const std::string& n : control::preset_names()) names += (names.empty() ? "" : ", ") + n;
-                                     return names;
-                                   }() + ")");
+    problems.add(
+        -1, "preset", "missing or not a string: name the preset the plan is for (" + [] {
+          std::string names;
+          for (const std::string& n : control::preset_names()) names += (names.empty() ? "" : ", ") + n;
+          return names;
+        }() + ")");
   } else {
     out.plan.preset = json["preset"].get<std::string>();
     if (!control::find_preset(out.plan.preset)) problems.add(-1, "preset", "unknown preset '" + out.plan.preset + "'");
@@ -192,7 +201,8 @@ ParsedPlan parse_plan(const Json& json) {
   const Json& steps = json["steps"];
   if (steps.empty()) problems.add(-1, "steps", "a plan needs at least one step");
   if (steps.size() > kMaxPlanSteps) {
-    problems.add(-1, "steps", "at most " + std::to_string(kMaxPlanSteps) + " steps, got " + std::to_string(steps.size()));
+    problems.add(-1, "steps",
+                 "at most " + std::to_string(kMaxPlanSteps) + " steps, got " + std::to_string(steps.size()));
     return out;
   }
   out.plan.steps.resize(steps.size());
@@ -202,17 +212,19 @@ ParsedPlan parse_plan(const Json& json) {
     PlanStep& step = out.plan.steps[i];
     if (!parse_step(steps[i], index, step, problems)) continue;
     if (last_timed >= 0 && step.t_s <= out.plan.steps[static_cast<std::size_t>(last_timed)].t_s)
-      problems.add(index, "t_s", "times must increase: " + format_number(step.t_s) + " s is not after step " +
-                                     std::to_string(last_timed) + "'s " +
-                                     format_number(out.plan.steps[static_cast<std::size_t>(last_timed)].t_s) + " s");
+      problems.add(index, "t_s",
+                   "times must increase: " + format_number(step.t_s) + " s is not after step " +
+                       std::to_string(last_timed) + "'s " +
+                       format_number(out.plan.steps[static_cast<std::size_t>(last_timed)].t_s) + " s");
     last_timed = index;
     if (have_duration && step.t_s >= out.plan.duration_s)
-      problems.add(index, "t_s", format_number(step.t_s) + " s is not within the plan's duration_s of " +
-                                     format_number(out.plan.duration_s) + " s");
+      problems.add(index, "t_s",
+                   format_number(step.t_s) + " s is not within the plan's duration_s of " +
+                       format_number(out.plan.duration_s) + " s");
     if (have_duration && step.force_duration_s && step.t_s + *step.force_duration_s > out.plan.duration_s + 1e-9)
-      problems.add(index, "force_duration_s", "the force would last past the plan's end (" +
-                                                  format_number(step.t_s + *step.force_duration_s) + " s > " +
-                                                  format_number(out.plan.duration_s) + " s)");
+      problems.add(index, "force_duration_s",
+                   "the force would last past the plan's end (" + format_number(step.t_s + *step.force_duration_s) +
+                       " s > " + format_number(out.plan.duration_s) + " s)");
   }
   return out;
 }
@@ -224,7 +236,8 @@ control::EstimatorKind apply_estimator_override(Plan& plan, std::optional<contro
   if (first && first->estimator) {
     first->estimator = *override_kind;
     first->json["estimator"] = control::to_string(*override_kind);
-    if (plan.json.is_object() && plan.json.contains("steps")) plan.json["steps"][0]["estimator"] = first->json["estimator"];
+    if (plan.json.is_object() && plan.json.contains("steps"))
+      plan.json["steps"][0]["estimator"] = first->json["estimator"];
   }
   return *override_kind;
 }
@@ -256,8 +269,9 @@ CompiledPlan compile_plan(const Plan& plan, const PlanContext& context) {
         std::string failing;
         for (const control::Inequality& q : report.inequalities)
           if (q.gating && !q.holds) failing += (failing.empty() ? "" : ", ") + q.id;
-        problems.add(index, "gains", "the merged gains fail the stability conditions (" + failing +
-                                         "); add \"force\": true to the step to apply them anyway");
+        problems.add(index, "gains",
+                     "the merged gains fail the stability conditions (" + failing +
+                         "); add \"force\": true to the step to apply them anyway");
       }
       gains = merged;
       LoopCommand c = base;
@@ -278,7 +292,8 @@ CompiledPlan compile_plan(const Plan& plan, const PlanContext& context) {
     }
     if (step.target_m) {
       try {
-        const CheckedTarget checked = checked_target(preset, {step.target_m->x(), step.target_m->y(), step.target_m->z()});
+        const CheckedTarget checked =
+            checked_target(preset, {step.target_m->x(), step.target_m->y(), step.target_m->z()});
         target = checked.target_m;
         // With a path in the same step the target is its centre, not a command of its own.
         if (!step.path) {
@@ -328,14 +343,16 @@ CompiledPlan compile_plan(const Plan& plan, const PlanContext& context) {
 
 std::vector<PlanProblem> merge_problems(std::vector<PlanProblem> shape, const std::vector<PlanProblem>& check) {
   shape.insert(shape.end(), check.begin(), check.end());
-  std::stable_sort(shape.begin(), shape.end(), [](const PlanProblem& a, const PlanProblem& b) { return a.step < b.step; });
+  std::stable_sort(shape.begin(), shape.end(),
+                   [](const PlanProblem& a, const PlanProblem& b) { return a.step < b.step; });
   return shape;
 }
 
 Json plan_problems_json(const std::vector<PlanProblem>& problems) {
   Json out = Json::array();
   for (const PlanProblem& p : problems)
-    out.push_back(Json{{"step", p.step >= 0 ? Json(p.step) : Json(nullptr)}, {"field", p.field}, {"message", p.message}});
+    out.push_back(
+        Json{{"step", p.step >= 0 ? Json(p.step) : Json(nullptr)}, {"field", p.field}, {"message", p.message}});
   return out;
 }
 

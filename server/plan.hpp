@@ -23,12 +23,13 @@ namespace softarm::server {
 
 inline constexpr std::size_t kMaxPlanSteps = 256;
 inline constexpr double kMaxPlanDurationS = 86400.0;  // as a trial's duration_s
-static_assert(kMaxPlanCommands >= 4 * kMaxPlanSteps, "a step makes up to 4 commands (gains, estimator, target or path, force)");
+static_assert(kMaxPlanCommands >= 4 * kMaxPlanSteps,
+              "a step makes up to 4 commands (gains, estimator, target or path, force)");
 
 // One problem of a plan. Every problem is reported at once, each naming where it is.
 struct PlanProblem {
-  int step = -1;          // index into "steps"; -1: the plan itself
-  std::string field;      // "duration_s", "target_m", "gains", ...
+  int step = -1;      // index into "steps"; -1: the plan itself
+  std::string field;  // "duration_s", "target_m", "gains", ...
   std::string message;
 };
 
@@ -36,13 +37,13 @@ struct PlanStep {
   double t_s = 0.0;
   std::optional<control::Vec3> target_m;
   std::optional<control::EstimatorKind> estimator;
-  std::optional<std::string> rbfnn;                 // "paper" | "default": a fresh network of that set
-  std::optional<PathRequest> path;                  // a moving target from this step (path time 0)
-  std::optional<control::Vec3> force_n;             // on the tip (simulated plant only)
-  std::optional<double> force_duration_s;           // unset: to the plan's end
-  std::map<std::string, double> gains;              // kp, km, kv, alpha, ki: merged into the gains in force
-  bool force = false;                               // apply gains that fail the stability check
-  Json json;                                        // the step as written (its event's payload)
+  std::optional<std::string> rbfnn;        // "paper" | "default": a fresh network of that set
+  std::optional<PathRequest> path;         // a moving target from this step (path time 0)
+  std::optional<control::Vec3> force_n;    // on the tip (simulated plant only)
+  std::optional<double> force_duration_s;  // unset: to the plan's end
+  std::map<std::string, double> gains;     // kp, km, kv, alpha, ki: merged into the gains in force
+  bool force = false;                      // apply gains that fail the stability check
+  Json json;                               // the step as written (its event's payload)
 };
 
 struct Plan {
@@ -50,12 +51,12 @@ struct Plan {
   double duration_s = 0.0;
   std::string description;
   std::vector<PlanStep> steps;
-  Json json;                                        // the plan as written (the trial's config)
+  Json json;  // the plan as written (the trial's config)
 };
 
 struct ParsedPlan {
   Plan plan;
-  std::vector<PlanProblem> problems;                // empty: the plan's shape is valid
+  std::vector<PlanProblem> problems;  // empty: the plan's shape is valid
 };
 
 // Shape, types, ranges, known fields, times increasing and within duration_s. Never throws for
@@ -64,29 +65,29 @@ ParsedPlan parse_plan(const Json& json);
 
 // What a step leaves in force once applied (the App keeps its settings in step with the loop).
 struct PlanSettings {
-  std::optional<control::Gains> gains;              // the merged set sent to the loop
+  std::optional<control::Gains> gains;  // the merged set sent to the loop
   std::optional<control::EstimatorKind> estimator;
   std::optional<std::string> rbfnn;
-  std::shared_ptr<const control::Path> path;        // the path it starts, if any
+  std::shared_ptr<const control::Path> path;  // the path it starts, if any
 };
 
 struct CompiledPlan {
-  std::vector<PlanProblem> problems;                // empty: the plan may run
+  std::vector<PlanProblem> problems;  // empty: the plan may run
   // Loop commands in the order they apply, each with at_tick (trial samples from its start) and
   // plan_step set; ticks never decrease.
   std::vector<LoopCommand> schedule;
-  std::vector<PlanSettings> settings;               // per step
+  std::vector<PlanSettings> settings;  // per step
   // The plan's paths, checked and completed: the schedule's commands point into them, so they
   // must outlive every run of it (and, on the server, the loop's following of the last one).
   std::vector<std::shared_ptr<const control::Path>> paths;
-  std::int64_t ticks = 0;                           // the trial's length in control periods
+  std::int64_t ticks = 0;  // the trial's length in control periods
 };
 
 struct PlanContext {
-  const control::Preset* preset = nullptr;          // the preset the plan runs on
-  control::Gains gains;                             // the gains in force when it starts
+  const control::Preset* preset = nullptr;                               // the preset the plan runs on
+  control::Gains gains;                                                  // the gains in force when it starts
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;  // in force at its start
-  bool simulated = true;                            // false: force steps are refused
+  bool simulated = true;                                                 // false: force steps are refused
 };
 
 // The complete check against the plan's context: the preset named is the context's, every

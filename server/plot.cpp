@@ -2,8 +2,8 @@
 
 #include <algorithm>
 #include <cmath>
-#include <cstring>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <limits>
 #include <opencv2/core.hpp>
@@ -68,8 +68,10 @@ Bin merge(const Bin& a, const Bin& b) {
   const bool max_in_b = b.max > a.max;
   m.min = min_in_b ? b.min : a.min;
   m.max = max_in_b ? b.max : a.max;
-  if (min_in_b == max_in_b) m.max_after_min = min_in_b ? b.max_after_min : a.max_after_min;
-  else m.max_after_min = max_in_b;
+  if (min_in_b == max_in_b)
+    m.max_after_min = min_in_b ? b.max_after_min : a.max_after_min;
+  else
+    m.max_after_min = max_in_b;
   return m;
 }
 
@@ -127,8 +129,8 @@ std::string with_name(const std::string& label, const FigureInfo& info, bool com
   return comparison && !info.name.empty() ? label + " " + info.name : label;
 }
 
-void add_trace(PanelSpec& panel, const PlotAccumulator& data, int signal, std::string label, Rgb colour,
-               bool dashed, bool thin = false) {
+void add_trace(PanelSpec& panel, const PlotAccumulator& data, int signal, std::string label, Rgb colour, bool dashed,
+               bool thin = false) {
   if (extent(data, signal).empty()) return;  // e.g. a second FMA the trial does not have
   panel.traces.push_back(Trace{&data, signal, PlotLegendEntry{std::move(label), colour, dashed}, thin});
 }
@@ -179,8 +181,7 @@ void tip_panels(std::span<const PlotTrial> trials, bool comparison, std::vector<
     const Extent first = extent(*trials[0].data, PlotAccumulator::target_signal(a));
     for (const PlotTrial& t : trials) {
       const Extent e = extent(*t.data, PlotAccumulator::target_signal(a));
-      shared = shared && !e.empty() && !first.empty() && e.hi - e.lo < 1e-9 &&
-               std::abs(e.lo - first.lo) < 1e-9;
+      shared = shared && !e.empty() && !first.empty() && e.hi - e.lo < 1e-9 && std::abs(e.lo - first.lo) < 1e-9;
     }
     if (shared) {
       add_trace(panel, *trials[0].data, PlotAccumulator::target_signal(a), axis + " target", kDarkGray, true);
@@ -277,8 +278,10 @@ Ticks nice_ticks(double lo, double hi, int target) {
 
 std::string tick_label(double v, const Ticks& t) {
   char buffer[40];
-  if (t.scientific) std::snprintf(buffer, sizeof buffer, "%.3g", v);
-  else std::snprintf(buffer, sizeof buffer, "%.*f", t.decimals, v);
+  if (t.scientific)
+    std::snprintf(buffer, sizeof buffer, "%.3g", v);
+  else
+    std::snprintf(buffer, sizeof buffer, "%.*f", t.decimals, v);
   return buffer;
 }
 
@@ -296,16 +299,16 @@ Extent padded(Extent e) {
 // --- layout ----------------------------------------------------------------------------------
 
 struct Style {
-  double font = 0.5;        // tick labels, legend, axis titles
+  double font = 0.5;  // tick labels, legend, axis titles
   double title_font = 0.65;
   int text_thickness = 1;
-  int line = 2;             // data lines
+  int line = 2;  // data lines
   int thin = 1;
   int pad = 8;
   int tick = 5;
-  int text_h = 10;          // cap height of `font`
+  int text_h = 10;  // cap height of `font`
   int legend_line_h = 18;
-  int sample_len = 28;      // legend line sample
+  int sample_len = 28;  // legend line sample
   int dash = 10;
   int gap = 6;
   int min_plot_h = 30;
@@ -399,7 +402,8 @@ Layout make_layout(const PlotOptions& o, const Style& st, const std::vector<Pane
     const int time_label_w = st.text_width(tick_label(t1_s, nice_ticks(t0_s, t1_s, 8)));
     layout.right = std::max(2 * st.pad, time_label_w / 2 + st.pad);
     const int plot_w = o.width_px - layout.left - layout.right;
-    if (plot_w < 4 * st.sample_len) throw std::invalid_argument("width " + std::to_string(o.width_px) + " px is too small");
+    if (plot_w < 4 * st.sample_len)
+      throw std::invalid_argument("width " + std::to_string(o.width_px) + " px is too small");
     layout.panels.assign(static_cast<std::size_t>(n), PanelLayout{});
     int headers = 0;
     for (int i = 0; i < n; ++i) {
@@ -502,8 +506,10 @@ void draw_line(cv::Mat& img, const std::vector<cv::Point>& pts, const Rgb& colou
     cv::circle(img, pts[0], thickness * static_cast<int>(kOne), bgr(colour), cv::FILLED, cv::LINE_AA, kShift);
     return;
   }
-  if (dashed) dashed_polyline(img, pts, bgr(colour), thickness, st.dash, st.gap);
-  else cv::polylines(img, pts, false, bgr(colour), thickness, cv::LINE_AA, kShift);
+  if (dashed)
+    dashed_polyline(img, pts, bgr(colour), thickness, st.dash, st.gap);
+  else
+    cv::polylines(img, pts, false, bgr(colour), thickness, cv::LINE_AA, kShift);
 }
 
 // The trace as M4 points per pixel column (first, min/max in time order, last): the lines between
@@ -534,8 +540,8 @@ std::vector<cv::Point> trace_points(const Trace& trace, const PlotPanel& panel) 
   for (int c = 0; c < d.columns(); ++c) {
     const Bin& b = d.bin(trace.signal, c);
     if (b.empty()) continue;
-    const int px = std::clamp(static_cast<int>(std::floor((d.bin_time_s(c) - panel.t0_s) * px_per_s)), 0,
-                              panel.width_px - 1);
+    const int px =
+        std::clamp(static_cast<int>(std::floor((d.bin_time_s(c) - panel.t0_s) * px_per_s)), 0, panel.width_px - 1);
     if (px != column) {
       if (column >= 0) flush(column, acc);
       column = px;
@@ -617,21 +623,20 @@ void draw_panel(cv::Mat& img, const PanelLayout& p, const PanelSpec& spec, const
     if (!last) continue;
     const std::string label = tick_label(layout.t_ticks.values[i], layout.t_ticks);
     const int w = st.text_width(label);
-    put_text(img, label, {col - w / 2, y0 + st.tick + st.pad / 2 + st.text_h}, st.font, axis_colour,
-             st.text_thickness);
+    put_text(img, label, {col - w / 2, y0 + st.tick + st.pad / 2 + st.text_h}, st.font, axis_colour, st.text_thickness);
   }
   if (last) {
     const std::string title = "time (s)";
     const int w = st.text_width(title);
-    put_text(img, title, {area.x + area.width / 2 - w / 2, area.y + area.height + st.tick + st.pad + 2 * st.text_h + st.pad},
+    put_text(img, title,
+             {area.x + area.width / 2 - w / 2, area.y + area.height + st.tick + st.pad + 2 * st.text_h + st.pad},
              st.font, kDarkGray, st.text_thickness);
   }
 
   // y axis title: turned, left of the tick labels; shrunk if the panel is shorter than the text.
   double scale = st.font;
   while (st.text_width(panel.title, scale) > area.height && scale > 0.3) scale *= 0.9;
-  put_vertical_text(img, panel.title, {st.pad + st.text_h / 2 + 2, area.y + area.height / 2}, scale,
-                    st.text_thickness);
+  put_vertical_text(img, panel.title, {st.pad + st.text_h / 2 + 2, area.y + area.height / 2}, scale, st.text_thickness);
 
   // Legend in the header strip above the plot area.
   const int header_top = area.y - 1 - p.header_h;
@@ -687,8 +692,10 @@ PlotFigure render(std::span<const PlotTrial> trials, const std::string& title, c
   }
   std::vector<PanelSpec> specs;
   for (PlotSignal s : options.signals) {
-    if (s == PlotSignal::kTip) tip_panels(trials, comparison, specs);
-    else fma_panel(trials, comparison, s, specs);
+    if (s == PlotSignal::kTip)
+      tip_panels(trials, comparison, specs);
+    else
+      fma_panel(trials, comparison, s, specs);
   }
   if (specs.empty()) throw std::invalid_argument("plot: nothing to draw (no tip coordinate selected)");
 
@@ -742,7 +749,8 @@ std::vector<PlotSignal> parse_plot_signals(std::string_view text) {
     std::string_view item = rest.substr(0, comma);
     while (!item.empty() && item.front() == ' ') item.remove_prefix(1);
     while (!item.empty() && item.back() == ' ') item.remove_suffix(1);
-    if (item.empty()) throw std::invalid_argument("signals: empty entry in '" + std::string(text) + "'; signals: " + valid);
+    if (item.empty())
+      throw std::invalid_argument("signals: empty entry in '" + std::string(text) + "'; signals: " + valid);
     const auto found = std::find_if(kAllPlotSignals.begin(), kAllPlotSignals.end(),
                                     [&](PlotSignal s) { return item == to_string(s); });
     if (found == kAllPlotSignals.end()) {
@@ -764,7 +772,8 @@ void validate(const PlotOptions& options) {
   };
   check(options.width_px, "width");
   check(options.height_px, "height");
-  if (options.signals.empty()) throw std::invalid_argument("signals: none given; signals: tip, u, pressure, theta, delta");
+  if (options.signals.empty())
+    throw std::invalid_argument("signals: none given; signals: tip, u, pressure, theta, delta");
 }
 
 PlotAccumulator::PlotAccumulator(double t0_s, double t1_s, int columns, std::span<const PlotSignal> signals)
@@ -836,7 +845,8 @@ std::optional<PlotAccumulator> PlotAccumulator::from_bytes(std::span<const std::
 
 PlotAccumulator PlotAccumulator::growing(double t0_s, double span_s, int columns) {
   if (!(span_s > 0.0) || !std::isfinite(span_s)) throw std::invalid_argument("plot: a growing range needs a span > 0");
-  if (columns < 2 || columns % 2 != 0) throw std::invalid_argument("plot: a growing range needs an even number of columns");
+  if (columns < 2 || columns % 2 != 0)
+    throw std::invalid_argument("plot: a growing range needs an even number of columns");
   PlotAccumulator acc(t0_s, t0_s + span_s, columns);
   acc.grows_ = true;
   return acc;
@@ -978,8 +988,8 @@ PlotFigure render_plot(const PlotAccumulator& trial, const FigureInfo& info, con
 
 PlotFigure render_comparison(std::span<const PlotTrial> trials, const std::string& title, const PlotOptions& options) {
   if (trials.size() < 2 || trials.size() > static_cast<std::size_t>(kMaxComparedTrials)) {
-    throw std::invalid_argument("plot: a comparison takes 2.." + std::to_string(kMaxComparedTrials) +
-                                " trials, got " + std::to_string(trials.size()));
+    throw std::invalid_argument("plot: a comparison takes 2.." + std::to_string(kMaxComparedTrials) + " trials, got " +
+                                std::to_string(trials.size()));
   }
   return render(trials, title.empty() ? "comparison" : title, {}, options, true);
 }
@@ -1030,7 +1040,8 @@ std::vector<std::uint8_t> render_heatmap(const Heatmap& map, int width_px, int h
   const int plot_h = height_px - title_h - bottom;
   if (plot_w < static_cast<int>(columns) || plot_h < static_cast<int>(rows))
     throw std::invalid_argument("heatmap: " + std::to_string(width_px) + "x" + std::to_string(height_px) +
-                                " px is too small for " + std::to_string(rows) + "x" + std::to_string(columns) + " cells");
+                                " px is too small for " + std::to_string(rows) + "x" + std::to_string(columns) +
+                                " cells");
   cv::Mat img(height_px, width_px, CV_8UC3, cv::Scalar::all(255));
   // Title, shrunk to fit.
   double scale = st.title_font;
@@ -1050,8 +1061,8 @@ std::vector<std::uint8_t> render_heatmap(const Heatmap& map, int width_px, int h
         const std::string text = tick_label(cell.value, Ticks{{}, 2, false});
         if (st.text_width(text) + 4 < box.width && st.text_h * 2 < box.height) {
           const bool bright = (cell.value - lo) / (hi - lo) > 0.6;
-          put_text(img, text, {box.x + (box.width - st.text_width(text)) / 2, box.y + (box.height + st.text_h) / 2}, st.font,
-                   bright ? Rgb{20, 20, 20} : Rgb{255, 255, 255}, st.text_thickness);
+          put_text(img, text, {box.x + (box.width - st.text_width(text)) / 2, box.y + (box.height + st.text_h) / 2},
+                   st.font, bright ? Rgb{20, 20, 20} : Rgb{255, 255, 255}, st.text_thickness);
         }
       } else if (cell.kind == HeatmapCell::Kind::kMiss) {
         cv::rectangle(img, box, bgr(Rgb{235, 235, 235}), cv::FILLED);
@@ -1072,17 +1083,20 @@ std::vector<std::uint8_t> render_heatmap(const Heatmap& map, int width_px, int h
   }
   int widest = 0;
   for (const std::string& l : map.column_labels) widest = std::max(widest, st.text_width(l));
-  const std::size_t every = std::max<std::size_t>(1, static_cast<std::size_t>((widest + 2 * st.pad) * static_cast<int>(columns) / plot_w + 1));
+  const std::size_t every = std::max<std::size_t>(
+      1, static_cast<std::size_t>((widest + 2 * st.pad) * static_cast<int>(columns) / plot_w + 1));
   for (std::size_t c = 0; c < columns; c += every) {
     const int x = (cell_x(c) + cell_x(c + 1)) / 2;
-    put_text(img, map.column_labels[c], {x - st.text_width(map.column_labels[c]) / 2, title_h + plot_h + st.tick + st.text_h + st.pad / 2},
+    put_text(img, map.column_labels[c],
+             {x - st.text_width(map.column_labels[c]) / 2, title_h + plot_h + st.tick + st.text_h + st.pad / 2},
              st.font, kDarkGray, st.text_thickness);
   }
   if (!map.column_title.empty())
-    put_text(img, map.column_title, {left + (plot_w - st.text_width(map.column_title)) / 2, height_px - st.pad}, st.font,
-             kDarkGray, st.text_thickness);
+    put_text(img, map.column_title, {left + (plot_w - st.text_width(map.column_title)) / 2, height_px - st.pad},
+             st.font, kDarkGray, st.text_thickness);
   if (!map.row_title.empty())
-    put_vertical_text(img, map.row_title, {st.pad + st.text_h / 2 + 1, title_h + plot_h / 2}, st.font, st.text_thickness);
+    put_vertical_text(img, map.row_title, {st.pad + st.text_h / 2 + 1, title_h + plot_h / 2}, st.font,
+                      st.text_thickness);
   // Colour bar with ticks and its title.
   const int bar_x = left + plot_w + 3 * st.pad;
   for (int y = 0; y < plot_h; ++y) {
@@ -1127,7 +1141,7 @@ void PlotFile::finish() {
 }
 
 FigureInfo run_trial_info(std::string name, const control::Preset& preset, control::EstimatorKind estimator,
-                         std::string_view rbfnn_set) {
+                          std::string_view rbfnn_set) {
   FigureInfo info;
   info.name = std::move(name);
   info.preset = preset.name;
@@ -1147,8 +1161,10 @@ void add_force_events(FigureInfo& info, double t0_s, double force_n, std::option
 
 FigureInfo simulate_trial_info(const SimulateOptions& options, const control::Preset& preset) {
   std::string name = std::filesystem::path(options.plot).stem().string();
-  FigureInfo info = run_trial_info(name.empty() ? "simulate" : std::move(name), preset, options.estimator, options.rbfnn);
-  if (options.force) add_force_events(info, options.force->t0_s, options.force->force_n.norm(), options.force->duration_s);
+  FigureInfo info =
+      run_trial_info(name.empty() ? "simulate" : std::move(name), preset, options.estimator, options.rbfnn);
+  if (options.force)
+    add_force_events(info, options.force->t0_s, options.force->force_n.norm(), options.force->duration_s);
   return info;
 }
 

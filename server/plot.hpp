@@ -53,8 +53,8 @@ const char* to_string(PlotSignal signal) noexcept;
 std::vector<PlotSignal> parse_plot_signals(std::string_view text);
 
 struct PlotOptions {
-  int width_px = kDefaultPlotWidth_px;    // kMinPlotSize_px .. kMaxPlotSize_px
-  int height_px = kDefaultPlotHeight_px;  // kMinPlotSize_px .. kMaxPlotSize_px
+  int width_px = kDefaultPlotWidth_px;                                   // kMinPlotSize_px .. kMaxPlotSize_px
+  int height_px = kDefaultPlotHeight_px;                                 // kMinPlotSize_px .. kMaxPlotSize_px
   std::vector<PlotSignal> signals = {PlotSignal::kTip, PlotSignal::kU};  // top to bottom
 };
 
@@ -69,9 +69,9 @@ struct PlotEvent {
 
 // What a figure says about a trial besides its samples.
 struct FigureInfo {
-  std::string name;       // the title; in a comparison, the trial's name in every legend entry
-  std::string preset;     // shown in the title unless empty
-  std::string estimator;  // e.g. "integral", "rbfnn (default)"; shown in the title unless empty
+  std::string name;                            // the title; in a comparison, the trial's name in every legend entry
+  std::string preset;                          // shown in the title unless empty
+  std::string estimator;                       // e.g. "integral", "rbfnn (default)"; shown in the title unless empty
   std::array<bool, 3> axes{true, true, true};  // tip coordinates with a panel: the regulated ones
   std::string u_unit = "kPa";                  // unit of u and delta_hat (SPEC §2: model units)
   std::vector<PlotEvent> events;
@@ -100,9 +100,7 @@ class PlotAccumulator {
   static constexpr int tip_signal(int axis) noexcept { return axis; }
   static constexpr int target_signal(int axis) noexcept { return 3 + axis; }
   static constexpr int true_tip_signal(int axis) noexcept { return 6 + axis; }
-  static constexpr int fma_signal(int fma, FmaSignal s) noexcept {
-    return 9 + kFmaSignals * fma + static_cast<int>(s);
-  }
+  static constexpr int fma_signal(int fma, FmaSignal s) noexcept { return 9 + kFmaSignals * fma + static_cast<int>(s); }
 
   // Bins `columns` equal slices of [t0_s, t1_s] (t1_s == t0_s: one instant, every sample in bin
   // 0). Pass the figure's width or more: render merges bins into pixel columns exactly, fewer
@@ -170,7 +168,7 @@ struct PlotTrial {
 
 // An entry of a panel's legend; the colour is exactly the line's (before anti-aliasing).
 struct PlotLegendEntry {
-  std::string label;                // e.g. "x tip", "u1 integral"
+  std::string label;  // e.g. "x tip", "u1 integral"
   std::array<std::uint8_t, 3> rgb{};
   bool dashed = false;
 };
@@ -178,22 +176,20 @@ struct PlotLegendEntry {
 // Where one panel landed in the image and what its axes span, so a caller (a test, an image
 // map on the dashboard) can turn pixels into values. Coordinates are pixel centres.
 struct PlotPanel {
-  std::string title;    // y axis title with unit, e.g. "x (mm)", "u (kPa)"
-  int left_px = 0;      // the plot area (inside the frame)
+  std::string title;  // y axis title with unit, e.g. "x (mm)", "u (kPa)"
+  int left_px = 0;    // the plot area (inside the frame)
   int top_px = 0;
   int width_px = 0;
   int height_px = 0;
-  double t0_s = 0.0;    // time at the left edge of the plot area
-  double t1_s = 1.0;    // ... and at the right edge
-  double y_min = 0.0;   // axis value at the bottom edge, in the axis unit
-  double y_max = 1.0;   // ... and at the top edge
+  double t0_s = 0.0;        // time at the left edge of the plot area
+  double t1_s = 1.0;        // ... and at the right edge
+  double y_min = 0.0;       // axis value at the bottom edge, in the axis unit
+  double y_max = 1.0;       // ... and at the top edge
   double unit_scale = 1.0;  // axis unit per unit of the signal (1000 for a tip panel in mm)
   std::vector<PlotLegendEntry> legend;
 
   // Image column of time t_s and image row of a signal value (in the signal's unit, e.g. metres).
-  double column_of(double t_s) const noexcept {
-    return left_px + (t_s - t0_s) / (t1_s - t0_s) * width_px - 0.5;
-  }
+  double column_of(double t_s) const noexcept { return left_px + (t_s - t0_s) / (t1_s - t0_s) * width_px - 0.5; }
   double row_of(double value) const noexcept {
     return top_px + (y_max - value * unit_scale) / (y_max - y_min) * height_px - 0.5;
   }
@@ -244,12 +240,12 @@ struct HeatmapCell {
 
 struct Heatmap {
   std::string title;
-  std::string value_title;                  // the colour bar's, with unit
-  std::string row_title;                    // the vertical axis's, with unit
-  std::string column_title;                 // the horizontal axis's
-  std::vector<std::string> row_labels;      // top to bottom
-  std::vector<std::string> column_labels;   // left to right
-  std::vector<HeatmapCell> cells;           // [row][column]
+  std::string value_title;                 // the colour bar's, with unit
+  std::string row_title;                   // the vertical axis's, with unit
+  std::string column_title;                // the horizontal axis's
+  std::vector<std::string> row_labels;     // top to bottom
+  std::vector<std::string> column_labels;  // left to right
+  std::vector<HeatmapCell> cells;          // [row][column]
 };
 
 inline constexpr int kDefaultHeatmapWidth_px = 1000;
@@ -266,7 +262,7 @@ std::vector<std::uint8_t> render_heatmap(const Heatmap& map, int width_px = kDef
 // known), the preset's regulated coordinates as panels and the unit of u (SPEC §2: kPa for the
 // FMA presets, model units for paper-sim, whose u is an ideal moment).
 FigureInfo run_trial_info(std::string name, const control::Preset& preset, control::EstimatorKind estimator,
-                         std::string_view rbfnn_set = {});
+                          std::string_view rbfnn_set = {});
 // The force's on/off markers, as every figure draws them: "force on (|F| N)" at t0_s and
 // "force off" after duration_s, if it ends.
 void add_force_events(FigureInfo& info, double t0_s, double force_n, std::optional<double> duration_s);

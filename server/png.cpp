@@ -66,7 +66,8 @@ std::vector<std::uint8_t> encode_png(std::span<const std::uint8_t> pixels, int w
   }
 
   z_stream z{};
-  if (deflateInit2(&z, options.zlib_level, Z_DEFLATED, 15, 8, options.run_length ? Z_RLE : Z_DEFAULT_STRATEGY) != Z_OK) {
+  if (deflateInit2(&z, options.zlib_level, Z_DEFLATED, 15, 8, options.run_length ? Z_RLE : Z_DEFAULT_STRATEGY) !=
+      Z_OK) {
     throw std::runtime_error("png: deflateInit2 failed");
   }
   std::vector<std::uint8_t> idat(deflateBound(&z, static_cast<uLong>(lines.size())));

@@ -97,8 +97,7 @@ Error read_optional_bool(const Json& body, std::string_view key, std::optional<b
 }
 
 Error read_vec3(const Json& value, std::string_view key, control::Vec3& out) {
-  if (!value.is_array() || value.size() != 3)
-    return bad_request(quote_name(key) + " must be an array of 3 numbers");
+  if (!value.is_array() || value.size() != 3) return bad_request(quote_name(key) + " must be an array of 3 numbers");
   for (int i = 0; i < 3; ++i) {
     const Json& element = value[static_cast<std::size_t>(i)];
     if (!element.is_number()) return bad_request(quote_name(key) + " must be an array of 3 numbers");
@@ -218,8 +217,9 @@ Parsed<PathRequest> parse_path(const Json& value, std::string_view prefix) {
   const auto name = [&](std::string_view key) { return base + "." + std::string(key); };
   Problems problems;
   if (!value.is_object()) {
-    problems.bad(base, "must be an object such as {\"kind\":\"sine\",\"axis\":\"x\",\"amplitude_m\":0.003,"
-                       "\"period_s\":10}");
+    problems.bad(base,
+                 "must be an object such as {\"kind\":\"sine\",\"axis\":\"x\",\"amplitude_m\":0.003,"
+                 "\"period_s\":10}");
     return problems.result();
   }
   PathRequest out;
@@ -272,8 +272,10 @@ Parsed<PathRequest> parse_path(const Json& value, std::string_view prefix) {
     if (const Json* center = field(value, "center_m")) {
       control::Vec3 c = control::Vec3::Zero();
       if (Error e = read_vec3(*center, name("center_m"), c)) {
-        if (e->status == 400) problems.bad(name("center_m"), "must be an array of 3 numbers");
-        else problems.invalid(name("center_m"), "must hold finite numbers");
+        if (e->status == 400)
+          problems.bad(name("center_m"), "must be an array of 3 numbers");
+        else
+          problems.invalid(name("center_m"), "must hold finite numbers");
       } else {
         out.center_m = c;
       }
@@ -334,7 +336,8 @@ Parsed<PathRequest> parse_path(const Json& value, std::string_view prefix) {
           problems.bad(where, "must be [t_s, x_m, y_m, z_m] (4 numbers)");
           continue;
         }
-        control::Waypoint w{p[0].get<double>(), control::Vec3(p[1].get<double>(), p[2].get<double>(), p[3].get<double>())};
+        control::Waypoint w{p[0].get<double>(),
+                            control::Vec3(p[1].get<double>(), p[2].get<double>(), p[3].get<double>())};
         if (!std::isfinite(w.t_s) || !w.position_m.allFinite()) {
           problems.invalid(where, "must hold finite numbers");
         } else if (w.t_s < 0.0 || w.t_s > kMaxTrialDurationS) {
@@ -446,7 +449,8 @@ Parsed<TrialRequest> parse_trial_request(const Json& body) {
   if (const Json* plan = field(body, "plan")) {
     if (!plan->is_object()) return bad_request("\"plan\" must be an object (preset, duration_s, steps)");
     for (const char* clash : {"target_m", "path", "duration_s"})
-      if (field(body, clash)) return bad_request(quote_name(clash) + " comes from the plan: give it in the plan's steps or duration_s");
+      if (field(body, clash))
+        return bad_request(quote_name(clash) + " comes from the plan: give it in the plan's steps or duration_s");
     request.plan = *plan;
   }
   const Json* estimator = field(body, "estimator");
@@ -559,7 +563,8 @@ Parsed<GainsRequest> parse_stability_query(const std::map<std::string, std::stri
   for (const auto& [key, value] : query) {
     if (key == "token") continue;
     const std::optional<std::string> name = gain_name(key);
-    if (!name) return bad_request("unknown query parameter " + quote_name(key) + " (gains: " + gain_names_text() + " or kI)");
+    if (!name)
+      return bad_request("unknown query parameter " + quote_name(key) + " (gains: " + gain_names_text() + " or kI)");
     if (proposed.gains.count(*name)) return bad_request("ki and kI are the same gain: give one");
     const std::optional<double> number = parse_decimal(value);
     if (!number) return invalid_value(key, "must be a decimal number such as 0.2 or 2e-3, not " + quote_name(value));

@@ -21,19 +21,19 @@
 
 namespace softarm::server {
 
-inline constexpr std::size_t kMaxTrialNameChars = 200;   // UTF-8 code points
+inline constexpr std::size_t kMaxTrialNameChars = 200;  // UTF-8 code points
 inline constexpr double kMaxTrialDurationS = 86400.0;
-inline constexpr double kMaxDisturbanceForceN = 1.0;      // |F|
+inline constexpr double kMaxDisturbanceForceN = 1.0;  // |F|
 inline constexpr double kMaxDisturbanceDurationS = 60.0;
-inline constexpr std::size_t kMaxMessageIdChars = 200;   // a string "id" of a client message
-inline constexpr int kMaxJsonDepth = 32;                  // nested arrays / objects
+inline constexpr std::size_t kMaxMessageIdChars = 200;  // a string "id" of a client message
+inline constexpr int kMaxJsonDepth = 32;                // nested arrays / objects
 
 // Either a checked value or the error to answer with.
 template <class T>
 class Parsed {
  public:
-  Parsed(T value) : value_(std::move(value)) {}             // NOLINT(google-explicit-constructor)
-  Parsed(ApiResult error) : error_(std::move(error)) {}     // NOLINT(google-explicit-constructor)
+  Parsed(T value) : value_(std::move(value)) {}          // NOLINT(google-explicit-constructor)
+  Parsed(ApiResult error) : error_(std::move(error)) {}  // NOLINT(google-explicit-constructor)
 
   bool ok() const noexcept { return value_.has_value(); }
   explicit operator bool() const noexcept { return ok(); }
@@ -111,9 +111,9 @@ const char* to_string(ClientMessageType type) noexcept;
 // {"type":"estop"}; each may carry an "id" (number or string) that the answer echoes.
 struct ClientMessage {
   ClientMessageType type = ClientMessageType::kPing;
-  Json id = nullptr;              // null when absent
-  TargetRequest target;           // kTarget
-  EstimatorRequest estimator;     // kEstimator
+  Json id = nullptr;           // null when absent
+  TargetRequest target;        // kTarget
+  EstimatorRequest estimator;  // kEstimator
 };
 
 Parsed<ClientMessage> parse_client_message(const Json& message);

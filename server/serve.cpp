@@ -1,8 +1,8 @@
 #include "server/serve.hpp"
 
+#include <pthread.h>
 #include <csignal>
 #include <iostream>
-#include <pthread.h>
 
 #include "server/app.hpp"
 #include "server/http_server.hpp"
@@ -49,8 +49,8 @@ int run_serve(const ServeOptions& options) {
                                            : std::filesystem::path(options.web_root);
   HttpServer server(app, http);
   server.start();
-  std::cout << "softarm " << kVersion << ": preset " << options.preset << " on the " << options.plant
-            << " plant" << (options.time_scale != 1.0 ? " (time scale " + std::to_string(options.time_scale) + ")" : "")
+  std::cout << "softarm " << kVersion << ": preset " << options.preset << " on the " << options.plant << " plant"
+            << (options.time_scale != 1.0 ? " (time scale " + std::to_string(options.time_scale) + ")" : "")
             << ", trials in " << options.db << "\n"
             << "dashboard: " << server.dashboard_url() << std::endl;
 

@@ -1,8 +1,8 @@
 #include "server/simulation.hpp"
 
 #include <chrono>
-#include <filesystem>
 #include <cmath>
+#include <filesystem>
 #include <fstream>
 #include <iostream>
 #include <sstream>
@@ -12,14 +12,14 @@
 #include "db/database.hpp"
 #include "db/sample_columns.hpp"
 #include "hardware/sim_plant.hpp"
+#include "server/api.hpp"
 #include "server/cli.hpp"
 #include "server/export_command.hpp"
-#include "server/mcap_export.hpp"
 #include "server/json_out.hpp"
+#include "server/mcap_export.hpp"
 #include "server/plan.hpp"
 #include "server/plot.hpp"
 #include "server/requests.hpp"
-#include "server/api.hpp"
 
 namespace softarm::server {
 namespace {
@@ -36,17 +36,18 @@ std::string format_point(const Vec3& p) {
 }  // namespace
 
 CheckedTarget checked_target(const control::Preset& preset, const std::vector<double>& target) {
-  if (target.size() != 1 && target.size() != 3)
-    throw std::invalid_argument("target: give x or x,y,z (metres)");
+  if (target.size() != 1 && target.size() != 3) throw std::invalid_argument("target: give x or x,y,z (metres)");
   for (double v : target)
     if (!std::isfinite(v)) throw std::invalid_argument("target: coordinates must be finite numbers");
   Vec3 wanted = control::rest_tip(preset);
-  if (target.size() == 1) wanted.x() = target[0];
-  else wanted = Vec3(target[0], target[1], target[2]);
+  if (target.size() == 1)
+    wanted.x() = target[0];
+  else
+    wanted = Vec3(target[0], target[1], target[2]);
   const control::Reach reach = control::reach(preset, wanted);
   if (!reach.reachable && !(reach.distance_m <= control::kTargetTolerance_m)) {
-    throw UnreachableTarget("target " + format_point(wanted) + " is outside the reachable workspace of " +
-                                preset.name + "; nearest reachable point " + format_point(reach.nearest_m),
+    throw UnreachableTarget("target " + format_point(wanted) + " is outside the reachable workspace of " + preset.name +
+                                "; nearest reachable point " + format_point(reach.nearest_m),
                             reach.nearest_m);
   }
   // Unregulated coordinates follow the model (e.g. y for fma-1); a target just outside (within
@@ -118,7 +119,8 @@ SimulatedRun::SimulatedRun(const RunSpec& spec)
       spec.preset, spec.target_m ? std::vector<double>{spec.target_m->x(), spec.target_m->y(), spec.target_m->z()}
                                  : std::vector<double>{0.0});
   target_m_ = spec.target_m ? target.target_m : control::rest_tip(spec.preset);
-  if (spec.target_m && target.adjusted) adjusted_ = CheckedTargetNote{target.requested_m, target.target_m, target.adjusted_m};
+  if (spec.target_m && target.adjusted)
+    adjusted_ = CheckedTargetNote{target.requested_m, target.target_m, target.adjusted_m};
   if (spec.path || !spec.plan_paths.empty()) tracking_ = std::make_unique<control::TrackingAccumulator>();
   if (spec.path) {
     own_path_ = checked_path(spec.preset, *spec.path);
@@ -162,20 +164,16 @@ void SimulatedRun::apply_plan(double t_s) noexcept {
         target_m_ = c.vec;
         regulator_->set_target(c.vec, c.has_joints ? &c.joints : nullptr);
         break;
-      case LoopCommand::Kind::kEstimator:
-        regulator_->set_estimator(c.estimator, c.rbfnn_set);
-        break;
-      case LoopCommand::Kind::kGains:
-        regulator_->set_gains(c.gains);
-        break;
+      case LoopCommand::Kind::kEstimator: regulator_->set_estimator(c.estimator, c.rbfnn_set); break;
+      case LoopCommand::Kind::kGains: regulator_->set_gains(c.gains); break;
       case LoopCommand::Kind::kForce:
         plant_->set_tip_force(c.vec);
         // The end in samples, as the loop counts it.
-        plan_force_end_seq_ = c.duration_s > 0.0 ? seq_ + std::max<std::int64_t>(1, std::llround(c.duration_s / period_s_))
-                                                 : std::numeric_limits<std::int64_t>::max();
+        plan_force_end_seq_ = c.duration_s > 0.0
+                                  ? seq_ + std::max<std::int64_t>(1, std::llround(c.duration_s / period_s_))
+                                  : std::numeric_limits<std::int64_t>::max();
         break;
-      default:
-        break;  // a plan makes no other commands
+      default: break;  // a plan makes no other commands
     }
     if (applied_.empty() || applied_.back().step != c.plan_step) applied_.push_back(AppliedStep{c.plan_step, t_s});
   }
@@ -259,7 +257,8 @@ ParsedPlan read_plan(const std::string& file) {
   std::ostringstream text;
   text << in.rdbuf();
   const Parsed<Json> json = parse_json(text.str());
-  if (!json) throw CliError("plan " + file + ": not valid JSON: " + json.error().body["error"]["message"].get<std::string>());
+  if (!json)
+    throw CliError("plan " + file + ": not valid JSON: " + json.error().body["error"]["message"].get<std::string>());
   ParsedPlan parsed = parse_plan(json.value());
   // Without a known preset there is nothing to check the steps against.
   if (!parsed.problems.empty() && !control::find_preset(parsed.plan.preset))
@@ -323,10 +322,10 @@ int run_simulate(const SimulateOptions& options) {
     const CheckedTarget target = checked_target(*preset, *options.target);
     spec.target_m = target.target_m;
     if (target.adjusted)
-      std::cerr << "simulate: note: target " << format_point(target.requested_m) << " is "
-                << target.adjusted_m * 1e3 << " mm outside the reachable workspace (within the "
-                << control::kTargetTolerance_m * 1e3 << " mm tolerance); regulating to the nearest reachable point "
-                << format_point(target.target_m) << "\n";
+      std::cerr << "simulate: note: target " << format_point(target.requested_m) << " is " << target.adjusted_m * 1e3
+                << " mm outside the reachable workspace (within the " << control::kTargetTolerance_m * 1e3
+                << " mm tolerance); regulating to the nearest reachable point " << format_point(target.target_m)
+                << "\n";
   }
   if (options.path) {
     const PathSpec& p = *options.path;
@@ -382,7 +381,9 @@ int run_simulate(const SimulateOptions& options) {
     database.emplace(options.db, db::DatabaseOptions::second_connection());
     db::TrialInfo info;
     info.name = "simulate " + preset->name + " " + control::to_string(spec.estimator);
-    if (plan) info.name = "plan " + std::filesystem::path(options.plan).stem().string() + " " + control::to_string(spec.estimator);
+    if (plan)
+      info.name =
+          "plan " + std::filesystem::path(options.plan).stem().string() + " " + control::to_string(spec.estimator);
     if (!options.name.empty()) info.name = options.name;
     info.preset = preset->name;
     info.estimator = spec.estimator;
@@ -441,8 +442,8 @@ int run_simulate(const SimulateOptions& options) {
       const auto now = std::chrono::steady_clock::now();
       if (now - last_progress > std::chrono::milliseconds(500)) {
         last_progress = now;
-        std::cerr << "\rsimulate: " << static_cast<int>(100.0 * static_cast<double>(sample.seq) /
-                                                         static_cast<double>(run.ticks()))
+        std::cerr << "\rsimulate: "
+                  << static_cast<int>(100.0 * static_cast<double>(sample.seq) / static_cast<double>(run.ticks()))
                   << " % (t = " << sample.t_s << " s)" << std::flush;
       }
     }
@@ -453,9 +454,10 @@ int run_simulate(const SimulateOptions& options) {
   }
   if (mcap) {
     for (const AppliedStep& applied : run.applied_steps())
-      mcap->add_event("plan_step",
-                      Json{{"index", applied.step}, {"step", plan->steps[static_cast<std::size_t>(applied.step)].json}}.dump(),
-                      applied.t_s);
+      mcap->add_event(
+          "plan_step",
+          Json{{"index", applied.step}, {"step", plan->steps[static_cast<std::size_t>(applied.step)].json}}.dump(),
+          applied.t_s);
     mcap->finish();
     try {
       mcap_file->close();
@@ -478,10 +480,12 @@ int run_simulate(const SimulateOptions& options) {
     if (!batch.empty()) database->insert_samples(trial_id, batch);
     // Each step applied, as the server logs it.
     for (const AppliedStep& applied : run.applied_steps())
-      database->add_event(trial_id, "plan_step",
-                          Json{{"index", applied.step}, {"step", plan->steps[static_cast<std::size_t>(applied.step)].json}}.dump(),
-                          applied.t_s);
-    database->finish_trial(trial_id, fault != hardware::FaultCode::kNone ? db::TrialStatus::kFault : db::TrialStatus::kCompleted,
+      database->add_event(
+          trial_id, "plan_step",
+          Json{{"index", applied.step}, {"step", plan->steps[static_cast<std::size_t>(applied.step)].json}}.dump(),
+          applied.t_s);
+    database->finish_trial(trial_id,
+                           fault != hardware::FaultCode::kNone ? db::TrialStatus::kFault : db::TrialStatus::kCompleted,
                            metrics, 0);
     if (!options.quiet) std::cerr << "simulate: stored as trial " << trial_id << " in " << options.db << "\n";
   }

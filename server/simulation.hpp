@@ -40,9 +40,9 @@ struct ForceEvent {
 struct RunSpec {
   control::Preset preset;
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
-  std::optional<control::RbfnnParams> rbfnn;   // default: the preset's default set
-  std::optional<control::MappingKind> mapping; // default: the preset's
-  std::optional<control::Vec3> target_m;       // default: the rest pose
+  std::optional<control::RbfnnParams> rbfnn;    // default: the preset's default set
+  std::optional<control::MappingKind> mapping;  // default: the preset's
+  std::optional<control::Vec3> target_m;        // default: the rest pose
   double duration_s = 10.0;
   std::optional<ForceEvent> force;
   // A moving target from t = 0 (checked with checked_path; replaces target_m, which the caller
@@ -127,7 +127,7 @@ class SimulatedRun {
   std::unique_ptr<control::Regulator> regulator_;
   control::MetricsAccumulator metrics_;
   std::unique_ptr<control::TrackingAccumulator> tracking_;  // with a path
-  std::optional<control::Path> own_path_;  // --path's or set_path()'s checked copy
+  std::optional<control::Path> own_path_;                   // --path's or set_path()'s checked copy
   // The path the target follows (own_path_ or a plan's, which the spec owns), its time and the
   // tracking window's clock, summed per period as ControlLoop sums them.
   const control::Path* path_ = nullptr;
@@ -143,15 +143,15 @@ class SimulatedRun {
   bool force_on_ = false;
   std::size_t plan_next_ = 0;
   std::int64_t plan_force_end_seq_ = -1;  // >= 0: a plan's force acts until this sample
-  std::vector<AppliedStep> applied_;  // reserved for every step: step() never allocates
+  std::vector<AppliedStep> applied_;      // reserved for every step: step() never allocates
 };
 
 struct CheckedTarget {
-  control::Vec3 target_m = control::Vec3::Zero();  // the point regulated to
-  control::JointVars joints{};  // the model's inverse kinematics of it
+  control::Vec3 target_m = control::Vec3::Zero();     // the point regulated to
+  control::JointVars joints{};                        // the model's inverse kinematics of it
   control::Vec3 requested_m = control::Vec3::Zero();  // what was asked (completed to 3 coordinates)
-  bool adjusted = false;     // requested_m was outside, within control::kTargetTolerance_m
-  double adjusted_m = 0.0;   // then its distance to target_m over the regulated coordinates
+  bool adjusted = false;                              // requested_m was outside, within control::kTargetTolerance_m
+  double adjusted_m = 0.0;                            // then its distance to target_m over the regulated coordinates
 };
 
 // The target a user asked for, completed and checked: a 1-element target is x only (the other

@@ -68,8 +68,7 @@ SweepResult run_sweep_case(const SweepSettings& settings, const SweepRun& run, c
     const std::array<bool, 3> regulated = control::regulated_axes(settings.preset);
     Vec3 target = sim.target();
     const double period_s = sim.period_s();
-    const std::int64_t window_ticks =
-        std::max<std::int64_t>(1, std::llround(settings.final_window_s / period_s));
+    const std::int64_t window_ticks = std::max<std::int64_t>(1, std::llround(settings.final_window_s / period_s));
     const std::int64_t window_from = std::max<std::int64_t>(0, sim.ticks() - window_ticks);
 
     control::Sample s;
@@ -144,8 +143,10 @@ SweepResult run_sweep_case(const SweepSettings& settings, const SweepRun& run, c
     out.iae_m_s = iae;
     out.effort_u2_s = effort;
     out.reached = error_m <= settings.band_m;
-    if (out.reached) out.settle_s = last_outside_s - step_t0_s;
-    else out.failure = SweepFailure::kNeverWithinBand;
+    if (out.reached)
+      out.settle_s = last_outside_s - step_t0_s;
+    else
+      out.failure = SweepFailure::kNeverWithinBand;
   } catch (const UnreachableTarget& e) {
     out.failure = SweepFailure::kUnreachable;
     out.detail = e.what();
@@ -173,8 +174,8 @@ std::vector<SweepResult> run_sweep(const SweepSettings& settings, const std::vec
       if (progress) progress(done, runs.size());
     }
   };
-  const int threads = static_cast<int>(
-      std::min(static_cast<std::size_t>(sweep_jobs(jobs)), std::max<std::size_t>(1, runs.size())));
+  const int threads =
+      static_cast<int>(std::min(static_cast<std::size_t>(sweep_jobs(jobs)), std::max<std::size_t>(1, runs.size())));
   std::vector<std::thread> pool;
   pool.reserve(static_cast<std::size_t>(threads - 1));
   for (int t = 1; t < threads; ++t) pool.emplace_back(worker);
@@ -192,7 +193,10 @@ std::vector<SweepResult> run_sweep(const SweepSettings& settings, const std::vec
 }
 
 SweepProgressBar::SweepProgressBar(std::ostream& out, bool terminal, std::string label, std::string unit)
-    : out_(out), terminal_(terminal), label_(std::move(label)), unit_(std::move(unit)),
+    : out_(out),
+      terminal_(terminal),
+      label_(std::move(label)),
+      unit_(std::move(unit)),
       start_(std::chrono::steady_clock::now()),
       last_line_(start_) {}
 
@@ -212,15 +216,20 @@ void SweepProgressBar::update(std::size_t done, std::size_t total) {
   if (terminal_) {
     constexpr int kWidth = 30;
     const int filled = total > 0 ? static_cast<int>(kWidth * done / total) : kWidth;
-    line << '[' << std::string(static_cast<std::size_t>(filled), '#') << std::string(static_cast<std::size_t>(kWidth - filled), '.')
-         << "] ";
+    line << '[' << std::string(static_cast<std::size_t>(filled), '#')
+         << std::string(static_cast<std::size_t>(kWidth - filled), '.') << "] ";
   }
   line << done << "/" << total << ' ' << unit_ << ", " << rate << ' ' << unit_ << "/s, ";
-  if (last) line << "done in " << elapsed_s << " s";
-  else if (rate > 0.0) line << "ETA " << static_cast<double>(total - done) / rate << " s";
-  else line << "ETA -";
-  if (terminal_) out_ << '\r' << line.str() << "   " << (last ? "\n" : "") << std::flush;
-  else out_ << line.str() << '\n' << std::flush;
+  if (last)
+    line << "done in " << elapsed_s << " s";
+  else if (rate > 0.0)
+    line << "ETA " << static_cast<double>(total - done) / rate << " s";
+  else
+    line << "ETA -";
+  if (terminal_)
+    out_ << '\r' << line.str() << "   " << (last ? "\n" : "") << std::flush;
+  else
+    out_ << line.str() << '\n' << std::flush;
 }
 
 }  // namespace softarm::server

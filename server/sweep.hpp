@@ -25,20 +25,20 @@ struct CompiledPlan;
 
 // What every run of a sweep shares.
 struct SweepSettings {
-  control::Preset preset;              // with its tracker noise, latency and regulators
-  double duration_s = 12.0;            // per run
-  std::optional<ForceEvent> force;     // the same disturbance in every run
-  double band_m = 1e-3;                // "reached": within this of the target, for good
-  double final_window_s = 1.0;         // final_error_m is the mean error over the last window
+  control::Preset preset;                       // with its tracker noise, latency and regulators
+  double duration_s = 12.0;                     // per run
+  std::optional<ForceEvent> force;              // the same disturbance in every run
+  double band_m = 1e-3;                         // "reached": within this of the target, for good
+  double final_window_s = 1.0;                  // final_error_m is the mean error over the last window
   std::optional<control::MappingKind> mapping;  // default: the preset's
 };
 
 // One run: a target, an estimator and a gains set. Rows keep the order of the runs they came from.
 struct SweepRun {
-  std::size_t index = 0;                      // the run's place in the whole sweep (all shards)
-  int target_index = 0;                       // the target's row in the target list
+  std::size_t index = 0;  // the run's place in the whole sweep (all shards)
+  int target_index = 0;   // the target's row in the target list
   control::Vec3 target_m = control::Vec3::Zero();
-  std::string estimator_label = "integral";   // as written in the CSV ("rbfnn:paper", ...)
+  std::string estimator_label = "integral";  // as written in the CSV ("rbfnn:paper", ...)
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
   std::optional<control::RbfnnParams> rbfnn;  // default: the preset's default set
   int gains_index = -1;                       // -1: the preset's gains
@@ -56,7 +56,7 @@ enum class SweepFailure { kNone, kNeverWithinBand, kUnreachable, kFault };
 const char* to_string(SweepFailure failure) noexcept;  // "", "never_within_1mm", "unreachable", "fault"
 
 struct SweepResult {
-  bool reached = false;                  // within band_m at the end, and from settle_s on
+  bool reached = false;                                        // within band_m at the end, and from settle_s on
   double settle_s = std::numeric_limits<double>::quiet_NaN();  // last time outside the band; NaN if not reached
   // Largest excursion of the true tip beyond the target along the step (target - start), in % of
   // the step's length; 0 if it never went beyond, NaN for a step under 1 mm.
@@ -66,8 +66,8 @@ struct SweepResult {
   double effort_u2_s = std::numeric_limits<double>::quiet_NaN();    // integral of sum_j u_j^2 dt
   double step_m = std::numeric_limits<double>::quiet_NaN();         // |target - start|
   SweepFailure failure = SweepFailure::kNone;
-  std::string detail;                    // the failure's message (unreachable, fault)
-  double wall_s = 0.0;                   // the run's own wall time
+  std::string detail;   // the failure's message (unreachable, fault)
+  double wall_s = 0.0;  // the run's own wall time
 };
 
 // One run, on the calling thread. Never throws: an unreachable target or a failing plant is a

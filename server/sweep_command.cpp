@@ -55,16 +55,21 @@ std::vector<control::Gains> gain_sets(const control::Preset& preset, const Sweep
 // whose phi no observer regulates.
 Vec3 grid_tip(const control::Preset& preset, const std::vector<GridAxis>& grid, const std::vector<double>& cell) {
   control::JointVars q;
-  for (int j = 0; j < control::kMaxFmas; ++j) q.phi_rad[static_cast<std::size_t>(j)] = preset.fixed_phi_rad[static_cast<std::size_t>(j)];
+  for (int j = 0; j < control::kMaxFmas; ++j)
+    q.phi_rad[static_cast<std::size_t>(j)] = preset.fixed_phi_rad[static_cast<std::size_t>(j)];
   for (std::size_t a = 0; a < grid.size(); ++a) {
     const int fma = grid[a].name.back() - '1';
-    if (grid[a].name.compare(0, 5, "theta") == 0) q.theta_rad[static_cast<std::size_t>(fma)] = cell[a];
-    else q.phi_rad[static_cast<std::size_t>(fma)] = cell[a];
+    if (grid[a].name.compare(0, 5, "theta") == 0)
+      q.theta_rad[static_cast<std::size_t>(fma)] = cell[a];
+    else
+      q.phi_rad[static_cast<std::size_t>(fma)] = cell[a];
   }
   return control::tip_position(control::chain_model(preset), q);
 }
 
-std::string shard_text(const SweepOptions& o) { return std::to_string(o.shard_index) + "/" + std::to_string(o.shard_count); }
+std::string shard_text(const SweepOptions& o) {
+  return std::to_string(o.shard_index) + "/" + std::to_string(o.shard_count);
+}
 
 double quantile(std::vector<double> v, double q) {
   if (v.empty()) return std::numeric_limits<double>::quiet_NaN();
@@ -191,13 +196,16 @@ void write_heatmaps(const SweepPlan& plan, const std::vector<SweepRun>& runs, co
 
 // A word the shell passes through unchanged: single quotes, a quote inside as '\''.
 std::string shell_quote(const std::string& word) {
-  if (!word.empty() && word.find_first_not_of("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789-_./=:,+%@") ==
-                           std::string::npos)
+  if (!word.empty() &&
+      word.find_first_not_of("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789-_./=:,+%@") ==
+          std::string::npos)
     return word;
   std::string out = "'";
   for (const char c : word) {
-    if (c == '\'') out += "'\\''";
-    else out += c;
+    if (c == '\'')
+      out += "'\\''";
+    else
+      out += c;
   }
   return out + "'";
 }
@@ -236,8 +244,9 @@ void write_slurm(const SweepOptions& o, std::size_t total_runs) {
   const int n = o.shards;
   s << "#!/bin/bash\n"
        "# softarm sweep as a Slurm array of "
-    << n << " shards and a merge job that runs after all of them\n"
-            "# succeeded (written by softarm sweep --emit-slurm). Submit with: bash "
+    << n
+    << " shards and a merge job that runs after all of them\n"
+       "# succeeded (written by softarm sweep --emit-slurm). Submit with: bash "
     << fs::path(o.emit_slurm).filename().string()
     << "\n"
        "set -euo pipefail\n"
@@ -254,9 +263,9 @@ void write_slurm(const SweepOptions& o, std::size_t total_runs) {
        "#SBATCH --cpus-per-task=4\n"
        "#SBATCH --output=slurm-logs/sweep-%A_%a.out\n"
        "set -euo pipefail\n"
-    << command
-    << " --shard \"${SLURM_ARRAY_TASK_ID}/" << n << "\" --jobs \"${SLURM_CPUS_PER_TASK:-1}\" \\\n    --out "
-    << shell_quote(stem + ".shard") << "\"${SLURM_ARRAY_TASK_ID}\"" << ".csv\n"
+    << command << " --shard \"${SLURM_ARRAY_TASK_ID}/" << n << "\" --jobs \"${SLURM_CPUS_PER_TASK:-1}\" \\\n    --out "
+    << shell_quote(stem + ".shard") << "\"${SLURM_ARRAY_TASK_ID}\""
+    << ".csv\n"
     << "SHARD\n"
        ")\n"
        "array_id=${array_id%%;*}\n"
@@ -431,9 +440,13 @@ Json sweep_summary(const SweepPlan& plan, const std::vector<SweepRun>& runs, con
     Json failures = Json::object();
     for (SweepFailure f : {SweepFailure::kNeverWithinBand, SweepFailure::kUnreachable, SweepFailure::kFault})
       failures[to_string(f)] = g.failures.at(to_string(f));
-    Json item{{"estimator", g.estimator}, {"gains_index", g.gains}, {"gains", gains_to_json(plan.gains[g.gains])},
-              {"runs", g.runs}, {"reached", g.reached},
-              {"settle_1mm_s", {{"median", number_or_null(quantile(g.settle, 0.5))}, {"p90", number_or_null(quantile(g.settle, 0.9))}}},
+    Json item{{"estimator", g.estimator},
+              {"gains_index", g.gains},
+              {"gains", gains_to_json(plan.gains[g.gains])},
+              {"runs", g.runs},
+              {"reached", g.reached},
+              {"settle_1mm_s",
+               {{"median", number_or_null(quantile(g.settle, 0.5))}, {"p90", number_or_null(quantile(g.settle, 0.9))}}},
               {"overshoot_pct", {{"median", number_or_null(quantile(g.overshoot, 0.5))}}},
               {"final_error_m", {{"median", number_or_null(quantile(g.final_error, 0.5))}}},
               {"failures", failures}};
@@ -449,7 +462,10 @@ int run_sweep_command(const SweepOptions& options) {
     if (!options.quiet)
       std::cerr << "sweep: wrote " << options.emit_slurm << " (" << plan.runs.size() << " runs in " << options.shards
                 << " shards); submit it with: bash " << options.emit_slurm << "\n";
-    std::cout << Json{{"slurm_script", options.emit_slurm}, {"runs_total", plan.runs.size()}, {"shards", options.shards}}.dump()
+    std::cout << Json{{"slurm_script", options.emit_slurm},
+                      {"runs_total", plan.runs.size()},
+                      {"shards", options.shards}}
+                     .dump()
               << std::endl;
     return 0;
   }
@@ -519,7 +535,8 @@ int run_sweep_merge(const SweepMergeOptions& options) {
     if (!in) throw CliError("sweep-merge: cannot read '" + name + "'");
     std::string line;
     if (!std::getline(in, line)) throw CliError("sweep-merge: " + name + " is empty (no header)");
-    if (header.empty()) header = line;
+    if (header.empty())
+      header = line;
     else if (line != header)
       throw CliError("sweep-merge: the header of " + name + " differs from that of " + options.inputs[0] +
                      " (shards of different sweeps?)");
@@ -532,7 +549,8 @@ int run_sweep_merge(const SweepMergeOptions& options) {
       const bool ok = first_field(line, field);
       const auto r = std::from_chars(field.data(), field.data() + field.size(), index);
       if (!ok || field.empty() || r.ec != std::errc{} || r.ptr != field.data() + field.size())
-        throw CliError("sweep-merge: " + name + " line " + std::to_string(number) + ": no run index in the first column");
+        throw CliError("sweep-merge: " + name + " line " + std::to_string(number) +
+                       ": no run index in the first column");
       const std::string at = name + " line " + std::to_string(number);
       if (!rows.emplace(index, line).second)
         throw CliError("sweep-merge: run " + std::to_string(index) + " is in " + where[index] + " and in " + at);

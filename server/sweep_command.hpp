@@ -18,10 +18,10 @@ namespace softarm::server {
 struct SweepPlan {
   SweepSettings settings;
   std::vector<SweepRun> runs;
-  std::vector<control::Vec3> targets;                // by target_index
-  std::vector<std::vector<double>> cells;            // by target_index: the grid values (axes' order)
-  std::vector<GridAxis> grid;                        // empty for --targets
-  std::vector<control::Gains> gains;                 // by gains index (the preset's if none given)
+  std::vector<control::Vec3> targets;      // by target_index
+  std::vector<std::vector<double>> cells;  // by target_index: the grid values (axes' order)
+  std::vector<GridAxis> grid;              // empty for --targets
+  std::vector<control::Gains> gains;       // by gains index (the preset's if none given)
 };
 
 // Throws CliError for what only the preset can tell (e.g. a targets file that cannot be read).

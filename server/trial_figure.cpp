@@ -10,10 +10,10 @@
 #include <optional>
 #include <vector>
 
+#include "control/metrics.hpp"
 #include "control/presets.hpp"
 #include "server/cli.hpp"
 #include "server/json_out.hpp"
-#include "control/metrics.hpp"
 
 namespace softarm::server {
 
@@ -23,8 +23,8 @@ FigureInfo stored_trial_info(const db::TrialRecord& trial, const control::Preset
   const Json config = Json::parse(trial.config_json, nullptr, false);
   const Json set = config.is_object() ? config.value("rbfnn", Json()) : Json();
   FigureInfo info = run_trial_info(trial.name.empty() ? "trial " + std::to_string(trial.id) : trial.name,
-                                  control::find_preset(trial.preset).value_or(fallback), trial.estimator,
-                                  set.is_string() ? set.get<std::string>() : std::string());
+                                   control::find_preset(trial.preset).value_or(fallback), trial.estimator,
+                                   set.is_string() ? set.get<std::string>() : std::string());
   info.preset = trial.preset;  // as stored, also when this build does not know it
   const Json force = config.is_object() ? config.value("force", Json()) : Json();
   if (force.is_object() && force.value("t0_s", Json()).is_number() && force.value("force_n", Json()).is_array()) {
@@ -53,8 +53,8 @@ PlotFigure render_stored_trials(db::Database& reader, std::span<const std::int64
                                 const PlotOptions& options, const control::Preset& fallback) {
   if (ids.empty()) throw std::invalid_argument("plot: no trial to draw");
   if (ids.size() > static_cast<std::size_t>(kMaxComparedTrials)) {
-    throw std::invalid_argument("plot: a comparison takes 2.." + std::to_string(kMaxComparedTrials) +
-                                " trials, got " + std::to_string(ids.size()));
+    throw std::invalid_argument("plot: a comparison takes 2.." + std::to_string(kMaxComparedTrials) + " trials, got " +
+                                std::to_string(ids.size()));
   }
   validate(options);
   std::vector<std::unique_ptr<PlotAccumulator>> data;
@@ -67,7 +67,8 @@ PlotFigure render_stored_trials(db::Database& reader, std::span<const std::int64
       if (const auto bytes = reader.trial_blob(trial_id, "plot_summary")) {
         if (std::optional<PlotAccumulator> summary = PlotAccumulator::from_bytes(*bytes)) {
           data.push_back(std::make_unique<PlotAccumulator>(std::move(*summary)));
-          trials.push_back(PlotTrial{data.back().get(), with_plan_steps(reader, trial_id, stored_trial_info(*trial, fallback))});
+          trials.push_back(
+              PlotTrial{data.back().get(), with_plan_steps(reader, trial_id, stored_trial_info(*trial, fallback))});
           continue;
         }
       }

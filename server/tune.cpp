@@ -18,10 +18,10 @@
 #include "control/kinematics.hpp"
 #include "control/metrics.hpp"
 #include "control/presets.hpp"
+#include "hardware/sim_plant.hpp"
 #include "server/cli.hpp"
 #include "server/plan.hpp"
 #include "server/plot.hpp"
-#include "hardware/sim_plant.hpp"
 #include "server/simulation.hpp"
 
 namespace softarm::server {
@@ -30,7 +30,7 @@ namespace {
 using control::Gains;
 using control::Vec3;
 
-constexpr int kDims = 5;  // kp, km, kv, alpha, kI
+constexpr int kDims = 5;                  // kp, km, kv, alpha, kI
 using Point = std::array<double, kDims>;  // log(g / g_preset) per gain
 constexpr double kInf = std::numeric_limits<double>::infinity();
 constexpr double kMinStepLog = 0.01;  // the coordinate search stops below a 1 % step
@@ -85,9 +85,14 @@ class Search {
  public:
   Search(const TuneSettings& settings, const std::function<void(const TuneProgress&)>& progress,
          const std::atomic<bool>* cancel)
-      : settings_(settings), progress_(progress), cancel_(cancel), per_(scenario_runs(settings)),
+      : settings_(settings),
+        progress_(progress),
+        cancel_(cancel),
+        per_(scenario_runs(settings)),
         max_candidates_(static_cast<std::size_t>(settings.budget_runs) / std::max<std::size_t>(1, per_)),
-        base_(settings.sweep.preset.gains), box_(std::log(settings.range)), start_(std::chrono::steady_clock::now()) {}
+        base_(settings.sweep.preset.gains),
+        box_(std::log(settings.range)),
+        start_(std::chrono::steady_clock::now()) {}
 
   TuneResult run() {
     result_.preset_gains = base_;
@@ -252,9 +257,7 @@ class Search {
     progress_(p);
   }
 
-  double elapsed_s() const {
-    return std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
-  }
+  double elapsed_s() const { return std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count(); }
 
   TuneResult finish() {
     result_.best_report = tune_report(settings_.sweep.preset, result_.best_gains);
@@ -360,8 +363,10 @@ Json tune_result_to_json(const TuneSettings& settings, const TuneResult& result)
   Json rows = Json::array();
   for (std::size_t i = 0; i < result.before.size(); ++i) {
     Json row = Json::object();
-    if (settings.plan) row["plan"] = true;
-    else row["target_m"] = {settings.targets[i].x(), settings.targets[i].y(), settings.targets[i].z()};
+    if (settings.plan)
+      row["plan"] = true;
+    else
+      row["target_m"] = {settings.targets[i].x(), settings.targets[i].y(), settings.targets[i].z()};
     row["before"] = run_json(result.before[i], result.before_costs[i]);
     if (i < result.after.size()) row["after"] = run_json(result.after[i], result.after_costs[i]);
     rows.push_back(std::move(row));
@@ -374,13 +379,14 @@ std::string tune_result_table(const TuneSettings& settings, const TuneResult& re
   std::ostringstream s;
   s << "tune " << settings.sweep.preset.name << " " << settings.estimator_label << ": " << result.runs << " runs, "
     << result.evaluated.size() << " gain sets in " << result.rounds << " rounds, " << result.rejected
-    << " points refused by (23a)/(23b), " << format(result.wall_s, 3) << " s" << (result.cancelled ? " (cancelled)" : "")
-    << "\n";
+    << " points refused by (23a)/(23b), " << format(result.wall_s, 3) << " s"
+    << (result.cancelled ? " (cancelled)" : "") << "\n";
   s << "  preset gains " << gains_text(result.preset_gains) << "  cost " << format(result.preset_cost) << " s\n";
   s << "  tuned gains  " << gains_text(result.best_gains) << "  cost " << format(result.best_cost) << " s\n";
   s << std::left << std::setw(28) << "target (mm)" << std::setw(8) << "gains" << std::right << std::setw(10)
     << "settle s" << std::setw(13) << "overshoot %" << std::setw(10) << "final mm" << std::setw(12) << "effort"
-    << std::setw(9) << "cost" << "\n";
+    << std::setw(9) << "cost"
+    << "\n";
   for (std::size_t i = 0; i < result.before.size(); ++i) {
     std::string where = "plan";
     if (!settings.plan) {
@@ -437,18 +443,23 @@ std::vector<std::uint8_t> tune_figure_png(const TuneSettings& settings, const Tu
   for (std::size_t k = 0; k < 2; ++k) {
     FigureInfo info = run_trial_info(k == 0 ? "preset gains" : "tuned gains", preset, settings.estimator);
     info.estimator = settings.estimator_label;
-    for (std::size_t t = 1; t < per; ++t) info.events.push_back({duration_s * static_cast<double>(t), "target " + std::to_string(t + 1)});
+    for (std::size_t t = 1; t < per; ++t)
+      info.events.push_back({duration_s * static_cast<double>(t), "target " + std::to_string(t + 1)});
     trials[k] = PlotTrial{&data[k], info};
   }
   PlotOptions options;
   options.signals = signals;
-  return render_comparison(trials, "tune " + preset.name + " " + settings.estimator_label + ": true tip vs target", options).png;
+  return render_comparison(trials, "tune " + preset.name + " " + settings.estimator_label + ": true tip vs target",
+                           options)
+      .png;
 }
 
 int run_tune_command(const TuneOptions& options) {
   std::optional<ParsedPlan> parsed;
   if (!options.plan.empty()) parsed = read_plan(options.plan);
-  const std::string preset_name = !options.preset.empty() ? options.preset : parsed ? parsed->plan.preset : std::string();
+  const std::string preset_name = !options.preset.empty() ? options.preset
+                                  : parsed                ? parsed->plan.preset
+                                                          : std::string();
   if (preset_name.empty()) throw CliError("tune needs --preset P (or a --plan, which names its preset)");
   const std::optional<control::Preset> preset = control::find_preset(preset_name);
   if (!preset) throw CliError("unknown preset '" + preset_name + "'");
@@ -467,8 +478,10 @@ int run_tune_command(const TuneOptions& options) {
         settings.estimator);
     settings.plan = std::make_shared<const CompiledPlan>(std::move(compiled));
   } else {
-    std::vector<Vec3> targets = options.targets.empty() ? default_tune_targets(*preset) : read_targets_csv(options.targets);
-    for (Vec3& t : targets) t = checked_target(*preset, {t.x(), t.y(), t.z()}).target_m;  // throws for an unreachable one
+    std::vector<Vec3> targets =
+        options.targets.empty() ? default_tune_targets(*preset) : read_targets_csv(options.targets);
+    for (Vec3& t : targets)
+      t = checked_target(*preset, {t.x(), t.y(), t.z()}).target_m;  // throws for an unreachable one
     settings.targets = std::move(targets);
     settings.sweep.duration_s = options.duration_s > 0.0 ? options.duration_s : default_tune_duration_s(*preset);
   }
@@ -483,10 +496,11 @@ int run_tune_command(const TuneOptions& options) {
     if (options.quiet || (now - last_bar < std::chrono::milliseconds(200) && p.runs_done < p.runs_total)) return;
     last_bar = now;
     const double rate = p.elapsed_s > 0.0 ? static_cast<double>(p.runs_done) / p.elapsed_s : 0.0;
-    const double eta = rate > 0.0 ? static_cast<double>(p.runs_total - std::min(p.runs_total, p.runs_done)) / rate : kInf;
+    const double eta =
+        rate > 0.0 ? static_cast<double>(p.runs_total - std::min(p.runs_total, p.runs_done)) / rate : kInf;
     std::cerr << "\rtune: round " << p.round + 1 << "/" << p.rounds << "  runs " << p.runs_done << "/" << p.runs_total
-              << "  best cost " << format(p.best_cost) << " s  ETA " << (std::isfinite(eta) ? format(eta, 3) + " s" : "?")
-              << "      " << std::flush;
+              << "  best cost " << format(p.best_cost) << " s  ETA "
+              << (std::isfinite(eta) ? format(eta, 3) + " s" : "?") << "      " << std::flush;
   };
   const TuneResult result = run_tune(settings, bar);
   if (!options.quiet) std::cerr << "\n";

@@ -30,23 +30,23 @@
 namespace softarm::server {
 
 struct TuneSettings {
-  SweepSettings sweep;                        // preset, duration, band
+  SweepSettings sweep;  // preset, duration, band
   control::EstimatorKind estimator = control::EstimatorKind::kIntegral;
   std::string estimator_label = "integral";
-  std::vector<control::Vec3> targets;         // the scenario without a plan: one run per target
-  std::shared_ptr<const CompiledPlan> plan;   // else one run of this plan
-  int budget_runs = kDefaultTuneBudgetRuns;   // closed-loop runs in all, the preset's included
+  std::vector<control::Vec3> targets;        // the scenario without a plan: one run per target
+  std::shared_ptr<const CompiledPlan> plan;  // else one run of this plan
+  int budget_runs = kDefaultTuneBudgetRuns;  // closed-loop runs in all, the preset's included
   unsigned seed = 1;
-  double range = 4.0;                         // the search box: g / range .. g * range
+  double range = 4.0;  // the search box: g / range .. g * range
   TuneWeights weights;
-  int jobs = 0;                               // worker threads (<= 0: all cores)
+  int jobs = 0;  // worker threads (<= 0: all cores)
 };
 
 struct TuneProgress {
-  int round = 0;                  // 0: the preset and the coarse sample
-  int rounds = 0;                 // estimated total (the budget's)
+  int round = 0;   // 0: the preset and the coarse sample
+  int rounds = 0;  // estimated total (the budget's)
   std::size_t runs_done = 0;
-  std::size_t runs_total = 0;     // the budget, or fewer if the search ends early
+  std::size_t runs_total = 0;  // the budget, or fewer if the search ends early
   double best_cost = std::numeric_limits<double>::infinity();
   double elapsed_s = 0.0;
 };
@@ -54,7 +54,7 @@ struct TuneProgress {
 // One evaluated gains set.
 struct TuneCandidate {
   control::Gains gains;
-  bool certified = false;         // its stability report was ok (every evaluated one is)
+  bool certified = false;  // its stability report was ok (every evaluated one is)
   double cost = std::numeric_limits<double>::infinity();
   int round = 0;
 };
@@ -66,12 +66,12 @@ struct TuneResult {
   double best_cost = std::numeric_limits<double>::infinity();
   control::StabilityReport preset_report;
   control::StabilityReport best_report;
-  std::vector<SweepResult> before;            // per scenario run, preset gains
-  std::vector<SweepResult> after;             // per scenario run, best gains
-  std::vector<double> before_costs;           // the runs' costs
+  std::vector<SweepResult> before;   // per scenario run, preset gains
+  std::vector<SweepResult> after;    // per scenario run, best gains
+  std::vector<double> before_costs;  // the runs' costs
   std::vector<double> after_costs;
-  std::vector<TuneCandidate> evaluated;       // in order of evaluation, the preset's first
-  std::size_t rejected = 0;                   // points the report refused (never run)
+  std::vector<TuneCandidate> evaluated;  // in order of evaluation, the preset's first
+  std::size_t rejected = 0;              // points the report refused (never run)
   std::size_t runs = 0;
   int rounds = 0;
   bool cancelled = false;

@@ -102,7 +102,8 @@ void TuneJob::run(const TuneSettings& settings, std::uint64_t id) {
     const auto now = std::chrono::steady_clock::now();
     if (!emit_ || now - last_event < std::chrono::milliseconds(250)) return;
     last_event = now;
-    emit_(Json{{"type", "event"}, {"event", "tune"}, {"status", "running"}, {"id", id}, {"progress", progress_json(p)}});
+    emit_(
+        Json{{"type", "event"}, {"event", "tune"}, {"status", "running"}, {"id", id}, {"progress", progress_json(p)}});
   };
   std::string state = "done";
   Json result = nullptr;

@@ -10,7 +10,6 @@
 #include "server/http_hub.hpp"
 #include "server/version.hpp"
 
-
 namespace softarm::server {
 
 namespace beast = boost::beast;
@@ -30,8 +29,8 @@ void WsOutbox::prepare(Stream& ws, const Hub& hub, std::string_view subprotocol)
   beast::get_lowest_layer(ws).expires_never();  // the websocket timeouts below take over
   if (hub.options().ws_send_buffer_bytes > 0) {
     beast::error_code ignored;
-    beast::get_lowest_layer(ws).socket().set_option(net::socket_base::send_buffer_size(hub.options().ws_send_buffer_bytes),
-                                                    ignored);
+    beast::get_lowest_layer(ws).socket().set_option(
+        net::socket_base::send_buffer_size(hub.options().ws_send_buffer_bytes), ignored);
   }
   websocket::stream_base::timeout timeouts{};
   timeouts.handshake_timeout = kHandshakeTimeout;
@@ -143,7 +142,8 @@ void WsOutbox::do_write() {
   writing_ = true;
   ++write_generation_;
   stall_timer_.expires_after(hub_.options().ws_stall_timeout);
-  stall_timer_.async_wait([this, owner, generation = write_generation_](beast::error_code ec) { on_stall(generation, ec); });
+  stall_timer_.async_wait(
+      [this, owner, generation = write_generation_](beast::error_code ec) { on_stall(generation, ec); });
   ws_.binary(in_flight_.binary);
   const std::array<net::const_buffer, 2> buffers{net::buffer(in_flight_.head.data(), in_flight_.head_bytes),
                                                  net::buffer(*in_flight_.payload)};

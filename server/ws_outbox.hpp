@@ -54,8 +54,8 @@ class WsOutbox {
   struct Message {
     std::shared_ptr<const std::string> payload;
     Kind kind = Kind::kLatest;
-    int slot = 0;          // kLatest: which newest-wins slot
-    bool urgent = false;   // kReply: ahead of everything queued
+    int slot = 0;         // kLatest: which newest-wins slot
+    bool urgent = false;  // kReply: ahead of everything queued
     bool binary = false;
     // Written before the payload in the same frame (Foxglove's opcode, subscription id and
     // stamp), so a payload built once is shared by every client.

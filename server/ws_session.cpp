@@ -54,7 +54,6 @@ WsOutbox::Message text_message(std::shared_ptr<const std::string> text, WsOutbox
   return message;
 }
 
-
 }  // namespace
 
 WsSession::WsSession(Hub& hub, tcp::socket&& socket, ConnectionSlot slot)
@@ -69,7 +68,6 @@ WsSession::WsSession(Hub& hub, tcp::socket&& socket, ConnectionSlot slot)
               if (paused_) maybe_read();
             }}),
       lease_timer_(ws_.get_executor()) {}
-
 
 WsSession::~WsSession() {
   hub_.remove_ws(id_);
@@ -168,7 +166,8 @@ void WsSession::handle(std::string_view text) {
   Parsed<ClientMessage> parsed = parse_client_message(json.value());
   if (!parsed) {
     const auto type = json.value().is_object() ? json.value().find("type") : json.value().end();
-    const Json request = json.value().is_object() && type != json.value().end() && type->is_string() ? *type : Json(nullptr);
+    const Json request =
+        json.value().is_object() && type != json.value().end() && type->is_string() ? *type : Json(nullptr);
     return reply(error(id, request, parsed.error()));
   }
   const ClientMessage& message = parsed.value();
@@ -200,7 +199,8 @@ void WsSession::handle(std::string_view text) {
       return reply(ack(message.id, request, Json::object()));
     case ClientMessageType::kTarget:
     case ClientMessageType::kEstimator:
-      if (const auto holder = hub_.lease_blocker(id_)) return reply(error(message.id, request, lease_held_error(*holder)));
+      if (const auto holder = hub_.lease_blocker(id_))
+        return reply(error(message.id, request, lease_held_error(*holder)));
       return run_api(message);
   }
 }
@@ -214,7 +214,8 @@ void WsSession::handle_estop(const Json& id) {
     hub_.log(std::string("websocket estop: ") + e.what());
     result = api_error(500, "internal_error", e.what());
   }
-  out_.push(text_message(std::make_shared<const std::string>(dump(answer(id, "estop", result))), WsOutbox::Kind::kReply, true));
+  out_.push(text_message(std::make_shared<const std::string>(dump(answer(id, "estop", result))), WsOutbox::Kind::kReply,
+                         true));
 }
 
 void WsSession::run_api(const ClientMessage& message) {
@@ -230,9 +231,8 @@ void WsSession::run_api(const ClientMessage& message) {
       result = api_error(500, "internal_error", e.what());
     }
     auto text = std::make_shared<const std::string>(dump(answer(message.id, request, result)));
-    net::post(self->ws_.get_executor(), [self, seq, text = std::move(text)]() mutable {
-      self->out_.fill_reply(seq, std::move(text));
-    });
+    net::post(self->ws_.get_executor(),
+              [self, seq, text = std::move(text)]() mutable { self->out_.fill_reply(seq, std::move(text)); });
   });
 }
 
@@ -242,7 +242,8 @@ void WsSession::reply(const Json& message) {
 
 void WsSession::arm_lease_timer() {
   lease_timer_.expires_after(hub_.options().lease_timeout);
-  lease_timer_.async_wait(beast::bind_front_handler(&WsSession::on_lease_timeout, shared_from_this(), ++lease_generation_));
+  lease_timer_.async_wait(
+      beast::bind_front_handler(&WsSession::on_lease_timeout, shared_from_this(), ++lease_generation_));
 }
 
 void WsSession::on_lease_timeout(std::uint64_t generation, beast::error_code ec) {

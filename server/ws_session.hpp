@@ -68,8 +68,8 @@ class WsSession : public std::enable_shared_from_this<WsSession> {
   boost::beast::flat_buffer buffer_;
   bool accepted_ = false;
   bool reading_ = false;
-  bool paused_ = false;                                     // not reading: too many replies out
-  WsOutbox out_;  // one state slot, ws_queue_limit events, ws_reply_limit replies
+  bool paused_ = false;  // not reading: too many replies out
+  WsOutbox out_;         // one state slot, ws_queue_limit events, ws_reply_limit replies
   bool closed_ = false;
   bool holds_lease_ = false;
   std::uint64_t lease_generation_ = 0;

@@ -17,8 +17,8 @@
 #endif
 
 namespace softarm::testing {
-inline std::atomic<long> g_allocations{0};     // every thread
-inline thread_local long t_allocations = 0;    // this thread only
+inline std::atomic<long> g_allocations{0};   // every thread
+inline thread_local long t_allocations = 0;  // this thread only
 }  // namespace softarm::testing
 
 #ifdef SOFTARM_TSAN

@@ -109,8 +109,8 @@ control::Command sim_command(const control::Preset& preset) {
   for (int j = 0; j < preset.fmas; ++j) {
     command.fma[j].u = chambers ? 60.0 : 0.5;
     command.fma[j].phi_rad = 0.3;
-    command.fma[j].pressure_kpa = chambers ? std::array<double, control::kChambers>{60.0, 20.0, 0.0}
-                                           : std::array<double, control::kChambers>{};
+    command.fma[j].pressure_kpa =
+        chambers ? std::array<double, control::kChambers>{60.0, 20.0, 0.0} : std::array<double, control::kChambers>{};
   }
   return command;
 }

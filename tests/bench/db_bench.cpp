@@ -17,15 +17,15 @@
 #include "db/database.hpp"
 #include "db/writer.hpp"
 #include "server/plot.hpp"
-#include "tests/trial_rows.hpp"
 #include "tests/temp_dir.hpp"
+#include "tests/trial_rows.hpp"
 
 namespace softarm {
 namespace {
 
+using bench::info;
 using bench::make_sample;
 using bench::NullBuffer;
-using bench::info;
 using bench::stored_trial;
 namespace fs = std::filesystem;
 using Clock = std::chrono::steady_clock;

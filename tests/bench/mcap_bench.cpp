@@ -19,8 +19,8 @@
 #include "server/foxglove_channels.hpp"
 #include "server/mcap_export.hpp"
 #include "server/mcap_writer.hpp"
-#include "tests/trial_rows.hpp"
 #include "tests/temp_dir.hpp"
+#include "tests/trial_rows.hpp"
 
 namespace softarm {
 namespace {
@@ -98,10 +98,13 @@ void BM_McapExport(benchmark::State& state) {
   const CpuClock cpu;
   for (auto _ : state) {
     bytes = 0;
-    server::export_trial_mcap(t.database, t.id, [&](std::string_view b) {
-      bytes += static_cast<std::int64_t>(b.size());
-      return true;
-    }, options);
+    server::export_trial_mcap(
+        t.database, t.id,
+        [&](std::string_view b) {
+          bytes += static_cast<std::int64_t>(b.size());
+          return true;
+        },
+        options);
   }
   cpu.report(state);
   report(state, bytes);
@@ -115,7 +118,7 @@ BENCHMARK(BM_McapExport)
     ->Args({-1, 1024, 1, 1, 20})  // zstd's fast levels
     ->Args({-3, 1024, 1, 1, 20})
     ->Args({3, 1024, 1, 1, 20})
-    ->Args({1, 256, 1, 1, 20})    // chunk size
+    ->Args({1, 256, 1, 1, 20})  // chunk size
     ->Args({1, 4096, 1, 1, 20})
     ->Iterations(1)
     ->UseRealTime()

@@ -108,9 +108,12 @@ int main(int argc, char** argv) {
   std::string other;
   if (const char* path = std::getenv("SOFTARM_STARTUP_COMPARE"); path != nullptr && *path != '\0') {
     other = path;
-    benchmark::RegisterBenchmark("BM_CompareSoftarmHelp", [other](benchmark::State& state) {
-      measure(state, {other, "--help"});
-    })->Unit(benchmark::kMillisecond)->UseRealTime();
+    benchmark::RegisterBenchmark("BM_CompareSoftarmHelp",
+                                 [other](benchmark::State& state) {
+                                   measure(state, {other, "--help"});
+                                 })
+        ->Unit(benchmark::kMillisecond)
+        ->UseRealTime();
   }
   benchmark::Initialize(&argc, argv);
   if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;

@@ -85,7 +85,9 @@ void BM_StateTo32Clients(benchmark::State& state) {
   }
   std::filesystem::remove_all(dir);
   std::sort(latencies.begin(), latencies.end());
-  auto pct = [&](double p) { return latencies.empty() ? 0.0 : latencies[static_cast<std::size_t>(p * static_cast<double>(latencies.size() - 1))]; };
+  auto pct = [&](double p) {
+    return latencies.empty() ? 0.0 : latencies[static_cast<std::size_t>(p * static_cast<double>(latencies.size() - 1))];
+  };
   state.counters["p50_ms"] = 1e3 * pct(0.5);
   state.counters["p99_ms"] = 1e3 * pct(0.99);
   state.counters["max_ms"] = 1e3 * pct(1.0);

@@ -21,8 +21,8 @@ TEST(Fma1, TargetsAcrossTheWorkspaceWithin1mmIn10s) {
       spec.target_m = testing::model_tip(preset, theta, phi);
       spec.duration_s = 12.0;
       const testing::ReachOutcome r = testing::run_to(spec, 1e-3);
-      EXPECT_LE(r.settle_s, 10.0) << "theta " << theta << " phi " << phi << ": final error "
-                                  << r.final_error_m * 1e3 << " mm";
+      EXPECT_LE(r.settle_s, 10.0) << "theta " << theta << " phi " << phi << ": final error " << r.final_error_m * 1e3
+                                  << " mm";
     }
   }
 }
@@ -109,7 +109,8 @@ TEST(SimulatedRun, WithinTheSafetyLimitsIsThePlantAndControllerAlone) {
     const hardware::Seconds period(preset.control_period_s);
     hardware::SimPlant plant(preset.plant, period);
     control::Regulator regulator(preset);
-    const server::CheckedTarget target = server::checked_target(preset, {spec.target_m->x(), spec.target_m->y(), spec.target_m->z()});
+    const server::CheckedTarget target =
+        server::checked_target(preset, {spec.target_m->x(), spec.target_m->y(), spec.target_m->z()});
     plant.activate();
     control::Measurement m;
     control::Command command;
@@ -132,7 +133,8 @@ TEST(SimulatedRun, WithinTheSafetyLimitsIsThePlantAndControllerAlone) {
                   sample.true_tip_m == m.true_tip_m;
       bool limited = false;
       for (int j = 0; j < preset.fmas; ++j) {
-        same = same && sample.command[j].u == command.fma[j].u && sample.command[j].pressure_kpa == command.fma[j].pressure_kpa &&
+        same = same && sample.command[j].u == command.fma[j].u &&
+               sample.command[j].pressure_kpa == command.fma[j].pressure_kpa &&
                sample.fma[j].theta_hat_rad == regulator.estimates()[j].theta_hat_rad &&
                sample.fma[j].phi_hat_rad == regulator.estimates()[j].phi_hat_rad;
         limited = limited || run.safety().applied().fma[j].pressure_kpa != command.fma[j].pressure_kpa;

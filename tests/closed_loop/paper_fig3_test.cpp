@@ -18,18 +18,18 @@ namespace {
 
 constexpr double kTarget_m = 0.5;
 constexpr double kBand_m = 0.005 * kTarget_m;  // 0.5 % of x*
-constexpr double kThetaLimit_rad = 1.45;         // paper-sim's theta limit
+constexpr double kThetaLimit_rad = 1.45;       // paper-sim's theta limit
 
 struct Fig3 {
-  double entered_before_force_s = NAN;  // x stays within the band from here until 75 s
-  double entered_after_force_s = NAN;   // x stays within the band from here until 150 s
-  double left_band_after_force = false; // the force pushed x out of the band
+  double entered_before_force_s = NAN;   // x stays within the band from here until 75 s
+  double entered_after_force_s = NAN;    // x stays within the band from here until 150 s
+  double left_band_after_force = false;  // the force pushed x out of the band
   double x_at_10_s = NAN;
   double max_dev_after_force_m = 0.0;
   double x_end = NAN;
   double theta_hat_max_rad = -INFINITY;
-  double beyond_limit_s = 0.0;         // theta_hat above the theta limit, in total
-  double at_limit_from_s = NAN;        // theta_hat first and last at (or above) the limit
+  double beyond_limit_s = 0.0;   // theta_hat above the theta limit, in total
+  double at_limit_from_s = NAN;  // theta_hat first and last at (or above) the limit
   double at_limit_until_s = NAN;
   control::RunMetrics metrics;
 };
@@ -148,8 +148,10 @@ TEST(PaperFig3, DefaultRbfnnSettlesFasterThanTheIntegralObserver) {
     EXPECT_NEAR(x.overshoot_pct, anti_windup ? 3.0 : 12.5, anti_windup ? 0.5 : 1.5);
     EXPECT_NEAR(x.settling_time_s, anti_windup ? 5.2 : 4.2, 0.5);
     EXPECT_NEAR(x.iae_m_s, anti_windup ? 1.05 : 0.78, 0.08);
-    if (anti_windup) EXPECT_LE(rbfnn.theta_hat_max_rad, kThetaLimit_rad + 1e-12);
-    else EXPECT_GT(rbfnn.theta_hat_max_rad, kThetaLimit_rad);
+    if (anti_windup)
+      EXPECT_LE(rbfnn.theta_hat_max_rad, kThetaLimit_rad + 1e-12);
+    else
+      EXPECT_GT(rbfnn.theta_hat_max_rad, kThetaLimit_rad);
   }
 }
 
@@ -168,10 +170,11 @@ TEST(PaperFig3, ResidualAndJointRbfnnSettleWhereThePaperSetDoesNot) {
       const Fig3 learned = run_fig3(kind, "default", anti_windup);
       expect_settles_and_recovers(learned);
       const control::AxisMetrics& x = learned.metrics.axis[0];
-      std::printf("%s anti-windup %s: overshoot %.1f %%, rise %.2f s, settling %.2f s, IAE %.3f m s, "
-                  "after the force %.2f mm\n",
-                  control::to_string(kind), anti_windup ? "on" : "off", x.overshoot_pct, x.rise_time_s,
-                  x.settling_time_s, x.iae_m_s, 1e3 * learned.max_dev_after_force_m);
+      std::printf(
+          "%s anti-windup %s: overshoot %.1f %%, rise %.2f s, settling %.2f s, IAE %.3f m s, "
+          "after the force %.2f mm\n",
+          control::to_string(kind), anti_windup ? "on" : "off", x.overshoot_pct, x.rise_time_s, x.settling_time_s,
+          x.iae_m_s, 1e3 * learned.max_dev_after_force_m);
       if (kind == control::EstimatorKind::kRbfnnResidual) {
         EXPECT_LT(x.settling_time_s, 0.5 * integral.metrics.axis[0].settling_time_s);
         EXPECT_NEAR(x.settling_time_s, anti_windup ? 10.2 : 7.6, 1.0);

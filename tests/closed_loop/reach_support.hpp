@@ -14,7 +14,7 @@ namespace softarm::testing {
 
 struct ReachOutcome {
   double settle_s = std::numeric_limits<double>::quiet_NaN();  // NaN: not within the band at the end
-  double final_error_m = 0.0;                                 // over the regulated coordinates
+  double final_error_m = 0.0;                                  // over the regulated coordinates
   double max_error_after_settle_m = 0.0;
 };
 

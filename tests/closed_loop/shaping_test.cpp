@@ -124,8 +124,8 @@ ZStep fma1_z_step(const control::Preset& preset, control::EstimatorKind estimato
 // How the bounds were chosen: candidates on the two steps (printed; run by hand).
 TEST(ShapingTable, DISABLED_CandidateBounds) {
   // 0, 0: shaping off.
-  const std::pair<double, double> candidates[] = {{0.0, 0.0},  {0.005, 0.01}, {0.01, 0.02},
-                                                  {0.01, 0.05}, {0.02, 0.05},  {0.02, 0.1}, {0.05, 0.2}};
+  const std::pair<double, double> candidates[] = {{0.0, 0.0},   {0.005, 0.01}, {0.01, 0.02}, {0.01, 0.05},
+                                                  {0.02, 0.05}, {0.02, 0.1},   {0.05, 0.2}};
   for (const auto& [speed, accel] : candidates) {
     control::Preset two = *control::find_preset("fma-2");
     two.shaping = speed > 0.0;
@@ -138,11 +138,11 @@ TEST(ShapingTable, DISABLED_CandidateBounds) {
     one.shaping_limits = two.shaping_limits;
     const ZStep zi = fma1_z_step(one, control::EstimatorKind::kIntegral);
     const ZStep zr = fma1_z_step(one, control::EstimatorKind::kRbfnn);
-    std::printf("speed %.3f m/s accel %.3f m/s^2: fma-2 x step overshoot %.0f %% dip y %.2f mm settle %.2f s | "
-                "fma-1 z step integral %.0f %% %.2f s, rbfnn %.0f %% %.2f s (final %.2f mm)\n",
-                speed, accel, 100.0 * x.overshoot_x_m / step_m, 1e3 * x.dip_y_m, x.settle_s,
-                100.0 * zi.overshoot_z_m / 0.004, zi.settle_s, 100.0 * zr.overshoot_z_m / 0.004, zr.settle_s,
-                1e3 * zr.final_error_m);
+    std::printf(
+        "speed %.3f m/s accel %.3f m/s^2: fma-2 x step overshoot %.0f %% dip y %.2f mm settle %.2f s | "
+        "fma-1 z step integral %.0f %% %.2f s, rbfnn %.0f %% %.2f s (final %.2f mm)\n",
+        speed, accel, 100.0 * x.overshoot_x_m / step_m, 1e3 * x.dip_y_m, x.settle_s, 100.0 * zi.overshoot_z_m / 0.004,
+        zi.settle_s, 100.0 * zr.overshoot_z_m / 0.004, zr.settle_s, 1e3 * zr.final_error_m);
     std::fflush(stdout);
   }
 }

@@ -74,7 +74,8 @@ TEST(SweepEngine, CancelLeavesTheRestMarked) {
   settings.duration_s = 2.0;
   const auto runs = fma1_runs(settings.preset);
   std::atomic<bool> cancel{false};
-  const auto rows = server::run_sweep(settings, runs, 1, [&](std::size_t, std::size_t) { cancel = true; }, &cancel);
+  const auto rows = server::run_sweep(
+      settings, runs, 1, [&](std::size_t, std::size_t) { cancel = true; }, &cancel);
   EXPECT_NE(rows[0].failure, server::SweepFailure::kFault);
   for (std::size_t i = 1; i < rows.size(); ++i) {
     EXPECT_EQ(rows[i].failure, server::SweepFailure::kFault) << i;

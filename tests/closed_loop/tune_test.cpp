@@ -33,7 +33,7 @@ TEST(Tune, EveryEvaluatedGainSetIsCertifiedAndTheResultIsNoWorseThanThePreset) {
     EXPECT_LE(p.runs_done, p.runs_total);
   });
   EXPECT_GT(calls, 0u);
-  ASSERT_GE(r.evaluated.size(), 10u);   // the preset, the coarse sample, refinement
+  ASSERT_GE(r.evaluated.size(), 10u);  // the preset, the coarse sample, refinement
   EXPECT_LE(r.runs, 40u);
   EXPECT_EQ(r.runs, r.evaluated.size() * settings.targets.size());
   for (const server::TuneCandidate& c : r.evaluated) {
@@ -74,9 +74,12 @@ TEST(Tune, TheSameResultOnOneOrTwoThreads) {
 TEST(Tune, CancelEndsWithTheBestSoFar) {
   server::TuneSettings settings = paper_sim_settings(400);
   std::atomic<bool> cancel{false};
-  const server::TuneResult r = server::run_tune(settings, [&](const server::TuneProgress& p) {
-    if (p.runs_done >= 6) cancel = true;
-  }, &cancel);
+  const server::TuneResult r = server::run_tune(
+      settings,
+      [&](const server::TuneProgress& p) {
+        if (p.runs_done >= 6) cancel = true;
+      },
+      &cancel);
   EXPECT_TRUE(r.cancelled);
   EXPECT_LT(r.runs, 40u);
 }
@@ -85,10 +88,11 @@ TEST(Tune, APlanScenarioIsScoredFromItsLastStep) {
   const control::Preset preset = *control::find_preset("fma-1");
   const control::Vec3 a = testing::model_tip(preset, 0.6, -0.4);
   const control::Vec3 b = testing::model_tip(preset, 0.6, 0.4);
-  const server::Json json = {{"preset", "fma-1"},
-                             {"duration_s", 10.0},
-                             {"steps", {{{"t_s", 0.0}, {"target_m", {a.x(), a.y(), a.z()}}},
-                                        {{"t_s", 5.0}, {"target_m", {b.x(), b.y(), b.z()}}}}}};
+  const server::Json json = {
+      {"preset", "fma-1"},
+      {"duration_s", 10.0},
+      {"steps",
+       {{{"t_s", 0.0}, {"target_m", {a.x(), a.y(), a.z()}}}, {{"t_s", 5.0}, {"target_m", {b.x(), b.y(), b.z()}}}}}};
   const server::ParsedPlan parsed = server::parse_plan(json);
   ASSERT_TRUE(parsed.problems.empty()) << server::plan_problems_text(parsed.problems);
   server::CompiledPlan compiled = server::compile_plan(parsed.plan, server::PlanContext{&preset, preset.gains});

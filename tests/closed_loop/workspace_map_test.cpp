@@ -35,8 +35,10 @@ TEST(WorkspaceMap, Fma1ReachesAllButTheUpperCorners) {
   for (std::size_t i = 0; i < rows.size(); ++i) {
     std::printf("fma-1 integral target %zu: settle %.2f s\n", i, rows[i].settle_s);
     // theta 1.35 with |phi| 1.2 (targets 3 and 5): gravity and the pressure limit; the rest reach.
-    if (i == 3 || i == 5) EXPECT_FALSE(rows[i].reached) << i;
-    else EXPECT_TRUE(rows[i].reached) << i;
+    if (i == 3 || i == 5)
+      EXPECT_FALSE(rows[i].reached) << i;
+    else
+      EXPECT_TRUE(rows[i].reached) << i;
   }
 }
 
@@ -56,8 +58,10 @@ TEST(WorkspaceMap, Fma2DecoupledMissesWhereJacobianReaches) {
                 reached);
     // The finding the README reports: Corollary 1's decoupled observers reach only a few of
     // these targets on this plant, the Jacobian variant all of them.
-    if (mapping == control::MappingKind::kDecoupled) EXPECT_LT(reached, 2);
-    else EXPECT_EQ(reached, 4);
+    if (mapping == control::MappingKind::kDecoupled)
+      EXPECT_LT(reached, 2);
+    else
+      EXPECT_EQ(reached, 4);
   }
 }
 

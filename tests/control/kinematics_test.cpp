@@ -74,8 +74,7 @@ TEST(TipPosition, PlanarOneLinkIsACircle) {
   // n = 1: x = L sin(theta), y = L cos(theta); signed theta bends towards -x.
   const ChainModel c = chain(1, true, 1, 2.0);
   for (double theta : {-1.2, -0.3, 0.0, 0.5, 1.45}) {
-    expect_vec_near(tip_position(c, vars(theta, 0.0)),
-                    Vec3(2.0 * std::sin(theta), 2.0 * std::cos(theta), 0.0), 1e-14);
+    expect_vec_near(tip_position(c, vars(theta, 0.0)), Vec3(2.0 * std::sin(theta), 2.0 * std::cos(theta), 0.0), 1e-14);
   }
 }
 

@@ -7,8 +7,8 @@
 #include <functional>
 #include <numbers>
 
-#include "tests/allocation_counter.hpp"
 #include "control/presets.hpp"
+#include "tests/allocation_counter.hpp"
 
 namespace softarm::control {
 namespace {
@@ -107,8 +107,7 @@ TEST(Metrics, DownwardStepOvershootsBelow) {
     const double t = static_cast<double>(k) * 1e-4;
     m.add(t, 1e-4, Vec3(kA * (1.0 - second_order(t, kZeta, wn)), 0.0, 0.0), Vec3::Zero(), 0.0);
   }
-  EXPECT_NEAR(m.result().axis[0].overshoot_pct, 100.0 * std::exp(-kZeta * kPi / std::sqrt(1.0 - kZeta * kZeta)),
-              1e-4);
+  EXPECT_NEAR(m.result().axis[0].overshoot_pct, 100.0 * std::exp(-kZeta * kPi / std::sqrt(1.0 - kZeta * kZeta)), 1e-4);
 }
 
 TEST(Metrics, TargetChangeStartsANewStep) {
@@ -123,8 +122,7 @@ TEST(Metrics, TargetChangeStartsANewStep) {
   // The sample at t = 5 + dt carries the new target; the response starts from there.
   const double t0 = 5.0 + 1e-3;
   m.add(t0, 1e-3, Vec3(x5, 0.0, 0.0), Vec3(0.2, 0.0, 0.0), 0.0);
-  feed(m, t0, t0 + 5.0, 1e-3, 0.2,
-       [&](double t) { return x5 + (0.2 - x5) * (1.0 - std::exp(-(t - t0) / kTau)); });
+  feed(m, t0, t0 + 5.0, 1e-3, 0.2, [&](double t) { return x5 + (0.2 - x5) * (1.0 - std::exp(-(t - t0) / kTau)); });
   const AxisMetrics x = m.result().axis[0];
   EXPECT_NEAR(x.rise_time_s, kTau * std::log(9.0), 1e-6);
   EXPECT_NEAR(x.settling_time_s, kTau * std::log(50.0), 1e-6);

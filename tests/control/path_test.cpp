@@ -9,9 +9,9 @@
 #include <numbers>
 #include <stdexcept>
 
-#include "tests/allocation_counter.hpp"
 #include "control/presets.hpp"
 #include "control/workspace.hpp"
+#include "tests/allocation_counter.hpp"
 
 namespace softarm::control {
 namespace {
@@ -47,8 +47,8 @@ TEST(Path, CircleInItsPlane) {
 TEST(Path, WaypointsLinearAndMinJerk) {
   const std::vector<Waypoint> points{{1.0, Vec3(0, 0, 0)}, {3.0, Vec3(0.004, 0, -0.002)}, {4.0, Vec3(0.004, 0, 0)}};
   const Path lin = Path::waypoints(points, Interpolation::kLinear);
-  EXPECT_EQ(lin.at(0.0), Vec3::Zero());             // before the first: the first point
-  EXPECT_EQ(lin.at(9.0), Vec3(0.004, 0, 0));        // after the last: the last point
+  EXPECT_EQ(lin.at(0.0), Vec3::Zero());       // before the first: the first point
+  EXPECT_EQ(lin.at(9.0), Vec3(0.004, 0, 0));  // after the last: the last point
   EXPECT_NEAR((lin.at(1.5) - Vec3(0.001, 0, -0.0005)).norm(), 0.0, 1e-15);
   EXPECT_NEAR((lin.at(3.5) - Vec3(0.004, 0, -0.001)).norm(), 0.0, 1e-15);
   const Path mj = Path::waypoints(points, Interpolation::kMinJerk);
@@ -81,9 +81,13 @@ TEST(Path, BadParametersAreNamed) {
   EXPECT_NE(message([&] { Path::circle(0, 1, -1.0, 1.0, 0.0, c); }).find("radius_m"), std::string::npos);
   EXPECT_NE(message([&] { Path::circle(0, 1, 1.0, 1.0, 0.0, Vec3(NAN, 0, 0)); }).find("center_m"), std::string::npos);
   EXPECT_NE(message([&] { Path::waypoints({}, Interpolation::kLinear); }).find("points"), std::string::npos);
-  EXPECT_NE(message([&] { Path::waypoints({{1.0, c}, {1.0, c}}, Interpolation::kLinear); }).find("points[1]"),
+  EXPECT_NE(message([&] {
+              Path::waypoints({{1.0, c}, {1.0, c}}, Interpolation::kLinear);
+            }).find("points[1]"),
             std::string::npos);
-  EXPECT_NE(message([&] { Path::waypoints({{-1.0, c}}, Interpolation::kLinear); }).find("points[0]"),
+  EXPECT_NE(message([&] {
+              Path::waypoints({{-1.0, c}}, Interpolation::kLinear);
+            }).find("points[0]"),
             std::string::npos);
 }
 
@@ -126,8 +130,8 @@ TEST(Path, SamplesAreCapped) {
 }
 
 TEST(Path, AtAllocatesNothing) {
-  const Path way = Path::waypoints({{0.0, Vec3(0, 0, 0)}, {1.0, Vec3(1, 0, 0)}, {2.0, Vec3(1, 1, 0)}},
-                                   Interpolation::kMinJerk);
+  const Path way =
+      Path::waypoints({{0.0, Vec3(0, 0, 0)}, {1.0, Vec3(1, 0, 0)}, {2.0, Vec3(1, 1, 0)}}, Interpolation::kMinJerk);
   const Path circle = Path::circle(1, 2, 0.5, 3.0, 0.1, Vec3::Zero());
   const long before = softarm::testing::t_allocations;
   double sum = 0.0;

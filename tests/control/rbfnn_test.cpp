@@ -12,9 +12,17 @@ namespace softarm::control {
 namespace {
 
 RbfnnParams default_params() {
-  return RbfnnParams{.set = RbfnnSet::kDefault, .neurons = 7, .centre_lo = 0.0, .centre_hi = 1.0,
-                     .width = 1.0 / 6.0, .first_batch = 200, .batch = 50, .window = 400,
-                     .normalise = true, .ridge = 1e-8, .affine = true};
+  return RbfnnParams{.set = RbfnnSet::kDefault,
+                     .neurons = 7,
+                     .centre_lo = 0.0,
+                     .centre_hi = 1.0,
+                     .width = 1.0 / 6.0,
+                     .first_batch = 200,
+                     .batch = 50,
+                     .window = 400,
+                     .normalise = true,
+                     .ridge = 1e-8,
+                     .affine = true};
 }
 
 TEST(Rbfnn, NoFitBeforeFirstBatchThenFitsASmoothInverseMap) {
@@ -49,9 +57,17 @@ TEST(Rbfnn, PaperParameterSetHasOneEffectiveParameter) {
   // c = 0, rho = 1, m = 2 on x in metres: both neurons are exp(-x^2/2), so the fitted map is
   // w * exp(-x^2/2): it can match one operating point, not the slope of the inverse map.
   Rbfnn net;
-  net.configure(RbfnnParams{.set = RbfnnSet::kPaper, .neurons = 2, .centre_lo = 0.0, .centre_hi = 0.0,
-                            .width = 1.0, .first_batch = 100, .batch = 100, .window = 100,
-                            .normalise = false, .ridge = 1e-9, .affine = false},
+  net.configure(RbfnnParams{.set = RbfnnSet::kPaper,
+                            .neurons = 2,
+                            .centre_lo = 0.0,
+                            .centre_hi = 0.0,
+                            .width = 1.0,
+                            .first_batch = 100,
+                            .batch = 100,
+                            .window = 100,
+                            .normalise = false,
+                            .ridge = 1e-9,
+                            .affine = false},
                 0.0, 1.0);
   for (int i = 0; i < 100; ++i) net.add(0.5, 0.6);
   ASSERT_TRUE(net.fitted());
@@ -86,7 +102,8 @@ TEST(Rbfnn, IgnoresNonFinitePairs) {
 // variables, of the kind an inverse kinematics gives: curved and coupled.
 JointRbfnn::Output smooth_map(const JointRbfnn::Input& x_m) {
   const double u = x_m[0] / 0.02, v = (x_m[1] - 0.01) / 0.02, w = (x_m[2] + 0.01) / 0.02;
-  return JointRbfnn::Output(0.2 + 1.0 * u + 0.3 * v * v, std::sin(1.5 * w - 0.7) * (0.5 + 0.5 * u), 0.8 * v - 0.4 * u * w);
+  return JointRbfnn::Output(0.2 + 1.0 * u + 0.3 * v * v, std::sin(1.5 * w - 0.7) * (0.5 + 0.5 * u),
+                            0.8 * v - 0.4 * u * w);
 }
 
 // Points spread over the box (a fixed low-discrepancy sequence, so the test is repeatable).
@@ -98,8 +115,8 @@ JointRbfnn::Input box_point(int i) {
 
 TEST(JointRbfnn, DefaultSetOnThreeInputsIsAFourCubedGridWithWidthEqualToItsSpacing) {
   const JointLayout layout = joint_layout(default_params(), 3);
-  EXPECT_EQ(layout.grid, 4);                 // 4^3 = 64 Gaussians, the bound
-  EXPECT_EQ(layout.neurons, 64 + 1 + 3);     // with bias and linear terms
+  EXPECT_EQ(layout.grid, 4);              // 4^3 = 64 Gaussians, the bound
+  EXPECT_EQ(layout.neurons, 64 + 1 + 3);  // with bias and linear terms
   EXPECT_NEAR(layout.width, 1.0 / 3.0, 1e-12);
   EXPECT_EQ(joint_layout(default_params(), 2).grid, 7);  // 49 <= 64: the set's own 7 per input
   EXPECT_NEAR(joint_layout(default_params(), 2).width, 1.0 / 6.0, 1e-12);

@@ -42,9 +42,7 @@ JointVars joints(double theta1, double phi1 = 0.0, double theta2 = 0.0, double p
 
 // Paper-sim tip x of a unit-length, 3-link planar arm bent by theta (written out, not taken
 // from kinematics.cpp): link i points at angle i theta/3 from +y, so x = (1/3) sum sin(i theta/3).
-double paper_x(double theta) {
-  return (std::sin(theta / 3.0) + std::sin(2.0 * theta / 3.0) + std::sin(theta)) / 3.0;
-}
+double paper_x(double theta) { return (std::sin(theta / 3.0) + std::sin(2.0 * theta / 3.0) + std::sin(theta)) / 3.0; }
 
 // theta with paper_x(theta) = x on [0, pi/2] (x is increasing there), by bisection.
 double paper_inverse(double x) {
@@ -309,7 +307,7 @@ TEST(Regulator, SelectingAnRbfnnSetDoesNotAllocate) {
 
 TEST(Regulator, ObserverFreezesWhileSaturatedAtTheTopAndUnwindsOnNegativeError) {
   Preset p = *find_preset("paper-sim");
-  p.anti_windup = true;  // paper-sim runs (12) as written unless asked (next test)
+  p.anti_windup = true;   // paper-sim runs (12) as written unless asked (next test)
   p.limits.u_max = 0.01;  // u = kp theta_hat + delta_hat reaches it after ~20 ticks
   Bench b(p, joints(0.0));
   b.reg.set_target(Vec3(0.5, 1.0, 0.0));
@@ -764,7 +762,8 @@ TEST(Regulator, ShapedReferenceStartsAtTheTipFreezesOnHoldAndJumpsWhenTurnedOff)
   const Vec3 moving = b.reg.reference();
   EXPECT_GT((moving - tip).norm(), 1e-5);
   // 100 ticks of the acceleration bound: a dt^2 (1 + 2 + ... + 100)
-  EXPECT_NEAR((moving - tip).norm(), p.shaping_limits.accel_m_s2 * kDt * kDt * 5050.0, 1e-12) << "accelerating from rest";
+  EXPECT_NEAR((moving - tip).norm(), p.shaping_limits.accel_m_s2 * kDt * kDt * 5050.0, 1e-12)
+      << "accelerating from rest";
   // A stale tracker holds everything: the reference too.
   Measurement stale = measure(p, b.q, b.t_s + kDt);
   stale.hold = true;

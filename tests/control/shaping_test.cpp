@@ -18,9 +18,7 @@ constexpr double kDt = 0.001;
 constexpr ShapingLimits kLimits{.speed_m_s = 0.01, .accel_m_s2 = 0.02};
 
 // The fig4b path (README): x = 9 mm + 3 mm sin(2 pi t / 10 s), z held at 4 mm.
-Vec3 sine_goal(double t_s) {
-  return Vec3(0.009 + 0.003 * std::sin(2.0 * std::numbers::pi * t_s / 10.0), 0.0, 0.004);
-}
+Vec3 sine_goal(double t_s) { return Vec3(0.009 + 0.003 * std::sin(2.0 * std::numbers::pi * t_s / 10.0), 0.0, 0.004); }
 
 TEST(ReferenceShaper, StepRespectsBothBoundsAndLandsOnTheGoalExactly) {
   ReferenceShaper shaper;
@@ -79,8 +77,10 @@ TEST(ReferenceShaper, FollowsAPathWithinTheBoundsWithNoLag) {
     shaper.set_goal(sine_goal(tick * kDt));
     shaper.advance(kDt);
     const double off_m = (shaper.reference_m() - sine_goal(tick * kDt)).norm();
-    if (tick * kDt < 1.0) worst_start_m = std::max(worst_start_m, off_m);
-    else worst_m = std::max(worst_m, off_m);
+    if (tick * kDt < 1.0)
+      worst_start_m = std::max(worst_start_m, off_m);
+    else
+      worst_m = std::max(worst_m, off_m);
     if (caught_up_s < 0.0 && off_m == 0.0) caught_up_s = tick * kDt;
   }
   EXPECT_LT(worst_start_m, 0.15e-3);

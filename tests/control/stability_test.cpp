@@ -97,8 +97,8 @@ TEST(StabilityReport, SmallDampingFailsForEveryAlpha) {
     EXPECT_TRUE(std::isnan(r.alpha_min));
   }
   // At alpha = 2 the margin is exactly -(1/3).
-  const StabilityReport r = stability_report(Gains{.kp = 0.2, .km = 10.0, .kv = 10.0, .alpha = 2.0, .ki = 100.0},
-                                             m, 0.3, 0.1);
+  const StabilityReport r =
+      stability_report(Gains{.kp = 0.2, .km = 10.0, .kv = 10.0, .alpha = 2.0, .ki = 100.0}, m, 0.3, 0.1);
   EXPECT_NEAR(find(r, "23a").margin, -1.0 / 3.0, 1e-12);
   // km R exactly 1/3: the minimum is 0, not < 0; no interval.
   m.r = 1.0 / 30.0;
@@ -111,8 +111,8 @@ TEST(StabilityReport, AlphaOutsideTheIntervalFails) {
   // 0.25 - 2 + 1 + 1 = 0.25 > 0.
   ModelParams m;
   m.r = 0.1;
-  const StabilityReport r = stability_report(Gains{.kp = 0.2, .km = 10.0, .kv = 10.0, .alpha = 0.5, .ki = 5.0}, m,
-                                             0.3, 0.1);
+  const StabilityReport r =
+      stability_report(Gains{.kp = 0.2, .km = 10.0, .kv = 10.0, .alpha = 0.5, .ki = 5.0}, m, 0.3, 0.1);
   EXPECT_NEAR(find(r, "23a").margin, -0.25, 1e-12);
   EXPECT_FALSE(r.ok);
   EXPECT_TRUE(r.alpha_interval_exists);
@@ -122,8 +122,8 @@ TEST(StabilityReport, SmallIntegralGainFails) {
   // Paper-sim values with kI = 1 < 32/27.
   ModelParams m;
   m.r = 0.1;
-  const StabilityReport r = stability_report(Gains{.kp = 0.2, .km = 10.0, .kv = 10.0, .alpha = 1.0, .ki = 1.0}, m,
-                                             0.3, 0.1);
+  const StabilityReport r =
+      stability_report(Gains{.kp = 0.2, .km = 10.0, .kv = 10.0, .alpha = 1.0, .ki = 1.0}, m, 0.3, 0.1);
   EXPECT_FALSE(find(r, "23b").holds);
   EXPECT_NEAR(find(r, "23b").margin, 1.0 - 32.0 / 27.0, 1e-12);
   EXPECT_FALSE(r.ok);

@@ -123,7 +123,8 @@ void expect_same(const control::Sample& got, const control::Sample& want, int fm
     EXPECT_TRUE(same(g.phi_hat_rad, w.phi_hat_rad)) << want.seq;
     EXPECT_TRUE(same(got.command[j].u, want.command[j].u));
     EXPECT_TRUE(same(g.delta_hat, w.delta_hat));
-    for (std::size_t k = 0; k < 3; ++k) EXPECT_TRUE(same(got.command[j].pressure_kpa[k], want.command[j].pressure_kpa[k]));
+    for (std::size_t k = 0; k < 3; ++k)
+      EXPECT_TRUE(same(got.command[j].pressure_kpa[k], want.command[j].pressure_kpa[k]));
   }
   EXPECT_EQ(got.has_true_tip, true_tip && want.has_true_tip);
   if (true_tip) {
@@ -408,9 +409,10 @@ TEST_F(DatabaseTest, AVersionTwoFileIsMigratedToThreeKeepingEventsSamplesAndBlob
   {
     // The version 2 table, as that schema made it.
     Raw raw(path_);
-    raw.exec("PRAGMA foreign_keys = OFF; CREATE TABLE trials_v2 AS SELECT id, name, status, started_at, ended_at, "
-             "preset, plant, estimator, fmas, true_tip, config_json, metrics_json, dropped_samples FROM trials; "
-             "DROP TABLE trials; ALTER TABLE trials_v2 RENAME TO trials; PRAGMA user_version = 2;");
+    raw.exec(
+        "PRAGMA foreign_keys = OFF; CREATE TABLE trials_v2 AS SELECT id, name, status, started_at, ended_at, "
+        "preset, plant, estimator, fmas, true_tip, config_json, metrics_json, dropped_samples FROM trials; "
+        "DROP TABLE trials; ALTER TABLE trials_v2 RENAME TO trials; PRAGMA user_version = 2;");
   }
   Database db(path_);
   EXPECT_EQ(db.migrations_applied(), 2);
@@ -449,13 +451,14 @@ TEST_F(DatabaseTest, AVersionThreeFileIsMigratedToFourAndTakesTheNewEstimators) 
   {
     // The version 3 table, as that schema made it (its CHECK knows two estimators).
     Raw raw(path_);
-    raw.exec("PRAGMA foreign_keys = OFF; CREATE TABLE trials_v3 (id INTEGER PRIMARY KEY, name TEXT NOT NULL, "
-             "status TEXT NOT NULL DEFAULT 'running', started_at TEXT NOT NULL, ended_at TEXT, preset TEXT NOT NULL, "
-             "plant TEXT NOT NULL, estimator TEXT NOT NULL CHECK (estimator IN ('integral', 'rbfnn')), "
-             "fmas INTEGER NOT NULL, true_tip INTEGER NOT NULL DEFAULT 0, config_json TEXT NOT NULL DEFAULT '{}', "
-             "metrics_json TEXT, dropped_samples INTEGER NOT NULL DEFAULT 0, end_reason TEXT, stored_samples INTEGER); "
-             "INSERT INTO trials_v3 SELECT * FROM trials; DROP TABLE trials; ALTER TABLE trials_v3 RENAME TO trials; "
-             "PRAGMA user_version = 3;");
+    raw.exec(
+        "PRAGMA foreign_keys = OFF; CREATE TABLE trials_v3 (id INTEGER PRIMARY KEY, name TEXT NOT NULL, "
+        "status TEXT NOT NULL DEFAULT 'running', started_at TEXT NOT NULL, ended_at TEXT, preset TEXT NOT NULL, "
+        "plant TEXT NOT NULL, estimator TEXT NOT NULL CHECK (estimator IN ('integral', 'rbfnn')), "
+        "fmas INTEGER NOT NULL, true_tip INTEGER NOT NULL DEFAULT 0, config_json TEXT NOT NULL DEFAULT '{}', "
+        "metrics_json TEXT, dropped_samples INTEGER NOT NULL DEFAULT 0, end_reason TEXT, stored_samples INTEGER); "
+        "INSERT INTO trials_v3 SELECT * FROM trials; DROP TABLE trials; ALTER TABLE trials_v3 RENAME TO trials; "
+        "PRAGMA user_version = 3;");
   }
   Database db(path_);
   EXPECT_EQ(db.migrations_applied(), 1);
@@ -467,7 +470,8 @@ TEST_F(DatabaseTest, AVersionThreeFileIsMigratedToFourAndTakesTheNewEstimators) 
   EXPECT_EQ(db.get_trial(1)->estimator, control::EstimatorKind::kRbfnn);
   EXPECT_EQ(db.sample_count(1), 10);
   EXPECT_EQ(db.list_events(1).size(), 1u);
-  for (const control::EstimatorKind kind : {control::EstimatorKind::kRbfnnResidual, control::EstimatorKind::kRbfnnJoint}) {
+  for (const control::EstimatorKind kind :
+       {control::EstimatorKind::kRbfnnResidual, control::EstimatorKind::kRbfnnJoint}) {
     TrialInfo info = trial_info(control::to_string(kind));
     info.estimator = kind;
     const std::int64_t id = db.create_trial(info);
@@ -523,7 +527,8 @@ TEST_F(DatabaseTest, AReadOnlyFileOpensReadOnlyAndSaysSo) {
     EXPECT_FALSE(db.read_only());
   }
   // Immutable (chattr +i) binds root too; without root, the permission bits do.
-  const bool immutable = ::geteuid() == 0 && std::system(("chattr +i '" + path_.string() + "' 2>/dev/null").c_str()) == 0;
+  const bool immutable =
+      ::geteuid() == 0 && std::system(("chattr +i '" + path_.string() + "' 2>/dev/null").c_str()) == 0;
   if (!immutable) std::filesystem::permissions(path_, std::filesystem::perms::owner_read);
   struct Restore {
     std::filesystem::path path;
@@ -658,8 +663,9 @@ TEST_F(DatabaseTest, CsvExportHasTheSpecHeaderAndEverySample) {
   const std::int64_t empty = db.create_trial(trial_info("empty", 1, false));
   std::ostringstream header_only;
   ASSERT_TRUE(db.export_csv(empty, header_only));
-  EXPECT_EQ(header_only.str(), "seq,t_s,mode,estimator,tip_x_m,tip_y_m,tip_z_m,target_x_m,target_y_m,target_z_m,"
-                               "theta1_rad,phi1_rad,theta_hat1_rad,phi_hat1_rad,u1,delta_hat1,p11_kpa,p12_kpa,p13_kpa\n");
+  EXPECT_EQ(header_only.str(),
+            "seq,t_s,mode,estimator,tip_x_m,tip_y_m,tip_z_m,target_x_m,target_y_m,target_z_m,"
+            "theta1_rad,phi1_rad,theta_hat1_rad,phi_hat1_rad,u1,delta_hat1,p11_kpa,p12_kpa,p13_kpa\n");
   std::ostringstream empty_json;
   ASSERT_TRUE(db.export_json(empty, empty_json));
   EXPECT_TRUE(nlohmann::json::parse(empty_json.str())["samples"].empty());

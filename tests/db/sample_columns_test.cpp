@@ -65,11 +65,10 @@ control::Sample awkward_sample(int fmas) {
 }
 
 TEST(SampleColumns, OneFmaIsSpecOrder) {
-  const std::vector<std::string> expected = {
-      "seq",        "t_s",          "mode",         "estimator",   "tip_x_m",   "tip_y_m",
-      "tip_z_m",    "target_x_m",   "target_y_m",   "target_z_m",  "theta1_rad", "phi1_rad",
-      "theta_hat1_rad", "phi_hat1_rad", "u1",       "delta_hat1",  "p11_kpa",   "p12_kpa",
-      "p13_kpa"};
+  const std::vector<std::string> expected = {"seq",        "t_s",      "mode",           "estimator",    "tip_x_m",
+                                             "tip_y_m",    "tip_z_m",  "target_x_m",     "target_y_m",   "target_z_m",
+                                             "theta1_rad", "phi1_rad", "theta_hat1_rad", "phi_hat1_rad", "u1",
+                                             "delta_hat1", "p11_kpa",  "p12_kpa",        "p13_kpa"};
   EXPECT_EQ(sample_columns(1, false), expected);
 }
 

@@ -23,8 +23,8 @@ TEST(TinyDuration, ATrialShorterThanHalfATickRunsOneTickAndEnds) {
   testing::ServeProcess server(dir.file("trials.db"), dir.file("serve.log"), {"--preset", "fma-1"});
   ASSERT_GT(server.port, 0) << server.log_text();
   for (const char* duration : {"0.0002", "1e-9"}) {
-    const std::int64_t id =
-        testing::start_trial(server.port, std::string(R"({"name":"tiny","estimator":"integral","duration_s":)") + duration + "}");
+    const std::int64_t id = testing::start_trial(
+        server.port, std::string(R"({"name":"tiny","estimator":"integral","duration_s":)") + duration + "}");
     ASSERT_GT(id, 0) << duration;
     ASSERT_TRUE(wait_until([&] { return testing::trial_of(server.port, id)["status"] == "completed"; }, 5s))
         << duration << ": " << testing::trial_of(server.port, id).dump();
@@ -43,16 +43,16 @@ TEST(GainsRace, ConcurrentChangesOfDifferentGainsAreAllKept) {
     for (std::size_t g = 0; g < names.size(); ++g) {
       const double value = 0.5 + 0.01 * round + 0.1 * static_cast<double>(g);
       puts.push_back(std::async(std::launch::async, [&, g, value] {
-        return testing::http_json(server.port, "PUT", "/api/gains",
-                                  Json{{names[g], value}, {"force", true}}.dump()).status;
+        return testing::http_json(server.port, "PUT", "/api/gains", Json{{names[g], value}, {"force", true}}.dump())
+            .status;
       }));
     }
     for (auto& p : puts) ASSERT_EQ(p.get(), 200);
     const Json gains = testing::http_json(server.port, "GET", "/api/config").body["gains"];
     for (std::size_t g = 0; g < names.size(); ++g) {
       const double value = 0.5 + 0.01 * round + 0.1 * static_cast<double>(g);
-      ASSERT_DOUBLE_EQ(gains[names[g]].get<double>(), value) << "round " << round << ": " << names[g] << " lost in "
-                                                             << gains.dump();
+      ASSERT_DOUBLE_EQ(gains[names[g]].get<double>(), value)
+          << "round " << round << ": " << names[g] << " lost in " << gains.dump();
     }
   }
 }
@@ -62,7 +62,8 @@ TEST(GainsRace, ConcurrentChangesOfDifferentGainsAreAllKept) {
 TEST(RefusedStart, AFullCommandRingLeavesNoRunningTrial) {
   const testing::TempDir dir("softarm-fault");
   // One tick a second: the ring of 256 commands fills between two ticks.
-  testing::ServeProcess server(dir.file("trials.db"), dir.file("serve.log"), {"--preset", "fma-1", "--time-scale", "0.001"});
+  testing::ServeProcess server(dir.file("trials.db"), dir.file("serve.log"),
+                               {"--preset", "fma-1", "--time-scale", "0.001"});
   ASSERT_GT(server.port, 0) << server.log_text();
   const std::string rest = testing::http_json(server.port, "GET", "/api/config").body["rest_tip_m"].dump();
   const std::string target = R"({"target_m":)" + rest + "}";
@@ -70,13 +71,15 @@ TEST(RefusedStart, AFullCommandRingLeavesNoRunningTrial) {
   for (int attempt = 0; attempt < 5 && !refused; ++attempt) {
     // Just after a tick: a second to fill the ring and ask for the trial.
     const std::int64_t seq = testing::http_json(server.port, "GET", "/api/state").body["seq"];
-    ASSERT_TRUE(wait_until([&] { return testing::http_json(server.port, "GET", "/api/state").body["seq"] != seq; }, 5s));
+    ASSERT_TRUE(
+        wait_until([&] { return testing::http_json(server.port, "GET", "/api/state").body["seq"] != seq; }, 5s));
     for (int i = 0; i < 256; ++i) testing::http(server.port, "POST", "/api/target", target);
     const testing::JsonResponse trial =
         testing::http_json(server.port, "POST", "/api/trials", R"({"name":"refused","estimator":"integral"})");
     if (trial.status == 201) {
       // A tick came in between and drained the ring: end this one and try again.
-      ASSERT_EQ(testing::http_json(server.port, "POST", "/api/trials/" + trial.body["id"].dump() + "/stop").status, 200);
+      ASSERT_EQ(testing::http_json(server.port, "POST", "/api/trials/" + trial.body["id"].dump() + "/stop").status,
+                200);
       continue;
     }
     ASSERT_EQ(trial.status, 503) << trial.body.dump();

@@ -40,7 +40,8 @@ TEST(TwoServers, TheSecondOnTheSameDatabaseExitsNamingTheFileAndTheHolder) {
 
   // The first never noticed.
   EXPECT_EQ(testing::trial_of(first.port, id)["status"], "running");
-  const testing::JsonResponse stopped = testing::http_json(first.port, "POST", "/api/trials/" + std::to_string(id) + "/stop");
+  const testing::JsonResponse stopped =
+      testing::http_json(first.port, "POST", "/api/trials/" + std::to_string(id) + "/stop");
   ASSERT_EQ(stopped.status, 200) << stopped.body.dump();
   EXPECT_EQ(stopped.body["status"], "stopped");
   EXPECT_EQ(stopped.body["dropped_samples"], 0);

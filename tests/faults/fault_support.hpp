@@ -30,7 +30,8 @@ struct JsonResponse {
   Json body;
 };
 
-inline JsonResponse http_json(int port, const std::string& method, const std::string& path, const std::string& body = "") {
+inline JsonResponse http_json(int port, const std::string& method, const std::string& path,
+                              const std::string& body = "") {
   const HttpResponse r = http(port, method, path, body);
   return {r.status, Json::parse(r.body, nullptr, false)};
 }

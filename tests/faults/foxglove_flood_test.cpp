@@ -75,12 +75,15 @@ TEST(FoxgloveFlood, EStopsGetThroughWhileFoxgloveClientsFloodAndStall) {
       if (flood.connect(port, url, kSubprotocol) != 101u) return;
       try {
         flood.send(Json{{"op", "advertise"},
-                        {"channels", Json::array({Json{{"id", 1}, {"topic", "/softarm/cmd/target"}, {"encoding", "json"},
+                        {"channels", Json::array({Json{{"id", 1},
+                                                       {"topic", "/softarm/cmd/target"},
+                                                       {"encoding", "json"},
                                                        {"schemaName", "foxglove.Point3"}}})}});
         const std::string target = Json{{"target_m", rest}}.dump();
         for (int i = 0; !stop && i < 2000; ++i) {
           if (i % 2) {
-            flood.send(Json{{"op", "setParameters"}, {"id", std::to_string(f * 10000 + i)},
+            flood.send(Json{{"op", "setParameters"},
+                            {"id", std::to_string(f * 10000 + i)},
                             {"parameters", Json::array({Json{{"name", "gains.kp"}, {"value", kp}}})}});
           } else {
             flood.send_binary(client_message(1, target));
@@ -132,8 +135,9 @@ TEST(FoxgloveFlood, EStopsGetThroughWhileFoxgloveClientsFloodAndStall) {
   // the stalled client is gone
   bool dropped = false;
   for (int i = 0; i < 100 && !dropped; ++i) {
-    dropped = http(serve.port, "GET", "/metrics").body.find("softarm_foxglove_dropped_clients_total{reason=\"stalled\"} 0") ==
-              std::string::npos;
+    dropped =
+        http(serve.port, "GET", "/metrics").body.find("softarm_foxglove_dropped_clients_total{reason=\"stalled\"} 0") ==
+        std::string::npos;
     if (!dropped) std::this_thread::sleep_for(50ms);
   }
   EXPECT_TRUE(dropped) << http(serve.port, "GET", "/metrics").body;

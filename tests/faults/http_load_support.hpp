@@ -88,7 +88,8 @@ class PlotRenders {
       threads_.emplace_back([this, port, id] {
         while (!stop_) {
           in_flight_.fetch_add(1);
-          const HttpResponse r = http(port, "GET", "/api/trials/" + std::to_string(id) + "/plot.png?width=4000&height=1000");
+          const HttpResponse r =
+              http(port, "GET", "/api/trials/" + std::to_string(id) + "/plot.png?width=4000&height=1000");
           in_flight_.fetch_sub(1);
           (r.status == 200 ? done_ : failed_).fetch_add(1);
           if (!first_done_.load()) first_done_.store(true);
@@ -123,7 +124,8 @@ class IdleSockets {
     for (int i = 0; i < count; ++i) sockets_.push_back(std::make_unique<TcpConnection>(port));
   }
   int connected() const {
-    return static_cast<int>(std::count_if(sockets_.begin(), sockets_.end(), [](const auto& s) { return s->connected(); }));
+    return static_cast<int>(
+        std::count_if(sockets_.begin(), sockets_.end(), [](const auto& s) { return s->connected(); }));
   }
   // How many the server has closed (each waited for up to per_socket).
   int closed_by_server(std::chrono::milliseconds per_socket) {

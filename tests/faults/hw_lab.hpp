@@ -49,9 +49,9 @@ class ServedLab {
     std::ofstream(path) << config.dump(2);
     ++servers_;
     const std::string log = "serve-" + std::to_string(servers_) + ".log";
-    server_ = std::make_unique<ServeProcess>(dir_.path() / "trials.db", dir_.path() / log,
-                                             std::vector<std::string>{"--plant", "hardware", "--preset", preset_,
-                                                                      "--config", path.string()});
+    server_ = std::make_unique<ServeProcess>(
+        dir_.path() / "trials.db", dir_.path() / log,
+        std::vector<std::string>{"--plant", "hardware", "--preset", preset_, "--config", path.string()});
     return server_->port > 0;
   }
   ServeProcess& server() { return *server_; }
@@ -81,7 +81,8 @@ class ServedLab {
     const auto start = Clock::now();
     while (Clock::now() - start < timeout) {
       last_state_ = state();
-      if (last_state_.is_object() && holds(last_state_)) return std::chrono::duration<double>(Clock::now() - start).count();
+      if (last_state_.is_object() && holds(last_state_))
+        return std::chrono::duration<double>(Clock::now() - start).count();
       std::this_thread::sleep_for(std::chrono::milliseconds(10));
     }
     return std::nullopt;

@@ -50,14 +50,16 @@ TEST(HwModbusWatchdog, SigkillOfTheServerVentsTheChambersWithinTheModulesTimeout
     last = std::max(last, c["address"].get<int>());
   }
   vent.assign(static_cast<std::size_t>(last - first + 1), 0);
-  for (const Json& c : pressure["channels"]) vent[static_cast<std::size_t>(c["address"].get<int>() - first)] = c["raw_min"];
+  for (const Json& c : pressure["channels"])
+    vent[static_cast<std::size_t>(c["address"].get<int>() - first)] = c["raw_min"];
 
   auto serve = std::make_unique<testing::ServeProcess>(
       dir.file("trials.db"), dir.file("serve.log"),
       std::vector<std::string>{"--plant", "hardware", "--preset", "fma-1", "--config", config.string()});
   ASSERT_GT(serve->port, 0) << serve->log_text();
   // A target that takes pressure, and the driver writing it.
-  const auto set = http(serve->port, "POST", "/api/target", Json{{"target_m", Json::array({0.010, 0.0, 0.004})}}.dump());
+  const auto set =
+      http(serve->port, "POST", "/api/target", Json{{"target_m", Json::array({0.010, 0.0, 0.004})}}.dump());
   ASSERT_EQ(set.status, 200) << set.body;
   Json state;
   for (int i = 0; i < 300; ++i) {

@@ -36,7 +36,8 @@ TEST(HwNdiRecovery, FaultsThatEndedTheDriverAreRecoveredAndResetClearsThem) {
       << rig.last_state().dump();
 
   const NdiFault faults[] = {
-      {"1.5 s of bad CRCs", [](auto& ndi) { ndi.corrupt_crc(1'000'000); }, [](auto& ndi) { ndi.corrupt_crc(0); }, 1500ms},
+      {"1.5 s of bad CRCs", [](auto& ndi) { ndi.corrupt_crc(1'000'000); }, [](auto& ndi) { ndi.corrupt_crc(0); },
+       1500ms},
       {"1.5 s of ERROR0C to TX", [](auto& ndi) { ndi.reply_error(0x0C, "TX", 1'000'000); },
        [](auto& ndi) { ndi.reply_error(0x0C, "TX", 0); }, 1500ms},
       {"6 s of silence", [](auto& ndi) { ndi.stall(1h); }, [](auto& ndi) { ndi.stall(0ms); }, 6000ms},

@@ -21,7 +21,8 @@ using testing::wait_until;
 
 TEST(LongTrial, StopAnswersWithinASecondAndEventsDoNotWaitBehindIt) {
   const testing::TempDir dir("softarm-fault");
-  testing::ServeProcess server(dir.file("trials.db"), dir.file("serve.log"), {"--preset", "fma-1", "--time-scale", "50"});
+  testing::ServeProcess server(dir.file("trials.db"), dir.file("serve.log"),
+                               {"--preset", "fma-1", "--time-scale", "50"});
   ASSERT_GT(server.port, 0) << server.log_text();
   // 300k stored samples: a pass over them at a trial's end took about 2 s.
   constexpr std::int64_t kSamples = 300000;
@@ -29,16 +30,19 @@ TEST(LongTrial, StopAnswersWithinASecondAndEventsDoNotWaitBehindIt) {
   ASSERT_GT(id, 0) << server.log_text();
 
   testing::WsClient client;
-  ASSERT_EQ(client.connect(static_cast<std::uint16_t>(server.port), std::string("/ws?token=") + testing::kServeToken), 101u);
+  ASSERT_EQ(client.connect(static_cast<std::uint16_t>(server.port), std::string("/ws?token=") + testing::kServeToken),
+            101u);
   ASSERT_TRUE(client.read_type("hello"));
 
   const auto stop_sent = Clock::now();
   auto stop = std::async(std::launch::async, [&] {
-    const testing::JsonResponse r = testing::http_json(server.port, "POST", "/api/trials/" + std::to_string(id) + "/stop");
+    const testing::JsonResponse r =
+        testing::http_json(server.port, "POST", "/api/trials/" + std::to_string(id) + "/stop");
     return std::make_pair(r, Clock::now());
   });
   // Once the loop has ended the trial (its bookkeeping follows), an e-stop.
-  ASSERT_TRUE(wait_until([&] { return testing::http_json(server.port, "GET", "/api/state").body["trial_id"].is_null(); }, 5s));
+  ASSERT_TRUE(
+      wait_until([&] { return testing::http_json(server.port, "GET", "/api/state").body["trial_id"].is_null(); }, 5s));
   const auto estop_sent = Clock::now();
   EXPECT_EQ(testing::http_json(server.port, "POST", "/api/estop").status, 200);
   std::optional<Json> estop_event;
@@ -62,10 +66,13 @@ TEST(LongTrial, StopAnswersWithinASecondAndEventsDoNotWaitBehindIt) {
   // loop made is stored or counted as dropped soon after.
   const std::int64_t made = metrics["samples"].get<std::int64_t>();
   EXPECT_LE(stopped.body["samples"].get<std::int64_t>() + stopped.body["dropped_samples"].get<std::int64_t>(), made);
-  EXPECT_TRUE(wait_until([&] {
-    const Json t = testing::trial_of(server.port, id);
-    return t["samples"].get<std::int64_t>() + t["dropped_samples"].get<std::int64_t>() == made;
-  }, 10s)) << testing::trial_of(server.port, id).dump();
+  EXPECT_TRUE(wait_until(
+      [&] {
+        const Json t = testing::trial_of(server.port, id);
+        return t["samples"].get<std::int64_t>() + t["dropped_samples"].get<std::int64_t>() == made;
+      },
+      10s))
+      << testing::trial_of(server.port, id).dump();
   EXPECT_FALSE(metrics["x"]["rmse_m"].is_null());
   EXPECT_EQ(WEXITSTATUS(server.stop()), 0);
 }

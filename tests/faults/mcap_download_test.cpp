@@ -82,7 +82,8 @@ TEST(McapDownload, ClientsThatGoAwayStopTheirExports) {
       },
       3s);
   const double waited_s = std::chrono::duration<double>(Clock::now() - gone).count();
-  EXPECT_TRUE(slot) << "last status " << status << " after " << waited_s << " s: the abandoned exports still hold the slots";
+  EXPECT_TRUE(slot) << "last status " << status << " after " << waited_s
+                    << " s: the abandoned exports still hold the slots";
   std::cout << "[          ] waited " << waited_s << " s for a download slot after the clients went away\n";
   EXPECT_EQ(testing::http_json(server.port, "GET", "/api/health").status, 200);
 }

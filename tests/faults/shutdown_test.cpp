@@ -63,7 +63,8 @@ TEST_P(Shutdown, EndsTheRunningTrialStoppedWithItsMetricsThenExits) {
 // process that controls the arm: it keeps running the trial, and SIGTERM still stops it cleanly.
 TEST(Signals, HangupAndBrokenPipeDoNotEndTheServer) {
   const testing::TempDir dir("softarm-fault");
-  testing::ServeProcess server(dir.file("trials.db"), dir.file("serve.log"), {"--preset", "fma-1", "--time-scale", "5"});
+  testing::ServeProcess server(dir.file("trials.db"), dir.file("serve.log"),
+                               {"--preset", "fma-1", "--time-scale", "5"});
   ASSERT_GT(server.port, 0) << server.log_text();
   const std::int64_t id = testing::start_trial(server.port);
   ASSERT_GT(id, 0);
@@ -79,7 +80,9 @@ TEST(Signals, HangupAndBrokenPipeDoNotEndTheServer) {
 }
 
 INSTANTIATE_TEST_SUITE_P(Signals, Shutdown, ::testing::Values(SIGTERM, SIGINT),
-                         [](const ::testing::TestParamInfo<int>& signal) { return signal.param == SIGTERM ? "Sigterm" : "Sigint"; });
+                         [](const ::testing::TestParamInfo<int>& signal) {
+                           return signal.param == SIGTERM ? "Sigterm" : "Sigint";
+                         });
 
 }  // namespace
 }  // namespace softarm

@@ -26,7 +26,8 @@ void expect_alive_and_in_control(int port) {
   const testing::JsonResponse health = http_json(port, "GET", "/api/health");
   EXPECT_EQ(health.status, 200);
   const std::int64_t ticks = http_json(port, "GET", "/api/state").body["seq"].get<std::int64_t>();
-  EXPECT_TRUE(wait_until([&] { return http_json(port, "GET", "/api/state").body["seq"].get<std::int64_t>() > ticks + 10; }, 5s))
+  EXPECT_TRUE(
+      wait_until([&] { return http_json(port, "GET", "/api/state").body["seq"].get<std::int64_t>() > ticks + 10; }, 5s))
       << "the control loop stopped ticking";
   const testing::JsonResponse estop = http_json(port, "POST", "/api/estop");
   EXPECT_EQ(estop.status, 200) << estop.body.dump();
@@ -39,7 +40,8 @@ TEST(DiskFull, BelowTheMarginTheTrialEndsFailedAndTrialsAreRefusedUntilThereIsRo
   const testing::Tmpfs disk(dir.path() / "disk", 24);
   if (!disk.mounted()) GTEST_SKIP() << "mounting a tmpfs needs root";
   const auto db = dir.path() / "disk" / "trials.db";
-  testing::ServeProcess server(db, dir.file("serve.log"), {"--preset", "fma-1", "--time-scale", "5", "--min-free-mb", "8"});
+  testing::ServeProcess server(db, dir.file("serve.log"),
+                               {"--preset", "fma-1", "--time-scale", "5", "--min-free-mb", "8"});
   ASSERT_GT(server.port, 0) << server.log_text();
   const std::int64_t id = testing::start_logged_trial(server.port, 1000);
   ASSERT_GT(id, 0) << "no trial logging";
@@ -52,13 +54,15 @@ TEST(DiskFull, BelowTheMarginTheTrialEndsFailedAndTrialsAreRefusedUntilThereIsRo
   EXPECT_NE(trial["end_reason"].get<std::string>().find("disk space low"), std::string::npos) << trial.dump();
   EXPECT_FALSE(trial["metrics"].is_null());
   EXPECT_EQ(http_json(server.port, "GET", "/api/health").body["storage"]["state"], "low");
-  const testing::JsonResponse refused = http_json(server.port, "POST", "/api/trials", R"({"name":"refused","estimator":"integral"})");
+  const testing::JsonResponse refused =
+      http_json(server.port, "POST", "/api/trials", R"({"name":"refused","estimator":"integral"})");
   EXPECT_EQ(refused.status, 507) << refused.body.dump();
   EXPECT_EQ(refused.body["error"]["code"], "insufficient_storage");
   expect_alive_and_in_control(server.port);
 
   std::filesystem::remove(dir.path() / "disk" / "filler");
-  EXPECT_TRUE(wait_until([&] { return http_json(server.port, "GET", "/api/health").body["storage"]["state"] == "ok"; }, 5s));
+  EXPECT_TRUE(
+      wait_until([&] { return http_json(server.port, "GET", "/api/health").body["storage"]["state"] == "ok"; }, 5s));
   const std::int64_t next = testing::start_trial(server.port);
   EXPECT_GT(next, id);
   // A trial whose duration would not fit above the margin is refused before it starts.
@@ -69,7 +73,8 @@ TEST(DiskFull, BelowTheMarginTheTrialEndsFailedAndTrialsAreRefusedUntilThereIsRo
   const testing::JsonResponse day =
       http_json(server.port, "POST", "/api/trials", R"({"name":"a day","estimator":"integral","duration_s":86400})");
   EXPECT_EQ(day.status, 507) << day.body.dump();
-  EXPECT_GT(day.body["error"]["needed_bytes"].get<std::uint64_t>(), day.body["error"]["free_bytes"].get<std::uint64_t>());
+  EXPECT_GT(day.body["error"]["needed_bytes"].get<std::uint64_t>(),
+            day.body["error"]["free_bytes"].get<std::uint64_t>());
   EXPECT_EQ(WEXITSTATUS(server.stop()), 0) << server.log_text();
   db::Database check(db);
   EXPECT_EQ(check.get_trial(id)->status, db::TrialStatus::kFailed);
@@ -82,7 +87,8 @@ TEST(DiskFull, AFullDiskFailsTheTrialAndItsEndIsStoredOnceThereIsRoom) {
   if (!disk.mounted()) GTEST_SKIP() << "mounting a tmpfs needs root";
   const auto db = dir.path() / "disk" / "trials.db";
   // No margin: the disk really fills under the writer.
-  testing::ServeProcess server(db, dir.file("serve.log"), {"--preset", "fma-1", "--time-scale", "5", "--min-free-mb", "0"});
+  testing::ServeProcess server(db, dir.file("serve.log"),
+                               {"--preset", "fma-1", "--time-scale", "5", "--min-free-mb", "0"});
   ASSERT_GT(server.port, 0) << server.log_text();
   const std::int64_t id = testing::start_logged_trial(server.port, 1000);
   ASSERT_GT(id, 0) << "no trial logging";
@@ -136,7 +142,8 @@ TEST(ReadOnlyDatabase, TheServerWarnsServesWhatIsStoredAndRefusesTrials) {
   {
     testing::ServeProcess first(db, dir.file("first.log"), {"--preset", "fma-1", "--time-scale", "5"});
     ASSERT_GT(first.port, 0) << first.log_text();
-    const std::int64_t id = testing::start_trial(first.port, R"({"name":"kept","estimator":"integral","duration_s":0.5})");
+    const std::int64_t id =
+        testing::start_trial(first.port, R"({"name":"kept","estimator":"integral","duration_s":0.5})");
     ASSERT_GT(id, 0);
     ASSERT_TRUE(wait_until([&] { return testing::trial_of(first.port, id)["status"] == "completed"; }, 10s));
     EXPECT_EQ(WEXITSTATUS(first.stop()), 0);
@@ -149,7 +156,8 @@ TEST(ReadOnlyDatabase, TheServerWarnsServesWhatIsStoredAndRefusesTrials) {
   EXPECT_NE(server.log_text().find(db.string()), std::string::npos) << server.log_text();
   EXPECT_EQ(testing::trial_of(server.port, 1)["status"], "completed");
   EXPECT_EQ(http_json(server.port, "GET", "/api/trials/1/samples.csv").status, 200);
-  const testing::JsonResponse refused = http_json(server.port, "POST", "/api/trials", R"({"name":"no","estimator":"integral"})");
+  const testing::JsonResponse refused =
+      http_json(server.port, "POST", "/api/trials", R"({"name":"no","estimator":"integral"})");
   EXPECT_EQ(refused.status, 503);
   EXPECT_EQ(refused.body["error"]["code"], "read_only");
   EXPECT_EQ(http_json(server.port, "GET", "/api/health").body["storage"]["read_only"], true);
@@ -164,8 +172,9 @@ TEST(NotADatabase, TheServerExitsNamingTheFile) {
     std::ofstream text(db);
     text << std::string(8192, 'x');
   }
-  testing::ChildProcess server({SOFTARM_BIN, "serve", "--listen", "127.0.0.1:0", "--db", db.string(), "--token", testing::kServeToken},
-                               dir.file("serve.log"));
+  testing::ChildProcess server(
+      {SOFTARM_BIN, "serve", "--listen", "127.0.0.1:0", "--db", db.string(), "--token", testing::kServeToken},
+      dir.file("serve.log"));
   const int status = testing::wait_exit(server, 10s);
   EXPECT_TRUE(status != -1 && WIFEXITED(status) && WEXITSTATUS(status) == 1) << server.log_text();
   EXPECT_NE(server.log_text().find("not a database"), std::string::npos) << server.log_text();

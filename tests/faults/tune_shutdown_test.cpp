@@ -42,8 +42,7 @@ TEST(TuneShutdown, SigtermDuringATuneStopsItAndExitsCleanly) {
   ASSERT_GT(server.port, 0) << server.log_text();
   // Long runs (600 simulated s each) and a large budget: without the cancel flag the stop would
   // wait minutes for the runs under way.
-  const auto started =
-      testing::http(server.port, "POST", "/api/tune", R"({"budget": 5000, "duration_s": 600})");
+  const auto started = testing::http(server.port, "POST", "/api/tune", R"({"budget": 5000, "duration_s": 600})");
   ASSERT_EQ(started.status, 202) << started.body;
   const Json tune = Json::parse(testing::http(server.port, "GET", "/api/tune").body, nullptr, false);
   ASSERT_EQ(tune["status"], "running") << tune.dump();

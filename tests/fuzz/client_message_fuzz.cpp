@@ -20,7 +20,8 @@ void check_error(const ApiResult& error) {
 }
 
 void check_id(const Json& id) {
-  FUZZ_CHECK(id.is_null() || id.is_number() || (id.is_string() && id.get_ref<const std::string&>().size() <= 4 * kMaxMessageIdChars));
+  FUZZ_CHECK(id.is_null() || id.is_number() ||
+             (id.is_string() && id.get_ref<const std::string&>().size() <= 4 * kMaxMessageIdChars));
 }
 
 }  // namespace

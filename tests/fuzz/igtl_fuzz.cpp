@@ -11,9 +11,9 @@
 // check (libFuzzer cannot solve a CRC computed in an uninstrumented library) and reach the
 // driver's handling of the values. Configured tools: "Tip1", "Tip2" (the seeds' device names).
 #include <arpa/inet.h>
+#include <igtl_util.h>
 #include <netinet/in.h>
 #include <sys/socket.h>
-#include <igtl_util.h>
 #include <unistd.h>
 
 #include <chrono>
@@ -59,7 +59,7 @@ struct Harness {
     config.max_body_bytes = 1u << 20;
     tracker = std::make_unique<IgtlTracker>(config);
     const fuzz::BackgroundThreads quiet;  // the driver's thread never sees libFuzzer's SIGALRM
-    tracker->start();  // connects; the kernel's backlog holds it until accept()
+    tracker->start();                     // connects; the kernel's backlog holds it until accept()
     connection = fuzz::accept_one(listener);
   }
 };

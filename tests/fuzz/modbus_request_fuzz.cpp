@@ -74,8 +74,8 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     }
     ++transaction;
     const std::size_t length = pdu.size() + 1;  // the unit id and the PDU
-    stream.insert(stream.end(), {static_cast<std::uint8_t>(transaction >> 8), static_cast<std::uint8_t>(transaction), 0, 0,
-                                 static_cast<std::uint8_t>(length >> 8), static_cast<std::uint8_t>(length), unit});
+    stream.insert(stream.end(), {static_cast<std::uint8_t>(transaction >> 8), static_cast<std::uint8_t>(transaction), 0,
+                                 0, static_cast<std::uint8_t>(length >> 8), static_cast<std::uint8_t>(length), unit});
     stream.insert(stream.end(), pdu.begin(), pdu.end());
   }
 

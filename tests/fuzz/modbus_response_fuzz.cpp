@@ -30,7 +30,7 @@ namespace {
 using softarm::hardware::ModbusChannel;
 
 const std::array<ModbusChannel, 3> kLayouts{{
-    {0, 0, 0, 0, 4095, 0.0, 100.0},     // ADAM-6224 (HARDWARE.md: GUESS 12-bit)
+    {0, 0, 0, 0, 4095, 0.0, 100.0},    // ADAM-6224 (HARDWARE.md: GUESS 12-bit)
     {0, 1, 1, 0, 0x7FFF, 0.0, 600.0},  // WAGO 750-559, 0..10 V
     {0, 2, 2, 4095, 0, -20.0, 80.0},   // an inverted signal
 }};
@@ -82,7 +82,8 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   const int request = data[0] & 0x03;
   const bool same_id = (data[0] & 0x04) != 0;
   const int span = 1 + data[1] % MODBUS_MAX_WRITE_REGISTERS;
-  const ModbusChannel& channel = kLayouts[static_cast<std::size_t>(data[1] / MODBUS_MAX_WRITE_REGISTERS % kLayouts.size())];
+  const ModbusChannel& channel =
+      kLayouts[static_cast<std::size_t>(data[1] / MODBUS_MAX_WRITE_REGISTERS % kLayouts.size())];
   std::vector<std::uint8_t> answer(data + 2, data + size);
   if (same_id && answer.size() >= 2) {
     answer[0] = static_cast<std::uint8_t>(transaction_id >> 8);
@@ -90,12 +91,14 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   }
 
   Link link;
-  if (!answer.empty()) FUZZ_CHECK(::send(link.module, answer.data(), answer.size(), MSG_NOSIGNAL) == static_cast<ssize_t>(answer.size()));
+  if (!answer.empty())
+    FUZZ_CHECK(::send(link.module, answer.data(), answer.size(), MSG_NOSIGNAL) == static_cast<ssize_t>(answer.size()));
   ::shutdown(link.module, SHUT_WR);  // after the answer, end of stream: libmodbus never waits
 
   std::vector<std::uint16_t> registers(static_cast<std::size_t>(span), 0);
   if (request == 0 || request == 3) {
-    for (int i = 0; i < span; ++i) registers[static_cast<std::size_t>(i)] = softarm::hardware::raw_from_kpa(channel, 10.0 * i);
+    for (int i = 0; i < span; ++i)
+      registers[static_cast<std::size_t>(i)] = softarm::hardware::raw_from_kpa(channel, 10.0 * i);
     const int rc = modbus_write_registers(link.ctx, 0, span, registers.data());
     FUZZ_CHECK(rc == -1 || rc == span);
     return 0;

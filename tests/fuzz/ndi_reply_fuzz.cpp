@@ -37,7 +37,8 @@ void check_tx(std::string_view payload) {
   for (int i = 0; i < tx.count; ++i) {
     const auto k = static_cast<std::size_t>(i);
     FUZZ_CHECK(again.records[k].handle == tx.records[k].handle && again.records[k].state == tx.records[k].state);
-    FUZZ_CHECK(again.records[k].port_status == tx.records[k].port_status && again.records[k].frame == tx.records[k].frame);
+    FUZZ_CHECK(again.records[k].port_status == tx.records[k].port_status &&
+               again.records[k].frame == tx.records[k].frame);
   }
 }
 
@@ -84,7 +85,8 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   ndi::Command command;
   if (ndi::parse_command(line, command) == ndi::ParseError::kNone) {
     FUZZ_CHECK(!command.name.empty());
-    FUZZ_CHECK(command.name.data() >= line.data() && command.name.data() + command.name.size() <= line.data() + line.size());
+    FUZZ_CHECK(command.name.data() >= line.data() &&
+               command.name.data() + command.name.size() <= line.data() + line.size());
     FUZZ_CHECK(command.params.empty() || (command.params.data() >= line.data() &&
                                           command.params.data() + command.params.size() <= line.data() + line.size()));
   }

@@ -50,9 +50,8 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
       FUZZ_CHECK(std::isfinite(value) && value > 0.0);
     }
   });
-  check(parse_estimator_request(body), [](const EstimatorRequest& r) {
-    FUZZ_CHECK(!r.rbfnn || *r.rbfnn == "paper" || *r.rbfnn == "default");
-  });
+  check(parse_estimator_request(body),
+        [](const EstimatorRequest& r) { FUZZ_CHECK(!r.rbfnn || *r.rbfnn == "paper" || *r.rbfnn == "default"); });
   check(parse_target_request(body), [](const TargetRequest& r) { FUZZ_CHECK(finite(r.target_m)); });
   check(parse_trial_request(body), [](const TrialRequest& r) {
     FUZZ_CHECK(!r.name.empty() && r.name.size() <= 4 * kMaxTrialNameChars);

@@ -37,7 +37,7 @@ using std::chrono::duration;
 using std::chrono::milliseconds;
 
 constexpr double kBand_m = 1e-3;
-constexpr double kSettledFor_s = 1.5;   // in the band this long counts as reached for good
+constexpr double kSettledFor_s = 1.5;  // in the band this long counts as reached for good
 
 using testing::model_tip;
 using testing::wait_until;
@@ -83,8 +83,7 @@ double simulated_settle_s(const control::Preset& preset, const Vec3& target, dou
 // millisecond on absolute deadlines with the measured period.
 class LabLoop {
  public:
-  explicit LabLoop(EmulatedLabOptions options)
-      : lab_(std::move(options)), preset_(lab_.preset()), regulator_(preset_) {
+  explicit LabLoop(EmulatedLabOptions options) : lab_(std::move(options)), preset_(lab_.preset()), regulator_(preset_) {
     lab_.start();
     const LabConfig config = lab_.lab_config();
     auto hardware = make_hardware_plant(config, preset_.fmas);
@@ -159,7 +158,7 @@ class LabLoop {
   struct Reach {
     std::optional<double> settle_s;  // since the regulator started; unset: not settled in time
     double final_error_m = 0.0;
-    std::string state;               // the safety state at the end, in words
+    std::string state;  // the safety state at the end, in words
   };
   // Runs until the true tip has been within kBand_m of the target (regulated coordinates) for
   // kSettledFor_s, or `timeout_s` after the regulator started.
@@ -195,20 +194,21 @@ class LabLoop {
            to_string(hardware_->tracker().health()) + " '" + hardware_->tracker().last_error() + "' (" +
            std::to_string(in.frames.load()) + " frames, " + std::to_string(in.timeouts.load()) + " timeouts, " +
            std::to_string(in.retries.load()) + " retries, " + std::to_string(in.crc_errors.load()) + " CRC errors, " +
-           std::to_string(in.skipped.load()) + " skipped), outputs " +
-           to_string(hardware_->output().health()) + " '" + hardware_->output().last_error() + "' (" +
-           std::to_string(out.timeouts.load()) + " timeouts, " + std::to_string(out.reconnects.load()) +
-           " reconnects); longest control period " + std::to_string(max_period_s_ * 1e3) +
-           " ms, longest wait for a tracker frame " + std::to_string(max_fresh_gap_s_ * 1e3) + " ms";
+           std::to_string(in.skipped.load()) + " skipped), outputs " + to_string(hardware_->output().health()) + " '" +
+           hardware_->output().last_error() + "' (" + std::to_string(out.timeouts.load()) + " timeouts, " +
+           std::to_string(out.reconnects.load()) + " reconnects); longest control period " +
+           std::to_string(max_period_s_ * 1e3) + " ms, longest wait for a tracker frame " +
+           std::to_string(max_fresh_gap_s_ * 1e3) + " ms";
   }
 
   void report(const char* what) const {
-    std::printf("[ %s ] %ld ticks, %ld over 2 ms, longest period %.1f ms, hold ticks %ld; %ld frames, age when "
-                "fresh %.2f ms (mean), longest gap %.1f ms, oldest %.1f ms; lab: %llu steps, %llu late\n",
-                what, ticks_, overruns_, max_period_s_ * 1e3, hold_ticks_, fresh_,
-                fresh_ > 0 ? fresh_age_sum_s_ / static_cast<double>(fresh_) * 1e3 : 0.0, max_fresh_gap_s_ * 1e3,
-                max_frame_age_s_ * 1e3,
-                static_cast<unsigned long long>(lab_.steps()), static_cast<unsigned long long>(lab_.late_steps()));
+    std::printf(
+        "[ %s ] %ld ticks, %ld over 2 ms, longest period %.1f ms, hold ticks %ld; %ld frames, age when "
+        "fresh %.2f ms (mean), longest gap %.1f ms, oldest %.1f ms; lab: %llu steps, %llu late\n",
+        what, ticks_, overruns_, max_period_s_ * 1e3, hold_ticks_, fresh_,
+        fresh_ > 0 ? fresh_age_sum_s_ / static_cast<double>(fresh_) * 1e3 : 0.0, max_fresh_gap_s_ * 1e3,
+        max_frame_age_s_ * 1e3, static_cast<unsigned long long>(lab_.steps()),
+        static_cast<unsigned long long>(lab_.late_steps()));
   }
 
   EmulatedLab& lab() { return lab_; }
@@ -239,9 +239,9 @@ class LabLoop {
   long hold_ticks_ = 0;
   double max_period_s_ = 0.0;
   SteadyClock::time_point last_fresh_{};
-  double max_fresh_gap_s_ = 0.0;   // longest wait for a complete tracker frame
-  long fresh_ = 0;                 // ticks with a new tracker frame
-  double fresh_age_sum_s_ = 0.0;   // their frame ages: the driver's delivery delay
+  double max_fresh_gap_s_ = 0.0;  // longest wait for a complete tracker frame
+  long fresh_ = 0;                // ticks with a new tracker frame
+  double fresh_age_sum_s_ = 0.0;  // their frame ages: the driver's delivery delay
   double max_frame_age_s_ = 0.0;
 };
 
@@ -327,8 +327,8 @@ TEST(EmulatedLabLoop, Fma1ThroughOpenIgtLinkReachesTargetWithin1mmIn10s) {
   calibration.translation_m = Eigen::Vector3d(0.12, -0.05, 0.3);
   calibration.tool_to_tip[0] = Eigen::Quaterniond(Eigen::AngleAxisd(1.1, Eigen::Vector3d::UnitZ()));
   // and Aurora-like jitter (0.1 mm per axis, as the simulated tracker of the preset).
-  LabLoop loop(EmulatedLabOptions{.preset = "fma-1", .tracker = TrackerKind::kIgtl, .calibration = calibration,
-                                  .position_noise_mm = kNoise_mm});
+  LabLoop loop(EmulatedLabOptions{
+      .preset = "fma-1", .tracker = TrackerKind::kIgtl, .calibration = calibration, .position_noise_mm = kNoise_mm});
   expect_reaches_through_drivers(loop, target, 10.0, "fma-1 igtl", kNoise_mm);
 }
 
@@ -383,8 +383,10 @@ void stalled_tracker_holds_then_vents(TrackerKind kind) {
   ASSERT_GT(total_applied_kpa(loop.lab()), 10.0) << "the arm should be moving";
 
   const SteadyClock::time_point stalled = SteadyClock::now();
-  if (kind == TrackerKind::kNdi) loop.lab().ndi()->stall(milliseconds(2000));
-  else loop.lab().igtl()->stall_for(milliseconds(2000));
+  if (kind == TrackerKind::kNdi)
+    loop.lab().ndi()->stall(milliseconds(2000));
+  else
+    loop.lab().igtl()->stall_for(milliseconds(2000));
 
   // The state changes at the first tick whose frame age is past the limit: the frame age that tick
   // saw exceeds the limit by at most that tick's period (and a little of the tick's own work). The
@@ -393,8 +395,8 @@ void stalled_tracker_holds_then_vents(TrackerKind kind) {
   const auto expect_changed_at = [&](double limit_s, const char* what) {
     const control::Measurement& m = loop.measurement();
     EXPECT_GT(m.frame_age_s, limit_s) << what;
-    EXPECT_LE(m.frame_age_s, limit_s + m.period_s + 0.005) << what << " came late (tick period " << m.period_s * 1e3
-                                                            << " ms)";
+    EXPECT_LE(m.frame_age_s, limit_s + m.period_s + 0.005)
+        << what << " came late (tick period " << m.period_s * 1e3 << " ms)";
   };
   const std::optional<double> hold_s =
       run_until(loop, stalled, 1.0, [&] { return loop.plant().state() == SafetyState::kHold; });
@@ -448,7 +450,8 @@ TEST(EmulatedLabFaults, DroppedModbusLinkIsMadeAgainWithoutAFault) {
   for (int i = 0; i < 5; ++i) {
     const std::uint64_t connections = loop.lab().modbus().connections();
     loop.lab().modbus().drop_connection();
-    ASSERT_TRUE(run_until(loop, SteadyClock::now(), 2.0, [&] { return loop.lab().modbus().connections() > connections; }));
+    ASSERT_TRUE(
+        run_until(loop, SteadyClock::now(), 2.0, [&] { return loop.lab().modbus().connections() > connections; }));
     loop.run_for(0.2);
   }
   EXPECT_NE(loop.plant().state(), SafetyState::kFault) << to_string(loop.plant().fault());
@@ -491,15 +494,17 @@ TEST(EmulatedLabFaults, SilentModbusModuleVentsItselfAndIsAnActuatorFault) {
 bool tip_at_rest(EmulatedLab& lab, milliseconds timeout = milliseconds(5000)) {
   double last_sim_s = lab.sim_time_s();
   double last_z = lab.true_tip().z();
-  return wait_until([&] {
-    const double sim_s = lab.sim_time_s();
-    if (sim_s - last_sim_s < 0.1) return false;
-    const double z = lab.true_tip().z();
-    const bool still = std::abs(z - last_z) < 1e-5;
-    last_sim_s = sim_s;
-    last_z = z;
-    return still;
-  }, timeout);
+  return wait_until(
+      [&] {
+        const double sim_s = lab.sim_time_s();
+        if (sim_s - last_sim_s < 0.1) return false;
+        const double z = lab.true_tip().z();
+        const bool still = std::abs(z - last_z) < 1e-5;
+        last_sim_s = sim_s;
+        last_z = z;
+        return still;
+      },
+      timeout);
 }
 
 TEST(EmulatedLab, DefaultChannelsAndConfigurationPointAtTheEmulators) {
@@ -553,7 +558,8 @@ TEST(EmulatedLab, ModbusPortAndInvalidOptions) {
   EXPECT_THROW(EmulatedLab(EmulatedLabOptions{.preset = "no-such"}), std::invalid_argument);
   EXPECT_THROW(EmulatedLab(EmulatedLabOptions{.preset = "paper-sim"}), std::invalid_argument);
   EXPECT_THROW(EmulatedLab(EmulatedLabOptions{.channels = {ModbusChannel{.fma = 1}}}), std::invalid_argument);
-  const std::vector<ModbusChannel> same_address = {ModbusChannel{.address = 0}, ModbusChannel{.chamber = 1, .address = 0}};
+  const std::vector<ModbusChannel> same_address = {ModbusChannel{.address = 0},
+                                                   ModbusChannel{.chamber = 1, .address = 0}};
   EXPECT_THROW(EmulatedLab(EmulatedLabOptions{.channels = same_address}), std::invalid_argument);
   Calibration skew;
   skew.rotation(0, 1) = 0.5;
@@ -612,12 +618,14 @@ TEST(EmulatedLab, CustomChannelScalingIsAppliedToThePlant) {
   EXPECT_TRUE(wait_until([&] {
     output.set(kpa);
     return lab.chamber_kpa(0)[0] > 100.0;
-  })) << lab.chamber_kpa(0)[0] << " kPa";
+  })) << lab.chamber_kpa(0)[0]
+      << " kPa";
   // and the FMA bends far more than its own weight bends it (~0.1 rad).
   EXPECT_TRUE(wait_until([&] {
     output.set(kpa);
     return Eigen::AngleAxisd(lab.true_pose(0).rotation).angle() > 0.5;
-  })) << Eigen::AngleAxisd(lab.true_pose(0).rotation).angle() << " rad";
+  })) << Eigen::AngleAxisd(lab.true_pose(0).rotation).angle()
+      << " rad";
   output.stop();
 }
 

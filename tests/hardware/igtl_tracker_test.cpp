@@ -55,8 +55,7 @@ ToolPose expected_tracker_pose(int tracker_tool) { return emulator_pose(1 - trac
 
 // Float32 on the wire: ~1e-5 mm at 300 mm, ~1e-7 rad.
 bool pose_matches(const ToolPose& got, const ToolPose& want) {
-  return (got.position_mm - want.position_mm).norm() < 1e-4 &&
-         got.rotation.angularDistance(want.rotation) < 1e-5;
+  return (got.position_mm - want.position_mm).norm() < 1e-4 && got.rotation.angularDistance(want.rotation) < 1e-5;
 }
 
 bool all_ok(const TrackerFrame& frame) {
@@ -196,10 +195,12 @@ TEST_F(IgtlTrackerTest, StalledServerLeavesTheLastFrameWithEveryToolStale) {
   ASSERT_TRUE(wait_until([&] { return streaming(tracker); }));
   emulator_->stall_for(500ms);
   const auto stalled_at = SteadyClock::now();
-  ASSERT_TRUE(wait_until([&] {
-    const TrackerFrame frame = frame_of(tracker);
-    return frame.tool[0].status == ToolStatus::kMissing && frame.tool[1].status == ToolStatus::kMissing;
-  }, 400ms));
+  ASSERT_TRUE(wait_until(
+      [&] {
+        const TrackerFrame frame = frame_of(tracker);
+        return frame.tool[0].status == ToolStatus::kMissing && frame.tool[1].status == ToolStatus::kMissing;
+      },
+      400ms));
   EXPECT_GE(SteadyClock::now() - stalled_at, 70ms);  // not before the staleness timeout
   const TrackerFrame stale = frame_of(tracker);
   EXPECT_GE(SteadyClock::now() - stale.received, 100ms);
@@ -222,9 +223,11 @@ TEST_F(IgtlTrackerTest, SilenceLongerThanTheIdleTimeoutReconnects) {
   emulator_->stall_for(700ms);
   ASSERT_TRUE(wait_until([&] { return tracker.counters().timeouts.load() >= 1; }, 1000ms));
   EXPECT_NE(tracker.last_error().find("no data for 250 ms"), std::string::npos) << tracker.last_error();
-  ASSERT_TRUE(wait_until([&] {
-    return tracker.counters().reconnects.load() >= 1 && tracker.health() == DeviceHealth::kOk && streaming(tracker);
-  }, 3000ms));
+  ASSERT_TRUE(wait_until(
+      [&] {
+        return tracker.counters().reconnects.load() >= 1 && tracker.health() == DeviceHealth::kOk && streaming(tracker);
+      },
+      3000ms));
   EXPECT_GE(emulator_->connections(), 2u);
 }
 
@@ -260,9 +263,11 @@ TEST_F(IgtlTrackerTest, DroppedConnectionRecoversAndIsCounted) {
   // backoff_min = 100 ms before the first reconnect attempt.
   ASSERT_TRUE(wait_until([&] { return tracker.health() == DeviceHealth::kRecovering; }, 500ms));
   EXPECT_NE(tracker.last_error().find("closed by the server"), std::string::npos) << tracker.last_error();
-  ASSERT_TRUE(wait_until([&] {
-    return tracker.health() == DeviceHealth::kOk && streaming(tracker) && frame_of(tracker).sequence > sequence + 2;
-  }, 3000ms));
+  ASSERT_TRUE(wait_until(
+      [&] {
+        return tracker.health() == DeviceHealth::kOk && streaming(tracker) && frame_of(tracker).sequence > sequence + 2;
+      },
+      3000ms));
   EXPECT_EQ(tracker.counters().reconnects.load(), 1u);
   EXPECT_EQ(emulator_->connections(), 2u);
   for (int i = 0; i < 2; ++i) EXPECT_TRUE(pose_matches(frame_of(tracker).tool[i], expected_tracker_pose(i)));
@@ -286,9 +291,12 @@ TEST_F(IgtlTrackerTest, ReconnectsLeaveNoDescriptorBehind) {
     emulator_->drop_connection();
     // Streaming again on the emulator's next connection (a drop asked for before it accepted
     // would be forgotten).
-    ASSERT_TRUE(wait_until([&] {
-      return tracker.counters().reconnects.load() >= i && emulator_->connections() >= i + 1 && streaming(tracker);
-    }, 3000ms)) << i;
+    ASSERT_TRUE(wait_until(
+        [&] {
+          return tracker.counters().reconnects.load() >= i && emulator_->connections() >= i + 1 && streaming(tracker);
+        },
+        3000ms))
+        << i;
   }
   // One connection is open before and after; the emulator's side of each is closed too.
   EXPECT_LE(open_descriptors(), before + 2);

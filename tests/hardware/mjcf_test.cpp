@@ -26,8 +26,7 @@ control::PlantParams preset_plant(const char* name) {
 struct Model {
   ModelPtr model;
   DataPtr data;
-  explicit Model(const control::PlantParams& params)
-      : model(make_model(params)), data(mj_makeData(model.get())) {}
+  explicit Model(const control::PlantParams& params) : model(make_model(params)), data(mj_makeData(model.get())) {}
 };
 
 control::Pose site_pose(const mjModel* m, const mjData* d, const std::string& name) {
@@ -118,9 +117,8 @@ TEST(Mjcf, FramesMatchControlKinematics) {
     double theta;
     double phi;
   };
-  for (const Case& c : {Case{"paper-sim", 0.9, 0.0}, Case{"paper-sim", -0.7, 0.0},
-                        Case{"fma-2", 1.2, 0.0}, Case{"fma-2", 0.8, std::numbers::pi / 2.0},
-                        Case{"fma-2", 0.8, -std::numbers::pi / 2.0}}) {
+  for (const Case& c : {Case{"paper-sim", 0.9, 0.0}, Case{"paper-sim", -0.7, 0.0}, Case{"fma-2", 1.2, 0.0},
+                        Case{"fma-2", 0.8, std::numbers::pi / 2.0}, Case{"fma-2", 0.8, -std::numbers::pi / 2.0}}) {
     const control::PlantParams params = preset_plant(c.preset);
     Model model(params);
     const mjModel* m = model.model.get();
@@ -160,8 +158,7 @@ TEST(Mjcf, FramesMatchControlKinematics) {
 // Planar chain of uniform rods, joints about -z, absolute link angle psi_i = q_1 + .. + q_i
 // measured from +y towards +x: link i points along (sin psi_i, cos psi_i).
 // M(q) = sum_i m_i Jv_i^T Jv_i + Izz_i Jw_i^T Jw_i.
-std::vector<double> planar_mass_matrix(const std::vector<double>& q, double length, double mass,
-                                       double radius) {
+std::vector<double> planar_mass_matrix(const std::vector<double>& q, double length, double mass, double radius) {
   const int n = static_cast<int>(q.size());
   const double l = length / n;
   const double m = mass / n;

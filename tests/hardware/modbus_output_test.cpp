@@ -85,7 +85,7 @@ class ModbusOutputTest : public ::testing::Test {
     config.write_period = 10ms;
     config.response_timeout = 1000ms;  // generous: a loaded machine must not fake a timeout
     config.fault_after = 3000ms;       // tests of a sustained loss shorten it
-    config.watchdog = 5000ms;         // tests of the watchdog shorten it
+    config.watchdog = 5000ms;          // tests of the watchdog shorten it
     config.backoff_min = 50ms;
     config.backoff_max = 200ms;
     return config;
@@ -188,14 +188,14 @@ TEST_F(ModbusOutputTest, ScalingFollowsTheFormulaAndClamps) {
     EXPECT_TRUE(wait_until([&] { return outputs_are(want); }))
         << pa << " " << pb << " " << pc << " " << pd << ": " << ::testing::PrintToString(emulator_->outputs());
   };
-  apply(0.0, 20.0, 0.0, 0.0, {0, 6554, 4095, 0x1234, 0});              // p_min
-  apply(100.0, 600.0, 100.0, 200.0, {4095, 32767, 0, 0x1234, 32767});  // p_max
+  apply(0.0, 20.0, 0.0, 0.0, {0, 6554, 4095, 0x1234, 0});               // p_min
+  apply(100.0, 600.0, 100.0, 200.0, {4095, 32767, 0, 0x1234, 32767});   // p_max
   apply(50.0, 310.0, 50.0, 100.0, {2048, 19661, 2048, 0x1234, 16384});  // x.5 rounds away from 0
-  apply(25.0, 165.0, 75.0, 50.0, {1024, 13107, 1024, 0x1234, 8192});   // quarter points
-  apply(-30.0, 1000.0, 150.0, -5.0, {0, 32767, 0, 0x1234, 0});         // clamped
+  apply(25.0, 165.0, 75.0, 50.0, {1024, 13107, 1024, 0x1234, 8192});    // quarter points
+  apply(-30.0, 1000.0, 150.0, -5.0, {0, 32767, 0, 0x1234, 0});          // clamped
   apply(50.0, 0.0, 50.0, 100.0, {2048, 6554, 2048, 0x1234, 16384});     // 0 kPa below p_min
   const double nan = std::numeric_limits<double>::quiet_NaN();
-  apply(nan, nan, nan, 100.0, {0, 6554, 4095, 0x1234, 16384});          // non-finite: 0 kPa
+  apply(nan, nan, nan, 100.0, {0, 6554, 4095, 0x1234, 16384});  // non-finite: 0 kPa
   EXPECT_EQ(emulator_->last_write_count(), 5);
   EXPECT_EQ(emulator_->values_written(), 5 * emulator_->write_requests());
   EXPECT_NEAR(kpa_from_raw(b, 19661), 310.0, 580.0 / 26213.0);  // within one raw step
@@ -253,12 +253,14 @@ TEST_F(ModbusOutputTest, ReadBackFollowsALaggingDevice) {
   // It rises monotonically to the set point, as a first-order lag does (63 % after 0.2 s).
   double previous = back[0][0];
   bool monotonic = true;
-  ASSERT_TRUE(wait_until([&] {
-    output.readback(back);
-    monotonic = monotonic && back[0][0] >= previous - 1e-9;
-    previous = back[0][0];
-    return back[0][0] > 79.0;
-  }, 3000ms));
+  ASSERT_TRUE(wait_until(
+      [&] {
+        output.readback(back);
+        monotonic = monotonic && back[0][0] >= previous - 1e-9;
+        previous = back[0][0];
+        return back[0][0] > 79.0;
+      },
+      3000ms));
   EXPECT_TRUE(monotonic);
   EXPECT_GE(SteadyClock::now() - stepped, 500ms);  // 0.2 s * ln(80) ~ 0.88 s
 }
@@ -375,7 +377,8 @@ TEST_F(ModbusOutputTest, DroppedConnectionReconnectsAndWritesResume) {
   emulator_->drop_connection();
   // A link that worked is made again at once (no backoff): kRecovering may last no longer than
   // the reconnect, so what shows is the count.
-  ASSERT_TRUE(wait_until([&] { return output.counters().reconnects.load() >= 1 && output.health() == DeviceHealth::kOk; }));
+  ASSERT_TRUE(
+      wait_until([&] { return output.counters().reconnects.load() >= 1 && output.health() == DeviceHealth::kOk; }));
   EXPECT_FALSE(output.failed(SteadyClock::now()));
   output.set(uniform(40.0));
   ASSERT_TRUE(wait_until([&] { return outputs_are(Registers(6, 1638)); }));
@@ -396,10 +399,12 @@ TEST_F(ModbusOutputTest, StallCountsTimeoutsAndRecovers) {
   ASSERT_TRUE(wait_until([&] { return output.counters().timeouts.load() >= 1; }, 600ms));
   EXPECT_EQ(output.health(), DeviceHealth::kRecovering);
   // The message moves on as the driver reconnects: look for the timeout among what it says.
-  EXPECT_TRUE(wait_until([&] { return output.last_error().find(modbus_strerror(ETIMEDOUT)) != std::string::npos; }, 600ms))
+  EXPECT_TRUE(
+      wait_until([&] { return output.last_error().find(modbus_strerror(ETIMEDOUT)) != std::string::npos; }, 600ms))
       << output.last_error();
   output.set(uniform(40.0));
-  ASSERT_TRUE(wait_until([&] { return output.health() == DeviceHealth::kOk && outputs_are(Registers(6, 1638)); }, 3000ms));
+  ASSERT_TRUE(
+      wait_until([&] { return output.health() == DeviceHealth::kOk && outputs_are(Registers(6, 1638)); }, 3000ms));
   EXPECT_GE(SteadyClock::now() - stalled_at, 600ms);
   EXPECT_GE(emulator_->ignored_requests(), 1u);
   EXPECT_GE(output.counters().reconnects.load(), 1u);
@@ -424,7 +429,8 @@ TEST_F(ModbusOutputTest, SlowRepliesAreFineUntilTheyExceedTheResponseTimeout) {
   EXPECT_EQ(output.health(), DeviceHealth::kRecovering);
   emulator_->set_reply_delay(0ms);
   requests = emulator_->write_requests();
-  ASSERT_TRUE(wait_until([&] { return output.health() == DeviceHealth::kOk && emulator_->write_requests() > requests + 5; }));
+  ASSERT_TRUE(
+      wait_until([&] { return output.health() == DeviceHealth::kOk && emulator_->write_requests() > requests + 5; }));
 }
 
 // Issue 9, item 13: one error used to end a trial (health kRecovering was an actuator fault, and
@@ -466,18 +472,22 @@ TEST_F(ModbusOutputTest, LateRepliesAreNoFailureASustainedLossIs) {
   // A module that stops answering: failed once no write has gone through for fault_after.
   emulator_->stall_for(2000ms);
   const auto stalled = SteadyClock::now();
-  ASSERT_TRUE(wait_until([&] {
-    output.set(uniform(20.0));
-    return output.failed(SteadyClock::now());
-  }, 2000ms));
+  ASSERT_TRUE(wait_until(
+      [&] {
+        output.set(uniform(20.0));
+        return output.failed(SteadyClock::now());
+      },
+      2000ms));
   const auto after = SteadyClock::now() - stalled;
   EXPECT_GE(after, 400ms - config.write_period);
   EXPECT_LT(after, 1000ms) << "fault_after plus a write period, on a busy machine";
   // And back once writes go through again.
-  ASSERT_TRUE(wait_until([&] {
-    output.set(uniform(20.0));
-    return !output.failed(SteadyClock::now());
-  }, 5000ms));
+  ASSERT_TRUE(wait_until(
+      [&] {
+        output.set(uniform(20.0));
+        return !output.failed(SteadyClock::now());
+      },
+      5000ms));
   EXPECT_EQ(output.health(), DeviceHealth::kOk);
 }
 
@@ -494,8 +504,8 @@ TEST_F(ModbusOutputTest, ModuleWatchdogIsArmedAtConnectAndVentsWhenWritesStop) {
   config.fault_after = 400ms;
   config.channels[5].raw_min = 4095;  // channel 5 (register 0) inverted: it vents at 4095, not 0
   config.channels[5].raw_max = 0;
-  config.module_watchdog = ModbusModuleWatchdog{.timeout_register = 0x1000, .timeout = 250ms,
-                                                .timeout_unit_ms = 100, .safe_values_register = 0x1100};
+  config.module_watchdog = ModbusModuleWatchdog{
+      .timeout_register = 0x1000, .timeout = 250ms, .timeout_unit_ms = 100, .safe_values_register = 0x1100};
   ModbusOutput output(config);
   output.start();
   EXPECT_EQ(emulator_->watchdog_timeout(), 300ms) << "250 ms in 100 ms counts, rounded up";
@@ -513,10 +523,13 @@ TEST_F(ModbusOutputTest, ModuleWatchdogIsArmedAtConnectAndVentsWhenWritesStop) {
   }));
   emulator_->stall_for(1500ms);
   const auto stalled = SteadyClock::now();
-  ASSERT_TRUE(wait_until([&] {
-    output.set(uniform(20.0));
-    return outputs_are(vent);
-  }, 1500ms)) << ::testing::PrintToString(emulator_->outputs());
+  ASSERT_TRUE(wait_until(
+      [&] {
+        output.set(uniform(20.0));
+        return outputs_are(vent);
+      },
+      1500ms))
+      << ::testing::PrintToString(emulator_->outputs());
   const auto vented_after = SteadyClock::now() - stalled;
   std::printf("[ module watchdog ] vented %.0f ms after the writes stopped (timeout 300 ms)\n",
               std::chrono::duration<double, std::milli>(vented_after).count());
@@ -524,10 +537,12 @@ TEST_F(ModbusOutputTest, ModuleWatchdogIsArmedAtConnectAndVentsWhenWritesStop) {
   EXPECT_LT(vented_after, 800ms);
   EXPECT_EQ(emulator_->watchdog_trips(), 1u);
   // Once it answers again, the driver reconnects, arms it again and the pressures come back.
-  ASSERT_TRUE(wait_until([&] {
-    output.set(uniform(20.0));
-    return outputs_are(pressurised);
-  }, 5000ms));
+  ASSERT_TRUE(wait_until(
+      [&] {
+        output.set(uniform(20.0));
+        return outputs_are(pressurised);
+      },
+      5000ms));
   EXPECT_GE(emulator_->connections(), 2u);
   output.stop();
 }
@@ -661,9 +676,10 @@ TEST(ModbusOutputConfig, RejectsUnusableConfigurations) {
   EXPECT_THROW(with_watchdog([](ModbusModuleWatchdog& w) { w.timeout_unit_ms = 0; }), DeviceError);
   EXPECT_THROW(with_watchdog([](ModbusModuleWatchdog& w) { w.timeout = 70000ms; }), DeviceError);  // 70000 counts
   EXPECT_THROW(make([](ModbusConfig& c) {
-    c.readback = ReadbackRegisters::kHolding;
-    c.readback_base = 65533;
-  }), DeviceError);
+                 c.readback = ReadbackRegisters::kHolding;
+                 c.readback_base = 65533;
+               }),
+               DeviceError);
 }
 
 }  // namespace

@@ -235,7 +235,7 @@ TEST(NdiPhsr, MalformedReplies) {
   EXPECT_EQ(parse_phsr("010A001X", list), ParseError::kTrailing);
   EXPECT_EQ(parse_phsr("000A001", list), ParseError::kTrailing);
   EXPECT_EQ(parse_phsr("11", list), ParseError::kTooManyHandles);  // 17 > kMaxHandles
-  EXPECT_EQ(list.count, 0);  // nothing half-parsed is reported
+  EXPECT_EQ(list.count, 0);                                        // nothing half-parsed is reported
 }
 
 TEST(NdiTx, HardwareMdValidExample) {
@@ -352,8 +352,8 @@ TEST(NdiTx, FormatRoundsAndClampsToTheWire) {
   r.position_mm = {1e9, -1e9, std::nan("")};
   r.rms_mm = -0.00004;
   r.has_status = true;
-  EXPECT_EQ(format_tx(tx), std::string("0101") + "+07071+00000+07071+00000" + "+999999-999999+000000" +
-                               "+00000" + "00000000" + "00000000" + "\n0000");
+  EXPECT_EQ(format_tx(tx), std::string("0101") + "+07071+00000+07071+00000" + "+999999-999999+000000" + "+00000" +
+                               "00000000" + "00000000" + "\n0000");
 }
 
 TEST(NdiTx, EveryTruncationIsAnError) {
@@ -377,16 +377,16 @@ TEST(NdiTx, MalformedFields) {
     s[at] = c;
     return s;
   };
-  EXPECT_EQ(parse_tx(with(0, 'X'), tx), ParseError::kBadHex);    // handle count
-  EXPECT_EQ(parse_tx(with(2, 'G'), tx), ParseError::kBadHex);    // handle
-  EXPECT_EQ(parse_tx(with(4, '*'), tx), ParseError::kBadNumber); // Q0 sign
-  EXPECT_EQ(parse_tx(with(6, 'a'), tx), ParseError::kBadNumber); // Q0 digit
-  EXPECT_EQ(parse_tx(with(28, ' '), tx), ParseError::kBadNumber); // X sign
-  EXPECT_EQ(parse_tx(with(52, 'x'), tx), ParseError::kBadNumber); // RMS digit
-  EXPECT_EQ(parse_tx(with(58, 'Z'), tx), ParseError::kBadHex);   // port status
-  EXPECT_EQ(parse_tx(with(70, 'Q'), tx), ParseError::kBadHex);   // frame number
-  EXPECT_EQ(parse_tx(with(71, 'X'), tx), ParseError::kBadRecord); // the record's '\n'
-  EXPECT_EQ(parse_tx(with(73, 'g'), tx), ParseError::kBadHex);   // system status
+  EXPECT_EQ(parse_tx(with(0, 'X'), tx), ParseError::kBadHex);      // handle count
+  EXPECT_EQ(parse_tx(with(2, 'G'), tx), ParseError::kBadHex);      // handle
+  EXPECT_EQ(parse_tx(with(4, '*'), tx), ParseError::kBadNumber);   // Q0 sign
+  EXPECT_EQ(parse_tx(with(6, 'a'), tx), ParseError::kBadNumber);   // Q0 digit
+  EXPECT_EQ(parse_tx(with(28, ' '), tx), ParseError::kBadNumber);  // X sign
+  EXPECT_EQ(parse_tx(with(52, 'x'), tx), ParseError::kBadNumber);  // RMS digit
+  EXPECT_EQ(parse_tx(with(58, 'Z'), tx), ParseError::kBadHex);     // port status
+  EXPECT_EQ(parse_tx(with(70, 'Q'), tx), ParseError::kBadHex);     // frame number
+  EXPECT_EQ(parse_tx(with(71, 'X'), tx), ParseError::kBadRecord);  // the record's '\n'
+  EXPECT_EQ(parse_tx(with(73, 'g'), tx), ParseError::kBadHex);     // system status
   EXPECT_EQ(parse_tx(good + "0", tx), ParseError::kTrailing);
   EXPECT_EQ(parse_tx("020AMISSING000000310000ABCE\n0000", tx), ParseError::kTooShort);  // 2nd record
   EXPECT_EQ(parse_tx("11", tx), ParseError::kTooManyHandles);

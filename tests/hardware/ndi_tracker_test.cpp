@@ -34,7 +34,7 @@ NdiConfig config_for(const NdiEmulator& emulator) {
   config.reply_timeout = 200ms;
   config.slow_reply_timeout = 400ms;
   config.baud_switch_delay = 20ms;  // the emulator reads a command within it on a loaded machine
-  config.soft_reset = true;  // a pseudo-terminal carries no break
+  config.soft_reset = true;         // a pseudo-terminal carries no break
   return config;
 }
 
@@ -73,11 +73,14 @@ TEST(NdiEmulator, AnswersBothCommandFormsAndChecksCrcs) {
     EXPECT_EQ(ndi::check_reply(line, reply), ndi::ParseError::kNone) << line;
     return std::string(reply.payload);
   };
-  EXPECT_EQ(ask("PHSR:0" "0" "\r"), "ERROR04");            // CRC form without a CRC
-  EXPECT_EQ(ask("INIT:0000\r"), "ERROR04");                 // wrong CRC
-  EXPECT_EQ(ask(ndi::frame_command("PHSR:00")), "ERROR10"); // before INIT
-  EXPECT_EQ(ask("INIT \r"), "OKAY");                        // plain form
-  EXPECT_EQ(ask(ndi::frame_command("TX:0001")), "ERROR0C"); // TX before TSTART
+  EXPECT_EQ(ask("PHSR:0"
+                "0"
+                "\r"),
+            "ERROR04");                                      // CRC form without a CRC
+  EXPECT_EQ(ask("INIT:0000\r"), "ERROR04");                  // wrong CRC
+  EXPECT_EQ(ask(ndi::frame_command("PHSR:00")), "ERROR10");  // before INIT
+  EXPECT_EQ(ask("INIT \r"), "OKAY");                         // plain form
+  EXPECT_EQ(ask(ndi::frame_command("TX:0001")), "ERROR0C");  // TX before TSTART
   EXPECT_EQ(ask(ndi::frame_command("NOPE:")), "ERROR01");
   EXPECT_EQ(ask("PHSR 02\r"), "020A0010B001");
   EXPECT_EQ(ask(ndi::frame_command("PENA:0AD")), "ERROR0E");  // not initialised yet
@@ -162,9 +165,9 @@ TEST(NdiTracker, StartupSequenceSwitchesBaudAndStartsTracking) {
   // The VER:4 at 115200 (where a crashed session would have left the device) reached a device
   // at 9600 as framing errors: not understood, not answered, not logged.
   EXPECT_GT(emulator.stats().framing_errors, 0u);
-  const std::vector<std::string> expected = {"VER:4",   "INIT:",    "COMM:50000", "PHSR:01",  "PHF:0C",
-                                             "PHSR:02", "PINIT:0A", "PINIT:0B",   "PHSR:02",  "PHSR:03",
-                                             "PENA:0AD", "PENA:0BD", "PHSR:04",   "TSTART:",  "TX:0001"};
+  const std::vector<std::string> expected = {"VER:4",    "INIT:",    "COMM:50000", "PHSR:01", "PHF:0C",
+                                             "PHSR:02",  "PINIT:0A", "PINIT:0B",   "PHSR:02", "PHSR:03",
+                                             "PENA:0AD", "PENA:0BD", "PHSR:04",    "TSTART:", "TX:0001"};
   ASSERT_GE(log.size(), expected.size() + 2);
   const auto all = texts(log);
   EXPECT_EQ(std::vector<std::string>(all.begin(), all.begin() + static_cast<long>(expected.size())), expected);
@@ -225,7 +228,8 @@ TEST(NdiTracker, NamedHandlesChooseTheToolOrder) {
   NdiTracker tracker(config);
   tracker.start();
   TrackerFrame f;
-  ASSERT_TRUE(frame_where(tracker, [](const TrackerFrame&) { return true; }, f));
+  ASSERT_TRUE(frame_where(
+      tracker, [](const TrackerFrame&) { return true; }, f));
   EXPECT_EQ(f.tools, 2);
   EXPECT_NEAR(f.tool[0].position_mm.x(), 50.0, 1e-9);  // emulator tool 1 on handle 0B
   EXPECT_NEAR(f.tool[1].position_mm.x(), 0.0, 1e-9);
@@ -362,8 +366,9 @@ TEST(NdiTracker, SilentDeviceFailsStartWithTheTimeout) {
   config.slow_reply_timeout = 100ms;
   NdiTracker tracker(config);
   const auto t0 = Clock::now();
-  EXPECT_EQ(start_error(tracker), "NDI: VER:4: no answer at any rate (at 115200 baud: no reply within 200 ms; "
-                                  "at 9600 baud: no reply within 200 ms)");
+  EXPECT_EQ(start_error(tracker),
+            "NDI: VER:4: no answer at any rate (at 115200 baud: no reply within 200 ms; "
+            "at 9600 baud: no reply within 200 ms)");
   // One question at each rate: bounded by the timeouts.
   EXPECT_LT(Clock::now() - t0, 1s);
   EXPECT_EQ(tracker.counters().retries.load(), 0u);
@@ -408,14 +413,15 @@ TEST(NdiTracker, FramesAt40HzCarryTheEmulatorsPoses) {
   NdiTracker tracker(config_for(emulator));
   tracker.start();
   TrackerFrame first;
-  ASSERT_TRUE(frame_where(tracker, [](const TrackerFrame&) { return true; }, first));
+  ASSERT_TRUE(frame_where(
+      tracker, [](const TrackerFrame&) { return true; }, first));
 
   // Rate: frames published over one second of wall time.
   const std::uint64_t n0 = frames(tracker);
   const auto t0 = Clock::now();
   ASSERT_TRUE(wait_until([&] { return Clock::now() - t0 >= 1s; }, 2s));
-  const double rate = static_cast<double>(frames(tracker) - n0) /
-                      std::chrono::duration<double>(Clock::now() - t0).count();
+  const double rate =
+      static_cast<double>(frames(tracker) - n0) / std::chrono::duration<double>(Clock::now() - t0).count();
   // No bursts beyond the poll rate; below it only by what a loaded machine costs (after an
   // overrun the driver starts afresh rather than catching up: 32 Hz seen at a load of 8).
   EXPECT_GE(rate, 25.0);
@@ -427,15 +433,15 @@ TEST(NdiTracker, FramesAt40HzCarryTheEmulatorsPoses) {
   EXPECT_EQ(f.sequence, frames(tracker));
   EXPECT_LT(Clock::now() - f.received, 200ms);
   // The device's own counter runs at its 40 Hz too.
-  const double device_rate = (f.device_frame - first.device_frame) /
-                             std::chrono::duration<double>(f.received - first.received).count();
+  const double device_rate =
+      (f.device_frame - first.device_frame) / std::chrono::duration<double>(f.received - first.received).count();
   EXPECT_GE(device_rate, 25.0);
   EXPECT_LE(device_rate, 55.0);
 
   EXPECT_EQ(f.tools, 2);
   EXPECT_EQ(f.tool[0].status, ToolStatus::kOk);
   EXPECT_NEAR((f.tool[0].position_mm - fixed_mm).norm(), 0.0, 0.01);  // 0.01 mm on the wire
-  EXPECT_LT(f.tool[0].rotation.angularDistance(fixed_rot), 5e-4);      // 1e-4 per component
+  EXPECT_LT(f.tool[0].rotation.angularDistance(fixed_rot), 5e-4);     // 1e-4 per component
   EXPECT_NEAR(f.tool[0].rotation.norm(), 1.0, 1e-12);
   EXPECT_NEAR(f.tool[0].rms_mm, 0.07, 1e-4);
   EXPECT_EQ(f.tool[1].status, ToolStatus::kOk);
@@ -455,18 +461,21 @@ TEST_F(NdiStreaming, MissingAndOutOfVolumeToolsKeepTheFrame) {
   NdiTracker& tracker = start();
   TrackerFrame f;
   emulator.set_missing(1, true);
-  ASSERT_TRUE(frame_where(tracker, [](const TrackerFrame& x) { return x.tool[1].status == ToolStatus::kMissing; }, f));
+  ASSERT_TRUE(frame_where(
+      tracker, [](const TrackerFrame& x) { return x.tool[1].status == ToolStatus::kMissing; }, f));
   EXPECT_EQ(f.tool[0].status, ToolStatus::kOk);
 
   emulator.set_out_of_volume(0, true);
-  ASSERT_TRUE(frame_where(tracker, [](const TrackerFrame& x) { return x.tool[0].status == ToolStatus::kOutOfVolume; }, f));
+  ASSERT_TRUE(frame_where(
+      tracker, [](const TrackerFrame& x) { return x.tool[0].status == ToolStatus::kOutOfVolume; }, f));
   EXPECT_NEAR(f.tool[0].position_mm.z(), -200.0, 1e-9);  // the pose is still reported
   EXPECT_EQ(f.tool[1].status, ToolStatus::kMissing);
 
   emulator.clear_faults();
-  ASSERT_TRUE(frame_where(tracker, [](const TrackerFrame& x) {
-    return x.tool[0].status == ToolStatus::kOk && x.tool[1].status == ToolStatus::kOk;
-  }, f));
+  ASSERT_TRUE(frame_where(
+      tracker,
+      [](const TrackerFrame& x) { return x.tool[0].status == ToolStatus::kOk && x.tool[1].status == ToolStatus::kOk; },
+      f));
   EXPECT_EQ(tracker.health(), DeviceHealth::kOk);
   EXPECT_EQ(tracker.counters().device_errors.load() + tracker.counters().crc_errors.load(), 0u);
   tracker.stop();
@@ -491,8 +500,7 @@ TEST_F(NdiStreaming, PersistentBadCrcRecoversWhenItClears) {
   ASSERT_TRUE(more_frames(tracker, 2));
   emulator.corrupt_crc(1'000'000);
   ASSERT_TRUE(wait_until([&] { return tracker.health() == DeviceHealth::kRecovering; }, 1s));
-  EXPECT_NE(tracker.last_error().find("NDI: TX:0001: reply with a bad CRC"), std::string::npos)
-      << tracker.last_error();
+  EXPECT_NE(tracker.last_error().find("NDI: TX:0001: reply with a bad CRC"), std::string::npos) << tracker.last_error();
   const std::uint64_t stuck = frames(tracker);
   ASSERT_TRUE(wait_until([&] { return tracker.counters().crc_errors.load() >= 6; }, 1s));
   EXPECT_EQ(frames(tracker), stuck);  // nothing bad was published
@@ -542,8 +550,8 @@ TEST_F(NdiStreaming, DeviceErrorWhileStreamingIsCounted) {
   ASSERT_TRUE(more_frames(tracker, 2));
   emulator.reply_error(0x05, "TX");
   // The counter goes up as the reply is read, the message is set after it: wait for both.
-  ASSERT_TRUE(wait_until(
-      [&] { return tracker.counters().device_errors.load() == 1 && !tracker.last_error().empty(); }, 1s));
+  ASSERT_TRUE(
+      wait_until([&] { return tracker.counters().device_errors.load() == 1 && !tracker.last_error().empty(); }, 1s));
   EXPECT_EQ(tracker.last_error(), "NDI: TX:0001: replied ERROR05 (timeout)");
   ASSERT_TRUE(more_frames(tracker, 2));
   EXPECT_EQ(tracker.health(), DeviceHealth::kOk);
@@ -588,10 +596,13 @@ TEST_F(NdiStreaming, HangUpKeepsRecoveringWithoutCrashOrHang) {
   ASSERT_TRUE(more_frames(tracker, 2));
   emulator.hang_up();
   // Read once per look: the message moves on as the driver retries.
-  ASSERT_TRUE(wait_until([&] {
-    const std::string error = tracker.last_error();
-    return error.find("re-initialising") != std::string::npos && error.find("NDI: open") != std::string::npos;
-  }, 2s)) << tracker.last_error();
+  ASSERT_TRUE(wait_until(
+      [&] {
+        const std::string error = tracker.last_error();
+        return error.find("re-initialising") != std::string::npos && error.find("NDI: open") != std::string::npos;
+      },
+      2s))
+      << tracker.last_error();
   // Still trying, with backoff, 1 s later: not kFailed.
   const auto t_wait = Clock::now();
   ASSERT_TRUE(wait_until([&] { return Clock::now() - t_wait > 1s; }, 2s));
@@ -611,16 +622,21 @@ class NdiRecovery : public NdiStreaming {
   // `clear`, and returns the time from then to the next published frame (or 10 s).
   double recover_after_clearing(NdiTracker& tracker, const std::function<void()>& clear, const char* what) {
     bool failed = false;
-    EXPECT_TRUE(wait_until([&] {
-      failed = failed || tracker.health() == DeviceHealth::kFailed;
-      return tracker.last_error().find("re-initialising") != std::string::npos;
-    }, 5s)) << tracker.last_error();
+    EXPECT_TRUE(wait_until(
+        [&] {
+          failed = failed || tracker.health() == DeviceHealth::kFailed;
+          return tracker.last_error().find("re-initialising") != std::string::npos;
+        },
+        5s))
+        << tracker.last_error();
     // Well past the 20 failed polls that used to end the driver.
     const auto deep = Clock::now();
-    EXPECT_TRUE(wait_until([&] {
-      failed = failed || tracker.health() == DeviceHealth::kFailed;
-      return Clock::now() - deep > 500ms;
-    }, 2s));
+    EXPECT_TRUE(wait_until(
+        [&] {
+          failed = failed || tracker.health() == DeviceHealth::kFailed;
+          return Clock::now() - deep > 500ms;
+        },
+        2s));
     EXPECT_FALSE(failed) << "the driver gave up";
     EXPECT_EQ(tracker.health(), DeviceHealth::kRecovering);
     const std::uint64_t before = frames(tracker);
@@ -639,7 +655,8 @@ TEST_F(NdiRecovery, BadCrcsForASecond) {
   NdiTracker& tracker = start();
   ASSERT_TRUE(more_frames(tracker, 2));
   emulator.corrupt_crc(1'000'000);
-  const double took_s = recover_after_clearing(tracker, [&] { emulator.corrupt_crc(0); }, "bad CRCs");
+  const double took_s = recover_after_clearing(
+      tracker, [&] { emulator.corrupt_crc(0); }, "bad CRCs");
   EXPECT_LT(took_s, 3.0);  // the next try within backoff_max (1 s) and a bring-up
   EXPECT_GE(tracker.counters().reconnects.load(), 1u);
   // The tools keep their order: tool 1 is still handle 0B's (50, 20, -200) mm.
@@ -654,7 +671,8 @@ TEST_F(NdiRecovery, Error0cToEveryTx) {
   NdiTracker& tracker = start();
   ASSERT_TRUE(more_frames(tracker, 2));
   emulator.reply_error(0x0C, "TX", 1'000'000);
-  recover_after_clearing(tracker, [&] { emulator.reply_error(0x0C, "TX", 0); }, "ERROR0C to TX");
+  recover_after_clearing(
+      tracker, [&] { emulator.reply_error(0x0C, "TX", 0); }, "ERROR0C to TX");
   EXPECT_GE(tracker.counters().reconnects.load(), 1u);
   tracker.stop();
 }
@@ -665,10 +683,13 @@ TEST_F(NdiRecovery, ALongSilence) {
   ASSERT_TRUE(more_frames(tracker, 2));
   emulator.stall(1h);
   const auto stalled = Clock::now();
-  const double took_s = recover_after_clearing(tracker, [&] {
-    ASSERT_TRUE(wait_until([&] { return Clock::now() - stalled > 3s; }, 5s));
-    emulator.stall(0ms);
-  }, "3 s silence");
+  const double took_s = recover_after_clearing(
+      tracker,
+      [&] {
+        ASSERT_TRUE(wait_until([&] { return Clock::now() - stalled > 3s; }, 5s));
+        emulator.stall(0ms);
+      },
+      "3 s silence");
   EXPECT_LT(took_s, 3.0);
   tracker.stop();
 }

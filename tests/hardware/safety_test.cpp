@@ -104,7 +104,7 @@ TEST(Safety, StaleFramesHoldThePressuresAndMarkTheMeasurement) {
   EXPECT_EQ(f.safe->state(), SafetyState::kHold);
   EXPECT_EQ(f.last()[0], 80.0);  // held: no rise on stale frames
   EXPECT_EQ(f.last()[1], 10.0);  // a fall is always allowed (venting)
-  f.plant->frame_age_s = 0.09;  // under 100 ms, but not yet under 80 %: still held
+  f.plant->frame_age_s = 0.09;   // under 100 ms, but not yet under 80 %: still held
   f.tick(command(60.0));
   EXPECT_EQ(f.safe->state(), SafetyState::kHold);
   f.plant->frame_age_s = 0.02;  // fresh again: commands apply

@@ -8,12 +8,12 @@
 
 #include <atomic>
 #include <chrono>
-#include <cstdlib>
-#include <new>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <ctime>
 #include <deque>
+#include <new>
 #include <numbers>
 #include <random>
 #include <vector>
@@ -120,8 +120,9 @@ TEST(SimPlantStatics, PaperSimThetaIsNuOverK) {
     SimPlant plant(p.plant, period_of(p));
     run_to_rest(plant, command(p.plant, u, 0.0), period_of(p), 600.0);
     const double expected = model_statics(p, u);
-    ASSERT_NEAR(expected, p.plant.fma[0].moment_per_u_nm * u * p.plant.fma[0].length_m /
-                              p.plant.fma[0].bending_stiffness_nm2, 1e-12);
+    ASSERT_NEAR(expected,
+                p.plant.fma[0].moment_per_u_nm * u * p.plant.fma[0].length_m / p.plant.fma[0].bending_stiffness_nm2,
+                1e-12);
     EXPECT_NEAR(joint_bend_sums(plant)[0], expected, 1e-4 * std::abs(expected)) << "u = " << u;
     control::Measurement meas;
     ASSERT_EQ(plant.read(Seconds(plant.time_s()), period_of(p), meas), PlantStatus::kOk);
@@ -162,10 +163,10 @@ TEST(SimPlantStatics, FmaThetaIsMLOverEIInPlanePhi) {
       const double phi_tol = on_axis ? 1e-6 : 0.02;
       EXPECT_NEAR(bend.theta, expected, theta_tol) << "phi " << phi << " regulated " << regulated;
       EXPECT_NEAR(bend.phi, phi, phi_tol) << "phi " << phi << " regulated " << regulated;
-      std::printf("[ info ] fma-1 statics regulated=%d phi=%+.3f: theta tip %.6f (expected %.6f, "
-                  "rel err %.2e), phi tip %+.6f (err %.2e)\n",
-                  regulated, phi, bend.theta, expected, bend.theta / expected - 1.0, bend.phi,
-                  bend.phi - phi);
+      std::printf(
+          "[ info ] fma-1 statics regulated=%d phi=%+.3f: theta tip %.6f (expected %.6f, "
+          "rel err %.2e), phi tip %+.6f (err %.2e)\n",
+          regulated, phi, bend.theta, expected, bend.theta / expected - 1.0, bend.phi, bend.phi - phi);
     }
   }
 }
@@ -220,8 +221,7 @@ void expect_gravity_equilibrium(SimPlant& plant, double rel_tol) {
       gravity_torque += hinge_torque(m, d, joint, com, m->body_mass[b] * g);
     }
     const double spring = m->jnt_stiffness[joint] * d->qpos[m->jnt_qposadr[joint]];
-    EXPECT_NEAR(spring, gravity_torque, rel_tol * std::abs(gravity_torque) + 1e-12)
-        << "joint " << joint;
+    EXPECT_NEAR(spring, gravity_torque, rel_tol * std::abs(gravity_torque) + 1e-12) << "joint " << joint;
   }
 }
 
@@ -237,8 +237,8 @@ TEST(SimPlantPhysics, GravitySagsTheTipAndSettles) {
   EXPECT_NEAR(tip.x(), 0.0, 1e-12);
   EXPECT_LT(tip.y(), p.plant.fma[0].length_m);
   expect_gravity_equilibrium(plant, 1e-4);
-  std::printf("[ info ] fma-1 rest tip under gravity: (%.3e, %.6f, %.6f) m, settled by %.2f s\n",
-              tip.x(), tip.y(), tip.z(), settled_after);
+  std::printf("[ info ] fma-1 rest tip under gravity: (%.3e, %.6f, %.6f) m, settled by %.2f s\n", tip.x(), tip.y(),
+              tip.z(), settled_after);
 }
 
 // A tip force: the chain deflects towards it and every hinge balances its moment.
@@ -263,7 +263,8 @@ TEST(SimPlantPhysics, TipForceDeflectsTowardsIt) {
     for (int joint = 0; joint < m->njnt; ++joint) {
       const double load = hinge_torque(m, d, joint, tip, c.force);
       const double spring = m->jnt_stiffness[joint] * d->qpos[m->jnt_qposadr[joint]];
-      EXPECT_NEAR(spring, load, 1e-4 * c.force.norm() * 2.0 * p.plant.fma[0].length_m) << c.preset << " joint " << joint;
+      EXPECT_NEAR(spring, load, 1e-4 * c.force.norm() * 2.0 * p.plant.fma[0].length_m)
+          << c.preset << " joint " << joint;
     }
   }
 }
@@ -318,9 +319,10 @@ TEST(SimPlantPhysics, EnergyIsConservedOrDissipatedByTheDampers) {
         if (k >= 9000) last_second += e / 1000.0;
       }
       const double lost = e0 - energy(plant);
-      std::printf("[ info ] paper-sim free vibration, amplitude x%.2f, damping %.1f: energy %.4g -> "
-                  "%.4g over 10 s (min %.4g, max %.4g), dampers' work %.4g\n",
-                  scale, damping, e0, e0 - lost, e_min, e_max, damper_work);
+      std::printf(
+          "[ info ] paper-sim free vibration, amplitude x%.2f, damping %.1f: energy %.4g -> "
+          "%.4g over 10 s (min %.4g, max %.4g), dampers' work %.4g\n",
+          scale, damping, e0, e0 - lost, e_min, e_max, damper_work);
       if (scale > 0.5) continue;  // numerical dissipation: reported above, not asserted
       if (damping == 0.0) {
         // Semi-implicit Euler conserves a nearby energy: the true one wobbles by O(h omega_max)
@@ -470,8 +472,7 @@ TEST(SimPlantTracker, FramesAtRateWithLatency) {
     ++fresh_in_second[(k - 1) / ticks_per_s];
     // Frames are captured on the control ticks here (25 ms = 25 ticks): compare with the tick.
     // Frames from before t = 0 show the rest pose.
-    const int captured =
-        std::max(0, k - static_cast<int>(std::round(meas.frame_age_s / p.control_period_s)));
+    const int captured = std::max(0, k - static_cast<int>(std::round(meas.frame_age_s / p.control_period_s)));
     for (int j = 0; j < 2; ++j) {
       const double delayed = (meas.tip[j].position_m - truth[captured][j]).norm();
       worst_delayed = std::max(worst_delayed, delayed);
@@ -484,9 +485,10 @@ TEST(SimPlantTracker, FramesAtRateWithLatency) {
   const double mean_current = sum_current / (2.0 * fresh);
   EXPECT_GT(mean_current, 10.0 * tracker.position_noise_m)
       << "the arm moves millimetres per latency: frames must lag the true tip";
-  std::printf("[ info ] tracker: %d fresh frames in 3 s; |measured - true(t - age)| <= %.2e m, "
-              "mean |measured - true(t)| = %.2e m\n",
-              fresh, worst_delayed, mean_current);
+  std::printf(
+      "[ info ] tracker: %d fresh frames in 3 s; |measured - true(t - age)| <= %.2e m, "
+      "mean |measured - true(t)| = %.2e m\n",
+      fresh, worst_delayed, mean_current);
 }
 
 TEST(SimPlantTracker, NoiseHasTheConfiguredSpread) {
@@ -508,8 +510,8 @@ TEST(SimPlantTracker, NoiseHasTheConfiguredSpread) {
     const Vec3 dp = meas.tip[0].position_m - truth.position_m;
     const Eigen::AngleAxisd error(meas.tip[0].rotation * truth.rotation.transpose());
     const Vec3 da = error.angle() * error.axis();
-    EXPECT_NEAR((meas.tip[0].rotation.transpose() * meas.tip[0].rotation - control::Mat3::Identity()).norm(),
-                0.0, 1e-12);
+    EXPECT_NEAR((meas.tip[0].rotation.transpose() * meas.tip[0].rotation - control::Mat3::Identity()).norm(), 0.0,
+                1e-12);
     for (int k = 0; k < 3; ++k) {
       position_sq[k] += dp[k] * dp[k];
       angle_sq[k] += da[k] * da[k];
@@ -520,8 +522,8 @@ TEST(SimPlantTracker, NoiseHasTheConfiguredSpread) {
     const double angle_std = std::sqrt(angle_sq[k] / frames);
     EXPECT_NEAR(position_std, tracker.position_noise_m, 0.2 * tracker.position_noise_m) << "axis " << k;
     EXPECT_NEAR(angle_std, tracker.angle_noise_rad, 0.2 * tracker.angle_noise_rad) << "axis " << k;
-    std::printf("[ info ] tracker noise axis %d: position %.3e m (set %.1e), angle %.3e rad (set %.1e)\n",
-                k, position_std, tracker.position_noise_m, angle_std, tracker.angle_noise_rad);
+    std::printf("[ info ] tracker noise axis %d: position %.3e m (set %.1e), angle %.3e rad (set %.1e)\n", k,
+                position_std, tracker.position_noise_m, angle_std, tracker.angle_noise_rad);
   }
 }
 
@@ -633,7 +635,8 @@ TEST(SimPlant, MujocoWarningsAreRecordedNotPrintedAndReportedByTheCaller) {
   ::testing::internal::CaptureStderr();
   ::testing::internal::CaptureStdout();
   PlantStatus status = PlantStatus::kOk;
-  for (int k = 0; k < 2000 && status == PlantStatus::kOk; ++k) status = plant.write(Seconds(plant.time_s()), Seconds(0.01), cmd);
+  for (int k = 0; k < 2000 && status == PlantStatus::kOk; ++k)
+    status = plant.write(Seconds(plant.time_s()), Seconds(0.01), cmd);
   const std::string printed_out = ::testing::internal::GetCapturedStdout();
   const std::string printed_err = ::testing::internal::GetCapturedStderr();
   ASSERT_EQ(status, PlantStatus::kFault);
@@ -657,8 +660,8 @@ TEST(SimPlant, MujocoWarningsAreRecordedNotPrintedAndReportedByTheCaller) {
 
 // Random chamber pressures (new set points every 20-200 ms) for `duration_s`; true if the chain
 // stays finite, inside |q| < pi, and MuJoCo never flags a divergence.
-bool survives_random_inputs(control::PlantParams params, double timestep_s, double duration_s,
-                            unsigned seed, bool ideal_input) {
+bool survives_random_inputs(control::PlantParams params, double timestep_s, double duration_s, unsigned seed,
+                            bool ideal_input) {
   params.timestep_s = timestep_s;
   params.tracker.ideal = true;
   params.regulator.enabled = !ideal_input;
@@ -715,8 +718,8 @@ TEST(SimPlantStability, FmaTwoSurvivesRandomInputsFor20s) {
 }
 
 // Tip trajectory (every millisecond) of the last FMA under a seeded random ideal input.
-std::vector<Vec3> random_input_trajectory(control::PlantParams params, double timestep_s,
-                                          double duration_s, unsigned seed) {
+std::vector<Vec3> random_input_trajectory(control::PlantParams params, double timestep_s, double duration_s,
+                                          unsigned seed) {
   params.timestep_s = timestep_s;
   params.tracker.ideal = true;
   params.regulator.enabled = false;
@@ -756,8 +759,8 @@ TEST(SimPlantStability, StepSizeReport) {
     ASSERT_FALSE(reference.empty());
     double largest = 0.0;
     for (const double h : {0.0002, 0.00025, 0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05}) {
-      const bool stable = survives_random_inputs(p.plant, h, 5.0, 11, true) &&
-                          survives_random_inputs(p.plant, h, 5.0, 12, false);
+      const bool stable =
+          survives_random_inputs(p.plant, h, 5.0, 11, true) && survives_random_inputs(p.plant, h, 5.0, 12, false);
       double worst = 0.0;
       if (stable && h <= 1e-3) {
         const std::vector<Vec3> tips = random_input_trajectory(p.plant, h, 2.0, 21);

@@ -85,7 +85,7 @@ TEST(SpscIndex, ReleasesSlotsOnlyWhenTheConsumerSaysSo) {
   EXPECT_EQ(index.size(), 2u);
   EXPECT_TRUE(index.reserve(index.slots()));
   EXPECT_EQ(index.slot(index.next()), 0u);  // position 4 wraps to slot 0
-  EXPECT_FALSE(index.reserve(2));            // two waiting: a limit of 2 is reached
+  EXPECT_FALSE(index.reserve(2));           // two waiting: a limit of 2 is reached
 }
 
 TEST(TripleBuffer, ReadsAValueInitialisedSlotBeforeTheFirstPublish) {
@@ -130,7 +130,7 @@ bool whole(const Item& item) { return item.twice == item.seq * 2 && item.inverte
 
 TEST(SpscRing, TwoThreadsPassEveryItemOnceAndInOrder) {
   constexpr std::uint64_t kItems = 50000;
-  SpscRing<Item, 16> ring;  // small, so that the producer finds it full often
+  SpscRing<Item, 16> ring;    // small, so that the producer finds it full often
   std::uint64_t refused = 0;  // producer-owned
   std::thread producer([&] {
     for (std::uint64_t i = 1; i <= kItems; ++i) {

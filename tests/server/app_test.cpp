@@ -14,8 +14,8 @@
 #include <thread>
 
 #include "control/presets.hpp"
-#include "tests/server/prometheus_check.hpp"
 #include "tests/closed_loop/reach_support.hpp"
+#include "tests/server/prometheus_check.hpp"
 #include "tests/temp_dir.hpp"
 
 namespace softarm::server {
@@ -68,7 +68,8 @@ TEST(App, TrialWithEachEstimatorIsStoredWithEverySampleAndMetrics) {
     ASSERT_FALSE(trial.is_null());
     EXPECT_EQ(trial["status"], "completed");
     EXPECT_EQ(trial["samples"], 8000);
-    const Json metrics = trial["metrics"].is_string() ? Json::parse(trial["metrics"].get<std::string>()) : trial["metrics"];
+    const Json metrics =
+        trial["metrics"].is_string() ? Json::parse(trial["metrics"].get<std::string>()) : trial["metrics"];
     ASSERT_TRUE(metrics.contains("x")) << trial.dump();
     EXPECT_LT(metrics["x"]["final_error_m"].get<double>(), 1e-3);
     // Plant time from the samples' own t_s: on the simulated plant one period per sample.
@@ -178,7 +179,8 @@ TEST(App, ConcurrentGainChangesAreAllKept) {
   EXPECT_EQ(refused.load(), 0);
   const Json gains = app.config()["gains"];
   for (std::size_t g = 0; g < names.size(); ++g)
-    EXPECT_DOUBLE_EQ(gains[names[g]].get<double>(), 1.0 + 0.001 * kRounds + static_cast<double>(g)) << names[g] << " in " << gains.dump();
+    EXPECT_DOUBLE_EQ(gains[names[g]].get<double>(), 1.0 + 0.001 * kRounds + static_cast<double>(g))
+        << names[g] << " in " << gains.dump();
 }
 
 // /api/config names the gains in the order the dashboard lists them, and names exactly the
@@ -275,10 +277,14 @@ TEST(App, TheRbfnnSetSwitchesAtRunTimeAndTrialsRecordIt) {
   ASSERT_EQ(started.status, 201);
   const Json trial = wait_for_trial_end(app, started.body["id"], 10s);
   ASSERT_FALSE(trial.is_null());
-  const Json trial_config = trial["config"].is_string() ? Json::parse(trial["config"].get<std::string>()) : trial["config"];
+  const Json trial_config =
+      trial["config"].is_string() ? Json::parse(trial["config"].get<std::string>()) : trial["config"];
   EXPECT_EQ(trial_config["rbfnn"], "paper") << trial.dump();
-  EXPECT_EQ(app.put_estimator(EstimatorRequest{control::EstimatorKind::kIntegral, std::nullopt, std::nullopt}).body["rbfnn"], "paper");
-  EXPECT_EQ(app.put_estimator(EstimatorRequest{control::EstimatorKind::kIntegral, "default", std::nullopt}).status, 200);
+  EXPECT_EQ(
+      app.put_estimator(EstimatorRequest{control::EstimatorKind::kIntegral, std::nullopt, std::nullopt}).body["rbfnn"],
+      "paper");
+  EXPECT_EQ(app.put_estimator(EstimatorRequest{control::EstimatorKind::kIntegral, "default", std::nullopt}).status,
+            200);
   EXPECT_EQ(app.config()["rbfnn"]["set"], "default");
 }
 

@@ -10,8 +10,8 @@ namespace softarm::server {
 namespace {
 
 using ::testing::AllOf;
-using ::testing::Not;
 using ::testing::HasSubstr;
+using ::testing::Not;
 
 // The message of the CliError that parsing `args` throws ("" if none).
 template <typename Parse>
@@ -47,9 +47,8 @@ TEST(ParseSimulate, DefaultsWithoutArguments) {
 }
 
 TEST(ParseSimulate, PaperFig3Line) {
-  const SimulateOptions o =
-      parse_simulate({"--preset", "paper-sim", "--estimator", "integral", "--target", "0.5",
-                      "--duration", "150", "--force", "75,0.01,0,0", "--out", "paper-fig3.csv"});
+  const SimulateOptions o = parse_simulate({"--preset", "paper-sim", "--estimator", "integral", "--target", "0.5",
+                                            "--duration", "150", "--force", "75,0.01,0,0", "--out", "paper-fig3.csv"});
   ASSERT_TRUE(o.target);
   EXPECT_EQ(*o.target, std::vector<double>{0.5});
   EXPECT_EQ(o.duration_s, 150.0);
@@ -61,10 +60,10 @@ TEST(ParseSimulate, PaperFig3Line) {
 }
 
 TEST(ParseSimulate, EveryOptionParses) {
-  const SimulateOptions o = parse_simulate(
-      {"--preset=fma-2", "--estimator", "rbfnn", "--rbfnn", "paper", "--target", "0.01,-0.02,+3e-3",
-       "--gains", "kp=0.3, kI=4,alpha=0.5", "--duration=12.5", "--force", "1,0,0,-0.002,0.5",
-       "--db", "trials.db", "--seed", "42", "--quiet", "--mapping", "jacobian"});
+  const SimulateOptions o =
+      parse_simulate({"--preset=fma-2", "--estimator", "rbfnn", "--rbfnn", "paper", "--target", "0.01,-0.02,+3e-3",
+                      "--gains", "kp=0.3, kI=4,alpha=0.5", "--duration=12.5", "--force", "1,0,0,-0.002,0.5", "--db",
+                      "trials.db", "--seed", "42", "--quiet", "--mapping", "jacobian"});
   EXPECT_EQ(o.preset, "fma-2");
   EXPECT_EQ(o.estimator, control::EstimatorKind::kRbfnn);
   EXPECT_EQ(o.rbfnn, "paper");
@@ -98,9 +97,9 @@ TEST(ParseSimulate, HelpWinsOverEverything) {
 
 TEST(ParseSimulate, UnknownOptionIsNamedAndValidOnesListed) {
   const std::string e = simulate_error({"--tagret", "0.5"});
-  EXPECT_THAT(e, AllOf(HasSubstr("unknown option '--tagret'"), HasSubstr("did you mean --target?"),
-                       HasSubstr("--preset"), HasSubstr("--estimator"), HasSubstr("--duration"),
-                       HasSubstr("--mapping"), HasSubstr("--help")));
+  EXPECT_THAT(e,
+              AllOf(HasSubstr("unknown option '--tagret'"), HasSubstr("did you mean --target?"), HasSubstr("--preset"),
+                    HasSubstr("--estimator"), HasSubstr("--duration"), HasSubstr("--mapping"), HasSubstr("--help")));
   EXPECT_THAT(simulate_error({"--frobnicate"}),
               AllOf(HasSubstr("'--frobnicate'"), ::testing::Not(HasSubstr("did you mean"))));
   EXPECT_THAT(simulate_error({"-x"}), HasSubstr("unknown option '-x'"));
@@ -140,7 +139,8 @@ TEST(ParseServe, ShapingOnOrOffAsSimulate) {
 }
 
 TEST(ParseEmulate, SharesTheOptionRulesOfTheOtherCommands) {
-  const EmulateOptions o = parse_emulate({"--preset=fma-1", "--tracker", "igtl", "--modbus-port", "1502", "--noise-mm", "0.2"});
+  const EmulateOptions o =
+      parse_emulate({"--preset=fma-1", "--tracker", "igtl", "--modbus-port", "1502", "--noise-mm", "0.2"});
   EXPECT_EQ(o.preset, "fma-1");
   EXPECT_EQ(o.tracker, "igtl");
   EXPECT_EQ(o.modbus_port, 1502);
@@ -166,9 +166,8 @@ TEST(ParseSimulate, RepeatedOptionIsAnError) {
 }
 
 TEST(ParseSimulate, UnknownPresetListsPresets) {
-  EXPECT_THAT(simulate_error({"--preset", "fma-3"}),
-              AllOf(HasSubstr("unknown preset 'fma-3'"), HasSubstr("paper-sim"), HasSubstr("fma-1"),
-                    HasSubstr("fma-2")));
+  EXPECT_THAT(simulate_error({"--preset", "fma-3"}), AllOf(HasSubstr("unknown preset 'fma-3'"), HasSubstr("paper-sim"),
+                                                           HasSubstr("fma-1"), HasSubstr("fma-2")));
 }
 
 TEST(ParseSimulate, UnknownEstimatorAndSets) {
@@ -242,9 +241,8 @@ TEST(ParseCheckGains, GoodAndBad) {
   EXPECT_EQ(o.gains.at("km"), 20.0);
   EXPECT_EQ(o.gains.at("kv"), 1.0);
   EXPECT_EQ(parse_check_gains({}).preset, "paper-sim");
-  EXPECT_THAT(check_gains_error({"--target", "0.5"}),
-              AllOf(HasSubstr("unknown option '--target' for check-gains"), HasSubstr("--preset"),
-                    HasSubstr("--gains")));
+  EXPECT_THAT(check_gains_error({"--target", "0.5"}), AllOf(HasSubstr("unknown option '--target' for check-gains"),
+                                                            HasSubstr("--preset"), HasSubstr("--gains")));
   EXPECT_THAT(check_gains_error({"--preset", "nope"}), HasSubstr("unknown preset 'nope'"));
   EXPECT_THAT(check_gains_error({"--gains"}), HasSubstr("--gains needs a value"));
 }
@@ -268,8 +266,8 @@ TEST(ApplyGains, ReplacesOnlyTheNamedGains) {
 
 TEST(Usage, MentionsEveryOptionAndCommand) {
   const std::string s = simulate_usage();
-  for (const char* flag : {"--preset", "--estimator", "--rbfnn", "--target", "--gains", "--duration",
-                           "--force", "--out", "--db", "--plot", "--seed", "--mapping", "--quiet", "--help"}) {
+  for (const char* flag : {"--preset", "--estimator", "--rbfnn", "--target", "--gains", "--duration", "--force",
+                           "--out", "--db", "--plot", "--seed", "--mapping", "--quiet", "--help"}) {
     EXPECT_THAT(s, HasSubstr(flag));
   }
   EXPECT_THAT(s, Not(HasSubstr("later issue")));

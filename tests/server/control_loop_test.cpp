@@ -38,7 +38,8 @@ std::unique_ptr<ControlLoop> make_loop(const char* preset_name, SampleSink* sink
   const control::Preset preset = *control::find_preset(preset_name);
   auto plant = std::make_unique<hardware::SimPlant>(preset.plant, hardware::Seconds(preset.control_period_s));
   hardware::SimPlant* sim = plant.get();
-  return std::make_unique<ControlLoop>(preset, std::move(plant), sim, sink, LoopOptions{time_scale, true, std::nullopt});
+  return std::make_unique<ControlLoop>(preset, std::move(plant), sim, sink,
+                                       LoopOptions{time_scale, true, std::nullopt});
 }
 
 // The simulated plant whose tracker can be made to fail, for as long as the test says.
@@ -47,11 +48,13 @@ class FailingPlant final : public hardware::Plant {
   explicit FailingPlant(std::unique_ptr<hardware::SimPlant> sim) : sim_(std::move(sim)) {}
   void activate() override { sim_->activate(); }
   void deactivate() noexcept override { sim_->deactivate(); }
-  hardware::PlantStatus read(hardware::Seconds now, hardware::Seconds period, control::Measurement& out) noexcept override {
+  hardware::PlantStatus read(hardware::Seconds now, hardware::Seconds period,
+                             control::Measurement& out) noexcept override {
     const hardware::PlantStatus status = sim_->read(now, period, out);
     return failing.load() ? hardware::PlantStatus::kFault : status;
   }
-  hardware::PlantStatus write(hardware::Seconds now, hardware::Seconds period, const control::Command& cmd) noexcept override {
+  hardware::PlantStatus write(hardware::Seconds now, hardware::Seconds period,
+                              const control::Command& cmd) noexcept override {
     return sim_->write(now, period, cmd);
   }
   std::string name() const override { return "failing " + sim_->name(); }
@@ -130,11 +133,13 @@ TEST(ControlLoop, EstopVentsAndStopsTheTrialUntilReset) {
   start.kind = LoopCommand::Kind::kTrialStart;
   start.trial_id = 1;
   loop->send(start);
-  ASSERT_TRUE(wait_for(*loop, [](const LoopState& s) { return s.sample.command[0].u > 20.0; }, 5s));
+  ASSERT_TRUE(wait_for(
+      *loop, [](const LoopState& s) { return s.sample.command[0].u > 20.0; }, 5s));
   LoopCommand estop;
   estop.kind = LoopCommand::Kind::kEstop;
   loop->send(estop);
-  ASSERT_TRUE(wait_for(*loop, [](const LoopState& s) { return s.sample.mode == control::Mode::kEstop; }, 2s));
+  ASSERT_TRUE(wait_for(
+      *loop, [](const LoopState& s) { return s.sample.mode == control::Mode::kEstop; }, 2s));
   const LoopState vented = loop->state();
   for (double p : vented.sample.command[0].pressure_kpa) EXPECT_EQ(p, 0.0);
   EXPECT_EQ(vented.trial_id, -1);
@@ -173,7 +178,8 @@ TEST(ControlLoop, RefusedSamplesAreCounted) {
   start.kind = LoopCommand::Kind::kTrialStart;
   start.trial_id = 3;
   loop->send(start);
-  ASSERT_TRUE(wait_for(*loop, [](const LoopState& s) { return s.dropped_samples > 100; }, 3s));
+  ASSERT_TRUE(wait_for(
+      *loop, [](const LoopState& s) { return s.dropped_samples > 100; }, 3s));
   loop->stop();
 }
 
@@ -199,18 +205,27 @@ TEST(ControlLoop, AResetDuringALastingFaultFaultsAgainAndAResetAfterItClears) {
   ControlLoop loop(preset, std::move(failing), nullptr, nullptr, LoopOptions{5.0, true, std::nullopt});
   loop.start();
   plant->failing = true;
-  ASSERT_TRUE(wait_for(loop, [](const LoopState& s) { return s.sample.mode == control::Mode::kFault; }, 2s));
+  ASSERT_TRUE(wait_for(
+      loop, [](const LoopState& s) { return s.sample.mode == control::Mode::kFault; }, 2s));
   LoopCommand reset;
   reset.kind = LoopCommand::Kind::kEstopReset;
   ASSERT_TRUE(loop.send_and_wait(reset, 1s));
-  EXPECT_TRUE(wait_for(loop, [](const LoopState& s) {
-    return s.sample.mode == control::Mode::kFault && s.safety == hardware::SafetyState::kFault;
-  }, 2s)) << "mode " << control::to_string(loop.state().sample.mode);
+  EXPECT_TRUE(wait_for(
+      loop,
+      [](const LoopState& s) {
+        return s.sample.mode == control::Mode::kFault && s.safety == hardware::SafetyState::kFault;
+      },
+      2s))
+      << "mode " << control::to_string(loop.state().sample.mode);
   plant->failing = false;
   ASSERT_TRUE(loop.send_and_wait(reset, 1s));
-  EXPECT_TRUE(wait_for(loop, [](const LoopState& s) {
-    return s.sample.mode == control::Mode::kIdle && s.safety == hardware::SafetyState::kOk;
-  }, 2s)) << "mode " << control::to_string(loop.state().sample.mode);
+  EXPECT_TRUE(wait_for(
+      loop,
+      [](const LoopState& s) {
+        return s.sample.mode == control::Mode::kIdle && s.safety == hardware::SafetyState::kOk;
+      },
+      2s))
+      << "mode " << control::to_string(loop.state().sample.mode);
   loop.stop();
 }
 
@@ -236,7 +251,8 @@ TEST(ControlLoop, TicksDoNotAllocateAfterWarmUp) {
     loop.start();
     const auto ticks_past = [&loop](std::int64_t n) {
       const std::int64_t until = loop.state().ticks + n;
-      return wait_for(loop, [until](const LoopState& s) { return s.ticks >= until; }, 20s);
+      return wait_for(
+          loop, [until](const LoopState& s) { return s.ticks >= until; }, 20s);
     };
     const control::Vec3 target = testing::model_tip(preset, 0.8, 0.3);
     LoopCommand point;
@@ -284,7 +300,8 @@ TEST(ControlLoop, TicksDoNotAllocateAfterWarmUp) {
       reset.kind = LoopCommand::Kind::kEstopReset;
       ASSERT_TRUE(loop.send_and_wait(reset, 5s));
       plant->failing = true;
-      ASSERT_TRUE(wait_for(loop, [](const LoopState& s) { return s.sample.mode == control::Mode::kFault; }, 5s));
+      ASSERT_TRUE(wait_for(
+          loop, [](const LoopState& s) { return s.sample.mode == control::Mode::kFault; }, 5s));
       plant->failing = false;
       ASSERT_TRUE(loop.send_and_wait(reset, 5s));
       estimator.estimator = control::EstimatorKind::kIntegral;

@@ -149,7 +149,8 @@ TEST(FoxgloveChannels, WorkspaceSceneHasAPointPerSampleUpToItsCap) {
 
 TEST(FoxgloveChannels, EventsBecomeLogsWithALevel) {
   std::string out;
-  append_event_log("trial", R"({"type":"event","event":"trial","trial_id":3,"status":"failed","reason":"disk \"full\""})",
+  append_event_log("trial",
+                   R"({"type":"event","event":"trial","trial_id":3,"status":"failed","reason":"disk \"full\""})",
                    to_ns(2.0), out);
   const json j = json::parse(out);
   EXPECT_EQ(j["level"], static_cast<int>(LogLevel::kError));

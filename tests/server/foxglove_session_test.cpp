@@ -123,7 +123,8 @@ class FoxgloveTest : public ::testing::Test {
     std::uint64_t stamp_ns = 0;
     Json payload;
   };
-  static std::optional<Data> next_data(Fox& fox, std::uint32_t subscription, std::chrono::milliseconds timeout = 3000ms) {
+  static std::optional<Data> next_data(Fox& fox, std::uint32_t subscription,
+                                       std::chrono::milliseconds timeout = 3000ms) {
     const auto deadline = std::chrono::steady_clock::now() + timeout;
     while (std::chrono::steady_clock::now() < deadline) {
       std::optional<WsClient::Frame> frame = fox.ws.read_frame(timeout);
@@ -286,7 +287,8 @@ TEST_F(FoxgloveTest, BadRequestsGetAStatusAndTheConnectionStays) {
   ASSERT_TRUE(status);
   EXPECT_THAT((*status)["message"].get<std::string>(), HasSubstr("not advertised"));
   fox.ws.send(Json{{"op", "advertise"},
-                   {"channels", Json::array({Json{{"id", 3}, {"topic", "/elsewhere"}, {"encoding", "json"}, {"schemaName", "x"}}})}});
+                   {"channels", Json::array({Json{
+                                    {"id", 3}, {"topic", "/elsewhere"}, {"encoding", "json"}, {"schemaName", "x"}}})}});
   status = next_op(fox, "status");
   ASSERT_TRUE(status);
   EXPECT_THAT((*status)["message"].get<std::string>(), HasSubstr("/softarm/cmd/target"));
@@ -328,7 +330,7 @@ TEST_F(FoxgloveTest, AStalledClientIsDroppedAndTheOthersKeepTheirFrames) {
   EXPECT_LT(longest_gap, 800ms);
   EXPECT_TRUE(eventually([&] { return server_->stats().foxglove_dropped_stalled == 1; }, 3000ms));
   EXPECT_TRUE(eventually([&] { return server_->stats().ws_clients == 1; }, 1000ms));
-  EXPECT_GT(server_->stats().foxglove_replaced, 0u);  // its frames were replaced, not queued
+  EXPECT_GT(server_->stats().foxglove_replaced, 0u);   // its frames were replaced, not queued
   EXPECT_EQ(server_->stats().ws_dropped_stalled, 0u);  // /ws's counters are its own
 }
 
@@ -337,7 +339,9 @@ TEST_F(FoxgloveTest, AnUnstableGainIsRefusedAndLeftUnchanged) {
   Fox fox;
   open(fox);
   const double alpha = app_->config()["gains"]["alpha"].get<double>();
-  fox.ws.send(Json{{"op", "setParameters"}, {"id", "s1"}, {"parameters", Json::array({Json{{"name", "gains.alpha"}, {"value", 100.0}}})}});
+  fox.ws.send(Json{{"op", "setParameters"},
+                   {"id", "s1"},
+                   {"parameters", Json::array({Json{{"name", "gains.alpha"}, {"value", 100.0}}})}});
   const std::optional<Json> status = next_op(fox, "status");
   ASSERT_TRUE(status);
   EXPECT_EQ((*status)["level"], 2);
@@ -359,7 +363,8 @@ TEST_F(FoxgloveTest, AnUnstableGainIsRefusedAndLeftUnchanged) {
   ASSERT_TRUE(all);
   EXPECT_EQ((*all)["parameters"].size(), 9u);
   const double ki = app_->config()["gains"]["ki"].get<double>() * 1.1;
-  fox.ws.send(Json{{"op", "setParameters"}, {"id", "s2"}, {"parameters", Json::array({Json{{"name", "gains.ki"}, {"value", ki}}})}});
+  fox.ws.send(Json{
+      {"op", "setParameters"}, {"id", "s2"}, {"parameters", Json::array({Json{{"name", "gains.ki"}, {"value", ki}}})}});
   const std::optional<Json> set = next_op(fox, "parameterValues");
   ASSERT_TRUE(set);
   EXPECT_EQ((*set)["id"], "s2");
@@ -387,9 +392,11 @@ TEST_F(FoxgloveTest, APublishedTargetIsRefusedUnderSomeoneElsesLease) {
   const control::Vec3 target = testing::model_tip(preset, 0.8, 0.4);
   const std::string payload = Json{{"x", target.x()}, {"y", target.y()}, {"z", target.z()}}.dump();
   const Json before = app_->state()["target_m"];
-  const Json advertise{{"op", "advertise"},
-                       {"channels", Json::array({Json{{"id", 4}, {"topic", "/softarm/cmd/target"}, {"encoding", "json"},
-                                                      {"schemaName", "foxglove.Point3"}}})}};
+  const Json advertise{
+      {"op", "advertise"},
+      {"channels",
+       Json::array({Json{
+           {"id", 4}, {"topic", "/softarm/cmd/target"}, {"encoding", "json"}, {"schemaName", "foxglove.Point3"}}})}};
   Fox fox;
   open(fox);
   fox.ws.send(advertise);
@@ -398,7 +405,9 @@ TEST_F(FoxgloveTest, APublishedTargetIsRefusedUnderSomeoneElsesLease) {
   ASSERT_TRUE(status);
   EXPECT_EQ((*status)["level"], 2);
   EXPECT_THAT((*status)["message"].get<std::string>(), StartsWith("lease_held: "));
-  fox.ws.send(Json{{"op", "setParameters"}, {"id", "p"}, {"parameters", Json::array({Json{{"name", "rbfnn"}, {"value", "paper"}}})}});
+  fox.ws.send(Json{{"op", "setParameters"},
+                   {"id", "p"},
+                   {"parameters", Json::array({Json{{"name", "rbfnn"}, {"value", "paper"}}})}});
   const std::optional<Json> refused = next_op(fox, "status");
   ASSERT_TRUE(refused);
   EXPECT_EQ((*refused)["id"], "p");

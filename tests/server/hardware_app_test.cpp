@@ -17,9 +17,9 @@
 #include "hardware/emulated_lab.hpp"
 #include "server/app.hpp"
 #include "server/lab_config.hpp"
-#include "tests/server/prometheus_check.hpp"
 #include "tests/closed_loop/reach_support.hpp"
 #include "tests/hardware/driver_support.hpp"
+#include "tests/server/prometheus_check.hpp"
 #include "tests/temp_dir.hpp"
 
 namespace softarm::server {
@@ -152,10 +152,14 @@ TEST(HardwareInTheLoop, Fma1ThroughNdiReachesTheTargetThenAStalledTrackerHoldsFa
   EXPECT_EQ(rig.trial(second)["status"], "estop");
   // The hardware plant has no true tip: its trials have only the SPEC columns.
   std::string csv;
-  ASSERT_EQ(rig.app->export_samples(id, "csv", [&](std::string_view chunk) {
-    csv.append(chunk);
-    return csv.size() < 4096;
-  }).status, 200);
+  ASSERT_EQ(rig.app
+                ->export_samples(id, "csv",
+                                 [&](std::string_view chunk) {
+                                   csv.append(chunk);
+                                   return csv.size() < 4096;
+                                 })
+                .status,
+            200);
   const std::string header = csv.substr(0, csv.find('\n'));
   EXPECT_EQ(header.find("true_tip"), std::string::npos) << header;
   EXPECT_NE(header.find("p13_kpa"), std::string::npos) << header;

@@ -37,8 +37,8 @@ TEST(Lease, OneHolderAtATimeWithAKeyForItsHttpRequests) {
   EXPECT_EQ(other.holder, "client-1");
   EXPECT_TRUE(other.key.empty());
 
-  EXPECT_FALSE(lease.blocker(1));                    // the holder itself
-  EXPECT_EQ(lease.blocker(2), "client-1");           // another client
+  EXPECT_FALSE(lease.blocker(1));                      // the holder itself
+  EXPECT_EQ(lease.blocker(2), "client-1");             // another client
   EXPECT_EQ(lease.blocker(std::nullopt), "client-1");  // HTTP without the key
   EXPECT_FALSE(lease.blocker(std::nullopt, first.key));
   EXPECT_EQ(lease.blocker(std::nullopt, first.key.substr(0, 31)), "client-1");

@@ -19,8 +19,8 @@
 #include <chrono>
 #include <condition_variable>
 #include <filesystem>
-#include <future>
 #include <fstream>
+#include <future>
 #include <map>
 #include <mutex>
 #include <optional>
@@ -139,7 +139,9 @@ class FakeApi : public Api {
   }
   ApiResult post_estop() override { return recorded("post_estop"); }
   ApiResult post_estop_reset() override { return recorded("post_estop_reset"); }
-  std::string metrics_text() override { return "# TYPE softarm_loop_overruns_total counter\nsoftarm_loop_overruns_total 0\n"; }
+  std::string metrics_text() override {
+    return "# TYPE softarm_loop_overruns_total counter\nsoftarm_loop_overruns_total 0\n";
+  }
 
   // Trial 1 has export_rows rows, handed over one sink call per row.
   ApiResult export_samples(std::int64_t id, std::string_view format,
@@ -284,9 +286,8 @@ bool eventually(Predicate predicate, std::chrono::milliseconds timeout = 5000ms)
 class HttpServerTest : public ::testing::Test {
  protected:
   void SetUp() override {
-    dir_ = std::filesystem::temp_directory_path() /
-           ("softarm_http_test_" + std::to_string(::getpid()) + "_" +
-            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    dir_ = std::filesystem::temp_directory_path() / ("softarm_http_test_" + std::to_string(::getpid()) + "_" +
+                                                     ::testing::UnitTest::GetInstance()->current_test_info()->name());
     std::filesystem::remove_all(dir_);
     std::filesystem::create_directories(dir_ / "web" / "sub");
     write(dir_ / "web" / "index.html", "<html>softarm dashboard</html>");
@@ -343,7 +344,8 @@ TEST_F(HttpServerTest, HealthNeedsNoToken) {
 
 TEST_F(HttpServerTest, EverythingElseNeedsTheToken) {
   start();
-  for (const std::string target : {"/api/state", "/api/config", "/api/workspace", "/api/trials", "/api/nothing-here", "/metrics"}) {
+  for (const std::string target :
+       {"/api/state", "/api/config", "/api/workspace", "/api/trials", "/api/nothing-here", "/metrics"}) {
     const Response none = get(target, {});
     EXPECT_EQ(none.status, 401u) << target;
     EXPECT_EQ(none.error_code(), "unauthorized") << target;
@@ -357,8 +359,9 @@ TEST_F(HttpServerTest, EverythingElseNeedsTheToken) {
   // ?token= is for /ws (and the dashboard's first load) only.
   EXPECT_EQ(get(std::string("/api/state?token=") + kToken, {}).status, 401u);
   // A wrong Bearer does not lock out a right cookie, and vice versa.
-  EXPECT_EQ(get("/api/state", {{"Authorization", "Bearer nope"}, {"Cookie", std::string("softarm_token=") + kToken}}).status,
-            200u);
+  EXPECT_EQ(
+      get("/api/state", {{"Authorization", "Bearer nope"}, {"Cookie", std::string("softarm_token=") + kToken}}).status,
+      200u);
   EXPECT_EQ(http_request(port_, http::verb::post, "/api/estop").status, 401u);
   EXPECT_FALSE(api_.called("post_estop"));
 }
@@ -419,7 +422,8 @@ TEST_F(HttpServerTest, UnknownRoutesAndMethods) {
   EXPECT_EQ(wrong.error_code(), "method_not_allowed");
   EXPECT_EQ(wrong.header(http::field::allow), "GET");
   EXPECT_EQ(get("/api/target").header(http::field::allow), "POST");
-  EXPECT_EQ(http_request(port_, http::verb::put, "/api/trials", bearer(), "{}").header(http::field::allow), "GET, POST");
+  EXPECT_EQ(http_request(port_, http::verb::put, "/api/trials", bearer(), "{}").header(http::field::allow),
+            "GET, POST");
   EXPECT_EQ(http_request(port_, http::verb::post, "/api/trials/3", bearer(), "{}").header(http::field::allow),
             "GET, DELETE");
 }
@@ -442,8 +446,8 @@ TEST_F(HttpServerTest, BodiesAreChecked) {
   EXPECT_EQ(post("/api/target", R"({"target_m":["NaN",0,0]})").status, 400u);
   EXPECT_EQ(http_request(port_, http::verb::put, "/api/gains", bearer(), R"({"kp":-1})").status, 422u);
 
-  const Response text = http_request(port_, http::verb::post, "/api/target", bearer(), R"({"target_m":[0,0,0]})",
-                                     "text/plain");
+  const Response text =
+      http_request(port_, http::verb::post, "/api/target", bearer(), R"({"target_m":[0,0,0]})", "text/plain");
   EXPECT_EQ(text.status, 415u);
   EXPECT_EQ(text.error_code(), "unsupported_media_type");
 
@@ -520,8 +524,9 @@ TEST_F(HttpServerTest, RoutesReachTheApi) {
 
 TEST_F(HttpServerTest, ForeignOriginCannotChangeState) {
   start();
-  const Response foreign = post("/api/target", R"({"target_m":[0,0,0]})",
-                                {{"Authorization", std::string("Bearer ") + kToken}, {"Origin", "http://evil.example"}});
+  const Response foreign =
+      post("/api/target", R"({"target_m":[0,0,0]})",
+           {{"Authorization", std::string("Bearer ") + kToken}, {"Origin", "http://evil.example"}});
   EXPECT_EQ(foreign.status, 403u);
   EXPECT_EQ(foreign.error_code(), "forbidden_origin");
   EXPECT_EQ(post("/api/estop", "", {{"Authorization", std::string("Bearer ") + kToken}, {"Origin", "null"}}).status,
@@ -532,9 +537,9 @@ TEST_F(HttpServerTest, ForeignOriginCannotChangeState) {
   EXPECT_EQ(post("/api/estop", "", {{"Authorization", std::string("Bearer ") + kToken}, {"Origin", localhost}}).status,
             200u);
   // Reads are not state-changing.
-  EXPECT_EQ(get("/api/state", {{"Authorization", std::string("Bearer ") + kToken}, {"Origin", "http://evil.example"}})
-                .status,
-            200u);
+  EXPECT_EQ(
+      get("/api/state", {{"Authorization", std::string("Bearer ") + kToken}, {"Origin", "http://evil.example"}}).status,
+      200u);
 }
 
 TEST_F(HttpServerTest, SamplesStreamChunkedAndComplete) {
@@ -905,7 +910,9 @@ class RawSocket {
   RawSocket& operator=(const RawSocket&) = delete;
 
   bool connected() const { return connected_; }
-  bool send(const std::string& text) { return ::send(fd_, text.data(), text.size(), MSG_NOSIGNAL) == static_cast<ssize_t>(text.size()); }
+  bool send(const std::string& text) {
+    return ::send(fd_, text.data(), text.size(), MSG_NOSIGNAL) == static_cast<ssize_t>(text.size());
+  }
   // What arrives until the server closes (closed = true) or timeout passes.
   std::string read_until_closed(std::chrono::milliseconds timeout, bool& closed) {
     std::string out;
@@ -1021,8 +1028,9 @@ TEST_F(HttpServerTest, HostHeaderMustNameThisServer) {
   o.allowed_hosts = {"Lab-PC"};
   start(o);
   const std::string port = std::to_string(port_);
-  for (const std::string& host : std::vector<std::string>{"evil.example", "evil.example:" + port, "127.0.0.1.evil.example", "10.1.2.3", "lab-pc.evil",
-                                 "localhost:x", "[::1", "a b"}) {
+  for (const std::string& host :
+       std::vector<std::string>{"evil.example", "evil.example:" + port, "127.0.0.1.evil.example", "10.1.2.3",
+                                "lab-pc.evil", "localhost:x", "[::1", "a b"}) {
     const Response res = get("/api/state", {{"Host", host}, {"Authorization", std::string("Bearer ") + kToken}});
     EXPECT_EQ(res.status, 421u) << host;
     if (res.status == 421u) {
@@ -1030,25 +1038,35 @@ TEST_F(HttpServerTest, HostHeaderMustNameThisServer) {
     }
     EXPECT_EQ(get("/", {{"Host", host}}).status, 421u) << host;
     EXPECT_FALSE(api_.called("post_estop"));
-    EXPECT_EQ(post("/api/estop", "", {{"Host", host}, {"Authorization", std::string("Bearer ") + kToken}}).status, 421u);
+    EXPECT_EQ(post("/api/estop", "", {{"Host", host}, {"Authorization", std::string("Bearer ") + kToken}}).status,
+              421u);
   }
   EXPECT_FALSE(api_.called("post_estop"));
-  for (const std::string& host : std::vector<std::string>{"127.0.0.1", "127.0.0.1:" + port, "localhost", "LOCALHOST:" + port, "localhost.", "[::1]:" + port,
-                                 "127.0.0.2", "lab-pc", "lab-pc:8080"}) {
-    EXPECT_EQ(get("/api/state", {{"Host", host}, {"Authorization", std::string("Bearer ") + kToken}}).status, 200u) << host;
+  for (const std::string& host :
+       std::vector<std::string>{"127.0.0.1", "127.0.0.1:" + port, "localhost", "LOCALHOST:" + port, "localhost.",
+                                "[::1]:" + port, "127.0.0.2", "lab-pc", "lab-pc:8080"}) {
+    EXPECT_EQ(get("/api/state", {{"Host", host}, {"Authorization", std::string("Bearer ") + kToken}}).status, 200u)
+        << host;
   }
   // The page reached by a configured name may change state: its Origin is its own host.
-  EXPECT_EQ(post("/api/estop", "", {{"Host", "lab-pc:" + port}, {"Origin", "http://lab-pc:" + port},
-                                    {"Authorization", std::string("Bearer ") + kToken}}).status,
+  EXPECT_EQ(post("/api/estop", "",
+                 {{"Host", "lab-pc:" + port},
+                  {"Origin", "http://lab-pc:" + port},
+                  {"Authorization", std::string("Bearer ") + kToken}})
+                .status,
             200u);
-  EXPECT_EQ(post("/api/estop", "", {{"Host", "lab-pc:" + port}, {"Origin", "http://evil.example:" + port},
-                                    {"Authorization", std::string("Bearer ") + kToken}}).status,
+  EXPECT_EQ(post("/api/estop", "",
+                 {{"Host", "lab-pc:" + port},
+                  {"Origin", "http://evil.example:" + port},
+                  {"Authorization", std::string("Bearer ") + kToken}})
+                .status,
             403u);
-  EXPECT_THROW(HttpServer(api_, [&] {
-                 HttpServerOptions bad = options();
-                 bad.allowed_hosts = {"no spaces"};
-                 return bad;
-               }()),
+  EXPECT_THROW(HttpServer(api_,
+                          [&] {
+                            HttpServerOptions bad = options();
+                            bad.allowed_hosts = {"no spaces"};
+                            return bad;
+                          }()),
                std::invalid_argument);
 }
 
@@ -1118,7 +1136,8 @@ TEST_F(HttpServerTest, TrialListIsPaged) {
       EXPECT_EQ(res.error_code(), "invalid_value") << query;
     }
   }
-  for (const char* query : {"limit=abc", "limit=%2B5", "limit=-1", "before=-1", "limit=1.0", "limit=", "page=2", "before=0x10"}) {
+  for (const char* query :
+       {"limit=abc", "limit=%2B5", "limit=-1", "before=-1", "limit=1.0", "limit=", "page=2", "before=0x10"}) {
     const Response res = get(std::string("/api/trials?") + query);
     EXPECT_EQ(res.status, 400u) << query;
     if (res.status == 400u) {
@@ -1133,8 +1152,9 @@ TEST_F(HttpServerTest, ABodyWithoutTheTokenIsAnsweredFromItsHead) {
   RawSocket socket(port_);
   ASSERT_TRUE(socket.connected());
   // Announces 1000 bytes and sends one: answered at once, the body is never waited for.
-  ASSERT_TRUE(socket.send("POST /api/target HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
-                          "Content-Length: 1000\r\n\r\n{"));
+  ASSERT_TRUE(
+      socket.send("POST /api/target HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+                  "Content-Length: 1000\r\n\r\n{"));
   bool closed = false;
   const auto before = std::chrono::steady_clock::now();
   const std::string answer = socket.read_until_closed(3000ms, closed);

@@ -51,10 +51,10 @@ TEST(NumberOrNull, NonFiniteIsNull) {
 
 TEST(MetricsJson, KeysAndOrderAsSpec) {
   const Json j = metrics_to_json(sample_metrics(), 3, 150.0, 0.1);
-  EXPECT_EQ(keys(j), (std::vector<std::string>{"x", "y", "z", "samples", "dropped_samples", "sim_time_s",
-                                               "wall_time_s", "realtime_factor", "effort_u2_s"}));
-  const std::vector<std::string> axis_keys = {"final_error_m", "overshoot_pct", "rise_time_s",
-                                              "settling_time_s", "rmse_m", "iae_m_s"};
+  EXPECT_EQ(keys(j), (std::vector<std::string>{"x", "y", "z", "samples", "dropped_samples", "sim_time_s", "wall_time_s",
+                                               "realtime_factor", "effort_u2_s"}));
+  const std::vector<std::string> axis_keys = {"final_error_m",   "overshoot_pct", "rise_time_s",
+                                              "settling_time_s", "rmse_m",        "iae_m_s"};
   for (const char* axis : {"x", "y", "z"}) EXPECT_EQ(keys(j.at(axis)), axis_keys) << axis;
   EXPECT_EQ(j["samples"].get<std::int64_t>(), 150000);
   EXPECT_EQ(j["dropped_samples"].get<std::int64_t>(), 3);
@@ -104,15 +104,15 @@ control::StabilityReport sample_report() {
 
 TEST(StabilityReportJson, FieldsByNameAndNanNull) {
   const Json j = Json::parse(stability_report_json(sample_report()));
-  EXPECT_EQ(keys(j), (std::vector<std::string>{"ok", "alpha_interval_exists", "alpha_min", "alpha_max",
-                                               "inequalities"}));
+  EXPECT_EQ(keys(j),
+            (std::vector<std::string>{"ok", "alpha_interval_exists", "alpha_min", "alpha_max", "inequalities"}));
   EXPECT_FALSE(j["ok"].get<bool>());
   EXPECT_TRUE(j["alpha_min"].is_null());
   EXPECT_TRUE(j["alpha_max"].is_null());
   ASSERT_EQ(j["inequalities"].size(), 2u);
   const Json& first = j["inequalities"][0];
-  EXPECT_EQ(keys(first), (std::vector<std::string>{"id", "expression", "lhs", "rhs", "margin", "holds",
-                                                   "gating", "note"}));
+  EXPECT_EQ(keys(first),
+            (std::vector<std::string>{"id", "expression", "lhs", "rhs", "margin", "holds", "gating", "note"}));
   EXPECT_EQ(first["id"], "23a");
   EXPECT_EQ(first["lhs"].get<double>(), -1.0);
   EXPECT_TRUE(first["holds"].get<bool>());

@@ -85,7 +85,8 @@ TEST(LabConfig, BadInputNamesTheField) {
   j["pressure"]["channels"][3]["fma"] = 1;
   EXPECT_THAT(error_of(j), HasSubstr("mapped twice"));
   j = example();
-  j["tracker"]["calibration"]["rotation"] = Json::array({Json::array({1, 0, 0}), Json::array({0, 1, 0}), Json::array({0, 0, -1})});
+  j["tracker"]["calibration"]["rotation"] =
+      Json::array({Json::array({1, 0, 0}), Json::array({0, 1, 0}), Json::array({0, 0, -1})});
   EXPECT_THAT(error_of(j), HasSubstr("must be a rotation"));
   j = example();
   j["tracker"]["ndi"]["port_handles"] = Json::array({"0A"});
@@ -215,16 +216,21 @@ hardware::LabConfig unusual_config(hardware::TrackerKind tracker) {
   c.modbus.readback_base = 0x300;
   c.modbus.watchdog = 350ms;
   c.modbus.fault_after = 321ms;
-  c.modbus.module_watchdog = hardware::ModbusModuleWatchdog{.timeout_register = 0x2001, .timeout = 450ms,
-                                                            .timeout_unit_ms = 50, .safe_values_register = 0x2100};
+  c.modbus.module_watchdog = hardware::ModbusModuleWatchdog{
+      .timeout_register = 0x2001, .timeout = 450ms, .timeout_unit_ms = 50, .safe_values_register = 0x2100};
   for (int k = 0; k < 6; ++k)
-    c.modbus.channels.push_back(hardware::ModbusChannel{.fma = 1 - k / 3, .chamber = 2 - k % 3, .address = 20 + 2 * k,
-                                                        .raw_min = 4000 - k, .raw_max = 800 + k,
-                                                        .p_min_kpa = 0.5 * k, .p_max_kpa = 200.0 + 10.0 / 3.0 * k});
+    c.modbus.channels.push_back(hardware::ModbusChannel{.fma = 1 - k / 3,
+                                                        .chamber = 2 - k % 3,
+                                                        .address = 20 + 2 * k,
+                                                        .raw_min = 4000 - k,
+                                                        .raw_max = 800 + k,
+                                                        .p_min_kpa = 0.5 * k,
+                                                        .p_max_kpa = 200.0 + 10.0 / 3.0 * k});
   c.calibration.rotation = Eigen::AngleAxisd(0.7, Eigen::Vector3d(1.0, -2.0, 0.5).normalized()).toRotationMatrix();
   c.calibration.translation_m = Eigen::Vector3d(0.12, -0.05, 1.0 / 3.0);
   for (int i = 0; i < hardware::kMaxTools; ++i)
-    c.calibration.tool_to_tip[i] = Eigen::Quaterniond(Eigen::AngleAxisd(0.3 + 0.4 * i, Eigen::Vector3d(i, 1.0, -2.0).normalized()));
+    c.calibration.tool_to_tip[i] =
+        Eigen::Quaterniond(Eigen::AngleAxisd(0.3 + 0.4 * i, Eigen::Vector3d(i, 1.0, -2.0).normalized()));
   c.tracker_latency_s = 0.0123;
   hardware::SafetyLimits safety;
   safety.p_max_kpa = {{{210.0, 220.0, 230.0}, {240.0, 250.5, 199.25}}};
@@ -260,7 +266,8 @@ TEST(LabConfig, TheDriversChecksNameTheField) {
 // its out_of_range, which escaped as a bare nlohmann exception without the file's name.
 TEST(LabConfig, AFileThatIsNotJsonNamesTheFile) {
   const testing::TempDir dir("softarm-lab");
-  for (const char* text : {R"({"tracker": {"driver": "ndi",)", R"({"tracker": {"ndi": {"reply_timeout_ms": 1e999}}})"}) {
+  for (const char* text :
+       {R"({"tracker": {"driver": "ndi",)", R"({"tracker": {"ndi": {"reply_timeout_ms": 1e999}}})"}) {
     SCOPED_TRACE(text);
     const std::filesystem::path path = dir.file("lab.json");
     std::ofstream(path) << text;
@@ -337,7 +344,8 @@ TEST(LabConfig, TheNewFieldsHaveTheirDefaultsAndLimits) {
   j["pressure"]["module_watchdog"]["timeout_ms"] = 15;
   EXPECT_THAT(error_of(j), HasSubstr("$.pressure.module_watchdog.timeout_ms: must be in [20, 10000]"));
   j["pressure"]["module_watchdog"]["timeout_ms"] = 20;  // write period 10 ms
-  EXPECT_THAT(error_of(j), HasSubstr("$.pressure.module_watchdog.timeout_ms: must be longer than twice write_period_ms"));
+  EXPECT_THAT(error_of(j),
+              HasSubstr("$.pressure.module_watchdog.timeout_ms: must be longer than twice write_period_ms"));
   j = example();
   j["pressure"]["module_watchdog"]["enable"] = true;
   EXPECT_THAT(error_of(j), HasSubstr("$.pressure.module_watchdog.enable: unknown field"));

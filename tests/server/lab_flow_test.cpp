@@ -15,8 +15,8 @@
 #include "control/presets.hpp"
 #include "db/database.hpp"
 #include "server/api.hpp"
-#include "tests/server/prometheus_check.hpp"
 #include "tests/closed_loop/reach_support.hpp"
+#include "tests/server/prometheus_check.hpp"
 #include "tests/server/serve_support.hpp"
 #include "tests/server/ws_client.hpp"
 #include "tests/temp_dir.hpp"
@@ -90,7 +90,8 @@ TEST(LabFlow, TrialsWithBothEstimatorsOverHttpAndTheStream) {
   EXPECT_EQ(http(server.port, "GET", "/api/state", "", "").status, 401);
 
   testing::WsClient ws;
-  ASSERT_EQ(ws.connect(static_cast<std::uint16_t>(server.port), std::string("/ws?token=") + testing::kServeToken), 101u);
+  ASSERT_EQ(ws.connect(static_cast<std::uint16_t>(server.port), std::string("/ws?token=") + testing::kServeToken),
+            101u);
   const std::optional<Json> hello = ws.read_type("hello");
   ASSERT_TRUE(hello);
   EXPECT_EQ((*hello)["config"]["preset"], "fma-1");
@@ -188,8 +189,8 @@ TEST(LabFlow, TrialsWithBothEstimatorsOverHttpAndTheStream) {
   const cv::Mat figure = decode(png.body);
   EXPECT_EQ(figure.cols, 900);
   EXPECT_EQ(figure.rows, 700);
-  const auto compared = http(server.port, "GET",
-                             "/api/trials/" + std::to_string(ids[0]) + "/plot.png?compare=" + std::to_string(ids[1]));
+  const auto compared =
+      http(server.port, "GET", "/api/trials/" + std::to_string(ids[0]) + "/plot.png?compare=" + std::to_string(ids[1]));
   ASSERT_EQ(compared.status, 200);
   EXPECT_FALSE(decode(compared.body).empty());
 
@@ -248,13 +249,14 @@ TEST(LabFlow, AntiWindupSwitchOverHttpAndTheStreamIsRecordedWithTheTrial) {
   ASSERT_EQ(http(server.port, "PUT", "/api/estimator", R"({"estimator":"integral"})").status, 200);
   EXPECT_EQ(config()["anti_windup"], true);
 
-  const auto started = http(server.port, "POST", "/api/trials",
-                            R"({"name":"aw","estimator":"integral","target_m":[0.5,0.8,0]})");
+  const auto started =
+      http(server.port, "POST", "/api/trials", R"({"name":"aw","estimator":"integral","target_m":[0.5,0.8,0]})");
   ASSERT_EQ(started.status, 201) << started.body;
   const std::int64_t id = Json::parse(started.body)["id"];
   // Switched off in the middle of the trial, over the stream.
   testing::WsClient ws;
-  ASSERT_EQ(ws.connect(static_cast<std::uint16_t>(server.port), std::string("/ws?token=") + testing::kServeToken), 101u);
+  ASSERT_EQ(ws.connect(static_cast<std::uint16_t>(server.port), std::string("/ws?token=") + testing::kServeToken),
+            101u);
   ASSERT_TRUE(ws.read_type("hello"));
   ws.send(Json{{"type", "estimator"}, {"id", 1}, {"estimator", "integral"}, {"anti_windup", "off"}});
   const std::optional<Json> error = ws.read_type("error");
@@ -299,8 +301,8 @@ TEST(LabFlow, ShapingSwitchOverHttpAndTheStreamIsRecordedWithTheTrial) {
   EXPECT_EQ(config()["shaping"], true) << "--shaping on overrides the preset's";
   EXPECT_EQ(state()["shaping"], true);
   for (const char* bad : {R"("on")", "1", "[true]"}) {
-    const auto refused = http(server.port, "PUT", "/api/estimator",
-                              std::string(R"({"estimator":"integral","shaping":)") + bad + "}");
+    const auto refused =
+        http(server.port, "PUT", "/api/estimator", std::string(R"({"estimator":"integral","shaping":)") + bad + "}");
     EXPECT_EQ(refused.status, 400) << bad << ": " << refused.body;
     EXPECT_NE(refused.body.find("shaping"), std::string::npos) << refused.body;
   }
@@ -322,7 +324,8 @@ TEST(LabFlow, ShapingSwitchOverHttpAndTheStreamIsRecordedWithTheTrial) {
   ASSERT_EQ(started.status, 201) << started.body;
   const std::int64_t id = Json::parse(started.body)["id"];
   testing::WsClient ws;
-  ASSERT_EQ(ws.connect(static_cast<std::uint16_t>(server.port), std::string("/ws?token=") + testing::kServeToken), 101u);
+  ASSERT_EQ(ws.connect(static_cast<std::uint16_t>(server.port), std::string("/ws?token=") + testing::kServeToken),
+            101u);
   ASSERT_TRUE(ws.read_type("hello"));
   ws.send(Json{{"type", "estimator"}, {"id", 1}, {"estimator", "integral"}, {"shaping", "off"}});
   const std::optional<Json> error = ws.read_type("error");

@@ -45,7 +45,7 @@ class McapExport : public ::testing::Test {
     std::vector<control::Sample> samples;
     for (std::int64_t i = 0; i < kSamples; ++i) samples.push_back(make_sample(i));
     db_->insert_samples(trial_, samples);
-    db_->add_event(trial_, "trial_started", R"({"name":"mcap"})");              // no t_s: at the first sample
+    db_->add_event(trial_, "trial_started", R"({"name":"mcap"})");  // no t_s: at the first sample
     db_->add_event(trial_, "estop", R"({"source":"api"})", 1.5);
     db_->add_event(trial_, "trial", R"({"status":"failed","reason":"x"})", 9.0);  // after the last sample
     db_->finish_trial(trial_, db::TrialStatus::kCompleted, "{}", 0);
@@ -53,7 +53,13 @@ class McapExport : public ::testing::Test {
 
   std::string exported(const McapExportOptions& options = {}) {
     std::string file;
-    EXPECT_TRUE(export_trial_mcap(*db_, trial_, [&](std::string_view b) { file.append(b); return true; }, options));
+    EXPECT_TRUE(export_trial_mcap(
+        *db_, trial_,
+        [&](std::string_view b) {
+          file.append(b);
+          return true;
+        },
+        options));
     return file;
   }
 
@@ -171,7 +177,8 @@ TEST_F(McapExport, ASinkThatStopsEndsTheExportEarly) {
   int calls = 0;
   std::int64_t last_progress = 0;
   options.progress = [&](std::int64_t done) { last_progress = done; };
-  EXPECT_TRUE(export_trial_mcap(*db_, trial_, [&](std::string_view) { return ++calls < 3; }, options));
+  EXPECT_TRUE(export_trial_mcap(
+      *db_, trial_, [&](std::string_view) { return ++calls < 3; }, options));
   EXPECT_EQ(calls, 3);
   EXPECT_LT(last_progress, kSamples);  // it stopped reading too
 }

@@ -139,10 +139,10 @@ inline Footer read_footer(std::string_view file) {
 
 // Every message of a file, read front to back through its chunks, with the channels' topics.
 struct Contents {
-  std::map<std::uint16_t, std::string> topics;  // channel id -> topic
+  std::map<std::uint16_t, std::string> topics;             // channel id -> topic
   std::map<std::uint16_t, std::string> schema_of_channel;  // channel id -> schema name
-  std::vector<Message> messages;                 // data views into `chunks`
-  std::deque<std::string> chunks;                // decompressed, kept for the views (a deque never moves them)
+  std::vector<Message> messages;                           // data views into `chunks`
+  std::deque<std::string> chunks;  // decompressed, kept for the views (a deque never moves them)
 };
 inline Contents read_all(std::string_view file) {
   Contents out;

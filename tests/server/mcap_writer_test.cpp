@@ -110,8 +110,8 @@ TEST_P(McapWriterLayout, MagicHeaderFooterAndSummaryOffsetsPointAtTheRecords) {
   }
   EXPECT_EQ(covered, (std::set<std::uint8_t>{0x03, 0x04, 0x08, 0x0B, 0x0D}));
   // The footer's CRC: from the summary's start through summary_offset_start.
-  EXPECT_EQ(footer.summary_crc, zlib_crc(std::string_view(f).substr(footer.summary_start,
-                                                                     f.size() - 8 - 4 - footer.summary_start)));
+  EXPECT_EQ(footer.summary_crc,
+            zlib_crc(std::string_view(f).substr(footer.summary_start, f.size() - 8 - 4 - footer.summary_start)));
 }
 
 TEST_P(McapWriterLayout, StatisticsCountWhatTheChunksHold) {
@@ -138,10 +138,10 @@ TEST_P(McapWriterLayout, StatisticsCountWhatTheChunksHold) {
     ++stats;
     mcap::Cursor c(r.body);
     EXPECT_EQ(c.u64(), static_cast<std::uint64_t>(n));  // messages
-    EXPECT_EQ(c.u16(), 2);                               // schemas
-    EXPECT_EQ(c.u32(), 3u);                              // channels
-    EXPECT_EQ(c.u32(), 0u);                              // attachments
-    EXPECT_EQ(c.u32(), 1u);                              // metadata
+    EXPECT_EQ(c.u16(), 2);                              // schemas
+    EXPECT_EQ(c.u32(), 3u);                             // channels
+    EXPECT_EQ(c.u32(), 0u);                             // attachments
+    EXPECT_EQ(c.u32(), 1u);                             // metadata
     EXPECT_EQ(c.u32(), static_cast<std::uint32_t>(chunks));
     EXPECT_EQ(c.u64(), 1'000'000'000ull);
     EXPECT_EQ(c.u64(), 1'000'000'000ull + (n - 1) * 1'000'000ull);

@@ -70,8 +70,9 @@ TEST(PathHttp, PathMovesTheTargetAndATrialRecordsItsTracking) {
   const testing::TempDir dir("softarm-path-http");
   Server server(dir.file("t.db"), dir.file("serve.log"));
   ASSERT_GT(server.port, 0) << server.log_text();
-  const auto ok = http(server.port, "POST", "/api/target",
-                       R"({"path":{"kind":"circle","plane":"xz","radius_m":0.002,"period_s":2,"center_m":[0.006,0,0.002]}})");
+  const auto ok =
+      http(server.port, "POST", "/api/target",
+           R"({"path":{"kind":"circle","plane":"xz","radius_m":0.002,"period_s":2,"center_m":[0.006,0,0.002]}})");
   ASSERT_EQ(ok.status, 200) << ok.body;
   EXPECT_EQ(json::parse(ok.body)["path"]["kind"], "circle");
   // The state shows the path and a target on the circle that moves.
@@ -96,10 +97,13 @@ TEST(PathHttp, PathMovesTheTargetAndATrialRecordsItsTracking) {
   const auto vented = http(server.port, "POST", "/api/target",
                            R"({"path":{"kind":"sine","axis":"z","amplitude_m":0.001,"period_s":2}})");
   EXPECT_EQ(vented.status, 409) << vented.body;
-  EXPECT_TRUE(json::parse(http(server.port, "GET", "/api/state").body)["path"].is_null()) << "the e-stop ended the path";
+  EXPECT_TRUE(json::parse(http(server.port, "GET", "/api/state").body)["path"].is_null())
+      << "the e-stop ended the path";
   ASSERT_EQ(http(server.port, "POST", "/api/estop/reset").status, 200);
   ASSERT_EQ(http(server.port, "POST", "/api/target",
-                 R"({"path":{"kind":"circle","plane":"xz","radius_m":0.002,"period_s":2,"center_m":[0.006,0,0.002]}})").status, 200);
+                 R"({"path":{"kind":"circle","plane":"xz","radius_m":0.002,"period_s":2,"center_m":[0.006,0,0.002]}})")
+                .status,
+            200);
   // A point target ends it.
   ASSERT_EQ(http(server.port, "POST", "/api/target", R"({"target_m":[0.006,0,0.002]})").status, 200);
   EXPECT_TRUE(json::parse(http(server.port, "GET", "/api/state").body)["path"].is_null());

@@ -69,32 +69,35 @@ std::string slurp(const std::filesystem::path& path) {
 // about the second target.
 Json test_plan() {
   const control::Preset preset = *control::find_preset("fma-1");
-  return Json{{"preset", "fma-1"},
-              {"duration_s", 4.0},
-              {"steps",
-               Json::array({Json{{"t_s", 0}, {"target_m", vec(testing::model_tip(preset, 0.7, 0.3))}, {"estimator", "integral"}},
-                            Json{{"t_s", 1.0}, {"estimator", "rbfnn"}, {"rbfnn", "default"}},
-                            Json{{"t_s", 1.5}, {"force_n", Json::array({0.002, 0, 0})}, {"force_duration_s", 1.0}},
-                            Json{{"t_s", 2.25}, {"target_m", vec(testing::model_tip(preset, 0.5, -0.4))}},
-                            Json{{"t_s", 3.0}, {"gains", Json{{"kp", 0.25}}}, {"estimator", "integral"}},
-                            Json{{"t_s", 3.25}, {"path", Json{{"kind", "sine"}, {"axis", "x"}, {"amplitude_m", 0.001}, {"period_s", 0.5}}}}})}};
+  return Json{
+      {"preset", "fma-1"},
+      {"duration_s", 4.0},
+      {"steps",
+       Json::array(
+           {Json{{"t_s", 0}, {"target_m", vec(testing::model_tip(preset, 0.7, 0.3))}, {"estimator", "integral"}},
+            Json{{"t_s", 1.0}, {"estimator", "rbfnn"}, {"rbfnn", "default"}},
+            Json{{"t_s", 1.5}, {"force_n", Json::array({0.002, 0, 0})}, {"force_duration_s", 1.0}},
+            Json{{"t_s", 2.25}, {"target_m", vec(testing::model_tip(preset, 0.5, -0.4))}},
+            Json{{"t_s", 3.0}, {"gains", Json{{"kp", 0.25}}}, {"estimator", "integral"}},
+            Json{{"t_s", 3.25},
+                 {"path", Json{{"kind", "sine"}, {"axis", "x"}, {"amplitude_m", 0.001}, {"period_s", 0.5}}}}})}};
 }
 
 TEST(PlanFlow, HeadlessAndServerRunsAgreeSampleBySample) {
   const testing::TempDir dir("softarm-plan");
   const Json plan = test_plan();
-  {
-    std::ofstream(dir.file("plan.json")) << plan.dump(2);
-  }
+  { std::ofstream(dir.file("plan.json")) << plan.dump(2); }
   testing::ChildProcess headless({SOFTARM_BIN, "simulate", "--plan", dir.file("plan.json").string(), "--out",
                                   dir.file("headless.csv").string(), "--quiet"},
                                  dir.file("simulate.log"));
   ASSERT_EQ(headless.wait(), 0) << headless.log_text();
 
-  testing::ServeProcess server(dir.file("trials.db"), dir.file("serve.log"), {"--preset", "fma-1", "--time-scale", "5"});
+  testing::ServeProcess server(dir.file("trials.db"), dir.file("serve.log"),
+                               {"--preset", "fma-1", "--time-scale", "5"});
   ASSERT_GT(server.port, 0) << server.log_text();
   testing::WsClient ws;
-  ASSERT_EQ(ws.connect(static_cast<std::uint16_t>(server.port), std::string("/ws?token=") + testing::kServeToken), 101u);
+  ASSERT_EQ(ws.connect(static_cast<std::uint16_t>(server.port), std::string("/ws?token=") + testing::kServeToken),
+            101u);
   ASSERT_TRUE(ws.read_type("hello"));
 
   const auto started = http(server.port, "POST", "/api/trials", Json{{"name", "plan"}, {"plan", plan}}.dump());
@@ -124,7 +127,8 @@ TEST(PlanFlow, HeadlessAndServerRunsAgreeSampleBySample) {
   Json trial;
   for (int i = 0; i < 200; ++i) {
     trial = Json::parse(http(server.port, "GET", "/api/trials/" + std::to_string(id)).body);
-    if (trial["status"] != "running" && trial.contains("plan_steps") && trial["plan_steps"].size() == steps.size()) break;
+    if (trial["status"] != "running" && trial.contains("plan_steps") && trial["plan_steps"].size() == steps.size())
+      break;
     std::this_thread::sleep_for(25ms);
   }
   EXPECT_EQ(trial["status"], "completed");
@@ -175,7 +179,8 @@ TEST(PlanFlow, HeadlessAndServerRunsAgreeSampleBySample) {
 
 TEST(PlanFlow, ABadPlanIsOne422ListingEveryProblem) {
   const testing::TempDir dir("softarm-plan");
-  testing::ServeProcess server(dir.file("trials.db"), dir.file("serve.log"), {"--preset", "fma-1", "--time-scale", "5"});
+  testing::ServeProcess server(dir.file("trials.db"), dir.file("serve.log"),
+                               {"--preset", "fma-1", "--time-scale", "5"});
   ASSERT_GT(server.port, 0) << server.log_text();
   // Shape problems: all at once.
   const Json shape = Json::parse(R"({"preset": "fma-1", "duration_s": 5, "steps": [

@@ -44,7 +44,8 @@ TEST(Plan, TheIssuesExampleParsesAndCompilesToItsTicks) {
   ASSERT_TRUE(parsed.problems.empty()) << listed(parsed.problems);
   ASSERT_EQ(parsed.plan.steps.size(), 4u);
   const control::Preset preset = *control::find_preset("fma-1");
-  const CompiledPlan compiled = compile_plan(parsed.plan, PlanContext{&preset, preset.gains, control::EstimatorKind::kIntegral, true});
+  const CompiledPlan compiled =
+      compile_plan(parsed.plan, PlanContext{&preset, preset.gains, control::EstimatorKind::kIntegral, true});
   ASSERT_TRUE(compiled.problems.empty()) << listed(compiled.problems);
   EXPECT_EQ(compiled.ticks, 40000);
   // step 0: estimator, target; 1: estimator (fresh default set); 2: force; 3: gains.
@@ -84,19 +85,20 @@ TEST(Plan, EveryShapeProblemComesBackAtOnce) {
   EXPECT_TRUE(has_problem(p, 1, "estimator")) << listed(p);
   EXPECT_TRUE(has_problem(p, 1, "speed")) << listed(p);
   EXPECT_TRUE(has_problem(p, 2, "gains")) << listed(p);
-  EXPECT_TRUE(has_problem(p, 2, "t_s")) << listed(p);   // 4 s after 5 s
+  EXPECT_TRUE(has_problem(p, 2, "t_s")) << listed(p);      // 4 s after 5 s
   EXPECT_TRUE(has_problem(p, 3, "force_n")) << listed(p);  // |F| > 1 N
-  EXPECT_TRUE(has_problem(p, 3, "t_s")) << listed(p);   // after the plan's end
-  EXPECT_TRUE(has_problem(p, 4, "force")) << listed(p);  // force without gains
+  EXPECT_TRUE(has_problem(p, 3, "t_s")) << listed(p);      // after the plan's end
+  EXPECT_TRUE(has_problem(p, 4, "force")) << listed(p);    // force without gains
   EXPECT_TRUE(has_problem(p, 5, "force_duration_s")) << listed(p);
   EXPECT_TRUE(has_problem(p, 6, "t_s")) << listed(p);
-  EXPECT_TRUE(has_problem(p, 7, "")) << listed(p);      // does nothing
+  EXPECT_TRUE(has_problem(p, 7, "")) << listed(p);  // does nothing
   EXPECT_GE(p.size(), 13u);
 }
 
 TEST(Plan, NotAnObjectOrWithoutStepsIsAProblemNotAnException) {
-  for (const char* text : {R"([])", R"("plan")", R"({})", R"({"preset":"fma-1","duration_s":1,"steps":{}})",
-                           R"({"preset":"fma-1","duration_s":1,"steps":[]})", R"({"preset":"fma-1","duration_s":1,"steps":[3]})"}) {
+  for (const char* text :
+       {R"([])", R"("plan")", R"({})", R"({"preset":"fma-1","duration_s":1,"steps":{}})",
+        R"({"preset":"fma-1","duration_s":1,"steps":[]})", R"({"preset":"fma-1","duration_s":1,"steps":[3]})"}) {
     const ParsedPlan parsed = parse_plan(Json::parse(text));
     EXPECT_FALSE(parsed.problems.empty()) << text;
   }
@@ -111,7 +113,8 @@ TEST(Plan, TheCompleteCheckRefusesUnreachableTargetsAndUnstableGainsUnlessForced
     {"t_s": 3, "target_m": [0.2, 0.0, 0.0]}]})");
   const ParsedPlan parsed = parse_plan(json);
   ASSERT_TRUE(parsed.problems.empty()) << listed(parsed.problems);
-  const CompiledPlan compiled = compile_plan(parsed.plan, PlanContext{&preset, preset.gains, control::EstimatorKind::kIntegral, true});
+  const CompiledPlan compiled =
+      compile_plan(parsed.plan, PlanContext{&preset, preset.gains, control::EstimatorKind::kIntegral, true});
   const auto& p = compiled.problems;
   EXPECT_TRUE(has_problem(p, 0, "target_m")) << listed(p);
   EXPECT_NE(p.front().message.find("nearest reachable point"), std::string::npos) << listed(p);
@@ -126,7 +129,8 @@ TEST(Plan, AnotherPresetOrAForceOnHardwareIsRefused) {
   const control::Preset preset = *control::find_preset("fma-2");
   const ParsedPlan parsed = parse_plan(example_plan());
   ASSERT_TRUE(parsed.problems.empty()) << listed(parsed.problems);
-  const CompiledPlan compiled = compile_plan(parsed.plan, PlanContext{&preset, preset.gains, control::EstimatorKind::kIntegral, false});
+  const CompiledPlan compiled =
+      compile_plan(parsed.plan, PlanContext{&preset, preset.gains, control::EstimatorKind::kIntegral, false});
   EXPECT_TRUE(has_problem(compiled.problems, -1, "preset")) << listed(compiled.problems);
   EXPECT_TRUE(has_problem(compiled.problems, 2, "force_n")) << listed(compiled.problems);
 }
@@ -153,7 +157,8 @@ TEST(Plan, ARunAppliesEachStepAtTheSampleOfItsTime) {
   json["steps"][0]["target_m"] = Json::array({target.x(), target.y(), target.z()});
   const ParsedPlan parsed = parse_plan(json);
   ASSERT_TRUE(parsed.problems.empty()) << listed(parsed.problems);
-  CompiledPlan compiled = compile_plan(parsed.plan, PlanContext{&preset, preset.gains, control::EstimatorKind::kIntegral, true});
+  CompiledPlan compiled =
+      compile_plan(parsed.plan, PlanContext{&preset, preset.gains, control::EstimatorKind::kIntegral, true});
   ASSERT_TRUE(compiled.problems.empty()) << listed(compiled.problems);
   RunSpec spec;
   spec.preset = preset;
@@ -166,7 +171,8 @@ TEST(Plan, ARunAppliesEachStepAtTheSampleOfItsTime) {
     run.step(s);
     const bool moved = s.seq >= 250;
     EXPECT_NEAR((s.target_m - (moved ? target : rest)).norm(), 0.0, 1e-12) << "sample " << s.seq;
-    EXPECT_EQ(s.estimator, s.seq >= 500 ? control::EstimatorKind::kRbfnn : control::EstimatorKind::kIntegral) << "sample " << s.seq;
+    EXPECT_EQ(s.estimator, s.seq >= 500 ? control::EstimatorKind::kRbfnn : control::EstimatorKind::kIntegral)
+        << "sample " << s.seq;
     if (::testing::Test::HasFailure()) break;
   }
   ASSERT_EQ(run.applied_steps().size(), 2u);

@@ -3,6 +3,7 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include <unistd.h>
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
@@ -13,7 +14,6 @@
 #include <random>
 #include <string>
 #include <vector>
-#include <unistd.h>
 
 #include "control/presets.hpp"
 #include "server/cli.hpp"
@@ -63,9 +63,9 @@ FigureInfo x_only(const std::string& name) {
 }
 
 cv::Mat decode(const PlotFigure& figure) {
-  return cv::imdecode(cv::Mat(1, static_cast<int>(figure.png.size()), CV_8UC1,
-                              const_cast<std::uint8_t*>(figure.png.data())),
-                      cv::IMREAD_COLOR);
+  return cv::imdecode(
+      cv::Mat(1, static_cast<int>(figure.png.size()), CV_8UC1, const_cast<std::uint8_t*>(figure.png.data())),
+      cv::IMREAD_COLOR);
 }
 
 double distance(const cv::Vec3b& bgr, const Rgb& rgb) {
@@ -123,9 +123,9 @@ int round_px(double v) { return static_cast<int>(std::lround(v)); }
 
 TEST(PlotSignals, ParsesTheRouteNames) {
   EXPECT_THAT(parse_plot_signals("tip,u"), ElementsAre(PlotSignal::kTip, PlotSignal::kU));
-  EXPECT_THAT(parse_plot_signals("delta, theta,pressure,u,tip,u"),
-              ElementsAre(PlotSignal::kDelta, PlotSignal::kTheta, PlotSignal::kPressure, PlotSignal::kU,
-                          PlotSignal::kTip));
+  EXPECT_THAT(
+      parse_plot_signals("delta, theta,pressure,u,tip,u"),
+      ElementsAre(PlotSignal::kDelta, PlotSignal::kTheta, PlotSignal::kPressure, PlotSignal::kU, PlotSignal::kTip));
   try {
     parse_plot_signals("tip,speed");
     FAIL() << "no exception";
@@ -306,7 +306,8 @@ TEST(RenderPlot, SmallSpansInMillimetres) {
   }
   FigureInfo info;
   info.axes = {true, false, true};
-  const PlotFigure figure = render_plot(acc, info, PlotOptions{.width_px = 800, .height_px = 600, .signals = {PlotSignal::kTip}});
+  const PlotFigure figure =
+      render_plot(acc, info, PlotOptions{.width_px = 800, .height_px = 600, .signals = {PlotSignal::kTip}});
   ASSERT_EQ(figure.panels.size(), 2u);
   EXPECT_EQ(figure.panels[0].title, "x (mm)");
   EXPECT_EQ(figure.panels[1].title, "z (mm)");
@@ -368,8 +369,8 @@ TEST(RenderPlot, EverySignalWithTwoFmas) {
   }
   FigureInfo info;
   info.name = "two";
-  const PlotOptions options{.width_px = 1600, .height_px = 1400,
-                            .signals = parse_plot_signals("tip,u,pressure,theta,delta")};
+  const PlotOptions options{
+      .width_px = 1600, .height_px = 1400, .signals = parse_plot_signals("tip,u,pressure,theta,delta")};
   const PlotFigure figure = render_plot(acc, info, options);
   const cv::Mat img = decode(figure);
   ASSERT_EQ(figure.panels.size(), 7u);
@@ -417,7 +418,8 @@ TEST(RenderPlot, BadOptionsThrow) {
   EXPECT_THAT(message({.height_px = 100}), HasSubstr("height must be 320..4000 px, got 100"));
   EXPECT_THAT(message({.signals = {}}), HasSubstr("signals"));
   try {
-    render_plot(acc, FigureInfo{}, {.width_px = 400, .height_px = 320, .signals = parse_plot_signals("tip,u,pressure,theta,delta")});
+    render_plot(acc, FigureInfo{},
+                {.width_px = 400, .height_px = 320, .signals = parse_plot_signals("tip,u,pressure,theta,delta")});
     FAIL() << "no exception";
   } catch (const std::invalid_argument& e) {
     EXPECT_THAT(e.what(), HasSubstr("height 320 px is too small for 7 panels"));
@@ -503,8 +505,9 @@ TEST(RenderComparison, PaperFig3BothEstimators) {
   std::vector<FigureInfo> infos;
   data.reserve(2);
   for (const char* estimator : {"integral", "rbfnn"}) {
-    const SimulateOptions o = parse_simulate({"--preset", "paper-sim", "--estimator", estimator, "--target", "0.5",
-                                              "--duration", "150", "--force", "75,0.01,0,0", "--plot", "paper-fig3.png"});
+    const SimulateOptions o =
+        parse_simulate({"--preset", "paper-sim", "--estimator", estimator, "--target", "0.5", "--duration", "150",
+                        "--force", "75,0.01,0,0", "--plot", "paper-fig3.png"});
     RunSpec spec;
     spec.preset = preset;
     spec.estimator = o.estimator;
@@ -544,7 +547,8 @@ TEST(RenderComparison, PaperFig3BothEstimators) {
   // The integral observer's overshoot peak stands out above the RBFNN's line.
   int peak = 0;
   for (int c = 0; c < data[0].columns(); ++c)
-    if (data[0].bin(PlotAccumulator::tip_signal(0), c).max > data[0].bin(PlotAccumulator::tip_signal(0), peak).max) peak = c;
+    if (data[0].bin(PlotAccumulator::tip_signal(0), c).max > data[0].bin(PlotAccumulator::tip_signal(0), peak).max)
+      peak = c;
   const double peak_m = data[0].bin(PlotAccumulator::tip_signal(0), peak).max;
   EXPECT_GT(peak_m, 0.55);
   const int col = round_px(x.column_of(data[0].bin_time_s(peak)));

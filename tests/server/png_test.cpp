@@ -16,9 +16,8 @@ namespace {
 
 // Decodes with OpenCV (BGR, as it returns colour images) and compares with the BGR source.
 void expect_round_trip(const cv::Mat& bgr, const PngOptions& options = {}) {
-  const std::vector<std::uint8_t> png =
-      encode_png({bgr.data, bgr.step * static_cast<std::size_t>(bgr.rows)}, bgr.cols, bgr.rows, bgr.step,
-                 PixelOrder::kBgr, options);
+  const std::vector<std::uint8_t> png = encode_png({bgr.data, bgr.step * static_cast<std::size_t>(bgr.rows)}, bgr.cols,
+                                                   bgr.rows, bgr.step, PixelOrder::kBgr, options);
   ASSERT_GT(png.size(), 8u);
   const cv::Mat decoded = cv::imdecode(png, cv::IMREAD_UNCHANGED);
   ASSERT_FALSE(decoded.empty()) << "OpenCV could not decode our PNG";

@@ -36,8 +36,8 @@ inline std::string prometheus_problems(const std::string& text) {
     if (line.empty() || line[0] == '#') return where + "stray line";
     const std::size_t name_end = line.find_first_of("{ ");
     const std::string name = line.substr(0, name_end);
-    const bool histogram_part = type == "histogram" && (name == current + "_bucket" || name == current + "_sum" ||
-                                                        name == current + "_count");
+    const bool histogram_part =
+        type == "histogram" && (name == current + "_bucket" || name == current + "_sum" || name == current + "_count");
     if (type.empty() || (name != current && !histogram_part)) return where + "sample outside its family";
     const std::string value = line.substr(line.rfind(' ') + 1);
     if (value != "NaN" && value != "+Inf" && value != "-Inf") {

@@ -167,8 +167,8 @@ TEST(TargetRequest, ThreeFiniteNumbers) {
 }
 
 TEST(PathRequest, SineCircleAndWaypointsAsTheIssueSpellsThem) {
-  const Parsed<TargetRequest> sine = parse_target_request(
-      body(R"({"path":{"kind":"sine","axis":"x","amplitude_m":0.003,"period_s":10}})"));
+  const Parsed<TargetRequest> sine =
+      parse_target_request(body(R"({"path":{"kind":"sine","axis":"x","amplitude_m":0.003,"period_s":10}})"));
   ASSERT_TRUE(sine.ok()) << sine.error().body.dump();
   ASSERT_TRUE(sine.value().path);
   EXPECT_EQ(sine.value().path->kind, control::PathKind::kSine);
@@ -203,8 +203,8 @@ TEST(PathRequest, SineCircleAndWaypointsAsTheIssueSpellsThem) {
 }
 
 TEST(PathRequest, EveryBadFieldIsNamedInOneAnswer) {
-  const Parsed<PathRequest> bad = parse_path(
-      body(R"({"kind":"sine","axis":"w","amplitude_m":-1,"period_s":0,"phase_rad":"0","radius_m":1})"));
+  const Parsed<PathRequest> bad =
+      parse_path(body(R"({"kind":"sine","axis":"w","amplitude_m":-1,"period_s":0,"phase_rad":"0","radius_m":1})"));
   ASSERT_FALSE(bad.ok());
   EXPECT_EQ(bad.error().status, 400);  // a wrong type and an unknown field among them
   const Json& fields = bad.error().body["error"]["fields"];
@@ -238,8 +238,8 @@ TEST(PathRequest, EveryBadFieldIsNamedInOneAnswer) {
   ASSERT_TRUE(ws.ok()) << ws.error().body.dump();
   ASSERT_TRUE(ws.value().target.path);
   EXPECT_EQ(ws.value().target.path->kind, control::PathKind::kCircle);
-  const Parsed<TrialRequest> trial = parse_trial_request(
-      body(R"({"name":"t","estimator":"integral","path":{"kind":"sine","axis":"z","amplitude_m":0.001,"period_s":5}})"));
+  const Parsed<TrialRequest> trial = parse_trial_request(body(
+      R"({"name":"t","estimator":"integral","path":{"kind":"sine","axis":"z","amplitude_m":0.001,"period_s":5}})"));
   ASSERT_TRUE(trial.ok()) << trial.error().body.dump();
   EXPECT_EQ(trial.value().path->axis, 2);
 }
@@ -273,15 +273,13 @@ TEST(TrialRequest, LimitsAreChecked) {
   const std::string ok_name(200, 'x');
   EXPECT_TRUE(parse_trial_request(body(R"({"name":")" + ok_name + R"(","estimator":"integral"})")).ok());
   const std::string long_name(201, 'x');
-  EXPECT_EQ(parse_trial_request(body(R"({"name":")" + long_name + R"(","estimator":"integral"})")).error().status,
-            422);
+  EXPECT_EQ(parse_trial_request(body(R"({"name":")" + long_name + R"(","estimator":"integral"})")).error().status, 422);
   // 200 characters, 400 bytes: characters are counted, not bytes.
   std::string umlauts;
   for (int i = 0; i < 200; ++i) umlauts += "\xC3\xBC";
   EXPECT_TRUE(parse_trial_request(body(R"({"name":")" + umlauts + R"(","estimator":"integral"})")).ok());
   EXPECT_EQ(parse_trial_request(body(R"({"name":"a","estimator":"integral","duration_s":0})")).error().status, 422);
-  EXPECT_EQ(parse_trial_request(body(R"({"name":"a","estimator":"integral","duration_s":86401})")).error().status,
-            422);
+  EXPECT_EQ(parse_trial_request(body(R"({"name":"a","estimator":"integral","duration_s":86401})")).error().status, 422);
   EXPECT_TRUE(parse_trial_request(body(R"({"name":"a","estimator":"integral","duration_s":86400})")).ok());
   EXPECT_EQ(parse_trial_request(body(R"({"name":"a","estimator":"integral","reset":1})")).error().status, 400);
   const Parsed<TrialRequest> unknown =
@@ -430,9 +428,9 @@ TEST(TrialPage, LimitAndBeforeAsStrictIntegers) {
     EXPECT_EQ(refused.error().status, 422) << key << "=" << value;
     EXPECT_EQ(refused.error().body["error"]["field"], key);
   }
-  for (const auto& [key, value] : {std::pair{"limit", "-1"}, std::pair{"limit", "+5"}, std::pair{"limit", "5.0"},
-                                   std::pair{"limit", ""}, std::pair{"before", "1e3"}, std::pair{"before", " 7"},
-                                   std::pair{"page", "1"}}) {
+  for (const auto& [key, value] :
+       {std::pair{"limit", "-1"}, std::pair{"limit", "+5"}, std::pair{"limit", "5.0"}, std::pair{"limit", ""},
+        std::pair{"before", "1e3"}, std::pair{"before", " 7"}, std::pair{"page", "1"}}) {
     const Parsed<TrialPage> refused = parse_trial_page({{key, value}});
     ASSERT_FALSE(refused.ok()) << key << "=" << value;
     EXPECT_EQ(refused.error().status, 400) << key << "=" << value;

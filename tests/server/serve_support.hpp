@@ -98,8 +98,8 @@ struct ServeProcess : ChildProcess {
 
  private:
   static std::vector<std::string> arguments(const std::filesystem::path& db, const std::vector<std::string>& extra) {
-    std::vector<std::string> args = {SOFTARM_BIN, "serve", "--listen", "127.0.0.1:0",
-                                     "--db",      db.string(), "--token", kServeToken};
+    std::vector<std::string> args = {SOFTARM_BIN, "serve",     "--listen", "127.0.0.1:0",
+                                     "--db",      db.string(), "--token",  kServeToken};
     args.insert(args.end(), extra.begin(), extra.end());
     return args;
   }
@@ -121,7 +121,8 @@ struct EmulateProcess : ChildProcess {
   }
 
  private:
-  static std::vector<std::string> arguments(const std::filesystem::path& config, const std::vector<std::string>& extra) {
+  static std::vector<std::string> arguments(const std::filesystem::path& config,
+                                            const std::vector<std::string>& extra) {
     std::vector<std::string> args = {SOFTARM_BIN, "emulate", "--write-config", config.string()};
     args.insert(args.end(), extra.begin(), extra.end());
     return args;
@@ -129,7 +130,7 @@ struct EmulateProcess : ChildProcess {
 };
 
 struct HttpResponse {
-  int status = 0;      // 0: no connection / unparsable answer
+  int status = 0;       // 0: no connection / unparsable answer
   std::string headers;  // the raw header block
   std::string body;     // de-chunked
 };
@@ -163,8 +164,8 @@ inline int connect_loopback(int port) {
 }
 
 // One HTTP/1.1 request with Connection: close and the test token (unless token is empty).
-inline HttpResponse http(int port, const std::string& method, const std::string& path,
-                         const std::string& body = "", const std::string& token = kServeToken) {
+inline HttpResponse http(int port, const std::string& method, const std::string& path, const std::string& body = "",
+                         const std::string& token = kServeToken) {
   HttpResponse out;
   const int fd = connect_loopback(port);
   if (fd < 0) return out;

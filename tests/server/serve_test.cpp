@@ -39,8 +39,8 @@ TEST(Serve, SigkillDuringATrialLeavesItAbortedWithItsSamples) {
   {
     Server server(db, dir.file("first.log"));
     ASSERT_GT(server.port, 0) << "server did not print its URL: " << server.log_text();
-    const auto [status, headers, body] =
-        http(server.port, "POST", "/api/trials", R"({"name":"killed","estimator":"integral","target_m":[0.01,0,0.004]})");
+    const auto [status, headers, body] = http(server.port, "POST", "/api/trials",
+                                              R"({"name":"killed","estimator":"integral","target_m":[0.01,0,0.004]})");
     ASSERT_EQ(status, 201) << body;
     id = nlohmann::json::parse(body)["id"];
     // Samples are committed at least every 100 ms: wait until over 1000 are stored.
@@ -59,7 +59,8 @@ TEST(Serve, SigkillDuringATrialLeavesItAbortedWithItsSamples) {
   // Everything committed before the kill survives it (and what was committed after the last look).
   EXPECT_GE(trial["samples"].get<std::int64_t>(), before_kill);
   // the CSV download has every stored sample, seq from 0 without gaps
-  const auto [csv_status, csv_headers, csv] = http(server.port, "GET", "/api/trials/" + std::to_string(id) + "/samples.csv");
+  const auto [csv_status, csv_headers, csv] =
+      http(server.port, "GET", "/api/trials/" + std::to_string(id) + "/samples.csv");
   ASSERT_EQ(csv_status, 200);
   EXPECT_NE(csv.find("seq,t_s,mode"), std::string::npos);
   server.stop();

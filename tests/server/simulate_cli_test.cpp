@@ -134,7 +134,7 @@ std::vector<std::string> expected_columns(int fmas) {
   return c;
 }
 
-const char* const kAxisKeys[] = {"final_error_m", "overshoot_pct",   "rise_time_s",
+const char* const kAxisKeys[] = {"final_error_m",   "overshoot_pct", "rise_time_s",
                                  "settling_time_s", "rmse_m",        "iae_m_s"};
 
 TEST_F(SimulateCli, PaperSimRunPrintsOneMetricsLineAndWritesEverySample) {
@@ -246,7 +246,8 @@ TEST_F(SimulateCli, DbStoresTheRunAsACompletedTrialWithEverySample) {
   database.for_each_sample(1, [&](const control::Sample& sample) { EXPECT_EQ(sample.seq, expect++); });
   EXPECT_EQ(expect, 2000);
   // a second run adds a second trial to the same file
-  ASSERT_EQ(run({"simulate", "--preset", "fma-1", "--duration", "1", "--db", db_path.string(), "--quiet"}).exit_code, 0);
+  ASSERT_EQ(run({"simulate", "--preset", "fma-1", "--duration", "1", "--db", db_path.string(), "--quiet"}).exit_code,
+            0);
   EXPECT_EQ(database.list_trials().size(), 2u);
 }
 
@@ -264,7 +265,8 @@ TEST_F(SimulateCli, DbLeavesAServersRunningTrialAlone) {
     info.fmas = 1;
     running = server_side.create_trial(info);
   }
-  ASSERT_EQ(run({"simulate", "--preset", "fma-1", "--duration", "1", "--db", db_path.string(), "--quiet"}).exit_code, 0);
+  ASSERT_EQ(run({"simulate", "--preset", "fma-1", "--duration", "1", "--db", db_path.string(), "--quiet"}).exit_code,
+            0);
   db::Database after(db_path, no_recovery);
   EXPECT_EQ(after.get_trial(running)->status, db::TrialStatus::kRunning);
   EXPECT_EQ(after.list_trials().size(), 2u);
@@ -325,8 +327,8 @@ TEST_F(SimulateCli, PlanProblemsAllOnStderrAndStepsLoggedWithDb) {
 TEST_F(SimulateCli, AntiWindupFlagSwitchesTheClampAndIsRecorded) {
   const std::string db_path = path("aw.db");
   const auto max_theta_hat = [&](const std::vector<std::string>& extra) {
-    std::vector<std::string> args = {"simulate", "--preset", "paper-sim", "--target", "0.5", "--duration", "3",
-                                     "--out", path("aw.csv"), "--db", db_path, "--quiet"};
+    std::vector<std::string> args = {"simulate", "--preset", "paper-sim",    "--target", "0.5",   "--duration",
+                                     "3",        "--out",    path("aw.csv"), "--db",     db_path, "--quiet"};
     args.insert(args.end(), extra.begin(), extra.end());
     const Outcome o = run(args);
     EXPECT_EQ(o.exit_code, 0) << o.err;
@@ -334,8 +336,8 @@ TEST_F(SimulateCli, AntiWindupFlagSwitchesTheClampAndIsRecorded) {
     std::string line;
     std::getline(csv, line);
     const std::vector<std::string> header = split(line, ',');
-    const auto column = static_cast<std::size_t>(
-        std::find(header.begin(), header.end(), "theta_hat1_rad") - header.begin());
+    const auto column =
+        static_cast<std::size_t>(std::find(header.begin(), header.end(), "theta_hat1_rad") - header.begin());
     double max = -1e9;
     while (std::getline(csv, line)) max = std::max(max, std::stod(split(line, ',').at(column)));
     return max;
@@ -363,8 +365,9 @@ TEST_F(SimulateCli, ShapingFlagSwitchesTheReferenceAndIsRecorded) {
   const std::string db_path = path("shaping.db");
   // The tip's x 0.3 s into a step from rest, and whether every target row is the target.
   const auto early_x = [&](const std::vector<std::string>& extra) {
-    std::vector<std::string> args = {"simulate", "--preset", "fma-1", "--target", "0.009,0,0.004", "--duration", "1",
-                                     "--out", path("shaping.csv"), "--db", db_path, "--quiet"};
+    std::vector<std::string> args = {"simulate",          "--preset",   "fma-1", "--target",
+                                     "0.009,0,0.004",     "--duration", "1",     "--out",
+                                     path("shaping.csv"), "--db",       db_path, "--quiet"};
     args.insert(args.end(), extra.begin(), extra.end());
     const Outcome o = run(args);
     EXPECT_EQ(o.exit_code, 0) << o.err;
@@ -452,8 +455,7 @@ TEST_F(SimulateCli, FigureBadInputIsRefusedWithExitCode2) {
   expect_refused(run({"figure", "--db", db_path, "--trials", "0", "--out", png}), "--trials");
   expect_refused(run({"figure", "--db", db_path, "--trials", "1,2,3,4,5,6,7", "--out", png}), "at most 6");
   expect_refused(run({"figure", "--db", db_path, "--trials", "1", "--out", png, "--width", "100"}), "--width");
-  expect_refused(run({"figure", "--db", db_path, "--trials", "1", "--out", png, "--signals", "tip,nope"}),
-                 "--signals");
+  expect_refused(run({"figure", "--db", db_path, "--trials", "1", "--out", png, "--signals", "tip,nope"}), "--signals");
   expect_refused(run({"figure", "--db", db_path, "--trials", "1", "--out", png, "--bogus"}), "unknown option");
   {
     std::ofstream junk(path("junk.db"));
@@ -520,7 +522,8 @@ TEST_F(SimulateCli, BadPathsAreRefusedWithExitCode2) {
   }
   expect_refused(run({"simulate", "--preset", "fma-1", "--path", "waypoints," + bad, "--quiet"}), "line 3");
   // Unreachable: the first unreachable point and the nearest reachable one.
-  const Outcome far = run({"simulate", "--preset", "paper-sim", "--target", "0.5", "--path", "sine,x,0.8,10", "--quiet"});
+  const Outcome far =
+      run({"simulate", "--preset", "paper-sim", "--target", "0.5", "--path", "sine,x,0.8,10", "--quiet"});
   expect_refused(far, "leaves the reachable workspace");
   EXPECT_THAT(far.err, HasSubstr("nearest reachable point"));
   // A coordinate the preset does not regulate.
@@ -538,7 +541,8 @@ TEST_F(SimulateCli, TargetJustOutsideTheWorkspaceIsRegulatedWithANote) {
   const double s_max = (std::sin(1.45 / 3) + std::sin(2 * 1.45 / 3) + std::sin(1.45)) / 3;
   const std::string beyond = std::to_string(s_max + 5e-5);
   const std::string csv_path = path("edge.csv");
-  const Outcome o = run({"simulate", "--preset", "paper-sim", "--target", beyond, "--duration", "0.01", "--out", csv_path});
+  const Outcome o =
+      run({"simulate", "--preset", "paper-sim", "--target", beyond, "--duration", "0.01", "--out", csv_path});
   ASSERT_EQ(o.exit_code, 0) << o.err;
   EXPECT_THAT(o.err, HasSubstr("note: target"));
   EXPECT_THAT(o.err, HasSubstr("nearest reachable point"));
@@ -613,8 +617,8 @@ TEST_F(SimulateCli, PaperDurationRunWithoutQuietKeepsStdoutClean) {
 // carries the same samples with the trial's id.
 TEST_F(SimulateCli, McapHasEverySampleAndExportWritesTheStoredTrial) {
   const std::string csv = path("run.csv"), mcap = path("run.mcap"), db_path = path("run.db");
-  const Outcome o = run({"simulate", "--preset", "fma-2", "--duration", "2", "--out", csv, "--mcap", mcap, "--db",
-                         db_path, "--quiet"});
+  const Outcome o = run(
+      {"simulate", "--preset", "fma-2", "--duration", "2", "--out", csv, "--mcap", mcap, "--db", db_path, "--quiet"});
   ASSERT_EQ(o.exit_code, 0) << o.err;
   const std::vector<std::string> rows = lines_of(slurp(csv));
   ASSERT_EQ(rows.size(), 2001u);
@@ -664,7 +668,8 @@ TEST_F(SimulateCli, ExportBadInputIsRefusedWithExitCode2) {
   expect_refused(run({"export", "--db", path("missing.db"), "--trial", "1", "--mcap", out}), "no database file");
   expect_refused(run({"export", "--db", db_path, "--trial", "2", "--mcap", out}), "no trial 2");
   expect_refused(run({"export", "--db", db_path, "--trial", "x", "--mcap", out}), "--trial");
-  expect_refused(run({"export", "--db", db_path, "--trial", "1", "--mcap", path("no/such/dir/e.mcap")}), "cannot write");
+  expect_refused(run({"export", "--db", db_path, "--trial", "1", "--mcap", path("no/such/dir/e.mcap")}),
+                 "cannot write");
   EXPECT_FALSE(fs::exists(out));
   const Outcome help = run({"export", "--help"});
   EXPECT_EQ(help.exit_code, 0);

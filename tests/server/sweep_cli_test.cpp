@@ -32,8 +32,8 @@ using Json = nlohmann::json;
 
 struct Outcome {
   int exit_code = -1;
-  std::string log;        // stdout and stderr
-  Json summary;           // the JSON line on stdout (null if none)
+  std::string log;  // stdout and stderr
+  Json summary;     // the JSON line on stdout (null if none)
 };
 
 std::string slurp(const fs::path& path) {
@@ -58,9 +58,12 @@ std::vector<std::string> fields_of(const std::string& line) {
   for (std::size_t i = 0; i < line.size(); ++i) {
     const char c = line[i];
     if (quoted) {
-      if (c == '"' && i + 1 < line.size() && line[i + 1] == '"') field += line[++i];
-      else if (c == '"') quoted = false;
-      else field += c;
+      if (c == '"' && i + 1 < line.size() && line[i + 1] == '"')
+        field += line[++i];
+      else if (c == '"')
+        quoted = false;
+      else
+        field += c;
     } else if (c == '"') {
       quoted = true;
     } else if (c == ',') {
@@ -100,8 +103,15 @@ class SweepCli : public ::testing::Test {
   std::vector<std::string> small_grid(double duration_s) const {
     std::ostringstream d;
     d << duration_s;
-    return {"sweep", "--preset", "fma-1", "--estimators", "integral,rbfnn:paper", "--grid", "theta=0.3,0.9,phi=-0.4:0.4:2",
-            "--duration", d.str()};
+    return {"sweep",
+            "--preset",
+            "fma-1",
+            "--estimators",
+            "integral,rbfnn:paper",
+            "--grid",
+            "theta=0.3,0.9,phi=-0.4:0.4:2",
+            "--duration",
+            d.str()};
   }
 
   testing::TempDir dir_{"softarm-sweep"};
@@ -190,8 +200,8 @@ TEST_F(SweepCli, ShardsMergeIntoTheFullRunByteForByte) {
   for (int i = 0; i < 2; ++i) {
     std::vector<std::string> shard = small_grid(2.0);
     const std::string out = path(i == 0 ? "s0.csv" : "s1.csv");
-    for (const std::string& a : {std::string("--shard"), std::to_string(i) + "/2", std::string("--jobs"), std::string("1"),
-                                 std::string("--out"), out, std::string("--quiet")})
+    for (const std::string& a : {std::string("--shard"), std::to_string(i) + "/2", std::string("--jobs"),
+                                 std::string("1"), std::string("--out"), out, std::string("--quiet")})
       shard.push_back(a);
     const Outcome o = run(shard);
     ASSERT_EQ(o.exit_code, 0) << o.log;
@@ -305,8 +315,9 @@ TEST_F(SweepCli, UsageErrorsExit2WithAMessage) {
 // ran: fma-2's whip (a step from its held rest pose) is what shaping removes (README, "Reference
 // shaping"); here a fresh start, where the two differ less but still differ.
 TEST_F(SweepCli, ShapingAndAntiWindupSwitchesReachEveryRun) {
-  const std::vector<std::string> base = {"sweep", "--preset", "fma-2", "--estimators", "integral", "--grid",
-                                         "theta1=0.5,theta2=0.8,phi1=0.5", "--duration", "6", "--quiet"};
+  const std::vector<std::string> base = {
+      "sweep",      "--preset", "fma-2",  "--estimators", "integral", "--grid", "theta1=0.5,theta2=0.8,phi1=0.5",
+      "--duration", "6",        "--quiet"};
   auto with = [&](std::vector<std::string> extra, const char* out) {
     std::vector<std::string> args = base;
     args.insert(args.end(), extra.begin(), extra.end());
@@ -356,8 +367,7 @@ TEST_F(SweepCli, SlurmScriptRunsTheShardsAndTheMerge) {
               "rm -f \"$job\"\necho 4242\n";
   }
   fs::permissions(path("sbatch"), fs::perms::owner_all);
-  std::vector<std::string> bash = {"/bin/bash", "-c",
-                                   "PATH=" + dir_.path().string() + ":$PATH bash " + path("job.sh")};
+  std::vector<std::string> bash = {"/bin/bash", "-c", "PATH=" + dir_.path().string() + ":$PATH bash " + path("job.sh")};
   testing::ChildProcess job(bash, dir_.file("job.log"));
   const int status = job.wait();
   ASSERT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << job.log_text();

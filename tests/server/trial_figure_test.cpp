@@ -70,7 +70,8 @@ TEST_F(TrialFigure, ThreeTrialsOverlaidEachNamedInTheLegend) {
 
 TEST_F(TrialFigure, SixTrialsFitOneFigureSevenDoNot) {
   std::vector<std::int64_t> ids;
-  for (int i = 0; i < kMaxComparedTrials; ++i) ids.push_back(store_trial(database_, "t" + std::to_string(i), 0.1 * (i + 1)));
+  for (int i = 0; i < kMaxComparedTrials; ++i)
+    ids.push_back(store_trial(database_, "t" + std::to_string(i), 0.1 * (i + 1)));
   EXPECT_EQ(kMaxComparedTrials, 6);
   const PlotFigure figure = render_stored_trials(database_, ids, "six", PlotOptions{}, fallback_);
   EXPECT_EQ(figure.panels[1].legend.size(), 6u);
@@ -112,7 +113,8 @@ TEST_F(TrialFigure, PlanStepsAreMarkedAtTheirTimes) {
   EXPECT_EQ(info.events[0].label, "step 0");
   EXPECT_EQ(info.events[1].t_s, 1.5);
   EXPECT_EQ(info.events[1].label, "step 1");
-  EXPECT_TRUE(with_plan_steps(database_, other, stored_trial_info(*database_.get_trial(other), fallback_)).events.empty());
+  EXPECT_TRUE(
+      with_plan_steps(database_, other, stored_trial_info(*database_.get_trial(other), fallback_)).events.empty());
 }
 
 TEST_F(TrialFigure, MissingOrEmptyTrialIsATypedError) {

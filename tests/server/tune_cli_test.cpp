@@ -78,7 +78,8 @@ TEST(TuneCli, UsageErrorsExit2) {
     targets << "x_m,y_m,z_m\n0.3,0.9,0\n0.6,0.7,0\n";
   }
   const std::vector<std::pair<std::vector<std::string>, std::string>> cases = {
-      {{"--preset", "paper-sim", "--estimator", "kalman"}, "unknown estimator 'kalman'; estimators: integral, rbfnn, rbfnn-residual, rbfnn-joint"},
+      {{"--preset", "paper-sim", "--estimator", "kalman"},
+       "unknown estimator 'kalman'; estimators: integral, rbfnn, rbfnn-residual, rbfnn-joint"},
       {{"--estimator", "integral"}, "tune needs --preset"},
       {{"--preset", "nope"}, "unknown preset 'nope'"},
       {{"--preset", "paper-sim", "--budget", "0"}, "--budget must be a whole number"},

@@ -79,7 +79,8 @@ std::optional<server::Json> WsClient::read(std::chrono::milliseconds timeout) {
 std::optional<server::Json> WsClient::read_type(const std::string& type, std::chrono::milliseconds timeout) {
   const auto deadline = std::chrono::steady_clock::now() + timeout;
   while (std::chrono::steady_clock::now() < deadline) {
-    const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline - std::chrono::steady_clock::now());
+    const auto left =
+        std::chrono::duration_cast<std::chrono::milliseconds>(deadline - std::chrono::steady_clock::now());
     std::optional<Json> message = read(std::max(left, std::chrono::milliseconds(1)));
     if (!message) return std::nullopt;
     if ((*message)["type"] == type) return message;

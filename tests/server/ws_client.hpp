@@ -48,7 +48,8 @@ class WsClient {
   std::optional<Json> read(std::chrono::milliseconds timeout = std::chrono::milliseconds(3000));
 
   // Reads past other messages (states, ...) until one of the given type arrives.
-  std::optional<Json> read_type(const std::string& type, std::chrono::milliseconds timeout = std::chrono::milliseconds(3000));
+  std::optional<Json> read_type(const std::string& type,
+                                std::chrono::milliseconds timeout = std::chrono::milliseconds(3000));
 
   void close();
 
