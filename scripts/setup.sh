@@ -34,6 +34,10 @@ packages=(
   clang
   libclang-rt-14-dev
   llvm
+  # The layout check of the suite (scripts/format.sh --check, clang-format 14) and
+  # scripts/tidy.sh (clang-tidy 14, run by hand).
+  clang-format
+  clang-tidy
 )
 # Node.js runs npm for the dashboard's packages and the browser tests. A node already on the
 # machine (whatever its source) is used as it is; Debian's only where there is none.

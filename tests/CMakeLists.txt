@@ -123,3 +123,9 @@ add_test(NAME include_rules_fixture_fails
                  ${CMAKE_CURRENT_SOURCE_DIR}/include_rules/fixture)
 set_tests_properties(include_rules_fixture_fails PROPERTIES WILL_FAIL TRUE)
 set_tests_properties(include_rules include_rules_fixture include_rules_fixture_fails PROPERTIES LABELS include_rules)
+
+# The layout of every C++ file (.clang-format, scripts/format.sh --check), once, in the full build.
+if(NOT SOFTARM_SANITIZE)
+  add_test(NAME format_check COMMAND bash ${CMAKE_SOURCE_DIR}/scripts/format.sh --check)
+  set_tests_properties(format_check PROPERTIES LABELS lint)
+endif()
