@@ -57,7 +57,9 @@ Run run_once(const std::vector<std::string>& args) {
   if (wait4(pid, &status, 0, &usage) != pid || !WIFEXITED(status) || WEXITSTATUS(status) != 0) {
     throw std::runtime_error("startup_bench: " + args[0] + " failed");
   }
-  const auto seconds = [](const timeval& t) { return static_cast<double>(t.tv_sec) + t.tv_usec * 1e-6; };
+  const auto seconds = [](const timeval& t) {
+    return static_cast<double>(t.tv_sec) + static_cast<double>(t.tv_usec) * 1e-6;
+  };
   return Run{seconds(usage.ru_utime) + seconds(usage.ru_stime)};
 }
 

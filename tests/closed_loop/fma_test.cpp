@@ -5,6 +5,7 @@
 #include <cmath>
 #include <limits>
 
+#include "hardware/sim_plant.hpp"
 #include "tests/closed_loop/reach_support.hpp"
 
 namespace softarm {

@@ -44,7 +44,9 @@ TEST(Png, NoiseAndGradientsRoundTripAtEveryOption) {
   expect_round_trip(noise, PngOptions{9, false});
   cv::Mat gradient(64, 256, CV_8UC3);
   for (int y = 0; y < gradient.rows; ++y)
-    for (int x = 0; x < gradient.cols; ++x) gradient.at<cv::Vec3b>(y, x) = cv::Vec3b(x, 255 - x, (x * y) & 0xff);
+    for (int x = 0; x < gradient.cols; ++x)
+      gradient.at<cv::Vec3b>(y, x) = cv::Vec3b(static_cast<std::uint8_t>(x), static_cast<std::uint8_t>(255 - x),
+                                               static_cast<std::uint8_t>((x * y) & 0xff));
   expect_round_trip(gradient);
 }
 
