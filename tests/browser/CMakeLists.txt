@@ -14,6 +14,9 @@ if(NODE_EXECUTABLE)
   # The backbone kinematics the views draw, against hand-derived values (no browser).
   add_test(NAME browser_kinematics
            COMMAND ${NODE_EXECUTABLE} --test ${CMAKE_CURRENT_SOURCE_DIR}/kinematics.test.mjs)
+  # The dashboard's state store alone (web/js/store.js): explicit updates, frozen snapshots.
+  add_test(NAME browser_store
+           COMMAND ${NODE_EXECUTABLE} --test ${CMAKE_CURRENT_SOURCE_DIR}/store.test.mjs)
   # The whole page: screenshots of its main states land in artefacts/ of this build folder.
   add_test(NAME browser_dashboard
            COMMAND ${NODE_EXECUTABLE} --test --test-reporter=spec ${CMAKE_CURRENT_SOURCE_DIR}/dashboard.test.mjs)
@@ -31,6 +34,7 @@ if(NODE_EXECUTABLE)
   set_tests_properties(browser_foxglove PROPERTIES LABELS browser TIMEOUT 180 ENVIRONMENT "${browser_env}")
   set_tests_properties(browser_storage PROPERTIES LABELS "browser;faults" TIMEOUT 180 ENVIRONMENT "${browser_env}")
   set_tests_properties(browser_kinematics PROPERTIES LABELS browser TIMEOUT 60)
+  set_tests_properties(browser_store PROPERTIES LABELS browser TIMEOUT 60)
   set_tests_properties(browser_dashboard PROPERTIES LABELS browser TIMEOUT 300 ENVIRONMENT "${browser_env}")
 else()
   # Not skipped in silence: without Node.js the dashboard is untested, and that is a failure.

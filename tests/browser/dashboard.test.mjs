@@ -651,6 +651,39 @@ describe('dashboard', { timeout: 280000 }, () => {
     assert.equal(await page.inputValue('[data-gain="km"]'), String(before.km));
   });
 
+  it('fills the gains editor and logs gains by the names the server gives (gain_names)', async () => {
+    // A second page whose server names four gains, without ki: the hello and GET /api/config are
+    // rewritten on their way to the page, everything else passes as it is.
+    const names = ['kp', 'km', 'kv', 'alpha'];
+    const ctx = await browser.newContext({ viewport: { width: 1280, height: 800 } });
+    await ctx.route('**/api/config', async (route) => {
+      const response = await route.fetch();
+      await route.fulfill({ response, json: { ...(await response.json()), gain_names: names } });
+    });
+    await ctx.routeWebSocket(/\/ws(\?|$)/, (ws) => {
+      const upstream = ws.connectToServer();
+      upstream.onMessage((message) => {
+        const m = JSON.parse(String(message));
+        if (m.type === 'hello' && m.config) m.config.gain_names = names;
+        ws.send(JSON.stringify(m));
+      });
+    });
+    const pg = await ctx.newPage();
+    pg.on('pageerror', (e) => pageErrors.push(`${e.message}`));
+    await pg.goto(server.url);
+    await connected(pg);
+    const gains = (await api.get('/api/config')).gains;
+    await pg.waitForFunction(() => document.querySelector('[data-gain="kp"]').value !== '', null, { timeout: 5000 });
+    for (const k of names) assert.equal(Number(await pg.inputValue(`[data-gain="${k}"]`)), gains[k], `${k} in the editor`);
+    assert.equal(await pg.inputValue('[data-gain="ki"]'), '', 'a gain the server does not name stays out of the editor');
+    // the first page (it holds the lease) applies the gains in force: the second logs the event
+    await page.click('#gains-apply');
+    const line = await until('the gains event in the second page\'s log', async () =>
+      (await pg.locator('#events li', { hasText: 'gains kp' }).allTextContents())[0]);
+    assert.match(line, /gains kp \S+, km \S+, kv \S+, alpha [^,\s]+( \(forced\))?$/, 'the named gains, in their order, and no others');
+    await ctx.close();
+  });
+
   let stoppedId;
   let completedId;
   it('starts and stops a trial', async () => {

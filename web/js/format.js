@@ -1,4 +1,5 @@
-// Number formatting with units: the API speaks SI (m, s, rad, N, kPa); the page shows lengths in mm.
+// Number formatting with units (the API speaks SI: m, s, rad, N, kPa; the page shows lengths in mm),
+// and the few DOM helpers every panel uses.
 
 export function fixed(value, digits = 2) {
   if (value === null || value === undefined || !Number.isFinite(Number(value))) return '—';
@@ -49,4 +50,14 @@ export function el(tag, attrs = {}, ...children) {
     node.append(child instanceof Node ? child : document.createTextNode(String(child)));
   }
   return node;
+}
+
+export const byId = (id) => document.getElementById(id);
+
+// The message under a form: text, or a node (the unreachable-target message with its button).
+export function formMsg(id, content, kind = '') {
+  const box = byId(id);
+  box.className = `msg ${kind}`;
+  if (content instanceof Node) box.replaceChildren(content);
+  else box.textContent = content;
 }
