@@ -35,7 +35,7 @@ if(NODE_EXECUTABLE)
   set_tests_properties(browser_storage PROPERTIES LABELS "browser;faults" TIMEOUT 180 ENVIRONMENT "${browser_env}")
   set_tests_properties(browser_kinematics PROPERTIES LABELS browser TIMEOUT 60)
   set_tests_properties(browser_store PROPERTIES LABELS browser TIMEOUT 60)
-  set_tests_properties(browser_dashboard PROPERTIES LABELS browser TIMEOUT 300 ENVIRONMENT "${browser_env}")
+  set_tests_properties(browser_dashboard PROPERTIES LABELS browser TIMEOUT 480 ENVIRONMENT "${browser_env}")
 else()
   # Not skipped in silence: without Node.js the dashboard is untested, and that is a failure.
   add_test(NAME browser_dashboard

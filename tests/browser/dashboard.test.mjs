@@ -233,7 +233,7 @@ async function clickSetsTarget(view, point, keptAxis, shotName) {
 
 // Under CTest's 300 s: the tune step runs its simulated copy at nice +19, so on a loaded 2-core
 // machine it alone can take two minutes (seen at load 10); 15–20 s when the machine is free.
-describe('dashboard', { timeout: 280000 }, () => {
+describe('dashboard', { timeout: 420000 }, () => {
   before(async () => {
     requireEnv();
     tmp = fs.mkdtempSync(path.join(os.tmpdir(), 'softarm-browser-'));
@@ -652,22 +652,34 @@ describe('dashboard', { timeout: 280000 }, () => {
   });
 
   it('fills the gains editor and logs gains by the names the server gives (gain_names)', async () => {
-    // A second page whose server names four gains, without ki: the hello and GET /api/config are
-    // rewritten on their way to the page, everything else passes as it is.
+    // A second page whose server names four gains, without ki: GET /api/config is rewritten on its
+    // way to the page, and the hello inside the page, by a WebSocket that edits it before the page's
+    // own handler sees it. Everything else passes as it is. (Playwright's routeWebSocket would carry
+    // every 50 Hz state message through this process, which under the suite's load took a minute.)
     const names = ['kp', 'km', 'kv', 'alpha'];
     const ctx = await browser.newContext({ viewport: { width: 1280, height: 800 } });
     await ctx.route('**/api/config', async (route) => {
       const response = await route.fetch();
       await route.fulfill({ response, json: { ...(await response.json()), gain_names: names } });
     });
-    await ctx.routeWebSocket(/\/ws(\?|$)/, (ws) => {
-      const upstream = ws.connectToServer();
-      upstream.onMessage((message) => {
-        const m = JSON.parse(String(message));
-        if (m.type === 'hello' && m.config) m.config.gain_names = names;
-        ws.send(JSON.stringify(m));
-      });
-    });
+    await ctx.addInitScript((gainNames) => {
+      const rewrite = (event) => {
+        if (typeof event.data !== 'string' || !event.data.includes('"hello"')) return event;
+        const m = JSON.parse(event.data);
+        if (m.type !== 'hello' || !m.config) return event;
+        m.config.gain_names = gainNames;
+        return new MessageEvent('message', { data: JSON.stringify(m) });
+      };
+      const Native = window.WebSocket;
+      window.WebSocket = class extends Native {
+        get onmessage() { return super.onmessage; }
+        set onmessage(handler) { super.onmessage = handler && ((event) => handler.call(this, rewrite(event))); }
+        addEventListener(type, handler, options) {
+          if (type !== 'message' || typeof handler !== 'function') return super.addEventListener(type, handler, options);
+          return super.addEventListener(type, (event) => handler.call(this, rewrite(event)), options);
+        }
+      };
+    }, names);
     const pg = await ctx.newPage();
     pg.on('pageerror', (e) => pageErrors.push(`${e.message}`));
     await pg.goto(server.url);
