@@ -406,12 +406,9 @@ void ControlLoop::end_trial(TrialOutcome how) noexcept {
 }
 
 void ControlLoop::push_event(const LoopEvent& event) noexcept {
+  // Hold and hold-ended stop short of the last kReservedEventSlots slots (control_loop.hpp).
   const bool minor = event.kind == LoopEvent::Kind::kHold || event.kind == LoopEvent::Kind::kHoldEnded;
-  if (minor && events_.size() >= kEventSlots - kReservedEventSlots) {
-    ++events_dropped_;
-    return;
-  }
-  if (!events_.push(event)) ++events_dropped_;
+  if (!events_.push(event, minor ? kEventSlots - kReservedEventSlots : kEventSlots)) ++events_dropped_;
 }
 
 }  // namespace softarm::server

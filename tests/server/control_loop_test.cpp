@@ -64,6 +64,30 @@ class FailingPlant final : public hardware::Plant {
   std::unique_ptr<hardware::SimPlant> sim_;
 };
 
+// The simulated plant whose tracker goes stale every other tick: a hold and a hold-ended event
+// each tick, as fast as the loop runs.
+class FlappingPlant final : public hardware::Plant {
+ public:
+  explicit FlappingPlant(std::unique_ptr<hardware::SimPlant> sim) : sim_(std::move(sim)) {}
+  void activate() override { sim_->activate(); }
+  void deactivate() noexcept override { sim_->deactivate(); }
+  hardware::PlantStatus read(hardware::Seconds now, hardware::Seconds period,
+                             control::Measurement& out) noexcept override {
+    const hardware::PlantStatus status = sim_->read(now, period, out);
+    stale_ = !stale_;
+    return stale_ ? hardware::PlantStatus::kStale : status;
+  }
+  hardware::PlantStatus write(hardware::Seconds now, hardware::Seconds period,
+                              const control::Command& cmd) noexcept override {
+    return sim_->write(now, period, cmd);
+  }
+  std::string name() const override { return "flapping " + sim_->name(); }
+
+ private:
+  std::unique_ptr<hardware::SimPlant> sim_;
+  bool stale_ = false;
+};
+
 template <typename Pred>
 bool wait_for(ControlLoop& loop, Pred pred, std::chrono::milliseconds timeout) {
   const auto end = std::chrono::steady_clock::now() + timeout;
@@ -227,6 +251,35 @@ TEST(ControlLoop, AResetDuringALastingFaultFaultsAgainAndAResetAfterItClears) {
       2s))
       << "mode " << control::to_string(loop.state().sample.mode);
   loop.stop();
+}
+
+// A flapping tracker fills the event ring with holds while nobody reads it, yet the e-stop's
+// event still gets in: holds may not take the ring's last slots. Without that reservation the
+// e-stop event is one of the dropped.
+TEST(ControlLoop, FlappingHoldsLeaveRoomInTheEventRingForAnEstop) {
+  const control::Preset preset = *control::find_preset("fma-1");
+  auto sim = std::make_unique<hardware::SimPlant>(preset.plant, hardware::Seconds(preset.control_period_s));
+  ControlLoop loop(preset, std::make_unique<FlappingPlant>(std::move(sim)), nullptr, nullptr,
+                   LoopOptions{5.0, true, std::nullopt});
+  loop.start();
+  // nobody drains the ring: it fills with hold / hold-ended pairs, and the rest are dropped
+  ASSERT_TRUE(wait_for(
+      loop, [](const LoopState& s) { return s.events_dropped > 100; }, 5s))
+      << "events dropped: " << loop.state().events_dropped;
+  LoopCommand estop;
+  estop.kind = LoopCommand::Kind::kEstop;
+  ASSERT_TRUE(loop.send_and_wait(estop, 1s));
+  loop.stop();
+  int holds = 0;
+  int estops = 0;
+  LoopEvent e;
+  while (loop.next_event(e)) {
+    if (e.kind == LoopEvent::Kind::kHold || e.kind == LoopEvent::Kind::kHoldEnded) ++holds;
+    if (e.kind == LoopEvent::Kind::kEstop) ++estops;
+  }
+  EXPECT_EQ(estops, 1) << "the e-stop's event was dropped behind " << holds << " holds";
+  EXPECT_GT(holds, 100);
+  EXPECT_LT(holds, 256) << "holds took every slot of the ring";
 }
 
 // After warm-up a tick allocates nothing, whatever it does: the simulated plant inside the
