@@ -5,9 +5,12 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <iterator>
+#include <memory>
 #include <mutex>
+#include <string>
 #include <thread>
 #include <vector>
 
@@ -42,49 +45,53 @@ std::unique_ptr<ControlLoop> make_loop(const char* preset_name, SampleSink* sink
                                        LoopOptions{time_scale, true, std::nullopt});
 }
 
-// The simulated plant whose tracker can be made to fail, for as long as the test says.
-class FailingPlant final : public hardware::Plant {
+// The simulated plant with the status of each read decided by the test (tracker(): the status
+// the simulated tracker gave, returned as it is or replaced).
+class TestTrackerPlant : public hardware::Plant {
  public:
-  explicit FailingPlant(std::unique_ptr<hardware::SimPlant> sim) : sim_(std::move(sim)) {}
+  TestTrackerPlant(std::unique_ptr<hardware::SimPlant> sim, std::string kind)
+      : sim_(std::move(sim)), kind_(std::move(kind)) {}
   void activate() override { sim_->activate(); }
   void deactivate() noexcept override { sim_->deactivate(); }
   hardware::PlantStatus read(hardware::Seconds now, hardware::Seconds period,
                              control::Measurement& out) noexcept override {
-    const hardware::PlantStatus status = sim_->read(now, period, out);
-    return failing.load() ? hardware::PlantStatus::kFault : status;
+    return tracker(sim_->read(now, period, out));
   }
   hardware::PlantStatus write(hardware::Seconds now, hardware::Seconds period,
                               const control::Command& cmd) noexcept override {
     return sim_->write(now, period, cmd);
   }
-  std::string name() const override { return "failing " + sim_->name(); }
+  std::string name() const override { return kind_ + " " + sim_->name(); }
+
+ private:
+  virtual hardware::PlantStatus tracker(hardware::PlantStatus status) noexcept = 0;
+  std::unique_ptr<hardware::SimPlant> sim_;
+  std::string kind_;
+};
+
+// The tracker can be made to fail, for as long as the test says.
+class FailingPlant final : public TestTrackerPlant {
+ public:
+  explicit FailingPlant(std::unique_ptr<hardware::SimPlant> sim) : TestTrackerPlant(std::move(sim), "failing") {}
   std::atomic<bool> failing{false};
 
  private:
-  std::unique_ptr<hardware::SimPlant> sim_;
+  hardware::PlantStatus tracker(hardware::PlantStatus status) noexcept override {
+    return failing.load() ? hardware::PlantStatus::kFault : status;
+  }
 };
 
-// The simulated plant whose tracker goes stale every other tick: a hold and a hold-ended event
-// each tick, as fast as the loop runs.
-class FlappingPlant final : public hardware::Plant {
+// The tracker goes stale every other tick: a hold and a hold-ended event each tick, as fast as
+// the loop runs.
+class FlappingPlant final : public TestTrackerPlant {
  public:
-  explicit FlappingPlant(std::unique_ptr<hardware::SimPlant> sim) : sim_(std::move(sim)) {}
-  void activate() override { sim_->activate(); }
-  void deactivate() noexcept override { sim_->deactivate(); }
-  hardware::PlantStatus read(hardware::Seconds now, hardware::Seconds period,
-                             control::Measurement& out) noexcept override {
-    const hardware::PlantStatus status = sim_->read(now, period, out);
+  explicit FlappingPlant(std::unique_ptr<hardware::SimPlant> sim) : TestTrackerPlant(std::move(sim), "flapping") {}
+
+ private:
+  hardware::PlantStatus tracker(hardware::PlantStatus status) noexcept override {
     stale_ = !stale_;
     return stale_ ? hardware::PlantStatus::kStale : status;
   }
-  hardware::PlantStatus write(hardware::Seconds now, hardware::Seconds period,
-                              const control::Command& cmd) noexcept override {
-    return sim_->write(now, period, cmd);
-  }
-  std::string name() const override { return "flapping " + sim_->name(); }
-
- private:
-  std::unique_ptr<hardware::SimPlant> sim_;
   bool stale_ = false;
 };
 
