@@ -708,6 +708,9 @@ describe('dashboard', { timeout: 420000 }, () => {
     });
     stoppedId = running.trial_id;
     await page.waitForFunction(() => /running/.test(document.getElementById('trial-status').textContent), null, { timeout: 5000 });
+    // the name shows, even when the trial's first state came before POST /api/trials answered
+    await page.waitForFunction((id) => document.getElementById('trial-status').textContent === `#${id} “browser step” running`,
+      stoppedId, { timeout: 5000 });
     assert.match(await page.textContent('#lease-text'), /you have control/, 'still in control');
     assert.equal(await page.locator('#lease-text.mine').count(), 1);
     await shot(page, '07-trial-running');

@@ -49,7 +49,7 @@ export function init(store, api) {
     }
   });
 
-  store.subscribe(kLeaseKeys, render);
+  store.subscribe([...kLeaseKeys, 'trialNames'], render);  // a name may come after the trial's first state
   store.subscribe(['state'], (s, previous) => {
     if (s.state?.mode !== previous.state?.mode || (s.state?.trial_id ?? null) !== (previous.state?.trial_id ?? null)) render();
   });
